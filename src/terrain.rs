@@ -1,0 +1,436 @@
+//! Grid geometry, rasters and synthetic terrains. Knows nothing of files.
+//!
+//! Convention: a raster is stored row-major with **row 0 at the south** (y increasing with the
+//! row index), so that `x = x_min + (i + 0.5)·cell` and `y = y_min + (j + 0.5)·cell` for cell
+//! `(i, j)`. The I/O layer flips rows to and from the north-up order of ESRI ASCII and GeoTIFF.
+
+use serde::{Deserialize, Serialize};
+
+/// Where a raster lies: shape, lower-left corner, square cell size, and the CRS as WKT text.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GridGeom {
+    /// Number of columns (x direction).
+    pub ncols: usize,
+    /// Number of rows (y direction).
+    pub nrows: usize,
+    /// x of the lower-left corner of the lower-left cell (m).
+    pub x_min: f64,
+    /// y of the lower-left corner of the lower-left cell (m).
+    pub y_min: f64,
+    /// Cell size (m), equal in x and y.
+    pub cell: f64,
+    /// Coordinate reference system as WKT (from a `.prj` or GeoTIFF keys), if known.
+    pub crs_wkt: Option<String>,
+}
+
+impl GridGeom {
+    pub fn new(ncols: usize, nrows: usize, x_min: f64, y_min: f64, cell: f64) -> Self {
+        Self { ncols, nrows, x_min, y_min, cell, crs_wkt: None }
+    }
+    pub fn len(&self) -> usize {
+        self.ncols * self.nrows
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    #[inline]
+    pub fn idx(&self, i: usize, j: usize) -> usize {
+        j * self.ncols + i
+    }
+    /// Cell centre (m).
+    #[inline]
+    pub fn center(&self, i: usize, j: usize) -> (f64, f64) {
+        (self.x_min + (i as f64 + 0.5) * self.cell, self.y_min + (j as f64 + 0.5) * self.cell)
+    }
+    pub fn x_max(&self) -> f64 {
+        self.x_min + self.ncols as f64 * self.cell
+    }
+    pub fn y_max(&self) -> f64 {
+        self.y_min + self.nrows as f64 * self.cell
+    }
+    /// Cell containing the point, if inside the grid.
+    pub fn cell_of(&self, x: f64, y: f64) -> Option<(usize, usize)> {
+        let fi = ((x - self.x_min) / self.cell).floor();
+        let fj = ((y - self.y_min) / self.cell).floor();
+        if fi < 0.0 || fj < 0.0 || fi >= self.ncols as f64 || fj >= self.nrows as f64 {
+            return None;
+        }
+        Some((fi as usize, fj as usize))
+    }
+    /// Area of one cell in horizontal projection (m²).
+    pub fn cell_area(&self) -> f64 {
+        self.cell * self.cell
+    }
+    /// Same shape, origin and cell size (CRS not compared).
+    pub fn same_grid(&self, o: &GridGeom) -> bool {
+        self.ncols == o.ncols
+            && self.nrows == o.nrows
+            && (self.x_min - o.x_min).abs() <= 1e-6 * self.cell
+            && (self.y_min - o.y_min).abs() <= 1e-6 * self.cell
+            && (self.cell - o.cell).abs() <= 1e-9 * self.cell
+    }
+}
+
+/// A field on a grid. NODATA cells are `NaN` for `f64` rasters read from files.
+#[derive(Clone, Debug)]
+pub struct Raster<T> {
+    pub geom: GridGeom,
+    pub data: Vec<T>,
+}
+
+impl<T: Copy> Raster<T> {
+    pub fn filled(geom: GridGeom, v: T) -> Self {
+        let n = geom.len();
+        Self { geom, data: vec![v; n] }
+    }
+    #[inline]
+    pub fn get(&self, i: usize, j: usize) -> T {
+        self.data[self.geom.idx(i, j)]
+    }
+    #[inline]
+    pub fn set(&mut self, i: usize, j: usize, v: T) {
+        let k = self.geom.idx(i, j);
+        self.data[k] = v;
+    }
+}
+
+impl Raster<f64> {
+    /// Largest finite value, or `None` if there is none.
+    pub fn max_finite(&self) -> Option<f64> {
+        self.data.iter().copied().filter(|v| v.is_finite()).reduce(f64::max)
+    }
+    pub fn min_finite(&self) -> Option<f64> {
+        self.data.iter().copied().filter(|v| v.is_finite()).reduce(f64::min)
+    }
+}
+
+/// Synthetic terrains for verification and examples. All are functions z(x, y) sampled at cell
+/// centres; x runs down the path, y across it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Synthetic {
+    /// A plane inclined at `slope_deg` (descending with x) for `length_m`, then flat ground for
+    /// `runout_m`, joined by a circular transition of radius `transition_radius_m` (0: a kink).
+    InclinedPlane {
+        slope_deg: f64,
+        length_m: f64,
+        runout_m: f64,
+        width_m: f64,
+        cell_m: f64,
+        #[serde(default)]
+        transition_radius_m: f64,
+    },
+    /// The "hockey stick": a parabolic long profile z = z0·(1 − x/L)² for x < L (steep at the top,
+    /// flattening out), flat beyond, with a parabolic cross-section of depth `channel_depth_m`
+    /// over `channel_width_m`.
+    ParabolicChannel {
+        drop_m: f64,
+        length_m: f64,
+        runout_m: f64,
+        width_m: f64,
+        channel_width_m: f64,
+        channel_depth_m: f64,
+        cell_m: f64,
+    },
+    /// A radially symmetric bowl z = depth·(r/R)², flat-topped beyond R (tests symmetry and
+    /// oscillation).
+    Bowl { radius_m: f64, depth_m: f64, size_m: f64, cell_m: f64 },
+}
+
+/// Error of synthetic terrain parameters.
+#[derive(Debug, thiserror::Error)]
+#[error("synthetic terrain: {0}")]
+pub struct SyntheticError(pub String);
+
+impl Synthetic {
+    /// Sample the terrain on its own grid (origin at 0, 0; y centred on 0).
+    pub fn build(&self) -> Result<Raster<f64>, SyntheticError> {
+        let pos = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(SyntheticError(format!("`{name}` must be a positive number of metres, got {v}")))
+            }
+        };
+        match *self {
+            Synthetic::InclinedPlane { slope_deg, length_m, runout_m, width_m, cell_m, transition_radius_m } => {
+                if !(slope_deg > 0.0 && slope_deg < 80.0) {
+                    return Err(SyntheticError(format!("`slope_deg` must be in (0, 80), got {slope_deg}")));
+                }
+                pos("length_m", length_m)?;
+                pos("width_m", width_m)?;
+                pos("cell_m", cell_m)?;
+                if !(runout_m >= 0.0) || !(transition_radius_m >= 0.0) {
+                    return Err(SyntheticError("`runout_m` and `transition_radius_m` must be ≥ 0".into()));
+                }
+                let t = slope_deg.to_radians().tan();
+                let th = slope_deg.to_radians();
+                // Horizontal extent of the slope; the circular fillet is tangent to both lines.
+                let lx = length_m * th.cos();
+                let r = transition_radius_m;
+                let half = r * (th / 2.0).tan(); // tangent length of the fillet
+                let drop = lx * t;
+                let geom = grid(lx + runout_m, width_m, cell_m, false);
+                Ok(sample(geom, |x, _y| {
+                    // Piecewise: plane z = drop − t·x until the fillet, flat 0 after.
+                    let xa = lx - half * th.cos();
+                    let xb = lx + half;
+                    if r > 0.0 && x > xa && x < xb {
+                        // Circle centre at (xb, r); z = r − sqrt(r² − (x − xb)²).
+                        let dx = x - xb;
+                        r - (r * r - dx * dx).max(0.0).sqrt()
+                    } else if x <= lx {
+                        drop - t * x
+                    } else {
+                        0.0
+                    }
+                }))
+            }
+            Synthetic::ParabolicChannel {
+                drop_m,
+                length_m,
+                runout_m,
+                width_m,
+                channel_width_m,
+                channel_depth_m,
+                cell_m,
+            } => {
+                pos("drop_m", drop_m)?;
+                pos("length_m", length_m)?;
+                pos("width_m", width_m)?;
+                pos("cell_m", cell_m)?;
+                pos("channel_width_m", channel_width_m)?;
+                if !(channel_depth_m >= 0.0) || !(runout_m >= 0.0) {
+                    return Err(SyntheticError("`channel_depth_m` and `runout_m` must be ≥ 0".into()));
+                }
+                let geom = grid(length_m + runout_m, width_m, cell_m, false);
+                let half_w = channel_width_m / 2.0;
+                Ok(sample(geom, |x, y| {
+                    let s = (1.0 - x / length_m).max(0.0);
+                    let along = drop_m * s * s;
+                    let q = (y / half_w).clamp(-1.0, 1.0);
+                    // The channel fades out on the runout so the deposit can spread.
+                    let fade = s.max(0.0).sqrt();
+                    along + channel_depth_m * fade * (q * q - 1.0)
+                }))
+            }
+            Synthetic::Bowl { radius_m, depth_m, size_m, cell_m } => {
+                pos("radius_m", radius_m)?;
+                pos("depth_m", depth_m)?;
+                pos("size_m", size_m)?;
+                pos("cell_m", cell_m)?;
+                let geom = grid(size_m, size_m, cell_m, true);
+                Ok(sample(geom, |x, y| {
+                    let r = (x * x + y * y).sqrt().min(radius_m) / radius_m;
+                    depth_m * r * r
+                }))
+            }
+        }
+    }
+}
+
+fn grid(len_x: f64, len_y: f64, cell: f64, centre_x: bool) -> GridGeom {
+    let ncols = (len_x / cell).round().max(1.0) as usize;
+    let nrows = (len_y / cell).round().max(1.0) as usize;
+    let x_min = if centre_x { -(ncols as f64) * cell / 2.0 } else { 0.0 };
+    GridGeom::new(ncols, nrows, x_min, -(nrows as f64) * cell / 2.0, cell)
+}
+
+fn sample(geom: GridGeom, f: impl Fn(f64, f64) -> f64) -> Raster<f64> {
+    let mut r = Raster::filled(geom.clone(), 0.0);
+    for j in 0..geom.nrows {
+        for i in 0..geom.ncols {
+            let (x, y) = geom.center(i, j);
+            r.set(i, j, f(x, y));
+        }
+    }
+    r
+}
+
+/// Polygons in map coordinates: each is a list of rings, the first the outer boundary, the
+/// others holes. Rings need not be closed.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Polygon {
+    pub rings: Vec<Vec<(f64, f64)>>,
+}
+
+impl Polygon {
+    /// Even–odd point-in-polygon test over all rings (holes subtract).
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        let mut inside = false;
+        for ring in &self.rings {
+            let n = ring.len();
+            if n < 3 {
+                continue;
+            }
+            let mut k = n - 1;
+            for m in 0..n {
+                let (xi, yi) = ring[m];
+                let (xk, yk) = ring[k];
+                if (yi > y) != (yk > y) && x < (xk - xi) * (y - yi) / (yk - yi) + xi {
+                    inside = !inside;
+                }
+                k = m;
+            }
+        }
+        inside
+    }
+    /// Signed area of the outer ring minus holes (m²), by the shoelace formula.
+    pub fn area(&self) -> f64 {
+        let ring_area = |r: &Vec<(f64, f64)>| {
+            let n = r.len();
+            let mut a = 0.0;
+            for m in 0..n {
+                let (x0, y0) = r[m];
+                let (x1, y1) = r[(m + 1) % n];
+                a += x0 * y1 - x1 * y0;
+            }
+            (a / 2.0).abs()
+        };
+        let mut it = self.rings.iter();
+        let outer = it.next().map(ring_area).unwrap_or(0.0);
+        outer - it.map(ring_area).sum::<f64>()
+    }
+    pub fn bbox(&self) -> Option<(f64, f64, f64, f64)> {
+        let mut b: Option<(f64, f64, f64, f64)> = None;
+        for &(x, y) in self.rings.iter().flatten() {
+            b = Some(match b {
+                None => (x, y, x, y),
+                Some((a, c, d, e)) => (a.min(x), c.min(y), d.max(x), e.max(y)),
+            });
+        }
+        b
+    }
+}
+
+/// Cells whose centre lies inside any of the polygons, as a mask.
+pub fn rasterize(geom: &GridGeom, polys: &[Polygon]) -> Vec<bool> {
+    let mut mask = vec![false; geom.len()];
+    for p in polys {
+        let Some((x0, y0, x1, y1)) = p.bbox() else { continue };
+        let i0 = (((x0 - geom.x_min) / geom.cell).floor().max(0.0) as usize).min(geom.ncols);
+        let i1 = (((x1 - geom.x_min) / geom.cell).ceil().max(0.0) as usize).min(geom.ncols);
+        let j0 = (((y0 - geom.y_min) / geom.cell).floor().max(0.0) as usize).min(geom.nrows);
+        let j1 = (((y1 - geom.y_min) / geom.cell).ceil().max(0.0) as usize).min(geom.nrows);
+        for j in j0..j1 {
+            for i in i0..i1 {
+                let (x, y) = geom.center(i, j);
+                if p.contains(x, y) {
+                    mask[geom.idx(i, j)] = true;
+                }
+            }
+        }
+    }
+    mask
+}
+
+/// A polyline in map coordinates (a thalweg, an inflow line).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Polyline {
+    pub points: Vec<(f64, f64)>,
+}
+
+impl Polyline {
+    pub fn length(&self) -> f64 {
+        self.points.windows(2).map(|w| ((w[1].0 - w[0].0).powi(2) + (w[1].1 - w[0].1).powi(2)).sqrt()).sum()
+    }
+    /// Projects a point onto the line: (distance along the line from its start, distance off it).
+    pub fn project(&self, x: f64, y: f64) -> (f64, f64) {
+        let mut best = (0.0, f64::INFINITY);
+        let mut s0 = 0.0;
+        for w in self.points.windows(2) {
+            let (ax, ay) = w[0];
+            let (bx, by) = w[1];
+            let (dx, dy) = (bx - ax, by - ay);
+            let l2 = dx * dx + dy * dy;
+            let l = l2.sqrt();
+            let t = if l2 > 0.0 { (((x - ax) * dx + (y - ay) * dy) / l2).clamp(0.0, 1.0) } else { 0.0 };
+            let (px, py) = (ax + t * dx, ay + t * dy);
+            let d = ((x - px).powi(2) + (y - py).powi(2)).sqrt();
+            if d < best.1 {
+                best = (s0 + t * l, d);
+            }
+            s0 += l;
+        }
+        best
+    }
+}
+
+/// Hillshade in [0, 1] (sun azimuth 315°, altitude 45°), NaN-safe (NODATA shades as 1).
+pub fn hillshade(dem: &Raster<f64>) -> Vec<f64> {
+    let g = &dem.geom;
+    let (az, alt) = (315f64.to_radians(), 45f64.to_radians());
+    let mut out = vec![1.0; g.len()];
+    for j in 0..g.nrows {
+        for i in 0..g.ncols {
+            let (zx, zy) = gradient(dem, i, j);
+            if !(zx.is_finite() && zy.is_finite()) {
+                continue;
+            }
+            let slope = (zx * zx + zy * zy).sqrt().atan();
+            let aspect = zy.atan2(-zx);
+            let v = alt.sin() * slope.cos() + alt.cos() * slope.sin() * (az - std::f64::consts::FRAC_PI_2 - aspect).cos();
+            out[g.idx(i, j)] = v.clamp(0.0, 1.0);
+        }
+    }
+    out
+}
+
+/// Central-difference gradient (∂z/∂x, ∂z/∂y) at a cell, one-sided at edges and next to NODATA.
+pub fn gradient(dem: &Raster<f64>, i: usize, j: usize) -> (f64, f64) {
+    let g = &dem.geom;
+    let z = |i: usize, j: usize| dem.get(i, j);
+    let d = |a: Option<f64>, c: f64, b: Option<f64>| -> f64 {
+        match (a.filter(|v| v.is_finite()), b.filter(|v| v.is_finite())) {
+            (Some(a), Some(b)) => (b - a) / (2.0 * g.cell),
+            (None, Some(b)) => (b - c) / g.cell,
+            (Some(a), None) => (c - a) / g.cell,
+            (None, None) => 0.0,
+        }
+    };
+    let c = z(i, j);
+    let xm = (i > 0).then(|| z(i - 1, j));
+    let xp = (i + 1 < g.ncols).then(|| z(i + 1, j));
+    let ym = (j > 0).then(|| z(i, j - 1));
+    let yp = (j + 1 < g.nrows).then(|| z(i, j + 1));
+    (d(xm, c, xp), d(ym, c, yp))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inclined_plane_has_its_slope() {
+        let r = Synthetic::InclinedPlane {
+            slope_deg: 30.0,
+            length_m: 200.0,
+            runout_m: 50.0,
+            width_m: 40.0,
+            cell_m: 2.0,
+            transition_radius_m: 0.0,
+        }
+        .build()
+        .unwrap();
+        let (zx, zy) = gradient(&r, 10, 5);
+        assert!((zx + 30f64.to_radians().tan()).abs() < 1e-12);
+        assert!(zy.abs() < 1e-12);
+        assert_eq!(r.get(r.geom.ncols - 1, 0), 0.0);
+    }
+
+    #[test]
+    fn polygon_contains_and_area() {
+        let p = Polygon { rings: vec![vec![(0.0, 0.0), (4.0, 0.0), (4.0, 3.0), (0.0, 3.0)]] };
+        assert!(p.contains(1.0, 1.0));
+        assert!(!p.contains(5.0, 1.0));
+        assert!((p.area() - 12.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn polyline_projection() {
+        let l = Polyline { points: vec![(0.0, 0.0), (10.0, 0.0), (10.0, 10.0)] };
+        let (s, d) = l.project(10.5, 5.0);
+        assert!((s - 15.0).abs() < 1e-12 && (d - 0.5).abs() < 1e-12);
+        assert!((l.length() - 20.0).abs() < 1e-12);
+    }
+}
