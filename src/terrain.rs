@@ -25,7 +25,14 @@ pub struct GridGeom {
 
 impl GridGeom {
     pub fn new(ncols: usize, nrows: usize, x_min: f64, y_min: f64, cell: f64) -> Self {
-        Self { ncols, nrows, x_min, y_min, cell, crs_wkt: None }
+        Self {
+            ncols,
+            nrows,
+            x_min,
+            y_min,
+            cell,
+            crs_wkt: None,
+        }
     }
     pub fn len(&self) -> usize {
         self.ncols * self.nrows
@@ -40,7 +47,10 @@ impl GridGeom {
     /// Cell centre (m).
     #[inline]
     pub fn center(&self, i: usize, j: usize) -> (f64, f64) {
-        (self.x_min + (i as f64 + 0.5) * self.cell, self.y_min + (j as f64 + 0.5) * self.cell)
+        (
+            self.x_min + (i as f64 + 0.5) * self.cell,
+            self.y_min + (j as f64 + 0.5) * self.cell,
+        )
     }
     pub fn x_max(&self) -> f64 {
         self.x_min + self.ncols as f64 * self.cell
@@ -81,7 +91,10 @@ pub struct Raster<T> {
 impl<T: Copy> Raster<T> {
     pub fn filled(geom: GridGeom, v: T) -> Self {
         let n = geom.len();
-        Self { geom, data: vec![v; n] }
+        Self {
+            geom,
+            data: vec![v; n],
+        }
     }
     #[inline]
     pub fn get(&self, i: usize, j: usize) -> T {
@@ -97,10 +110,18 @@ impl<T: Copy> Raster<T> {
 impl Raster<f64> {
     /// Largest finite value, or `None` if there is none.
     pub fn max_finite(&self) -> Option<f64> {
-        self.data.iter().copied().filter(|v| v.is_finite()).reduce(f64::max)
+        self.data
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .reduce(f64::max)
     }
     pub fn min_finite(&self) -> Option<f64> {
-        self.data.iter().copied().filter(|v| v.is_finite()).reduce(f64::min)
+        self.data
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .reduce(f64::min)
     }
 }
 
@@ -134,7 +155,12 @@ pub enum Synthetic {
     },
     /// A radially symmetric bowl z = depth·(r/R)², flat-topped beyond R (tests symmetry and
     /// oscillation).
-    Bowl { radius_m: f64, depth_m: f64, size_m: f64, cell_m: f64 },
+    Bowl {
+        radius_m: f64,
+        depth_m: f64,
+        size_m: f64,
+        cell_m: f64,
+    },
 }
 
 /// Error of synthetic terrain parameters.
@@ -149,19 +175,32 @@ impl Synthetic {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(SyntheticError(format!("`{name}` must be a positive number of metres, got {v}")))
+                Err(SyntheticError(format!(
+                    "`{name}` must be a positive number of metres, got {v}"
+                )))
             }
         };
         match *self {
-            Synthetic::InclinedPlane { slope_deg, length_m, runout_m, width_m, cell_m, transition_radius_m } => {
+            Synthetic::InclinedPlane {
+                slope_deg,
+                length_m,
+                runout_m,
+                width_m,
+                cell_m,
+                transition_radius_m,
+            } => {
                 if !(slope_deg > 0.0 && slope_deg < 80.0) {
-                    return Err(SyntheticError(format!("`slope_deg` must be in (0, 80), got {slope_deg}")));
+                    return Err(SyntheticError(format!(
+                        "`slope_deg` must be in (0, 80), got {slope_deg}"
+                    )));
                 }
                 pos("length_m", length_m)?;
                 pos("width_m", width_m)?;
                 pos("cell_m", cell_m)?;
                 if !(runout_m >= 0.0) || !(transition_radius_m >= 0.0) {
-                    return Err(SyntheticError("`runout_m` and `transition_radius_m` must be ≥ 0".into()));
+                    return Err(SyntheticError(
+                        "`runout_m` and `transition_radius_m` must be ≥ 0".into(),
+                    ));
                 }
                 let t = slope_deg.to_radians().tan();
                 let th = slope_deg.to_radians();
@@ -201,7 +240,9 @@ impl Synthetic {
                 pos("cell_m", cell_m)?;
                 pos("channel_width_m", channel_width_m)?;
                 if !(channel_depth_m >= 0.0) || !(runout_m >= 0.0) {
-                    return Err(SyntheticError("`channel_depth_m` and `runout_m` must be ≥ 0".into()));
+                    return Err(SyntheticError(
+                        "`channel_depth_m` and `runout_m` must be ≥ 0".into(),
+                    ));
                 }
                 let geom = grid(length_m + runout_m, width_m, cell_m, false);
                 let half_w = channel_width_m / 2.0;
@@ -214,7 +255,12 @@ impl Synthetic {
                     along + channel_depth_m * fade * (q * q - 1.0)
                 }))
             }
-            Synthetic::Bowl { radius_m, depth_m, size_m, cell_m } => {
+            Synthetic::Bowl {
+                radius_m,
+                depth_m,
+                size_m,
+                cell_m,
+            } => {
                 pos("radius_m", radius_m)?;
                 pos("depth_m", depth_m)?;
                 pos("size_m", size_m)?;
@@ -232,7 +278,11 @@ impl Synthetic {
 fn grid(len_x: f64, len_y: f64, cell: f64, centre_x: bool) -> GridGeom {
     let ncols = (len_x / cell).round().max(1.0) as usize;
     let nrows = (len_y / cell).round().max(1.0) as usize;
-    let x_min = if centre_x { -(ncols as f64) * cell / 2.0 } else { 0.0 };
+    let x_min = if centre_x {
+        -(ncols as f64) * cell / 2.0
+    } else {
+        0.0
+    };
     GridGeom::new(ncols, nrows, x_min, -(nrows as f64) * cell / 2.0, cell)
 }
 
@@ -307,7 +357,9 @@ impl Polygon {
 pub fn rasterize(geom: &GridGeom, polys: &[Polygon]) -> Vec<bool> {
     let mut mask = vec![false; geom.len()];
     for p in polys {
-        let Some((x0, y0, x1, y1)) = p.bbox() else { continue };
+        let Some((x0, y0, x1, y1)) = p.bbox() else {
+            continue;
+        };
         let i0 = (((x0 - geom.x_min) / geom.cell).floor().max(0.0) as usize).min(geom.ncols);
         let i1 = (((x1 - geom.x_min) / geom.cell).ceil().max(0.0) as usize).min(geom.ncols);
         let j0 = (((y0 - geom.y_min) / geom.cell).floor().max(0.0) as usize).min(geom.nrows);
@@ -332,7 +384,10 @@ pub struct Polyline {
 
 impl Polyline {
     pub fn length(&self) -> f64 {
-        self.points.windows(2).map(|w| ((w[1].0 - w[0].0).powi(2) + (w[1].1 - w[0].1).powi(2)).sqrt()).sum()
+        self.points
+            .windows(2)
+            .map(|w| ((w[1].0 - w[0].0).powi(2) + (w[1].1 - w[0].1).powi(2)).sqrt())
+            .sum()
     }
     /// Projects a point onto the line: (distance along the line from its start, distance off it).
     pub fn project(&self, x: f64, y: f64) -> (f64, f64) {
@@ -344,7 +399,11 @@ impl Polyline {
             let (dx, dy) = (bx - ax, by - ay);
             let l2 = dx * dx + dy * dy;
             let l = l2.sqrt();
-            let t = if l2 > 0.0 { (((x - ax) * dx + (y - ay) * dy) / l2).clamp(0.0, 1.0) } else { 0.0 };
+            let t = if l2 > 0.0 {
+                (((x - ax) * dx + (y - ay) * dy) / l2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
             let (px, py) = (ax + t * dx, ay + t * dy);
             let d = ((x - px).powi(2) + (y - py).powi(2)).sqrt();
             if d < best.1 {
@@ -369,7 +428,8 @@ pub fn hillshade(dem: &Raster<f64>) -> Vec<f64> {
             }
             let slope = (zx * zx + zy * zy).sqrt().atan();
             let aspect = zy.atan2(-zx);
-            let v = alt.sin() * slope.cos() + alt.cos() * slope.sin() * (az - std::f64::consts::FRAC_PI_2 - aspect).cos();
+            let v = alt.sin() * slope.cos()
+                + alt.cos() * slope.sin() * (az - std::f64::consts::FRAC_PI_2 - aspect).cos();
             out[g.idx(i, j)] = v.clamp(0.0, 1.0);
         }
     }
@@ -420,7 +480,9 @@ mod tests {
 
     #[test]
     fn polygon_contains_and_area() {
-        let p = Polygon { rings: vec![vec![(0.0, 0.0), (4.0, 0.0), (4.0, 3.0), (0.0, 3.0)]] };
+        let p = Polygon {
+            rings: vec![vec![(0.0, 0.0), (4.0, 0.0), (4.0, 3.0), (0.0, 3.0)]],
+        };
         assert!(p.contains(1.0, 1.0));
         assert!(!p.contains(5.0, 1.0));
         assert!((p.area() - 12.0).abs() < 1e-12);
@@ -428,7 +490,9 @@ mod tests {
 
     #[test]
     fn polyline_projection() {
-        let l = Polyline { points: vec![(0.0, 0.0), (10.0, 0.0), (10.0, 10.0)] };
+        let l = Polyline {
+            points: vec![(0.0, 0.0), (10.0, 0.0), (10.0, 10.0)],
+        };
         let (s, d) = l.project(10.5, 5.0);
         assert!((s - 15.0).abs() < 1e-12 && (d - 0.5).abs() < 1e-12);
         assert!((l.length() - 20.0).abs() < 1e-12);

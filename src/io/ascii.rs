@@ -1,0 +1,415 @@
+//! ESRI ASCII grid (`.asc`) with an optional sidecar `.prj` holding the CRS as WKT.
+//!
+//! The file is north-up (first data row is the northern edge); memory is south-up, so rows are
+//! flipped. Error messages count rows and columns the way the file does: 1-based, row 1 north.
+
+use super::{IoError, NODATA_OUT, read_sidecar, read_text, write_bytes_atomic, write_with_atomic};
+use crate::terrain::{GridGeom, Raster};
+use std::path::Path;
+
+const KEYS_HELP: &str = "an ESRI ASCII grid starts with the lines `ncols`, `nrows`, \
+`xllcorner` (or `xllcenter`), `yllcorner` (or `yllcenter`), `cellsize` and optionally `NODATA_value`";
+
+/// Reads an ESRI ASCII grid and its sidecar `.prj` (if any) into a south-up raster.
+pub fn read_ascii(path: &Path) -> Result<Raster<f64>, IoError> {
+    let text = read_text(path)?;
+    let mut r = parse_ascii(&text, path)?;
+    r.geom.crs_wkt = read_sidecar(&path.with_extension("prj"))?;
+    Ok(r)
+}
+
+/// One `key value` header line.
+struct Entry<'a> {
+    key: &'a str,
+    val: &'a str,
+    line: usize,
+}
+
+/// Parses the text of an ESRI ASCII grid; `path` is only used in error messages.
+pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
+    let head_err = |line: usize, msg: String| IoError::AsciiHeader {
+        path: path.to_path_buf(),
+        line,
+        msg,
+    };
+    const KNOWN: [&str; 11] = [
+        "ncols",
+        "nrows",
+        "xllcorner",
+        "xllcenter",
+        "yllcorner",
+        "yllcenter",
+        "cellsize",
+        "dx",
+        "dy",
+        "nodata_value",
+        "nodata",
+    ];
+    let mut entries: [Option<Entry>; 11] = Default::default();
+    let mut offset = 0;
+    let mut line_no = 0;
+    while offset < text.len() {
+        let rest = &text[offset..];
+        let line_len = rest.find('\n').map_or(rest.len(), |i| i + 1);
+        let line = &rest[..line_len];
+        let mut toks = line.split_ascii_whitespace();
+        let Some(key) = toks.next() else {
+            line_no += 1;
+            offset += line_len;
+            continue;
+        };
+        if key.parse::<f64>().is_ok() {
+            break; // first data line
+        }
+        line_no += 1;
+        let lower = key.to_ascii_lowercase();
+        let Some(slot) = KNOWN.iter().position(|k| *k == lower) else {
+            return Err(head_err(
+                line_no,
+                format!("unknown key `{key}`; {KEYS_HELP}"),
+            ));
+        };
+        let Some(val) = toks.next() else {
+            return Err(head_err(
+                line_no,
+                format!("`{key}` has no value; write `{key} <number>`"),
+            ));
+        };
+        if let Some(extra) = toks.next() {
+            return Err(head_err(
+                line_no,
+                format!(
+                    "unexpected `{extra}` after `{key} {val}`; write one key and one value per line"
+                ),
+            ));
+        }
+        if let Some(prev) = &entries[slot] {
+            return Err(head_err(
+                line_no,
+                format!(
+                    "`{key}` given twice (first on line {}); keep one",
+                    prev.line
+                ),
+            ));
+        }
+        entries[slot] = Some(Entry {
+            key,
+            val,
+            line: line_no,
+        });
+        offset += line_len;
+    }
+    let data_line = line_no + 1;
+    let get = |name: &str| {
+        KNOWN
+            .iter()
+            .position(|k| *k == name)
+            .and_then(|i| entries[i].as_ref())
+    };
+    let num = |e: &Entry| -> Result<f64, IoError> {
+        e.val.parse::<f64>().map_err(|_| {
+            head_err(
+                e.line,
+                format!("`{}` value `{}` is not a number", e.key, e.val),
+            )
+        })
+    };
+    let required = |name: &str| {
+        get(name).ok_or_else(|| {
+            head_err(
+                data_line,
+                format!("the header has no `{name}` before the data start; {KEYS_HELP}"),
+            )
+        })
+    };
+    let count = |name: &str| -> Result<usize, IoError> {
+        let e = required(name)?;
+        let v = num(e)?;
+        if v.is_finite() && v >= 1.0 && v.fract() == 0.0 && v <= 1e9 {
+            Ok(v as usize)
+        } else {
+            Err(head_err(
+                e.line,
+                format!(
+                    "`{}` must be a positive whole number, got `{}`",
+                    e.key, e.val
+                ),
+            ))
+        }
+    };
+    let ncols = count("ncols")?;
+    let nrows = count("nrows")?;
+
+    let positive = |e: &Entry| -> Result<f64, IoError> {
+        let v = num(e)?;
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(head_err(
+                e.line,
+                format!(
+                    "`{}` must be a positive number of metres, got `{}`",
+                    e.key, e.val
+                ),
+            ))
+        }
+    };
+    let cell = match (get("cellsize"), get("dx"), get("dy")) {
+        (Some(c), None, None) => positive(c)?,
+        (c, Some(dx), Some(dy)) => {
+            let (vx, vy) = (positive(dx)?, positive(dy)?);
+            if (vx - vy).abs() > 1e-9 * vx.max(vy) {
+                return Err(head_err(
+                    dy.line,
+                    format!(
+                        "non-square cells (dx {vx} ≠ dy {vy}) are not supported; resample the DEM to square cells (e.g. `gdalwarp -tr {vx} {vx}`)"
+                    ),
+                ));
+            }
+            if let Some(c) = c {
+                let vc = positive(c)?;
+                if (vc - vx).abs() > 1e-9 * vx {
+                    return Err(head_err(
+                        c.line,
+                        format!(
+                            "`cellsize` {vc} disagrees with `dx`/`dy` {vx}; keep only one of them"
+                        ),
+                    ));
+                }
+            }
+            vx
+        }
+        (_, Some(d), None) | (_, None, Some(d)) => {
+            return Err(head_err(
+                d.line,
+                format!(
+                    "`{}` is given without its partner; give both `dx` and `dy` (equal), or `cellsize`",
+                    d.key
+                ),
+            ));
+        }
+        (None, None, None) => {
+            return Err(head_err(
+                data_line,
+                format!("the header has no `cellsize`; {KEYS_HELP}"),
+            ));
+        }
+    };
+
+    let origin = |corner: &str, center: &str| -> Result<f64, IoError> {
+        let finite = |e: &Entry| -> Result<f64, IoError> {
+            let v = num(e)?;
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(head_err(
+                    e.line,
+                    format!("`{}` must be a finite coordinate, got `{}`", e.key, e.val),
+                ))
+            }
+        };
+        match (get(corner), get(center)) {
+            (Some(e), None) => finite(e),
+            (None, Some(e)) => Ok(finite(e)? - 0.5 * cell),
+            (Some(_), Some(e)) => Err(head_err(
+                e.line,
+                format!("both `{corner}` and `{center}` given; keep one"),
+            )),
+            (None, None) => Err(head_err(
+                data_line,
+                format!("the header has neither `{corner}` nor `{center}`; {KEYS_HELP}"),
+            )),
+        }
+    };
+    let x_min = origin("xllcorner", "xllcenter")?;
+    let y_min = origin("yllcorner", "yllcenter")?;
+
+    let nodata = match (get("nodata_value"), get("nodata")) {
+        (Some(_), Some(e)) => {
+            return Err(head_err(
+                e.line,
+                "both `NODATA_value` and `nodata` given; keep one".into(),
+            ));
+        }
+        (Some(e), None) | (None, Some(e)) => num(e)?,
+        (None, None) => NODATA_OUT,
+    };
+    let nodata_is_nan = nodata.is_nan();
+    let nodata_tol = 1e-7 * nodata.abs().max(1.0);
+
+    let data_text = &text[offset..];
+    let n = ncols.checked_mul(nrows).ok_or_else(|| {
+        head_err(
+            1,
+            format!("`ncols` × `nrows` = {ncols} × {nrows} is too large"),
+        )
+    })?;
+    let data_err = |msg: String| IoError::AsciiData {
+        path: path.to_path_buf(),
+        msg,
+    };
+    let line_of = |tok: &str| {
+        let at = (tok.as_ptr() as usize).saturating_sub(text.as_ptr() as usize);
+        text.as_bytes()[..at.min(text.len())]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count()
+            + 1
+    };
+    let count_msg = |found: usize| {
+        format!(
+            "expected ncols × nrows = {ncols} × {nrows} = {n} values, found {found}; fix the header or the data"
+        )
+    };
+    // Each value takes at least two bytes (digit + separator), so a header promising more than
+    // that is refused before allocating for it.
+    if n > data_text.len() / 2 + 1 {
+        let found = data_text.split_ascii_whitespace().count();
+        return Err(data_err(count_msg(found)));
+    }
+
+    let mut data = vec![f64::NAN; n];
+    let mut k = 0usize;
+    let (mut row, mut col) = (0usize, 0usize); // file order: row 0 = north
+    let mut first_extra: Option<&str> = None;
+    for tok in data_text.split_ascii_whitespace() {
+        if k >= n {
+            first_extra.get_or_insert(tok);
+            k += 1;
+            continue;
+        }
+        let v = tok.parse::<f64>().map_err(|_| {
+            data_err(format!(
+                "value `{tok}` at row {}, column {} (line {}) is not a number; replace it with a height or the NODATA value",
+                row + 1,
+                col + 1,
+                line_of(tok)
+            ))
+        })?;
+        let z = if v.is_finite() {
+            if (v - nodata).abs() <= nodata_tol {
+                f64::NAN
+            } else {
+                v
+            }
+        } else if v.is_nan() && nodata_is_nan {
+            f64::NAN
+        } else {
+            return Err(data_err(format!(
+                "value `{tok}` at row {}, column {} (line {}) is not finite; write missing cells as the NODATA value ({nodata})",
+                row + 1,
+                col + 1,
+                line_of(tok)
+            )));
+        };
+        data[(nrows - 1 - row) * ncols + col] = z;
+        k += 1;
+        col += 1;
+        if col == ncols {
+            col = 0;
+            row += 1;
+        }
+    }
+    if k < n {
+        return Err(data_err(format!(
+            "{}; the data end after row {}, column {}",
+            count_msg(k),
+            if col == 0 { row } else { row + 1 },
+            if col == 0 { ncols } else { col }
+        )));
+    }
+    if let Some(tok) = first_extra {
+        return Err(data_err(format!(
+            "{}; the extra values start at line {}",
+            count_msg(k),
+            line_of(tok)
+        )));
+    }
+    Ok(Raster {
+        geom: GridGeom::new(ncols, nrows, x_min, y_min, cell),
+        data,
+    })
+}
+
+/// Writes an ESRI ASCII grid (NaN as -9999, values in shortest round-trip form), and the CRS to
+/// a sidecar `.prj` when known, so GIS software and [`read_ascii`] get it back exactly.
+pub fn write_ascii(path: &Path, r: &Raster<f64>) -> Result<(), IoError> {
+    let g = &r.geom;
+    write_with_atomic(path, |w| {
+        writeln!(w, "ncols        {}", g.ncols)?;
+        writeln!(w, "nrows        {}", g.nrows)?;
+        writeln!(w, "xllcorner    {}", g.x_min)?;
+        writeln!(w, "yllcorner    {}", g.y_min)?;
+        writeln!(w, "cellsize     {}", g.cell)?;
+        writeln!(w, "NODATA_value {NODATA_OUT}")?;
+        let mut line = String::with_capacity(g.ncols * 10);
+        for j in (0..g.nrows).rev() {
+            line.clear();
+            for (i, &v) in r.data[j * g.ncols..(j + 1) * g.ncols].iter().enumerate() {
+                use std::fmt::Write as _;
+                if i > 0 {
+                    line.push(' ');
+                }
+                let v = if v.is_finite() { v } else { NODATA_OUT };
+                let _ = write!(line, "{v}");
+            }
+            line.push('\n');
+            w.write_all(line.as_bytes())?;
+        }
+        Ok(())
+    })?;
+    if let Some(wkt) = &g.crs_wkt {
+        write_bytes_atomic(&path.with_extension("prj"), wkt.as_bytes())?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(s: &str) -> Result<Raster<f64>, IoError> {
+        parse_ascii(s, Path::new("t.asc"))
+    }
+
+    #[test]
+    fn flips_rows_and_maps_nodata() {
+        let r = parse(
+            "NCOLS 2\nnrows 2\nxllcenter 1\nyllcorner 0\ncellsize 2\nnodata_value -1\n1 2\n3 -1\n",
+        )
+        .unwrap();
+        assert_eq!(r.geom.x_min, 0.0);
+        // Row 0 in memory is the south row, the last in the file.
+        assert_eq!(r.get(0, 0), 3.0);
+        assert!(r.get(1, 0).is_nan());
+        assert_eq!(r.get(0, 1), 1.0);
+        assert_eq!(r.get(1, 1), 2.0);
+    }
+
+    #[test]
+    fn default_nodata_and_equal_dx_dy() {
+        let r =
+            parse("ncols 1\nnrows 2\nxllcorner 0\nyllcorner 0\ndx 5\ndy 5\n-9999\n7\n").unwrap();
+        assert_eq!(r.geom.cell, 5.0);
+        assert_eq!(r.get(0, 0), 7.0);
+        assert!(r.get(0, 1).is_nan());
+    }
+
+    #[test]
+    fn nan_nodata_is_allowed_when_declared() {
+        let r = parse(
+            "ncols 2\nnrows 1\nxllcorner 0\nyllcorner 0\ncellsize 1\nNODATA_value nan\nnan 4\n",
+        )
+        .unwrap();
+        assert!(r.get(0, 0).is_nan());
+        assert_eq!(r.get(1, 0), 4.0);
+    }
+
+    #[test]
+    fn error_positions_are_file_rows() {
+        let e = parse("ncols 3\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n4 x 6\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("row 2, column 2") && e.contains("line 7"), "{e}");
+    }
+}

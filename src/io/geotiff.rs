@@ -1,0 +1,468 @@
+//! Single-band GeoTIFF: georeferencing from ModelPixelScale + ModelTiepoint (or an unrotated
+//! ModelTransformation), NODATA from GDAL_NODATA, CRS from GeoKeys and a GDAL PAM sidecar.
+//!
+//! Without a projection database the GeoKeys can only name an EPSG code, so the full WKT also
+//! goes to `<file>.aux.xml`, which GDAL/QGIS read when the keys do not define the CRS.
+
+use super::crs::{self, CrsKind};
+use super::{IoError, NODATA_OUT, read_sidecar, write_bytes_atomic};
+use crate::terrain::{GridGeom, Raster};
+use std::fs::File;
+use std::io::{BufReader, Cursor};
+use std::path::{Path, PathBuf};
+use tiff::ColorType;
+use tiff::decoder::{Decoder, DecodingResult, Limits};
+use tiff::encoder::{Compression, DeflateLevel, TiffEncoder, colortype};
+use tiff::tags::Tag;
+
+const GT_MODEL_TYPE: u16 = 1024;
+const GT_RASTER_TYPE: u16 = 1025;
+const GT_CITATION: u16 = 1026;
+const GEOGRAPHIC_TYPE: u16 = 2048;
+const PROJECTED_CS_TYPE: u16 = 3072;
+const PCS_CITATION: u16 = 3073;
+const USER_DEFINED: u16 = 32767;
+const ESRI_PE: &str = "ESRI PE String = ";
+
+/// Path of the GDAL PAM sidecar: `dem.tif` → `dem.tif.aux.xml`.
+pub fn pam_path(path: &Path) -> PathBuf {
+    let mut s = path.as_os_str().to_os_string();
+    s.push(".aux.xml");
+    PathBuf::from(s)
+}
+
+fn tiff_err(path: &Path, what: &str, e: impl std::fmt::Display) -> IoError {
+    IoError::Tiff {
+        path: path.to_path_buf(),
+        msg: format!(
+            "{what}: {e}; re-save it as a plain single-band GeoTIFF (e.g. `gdal_translate -of GTiff -b 1`)"
+        ),
+    }
+}
+
+/// Reads a single-band GeoTIFF (u8/i8/u16/i16/u32/i32/u64/i64/f16/f32/f64, strips or tiles)
+/// into a south-up raster; GDAL_NODATA cells and non-finite values become NaN.
+pub fn read_geotiff(path: &Path) -> Result<Raster<f64>, IoError> {
+    let file = File::open(path).map_err(|e| IoError::from_io(path, "open the file", e))?;
+    let mut limits = Limits::default();
+    limits.decoding_buffer_size = 1 << 34; // DEMs may be large; memory is the real limit
+    let mut dec = Decoder::new(BufReader::new(file))
+        .map_err(|e| tiff_err(path, "not a readable TIFF", e))?
+        .with_limits(limits);
+    let (w, h) = dec
+        .dimensions()
+        .map_err(|e| tiff_err(path, "cannot read the image size", e))?;
+    match dec.colortype() {
+        Ok(ColorType::Gray(_)) => {}
+        Ok(other) => {
+            return Err(IoError::Tiff {
+                path: path.to_path_buf(),
+                msg: format!(
+                    "the image has pixel layout {other:?}, but a DEM must have a single band; extract one with `gdal_translate -b 1`"
+                ),
+            });
+        }
+        Err(e) => return Err(tiff_err(path, "unsupported pixel layout", e)),
+    }
+    let tag_f64 =
+        |dec: &mut Decoder<BufReader<File>>, tag: Tag| -> Result<Option<Vec<f64>>, IoError> {
+            match dec.find_tag(tag) {
+                Ok(Some(v)) => v
+                    .into_f64_vec()
+                    .map(Some)
+                    .map_err(|e| tiff_err(path, &format!("bad {tag:?}"), e)),
+                Ok(None) => Ok(None),
+                Err(e) => Err(tiff_err(path, &format!("cannot read {tag:?}"), e)),
+            }
+        };
+    let scale = tag_f64(&mut dec, Tag::ModelPixelScaleTag)?;
+    let tie = tag_f64(&mut dec, Tag::ModelTiepointTag)?;
+    let transform = tag_f64(&mut dec, Tag::ModelTransformationTag)?;
+    let keys: Vec<u16> = match dec.find_tag(Tag::GeoKeyDirectoryTag) {
+        Ok(Some(v)) => v.into_u16_vec().unwrap_or_default(),
+        _ => Vec::new(),
+    };
+    let ascii_params = match dec.find_tag(Tag::GeoAsciiParamsTag) {
+        Ok(Some(v)) => v.into_string().unwrap_or_default(),
+        _ => String::new(),
+    };
+    let nodata: Option<f64> = match dec.find_tag(Tag::GdalNodata) {
+        Ok(Some(v)) => v.into_string().ok().and_then(|s| {
+            s.trim_matches(|c: char| c == '\0' || c.is_whitespace())
+                .parse()
+                .ok()
+        }),
+        _ => None,
+    };
+
+    let geo_err = |msg: String| IoError::Tiff {
+        path: path.to_path_buf(),
+        msg,
+    };
+    let (sx, sy, x0, y_top) = match (scale, tie, transform) {
+        (Some(s), Some(t), _) if s.len() >= 2 && t.len() >= 6 => {
+            (s[0], s[1], t[3] - t[0] * s[0], t[4] + t[1] * s[1])
+        }
+        (_, _, Some(m)) if m.len() >= 16 => {
+            if m[1] != 0.0 || m[4] != 0.0 {
+                return Err(geo_err(
+                    "the raster is rotated (ModelTransformation has shear terms); warp it north-up with `gdalwarp`".into(),
+                ));
+            }
+            (m[0], -m[5], m[3], m[7])
+        }
+        _ => {
+            return Err(geo_err(
+                "no georeferencing (ModelPixelScale + ModelTiepoint or ModelTransformation tags); assign it, e.g. `gdal_translate -a_ullr <xmin> <ymax> <xmax> <ymin> -a_srs <crs>`".into(),
+            ));
+        }
+    };
+    if !(sx.is_finite() && sx > 0.0 && sy.is_finite() && sy > 0.0) {
+        return Err(geo_err(format!(
+            "pixel size {sx} × {sy} is not positive (the raster must be north-up); warp it with `gdalwarp`"
+        )));
+    }
+    if (sx - sy).abs() > 1e-6 * sx.max(sy) {
+        return Err(geo_err(format!(
+            "non-square pixels ({sx} × {sy}) are not supported; resample with `gdalwarp -tr {sx} {sx}`"
+        )));
+    }
+    if !(x0.is_finite() && y_top.is_finite()) {
+        return Err(geo_err("the tie point is not finite".into()));
+    }
+    let geokey = |id: u16| {
+        keys.get(4..)
+            .unwrap_or(&[])
+            .chunks_exact(4)
+            .find(|k| k[0] == id)
+            .map(|k| (k[1], k[2], k[3]))
+    };
+    // PixelIsPoint: the tie point is a pixel centre (GDAL shifts it by half a pixel likewise).
+    let (x0, y_top) = match geokey(GT_RASTER_TYPE) {
+        Some((0, _, 2)) => (x0 - 0.5 * sx, y_top + 0.5 * sy),
+        _ => (x0, y_top),
+    };
+
+    let img = dec
+        .read_image()
+        .map_err(|e| tiff_err(path, "cannot decode the pixels", e))?;
+    let (ncols, nrows) = (w as usize, h as usize);
+    let north_up = to_f64(img).ok_or_else(|| {
+        geo_err("unsupported sample type; convert with `gdal_translate -ot Float32`".into())
+    })?;
+    if north_up.len() != ncols * nrows {
+        return Err(geo_err(format!(
+            "{} samples for {ncols} × {nrows} pixels; a DEM must have exactly one band",
+            north_up.len()
+        )));
+    }
+    let tol = nodata.map(|nd| 1e-7 * nd.abs().max(1.0));
+    let mut data = vec![f64::NAN; ncols * nrows];
+    for (r, row) in north_up.chunks_exact(ncols).enumerate() {
+        let j = nrows - 1 - r;
+        for (dst, &v) in data[j * ncols..(j + 1) * ncols].iter_mut().zip(row) {
+            let is_nd = match (nodata, tol) {
+                (Some(nd), Some(t)) => (v - nd).abs() <= t || (nd.is_nan() && v.is_nan()),
+                _ => false,
+            };
+            *dst = if is_nd || !v.is_finite() { f64::NAN } else { v };
+        }
+    }
+
+    let crs_wkt = read_crs(path, &geokey, &ascii_params)?;
+    let mut geom = GridGeom::new(ncols, nrows, x0, y_top - nrows as f64 * sy, sx);
+    geom.crs_wkt = crs_wkt;
+    Ok(Raster { geom, data })
+}
+
+/// CRS, by preference: PAM sidecar WKT, a sidecar `.prj`, the EPSG code in the GeoKeys, an ESRI
+/// PE string in the citation.
+fn read_crs(
+    path: &Path,
+    geokey: &dyn Fn(u16) -> Option<(u16, u16, u16)>,
+    ascii_params: &str,
+) -> Result<Option<String>, IoError> {
+    if let Some(xml) = read_sidecar(&pam_path(path))?
+        && let Some(wkt) = pam_srs(&xml)
+    {
+        return Ok(Some(wkt));
+    }
+    if let Some(prj) = read_sidecar(&path.with_extension("prj"))? {
+        return Ok(Some(prj));
+    }
+    for id in [PROJECTED_CS_TYPE, GEOGRAPHIC_TYPE] {
+        if let Some((0, _, code)) = geokey(id)
+            && code != 0
+            && code != USER_DEFINED
+        {
+            return Ok(Some(crs::wkt_for_epsg(u32::from(code))));
+        }
+    }
+    if let Some((loc, count, off)) = geokey(PCS_CITATION)
+        && loc == 34737
+    {
+        let (off, count) = (off as usize, count as usize);
+        if let Some(s) = ascii_params.get(off..(off + count).min(ascii_params.len()))
+            && let Some(wkt) = s.trim_end_matches('|').strip_prefix(ESRI_PE)
+        {
+            return Ok(Some(wkt.to_string()));
+        }
+    }
+    Ok(None)
+}
+
+fn to_f64(img: DecodingResult) -> Option<Vec<f64>> {
+    macro_rules! conv {
+        ($v:expr) => {
+            $v.into_iter().map(|x| x as f64).collect()
+        };
+    }
+    Some(match img {
+        DecodingResult::U8(v) => conv!(v),
+        DecodingResult::U16(v) => conv!(v),
+        DecodingResult::U32(v) => conv!(v),
+        DecodingResult::U64(v) => conv!(v),
+        DecodingResult::I8(v) => conv!(v),
+        DecodingResult::I16(v) => conv!(v),
+        DecodingResult::I32(v) => conv!(v),
+        DecodingResult::I64(v) => conv!(v),
+        DecodingResult::F32(v) => conv!(v),
+        DecodingResult::F64(v) => v,
+        DecodingResult::F16(v) => v.into_iter().map(|x| x.to_f64()).collect(),
+    })
+}
+
+/// The WKT in `<SRS …>…</SRS>` of a PAM file, unescaped.
+fn pam_srs(xml: &str) -> Option<String> {
+    let start = xml.find("<SRS")?;
+    let body = &xml[start + 4..];
+    let body = &body[body.find('>')? + 1..];
+    let end = body.find("</SRS>")?;
+    let wkt = xml_unescape(body[..end].trim());
+    (!wkt.is_empty()).then_some(wkt)
+}
+
+fn xml_escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+        .replace('\'', "&apos;")
+}
+
+fn xml_unescape(s: &str) -> String {
+    s.replace("&lt;", "<")
+        .replace("&gt;", ">")
+        .replace("&quot;", "\"")
+        .replace("&apos;", "'")
+        .replace("&amp;", "&")
+}
+
+/// GeoKeyDirectory (sorted entries) and GeoAsciiParams for a CRS. A known EPSG code is written
+/// as such; other WKT goes in as an ESRI PE string with a user-defined model type, the form
+/// GDAL reads back.
+fn geokeys(wkt: Option<&str>) -> (Vec<u16>, String) {
+    let mut entries: Vec<[u16; 4]> = vec![[GT_RASTER_TYPE, 0, 1, 1]]; // PixelIsArea
+    let mut ascii = String::new();
+    let mut cite = |entries: &mut Vec<[u16; 4]>, key: u16, text: &str| {
+        let text: String = text
+            .chars()
+            .map(|c| {
+                if c.is_ascii() && c != '|' && c != '\0' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        let (off, len) = (ascii.len(), text.len() + 1);
+        if off + len < usize::from(u16::MAX) {
+            ascii.push_str(&text);
+            ascii.push('|');
+            entries.push([key, 34737, len as u16, off as u16]);
+        }
+    };
+    if let Some(wkt) = wkt {
+        let name = crs::name_of(wkt).unwrap_or_default();
+        let code = crs::epsg_of(wkt).and_then(|c| u16::try_from(c).ok());
+        match (crs::kind(wkt), code) {
+            (Some(CrsKind::Projected), Some(c)) => {
+                entries.push([GT_MODEL_TYPE, 0, 1, 1]);
+                entries.push([PROJECTED_CS_TYPE, 0, 1, c]);
+                cite(&mut entries, GT_CITATION, &name);
+            }
+            (Some(CrsKind::Geographic), Some(c)) => {
+                entries.push([GT_MODEL_TYPE, 0, 1, 2]);
+                entries.push([GEOGRAPHIC_TYPE, 0, 1, c]);
+                cite(&mut entries, GT_CITATION, &name);
+            }
+            _ => {
+                entries.push([GT_MODEL_TYPE, 0, 1, USER_DEFINED]);
+                cite(&mut entries, PCS_CITATION, &format!("{ESRI_PE}{wkt}"));
+            }
+        }
+    }
+    entries.sort_by_key(|e| e[0]);
+    let mut keys = vec![1, 1, 0, entries.len() as u16];
+    keys.extend(entries.iter().flatten());
+    (keys, ascii)
+}
+
+/// Writes a deflate-compressed f32 GeoTIFF (NaN as -9999, GDAL_NODATA set) and always a PAM
+/// sidecar `<file>.aux.xml`, so any WKT reaches QGIS and a stale sidecar never survives.
+pub fn write_geotiff(path: &Path, r: &Raster<f64>) -> Result<(), IoError> {
+    let g = &r.geom;
+    let bad = |msg: String| IoError::BadRaster {
+        path: path.to_path_buf(),
+        msg,
+    };
+    let (Ok(w), Ok(h)) = (u32::try_from(g.ncols), u32::try_from(g.nrows)) else {
+        return Err(bad(format!(
+            "grid {}×{} too large for TIFF",
+            g.ncols, g.nrows
+        )));
+    };
+    let mut north_up: Vec<f32> = Vec::with_capacity(g.len());
+    for j in (0..g.nrows).rev() {
+        north_up.extend(r.data[j * g.ncols..(j + 1) * g.ncols].iter().map(|&v| {
+            if v.is_finite() {
+                v as f32
+            } else {
+                NODATA_OUT as f32
+            }
+        }));
+    }
+    let (keys, ascii) = geokeys(g.crs_wkt.as_deref());
+    let mut buf = Cursor::new(Vec::new());
+    let enc_err = |e: tiff::TiffError| bad(format!("TIFF encoder: {e}"));
+    {
+        let mut enc = TiffEncoder::new(&mut buf)
+            .map_err(enc_err)?
+            .with_compression(Compression::Deflate(DeflateLevel::Balanced));
+        let mut img = enc
+            .new_image::<colortype::Gray32Float>(w, h)
+            .map_err(enc_err)?;
+        let d = img.encoder();
+        d.write_tag(Tag::ModelPixelScaleTag, &[g.cell, g.cell, 0.0][..])
+            .map_err(enc_err)?;
+        d.write_tag(
+            Tag::ModelTiepointTag,
+            &[0.0, 0.0, 0.0, g.x_min, g.y_max(), 0.0][..],
+        )
+        .map_err(enc_err)?;
+        d.write_tag(Tag::GeoKeyDirectoryTag, &keys[..])
+            .map_err(enc_err)?;
+        if !ascii.is_empty() {
+            d.write_tag(Tag::GeoAsciiParamsTag, ascii.as_str())
+                .map_err(enc_err)?;
+        }
+        d.write_tag(Tag::GdalNodata, "-9999").map_err(enc_err)?;
+        img.write_data(&north_up).map_err(enc_err)?;
+    }
+    write_bytes_atomic(path, buf.get_ref())?;
+    let srs = g
+        .crs_wkt
+        .as_deref()
+        .map(|w| {
+            format!(
+                "  <SRS dataAxisToSRSAxisMapping=\"1,2\">{}</SRS>\n",
+                xml_escape(w)
+            )
+        })
+        .unwrap_or_default();
+    let xml = format!("<PAMDataset>\n{srs}</PAMDataset>\n");
+    write_bytes_atomic(&pam_path(path), xml.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tiff::encoder::colortype::ColorType as EncColor;
+
+    /// Writes a minimal georeferenced TIFF of the given sample type (north-up `data`).
+    fn write_typed<C: EncColor>(path: &Path, w: u32, h: u32, data: &[C::Inner], nodata: &str)
+    where
+        [C::Inner]: tiff::encoder::TiffValue,
+    {
+        let mut buf = Cursor::new(Vec::new());
+        {
+            let mut enc = TiffEncoder::new(&mut buf).unwrap();
+            let mut img = enc.new_image::<C>(w, h).unwrap();
+            let d = img.encoder();
+            d.write_tag(Tag::ModelPixelScaleTag, &[10.0, 10.0, 0.0][..])
+                .unwrap();
+            d.write_tag(
+                Tag::ModelTiepointTag,
+                &[0.0, 0.0, 0.0, 1000.0, 2000.0, 0.0][..],
+            )
+            .unwrap();
+            let keys: [u16; 12] = [1, 1, 0, 2, 1024, 0, 1, 1, 3072, 0, 1, 31287];
+            d.write_tag(Tag::GeoKeyDirectoryTag, &keys[..]).unwrap();
+            d.write_tag(Tag::GdalNodata, nodata).unwrap();
+            img.write_data(data).unwrap();
+        }
+        std::fs::write(path, buf.get_ref()).unwrap();
+    }
+
+    #[test]
+    fn reads_integer_and_float_sample_types() {
+        let dir = tempfile::tempdir().unwrap();
+        let check = |r: Raster<f64>| {
+            assert_eq!((r.geom.ncols, r.geom.nrows), (3, 2));
+            assert_eq!(
+                (r.geom.x_min, r.geom.y_min, r.geom.cell),
+                (1000.0, 1980.0, 10.0)
+            );
+            // File row 0 (north) = memory row 1.
+            assert_eq!(r.get(0, 1), 1.0);
+            assert!(r.get(1, 1).is_nan());
+            assert_eq!(r.get(2, 0), 6.0);
+            assert_eq!(
+                crs::epsg_of(r.geom.crs_wkt.as_deref().unwrap()),
+                Some(31287)
+            );
+        };
+        let p = dir.path().join("u8.tif");
+        write_typed::<colortype::Gray8>(&p, 3, 2, &[1, 0, 3, 4, 5, 6], "0");
+        check(read_geotiff(&p).unwrap());
+        let p = dir.path().join("u16.tif");
+        write_typed::<colortype::Gray16>(&p, 3, 2, &[1, 0, 3, 4, 5, 6], "0");
+        check(read_geotiff(&p).unwrap());
+        let p = dir.path().join("i16.tif");
+        write_typed::<colortype::GrayI16>(&p, 3, 2, &[1, -32768, 3, 4, 5, 6], "-32768");
+        check(read_geotiff(&p).unwrap());
+        let p = dir.path().join("i32.tif");
+        write_typed::<colortype::GrayI32>(&p, 3, 2, &[1, -9999, 3, 4, 5, 6], "-9999");
+        check(read_geotiff(&p).unwrap());
+        let p = dir.path().join("f64.tif");
+        write_typed::<colortype::Gray64Float>(&p, 3, 2, &[1.0, f64::NAN, 3., 4., 5., 6.], "nan");
+        check(read_geotiff(&p).unwrap());
+    }
+
+    #[test]
+    fn rgb_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("rgb.tif");
+        let mut buf = Cursor::new(Vec::new());
+        TiffEncoder::new(&mut buf)
+            .unwrap()
+            .write_image::<colortype::RGB8>(1, 1, &[1, 2, 3])
+            .unwrap();
+        std::fs::write(&p, buf.get_ref()).unwrap();
+        let e = read_geotiff(&p).unwrap_err().to_string();
+        assert!(e.contains("single band"), "{e}");
+    }
+
+    #[test]
+    fn custom_wkt_goes_to_pe_string() {
+        let (keys, ascii) = geokeys(Some(r#"PROJCS["my",PROJECTION["x"]]"#));
+        assert!(ascii.starts_with(ESRI_PE));
+        assert_eq!(keys[3] as usize * 4 + 4, keys.len());
+        let ids: Vec<u16> = keys[4..].chunks(4).map(|k| k[0]).collect();
+        assert!(ids.windows(2).all(|w| w[0] < w[1]));
+        assert_eq!(
+            pam_srs("<PAMDataset><SRS a=\"1\">A&amp;&quot;B</SRS></PAMDataset>").unwrap(),
+            "A&\"B"
+        );
+    }
+}

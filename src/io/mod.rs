@@ -1,0 +1,311 @@
+//! File formats: DEMs and result rasters (ESRI ASCII grid, GeoTIFF), polygon and line layers
+//! (shapefile, GeoJSON), CRS comparison, and atomic writes.
+//!
+//! Every failure is an [`IoError`] that names the file, says what is wrong where (line, field,
+//! cell) and how to fix it, because these messages are what a user sees when a run is refused.
+//! Rasters in memory are south-up (see [`crate::terrain`]); the readers and writers flip rows.
+
+pub mod ascii;
+pub mod crs;
+pub mod geotiff;
+pub mod vector;
+
+pub use crs::{crs_equivalent, epsg_of};
+pub use vector::{VectorLayer, read_lines, read_polygons, write_polygons_geojson};
+
+use crate::terrain::Raster;
+use std::fs;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// NODATA marker written to files (NaN in memory).
+pub const NODATA_OUT: f64 = -9999.0;
+
+/// Raster file format for outputs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RasterFormat {
+    #[serde(alias = "geotiff", alias = "tif")]
+    GeoTiff,
+    #[serde(alias = "asc")]
+    Ascii,
+}
+
+impl RasterFormat {
+    /// File extension without the dot.
+    pub fn extension(self) -> &'static str {
+        match self {
+            RasterFormat::GeoTiff => "tif",
+            RasterFormat::Ascii => "asc",
+        }
+    }
+}
+
+/// Error of reading or writing a file. Each message names the file, the place in it and a fix.
+#[derive(Debug, thiserror::Error)]
+pub enum IoError {
+    #[error("{}: file not found; check the path (relative paths start from the working directory)", .path.display())]
+    NotFound { path: PathBuf },
+    #[error("{}: cannot {action}: {source}", .path.display())]
+    Io {
+        path: PathBuf,
+        action: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: unsupported file extension `{ext}`; {expected}", .path.display())]
+    UnsupportedExtension {
+        path: PathBuf,
+        ext: String,
+        expected: &'static str,
+    },
+    #[error("{}: line {line}: bad ESRI ASCII grid header: {msg}", .path.display())]
+    AsciiHeader {
+        path: PathBuf,
+        line: usize,
+        msg: String,
+    },
+    #[error("{}: bad ESRI ASCII grid data: {msg}", .path.display())]
+    AsciiData { path: PathBuf, msg: String },
+    #[error(
+        "{}: every cell is NODATA, so there is no terrain; check the NODATA value and the export of the DEM",
+        .path.display()
+    )]
+    AllNoData { path: PathBuf },
+    #[error("{}: GeoTIFF: {msg}", .path.display())]
+    Tiff { path: PathBuf, msg: String },
+    #[error("{}: shapefile: {msg}", .path.display())]
+    Shapefile { path: PathBuf, msg: String },
+    #[error(
+        "{}: line {line}, column {column}: not valid JSON: {msg}; fix the syntax there (a JSON validator shows it)",
+        .path.display()
+    )]
+    Json {
+        path: PathBuf,
+        line: usize,
+        column: usize,
+        msg: String,
+    },
+    #[error("{}: {msg}", .path.display())]
+    Geometry { path: PathBuf, msg: String },
+    #[error(
+        "{}: feature {feature} (counting from 0) has no attribute `{attribute}`; available fields: {available}; add the field or name one of these",
+        .path.display()
+    )]
+    MissingAttribute {
+        path: PathBuf,
+        feature: usize,
+        attribute: String,
+        available: String,
+    },
+    #[error("{}: cannot write raster: {msg}", .path.display())]
+    BadRaster { path: PathBuf, msg: String },
+}
+
+impl IoError {
+    /// The file the error is about.
+    pub fn path(&self) -> &Path {
+        match self {
+            IoError::NotFound { path }
+            | IoError::Io { path, .. }
+            | IoError::UnsupportedExtension { path, .. }
+            | IoError::AsciiHeader { path, .. }
+            | IoError::AsciiData { path, .. }
+            | IoError::AllNoData { path }
+            | IoError::Tiff { path, .. }
+            | IoError::Shapefile { path, .. }
+            | IoError::Json { path, .. }
+            | IoError::Geometry { path, .. }
+            | IoError::MissingAttribute { path, .. }
+            | IoError::BadRaster { path, .. } => path,
+        }
+    }
+
+    /// Maps an OS error, turning "not found" into [`IoError::NotFound`].
+    pub(crate) fn from_io(path: &Path, action: &'static str, e: std::io::Error) -> Self {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            IoError::NotFound {
+                path: path.to_path_buf(),
+            }
+        } else {
+            IoError::Io {
+                path: path.to_path_buf(),
+                action,
+                source: e,
+            }
+        }
+    }
+}
+
+/// Lower-case extension of a path ("" if none).
+pub(crate) fn ext_lower(path: &Path) -> String {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase()
+}
+
+/// Reads a whole text file, mapping errors to [`IoError`].
+pub(crate) fn read_text(path: &Path) -> Result<String, IoError> {
+    let bytes = fs::read(path).map_err(|e| IoError::from_io(path, "read the file", e))?;
+    String::from_utf8(bytes).map_err(|e| IoError::Io {
+        path: path.to_path_buf(),
+        action: "read the file as text",
+        source: std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!(
+                "invalid UTF-8 at byte {}; save it as UTF-8 (or plain ASCII) text",
+                e.utf8_error().valid_up_to()
+            ),
+        ),
+    })
+}
+
+/// Reads an optional sidecar text file (e.g. `.prj`): `None` if absent or blank.
+pub(crate) fn read_sidecar(path: &Path) -> Result<Option<String>, IoError> {
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let s = read_text(path)?;
+    let s = s.trim();
+    Ok((!s.is_empty()).then(|| s.to_string()))
+}
+
+/// Reads a DEM: `.asc` (ESRI ASCII grid, CRS from a sidecar `.prj`) or `.tif`/`.tiff` (GeoTIFF).
+/// NODATA cells become NaN; a grid that is all NODATA is refused since it cannot be terrain.
+pub fn read_dem(path: &Path) -> Result<Raster<f64>, IoError> {
+    let r = read_raster(path)?;
+    if !r.data.iter().any(|v| v.is_finite()) {
+        return Err(IoError::AllNoData {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(r)
+}
+
+/// Reads any raster like [`read_dem`] but accepts an all-NODATA grid (e.g. an empty result).
+pub fn read_raster(path: &Path) -> Result<Raster<f64>, IoError> {
+    if !path.exists() {
+        return Err(IoError::NotFound {
+            path: path.to_path_buf(),
+        });
+    }
+    match ext_lower(path).as_str() {
+        "asc" => ascii::read_ascii(path),
+        "tif" | "tiff" => geotiff::read_geotiff(path),
+        ext => Err(IoError::UnsupportedExtension {
+            path: path.to_path_buf(),
+            ext: ext.to_string(),
+            expected: "give a raster as .asc (ESRI ASCII grid) or .tif/.tiff (GeoTIFF)",
+        }),
+    }
+}
+
+/// Writes a raster; NaN is written as NODATA -9999. See [`ascii::write_ascii`] and
+/// [`geotiff::write_geotiff`] for the sidecar files that carry the CRS.
+pub fn write_raster(path: &Path, r: &Raster<f64>, fmt: RasterFormat) -> Result<(), IoError> {
+    let g = &r.geom;
+    let bad = |msg: String| IoError::BadRaster {
+        path: path.to_path_buf(),
+        msg,
+    };
+    if g.ncols == 0 || g.nrows == 0 {
+        return Err(bad(format!("empty grid {}×{}", g.ncols, g.nrows)));
+    }
+    if r.data.len() != g.len() {
+        return Err(bad(format!(
+            "{} values for a {}×{} grid (expected {})",
+            r.data.len(),
+            g.ncols,
+            g.nrows,
+            g.len()
+        )));
+    }
+    if !(g.cell.is_finite() && g.cell > 0.0 && g.x_min.is_finite() && g.y_min.is_finite()) {
+        return Err(bad(format!(
+            "invalid geometry: cell {}, origin ({}, {})",
+            g.cell, g.x_min, g.y_min
+        )));
+    }
+    match fmt {
+        RasterFormat::Ascii => ascii::write_ascii(path, r),
+        RasterFormat::GeoTiff => geotiff::write_geotiff(path, r),
+    }
+}
+
+/// Writes `bytes` to `path` atomically: readers see either the old file or the complete new one.
+pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
+    write_with_atomic(path, |w| w.write_all(bytes))
+}
+
+/// Writes through `f` into `<name>.tmp` in the same directory, then renames it over `path`, so
+/// an interrupted run never leaves a truncated output. Creates missing parent directories.
+pub fn write_with_atomic(
+    path: &Path,
+    f: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), IoError> {
+    let err = |action: &'static str, e: std::io::Error| IoError::Io {
+        path: path.to_path_buf(),
+        action,
+        source: e,
+    };
+    let Some(name) = path.file_name() else {
+        return Err(err(
+            "write the file",
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "the path has no file name",
+            ),
+        ));
+    };
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        fs::create_dir_all(parent).map_err(|e| err("create its parent directory", e))?;
+    }
+    let mut tmp_name = name.to_os_string();
+    tmp_name.push(".tmp");
+    let tmp = path.with_file_name(tmp_name);
+    let result = (|| -> std::io::Result<()> {
+        let file = fs::File::create(&tmp)?;
+        let mut w = BufWriter::new(file);
+        f(&mut w)?;
+        w.flush()?;
+        Ok(())
+    })();
+    if let Err(e) = result {
+        let _ = fs::remove_file(&tmp);
+        return Err(err("write the file", e));
+    }
+    fs::rename(&tmp, path).map_err(|e| {
+        let _ = fs::remove_file(&tmp);
+        err("move the finished temporary file into place", e)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_write_creates_dirs_and_leaves_no_tmp() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a/b/c.txt");
+        write_bytes_atomic(&p, b"hello").unwrap();
+        assert_eq!(fs::read(&p).unwrap(), b"hello");
+        assert!(!dir.path().join("a/b/c.txt.tmp").exists());
+        // A failing writer leaves the old file intact and no temporary behind.
+        let e = write_with_atomic(&p, |_| Err(std::io::Error::other("boom")));
+        assert!(e.is_err());
+        assert_eq!(fs::read(&p).unwrap(), b"hello");
+        assert!(!dir.path().join("a/b/c.txt.tmp").exists());
+    }
+
+    #[test]
+    fn format_extension_and_serde() {
+        assert_eq!(RasterFormat::GeoTiff.extension(), "tif");
+        assert_eq!(RasterFormat::Ascii.extension(), "asc");
+        let s = serde_json::to_string(&RasterFormat::GeoTiff).unwrap();
+        assert_eq!(s, "\"geo_tiff\"");
+        let f: RasterFormat = serde_json::from_str("\"geotiff\"").unwrap();
+        assert_eq!(f, RasterFormat::GeoTiff);
+    }
+}

@@ -1,0 +1,772 @@
+//! Polygon and line layers from shapefiles (`.shp` + `.dbf` + `.prj`) and GeoJSON.
+//!
+//! GeoJSON is walked as plain JSON rather than through a typed model, so that every problem can
+//! be reported with the feature index and the fix. Rings are returned unclosed (the closing
+//! duplicate point is dropped); multi-part shapes become one [`Polygon`]/[`Polyline`] per part.
+
+use super::{IoError, crs, ext_lower, read_sidecar, read_text, write_with_atomic};
+use crate::terrain::{Polygon, Polyline};
+use serde_json::{Map, Value, json};
+use shapefile::record::polygon::GenericPolygon;
+use shapefile::record::traits::HasXY;
+use shapefile::{Shape, ShapeReader};
+use std::path::Path;
+
+/// Polygons of a layer with, per polygon, the requested numeric attribute.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct VectorLayer {
+    pub polygons: Vec<Polygon>,
+    /// Same length as `polygons`; all `None` when no attribute was asked for, and `None` where a
+    /// feature's value is empty (null), so the caller can apply its default.
+    pub values: Vec<Option<f64>>,
+    pub crs_wkt: Option<String>,
+}
+
+const POLY_EXT_HELP: &str =
+    "give polygons as .shp (with its .shx, .dbf and .prj beside it) or .geojson";
+const LINE_EXT_HELP: &str = "give lines as .shp (with its .shx and .prj beside it) or .geojson";
+
+fn geom_err(path: &Path, msg: String) -> IoError {
+    IoError::Geometry {
+        path: path.to_path_buf(),
+        msg,
+    }
+}
+
+fn shp_err(path: &Path, e: shapefile::Error) -> IoError {
+    match e {
+        shapefile::Error::IoError(io) => IoError::from_io(path, "read the shapefile", io),
+        e => IoError::Shapefile {
+            path: path.to_path_buf(),
+            msg: format!("{e}; the file is damaged or not a shapefile, re-export it from the GIS"),
+        },
+    }
+}
+
+fn check_exists(path: &Path) -> Result<(), IoError> {
+    if path.exists() {
+        Ok(())
+    } else {
+        Err(IoError::NotFound {
+            path: path.to_path_buf(),
+        })
+    }
+}
+
+/// Reads polygons and, if `attribute` is given, that numeric field of each feature.
+pub fn read_polygons(path: &Path, attribute: Option<&str>) -> Result<VectorLayer, IoError> {
+    check_exists(path)?;
+    match ext_lower(path).as_str() {
+        "shp" => read_shp_polygons(path, attribute),
+        "geojson" | "json" => read_geojson_polygons(path, attribute),
+        ext => Err(IoError::UnsupportedExtension {
+            path: path.to_path_buf(),
+            ext: ext.to_string(),
+            expected: POLY_EXT_HELP,
+        }),
+    }
+}
+
+/// Reads polylines (multi-part lines give one polyline per part) and the layer's CRS.
+pub fn read_lines(path: &Path) -> Result<(Vec<Polyline>, Option<String>), IoError> {
+    check_exists(path)?;
+    match ext_lower(path).as_str() {
+        "shp" => read_shp_lines(path),
+        "geojson" | "json" => read_geojson_lines(path),
+        ext => Err(IoError::UnsupportedExtension {
+            path: path.to_path_buf(),
+            ext: ext.to_string(),
+            expected: LINE_EXT_HELP,
+        }),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Geometry checks shared by both formats
+
+/// Drops the closing duplicate point and checks coordinates are finite.
+fn clean_ring(
+    path: &Path,
+    feature: usize,
+    mut pts: Vec<(f64, f64)>,
+) -> Result<Vec<(f64, f64)>, IoError> {
+    if let Some(&(x, y)) = pts.iter().find(|(x, y)| !(x.is_finite() && y.is_finite())) {
+        return Err(geom_err(
+            path,
+            format!(
+                "feature {feature} (counting from 0) has a non-finite coordinate ({x}, {y}); fix its vertices"
+            ),
+        ));
+    }
+    if pts.len() > 1 && pts.first() == pts.last() {
+        pts.pop();
+    }
+    Ok(pts)
+}
+
+fn ring_area(r: &[(f64, f64)]) -> f64 {
+    Polygon {
+        rings: vec![r.to_vec()],
+    }
+    .area()
+}
+
+/// Builds polygons from rings tagged outer/inner: each inner ring goes to the outer ring that
+/// contains it (an inner ring inside none is taken as an outer ring, which forgives files with
+/// reversed ring orientation). Empty or degenerate rings are refused.
+fn assemble(
+    path: &Path,
+    feature: usize,
+    rings: Vec<(bool, Vec<(f64, f64)>)>,
+) -> Result<Vec<Polygon>, IoError> {
+    let mut polys: Vec<Polygon> = Vec::new();
+    let mut holes = Vec::new();
+    for (outer, pts) in rings {
+        let pts = clean_ring(path, feature, pts)?;
+        if pts.len() < 3 || ring_area(&pts) <= 0.0 {
+            return Err(geom_err(
+                path,
+                format!(
+                    "feature {feature} (counting from 0) has an empty or degenerate ring ({} distinct points, zero area); delete the feature or redraw it with at least 3 vertices",
+                    pts.len()
+                ),
+            ));
+        }
+        if outer {
+            polys.push(Polygon { rings: vec![pts] });
+        } else {
+            holes.push(pts);
+        }
+    }
+    for h in holes {
+        let (x, y) = h[0];
+        match polys.iter_mut().find(|p| {
+            Polygon {
+                rings: vec![p.rings[0].clone()],
+            }
+            .contains(x, y)
+        }) {
+            Some(p) => p.rings.push(h),
+            None => polys.push(Polygon { rings: vec![h] }),
+        }
+    }
+    if polys.is_empty() {
+        return Err(geom_err(
+            path,
+            format!(
+                "feature {feature} (counting from 0) has an empty polygon; delete the feature or draw its outline"
+            ),
+        ));
+    }
+    Ok(polys)
+}
+
+fn check_line(path: &Path, feature: usize, pts: Vec<(f64, f64)>) -> Result<Polyline, IoError> {
+    let mut pts = clean_ring(path, feature, pts)?;
+    pts.dedup();
+    if pts.len() < 2 {
+        return Err(geom_err(
+            path,
+            format!(
+                "feature {feature} (counting from 0) is a line with fewer than 2 distinct points; delete it or redraw it"
+            ),
+        ));
+    }
+    Ok(Polyline { points: pts })
+}
+
+fn wrong_type(path: &Path, feature: usize, found: &str, wanted: &str) -> IoError {
+    geom_err(
+        path,
+        format!(
+            "feature {feature} (counting from 0) is a {found}, but {wanted} are expected here; give a layer of {wanted}"
+        ),
+    )
+}
+
+// ---------------------------------------------------------------------------------------------
+// Shapefile
+
+fn xy<P: HasXY>(pts: &[P]) -> Vec<(f64, f64)> {
+    pts.iter().map(|p| (p.x(), p.y())).collect()
+}
+
+fn poly_rings<P: HasXY>(p: &GenericPolygon<P>) -> Vec<(bool, Vec<(f64, f64)>)> {
+    p.rings()
+        .iter()
+        .map(|r| {
+            (
+                matches!(r, shapefile::PolygonRing::Outer(_)),
+                xy(r.points()),
+            )
+        })
+        .collect()
+}
+
+fn shape_name(s: &Shape) -> String {
+    format!("{}", s.shapetype())
+}
+
+fn read_shapes(path: &Path) -> Result<Vec<Shape>, IoError> {
+    let reader = ShapeReader::from_path(path).map_err(|e| shp_err(path, e))?;
+    reader.read().map_err(|e| shp_err(path, e))
+}
+
+fn read_shp_polygons(path: &Path, attribute: Option<&str>) -> Result<VectorLayer, IoError> {
+    let shapes = read_shapes(path)?;
+    let mut per_feature = Vec::with_capacity(shapes.len());
+    for (k, s) in shapes.iter().enumerate() {
+        let rings = match s {
+            Shape::Polygon(p) => poly_rings(p),
+            Shape::PolygonM(p) => poly_rings(p),
+            Shape::PolygonZ(p) => poly_rings(p),
+            Shape::NullShape => {
+                return Err(geom_err(
+                    path,
+                    format!(
+                        "feature {k} (counting from 0) has no geometry (null shape); delete it or draw its polygon"
+                    ),
+                ));
+            }
+            other => return Err(wrong_type(path, k, &shape_name(other), "polygons")),
+        };
+        per_feature.push(assemble(path, k, rings)?);
+    }
+    if per_feature.is_empty() {
+        return Err(geom_err(
+            path,
+            "the layer has no features; draw at least one polygon".into(),
+        ));
+    }
+    let values = match attribute {
+        None => vec![None; per_feature.len()],
+        Some(attr) => dbf_values(path, attr, per_feature.len())?,
+    };
+    let mut layer = VectorLayer {
+        crs_wkt: read_sidecar(&path.with_extension("prj"))?,
+        ..Default::default()
+    };
+    for (polys, v) in per_feature.into_iter().zip(values) {
+        for p in polys {
+            layer.polygons.push(p);
+            layer.values.push(v);
+        }
+    }
+    Ok(layer)
+}
+
+/// The numeric field `attr` of every record of the `.dbf` beside `path`.
+fn dbf_values(path: &Path, attr: &str, n: usize) -> Result<Vec<Option<f64>>, IoError> {
+    use shapefile::dbase::{self, FieldValue};
+    let dbf = path.with_extension("dbf");
+    if !dbf.exists() {
+        return Err(IoError::Shapefile {
+            path: path.to_path_buf(),
+            msg: format!(
+                "attribute `{attr}` is asked for but the attribute table {} is missing; copy the .dbf beside the .shp",
+                dbf.display()
+            ),
+        });
+    }
+    let dbf_err = |e: dbase::Error| IoError::Shapefile {
+        path: dbf.clone(),
+        msg: format!("cannot read the attribute table: {e}; re-export the layer"),
+    };
+    let mut reader = dbase::Reader::from_path(&dbf).map_err(dbf_err)?;
+    let names: Vec<String> = reader
+        .fields()
+        .iter()
+        .map(|f| f.name().to_string())
+        .collect();
+    let field = names
+        .iter()
+        .find(|n| *n == attr)
+        .or_else(|| names.iter().find(|n| n.eq_ignore_ascii_case(attr)))
+        .cloned();
+    let records = reader.read().map_err(dbf_err)?;
+    let Some(field) = field else {
+        return Err(IoError::MissingAttribute {
+            path: path.to_path_buf(),
+            feature: 0,
+            attribute: attr.to_string(),
+            available: list(&names),
+        });
+    };
+    if records.len() != n {
+        return Err(IoError::Shapefile {
+            path: dbf.clone(),
+            msg: format!(
+                "the attribute table has {} records for {n} shapes; the .shp and .dbf do not belong together, re-export the layer",
+                records.len()
+            ),
+        });
+    }
+    records
+        .iter()
+        .enumerate()
+        .map(|(k, rec)| {
+            let bad = |shown: String| {
+                geom_err(
+                    path,
+                    format!("attribute `{field}` of feature {k} (counting from 0) is {shown}, not a number; enter a number"),
+                )
+            };
+            match rec.get(&field) {
+                None => Err(IoError::MissingAttribute {
+                    path: path.to_path_buf(),
+                    feature: k,
+                    attribute: attr.to_string(),
+                    available: list(&names),
+                }),
+                Some(FieldValue::Numeric(v)) => Ok(*v),
+                Some(FieldValue::Float(v)) => Ok(v.map(f64::from)),
+                Some(FieldValue::Double(v)) | Some(FieldValue::Currency(v)) => Ok(Some(*v)),
+                Some(FieldValue::Integer(v)) => Ok(Some(f64::from(*v))),
+                Some(FieldValue::Character(None)) => Ok(None),
+                Some(FieldValue::Character(Some(s))) => {
+                    let t = s.trim();
+                    if t.is_empty() {
+                        Ok(None)
+                    } else {
+                        t.parse().map(Some).map_err(|_| bad(format!("the text {t:?}")))
+                    }
+                }
+                Some(other) => Err(bad(format!("{other:?}"))),
+            }
+        })
+        .collect()
+}
+
+fn list(names: &[String]) -> String {
+    if names.is_empty() {
+        "(none)".into()
+    } else {
+        names
+            .iter()
+            .map(|n| format!("`{n}`"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
+fn read_shp_lines(path: &Path) -> Result<(Vec<Polyline>, Option<String>), IoError> {
+    let shapes = read_shapes(path)?;
+    let mut out = Vec::new();
+    for (k, s) in shapes.iter().enumerate() {
+        let parts: Vec<Vec<(f64, f64)>> = match s {
+            Shape::Polyline(l) => l.parts().iter().map(|p| xy(p)).collect(),
+            Shape::PolylineM(l) => l.parts().iter().map(|p| xy(p)).collect(),
+            Shape::PolylineZ(l) => l.parts().iter().map(|p| xy(p)).collect(),
+            Shape::NullShape => {
+                return Err(geom_err(
+                    path,
+                    format!(
+                        "feature {k} (counting from 0) has no geometry (null shape); delete it or draw its line"
+                    ),
+                ));
+            }
+            other => return Err(wrong_type(path, k, &shape_name(other), "lines")),
+        };
+        for p in parts {
+            out.push(check_line(path, k, p)?);
+        }
+    }
+    if out.is_empty() {
+        return Err(geom_err(
+            path,
+            "the layer has no features; draw at least one line".into(),
+        ));
+    }
+    Ok((out, read_sidecar(&path.with_extension("prj"))?))
+}
+
+// ---------------------------------------------------------------------------------------------
+// GeoJSON
+
+fn parse_json(path: &Path) -> Result<Value, IoError> {
+    let text = read_text(path)?;
+    serde_json::from_str(&text).map_err(|e| {
+        let full = e.to_string();
+        let msg = full
+            .rfind(" at line ")
+            .map_or(full.as_str(), |i| &full[..i])
+            .to_string();
+        IoError::Json {
+            path: path.to_path_buf(),
+            line: e.line(),
+            column: e.column(),
+            msg,
+        }
+    })
+}
+
+/// A feature's geometry (None if null) and properties.
+type Feat<'a> = (Option<&'a Value>, Option<&'a Map<String, Value>>);
+
+/// Features of a FeatureCollection, a single Feature, or a bare geometry.
+fn features<'a>(path: &Path, root: &'a Value) -> Result<Vec<Feat<'a>>, IoError> {
+    let ty = root.get("type").and_then(Value::as_str).unwrap_or("");
+    let feature = |k: usize, f: &'a Value| -> Result<Feat<'a>, IoError> {
+        if f.get("type").and_then(Value::as_str) != Some("Feature") {
+            return Err(geom_err(
+                path,
+                format!(
+                    "feature {k} (counting from 0) is not an object with \"type\": \"Feature\""
+                ),
+            ));
+        }
+        let g = f.get("geometry").filter(|g| !g.is_null());
+        Ok((g, f.get("properties").and_then(Value::as_object)))
+    };
+    match ty {
+        "FeatureCollection" => {
+            let Some(fs) = root.get("features").and_then(Value::as_array) else {
+                return Err(geom_err(
+                    path,
+                    "the FeatureCollection has no \"features\" array".into(),
+                ));
+            };
+            fs.iter().enumerate().map(|(k, f)| feature(k, f)).collect()
+        }
+        "Feature" => Ok(vec![feature(0, root)?]),
+        "Point" | "MultiPoint" | "LineString" | "MultiLineString" | "Polygon" | "MultiPolygon"
+        | "GeometryCollection" => Ok(vec![(Some(root), None)]),
+        _ => Err(geom_err(
+            path,
+            format!(
+                "top-level \"type\" is {:?}; GeoJSON must be a FeatureCollection, a Feature or a geometry",
+                root.get("type").unwrap_or(&Value::Null)
+            ),
+        )),
+    }
+}
+
+fn position(path: &Path, k: usize, v: &Value) -> Result<(f64, f64), IoError> {
+    match v.as_array().map(|a| a.as_slice()) {
+        Some([x, y, ..]) => match (x.as_f64(), y.as_f64()) {
+            (Some(x), Some(y)) => Ok((x, y)),
+            _ => Err(geom_err(
+                path,
+                format!("feature {k} (counting from 0): position {v} is not [x, y] numbers"),
+            )),
+        },
+        _ => Err(geom_err(
+            path,
+            format!("feature {k} (counting from 0): position {v} is not [x, y]"),
+        )),
+    }
+}
+
+fn positions(path: &Path, k: usize, v: &Value) -> Result<Vec<(f64, f64)>, IoError> {
+    let Some(a) = v.as_array() else {
+        return Err(geom_err(
+            path,
+            format!("feature {k} (counting from 0): expected an array of positions, found {v}"),
+        ));
+    };
+    a.iter().map(|p| position(path, k, p)).collect()
+}
+
+fn array<'a>(
+    path: &Path,
+    k: usize,
+    v: Option<&'a Value>,
+    what: &str,
+) -> Result<&'a [Value], IoError> {
+    v.and_then(Value::as_array)
+        .map(|a| a.as_slice())
+        .ok_or_else(|| {
+            geom_err(
+                path,
+                format!(
+                    "feature {k} (counting from 0): \"coordinates\" of the {what} must be an array"
+                ),
+            )
+        })
+}
+
+/// Polygon rings (first outer, rest holes) of one GeoJSON polygon's coordinates.
+fn polygon_rings(
+    path: &Path,
+    k: usize,
+    v: &Value,
+) -> Result<Vec<(bool, Vec<(f64, f64)>)>, IoError> {
+    array(path, k, Some(v), "Polygon")?
+        .iter()
+        .enumerate()
+        .map(|(i, r)| Ok((i == 0, positions(path, k, r)?)))
+        .collect()
+}
+
+fn geometry_polygons(
+    path: &Path,
+    k: usize,
+    g: &Value,
+    out: &mut Vec<Polygon>,
+) -> Result<(), IoError> {
+    let ty = g.get("type").and_then(Value::as_str).unwrap_or("(none)");
+    let coords = g.get("coordinates");
+    match ty {
+        "Polygon" => {
+            let rings = polygon_rings(path, k, coords.unwrap_or(&Value::Null))?;
+            out.extend(assemble(path, k, rings)?);
+        }
+        "MultiPolygon" => {
+            let parts = array(path, k, coords, "MultiPolygon")?;
+            for p in parts {
+                out.extend(assemble(path, k, polygon_rings(path, k, p)?)?);
+            }
+        }
+        "GeometryCollection" => {
+            for sub in array(path, k, g.get("geometries"), "GeometryCollection")? {
+                geometry_polygons(path, k, sub, out)?;
+            }
+        }
+        other => return Err(wrong_type(path, k, other, "polygons")),
+    }
+    Ok(())
+}
+
+fn geometry_lines(
+    path: &Path,
+    k: usize,
+    g: &Value,
+    out: &mut Vec<Polyline>,
+) -> Result<(), IoError> {
+    let ty = g.get("type").and_then(Value::as_str).unwrap_or("(none)");
+    let coords = g.get("coordinates");
+    match ty {
+        "LineString" => out.push(check_line(
+            path,
+            k,
+            positions(path, k, coords.unwrap_or(&Value::Null))?,
+        )?),
+        "MultiLineString" => {
+            for l in array(path, k, coords, "MultiLineString")? {
+                out.push(check_line(path, k, positions(path, k, l)?)?);
+            }
+        }
+        "GeometryCollection" => {
+            for sub in array(path, k, g.get("geometries"), "GeometryCollection")? {
+                geometry_lines(path, k, sub, out)?;
+            }
+        }
+        other => return Err(wrong_type(path, k, other, "lines")),
+    }
+    Ok(())
+}
+
+/// CRS from the legacy `crs` member: our `wkt` property, or an EPSG name/code.
+fn geojson_crs(root: &Value) -> Option<String> {
+    let c = root.get("crs")?;
+    let props = c.get("properties")?;
+    if let Some(w) = props.get("wkt").and_then(Value::as_str) {
+        return Some(w.to_string());
+    }
+    let code = match c.get("type").and_then(Value::as_str)? {
+        "name" => {
+            let name = props.get("name")?.as_str()?;
+            if name.ends_with("CRS84") {
+                4326
+            } else if name.contains("EPSG") {
+                name.rsplit(':').next()?.trim().parse().ok()?
+            } else {
+                return None;
+            }
+        }
+        "EPSG" => props
+            .get("code")?
+            .as_u64()
+            .and_then(|c| u32::try_from(c).ok())?,
+        _ => return None,
+    };
+    Some(crs::wkt_for_epsg(code))
+}
+
+fn read_geojson_polygons(path: &Path, attribute: Option<&str>) -> Result<VectorLayer, IoError> {
+    let root = parse_json(path)?;
+    let feats = features(path, &root)?;
+    if feats.is_empty() {
+        return Err(geom_err(
+            path,
+            "the layer has no features; draw at least one polygon".into(),
+        ));
+    }
+    let mut layer = VectorLayer {
+        crs_wkt: geojson_crs(&root),
+        ..Default::default()
+    };
+    for (k, (g, props)) in feats.into_iter().enumerate() {
+        let Some(g) = g else {
+            return Err(geom_err(
+                path,
+                format!(
+                    "feature {k} (counting from 0) has no geometry (null); delete it or draw its polygon"
+                ),
+            ));
+        };
+        let value = match attribute {
+            None => None,
+            Some(attr) => property_value(path, k, props, attr)?,
+        };
+        let mut polys = Vec::new();
+        geometry_polygons(path, k, g, &mut polys)?;
+        for p in polys {
+            layer.polygons.push(p);
+            layer.values.push(value);
+        }
+    }
+    Ok(layer)
+}
+
+fn property_value(
+    path: &Path,
+    k: usize,
+    props: Option<&Map<String, Value>>,
+    attr: &str,
+) -> Result<Option<f64>, IoError> {
+    let empty = Map::new();
+    let props = props.unwrap_or(&empty);
+    let v = props.get(attr).or_else(|| {
+        props
+            .iter()
+            .find(|(n, _)| n.eq_ignore_ascii_case(attr))
+            .map(|(_, v)| v)
+    });
+    let Some(v) = v else {
+        let names: Vec<String> = props.keys().cloned().collect();
+        return Err(IoError::MissingAttribute {
+            path: path.to_path_buf(),
+            feature: k,
+            attribute: attr.to_string(),
+            available: list(&names),
+        });
+    };
+    let bad = || {
+        geom_err(
+            path,
+            format!(
+                "attribute `{attr}` of feature {k} (counting from 0) is {v}, not a number; enter a number"
+            ),
+        )
+    };
+    match v {
+        Value::Null => Ok(None),
+        Value::Number(n) => n.as_f64().map(Some).ok_or_else(bad),
+        Value::String(s) if s.trim().is_empty() => Ok(None),
+        Value::String(s) => s.trim().parse().map(Some).map_err(|_| bad()),
+        _ => Err(bad()),
+    }
+}
+
+fn read_geojson_lines(path: &Path) -> Result<(Vec<Polyline>, Option<String>), IoError> {
+    let root = parse_json(path)?;
+    let mut out = Vec::new();
+    for (k, (g, _)) in features(path, &root)?.into_iter().enumerate() {
+        let Some(g) = g else {
+            return Err(geom_err(
+                path,
+                format!(
+                    "feature {k} (counting from 0) has no geometry (null); delete it or draw its line"
+                ),
+            ));
+        };
+        geometry_lines(path, k, g, &mut out)?;
+    }
+    if out.is_empty() {
+        return Err(geom_err(
+            path,
+            "the layer has no features; draw at least one line".into(),
+        ));
+    }
+    Ok((out, geojson_crs(&root)))
+}
+
+/// Writes polygons as a GeoJSON FeatureCollection (rings closed), atomically. The CRS goes into
+/// the legacy `crs` member: as an EPSG URN where known (GDAL/QGIS read it), with the full WKT in
+/// an extra `wkt` property that [`read_polygons`] prefers.
+pub fn write_polygons_geojson(
+    path: &Path,
+    polys: &[Polygon],
+    crs_wkt: Option<&str>,
+) -> Result<(), IoError> {
+    let mut features = Vec::with_capacity(polys.len());
+    for (k, p) in polys.iter().enumerate() {
+        if p.rings
+            .iter()
+            .flatten()
+            .any(|(x, y)| !(x.is_finite() && y.is_finite()))
+        {
+            return Err(geom_err(
+                path,
+                format!("cannot write polygon {k}: it has a non-finite coordinate"),
+            ));
+        }
+        let rings: Vec<Value> = p
+            .rings
+            .iter()
+            .map(|r| {
+                let mut pts: Vec<Value> = r.iter().map(|&(x, y)| json!([x, y])).collect();
+                if let (Some(a), Some(b)) = (r.first(), r.last())
+                    && a != b
+                {
+                    pts.push(json!([a.0, a.1]));
+                }
+                Value::Array(pts)
+            })
+            .collect();
+        features.push(json!({
+            "type": "Feature",
+            "properties": {},
+            "geometry": { "type": "Polygon", "coordinates": rings },
+        }));
+    }
+    let mut root = Map::new();
+    root.insert("type".into(), json!("FeatureCollection"));
+    if let Some(wkt) = crs_wkt {
+        let crs = match crs::epsg_of(wkt) {
+            Some(code) => json!({
+                "type": "name",
+                "properties": { "name": format!("urn:ogc:def:crs:EPSG::{code}"), "wkt": wkt },
+            }),
+            None => json!({ "type": "wkt", "properties": { "wkt": wkt } }),
+        };
+        root.insert("crs".into(), crs);
+    }
+    root.insert("features".into(), Value::Array(features));
+    let root = Value::Object(root);
+    write_with_atomic(path, |w| {
+        serde_json::to_writer(&mut *w, &root).map_err(std::io::Error::other)?;
+        w.write_all(b"\n")
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn geojson_round_trip_with_crs() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("out/polys.geojson");
+        let poly = Polygon {
+            rings: vec![
+                vec![(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)],
+                vec![(2.0, 2.0), (2.0, 4.0), (4.0, 4.0), (4.0, 2.0)],
+            ],
+        };
+        let wkt = crs::wkt_for_epsg(31287);
+        write_polygons_geojson(&p, std::slice::from_ref(&poly), Some(&wkt)).unwrap();
+        let layer = read_polygons(&p, None).unwrap();
+        assert_eq!(layer.polygons, vec![poly]);
+        assert_eq!(layer.values, vec![None]);
+        assert_eq!(layer.crs_wkt.as_deref(), Some(wkt.as_str()));
+    }
+
+    #[test]
+    fn reversed_shapefile_rings_are_forgiven() {
+        let ring = vec![(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)];
+        let polys = assemble(Path::new("x.shp"), 0, vec![(false, ring.clone())]).unwrap();
+        assert_eq!(polys, vec![Polygon { rings: vec![ring] }]);
+    }
+}

@@ -1,0 +1,152 @@
+//! A scene resolved into arrays: what the solver needs, with every default filled in and every
+//! file already read. Built by `config`; the solver only reads it.
+
+use serde::{Deserialize, Serialize};
+
+use crate::physics::Friction;
+use crate::terrain::{Polygon, Polyline, Raster};
+
+/// Spatial order of the reconstruction.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Order {
+    /// Piecewise-constant depth and velocity (the free surface is still reconstructed linearly so
+    /// that thin layers on steep slopes feel the right gravity); forward Euler in time.
+    First,
+    /// MUSCL (minmod) on depth, free surface and velocity; SSP-RK2 (Heun) in time.
+    #[default]
+    Second,
+}
+
+/// When a run ends (besides `t_end_s`, which always ends it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum StopRule {
+    /// Flowing kinetic energy has fallen below `stop_fraction` of its peak (AvaFrame's rule).
+    #[default]
+    KineticEnergy,
+    /// Every cell is at rest.
+    Deposited,
+    /// Run to `t_end_s`.
+    TEnd,
+}
+
+/// Numerical settings. Defaults are the ones the verification suite was run with.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Numerics {
+    /// Courant number for the adaptive step (2-D positivity needs ≤ 0.5). Default 0.45.
+    pub cfl: f64,
+    /// Spatial order. Default second.
+    pub order: Order,
+    /// Depth (m, slope-normal) below which a cell sends no flux and counts as dry. Default 0.01.
+    pub h_min_m: f64,
+    /// Simulated time limit (s). Default 600.
+    pub t_end_s: f64,
+    /// Stop rule. Default kinetic_energy.
+    pub stop: StopRule,
+    /// Fraction of peak kinetic energy for the kinetic_energy rule. Default 0.01.
+    pub stop_fraction: f64,
+    /// Sampling interval of the time series (s). Default 1.
+    pub series_interval_s: f64,
+    /// A speed above this (m/s) is reported as a diverging run. Default 300.
+    pub max_speed_m_s: f64,
+}
+
+impl Default for Numerics {
+    fn default() -> Self {
+        Self {
+            cfl: 0.45,
+            order: Order::Second,
+            h_min_m: 0.01,
+            t_end_s: 600.0,
+            stop: StopRule::KineticEnergy,
+            stop_fraction: 0.01,
+            series_interval_s: 1.0,
+            max_speed_m_s: 300.0,
+        }
+    }
+}
+
+impl Numerics {
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |k: &str, why: &str, v: f64| Err(format!("numerics.{k} {why}, got {v}"));
+        if !(self.cfl > 0.0 && self.cfl <= 0.5) {
+            return bad(
+                "cfl",
+                "must be in (0, 0.5] (2-D positivity limit)",
+                self.cfl,
+            );
+        }
+        if !(self.h_min_m > 0.0 && self.h_min_m < 1.0) {
+            return bad("h_min_m", "must be in (0, 1) m", self.h_min_m);
+        }
+        if !(self.t_end_s > 0.0 && self.t_end_s.is_finite()) {
+            return bad(
+                "t_end_s",
+                "must be a positive number of seconds",
+                self.t_end_s,
+            );
+        }
+        if !(self.stop_fraction > 0.0 && self.stop_fraction < 1.0) {
+            return bad("stop_fraction", "must be in (0, 1)", self.stop_fraction);
+        }
+        if !(self.series_interval_s > 0.0 && self.series_interval_s.is_finite()) {
+            return bad(
+                "series_interval_s",
+                "must be a positive number of seconds",
+                self.series_interval_s,
+            );
+        }
+        if !(self.max_speed_m_s > 0.0) {
+            return bad("max_speed_m_s", "must be positive", self.max_speed_m_s);
+        }
+        Ok(())
+    }
+}
+
+/// An inflow hydrograph on a line segment (the paper's boundary condition): material enters the
+/// cells the segment crosses at `unit_discharge_m2_s` per metre of segment, moving at
+/// `unit_discharge / depth` in `direction`, for `duration_s`.
+#[derive(Clone, Debug)]
+pub struct Inflow {
+    /// (cell index, length of segment in that cell in m); lengths sum to the segment width.
+    pub cells: Vec<(usize, f64)>,
+    pub width_m: f64,
+    pub depth_m: f64,
+    pub unit_discharge_m2_s: f64,
+    pub duration_s: f64,
+    /// Unit horizontal direction of the inflow velocity.
+    pub direction: (f64, f64),
+}
+
+impl Inflow {
+    /// Volume that has entered by time t (m³).
+    pub fn volume_until(&self, t: f64) -> f64 {
+        self.unit_discharge_m2_s * self.width_m * t.clamp(0.0, self.duration_s)
+    }
+}
+
+/// Everything one simulation needs.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    /// Bed elevation (m); NaN cells are outside the domain (open boundary).
+    pub dem: Raster<f64>,
+    /// Initial slope-normal release depth per cell (m).
+    pub release_depth: Vec<f64>,
+    /// Release outlines, for maps.
+    pub release_outline: Vec<Polygon>,
+    pub inflow: Option<Inflow>,
+    /// Erodible snow depth per cell (m, slope-normal); zero where none.
+    pub erodible_depth: Vec<f64>,
+    pub friction: Friction,
+    pub numerics: Numerics,
+    /// Flow density ρ (kg/m³) for pressure ρU².
+    pub density_kg_m3: f64,
+    /// Thalweg for front position and runout.
+    pub thalweg: Option<Polyline>,
+    /// Distance along the thalweg (m) of each cell within the runout corridor, NaN outside.
+    pub thalweg_s: Option<Vec<f64>>,
+    /// Depth (m) above which a cell counts as reached by the flow (arrival, front).
+    pub front_depth_m: f64,
+}

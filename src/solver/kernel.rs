@@ -1,0 +1,299 @@
+//! The finite-volume kernel: reconstruction (hydrostatic, wet/dry: only here), the HLL flux, and
+//! the cell update. See `metric` for the equations.
+//!
+//! Per face the well-balanced hydrostatic reconstruction of Audusse et al. (2004) is used, in its
+//! second-order form for the free surface in both orders: η = H + z̃ is limited with minmod, and
+//! the bed seen from each side of a face is η_side − H_side. This is what keeps gravity right for
+//! thin layers on steep slopes (Δz ≫ H, where the first-order reconstruction loses most of the
+//! driving force), while a lake at rest still gives zero fluxes to round-off.
+
+use super::metric::{FaceSet, INTERIOR, LEFT_INSIDE, Metric, OUTSIDE, RIGHT_INSIDE};
+
+/// Conserved fields on the grid (H in m, q in m²/s).
+#[derive(Clone, Debug)]
+pub struct Fields {
+    pub h: Vec<f64>,
+    pub qx: Vec<f64>,
+    pub qy: Vec<f64>,
+}
+
+impl Fields {
+    pub fn zeros(n: usize) -> Self {
+        Self {
+            h: vec![0.0; n],
+            qx: vec![0.0; n],
+            qy: vec![0.0; n],
+        }
+    }
+}
+
+/// Fluxes through one face: mass, normal momentum as seen by the left and by the right cell
+/// (they differ by the well-balancing correction), tangential momentum.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Flux {
+    pub m: f64,
+    pub ml: f64,
+    pub mr: f64,
+    pub t: f64,
+}
+
+/// Inclusive-exclusive cell box [i0, i1) × [j0, j1) where work is done.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Bbox {
+    pub i0: usize,
+    pub i1: usize,
+    pub j0: usize,
+    pub j1: usize,
+}
+
+impl Bbox {
+    pub fn is_empty(&self) -> bool {
+        self.i0 >= self.i1 || self.j0 >= self.j1
+    }
+    pub fn cells(&self) -> usize {
+        if self.is_empty() {
+            0
+        } else {
+            (self.i1 - self.i0) * (self.j1 - self.j0)
+        }
+    }
+}
+
+#[inline(always)]
+fn minmod(a: f64, b: f64) -> f64 {
+    if a * b <= 0.0 {
+        0.0
+    } else if a.abs() < b.abs() {
+        a
+    } else {
+        b
+    }
+}
+
+/// What one sweep direction needs: faces, strides, normal/tangential momenta and cell k.
+pub struct Dir<'a> {
+    pub faces: &'a FaceSet,
+    /// Cell index step along the direction.
+    pub cstride: usize,
+    /// Face index step along the direction.
+    pub fstride: usize,
+    pub kcell: &'a [f64],
+}
+
+/// Read-only view of the state for a sweep.
+pub struct View<'a> {
+    pub h: &'a [f64],
+    pub qn: &'a [f64],
+    pub qt: &'a [f64],
+    pub bed: &'a [f64],
+    /// Per-cell H below which the cell counts as dry (H_min / cosθ).
+    pub thr: &'a [f64],
+    pub second_order: bool,
+}
+
+impl View<'_> {
+    #[inline(always)]
+    fn depth(&self, c: usize) -> f64 {
+        let h = self.h[c];
+        if h >= self.thr[c] { h } else { 0.0 }
+    }
+    #[inline(always)]
+    fn vel(&self, c: usize) -> (f64, f64) {
+        let h = self.h[c];
+        if h >= self.thr[c] {
+            (self.qn[c] / h, self.qt[c] / h)
+        } else {
+            (0.0, 0.0)
+        }
+    }
+}
+
+/// Limited slopes of a cell along a direction: (σ_H, σ_η, σ_un, σ_ut), from its neighbours
+/// across faces `fl` (behind) and `fr` (ahead). A missing neighbour gives a zero slope.
+#[inline(always)]
+pub fn slopes(v: &View, d: &Dir, c: usize, fl: usize, fr: usize) -> (f64, f64, f64, f64) {
+    let hc = v.depth(c);
+    let (mut dhl, mut del, mut dhr, mut der) = (0.0, 0.0, 0.0, 0.0);
+    let (mut dul, mut dtl, mut dur, mut dtr) = (0.0, 0.0, 0.0, 0.0);
+    let (uc, tc) = if v.second_order { v.vel(c) } else { (0.0, 0.0) };
+    if d.faces.kind[fl] == INTERIOR {
+        let l = c - d.cstride;
+        let hl = v.depth(l);
+        dhl = hc - hl;
+        del = dhl + (v.bed[c] - v.bed[l]) * d.faces.stretch[fl];
+        if v.second_order {
+            let (ul, tl) = v.vel(l);
+            dul = uc - ul;
+            dtl = tc - tl;
+        }
+    }
+    if d.faces.kind[fr] == INTERIOR {
+        let r = c + d.cstride;
+        let hr = v.depth(r);
+        dhr = hr - hc;
+        der = dhr + (v.bed[r] - v.bed[c]) * d.faces.stretch[fr];
+        if v.second_order {
+            let (ur, tr) = v.vel(r);
+            dur = ur - uc;
+            dtr = tr - tc;
+        }
+    }
+    if v.second_order {
+        (
+            minmod(dhl, dhr),
+            minmod(del, der),
+            minmod(dul, dur),
+            minmod(dtl, dtr),
+        )
+    } else {
+        (0.0, minmod(del, der), 0.0, 0.0)
+    }
+}
+
+/// HLL flux of the 1-D system (H, Hu) with pressure ½kH², and the largest wave speed.
+#[inline(always)]
+fn hll(hl: f64, ul: f64, hr: f64, ur: f64, k: f64) -> (f64, f64, f64) {
+    if hl <= 0.0 && hr <= 0.0 {
+        return (0.0, 0.0, 0.0);
+    }
+    let cl = (k * hl).sqrt();
+    let cr = (k * hr).sqrt();
+    let (sl, sr) = if hl <= 0.0 {
+        (ur - 2.0 * cr, ur + cr)
+    } else if hr <= 0.0 {
+        (ul - cl, ul + 2.0 * cl)
+    } else {
+        ((ul - cl).min(ur - cr), (ul + cl).max(ur + cr))
+    };
+    let fl = (hl * ul, hl * ul * ul + 0.5 * k * hl * hl);
+    let fr = (hr * ur, hr * ur * ur + 0.5 * k * hr * hr);
+    let smax = sl.abs().max(sr.abs());
+    if sl >= 0.0 {
+        (fl.0, fl.1, smax)
+    } else if sr <= 0.0 {
+        (fr.0, fr.1, smax)
+    } else {
+        let inv = 1.0 / (sr - sl);
+        (
+            (sr * fl.0 - sl * fr.0 + sl * sr * (hr - hl)) * inv,
+            (sr * fl.1 - sl * fr.1 + sl * sr * (hr * ur - hl * ul)) * inv,
+            smax,
+        )
+    }
+}
+
+/// Flux through face `f` between cells `a` (behind) and `b` (ahead); returns it and the largest
+/// wave speed there.
+#[inline(always)]
+pub fn face_flux(v: &View, d: &Dir, f: usize, a: usize, b: usize) -> (Flux, f64) {
+    let kind = d.faces.kind[f];
+    match kind {
+        INTERIOR => {
+            let (sha, sea, sua, sta) = slopes(v, d, a, f - d.fstride, f);
+            let (shb, seb, sub, stb) = slopes(v, d, b, f, f + d.fstride);
+            let hl = v.depth(a) + 0.5 * sha;
+            let hr = v.depth(b) - 0.5 * shb;
+            // Bed on each side, relative to a's centre, in stretched units.
+            let zl = 0.5 * (sea - sha);
+            let zr = (v.bed[b] - v.bed[a]) * d.faces.stretch[f] - 0.5 * (seb - shb);
+            let zs = zl.max(zr);
+            let hls = (hl + zl - zs).max(0.0);
+            let hrs = (hr + zr - zs).max(0.0);
+            let (ua, ta) = v.vel(a);
+            let (ub, tb) = v.vel(b);
+            let (ul, tl) = (ua + 0.5 * sua, ta + 0.5 * sta);
+            let (ur, tr) = (ub - 0.5 * sub, tb - 0.5 * stb);
+            let k = d.faces.k[f];
+            let (fm, fq, s) = hll(hls, ul, hrs, ur, k);
+            let ft = fm * if fm > 0.0 { tl } else { tr };
+            (
+                Flux {
+                    m: fm,
+                    ml: fq + 0.5 * (d.kcell[a] * hl * hl - k * hls * hls),
+                    mr: fq + 0.5 * (d.kcell[b] * hr * hr - k * hrs * hrs),
+                    t: ft,
+                },
+                s,
+            )
+        }
+        LEFT_INSIDE | RIGHT_INSIDE => {
+            // Open where the flow leaves, wall where it would enter: the ghost mirrors the inside
+            // state, with the normal velocity reflected unless it points out.
+            let (c, out_sign, fb) = if kind == LEFT_INSIDE {
+                (a, 1.0, f - d.fstride)
+            } else {
+                (b, -1.0, f + d.fstride)
+            };
+            let (sh, _, su, _) = if kind == LEFT_INSIDE {
+                slopes(v, d, c, fb, f)
+            } else {
+                slopes(v, d, c, f, fb)
+            };
+            let hs = v.depth(c) + out_sign * 0.5 * sh;
+            let (u, t) = v.vel(c);
+            let us = u + out_sign * 0.5 * su;
+            let ug = if us * out_sign > 0.0 { us } else { -us };
+            let k = d.kcell[c];
+            let (fm, fq, s) = if kind == LEFT_INSIDE {
+                hll(hs, us, hs, ug, k)
+            } else {
+                hll(hs, ug, hs, us, k)
+            };
+            (
+                Flux {
+                    m: fm,
+                    ml: fq,
+                    mr: fq,
+                    t: fm * t,
+                },
+                s,
+            )
+        }
+        _ => {
+            debug_assert_eq!(kind, OUTSIDE);
+            (Flux::default(), 0.0)
+        }
+    }
+}
+
+/// Fluxes through all x-faces of one row j within the box; returns the largest wave speed.
+pub fn x_faces_row(m: &Metric, v: &View, j: usize, bx: &Bbox, out: &mut [Flux]) -> f64 {
+    let d = Dir {
+        faces: &m.fx,
+        cstride: 1,
+        fstride: 1,
+        kcell: &m.kx,
+    };
+    let nx = m.nx;
+    let mut smax: f64 = 0.0;
+    for i in bx.i0..=bx.i1 {
+        let f = j * (nx + 1) + i;
+        let a = (j * nx + i).wrapping_sub(1);
+        let b = j * nx + i;
+        let (fl, s) = face_flux(v, &d, f, a, b);
+        out[i] = fl;
+        smax = smax.max(s);
+    }
+    smax
+}
+
+/// Fluxes through the y-faces between rows j−1 and j within the box.
+pub fn y_faces_row(m: &Metric, v: &View, j: usize, bx: &Bbox, out: &mut [Flux]) -> f64 {
+    let d = Dir {
+        faces: &m.fy,
+        cstride: m.nx,
+        fstride: m.nx,
+        kcell: &m.ky,
+    };
+    let nx = m.nx;
+    let mut smax: f64 = 0.0;
+    for i in bx.i0..bx.i1 {
+        let f = j * nx + i;
+        let a = (j * nx + i).wrapping_sub(nx);
+        let b = j * nx + i;
+        let (fl, s) = face_flux(v, &d, f, a, b);
+        out[i] = fl;
+        smax = smax.max(s);
+    }
+    smax
+}

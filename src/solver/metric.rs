@@ -1,0 +1,158 @@
+//! Slope metric of a horizontal DEM grid, computed once per run.
+//!
+//! The state lives on the horizontal grid: H is volume per unit *horizontal* area (so mass is
+//! exactly Σ H·Δx² and fluxes are horizontal), q = H·v with v the horizontal velocity. The
+//! slope-normal depth is h = H cosθ. For a plane inclined along one grid axis the Savage–Hutter
+//! equations in slope-parallel coordinates transform exactly into
+//!
+//! ∂H/∂t + ∂(Hv)/∂x = 0,
+//! ∂(Hv)/∂t + ∂(Hv²)/∂x + k H ∂(H + z̃)/∂x = −(friction),
+//!
+//! with a pressure coefficient k = g cos²θ cos²θ_x and a "stretched" bed z̃ whose jumps are
+//! Δz̃ = Δz (1 + s_x²), s_x = ∂z/∂x (so that k ∂z̃/∂x = g cos²θ ∂z/∂x, the exact driving). Across
+//! the slope (y on that plane) the same rule gives k = g cos²θ, again exact. We apply the rule per
+//! face and per direction on any DEM: exact on planes aligned with the grid, and on a general
+//! surface it keeps the two effects that matter at 30–45° (wave speed √(g h cosθ) along the
+//! surface, driving g sinθ along the fall line) to within the cross term of the metric.
+//! Cells keep their own k (`kx`, `ky`) for the well-balanced pressure correction; faces carry
+//! k from the face slope.
+
+use crate::physics::G;
+use crate::terrain::{Raster, gradient};
+
+/// Face kinds: both cells in the domain, or one side outside (open boundary).
+pub const INTERIOR: u8 = 0;
+pub const LEFT_INSIDE: u8 = 1;
+pub const RIGHT_INSIDE: u8 = 2;
+pub const OUTSIDE: u8 = 3;
+
+/// Faces normal to one grid direction.
+pub struct FaceSet {
+    pub kind: Vec<u8>,
+    /// Pressure coefficient k at the face (m/s²).
+    pub k: Vec<f64>,
+    /// Bed stretch factor 1 + s² (dimensionless).
+    pub stretch: Vec<f64>,
+}
+
+pub struct Metric {
+    pub nx: usize,
+    pub ny: usize,
+    pub dx: f64,
+    pub valid: Vec<bool>,
+    /// cos θ of each cell (full gradient).
+    pub cos: Vec<f64>,
+    pub zx: Vec<f64>,
+    pub zy: Vec<f64>,
+    /// Cell pressure coefficients per direction (m/s²).
+    pub kx: Vec<f64>,
+    pub ky: Vec<f64>,
+    /// x-faces: index j·(nx+1) + i, between cells (i−1, j) and (i, j).
+    pub fx: FaceSet,
+    /// y-faces: index j·nx + i, between cells (i, j−1) and (i, j).
+    pub fy: FaceSet,
+}
+
+impl Metric {
+    pub fn new(dem: &Raster<f64>) -> Self {
+        let g = &dem.geom;
+        let (nx, ny, dx) = (g.ncols, g.nrows, g.cell);
+        let n = nx * ny;
+        let valid: Vec<bool> = dem.data.iter().map(|z| z.is_finite()).collect();
+        let (mut cos, mut zx, mut zy, mut kx, mut ky) = (
+            vec![1.0; n],
+            vec![0.0; n],
+            vec![0.0; n],
+            vec![G; n],
+            vec![G; n],
+        );
+        for j in 0..ny {
+            for i in 0..nx {
+                let c = j * nx + i;
+                if !valid[c] {
+                    continue;
+                }
+                let (gx, gy) = gradient(dem, i, j);
+                let c2 = 1.0 / (1.0 + gx * gx + gy * gy);
+                cos[c] = c2.sqrt();
+                zx[c] = gx;
+                zy[c] = gy;
+                kx[c] = G * c2 / (1.0 + gx * gx);
+                ky[c] = G * c2 / (1.0 + gy * gy);
+            }
+        }
+        let z = &dem.data;
+        let face = |a: Option<usize>, b: Option<usize>, cross: &Vec<f64>| -> (u8, f64, f64) {
+            let ina = a.is_some_and(|a| valid[a]);
+            let inb = b.is_some_and(|b| valid[b]);
+            match (ina, inb) {
+                (true, true) => {
+                    let (a, b) = (a.unwrap_or(0), b.unwrap_or(0));
+                    let s = (z[b] - z[a]) / dx;
+                    let t = 0.5 * (cross[a] + cross[b]);
+                    let k = G / (1.0 + s * s + t * t) / (1.0 + s * s);
+                    (INTERIOR, k, 1.0 + s * s)
+                }
+                (true, false) => (LEFT_INSIDE, 0.0, 1.0),
+                (false, true) => (RIGHT_INSIDE, 0.0, 1.0),
+                (false, false) => (OUTSIDE, 0.0, 1.0),
+            }
+        };
+        let mut fx = FaceSet {
+            kind: vec![OUTSIDE; (nx + 1) * ny],
+            k: vec![0.0; (nx + 1) * ny],
+            stretch: vec![1.0; (nx + 1) * ny],
+        };
+        for j in 0..ny {
+            for i in 0..=nx {
+                let a = (i > 0).then(|| j * nx + i - 1);
+                let b = (i < nx).then(|| j * nx + i);
+                let (kd, k, s) = face(a, b, &zy);
+                let f = j * (nx + 1) + i;
+                fx.kind[f] = kd;
+                fx.k[f] = k;
+                fx.stretch[f] = s;
+            }
+        }
+        let mut fy = FaceSet {
+            kind: vec![OUTSIDE; nx * (ny + 1)],
+            k: vec![0.0; nx * (ny + 1)],
+            stretch: vec![1.0; nx * (ny + 1)],
+        };
+        for j in 0..=ny {
+            for i in 0..nx {
+                let a = (j > 0).then(|| (j - 1) * nx + i);
+                let b = (j < ny).then(|| j * nx + i);
+                let (kd, k, s) = face(a, b, &zx);
+                let f = j * nx + i;
+                fy.kind[f] = kd;
+                fy.k[f] = k;
+                fy.stretch[f] = s;
+            }
+        }
+        Self {
+            nx,
+            ny,
+            dx,
+            valid,
+            cos,
+            zx,
+            zy,
+            kx,
+            ky,
+            fx,
+            fy,
+        }
+    }
+
+    /// Ratio of slope-parallel to horizontal speed for horizontal velocity (vx, vy) at cell c.
+    #[inline]
+    pub fn speed_ratio(&self, c: usize, vx: f64, vy: f64) -> f64 {
+        let v2 = vx * vx + vy * vy;
+        if v2 == 0.0 {
+            return 1.0;
+        }
+        let vz = vx * self.zx[c] + vy * self.zy[c];
+        (1.0 + vz * vz / v2).sqrt()
+    }
+}
