@@ -80,30 +80,40 @@ pub struct Dir<'a> {
     pub kcell: &'a [f64],
 }
 
-/// Read-only view of the state for a sweep.
+/// Read-only view of the primitive state for a sweep: depth that may flow (0 below H_min) and
+/// the velocity components normal and tangential to the faces of the sweep.
 pub struct View<'a> {
-    pub h: &'a [f64],
-    pub qn: &'a [f64],
-    pub qt: &'a [f64],
+    pub hw: &'a [f64],
+    pub un: &'a [f64],
+    pub ut: &'a [f64],
     pub bed: &'a [f64],
-    /// Per-cell H below which the cell counts as dry (H_min / cosθ).
-    pub thr: &'a [f64],
     pub second_order: bool,
 }
 
 impl View<'_> {
     #[inline(always)]
     fn depth(&self, c: usize) -> f64 {
-        let h = self.h[c];
-        if h >= self.thr[c] { h } else { 0.0 }
+        self.hw[c]
     }
     #[inline(always)]
     fn vel(&self, c: usize) -> (f64, f64) {
-        let h = self.h[c];
-        if h >= self.thr[c] {
-            (self.qn[c] / h, self.qt[c] / h)
+        (self.un[c], self.ut[c])
+    }
+}
+
+/// Primitive variables of one row: flowing depth (0 below the per-cell threshold) and velocity.
+#[inline]
+pub fn primitives_row(h: &[f64], qx: &[f64], qy: &[f64], thr: &[f64], hw: &mut [f64], u: &mut [f64], v: &mut [f64]) {
+    for i in 0..h.len() {
+        if h[i] >= thr[i] {
+            let inv = 1.0 / h[i];
+            hw[i] = h[i];
+            u[i] = qx[i] * inv;
+            v[i] = qy[i] * inv;
         } else {
-            (0.0, 0.0)
+            hw[i] = 0.0;
+            u[i] = 0.0;
+            v[i] = 0.0;
         }
     }
 }
@@ -188,6 +198,8 @@ fn hll(hl: f64, ul: f64, hr: f64, ur: f64, k: f64) -> (f64, f64, f64) {
 pub fn face_flux(v: &View, d: &Dir, f: usize, a: usize, b: usize) -> (Flux, f64) {
     let kind = d.faces.kind[f];
     match kind {
+        // Two dry cells exchange nothing, whatever their neighbours (the limited slopes vanish).
+        INTERIOR if v.hw[a] == 0.0 && v.hw[b] == 0.0 => (Flux::default(), 0.0),
         INTERIOR => {
             let (sha, sea, sua, sta) = slopes(v, d, a, f - d.fstride, f);
             let (shb, seb, sub, stb) = slopes(v, d, b, f, f + d.fstride);

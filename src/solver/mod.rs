@@ -171,6 +171,8 @@ struct Sim<'a> {
     bed: Vec<f64>,
     thr: Vec<f64>,
     a: Fields,
+    /// Primitive state of the stage being computed: flowing depth, u, v.
+    prim: Fields,
     b: Fields,
     fx: Vec<Flux>,
     fy: Vec<Flux>,
@@ -251,8 +253,9 @@ impl<'a> Sim<'a> {
             bed,
             thr,
             b: Fields::zeros(n),
-            fx: vec![Flux::default(); (g.ncols + 1) * g.nrows],
+            prim: Fields::zeros(n),
             fy: vec![Flux::default(); g.ncols * (g.nrows + 1)],
+            fx: vec![Flux::default(); (g.ncols + 1) * g.nrows],
             bbox: Bbox {
                 i0: 0,
                 i1: 0,
@@ -337,28 +340,46 @@ impl<'a> Sim<'a> {
     }
 
     /// Fluxes of `u` into the face arrays; returns (max wave speed, outflow rate m³/s).
-    fn faces(&mut self, from_b: bool) -> (f64, f64) {
+    /// Primitive variables of `a` or `b` over the box; cells outside it are dry and keep zeros.
+    fn primitives(&mut self, from_b: bool) {
         let u = if from_b { &self.b } else { &self.a };
+        let (nx, ny) = (self.m.nx, self.m.ny);
+        // Two cells beyond the box too: the face stencils read them, and stale values from an
+        // earlier, larger box must not survive there.
+        let b0 = self.bbox;
+        let bx = Bbox { i0: b0.i0.saturating_sub(2), i1: (b0.i1 + 2).min(nx), j0: b0.j0.saturating_sub(2), j1: (b0.j1 + 2).min(ny) };
+        let thr = &self.thr;
+        let p = &mut self.prim;
+        p.h.par_chunks_mut(nx)
+            .zip(p.qx.par_chunks_mut(nx))
+            .zip(p.qy.par_chunks_mut(nx))
+            .enumerate()
+            .skip(bx.j0)
+            .take(bx.j1 - bx.j0)
+            .for_each(|(j, ((hw, uu), vv))| {
+                let r = j * nx + bx.i0..j * nx + bx.i1;
+                let s = bx.i0..bx.i1;
+                kernel::primitives_row(
+                    &u.h[r.clone()],
+                    &u.qx[r.clone()],
+                    &u.qy[r.clone()],
+                    &thr[r],
+                    &mut hw[s.clone()],
+                    &mut uu[s.clone()],
+                    &mut vv[s],
+                );
+            });
+    }
+
+    fn faces(&mut self, from_b: bool) -> (f64, f64) {
+        self.primitives(from_b);
+        let p = &self.prim;
         let second = self.sc.numerics.order == Order::Second;
         let m = &self.m;
         let bx = self.bbox;
         let nx = m.nx;
-        let vx = View {
-            h: &u.h,
-            qn: &u.qx,
-            qt: &u.qy,
-            bed: &self.bed,
-            thr: &self.thr,
-            second_order: second,
-        };
-        let vy = View {
-            h: &u.h,
-            qn: &u.qy,
-            qt: &u.qx,
-            bed: &self.bed,
-            thr: &self.thr,
-            second_order: second,
-        };
+        let vx = View { hw: &p.h, un: &p.qx, ut: &p.qy, bed: &self.bed, second_order: second };
+        let vy = View { hw: &p.h, un: &p.qy, ut: &p.qx, bed: &self.bed, second_order: second };
         let dx = m.dx;
         let rx: Vec<(f64, f64)> = self
             .fx
@@ -413,27 +434,14 @@ impl<'a> Sim<'a> {
         let bx = self.bbox;
         let second = self.sc.numerics.order == Order::Second;
         let r = dt / m.dx;
+        let p = &self.prim;
         let (src, dst) = if stage2 {
             (&self.b, &mut self.a)
         } else {
             (&self.a, &mut self.b)
         };
-        let vx = View {
-            h: &src.h,
-            qn: &src.qx,
-            qt: &src.qy,
-            bed: &self.bed,
-            thr: &self.thr,
-            second_order: second,
-        };
-        let vy = View {
-            h: &src.h,
-            qn: &src.qy,
-            qt: &src.qx,
-            bed: &self.bed,
-            thr: &self.thr,
-            second_order: second,
-        };
+        let vx = View { hw: &p.h, un: &p.qx, ut: &p.qy, bed: &self.bed, second_order: second };
+        let vy = View { hw: &p.h, un: &p.qy, ut: &p.qx, bed: &self.bed, second_order: second };
         let dxr = Dir {
             faces: &m.fx,
             cstride: 1,
@@ -464,11 +472,7 @@ impl<'a> Sim<'a> {
                     let g = j * nx + i;
                     let (xl, xr) = (fx[f], fx[f + 1]);
                     let (yl, yr) = (fy[g], fy[g + nx]);
-                    let hc = if src.h[c] >= self.thr[c] {
-                        src.h[c]
-                    } else {
-                        0.0
-                    };
+                    let hc = p.h[c];
                     let (mut sx, mut sy) = (0.0, 0.0);
                     if hc > 0.0 {
                         let (shx, sex, _, _) = kernel::slopes(&vx, &dxr, c, f, f + 1);
@@ -812,7 +816,7 @@ impl<'a> Sim<'a> {
                     };
                     sp[i] = speed;
                     s.volume += h * area;
-                    let resting = qx == 0.0 && qy == 0.0;
+                    let resting = self.steps > 0 && qx == 0.0 && qy == 0.0;
                     rest[i] = resting;
                     if resting {
                         s.at_rest_volume += h * area;

@@ -1,0 +1,295 @@
+//! Command-line interface: clap arguments turned into validated requests, and the writers of a
+//! run's results. Errors are anyhow here only.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+use crate::config::{self, SceneFile};
+use crate::io::{self, RasterFormat};
+use crate::observe;
+use crate::plot::{self, MapLayer, Overlay, Series};
+use crate::scene::Scene;
+use crate::solver::{self, Observer, Outcome, RunOptions, SeriesRow, StopReason};
+use crate::terrain::Raster;
+
+pub const VERSION_LINE: &str = concat!("granava ", env!("CARGO_PKG_VERSION"));
+
+#[derive(Parser, Debug)]
+#[command(name = "granava", version, about = "Granular dense-snow avalanche simulation, calibration and hazard maps")]
+pub struct Cli {
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long, global = true)]
+    pub threads: Option<usize>,
+    /// No progress bar.
+    #[arg(long, short, global = true)]
+    pub quiet: bool,
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Cmd {
+    /// Run one avalanche: peak rasters, time series, summary, maps.
+    Run(RunArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    /// Scene file (TOML).
+    pub scene: PathBuf,
+    /// Output directory (created; existing results in it are replaced).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Override a scene value by its dotted name, e.g. --set friction.mu=0.2 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Raster format of the outputs (overrides output.format).
+    #[arg(long, value_enum)]
+    pub format: Option<FormatArg>,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum FormatArg {
+    Geotiff,
+    Ascii,
+}
+
+pub fn main_with(cli: Cli) -> Result<()> {
+    if let Some(n) = cli.threads {
+        if n == 0 {
+            bail!("--threads must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("setting up the thread pool")?;
+    }
+    match cli.cmd {
+        Cmd::Run(a) => cmd_run(a, cli.quiet),
+    }
+}
+
+struct Progress(Option<ProgressBar>);
+
+impl Observer for Progress {
+    fn on_sample(&mut self, row: &SeriesRow, t_end_s: f64) {
+        if let Some(pb) = &self.0 {
+            pb.set_length((t_end_s * 10.0) as u64);
+            pb.set_position((row.t_s * 10.0) as u64);
+            pb.set_message(format!("t = {:.0} s, max speed {:.1} m/s, moving {:.0} m³", row.t_s, row.max_speed_m_s, row.flowing_volume_m3));
+        }
+    }
+}
+
+fn progress(quiet: bool) -> Progress {
+    if quiet {
+        return Progress(None);
+    }
+    let pb = ProgressBar::new(1);
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    Progress(Some(pb))
+}
+
+fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
+    let overrides = a.set.iter().map(|s| config::parse_override(s).map_err(anyhow::Error::msg)).collect::<Result<Vec<_>>>()?;
+    let mut sf = config::read_scene_file(&a.scene, &overrides)?;
+    if let Some(f) = a.format {
+        sf.output.format = match f {
+            FormatArg::Geotiff => RasterFormat::GeoTiff,
+            FormatArg::Ascii => RasterFormat::Ascii,
+        };
+    }
+    let scene = sf.resolve(&a.scene)?;
+    let summary = run_and_write(&sf, &scene, &a.out, quiet)?;
+    println!(
+        "{}: {} in {:.1} s simulated ({} steps, {:.2} s wall); runout {}; max speed {:.1} m/s; mass balance error {:.1e}",
+        a.scene.display(),
+        summary.stop_reason_text(),
+        summary.simulated_time_s,
+        summary.steps,
+        summary.wall_time_s,
+        summary.runout_m.map_or("n/a (no thalweg)".to_string(), |r| format!("{r:.0} m")),
+        summary.max_speed_m_s,
+        summary.mass_balance_rel_error
+    );
+    println!("results in {}", a.out.display());
+    println!("  map: {}", a.out.join("map.png").display());
+    Ok(())
+}
+
+/// What `summary.json` holds.
+#[derive(Serialize, Debug)]
+pub struct Summary {
+    pub granava_version: String,
+    pub scene: String,
+    pub steps: usize,
+    pub simulated_time_s: f64,
+    pub wall_time_s: f64,
+    pub cell_updates_per_s: f64,
+    pub max_speed_m_s: f64,
+    pub max_depth_m: f64,
+    pub final_volume_m3: f64,
+    pub released_volume_m3: f64,
+    pub inflow_volume_m3: f64,
+    pub eroded_volume_m3: f64,
+    pub deposited_volume_m3: f64,
+    pub outflow_volume_m3: f64,
+    pub mass_balance_rel_error: f64,
+    pub stop_reason: StopReason,
+    pub runout_m: Option<f64>,
+    pub runout_angle_deg: Option<f64>,
+    pub affected_area_m2: f64,
+    pub pressure_threshold_kpa: f64,
+    pub threads: usize,
+}
+
+impl Summary {
+    fn stop_reason_text(&self) -> &'static str {
+        match self.stop_reason {
+            StopReason::KineticEnergy => "stopped (kinetic energy below threshold)",
+            StopReason::Deposited => "stopped (everything at rest)",
+            StopReason::TEnd => "reached t_end",
+            StopReason::LeftDomain => "all material left the domain",
+        }
+    }
+}
+
+/// Runs a resolved scene and writes every result into `out`. `summary.json` is written last,
+/// so its presence means the directory is complete.
+pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> Result<Summary> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating the output directory {}", out.display()))?;
+    let summary_path = out.join("summary.json");
+    if summary_path.exists() {
+        std::fs::remove_file(&summary_path).with_context(|| format!("removing the old {}", summary_path.display()))?;
+    }
+    let resolved = format!(
+        "# {VERSION_LINE}\n# resolved scene: every default filled in; re-run with `granava run {} --out DIR`\n{}",
+        out.join("scene.resolved.toml").display(),
+        sf.to_toml()
+    );
+    io::write_bytes_atomic(&out.join("scene.resolved.toml"), resolved.as_bytes())?;
+
+    let opts = RunOptions { snapshot_times_s: sf.output.snapshots.clone() };
+    let mut prog = progress(quiet);
+    let t0 = Instant::now();
+    let result = solver::run(scene, &opts, &mut prog);
+    let wall = t0.elapsed().as_secs_f64();
+    if let Some(pb) = &prog.0 {
+        pb.finish_and_clear();
+    }
+    let outcome = result.with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
+
+    let fmt = sf.output.format;
+    let g = &scene.dem.geom;
+    let raster = |v: &Vec<f64>| Raster { geom: g.clone(), data: v.clone() };
+    let ext = fmt.extension();
+    let fields: [(&str, &Vec<f64>); 5] = [
+        ("peak_depth_m", &outcome.peak_depth),
+        ("peak_speed_m_s", &outcome.peak_speed),
+        ("peak_pressure_kpa", &outcome.peak_pressure_kpa),
+        ("deposit_depth_m", &outcome.final_depth),
+        ("arrival_time_s", &outcome.arrival_s),
+    ];
+    for (name, v) in fields {
+        let mut r = raster(v);
+        mask_outside(&mut r, &scene.dem);
+        io::write_raster(&out.join(format!("{name}.{ext}")), &r, fmt)?;
+    }
+    for s in &outcome.snapshots {
+        for (name, v) in [("depth_m", &s.depth), ("speed_m_s", &s.speed)] {
+            let mut r = raster(v);
+            mask_outside(&mut r, &scene.dem);
+            io::write_raster(&out.join(format!("snapshot_t{:07.1}s_{name}.{ext}", s.t_s)), &r, fmt)?;
+        }
+    }
+    write_series(&out.join("timeseries.csv"), &outcome.series)?;
+
+    let thr = sf.output.pressure_threshold_kpa;
+    let mask = observe::affected_mask(&outcome, thr);
+    let runout = observe::runout_m(scene, &mask);
+    let summary = Summary {
+        granava_version: VERSION_LINE.to_string(),
+        scene: sf.name.clone().unwrap_or_default(),
+        steps: outcome.steps,
+        simulated_time_s: outcome.simulated_time_s,
+        wall_time_s: wall,
+        cell_updates_per_s: outcome.cell_updates as f64 / wall.max(1e-9),
+        max_speed_m_s: outcome.max_speed_m_s,
+        max_depth_m: outcome.max_depth_m,
+        final_volume_m3: outcome.budget.flowing_m3 + outcome.budget.deposited_m3,
+        released_volume_m3: outcome.budget.released_m3,
+        inflow_volume_m3: outcome.budget.inflow_m3,
+        eroded_volume_m3: outcome.budget.eroded_m3,
+        deposited_volume_m3: outcome.budget.deposited_m3,
+        outflow_volume_m3: outcome.budget.outflow_m3,
+        mass_balance_rel_error: outcome.budget.rel_error(),
+        stop_reason: outcome.stop_reason,
+        runout_m: runout,
+        runout_angle_deg: runout.and_then(|r| observe::runout_angle_deg(scene, &mask, r)),
+        affected_area_m2: observe::affected_area_m2(scene, &mask),
+        pressure_threshold_kpa: thr,
+        threads: rayon::current_num_threads(),
+    };
+    write_pictures(scene, &outcome, out, thr, sf.name.as_deref().unwrap_or("granava run"))?;
+    let json = serde_json::to_string_pretty(&summary).context("serialising the summary")?;
+    io::write_bytes_atomic(&summary_path, json.as_bytes())?;
+    Ok(summary)
+}
+
+fn mask_outside(r: &mut Raster<f64>, dem: &Raster<f64>) {
+    for (v, z) in r.data.iter_mut().zip(&dem.data) {
+        if !z.is_finite() {
+            *v = f64::NAN;
+        }
+    }
+}
+
+fn write_series(path: &Path, rows: &[SeriesRow]) -> Result<()> {
+    io::write_with_atomic(path, |w| {
+        let mut wr = csv::Writer::from_writer(w);
+        for r in rows {
+            wr.serialize(r).map_err(std::io::Error::other)?;
+        }
+        wr.flush()
+    })?;
+    Ok(())
+}
+
+fn write_pictures(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -> Result<()> {
+    let g = &scene.dem.geom;
+    let field = Raster { geom: g.clone(), data: out.peak_pressure_kpa.clone() };
+    let lines: Vec<_> = scene.thalweg.iter().cloned().collect();
+    let overlays = [
+        Overlay { polygons: &scene.release_outline, lines: &[], points: &[], color: (20, 20, 160), label: "release" },
+        Overlay { polygons: &[], lines: &lines, points: &[], color: (40, 40, 40), label: "thalweg" },
+    ];
+    plot::map_png(
+        &dir.join("map.png"),
+        &format!("{title}: peak pressure"),
+        &scene.dem,
+        &MapLayer { field: &field, label: "peak pressure (kPa)", log_scale: true, min_visible: thr.min(0.1) },
+        &overlays,
+        &[thr],
+    )?;
+    let t: Vec<f64> = out.series.iter().map(|r| r.t_s).collect();
+    let col = |f: fn(&SeriesRow) -> f64| out.series.iter().map(f).collect::<Vec<f64>>();
+    let speed = col(|r| r.max_speed_m_s);
+    let depth = col(|r| r.max_depth_m);
+    let flowing = col(|r| r.flowing_volume_m3);
+    let front = col(|r| r.front_m);
+    let mut panels = vec![
+        Series { label: "max speed", unit: "m/s", values: &speed },
+        Series { label: "max depth", unit: "m", values: &depth },
+        Series { label: "moving volume", unit: "m³", values: &flowing },
+    ];
+    if scene.thalweg.is_some() {
+        panels.push(Series { label: "front along thalweg", unit: "m", values: &front });
+    }
+    plot::timeseries_png(&dir.join("timeseries.png"), title, &t, &panels)?;
+    Ok(())
+}

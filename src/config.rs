@@ -1,0 +1,557 @@
+//! Scene files (TOML): serde types with unknown keys rejected, parameter overrides by dotted
+//! name, validation, and resolution into a `Scene` (reading the files a scene names).
+//!
+//! Relative paths in a scene are resolved against the scene file's directory, and the resolved
+//! scene (written next to every result) holds them absolute, so it can be re-run from anywhere.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::io::{self, IoError, RasterFormat};
+use crate::physics::Friction;
+use crate::scene::{Inflow, Numerics, Scene};
+use crate::terrain::{Polygon, Polyline, Raster, Synthetic, rasterize};
+
+/// A configuration error; the message names the file and the key, and says how to fix it.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {msg}")]
+    Invalid { path: PathBuf, msg: String },
+    #[error("{path}: {source}")]
+    Toml { path: PathBuf, source: Box<toml::de::Error> },
+    #[error(transparent)]
+    Io(#[from] IoError),
+}
+
+fn invalid(path: &Path, msg: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { path: path.to_path_buf(), msg: msg.into() }
+}
+
+/// A scene file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneFile {
+    /// Free text naming the scene.
+    #[serde(default)]
+    pub name: Option<String>,
+    pub terrain: TerrainCfg,
+    pub release: ReleaseCfg,
+    #[serde(default)]
+    pub erodible: Option<ErodibleCfg>,
+    pub friction: Friction,
+    #[serde(default)]
+    pub numerics: Numerics,
+    #[serde(default)]
+    pub material: MaterialCfg,
+    #[serde(default)]
+    pub output: OutputCfg,
+}
+
+/// Exactly one of `dem` (ESRI ASCII `.asc` or GeoTIFF) or `synthetic`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TerrainCfg {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dem: Option<PathBuf>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub synthetic: Option<Synthetic>,
+}
+
+/// Release: polygons with a slope-normal thickness, and/or an inflow hydrograph.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReleaseCfg {
+    /// Release polygons: shapefile or GeoJSON.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub areas: Option<PathBuf>,
+    /// Inline release polygon, [[x, y], ...] in map coordinates (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub polygon: Option<Vec<[f64; 2]>>,
+    /// Slope-normal release thickness (m) for every polygon (overrides the attribute).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thickness_m: Option<f64>,
+    /// Numeric attribute of the polygons holding their thickness (m), e.g. "thickness".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thickness_attribute: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inflow: Option<InflowCfg>,
+}
+
+/// An inflow hydrograph on the segment `from`–`to` (map coordinates, m).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InflowCfg {
+    pub from: [f64; 2],
+    pub to: [f64; 2],
+    /// Flow depth of the inflow (m); speed = unit discharge / depth.
+    pub depth_m: f64,
+    /// Discharge per metre of segment (m²/s).
+    pub unit_discharge_m2_s: f64,
+    /// How long it flows (s).
+    pub duration_s: f64,
+    /// Flow direction as a map azimuth (degrees clockwise from north); default: normal to the
+    /// segment, on its downhill side.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub azimuth_deg: Option<f64>,
+}
+
+/// Erodible snow cover: a constant or attribute depth inside polygons, or elevation bands.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ErodibleCfg {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub areas: Option<PathBuf>,
+    /// Slope-normal erodible depth (m) inside `areas` (or everywhere with no areas and no bands).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_m: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_attribute: Option<String>,
+    /// Elevation bands: a cell takes the depth of the highest band whose `above_m` ≤ its elevation.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub bands: Vec<Band>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Band {
+    /// Lower elevation limit of the band (m a.s.l.).
+    pub above_m: f64,
+    /// Slope-normal erodible depth in the band (m).
+    pub depth_m: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaterialCfg {
+    /// Flow density ρ (kg/m³) for pressure ρU². Default 300.
+    pub density_kg_m3: f64,
+}
+
+impl Default for MaterialCfg {
+    fn default() -> Self {
+        Self { density_kg_m3: 300.0 }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputCfg {
+    /// Raster format: "geotiff" (default) or "ascii".
+    pub format: RasterFormat,
+    /// Times (s) at which depth and speed fields are written.
+    pub snapshots: Vec<f64>,
+    /// Thalweg polyline file (shapefile or GeoJSON) for front position and runout.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub thalweg: Option<PathBuf>,
+    /// Inline thalweg [[x, y], ...]; synthetic terrains default to their centre line.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub thalweg_line: Option<Vec<[f64; 2]>>,
+    /// Peak pressure (kPa) that defines the affected area and the runout. Default 1.
+    pub pressure_threshold_kpa: f64,
+    /// Half-width (m) of the corridor around the thalweg where runout is measured. Default 300.
+    pub corridor_half_width_m: f64,
+    /// Depth (m) above which a cell counts as reached (arrival time, front). Default 0.05.
+    pub front_depth_m: f64,
+}
+
+impl Default for OutputCfg {
+    fn default() -> Self {
+        Self {
+            format: RasterFormat::GeoTiff,
+            snapshots: vec![],
+            thalweg: None,
+            thalweg_line: None,
+            pressure_threshold_kpa: 1.0,
+            corridor_half_width_m: 300.0,
+            front_depth_m: 0.05,
+        }
+    }
+}
+
+/// Parses `key=value` overrides (`friction.mu=0.2`).
+pub fn parse_override(s: &str) -> Result<(String, toml::Value), String> {
+    let (k, v) = s.split_once('=').ok_or_else(|| format!("override `{s}` must look like key=value, e.g. friction.mu=0.2"))?;
+    let k = k.trim();
+    let v = v.trim();
+    let value = toml::from_str::<toml::Table>(&format!("x = {v}"))
+        .ok()
+        .and_then(|mut t| t.remove("x"))
+        .unwrap_or_else(|| toml::Value::String(v.to_string()));
+    Ok((k.to_string(), value))
+}
+
+/// Sets a dotted key in a TOML table; the key must already exist there, or be a documented
+/// optional field of that table (checked when the result is deserialised).
+pub fn set_dotted(root: &mut toml::Table, key: &str, value: toml::Value) -> Result<(), String> {
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut t = root;
+    for p in &parts[..parts.len() - 1] {
+        t = t
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .ok_or_else(|| format!("`{key}`: `{p}` is not a table"))?;
+    }
+    t.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+/// Reads a scene file, applies overrides, and checks its keys.
+pub fn read_scene_file(path: &Path, overrides: &[(String, toml::Value)]) -> Result<SceneFile, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        invalid(path, format!("cannot read the scene file: {e}; check the path"))
+    })?;
+    let mut table: toml::Table =
+        toml::from_str(&text).map_err(|e| ConfigError::Toml { path: path.to_path_buf(), source: Box::new(e) })?;
+    for (k, v) in overrides {
+        set_dotted(&mut table, k, v.clone()).map_err(|m| invalid(path, m))?;
+    }
+    let sf: SceneFile = table
+        .try_into()
+        .map_err(|e: toml::de::Error| {
+            if overrides.is_empty() {
+                // Re-parse the text for an error with line and column.
+                match toml::from_str::<SceneFile>(&text) {
+                    Err(e2) => ConfigError::Toml { path: path.to_path_buf(), source: Box::new(e2) },
+                    Ok(_) => ConfigError::Toml { path: path.to_path_buf(), source: Box::new(e) },
+                }
+            } else {
+                invalid(path, format!("after overrides: {e}"))
+            }
+        })?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    Ok(sf.absolutize(base))
+}
+
+fn abs(base: &Path, p: &Path) -> PathBuf {
+    let j = if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
+    std::path::absolute(&j).unwrap_or(j)
+}
+
+impl SceneFile {
+    fn absolutize(mut self, base: &Path) -> Self {
+        let fix = |p: &mut Option<PathBuf>| {
+            if let Some(q) = p {
+                *q = abs(base, q);
+            }
+        };
+        fix(&mut self.terrain.dem);
+        fix(&mut self.release.areas);
+        if let Some(e) = &mut self.erodible {
+            fix(&mut e.areas);
+        }
+        fix(&mut self.output.thalweg);
+        self
+    }
+
+    /// The scene as TOML, every default written out.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# could not serialise the scene: {e}\n"))
+    }
+
+    /// Reads the files the scene names and builds the arrays the solver runs on.
+    pub fn resolve(&self, path: &Path) -> Result<Scene, ConfigError> {
+        self.numerics.validate().map_err(|m| invalid(path, m))?;
+        self.friction.validate().map_err(|m| invalid(path, m))?;
+        let rho = self.material.density_kg_m3;
+        if !(rho > 0.0 && rho < 2000.0) {
+            return Err(invalid(path, format!("material.density_kg_m3 must be in (0, 2000), got {rho}")));
+        }
+        let o = &self.output;
+        for (k, v) in [
+            ("output.pressure_threshold_kpa", o.pressure_threshold_kpa),
+            ("output.corridor_half_width_m", o.corridor_half_width_m),
+            ("output.front_depth_m", o.front_depth_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(path, format!("{k} must be positive, got {v}")));
+            }
+        }
+        if let Some(t) = o.snapshots.iter().find(|t| !(t.is_finite() && **t >= 0.0)) {
+            return Err(invalid(path, format!("output.snapshots: {t} is not a time ≥ 0 s")));
+        }
+        let (dem, default_thalweg) = self.terrain_raster(path)?;
+        let geom = dem.geom.clone();
+        let n = geom.len();
+
+        // Release polygons.
+        let r = &self.release;
+        let mut release_depth = vec![0.0; n];
+        let mut outline = Vec::new();
+        let mut polys: Vec<(Polygon, f64, String)> = Vec::new();
+        if r.areas.is_some() && r.polygon.is_some() {
+            return Err(invalid(path, "release: give either `areas` (a file) or `polygon` (inline), not both"));
+        }
+        if let Some(areas) = &r.areas {
+            let attr = if r.thickness_m.is_some() { None } else { r.thickness_attribute.as_deref() };
+            if r.thickness_m.is_none() && attr.is_none() {
+                return Err(invalid(path, "release: set `thickness_m` or `thickness_attribute` for the release areas"));
+            }
+            let layer = io::read_polygons(areas, attr)?;
+            check_crs(path, &dem, areas, layer.crs_wkt.as_deref())?;
+            for (k, p) in layer.polygons.into_iter().enumerate() {
+                let th = match r.thickness_m {
+                    Some(t) => t,
+                    None => layer.values.get(k).copied().flatten().ok_or_else(|| {
+                        invalid(path, format!("release: polygon {k} of {} has no value for the thickness attribute", areas.display()))
+                    })?,
+                };
+                polys.push((p, th, format!("polygon {k} of {}", areas.display())));
+            }
+        } else if let Some(ring) = &r.polygon {
+            let th = r.thickness_m.ok_or_else(|| invalid(path, "release.thickness_m is required with an inline release.polygon"))?;
+            polys.push((Polygon { rings: vec![ring.iter().map(|p| (p[0], p[1])).collect()] }, th, "release.polygon".into()));
+        }
+        for (p, th, what) in &polys {
+            if !(th.is_finite() && *th >= 0.0) {
+                return Err(invalid(path, format!("release thickness of {what} is {th} m; it must be ≥ 0 (slope-normal, m)")));
+            }
+            let mask = rasterize(&geom, std::slice::from_ref(p));
+            let mut cells = 0usize;
+            let mut nodata = 0usize;
+            for (c, inside) in mask.iter().enumerate() {
+                if *inside {
+                    if dem.data[c].is_finite() {
+                        cells += 1;
+                        release_depth[c] = *th;
+                    } else {
+                        nodata += 1;
+                    }
+                }
+            }
+            if nodata > 0 {
+                return Err(invalid(path, format!("release {what} covers {nodata} NODATA cells of the DEM; move it onto the terrain or fill the DEM")));
+            }
+            if cells == 0 {
+                let (x0, y0, x1, y1) = p.bbox().unwrap_or_default();
+                return Err(invalid(
+                    path,
+                    format!(
+                        "release {what} (x {x0:.1}..{x1:.1}, y {y0:.1}..{y1:.1}) covers no cell of the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check its coordinates and CRS",
+                        geom.x_min,
+                        geom.x_max(),
+                        geom.y_min,
+                        geom.y_max()
+                    ),
+                ));
+            }
+            outline.push(p.clone());
+        }
+
+        // Inflow hydrograph.
+        let inflow = match &r.inflow {
+            None => None,
+            Some(c) => Some(self.inflow(path, &dem, c)?),
+        };
+        if polys.is_empty() && inflow.is_none() {
+            return Err(invalid(path, "release: nothing is released; give `areas`, `polygon` or `inflow`"));
+        }
+
+        let erodible_depth = self.erodible(path, &dem)?;
+
+        let thalweg = match (&o.thalweg, &o.thalweg_line) {
+            (Some(_), Some(_)) => return Err(invalid(path, "output: give either `thalweg` (file) or `thalweg_line`, not both")),
+            (Some(f), None) => {
+                let (lines, crs) = io::read_lines(f)?;
+                check_crs(path, &dem, f, crs.as_deref())?;
+                let l = lines.into_iter().next().ok_or_else(|| invalid(path, format!("output.thalweg: {} holds no line", f.display())))?;
+                Some(l)
+            }
+            (None, Some(pts)) => Some(Polyline { points: pts.iter().map(|p| (p[0], p[1])).collect() }),
+            (None, None) => default_thalweg,
+        };
+        if let Some(l) = &thalweg
+            && (l.points.len() < 2 || l.length() <= 0.0)
+        {
+            return Err(invalid(path, "output: the thalweg needs at least two distinct points"));
+        }
+        let thalweg_s = thalweg.as_ref().map(|l| thalweg_coordinates(&dem, l, o.corridor_half_width_m));
+        Ok(Scene {
+            dem,
+            release_depth,
+            release_outline: outline,
+            inflow,
+            erodible_depth,
+            friction: self.friction.clone(),
+            numerics: self.numerics.clone(),
+            density_kg_m3: rho,
+            thalweg,
+            thalweg_s,
+            front_depth_m: o.front_depth_m,
+        })
+    }
+
+    fn terrain_raster(&self, path: &Path) -> Result<(Raster<f64>, Option<Polyline>), ConfigError> {
+        match (&self.terrain.dem, &self.terrain.synthetic) {
+            (Some(f), None) => Ok((io::read_dem(f)?, None)),
+            (None, Some(s)) => {
+                let r = s.build().map_err(|e| invalid(path, format!("terrain.synthetic: {}", e.0)))?;
+                // Synthetic paths run down the x axis at y = 0.
+                let g = &r.geom;
+                let line = match s {
+                    Synthetic::Bowl { .. } => None,
+                    _ => Some(Polyline { points: vec![(g.x_min, 0.0), (g.x_max(), 0.0)] }),
+                };
+                Ok((r, line))
+            }
+            _ => Err(invalid(path, "terrain: give exactly one of `dem` (a file) or `synthetic` (a table)")),
+        }
+    }
+
+    fn inflow(&self, path: &Path, dem: &Raster<f64>, c: &InflowCfg) -> Result<Inflow, ConfigError> {
+        let g = &dem.geom;
+        for (k, v) in [("depth_m", c.depth_m), ("unit_discharge_m2_s", c.unit_discharge_m2_s), ("duration_s", c.duration_s)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(path, format!("release.inflow.{k} must be positive, got {v}")));
+            }
+        }
+        let (ax, ay) = (c.from[0], c.from[1]);
+        let (bx, by) = (c.to[0], c.to[1]);
+        let width = ((bx - ax).powi(2) + (by - ay).powi(2)).sqrt();
+        if width <= 0.0 {
+            return Err(invalid(path, "release.inflow: `from` and `to` are the same point"));
+        }
+        // Length of the segment in each cell, by fine sampling (exact sums: each sample carries
+        // width/ns, so the lengths add up to the width).
+        let ns = ((width / g.cell) * 40.0).ceil().max(40.0) as usize;
+        let mut acc: std::collections::BTreeMap<usize, f64> = Default::default();
+        for k in 0..ns {
+            let s = (k as f64 + 0.5) / ns as f64;
+            let (x, y) = (ax + s * (bx - ax), ay + s * (by - ay));
+            let Some((i, j)) = g.cell_of(x, y) else {
+                return Err(invalid(path, format!("release.inflow: the segment leaves the DEM at ({x:.1}, {y:.1})")));
+            };
+            let cidx = g.idx(i, j);
+            if !dem.data[cidx].is_finite() {
+                return Err(invalid(path, format!("release.inflow: the segment crosses a NODATA cell at ({x:.1}, {y:.1})")));
+            }
+            *acc.entry(cidx).or_default() += width / ns as f64;
+        }
+        let direction = match c.azimuth_deg {
+            Some(az) => {
+                let a = az.to_radians();
+                (a.sin(), a.cos())
+            }
+            None => {
+                let (nx, ny) = (-(by - ay) / width, (bx - ax) / width);
+                let (mx, my) = ((ax + bx) / 2.0, (ay + by) / 2.0);
+                let z_at = |x: f64, y: f64| g.cell_of(x, y).map(|(i, j)| dem.get(i, j)).filter(|z| z.is_finite());
+                let plus = z_at(mx + nx * g.cell, my + ny * g.cell);
+                let minus = z_at(mx - nx * g.cell, my - ny * g.cell);
+                match (plus, minus) {
+                    (Some(p), Some(m)) if m < p => (-nx, -ny),
+                    (None, Some(_)) => (-nx, -ny),
+                    _ => (nx, ny),
+                }
+            }
+        };
+        Ok(Inflow {
+            cells: acc.into_iter().collect(),
+            width_m: width,
+            depth_m: c.depth_m,
+            unit_discharge_m2_s: c.unit_discharge_m2_s,
+            duration_s: c.duration_s,
+            direction,
+        })
+    }
+
+    fn erodible(&self, path: &Path, dem: &Raster<f64>) -> Result<Vec<f64>, ConfigError> {
+        let n = dem.geom.len();
+        let Some(e) = &self.erodible else { return Ok(vec![0.0; n]) };
+        let mut bands = e.bands.clone();
+        for b in &bands {
+            if !(b.depth_m.is_finite() && b.depth_m >= 0.0 && b.above_m.is_finite()) {
+                return Err(invalid(path, format!("erodible.bands: band above {} m has depth {} m; depths must be ≥ 0", b.above_m, b.depth_m)));
+            }
+        }
+        bands.sort_by(|a, b| b.above_m.total_cmp(&a.above_m));
+        let base_depth = e.depth_m;
+        if let Some(d) = base_depth
+            && !(d.is_finite() && d >= 0.0)
+        {
+            return Err(invalid(path, format!("erodible.depth_m must be ≥ 0, got {d}")));
+        }
+        let by_band = |z: f64| bands.iter().find(|b| z >= b.above_m).map(|b| b.depth_m);
+        let mut out = vec![0.0; n];
+        let area_depth: Option<Vec<Option<f64>>> = match &e.areas {
+            None => None,
+            Some(f) => {
+                let attr = if base_depth.is_some() { None } else { e.depth_attribute.as_deref() };
+                let layer = io::read_polygons(f, attr)?;
+                check_crs(path, dem, f, layer.crs_wkt.as_deref())?;
+                let mut d = vec![None; n];
+                for (k, p) in layer.polygons.iter().enumerate() {
+                    let v = base_depth.or(layer.values.get(k).copied().flatten());
+                    let mask = rasterize(&dem.geom, std::slice::from_ref(p));
+                    for (c, m) in mask.iter().enumerate() {
+                        if *m {
+                            d[c] = Some(v.unwrap_or(0.0));
+                        }
+                    }
+                }
+                Some(d)
+            }
+        };
+        if area_depth.is_none() && bands.is_empty() && base_depth.is_none() {
+            return Err(invalid(path, "erodible: give `areas` with `depth_m`/`depth_attribute`, `bands`, or `depth_m`"));
+        }
+        for c in 0..n {
+            let z = dem.data[c];
+            if !z.is_finite() {
+                continue;
+            }
+            out[c] = match &area_depth {
+                Some(ad) => match ad[c] {
+                    Some(d) if bands.is_empty() => d,
+                    Some(_) => by_band(z).unwrap_or(0.0),
+                    None => 0.0,
+                },
+                None if !bands.is_empty() => by_band(z).unwrap_or(0.0),
+                None => base_depth.unwrap_or(0.0),
+            };
+        }
+        Ok(out)
+    }
+}
+
+fn check_crs(scene: &Path, dem: &Raster<f64>, file: &Path, crs: Option<&str>) -> Result<(), ConfigError> {
+    if let (Some(a), Some(b)) = (dem.geom.crs_wkt.as_deref(), crs)
+        && !io::crs_equivalent(a, b)
+    {
+        let name = |w: &str| w.split('"').nth(1).unwrap_or("?").to_string();
+        return Err(invalid(
+            scene,
+            format!(
+                "{} is in CRS \"{}\" but the DEM is in \"{}\"; reproject one of them (e.g. in QGIS) so both use the same CRS",
+                file.display(),
+                name(b),
+                name(a)
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Distance along the thalweg (m) of each cell centre within `half_width` of it, NaN elsewhere.
+pub fn thalweg_coordinates(dem: &Raster<f64>, line: &Polyline, half_width: f64) -> Vec<f64> {
+    let g = &dem.geom;
+    let mut s = vec![f64::NAN; g.len()];
+    for j in 0..g.nrows {
+        for i in 0..g.ncols {
+            let (x, y) = g.center(i, j);
+            let (sv, d) = line.project(x, y);
+            if d <= half_width && dem.get(i, j).is_finite() {
+                s[g.idx(i, j)] = sv;
+            }
+        }
+    }
+    s
+}
+
+/// Loads and resolves a scene in one call.
+pub fn load_scene(path: &Path, overrides: &[(String, toml::Value)]) -> Result<(SceneFile, Scene), ConfigError> {
+    let sf = read_scene_file(path, overrides)?;
+    let sc = sf.resolve(path)?;
+    Ok((sf, sc))
+}
