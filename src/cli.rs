@@ -1,6 +1,7 @@
 //! Command-line interface: clap arguments turned into validated requests, and the writers of a
 //! run's results. Errors are anyhow here only.
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -106,7 +107,10 @@ fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
     }
     let scene = sf.resolve(&a.scene)?;
     let summary = run_and_write(&sf, &scene, &a.out, quiet)?;
-    println!(
+    // Printing must not panic when the reader has gone (e.g. `| head`).
+    let mut so = std::io::stdout().lock();
+    let _ = writeln!(
+        so,
         "{}: {} in {:.1} s simulated ({} steps, {:.2} s wall); runout {}; max speed {:.1} m/s; mass balance error {:.1e}",
         a.scene.display(),
         summary.stop_reason_text(),
@@ -117,8 +121,8 @@ fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
         summary.max_speed_m_s,
         summary.mass_balance_rel_error
     );
-    println!("results in {}", a.out.display());
-    println!("  map: {}", a.out.join("map.png").display());
+    let _ = writeln!(so, "results in {}", a.out.display());
+    let _ = writeln!(so, "  map: {}", a.out.join("map.png").display());
     Ok(())
 }
 

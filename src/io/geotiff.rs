@@ -147,6 +147,11 @@ pub fn read_geotiff(path: &Path) -> Result<Raster<f64>, IoError> {
         .read_image()
         .map_err(|e| tiff_err(path, "cannot decode the pixels", e))?;
     let (ncols, nrows) = (w as usize, h as usize);
+    if ncols == 0 || nrows == 0 {
+        return Err(geo_err(format!(
+            "the image is empty ({ncols} × {nrows} pixels)"
+        )));
+    }
     let north_up = to_f64(img).ok_or_else(|| {
         geo_err("unsupported sample type; convert with `gdal_translate -ot Float32`".into())
     })?;

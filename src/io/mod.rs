@@ -25,7 +25,7 @@ pub const NODATA_OUT: f64 = -9999.0;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RasterFormat {
-    #[serde(alias = "geotiff", alias = "tif")]
+    #[serde(rename = "geotiff", alias = "geo_tiff", alias = "tif")]
     GeoTiff,
     #[serde(alias = "asc")]
     Ascii,

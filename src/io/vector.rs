@@ -12,6 +12,9 @@ use shapefile::record::traits::HasXY;
 use shapefile::{Shape, ShapeReader};
 use std::path::Path;
 
+/// A ring of vertices and whether it is an outer boundary (else a hole).
+type TaggedRing = (bool, Vec<(f64, f64)>);
+
 /// Polygons of a layer with, per polygon, the requested numeric attribute.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct VectorLayer {
@@ -114,11 +117,7 @@ fn ring_area(r: &[(f64, f64)]) -> f64 {
 /// Builds polygons from rings tagged outer/inner: each inner ring goes to the outer ring that
 /// contains it (an inner ring inside none is taken as an outer ring, which forgives files with
 /// reversed ring orientation). Empty or degenerate rings are refused.
-fn assemble(
-    path: &Path,
-    feature: usize,
-    rings: Vec<(bool, Vec<(f64, f64)>)>,
-) -> Result<Vec<Polygon>, IoError> {
+fn assemble(path: &Path, feature: usize, rings: Vec<TaggedRing>) -> Result<Vec<Polygon>, IoError> {
     let mut polys: Vec<Polygon> = Vec::new();
     let mut holes = Vec::new();
     for (outer, pts) in rings {
@@ -191,7 +190,7 @@ fn xy<P: HasXY>(pts: &[P]) -> Vec<(f64, f64)> {
     pts.iter().map(|p| (p.x(), p.y())).collect()
 }
 
-fn poly_rings<P: HasXY>(p: &GenericPolygon<P>) -> Vec<(bool, Vec<(f64, f64)>)> {
+fn poly_rings<P: HasXY>(p: &GenericPolygon<P>) -> Vec<TaggedRing> {
     p.rings()
         .iter()
         .map(|r| {
@@ -486,11 +485,7 @@ fn array<'a>(
 }
 
 /// Polygon rings (first outer, rest holes) of one GeoJSON polygon's coordinates.
-fn polygon_rings(
-    path: &Path,
-    k: usize,
-    v: &Value,
-) -> Result<Vec<(bool, Vec<(f64, f64)>)>, IoError> {
+fn polygon_rings(path: &Path, k: usize, v: &Value) -> Result<Vec<TaggedRing>, IoError> {
     array(path, k, Some(v), "Polygon")?
         .iter()
         .enumerate()

@@ -1,0 +1,133 @@
+//! The `granava run` command end to end on a small synthetic scene: the files a user gets, the
+//! resolved scene that repeats the run, and errors that exit non-zero with a message.
+
+use std::path::Path;
+use std::process::Command;
+
+fn granava() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_granava"))
+}
+
+const SCENE: &str = r#"
+name = "cli test plane"
+[terrain.synthetic]
+kind = "inclined_plane"
+slope_deg = 35.0
+length_m = 150.0
+runout_m = 150.0
+width_m = 60.0
+cell_m = 5.0
+transition_radius_m = 50.0
+
+[release]
+polygon = [[10.0, -15.0], [40.0, -15.0], [40.0, 15.0], [10.0, 15.0]]
+thickness_m = 1.5
+
+[friction]
+law = "voellmy"
+mu = 0.3
+xi = 800.0
+
+[output]
+snapshots = [2.0, 4.0]
+"#;
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn run_writes_every_output_and_the_resolved_scene_repeats_it() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("plane.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let out = d.path().join("out");
+    let st = granava().args(["-q", "run"]).arg(&scene).arg("--out").arg(&out).output().unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    for f in [
+        "peak_depth_m.tif",
+        "peak_speed_m_s.tif",
+        "peak_pressure_kpa.tif",
+        "deposit_depth_m.tif",
+        "arrival_time_s.tif",
+        "snapshot_t00002.0s_depth_m.tif",
+        "snapshot_t00004.0s_speed_m_s.tif",
+        "timeseries.csv",
+        "summary.json",
+        "scene.resolved.toml",
+        "map.png",
+        "timeseries.png",
+    ] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    let s = summary(&out);
+    for k in [
+        "steps",
+        "simulated_time_s",
+        "wall_time_s",
+        "max_speed_m_s",
+        "max_depth_m",
+        "final_volume_m3",
+        "inflow_volume_m3",
+        "eroded_volume_m3",
+        "mass_balance_rel_error",
+        "stop_reason",
+        "runout_m",
+        "affected_area_m2",
+    ] {
+        assert!(s.get(k).is_some(), "summary.json lacks {k}");
+    }
+    assert!(s["mass_balance_rel_error"].as_f64().unwrap() < 1e-12);
+    let released = s["released_volume_m3"].as_f64().unwrap();
+    // 30 m × 30 m at 1.5 m slope-normal on 35°: volume per horizontal area 1.5/cos 35°.
+    let expect = 6.0 * 6.0 * 25.0 * 1.5 / 35f64.to_radians().cos();
+    assert!((released - expect).abs() < 1e-9 * expect, "{released} vs {expect}");
+
+    // The time series has a header and one row per second, starting at 0.
+    let ts = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
+    let mut lines = ts.lines();
+    assert!(lines.next().unwrap().starts_with("t_s,flowing_volume_m3,deposited_volume_m3,eroded_volume_m3,inflow_volume_m3"));
+    assert!(lines.next().unwrap().starts_with("0.0,"));
+
+    // The resolved scene carries the version and repeats the run exactly.
+    let resolved = out.join("scene.resolved.toml");
+    let text = std::fs::read_to_string(&resolved).unwrap();
+    assert!(text.starts_with("# granava "));
+    assert!(text.contains("h_min_m"), "defaults are not written out");
+    let out2 = d.path().join("out2");
+    let st = granava().args(["-q", "run"]).arg(&resolved).arg("--out").arg(&out2).output().unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let s2 = summary(&out2);
+    for k in ["steps", "max_speed_m_s", "runout_m", "affected_area_m2", "final_volume_m3"] {
+        assert_eq!(s[k], s2[k], "{k} differs on re-run");
+    }
+}
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("plane.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let mut outs = vec![];
+    for n in ["1", "2"] {
+        let out = d.path().join(format!("t{n}"));
+        let st = granava().args(["-q", "--threads", n, "run"]).arg(&scene).arg("--out").arg(&out).arg("--format").arg("ascii").output().unwrap();
+        assert!(st.status.success());
+        outs.push(out);
+    }
+    for f in ["peak_depth_m.asc", "peak_pressure_kpa.asc", "deposit_depth_m.asc"] {
+        assert_eq!(std::fs::read(outs[0].join(f)).unwrap(), std::fs::read(outs[1].join(f)).unwrap(), "{f}");
+    }
+}
+
+#[test]
+fn bad_scene_exits_non_zero_with_the_key_named() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("bad.toml");
+    std::fs::write(&scene, SCENE.replace("thickness_m", "thikness_m")).unwrap();
+    let st = granava().args(["-q", "run"]).arg(&scene).arg("--out").arg(d.path().join("o")).output().unwrap();
+    assert!(!st.status.success());
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(err.contains("thikness_m") && err.contains("bad.toml"), "{err}");
+    assert!(!d.path().join("o/summary.json").exists());
+}
