@@ -10,6 +10,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::granular::{GranularLaw, GranularParams, ResistanceForm};
+
 /// Local flow state a friction law may depend on.
 #[derive(Clone, Copy, Debug)]
 pub struct BasalState {
@@ -60,6 +62,28 @@ pub trait FrictionLaw {
     }
 }
 
+/// The granular law with its state-independent constants computed once (serde goes through
+/// `GranularParams`, so a scene names only the parameters).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(from = "GranularParams", into = "GranularParams")]
+pub struct Granular {
+    pub params: GranularParams,
+    pub law: GranularLaw,
+}
+
+impl From<GranularParams> for Granular {
+    fn from(params: GranularParams) -> Self {
+        let law = params.law();
+        Self { params, law }
+    }
+}
+
+impl From<Granular> for GranularParams {
+    fn from(g: Granular) -> Self {
+        g.params
+    }
+}
+
 /// The friction laws a scene can name.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "law", rename_all = "snake_case", deny_unknown_fields)]
@@ -68,6 +92,8 @@ pub enum Friction {
     Coulomb { mu: f64 },
     /// Voellmy: τ_b = μ ρ g h cosθ + ρ g u²/ξ, i.e. μ_b = μ + u²/(ξ h cosθ); ξ in m/s².
     Voellmy { mu: f64, xi: f64 },
+    /// The paper's granular law (MODEL.md §1–3): φ′, δ, and the constants of §6.
+    Granular(Granular),
 }
 
 impl Friction {
@@ -84,6 +110,16 @@ impl Friction {
                 }
                 Ok(())
             }
+            Friction::Granular(ref g) => g.params.validate(),
+        }
+    }
+
+    /// Slope (tan θ) at or below which a slow flow is a plug and may deposit: α tan φ_s for the
+    /// granular law, μ for Coulomb and Voellmy.
+    pub fn plug_tan(&self) -> f64 {
+        match *self {
+            Friction::Coulomb { mu } | Friction::Voellmy { mu, .. } => mu,
+            Friction::Granular(ref g) => g.law.plug_tan(),
         }
     }
 }
@@ -106,6 +142,15 @@ impl FrictionLaw for Friction {
             Friction::Voellmy { mu, xi } => {
                 mu + s.speed * s.speed / (xi * (s.h * s.cos_theta).max(1e-12))
             }
+            Friction::Granular(ref g) => g.law.mu(s),
+        }
+    }
+
+    #[inline]
+    fn mu_static(&self, _s: &BasalState) -> f64 {
+        match *self {
+            Friction::Coulomb { mu } | Friction::Voellmy { mu, .. } => mu,
+            Friction::Granular(ref g) => g.law.mu_static(),
         }
     }
 
@@ -123,8 +168,43 @@ impl FrictionLaw for Friction {
                 let b = a * w * w / (xi * (s.h * s.cos_theta).max(1e-12));
                 2.0 * r / (1.0 + (1.0 + 4.0 * b * r).sqrt())
             }
+            Friction::Granular(ref g) => match g.law.form {
+                ResistanceForm::Regularised => granular_implicit(&g.law, m_star, a, w, s),
+                ResistanceForm::PaperLiteral => {
+                    // μ_b = c u² (printed Eq. 10): m + a c w² m² = m*.
+                    let c = g.law.paper_literal(&BasalState { speed: 1.0, ..*s });
+                    let b = a * c * w * w;
+                    2.0 * m_star / (1.0 + (1.0 + 4.0 * b * m_star).sqrt())
+                }
+            },
         }
     }
+}
+
+/// Closed-form backward-Euler step for the regularised granular law. With x = m·w/V_g the law
+/// is linear in x in the plug regime (μ = a + Bx) and, in the shear regime, x is a quadratic in
+/// the shear variable s (Bx = s² + A′B s + b − a, μ = b + s²); both give a quadratic.
+fn granular_implicit(l: &GranularLaw, m_star: f64, imp: f64, w: f64, s: &BasalState) -> f64 {
+    if m_star <= imp * l.a {
+        return 0.0;
+    }
+    let vg = (super::G * s.h.max(1e-9) * s.cos_theta).sqrt();
+    let (a, b, bb) = (l.a, l.b, l.big_b);
+    // Plug: m (1 + imp·B·w/V_g) = m* − imp·a.
+    let m = (m_star - imp * a) / (1.0 + imp * bb * w / vg);
+    let x0 = (b - a) / bb;
+    if m * w / vg <= x0 {
+        return m;
+    }
+    // Shear: c (s² + q s + b − a) + imp (b + s²) = m*, c = V_g/(w B), q = A′B.
+    let q = 0.4 * (s.h.max(1e-9) / l.d_p1()) * (l.cs0() / l.k_sum(s.c1)).sqrt() * bb;
+    let c = vg / (w * bb);
+    let qa = c + imp;
+    let qb = c * q;
+    let qc = c * (b - a) + imp * b - m_star;
+    // qc < 0 here (the plug root overshot x0); the positive root, without cancellation.
+    let sq = 2.0 * (-qc) / (qb + (qb * qb - 4.0 * qa * qc).sqrt());
+    c * (sq * sq + q * sq + b - a)
 }
 
 #[cfg(test)]
@@ -172,6 +252,37 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn granular_closed_form_matches_generic_root() {
+        for p in [
+            GranularParams::default(),
+            GranularParams { phi_prime: 0.125, delta_deg: 5.0, ..Default::default() },
+            GranularParams { form: ResistanceForm::PaperLiteral, ..Default::default() },
+        ] {
+            let f = Friction::Granular(p.into());
+            for c1 in [0.0, 0.3] {
+                let s = BasalState { h: 2.0, speed: 0.0, cos_theta: 0.7, tan_theta: 1.0, c1 };
+                for m_star in [0.01, 1.0, 10.0, 60.0, 300.0] {
+                    let (a, w) = (0.05 * 9.81 * 2.0, 0.9 / 2.5);
+                    let exact = f.implicit_momentum(m_star, a, w, &s);
+                    let generic = Generic(f.clone()).implicit_momentum(m_star, a, w, &s);
+                    assert!((exact - generic).abs() <= 1e-9 * m_star.max(1.0), "{m_star}: {exact} vs {generic}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn granular_scene_syntax() {
+        let f: Friction = toml::from_str("law = \"granular\"\nphi_prime = 0.125\ndelta_deg = 5.0\n").unwrap();
+        let Friction::Granular(g) = &f else { panic!("{f:?}") };
+        assert_eq!(g.params.phi_prime, 0.125);
+        assert_eq!(g.params.cs0, 0.56);
+        assert!(toml::from_str::<Friction>("law = \"granular\"\nphi_primes = 0.1\n").is_err());
+        let back = toml::to_string(&f).unwrap();
+        assert!(back.contains("law = \"granular\"") && back.contains("phi_prime = 0.125"), "{back}");
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! Physical laws as pure functions of local state. Knows nothing of grids or files.
 pub mod friction;
+pub mod granular;
 
 pub use friction::{BasalState, Friction, FrictionLaw};
 

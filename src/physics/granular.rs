@@ -1,0 +1,465 @@
+//! The granular snow model of the seed paper (J. Hydrosci. Hydraul. Eng. 17(1), 1999), in the
+//! implementable reading of MODEL.md: basal resistance (Eqs. 1–14), snowball flocculation
+//! (Eqs. 15–19). Erosion and deposition rates (Eqs. 20–21) are in `processes`.
+//!
+//! Two solid phases: snow particles (d_ps, volume fraction c̃_s) and snowballs (d_p1, c1), with
+//! c̃_s + c1 = c̃_s0 (Eq. 7). Densities enter only as ratios: ρ_ps = ρ_p1, ρ_m = c̃_s0 ρ_p1.
+
+use serde::{Deserialize, Serialize};
+
+use super::G;
+use super::friction::BasalState;
+
+/// 4√15 / (75√π): the collisional prefactor of K1 and K2 (dense-limit kinetic theory).
+const A_COLL: f64 = 0.116_556_821_017_362_77;
+
+/// How the basal resistance is evaluated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ResistanceForm {
+    /// MODEL.md §3: Johnson–Jackson wall law plus the shear layer as an effective friction
+    /// μ_b(U, h, c1), defined on any slope; equal to Eq. 10 at uniform equilibrium.
+    #[default]
+    Regularised,
+    /// Eq. 10 as printed, τ_b = ρ f U², with U_s1 floored at `us1_floor` where the printed slip
+    /// law turns negative (tanθ < α tanδ). Kept to chart the difference.
+    PaperLiteral,
+}
+
+/// The solid volume V in the flocculation rate (Eq. 17), MODEL.md §4.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum FlocculationVolume {
+    /// V = c̄_m = c̃_s0: coagulation conserves solid volume; exponential decay of n∞.
+    #[default]
+    BulkFraction,
+    /// V = π d_ps³ n∞ / 6 ≈ c̃_s: saturating kinetics.
+    ParticleVolume,
+}
+
+/// Parameters of the granular law, defaults from MODEL.md §6 (the dry Gongen-dake case).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GranularParams {
+    /// Specularity coefficient φ′ (dimensionless, > 0). Default 0.04 (dry case).
+    pub phi_prime: f64,
+    /// Bed friction angle δ (degrees). Default 2.
+    pub delta_deg: f64,
+    /// Bulk solids fraction c̃_s0. Default 0.56.
+    pub cs0: f64,
+    /// Snow-particle diameter d_ps (m). Default 0.002.
+    pub d_ps_m: f64,
+    /// Snowball diameter d_p1 (m). Default 0.1.
+    pub d_p1_m: f64,
+    /// Restitution coefficient of snow particles e_s. Default 0.4.
+    pub e_s: f64,
+    /// Restitution coefficient of snowballs e1. Default 0.4.
+    pub e_1: f64,
+    /// Exponent m of Eq. 8. Default 0.2.
+    pub m_exponent: f64,
+    /// Maximum packing c* (assumed, random close packing). Default 0.65.
+    pub c_star: f64,
+    /// Minimum fraction for a static skeleton c_smin (assumed, < c̃_s0). Default 0.50.
+    pub cs_min: f64,
+    /// Slope angle (degrees) below which the flow is a plug (K = 0); sets tan φ_s = tan θ_K0 / α
+    /// (assumed from the paper's "K = 0 below about 38°"). Default 38.
+    pub plug_below_deg: f64,
+    /// Which resistance form. Default regularised.
+    pub form: ResistanceForm,
+    /// Floor of U_s1 in the paper-literal form (dimensionless). Default 0.5.
+    pub us1_floor: f64,
+}
+
+impl Default for GranularParams {
+    fn default() -> Self {
+        Self {
+            phi_prime: 0.04,
+            delta_deg: 2.0,
+            cs0: 0.56,
+            d_ps_m: 0.002,
+            d_p1_m: 0.1,
+            e_s: 0.4,
+            e_1: 0.4,
+            m_exponent: 0.2,
+            c_star: 0.65,
+            cs_min: 0.50,
+            plug_below_deg: 38.0,
+            form: ResistanceForm::Regularised,
+            us1_floor: 0.5,
+        }
+    }
+}
+
+/// Radial distribution function g0(c) = [1 − (c/c*)^{1/3}]⁻¹ (Eq. 6), c capped below c*.
+#[inline]
+pub fn g0(c: f64, c_star: f64) -> f64 {
+    let c = c.clamp(0.0, 0.999 * c_star);
+    1.0 / (1.0 - (c / c_star).cbrt())
+}
+
+/// Constants of the law that do not depend on the local state, computed once.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GranularLaw {
+    pub p_phi_prime: f64,
+    /// α (Eq. 8).
+    pub alpha: f64,
+    /// Coulomb part a = α tan δ.
+    pub a: f64,
+    /// Onset of internal shear b = α tan φ_s.
+    pub b: f64,
+    /// Slip coefficient B of the wall law.
+    pub big_b: f64,
+    cs0: f64,
+    d_ratio: f64,
+    d_p1: f64,
+    e_s: f64,
+    e_1: f64,
+    c_star: f64,
+    tan_delta: f64,
+    tan_phi_s: f64,
+    pub form: ResistanceForm,
+    us1_floor: f64,
+}
+
+impl GranularParams {
+    /// Checks physical ranges, naming the key (under `friction.`).
+    pub fn validate(&self) -> Result<(), String> {
+        let p = self;
+        let bad = |k: &str, why: &str, v: f64| Err(format!("friction.{k} {why}, got {v}"));
+        if !(p.phi_prime > 0.0 && p.phi_prime <= 1.0) {
+            return bad("phi_prime", "(specularity coefficient) must be in (0, 1]", p.phi_prime);
+        }
+        if !(p.delta_deg >= 0.0 && p.delta_deg < 60.0) {
+            return bad("delta_deg", "(bed friction angle) must be in [0, 60) degrees", p.delta_deg);
+        }
+        if !(p.c_star > 0.0 && p.c_star < 0.75) {
+            return bad("c_star", "must be in (0, 0.75)", p.c_star);
+        }
+        if !(p.cs0 > 0.0 && p.cs0 < p.c_star) {
+            return bad("cs0", "must be in (0, c_star)", p.cs0);
+        }
+        if !(p.cs_min >= 0.0 && p.cs_min < p.cs0) {
+            return bad("cs_min", "must be in [0, cs0)", p.cs_min);
+        }
+        if !(p.d_ps_m > 0.0 && p.d_p1_m > p.d_ps_m && p.d_p1_m < 10.0) {
+            return bad("d_p1_m", "must exceed d_ps_m > 0 (snowballs are larger than particles)", p.d_p1_m);
+        }
+        for (k, e) in [("e_s", p.e_s), ("e_1", p.e_1)] {
+            if !(0.0..1.0).contains(&e) {
+                return bad(k, "(restitution) must be in [0, 1)", e);
+            }
+        }
+        if !(p.m_exponent > 0.0 && p.m_exponent.is_finite()) {
+            return bad("m_exponent", "must be positive", p.m_exponent);
+        }
+        if !(p.plug_below_deg > 0.0 && p.plug_below_deg < 89.0) {
+            return bad("plug_below_deg", "must be in (0, 89) degrees", p.plug_below_deg);
+        }
+        if !(p.us1_floor > 0.0) {
+            return bad("us1_floor", "must be positive", p.us1_floor);
+        }
+        let l = self.law();
+        if !(l.alpha > 0.0 && l.alpha < 1.0) {
+            return Err(format!(
+                "friction: α = ((cs0 − cs_min)/(c_star − cs_min))^m = {} must lie in (0, 1); adjust cs0, cs_min or c_star",
+                l.alpha
+            ));
+        }
+        if l.b <= l.a {
+            return Err("friction: the plug limit tan(plug_below_deg) must exceed α tan(delta_deg)".into());
+        }
+        Ok(())
+    }
+
+    pub fn law(&self) -> GranularLaw {
+        let p = self;
+        let x = ((p.cs0 - p.cs_min) / (p.c_star - p.cs_min)).clamp(0.0, 1.0);
+        let alpha = x.powf(p.m_exponent);
+        let tan_delta = p.delta_deg.to_radians().tan();
+        let tan_phi_s = p.plug_below_deg.to_radians().tan() / alpha.max(1e-12);
+        let g0s = g0(p.cs0, p.c_star);
+        let big_b = std::f64::consts::PI * 3f64.sqrt() * p.phi_prime / (6.0 * p.c_star)
+            * ((1.0 - alpha) * g0s / (2.0 * (1.0 + p.e_s) * p.cs0)).sqrt();
+        GranularLaw {
+            p_phi_prime: p.phi_prime,
+            alpha,
+            a: alpha * tan_delta,
+            b: alpha * tan_phi_s,
+            big_b,
+            cs0: p.cs0,
+            d_ratio: p.d_ps_m / p.d_p1_m,
+            d_p1: p.d_p1_m,
+            e_s: p.e_s,
+            e_1: p.e_1,
+            c_star: p.c_star,
+            tan_delta,
+            tan_phi_s,
+            form: p.form,
+            us1_floor: p.us1_floor,
+        }
+    }
+}
+
+impl GranularLaw {
+    /// K1 + K2 + K3 (Eq. 5) at snowball fraction c1.
+    pub fn k_sum(&self, c1: f64) -> f64 {
+        let (k1, k2, k3) = self.k_parts(c1);
+        k1 + k2 + k3
+    }
+
+    /// (K1, K2, K3) of Eq. 5.
+    pub fn k_parts(&self, c1: f64) -> (f64, f64, f64) {
+        let c1 = c1.clamp(0.0, self.cs0);
+        let cs = self.cs0 - c1;
+        let g01 = g0(c1, self.c_star);
+        let g0s = g0(cs, self.c_star);
+        let k1 = A_COLL * (1.0 + self.e_s) / (1.0 - self.e_s).sqrt() * cs * cs * g0s * self.d_ratio * self.d_ratio / g01;
+        let k2 = A_COLL * (1.0 + self.e_1) / (1.0 - self.e_1).sqrt() * c1 * c1 * g01;
+        let k3 = 1.0 / (3.0 * g01 * (15.0 * std::f64::consts::PI * (1.0 - self.e_1)).sqrt());
+        (k1, k2, k3)
+    }
+
+    /// A′ = 0.4 (h/d_p1) √(ρ_m/(ρ_p1 ΣK)): shear speed per √(g h cosθ) per s (MODEL.md §3).
+    #[inline]
+    fn a_prime(&self, h: f64, c1: f64) -> f64 {
+        0.4 * (h / self.d_p1) * (self.cs0 / self.k_sum(c1)).sqrt()
+    }
+
+    /// Effective friction μ_b and the shear part of the speed U − u_s (m/s), regularised form.
+    pub fn regularised(&self, s: &BasalState) -> (f64, f64) {
+        let vg = (G * s.h.max(1e-9) * s.cos_theta).sqrt();
+        let x = s.speed.abs() / vg;
+        let (a, b, bb) = (self.a, self.b, self.big_b);
+        if x <= (b - a) / bb {
+            return (a + bb * x, 0.0);
+        }
+        let ap = self.a_prime(s.h.max(1e-9), s.c1);
+        let q = ap * bb;
+        let sq = 0.5 * (-q + (q * q + 4.0 * (bb * x - b + a)).sqrt());
+        (b + sq * sq, vg * ap * sq)
+    }
+
+    /// Dimensionless slip speed U_s1 of Eqs. 13 + 14 (printed form; negative below α tan δ).
+    pub fn us1_printed(&self, tan_theta: f64) -> f64 {
+        // Eq. 13 + 14 sum to (tanθ − α tanδ) / (B √tanθ).
+        (tan_theta - self.alpha * self.tan_delta) / (self.big_b * tan_theta.max(1e-12).sqrt())
+    }
+
+    /// K of Eq. 11 (uniform-flow reading).
+    pub fn k_uniform(&self, h: f64, tan_theta: f64, c1: f64) -> f64 {
+        let r = h / self.d_p1;
+        self.cs0 / self.k_sum(c1) * r * r * (1.0 - self.alpha * self.tan_phi_s / tan_theta.max(1e-12)).max(0.0)
+    }
+
+    /// Eq. 10 as printed: μ_b = f U² / (g h cosθ), f = (0.4√K + U_s1)⁻², U_s1 floored.
+    pub fn paper_literal(&self, s: &BasalState) -> f64 {
+        let us1 = self.us1_printed(s.tan_theta).max(self.us1_floor);
+        let k = self.k_uniform(s.h, s.tan_theta, s.c1);
+        let f = 1.0 / (0.4 * k.sqrt() + us1).powi(2);
+        f * s.speed * s.speed / (G * s.h.max(1e-9) * s.cos_theta)
+    }
+
+    /// Effective friction coefficient in the configured form.
+    #[inline]
+    pub fn mu(&self, s: &BasalState) -> f64 {
+        match self.form {
+            ResistanceForm::Regularised => self.regularised(s).0,
+            ResistanceForm::PaperLiteral => self.paper_literal(s),
+        }
+    }
+
+    /// Yield coefficient at rest: α tan δ (regularised), 0 for the printed law.
+    pub fn mu_static(&self) -> f64 {
+        match self.form {
+            ResistanceForm::Regularised => self.a,
+            ResistanceForm::PaperLiteral => 0.0,
+        }
+    }
+
+    /// Depth-mean shear rate γ̄ = (5/3)(U − u_s)/h (1/s); zero in the plug regime.
+    pub fn mean_shear_rate(&self, s: &BasalState) -> f64 {
+        match self.form {
+            ResistanceForm::Regularised => 5.0 / 3.0 * self.regularised(s).1 / s.h.max(1e-9),
+            ResistanceForm::PaperLiteral => {
+                // Uniform-flow profile: γ̄ = (2/3) u* √K / h.
+                let sin = s.tan_theta * s.cos_theta;
+                let ustar = (G * s.h * sin.max(0.0)).sqrt();
+                2.0 / 3.0 * ustar * self.k_uniform(s.h, s.tan_theta, s.c1).sqrt() / s.h.max(1e-9)
+            }
+        }
+    }
+
+    /// Speed of uniform flow at slope θ (rad), slope-normal depth h, snowball fraction c1 (Eqs.
+    /// 9–14): U = u*(U_s1 + 0.4 √K), u* = √(g h sinθ).
+    pub fn uniform_speed(&self, theta: f64, h: f64, c1: f64) -> f64 {
+        let t = theta.tan();
+        let ustar = (G * h * theta.sin()).sqrt();
+        ustar * (self.us1_printed(t) + 0.4 * self.k_uniform(h, t, c1).sqrt())
+    }
+
+    /// Slope below which a slow flow is a plug (deposition may act there): tan θ ≤ α tan φ_s.
+    pub fn plug_tan(&self) -> f64 {
+        self.b
+    }
+}
+
+/// Snow-temperature factor E_T = exp(−|T_s|/a) (Eq. 18), T_s and a in °C.
+pub fn temperature_factor(t_s_c: f64, a_c: f64) -> f64 {
+    (-t_s_c.abs() / a_c).exp()
+}
+
+/// Snowball fraction c1 from the number density relative to fresh snow, ν = n∞/n_b (Eq. 19
+/// inverted): c1 = c̃_s0 (1 − ν) / (1 − (d_ps/d_p1)³), clipped to [0, c̃_s0].
+#[inline]
+pub fn c1_of_nu(nu: f64, cs0: f64, d_ratio: f64) -> f64 {
+    (cs0 * (1.0 - nu) / (1.0 - d_ratio.powi(3))).clamp(0.0, cs0)
+}
+
+/// Number density of fresh snow n_b = 6 c̃_s0 / (π d_ps³) (m⁻³).
+pub fn fresh_number_density(cs0: f64, d_ps: f64) -> f64 {
+    6.0 * cs0 / (std::f64::consts::PI * d_ps.powi(3))
+}
+
+/// Exact update of ν = n∞/n_b over dt at constant shear rate (Eq. 17):
+/// bulk fraction: ν e^{−(4/π) c̃_s0 E_T γ̄ dt}; particle volume (V = c̃_s0 ν): logistic decay.
+#[inline]
+pub fn flocculate(nu: f64, gamma: f64, e_t: f64, cs0: f64, dt: f64, v: FlocculationVolume) -> f64 {
+    let k = 4.0 / std::f64::consts::PI * cs0 * e_t * gamma * dt;
+    match v {
+        FlocculationVolume::BulkFraction => nu * (-k).exp(),
+        FlocculationVolume::ParticleVolume => nu / (1.0 + k * nu),
+    }
+}
+
+impl GranularLaw {
+    pub fn cs0(&self) -> f64 {
+        self.cs0
+    }
+    pub fn d_ratio(&self) -> f64 {
+        self.d_ratio
+    }
+    pub fn d_p1(&self) -> f64 {
+        self.d_p1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dry() -> GranularLaw {
+        GranularParams::default().law()
+    }
+    fn wet() -> GranularLaw {
+        GranularParams { phi_prime: 0.125, delta_deg: 5.0, ..Default::default() }.law()
+    }
+    fn state(h: f64, speed: f64, theta_deg: f64, c1: f64) -> BasalState {
+        let t = theta_deg.to_radians();
+        BasalState { h, speed, cos_theta: t.cos(), tan_theta: t.tan(), c1 }
+    }
+
+    #[test]
+    fn constants_of_model_md() {
+        let d = dry();
+        assert!((d.alpha - 0.833).abs() < 5e-4, "alpha {}", d.alpha);
+        assert!((d.big_b - 0.083).abs() < 5e-4, "B dry {}", d.big_b);
+        assert!((wet().big_b - 0.259).abs() < 5e-4, "B wet {}", wet().big_b);
+        let phi_s = (d.b / d.alpha).atan().to_degrees();
+        assert!((phi_s - 43.2).abs() < 0.05, "phi_s {phi_s}");
+    }
+
+    #[test]
+    fn uniform_flow_speeds_of_model_md() {
+        // MODEL.md §6, H = 2.5 m, c1 = 0, printed to 0.1 m/s.
+        for (law, expect) in [(dry(), [30.5, 39.9, 106.8]), (wet(), [9.0, 12.0, 72.9])] {
+            for (th, e) in [30.0f64, 38.0, 45.0].iter().zip(expect) {
+                let u = law.uniform_speed(th.to_radians(), 2.5, 0.0);
+                assert!((u - e).abs() < 0.051, "{th}°: {u} vs {e}");
+            }
+        }
+    }
+
+    #[test]
+    fn mu_at_uniform_equilibrium_is_tan_theta() {
+        for law in [dry(), wet()] {
+            for th in [20.0f64, 30.0, 38.0, 45.0, 50.0] {
+                for c1 in [0.0, 0.1, 0.3] {
+                    let u = law.uniform_speed(th.to_radians(), 2.5, c1);
+                    let mu = law.regularised(&state(2.5, u, th, c1)).0;
+                    assert!((mu - th.to_radians().tan()).abs() < 1e-9, "{th}° c1 {c1}: {mu}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn f_identity_of_eq10() {
+        for (k, u1) in [(123.4f64, 5.6f64), (0.0, 3.0), (1e4, 0.1)] {
+            let lhs = 4.0 / 25.0 * k + 0.8 * k.sqrt() * u1 + u1 * u1;
+            assert!((lhs - (0.4 * k.sqrt() + u1).powi(2)).abs() < 1e-9 * lhs.max(1.0));
+        }
+    }
+
+    #[test]
+    fn mu_continuous_and_monotone_in_speed() {
+        for law in [dry(), wet()] {
+            for c1 in [0.0, 0.2, 0.45] {
+                let h = 1.7;
+                let vg = (G * h * 40f64.to_radians().cos()).sqrt();
+                let x0 = (law.b - law.a) / law.big_b;
+                let at = |x: f64| law.regularised(&state(h, x * vg, 40.0, c1)).0;
+                // Continuous across the plug/shear boundary.
+                assert!((at(x0 * (1.0 - 1e-9)) - at(x0 * (1.0 + 1e-9))).abs() < 1e-7);
+                let mut prev = -1.0;
+                for k in 0..2000 {
+                    let mu = at(k as f64 * 0.05);
+                    assert!(mu >= prev, "not monotone at x = {}", k as f64 * 0.05);
+                    prev = mu;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn flat_ground_is_finite_and_rigid() {
+        // tanθ < α tanδ where the printed slip law is singular: finite resistance, plug regime.
+        let law = dry();
+        let s = state(2.0, 10.0, 0.0, 0.0);
+        let (mu, shear) = law.regularised(&s);
+        assert!(mu.is_finite() && mu > law.a && shear == 0.0);
+        // Rigid-body deceleration g(a + B U/√(gh)) = g a + λ U with λ = B √(g/h).
+        let lam = law.big_b * (G / 2.0).sqrt();
+        assert!((G * mu - (G * law.a + lam * 10.0)).abs() < 1e-12);
+        assert!(law.us1_printed(0.0).is_finite() && law.us1_printed(0.0) < 0.0);
+        assert!(law.paper_literal(&s).is_finite());
+    }
+
+    #[test]
+    fn flocculation_matches_the_closed_form_and_bounds() {
+        let (cs0, dr) = (0.56, 0.02);
+        let e_t = temperature_factor(-2.0, 0.8);
+        assert!((e_t - (-2.5f64).exp()).abs() < 1e-15);
+        let (g, t) = (12.0, 3.0);
+        let mut nu = 1.0;
+        for _ in 0..300 {
+            nu = flocculate(nu, g, e_t, cs0, t / 300.0, FlocculationVolume::BulkFraction);
+        }
+        let exact = (-(4.0 / std::f64::consts::PI) * cs0 * e_t * g * t).exp();
+        assert!((nu - exact).abs() < 1e-12);
+        for nu in [0.0, 0.3, 1.0, 1.5] {
+            let c1 = c1_of_nu(nu, cs0, dr);
+            assert!((0.0..=cs0).contains(&c1));
+        }
+        assert_eq!(c1_of_nu(1.0, cs0, dr), 0.0);
+        assert!((fresh_number_density(0.56, 0.002) - 1.337e8).abs() < 1e5);
+    }
+
+    #[test]
+    fn validation_names_keys() {
+        let p = GranularParams { phi_prime: 0.0, ..Default::default() };
+        assert!(p.validate().unwrap_err().contains("friction.phi_prime"));
+        let p = GranularParams { cs_min: 0.6, ..Default::default() };
+        assert!(p.validate().unwrap_err().contains("cs_min"));
+        assert!(GranularParams::default().validate().is_ok());
+    }
+}
