@@ -161,6 +161,29 @@ pub enum Synthetic {
         size_m: f64,
         cell_m: f64,
     },
+    /// A path built from straight segments of the long profile (each `length_m` measured
+    /// along the slope at `slope_deg`), joined smoothly over `transition_m` of horizontal
+    /// distance, starting at `top_elevation_m`, with a parabolic channel `channel_width_m` wide
+    /// and `channel_depth_m` deep along it. For analog terrains built from a description.
+    Profile {
+        top_elevation_m: f64,
+        segments: Vec<ProfileSegment>,
+        transition_m: f64,
+        width_m: f64,
+        channel_width_m: f64,
+        channel_depth_m: f64,
+        cell_m: f64,
+    },
+}
+
+/// One straight reach of a `Profile` terrain.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProfileSegment {
+    /// Length along the slope (m).
+    pub length_m: f64,
+    /// Inclination (degrees, ≥ 0, descending with x).
+    pub slope_deg: f64,
 }
 
 /// Error of synthetic terrain parameters.
@@ -269,6 +292,59 @@ impl Synthetic {
                 Ok(sample(geom, |x, y| {
                     let r = (x * x + y * y).sqrt().min(radius_m) / radius_m;
                     depth_m * r * r
+                }))
+            }
+            Synthetic::Profile {
+                top_elevation_m,
+                ref segments,
+                transition_m,
+                width_m,
+                channel_width_m,
+                channel_depth_m,
+                cell_m,
+            } => {
+                pos("width_m", width_m)?;
+                pos("cell_m", cell_m)?;
+                pos("channel_width_m", channel_width_m)?;
+                if !(channel_depth_m >= 0.0 && transition_m >= 0.0 && top_elevation_m.is_finite()) {
+                    return Err(SyntheticError("`channel_depth_m` and `transition_m` must be ≥ 0".into()));
+                }
+                if segments.is_empty() {
+                    return Err(SyntheticError("`segments` must list at least one reach".into()));
+                }
+                // Break points (horizontal x, z) of the long profile.
+                let mut pts = vec![(0.0, top_elevation_m)];
+                for (k, sg) in segments.iter().enumerate() {
+                    if !(sg.length_m > 0.0 && sg.slope_deg >= 0.0 && sg.slope_deg < 80.0) {
+                        return Err(SyntheticError(format!(
+                            "segment {k}: length_m must be > 0 and slope_deg in [0, 80), got {} m at {}°",
+                            sg.length_m, sg.slope_deg
+                        )));
+                    }
+                    let th = sg.slope_deg.to_radians();
+                    let (x0, z0) = pts[pts.len() - 1];
+                    pts.push((x0 + sg.length_m * th.cos(), z0 - sg.length_m * th.sin()));
+                }
+                let lx = pts[pts.len() - 1].0;
+                let geom = grid(lx, width_m, cell_m, false);
+                let half_w = channel_width_m / 2.0;
+                let zline = |x: f64| -> f64 {
+                    let k = pts.partition_point(|p| p.0 <= x).clamp(1, pts.len() - 1);
+                    let ((xa, za), (xb, zb)) = (pts[k - 1], pts[k]);
+                    za + (zb - za) * ((x - xa) / (xb - xa)).clamp(0.0, 1.0)
+                };
+                // Smooth the kinks by averaging the polyline over a window of `transition_m`:
+                // a parabolic fillet between reaches, exact slopes away from them.
+                let w = transition_m;
+                let n_avg = 16;
+                Ok(sample(geom, |x, y| {
+                    let along = if w > 0.0 {
+                        (0..n_avg).map(|m| zline(x + w * ((m as f64 + 0.5) / n_avg as f64 - 0.5))).sum::<f64>() / n_avg as f64
+                    } else {
+                        zline(x)
+                    };
+                    let q = (y / half_w).clamp(-1.0, 1.0);
+                    along + channel_depth_m * (q * q - 1.0)
                 }))
             }
         }

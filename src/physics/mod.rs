@@ -1,6 +1,7 @@
 //! Physical laws as pure functions of local state. Knows nothing of grids or files.
 pub mod friction;
 pub mod granular;
+pub mod processes;
 
 pub use friction::{BasalState, Friction, FrictionLaw};
 
