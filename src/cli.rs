@@ -21,7 +21,11 @@ use crate::terrain::Raster;
 pub const VERSION_LINE: &str = concat!("granava ", env!("CARGO_PKG_VERSION"));
 
 #[derive(Parser, Debug)]
-#[command(name = "granava", version, about = "Granular dense-snow avalanche simulation, calibration and hazard maps")]
+#[command(
+    name = "granava",
+    version,
+    about = "Granular dense-snow avalanche simulation, calibration and hazard maps"
+)]
 pub struct Cli {
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long, global = true)]
@@ -65,7 +69,10 @@ pub fn main_with(cli: Cli) -> Result<()> {
         if n == 0 {
             bail!("--threads must be at least 1");
         }
-        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("setting up the thread pool")?;
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("setting up the thread pool")?;
     }
     match cli.cmd {
         Cmd::Run(a) => cmd_run(a, cli.quiet),
@@ -79,7 +86,10 @@ impl Observer for Progress {
         if let Some(pb) = &self.0 {
             pb.set_length((t_end_s * 10.0) as u64);
             pb.set_position((row.t_s * 10.0) as u64);
-            pb.set_message(format!("t = {:.0} s, max speed {:.1} m/s, moving {:.0} m³", row.t_s, row.max_speed_m_s, row.flowing_volume_m3));
+            pb.set_message(format!(
+                "t = {:.0} s, max speed {:.1} m/s, moving {:.0} m³",
+                row.t_s, row.max_speed_m_s, row.flowing_volume_m3
+            ));
         }
     }
 }
@@ -97,7 +107,11 @@ fn progress(quiet: bool) -> Progress {
 }
 
 fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
-    let overrides = a.set.iter().map(|s| config::parse_override(s).map_err(anyhow::Error::msg)).collect::<Result<Vec<_>>>()?;
+    let overrides = a
+        .set
+        .iter()
+        .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
     let mut sf = config::read_scene_file(&a.scene, &overrides)?;
     if let Some(f) = a.format {
         sf.output.format = match f {
@@ -117,7 +131,9 @@ fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
         summary.simulated_time_s,
         summary.steps,
         summary.wall_time_s,
-        summary.runout_m.map_or("n/a (no thalweg)".to_string(), |r| format!("{r:.0} m")),
+        summary
+            .runout_m
+            .map_or("n/a (no thalweg)".to_string(), |r| format!("{r:.0} m")),
         summary.max_speed_m_s,
         summary.mass_balance_rel_error
     );
@@ -166,10 +182,12 @@ impl Summary {
 /// Runs a resolved scene and writes every result into `out`. `summary.json` is written last,
 /// so its presence means the directory is complete.
 pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> Result<Summary> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating the output directory {}", out.display()))?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating the output directory {}", out.display()))?;
     let summary_path = out.join("summary.json");
     if summary_path.exists() {
-        std::fs::remove_file(&summary_path).with_context(|| format!("removing the old {}", summary_path.display()))?;
+        std::fs::remove_file(&summary_path)
+            .with_context(|| format!("removing the old {}", summary_path.display()))?;
     }
     let resolved = format!(
         "# {VERSION_LINE}\n# resolved scene: every default filled in; re-run with `granava run {} --out DIR`\n{}",
@@ -178,7 +196,9 @@ pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> 
     );
     io::write_bytes_atomic(&out.join("scene.resolved.toml"), resolved.as_bytes())?;
 
-    let opts = RunOptions { snapshot_times_s: sf.output.snapshots.clone() };
+    let opts = RunOptions {
+        snapshot_times_s: sf.output.snapshots.clone(),
+    };
     let mut prog = progress(quiet);
     let t0 = Instant::now();
     let result = solver::run(scene, &opts, &mut prog);
@@ -186,11 +206,15 @@ pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> 
     if let Some(pb) = &prog.0 {
         pb.finish_and_clear();
     }
-    let outcome = result.with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
+    let outcome = result
+        .with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
 
     let fmt = sf.output.format;
     let g = &scene.dem.geom;
-    let raster = |v: &Vec<f64>| Raster { geom: g.clone(), data: v.clone() };
+    let raster = |v: &Vec<f64>| Raster {
+        geom: g.clone(),
+        data: v.clone(),
+    };
     let ext = fmt.extension();
     let fields: [(&str, &Vec<f64>); 5] = [
         ("peak_depth_m", &outcome.peak_depth),
@@ -208,7 +232,11 @@ pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> 
         for (name, v) in [("depth_m", &s.depth), ("speed_m_s", &s.speed)] {
             let mut r = raster(v);
             mask_outside(&mut r, &scene.dem);
-            io::write_raster(&out.join(format!("snapshot_t{:07.1}s_{name}.{ext}", s.t_s)), &r, fmt)?;
+            io::write_raster(
+                &out.join(format!("snapshot_t{:07.1}s_{name}.{ext}", s.t_s)),
+                &r,
+                fmt,
+            )?;
         }
     }
     write_series(&out.join("timeseries.csv"), &outcome.series)?;
@@ -239,7 +267,13 @@ pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> 
         pressure_threshold_kpa: thr,
         threads: rayon::current_num_threads(),
     };
-    write_pictures(scene, &outcome, out, thr, sf.name.as_deref().unwrap_or("granava run"))?;
+    write_pictures(
+        scene,
+        &outcome,
+        out,
+        thr,
+        sf.name.as_deref().unwrap_or("granava run"),
+    )?;
     let json = serde_json::to_string_pretty(&summary).context("serialising the summary")?;
     io::write_bytes_atomic(&summary_path, json.as_bytes())?;
     Ok(summary)
@@ -266,17 +300,37 @@ fn write_series(path: &Path, rows: &[SeriesRow]) -> Result<()> {
 
 fn write_pictures(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -> Result<()> {
     let g = &scene.dem.geom;
-    let field = Raster { geom: g.clone(), data: out.peak_pressure_kpa.clone() };
+    let field = Raster {
+        geom: g.clone(),
+        data: out.peak_pressure_kpa.clone(),
+    };
     let lines: Vec<_> = scene.thalweg.iter().cloned().collect();
     let overlays = [
-        Overlay { polygons: &scene.release_outline, lines: &[], points: &[], color: (20, 20, 160), label: "release" },
-        Overlay { polygons: &[], lines: &lines, points: &[], color: (40, 40, 40), label: "thalweg" },
+        Overlay {
+            polygons: &scene.release_outline,
+            lines: &[],
+            points: &[],
+            color: (20, 20, 160),
+            label: "release",
+        },
+        Overlay {
+            polygons: &[],
+            lines: &lines,
+            points: &[],
+            color: (40, 40, 40),
+            label: "thalweg",
+        },
     ];
     plot::map_png(
         &dir.join("map.png"),
         &format!("{title}: peak pressure"),
         &scene.dem,
-        &MapLayer { field: &field, label: "peak pressure (kPa)", log_scale: true, min_visible: thr.min(0.1) },
+        &MapLayer {
+            field: &field,
+            label: "peak pressure (kPa)",
+            log_scale: true,
+            min_visible: thr.min(0.1),
+        },
         &overlays,
         &[thr],
     )?;
@@ -287,12 +341,28 @@ fn write_pictures(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &st
     let flowing = col(|r| r.flowing_volume_m3);
     let front = col(|r| r.front_m);
     let mut panels = vec![
-        Series { label: "max speed", unit: "m/s", values: &speed },
-        Series { label: "max depth", unit: "m", values: &depth },
-        Series { label: "moving volume", unit: "m³", values: &flowing },
+        Series {
+            label: "max speed",
+            unit: "m/s",
+            values: &speed,
+        },
+        Series {
+            label: "max depth",
+            unit: "m",
+            values: &depth,
+        },
+        Series {
+            label: "moving volume",
+            unit: "m³",
+            values: &flowing,
+        },
     ];
     if scene.thalweg.is_some() {
-        panels.push(Series { label: "front along thalweg", unit: "m", values: &front });
+        panels.push(Series {
+            label: "front along thalweg",
+            unit: "m",
+            values: &front,
+        });
     }
     plot::timeseries_png(&dir.join("timeseries.png"), title, &t, &panels)?;
     Ok(())

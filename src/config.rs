@@ -19,13 +19,19 @@ pub enum ConfigError {
     #[error("{path}: {msg}")]
     Invalid { path: PathBuf, msg: String },
     #[error("{path}: {source}")]
-    Toml { path: PathBuf, source: Box<toml::de::Error> },
+    Toml {
+        path: PathBuf,
+        source: Box<toml::de::Error>,
+    },
     #[error(transparent)]
     Io(#[from] IoError),
 }
 
 fn invalid(path: &Path, msg: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid { path: path.to_path_buf(), msg: msg.into() }
+    ConfigError::Invalid {
+        path: path.to_path_buf(),
+        msg: msg.into(),
+    }
 }
 
 /// A scene file.
@@ -130,7 +136,9 @@ pub struct MaterialCfg {
 
 impl Default for MaterialCfg {
     fn default() -> Self {
-        Self { density_kg_m3: 300.0 }
+        Self {
+            density_kg_m3: 300.0,
+        }
     }
 }
 
@@ -171,7 +179,9 @@ impl Default for OutputCfg {
 
 /// Parses `key=value` overrides (`friction.mu=0.2`).
 pub fn parse_override(s: &str) -> Result<(String, toml::Value), String> {
-    let (k, v) = s.split_once('=').ok_or_else(|| format!("override `{s}` must look like key=value, e.g. friction.mu=0.2"))?;
+    let (k, v) = s
+        .split_once('=')
+        .ok_or_else(|| format!("override `{s}` must look like key=value, e.g. friction.mu=0.2"))?;
     let k = k.trim();
     let v = v.trim();
     let value = toml::from_str::<toml::Table>(&format!("x = {v}"))
@@ -198,34 +208,50 @@ pub fn set_dotted(root: &mut toml::Table, key: &str, value: toml::Value) -> Resu
 }
 
 /// Reads a scene file, applies overrides, and checks its keys.
-pub fn read_scene_file(path: &Path, overrides: &[(String, toml::Value)]) -> Result<SceneFile, ConfigError> {
+pub fn read_scene_file(
+    path: &Path,
+    overrides: &[(String, toml::Value)],
+) -> Result<SceneFile, ConfigError> {
     let text = std::fs::read_to_string(path).map_err(|e| {
-        invalid(path, format!("cannot read the scene file: {e}; check the path"))
+        invalid(
+            path,
+            format!("cannot read the scene file: {e}; check the path"),
+        )
     })?;
-    let mut table: toml::Table =
-        toml::from_str(&text).map_err(|e| ConfigError::Toml { path: path.to_path_buf(), source: Box::new(e) })?;
+    let mut table: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Toml {
+        path: path.to_path_buf(),
+        source: Box::new(e),
+    })?;
     for (k, v) in overrides {
         set_dotted(&mut table, k, v.clone()).map_err(|m| invalid(path, m))?;
     }
-    let sf: SceneFile = table
-        .try_into()
-        .map_err(|e: toml::de::Error| {
-            if overrides.is_empty() {
-                // Re-parse the text for an error with line and column.
-                match toml::from_str::<SceneFile>(&text) {
-                    Err(e2) => ConfigError::Toml { path: path.to_path_buf(), source: Box::new(e2) },
-                    Ok(_) => ConfigError::Toml { path: path.to_path_buf(), source: Box::new(e) },
-                }
-            } else {
-                invalid(path, format!("after overrides: {e}"))
+    let sf: SceneFile = table.try_into().map_err(|e: toml::de::Error| {
+        if overrides.is_empty() {
+            // Re-parse the text for an error with line and column.
+            match toml::from_str::<SceneFile>(&text) {
+                Err(e2) => ConfigError::Toml {
+                    path: path.to_path_buf(),
+                    source: Box::new(e2),
+                },
+                Ok(_) => ConfigError::Toml {
+                    path: path.to_path_buf(),
+                    source: Box::new(e),
+                },
             }
-        })?;
+        } else {
+            invalid(path, format!("after overrides: {e}"))
+        }
+    })?;
     let base = path.parent().unwrap_or(Path::new("."));
     Ok(sf.absolutize(base))
 }
 
 fn abs(base: &Path, p: &Path) -> PathBuf {
-    let j = if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
+    let j = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    };
     std::path::absolute(&j).unwrap_or(j)
 }
 
@@ -247,7 +273,8 @@ impl SceneFile {
 
     /// The scene as TOML, every default written out.
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# could not serialise the scene: {e}\n"))
+        toml::to_string_pretty(self)
+            .unwrap_or_else(|e| format!("# could not serialise the scene: {e}\n"))
     }
 
     /// Reads the files the scene names and builds the arrays the solver runs on.
@@ -256,7 +283,10 @@ impl SceneFile {
         self.friction.validate().map_err(|m| invalid(path, m))?;
         let rho = self.material.density_kg_m3;
         if !(rho > 0.0 && rho < 2000.0) {
-            return Err(invalid(path, format!("material.density_kg_m3 must be in (0, 2000), got {rho}")));
+            return Err(invalid(
+                path,
+                format!("material.density_kg_m3 must be in (0, 2000), got {rho}"),
+            ));
         }
         let o = &self.output;
         for (k, v) in [
@@ -269,7 +299,10 @@ impl SceneFile {
             }
         }
         if let Some(t) = o.snapshots.iter().find(|t| !(t.is_finite() && **t >= 0.0)) {
-            return Err(invalid(path, format!("output.snapshots: {t} is not a time ≥ 0 s")));
+            return Err(invalid(
+                path,
+                format!("output.snapshots: {t} is not a time ≥ 0 s"),
+            ));
         }
         let (dem, default_thalweg) = self.terrain_raster(path)?;
         let geom = dem.geom.clone();
@@ -281,12 +314,22 @@ impl SceneFile {
         let mut outline = Vec::new();
         let mut polys: Vec<(Polygon, f64, String)> = Vec::new();
         if r.areas.is_some() && r.polygon.is_some() {
-            return Err(invalid(path, "release: give either `areas` (a file) or `polygon` (inline), not both"));
+            return Err(invalid(
+                path,
+                "release: give either `areas` (a file) or `polygon` (inline), not both",
+            ));
         }
         if let Some(areas) = &r.areas {
-            let attr = if r.thickness_m.is_some() { None } else { r.thickness_attribute.as_deref() };
+            let attr = if r.thickness_m.is_some() {
+                None
+            } else {
+                r.thickness_attribute.as_deref()
+            };
             if r.thickness_m.is_none() && attr.is_none() {
-                return Err(invalid(path, "release: set `thickness_m` or `thickness_attribute` for the release areas"));
+                return Err(invalid(
+                    path,
+                    "release: set `thickness_m` or `thickness_attribute` for the release areas",
+                ));
             }
             let layer = io::read_polygons(areas, attr)?;
             check_crs(path, &dem, areas, layer.crs_wkt.as_deref())?;
@@ -300,12 +343,28 @@ impl SceneFile {
                 polys.push((p, th, format!("polygon {k} of {}", areas.display())));
             }
         } else if let Some(ring) = &r.polygon {
-            let th = r.thickness_m.ok_or_else(|| invalid(path, "release.thickness_m is required with an inline release.polygon"))?;
-            polys.push((Polygon { rings: vec![ring.iter().map(|p| (p[0], p[1])).collect()] }, th, "release.polygon".into()));
+            let th = r.thickness_m.ok_or_else(|| {
+                invalid(
+                    path,
+                    "release.thickness_m is required with an inline release.polygon",
+                )
+            })?;
+            polys.push((
+                Polygon {
+                    rings: vec![ring.iter().map(|p| (p[0], p[1])).collect()],
+                },
+                th,
+                "release.polygon".into(),
+            ));
         }
         for (p, th, what) in &polys {
             if !(th.is_finite() && *th >= 0.0) {
-                return Err(invalid(path, format!("release thickness of {what} is {th} m; it must be ≥ 0 (slope-normal, m)")));
+                return Err(invalid(
+                    path,
+                    format!(
+                        "release thickness of {what} is {th} m; it must be ≥ 0 (slope-normal, m)"
+                    ),
+                ));
             }
             let mask = rasterize(&geom, std::slice::from_ref(p));
             let mut cells = 0usize;
@@ -321,7 +380,12 @@ impl SceneFile {
                 }
             }
             if nodata > 0 {
-                return Err(invalid(path, format!("release {what} covers {nodata} NODATA cells of the DEM; move it onto the terrain or fill the DEM")));
+                return Err(invalid(
+                    path,
+                    format!(
+                        "release {what} covers {nodata} NODATA cells of the DEM; move it onto the terrain or fill the DEM"
+                    ),
+                ));
             }
             if cells == 0 {
                 let (x0, y0, x1, y1) = p.bbox().unwrap_or_default();
@@ -345,28 +409,48 @@ impl SceneFile {
             Some(c) => Some(self.inflow(path, &dem, c)?),
         };
         if polys.is_empty() && inflow.is_none() {
-            return Err(invalid(path, "release: nothing is released; give `areas`, `polygon` or `inflow`"));
+            return Err(invalid(
+                path,
+                "release: nothing is released; give `areas`, `polygon` or `inflow`",
+            ));
         }
 
         let erodible_depth = self.erodible(path, &dem)?;
 
         let thalweg = match (&o.thalweg, &o.thalweg_line) {
-            (Some(_), Some(_)) => return Err(invalid(path, "output: give either `thalweg` (file) or `thalweg_line`, not both")),
+            (Some(_), Some(_)) => {
+                return Err(invalid(
+                    path,
+                    "output: give either `thalweg` (file) or `thalweg_line`, not both",
+                ));
+            }
             (Some(f), None) => {
                 let (lines, crs) = io::read_lines(f)?;
                 check_crs(path, &dem, f, crs.as_deref())?;
-                let l = lines.into_iter().next().ok_or_else(|| invalid(path, format!("output.thalweg: {} holds no line", f.display())))?;
+                let l = lines.into_iter().next().ok_or_else(|| {
+                    invalid(
+                        path,
+                        format!("output.thalweg: {} holds no line", f.display()),
+                    )
+                })?;
                 Some(l)
             }
-            (None, Some(pts)) => Some(Polyline { points: pts.iter().map(|p| (p[0], p[1])).collect() }),
+            (None, Some(pts)) => Some(Polyline {
+                points: pts.iter().map(|p| (p[0], p[1])).collect(),
+            }),
             (None, None) => default_thalweg,
         };
         if let Some(l) = &thalweg
             && (l.points.len() < 2 || l.length() <= 0.0)
         {
-            return Err(invalid(path, "output: the thalweg needs at least two distinct points"));
+            return Err(invalid(
+                path,
+                "output: the thalweg needs at least two distinct points",
+            ));
         }
-        let thalweg_s = thalweg.as_ref().map(|l| thalweg_coordinates(&dem, l, o.corridor_half_width_m));
+        let thalweg_s = thalweg
+            .as_ref()
+            .map(|l| thalweg_coordinates(&dem, l, o.corridor_half_width_m));
         Ok(Scene {
             dem,
             release_depth,
@@ -386,31 +470,48 @@ impl SceneFile {
         match (&self.terrain.dem, &self.terrain.synthetic) {
             (Some(f), None) => Ok((io::read_dem(f)?, None)),
             (None, Some(s)) => {
-                let r = s.build().map_err(|e| invalid(path, format!("terrain.synthetic: {}", e.0)))?;
+                let r = s
+                    .build()
+                    .map_err(|e| invalid(path, format!("terrain.synthetic: {}", e.0)))?;
                 // Synthetic paths run down the x axis at y = 0.
                 let g = &r.geom;
                 let line = match s {
                     Synthetic::Bowl { .. } => None,
-                    _ => Some(Polyline { points: vec![(g.x_min, 0.0), (g.x_max(), 0.0)] }),
+                    _ => Some(Polyline {
+                        points: vec![(g.x_min, 0.0), (g.x_max(), 0.0)],
+                    }),
                 };
                 Ok((r, line))
             }
-            _ => Err(invalid(path, "terrain: give exactly one of `dem` (a file) or `synthetic` (a table)")),
+            _ => Err(invalid(
+                path,
+                "terrain: give exactly one of `dem` (a file) or `synthetic` (a table)",
+            )),
         }
     }
 
     fn inflow(&self, path: &Path, dem: &Raster<f64>, c: &InflowCfg) -> Result<Inflow, ConfigError> {
         let g = &dem.geom;
-        for (k, v) in [("depth_m", c.depth_m), ("unit_discharge_m2_s", c.unit_discharge_m2_s), ("duration_s", c.duration_s)] {
+        for (k, v) in [
+            ("depth_m", c.depth_m),
+            ("unit_discharge_m2_s", c.unit_discharge_m2_s),
+            ("duration_s", c.duration_s),
+        ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(invalid(path, format!("release.inflow.{k} must be positive, got {v}")));
+                return Err(invalid(
+                    path,
+                    format!("release.inflow.{k} must be positive, got {v}"),
+                ));
             }
         }
         let (ax, ay) = (c.from[0], c.from[1]);
         let (bx, by) = (c.to[0], c.to[1]);
         let width = ((bx - ax).powi(2) + (by - ay).powi(2)).sqrt();
         if width <= 0.0 {
-            return Err(invalid(path, "release.inflow: `from` and `to` are the same point"));
+            return Err(invalid(
+                path,
+                "release.inflow: `from` and `to` are the same point",
+            ));
         }
         // Length of the segment in each cell, by fine sampling (exact sums: each sample carries
         // width/ns, so the lengths add up to the width).
@@ -420,11 +521,19 @@ impl SceneFile {
             let s = (k as f64 + 0.5) / ns as f64;
             let (x, y) = (ax + s * (bx - ax), ay + s * (by - ay));
             let Some((i, j)) = g.cell_of(x, y) else {
-                return Err(invalid(path, format!("release.inflow: the segment leaves the DEM at ({x:.1}, {y:.1})")));
+                return Err(invalid(
+                    path,
+                    format!("release.inflow: the segment leaves the DEM at ({x:.1}, {y:.1})"),
+                ));
             };
             let cidx = g.idx(i, j);
             if !dem.data[cidx].is_finite() {
-                return Err(invalid(path, format!("release.inflow: the segment crosses a NODATA cell at ({x:.1}, {y:.1})")));
+                return Err(invalid(
+                    path,
+                    format!(
+                        "release.inflow: the segment crosses a NODATA cell at ({x:.1}, {y:.1})"
+                    ),
+                ));
             }
             *acc.entry(cidx).or_default() += width / ns as f64;
         }
@@ -436,7 +545,11 @@ impl SceneFile {
             None => {
                 let (nx, ny) = (-(by - ay) / width, (bx - ax) / width);
                 let (mx, my) = ((ax + bx) / 2.0, (ay + by) / 2.0);
-                let z_at = |x: f64, y: f64| g.cell_of(x, y).map(|(i, j)| dem.get(i, j)).filter(|z| z.is_finite());
+                let z_at = |x: f64, y: f64| {
+                    g.cell_of(x, y)
+                        .map(|(i, j)| dem.get(i, j))
+                        .filter(|z| z.is_finite())
+                };
                 let plus = z_at(mx + nx * g.cell, my + ny * g.cell);
                 let minus = z_at(mx - nx * g.cell, my - ny * g.cell);
                 match (plus, minus) {
@@ -458,11 +571,19 @@ impl SceneFile {
 
     fn erodible(&self, path: &Path, dem: &Raster<f64>) -> Result<Vec<f64>, ConfigError> {
         let n = dem.geom.len();
-        let Some(e) = &self.erodible else { return Ok(vec![0.0; n]) };
+        let Some(e) = &self.erodible else {
+            return Ok(vec![0.0; n]);
+        };
         let mut bands = e.bands.clone();
         for b in &bands {
             if !(b.depth_m.is_finite() && b.depth_m >= 0.0 && b.above_m.is_finite()) {
-                return Err(invalid(path, format!("erodible.bands: band above {} m has depth {} m; depths must be ≥ 0", b.above_m, b.depth_m)));
+                return Err(invalid(
+                    path,
+                    format!(
+                        "erodible.bands: band above {} m has depth {} m; depths must be ≥ 0",
+                        b.above_m, b.depth_m
+                    ),
+                ));
             }
         }
         bands.sort_by(|a, b| b.above_m.total_cmp(&a.above_m));
@@ -470,14 +591,21 @@ impl SceneFile {
         if let Some(d) = base_depth
             && !(d.is_finite() && d >= 0.0)
         {
-            return Err(invalid(path, format!("erodible.depth_m must be ≥ 0, got {d}")));
+            return Err(invalid(
+                path,
+                format!("erodible.depth_m must be ≥ 0, got {d}"),
+            ));
         }
         let by_band = |z: f64| bands.iter().find(|b| z >= b.above_m).map(|b| b.depth_m);
         let mut out = vec![0.0; n];
         let area_depth: Option<Vec<Option<f64>>> = match &e.areas {
             None => None,
             Some(f) => {
-                let attr = if base_depth.is_some() { None } else { e.depth_attribute.as_deref() };
+                let attr = if base_depth.is_some() {
+                    None
+                } else {
+                    e.depth_attribute.as_deref()
+                };
                 let layer = io::read_polygons(f, attr)?;
                 check_crs(path, dem, f, layer.crs_wkt.as_deref())?;
                 let mut d = vec![None; n];
@@ -494,7 +622,10 @@ impl SceneFile {
             }
         };
         if area_depth.is_none() && bands.is_empty() && base_depth.is_none() {
-            return Err(invalid(path, "erodible: give `areas` with `depth_m`/`depth_attribute`, `bands`, or `depth_m`"));
+            return Err(invalid(
+                path,
+                "erodible: give `areas` with `depth_m`/`depth_attribute`, `bands`, or `depth_m`",
+            ));
         }
         for c in 0..n {
             let z = dem.data[c];
@@ -515,7 +646,12 @@ impl SceneFile {
     }
 }
 
-fn check_crs(scene: &Path, dem: &Raster<f64>, file: &Path, crs: Option<&str>) -> Result<(), ConfigError> {
+fn check_crs(
+    scene: &Path,
+    dem: &Raster<f64>,
+    file: &Path,
+    crs: Option<&str>,
+) -> Result<(), ConfigError> {
     if let (Some(a), Some(b)) = (dem.geom.crs_wkt.as_deref(), crs)
         && !io::crs_equivalent(a, b)
     {
@@ -550,7 +686,10 @@ pub fn thalweg_coordinates(dem: &Raster<f64>, line: &Polyline, half_width: f64) 
 }
 
 /// Loads and resolves a scene in one call.
-pub fn load_scene(path: &Path, overrides: &[(String, toml::Value)]) -> Result<(SceneFile, Scene), ConfigError> {
+pub fn load_scene(
+    path: &Path,
+    overrides: &[(String, toml::Value)],
+) -> Result<(SceneFile, Scene), ConfigError> {
     let sf = read_scene_file(path, overrides)?;
     let sc = sf.resolve(path)?;
     Ok((sf, sc))

@@ -5,7 +5,10 @@ use crate::solver::Outcome;
 
 /// Cells whose peak pressure exceeds `threshold_kpa`.
 pub fn affected_mask(out: &Outcome, threshold_kpa: f64) -> Vec<bool> {
-    out.peak_pressure_kpa.iter().map(|p| *p > threshold_kpa).collect()
+    out.peak_pressure_kpa
+        .iter()
+        .map(|p| *p > threshold_kpa)
+        .collect()
 }
 
 /// Affected area (m², horizontal projection).
@@ -17,7 +20,11 @@ pub fn affected_area_m2(scene: &Scene, mask: &[bool]) -> f64 {
 /// of a cell in `mask`. `None` without a thalweg or when no masked cell lies in the corridor.
 pub fn runout_m(scene: &Scene, mask: &[bool]) -> Option<f64> {
     let s = scene.thalweg_s.as_ref()?;
-    s.iter().zip(mask).filter(|(sv, m)| **m && sv.is_finite()).map(|(sv, _)| *sv).reduce(f64::max)
+    s.iter()
+        .zip(mask)
+        .filter(|(sv, m)| **m && sv.is_finite())
+        .map(|(sv, _)| *sv)
+        .reduce(f64::max)
 }
 
 /// Runout point and the runout (alpha) angle: the angle of the line from the highest released

@@ -552,7 +552,7 @@ pub fn map_png(
     contours: &[f64],
 ) -> Result<(), PlotError> {
     let g = &dem.geom;
-    if g.is_empty() || dem.data.len() != g.len() || !(g.cell > 0.0) {
+    if g.is_empty() || dem.data.len() != g.len() || g.cell.is_nan() || g.cell <= 0.0 {
         return Err(PlotError::Data {
             path: path.to_path_buf(),
             msg: "empty or malformed DEM".into(),
@@ -598,7 +598,10 @@ pub fn map_png(
     let (pw, ph) = (pw.round().max(1.0) as u32, ph.round().max(1.0) as u32);
     let left_w = M + YLAB + pw + M;
     let map_h = M + ph + XLAB;
-    let size = (left_w + PANEL_W, TITLE_H + map_h.max(640) + 10);
+    // Side panel height: label, colour bar, legend entries, north arrow and scale bar.
+    let bar_h = (ph as f64 * 0.5).clamp(200.0, 340.0) as u32;
+    let panel_h = M + 30 + bar_h + 50 + 24 * (overlays.len() + contours.len()) as u32 + 42 + 135;
+    let size = (left_w + PANEL_W, TITLE_H + (map_h + 10).max(panel_h));
 
     let scale = field_scale(layer);
     let title = if scale.is_none() {
@@ -608,17 +611,7 @@ pub fn map_png(
     };
 
     write_atomic(path, size, |root| {
-        // Title.
-        let mut tsize = 22.0;
-        while tsize > 12.0 && root.estimate_text_size(&title, &bold(tsize))?.0 + 20 > size.0 {
-            tsize -= 1.0;
-        }
-        root.draw_text(
-            &title,
-            &bold(tsize).pos(Pos::new(HPos::Center, VPos::Center)),
-            (size.0 as i32 / 2, 26),
-        )?;
-
+        title_band(root, &title)?;
         let (_, body) = root.split_vertically(TITLE_H);
         let (map_area, panel) = body.split_horizontally(left_w);
         let (map_area, _) = map_area.split_vertically(map_h);
@@ -788,7 +781,7 @@ pub fn map_png(
         root.draw_text(layer.label, &bold(lsize), (x0, y))?;
         y += 30;
         if let Some(sc) = &scale {
-            let bar_h = ((ph as f64 * 0.5).clamp(200.0, 340.0)) as i32;
+            let bar_h = bar_h as i32;
             let (bx, bw) = (x0 + 6, 28);
             for k in 0..bar_h {
                 let t = 1.0 - (k as f64 + 0.5) / bar_h as f64;
@@ -994,6 +987,18 @@ fn finite_runs(pts: impl Iterator<Item = (f64, f64)>) -> Vec<Vec<(f64, f64)>> {
     runs
 }
 
+/// Draws `title` centred in a 48 px band at the top and returns the area below it.
+fn title_band<'a>(root: &Area<'a>, title: &str) -> Res<Area<'a>> {
+    let (w, _) = root.dim_in_pixel();
+    let mut size = 22.0;
+    while size > 12.0 && root.estimate_text_size(title, &bold(size))?.0 + 20 > w {
+        size -= 1.0;
+    }
+    let style = bold(size).pos(Pos::new(HPos::Center, VPos::Center));
+    root.draw_text(title, &style, (w as i32 / 2, 26))?;
+    Ok(root.split_vertically(48).1)
+}
+
 /// Largest font size (≤ `max`) at which `text` fits in `avail` pixels.
 fn fit_font(area: &Area, text: &str, max: f64, avail: u32) -> Res<f64> {
     let mut s = max;
@@ -1038,7 +1043,7 @@ pub fn timeseries_png(
         }
     };
     write_atomic(path, size, |root| {
-        let body = root.titled(title, bold(22.0))?;
+        let body = title_band(root, title)?;
         let (_, yr) = body.get_pixel_range();
         let mut rest = body.clone();
         let mut areas = Vec::new();
@@ -1078,7 +1083,7 @@ pub fn timeseries_png(
                 .y_label_formatter(&|v| fmt_num(*v))
                 .label_style(font(14.0))
                 .axis_desc_style(font(dsize))
-                .light_line_style(RGBColor(235, 235, 235))
+                .light_line_style(RGBColor(244, 244, 244))
                 .bold_line_style(RGBColor(205, 205, 205))
                 .y_desc(&ydesc);
             if last {
@@ -1106,28 +1111,53 @@ pub fn timeseries_png(
     })
 }
 
-/// Marker outline `k` (circle, square, triangle, diamond, inverted triangle, hexagon), radius `r` px.
-fn marker(k: usize, r: f64) -> Vec<(i32, i32)> {
-    let poly = |n: usize, rot: f64, rr: f64| -> Vec<(i32, i32)> {
-        (0..n)
-            .map(|i| {
-                let a = rot + i as f64 * std::f64::consts::TAU / n as f64;
-                (
-                    (rr * a.cos()).round() as i32,
-                    (-rr * a.sin()).round() as i32,
-                )
-            })
-            .collect()
-    };
+/// Marker `kind` (circle, square, triangle, diamond, inverted triangle, hexagon) as pixel
+/// offsets: (circle radius, polygon vertices). A circle has a tiny dummy polygon inside it.
+fn marker_shape(kind: usize) -> (i32, Vec<(i32, i32)>) {
     use std::f64::consts::FRAC_PI_2 as Q;
-    match k % 6 {
-        0 => poly(16, 0.0, r),
-        1 => poly(4, Q / 2.0, r * 1.2),
-        2 => poly(3, Q, r * 1.3),
-        3 => poly(4, 0.0, r * 1.35),
-        4 => poly(3, -Q, r * 1.3),
-        _ => poly(6, 0.0, r * 1.15),
-    }
+    let (n, rot, r) = match kind % 6 {
+        0 => return (5, vec![(0, 0), (1, 0), (0, 1)]),
+        1 => (4, Q / 2.0, 6.4),
+        2 => (3, Q, 6.5),
+        3 => (4, 0.0, 6.5),
+        4 => (3, -Q, 6.5),
+        _ => (6, 0.0, 5.6),
+    };
+    let pts = (0..n)
+        .map(|i| {
+            let a = rot + i as f64 * std::f64::consts::TAU / n as f64;
+            ((r * a.cos()).round() as i32, -(r * a.sin()).round() as i32)
+        })
+        .collect();
+    (0, pts)
+}
+
+/// A filled, black-edged marker element at `$at` (data or pixel coordinates), behind it a short
+/// line when `$legend_line`.
+macro_rules! marker_el {
+    ($at:expr, $shape:expr, $col:expr, $legend_line:expr) => {{
+        let (r, pts): &(i32, Vec<(i32, i32)>) = $shape;
+        let mut ring = if *r > 0 { Vec::new() } else { pts.clone() };
+        if let Some(&p) = ring.first() {
+            ring.push(p);
+        }
+        let circle_edge = if *r > 0 {
+            BLACK.stroke_width(1)
+        } else {
+            TRANSPARENT.stroke_width(0)
+        };
+        let line: Vec<(i32, i32)> = if $legend_line {
+            vec![(-12, 0), (12, 0)]
+        } else {
+            Vec::new()
+        };
+        EmptyElement::at($at)
+            + PathElement::new(line, $col.stroke_width(2))
+            + Circle::new((0, 0), *r as u32, $col.filled())
+            + Circle::new((0, 0), *r as u32, circle_edge)
+            + Poly::new(pts.clone(), $col.filled())
+            + PathElement::new(ring, BLACK.stroke_width(1))
+    }};
 }
 
 /// A linear axis with given major (labelled) and minor (grid) ticks.
@@ -1232,7 +1262,7 @@ pub fn xy_png(
         .collect();
     let size = (1100, 760);
     write_atomic(path, size, |root| {
-        let body = root.titled(title, bold(22.0))?;
+        let body = title_band(root, title)?;
         let (xmaj, xmin) = axis_ticks(x0, x1, log_x);
         let (ymaj, ymin) = axis_ticks(y0, y1, log_y);
         let xs = TickAxis {
@@ -1287,7 +1317,6 @@ pub fn xy_png(
         }
         for (k, (c, pts)) in curves.iter().zip(&data).enumerate() {
             let col = rgb(PALETTE[k % PALETTE.len()]);
-            let shape = marker(k, 4.5);
             let runs = finite_runs(pts.iter().copied());
             for r in &runs {
                 if r.len() > 1 {
@@ -1305,31 +1334,15 @@ pub fn xy_png(
             } else {
                 0
             };
-            let outline = {
-                let mut s = shape.clone();
-                s.push(s[0]);
-                s
-            };
-            let (sh, ol) = (shape.clone(), outline.clone());
+            let shape = marker_shape(k);
+            let pts = finite
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| i % every == offset);
             chart
-                .draw_series(
-                    finite
-                        .iter()
-                        .enumerate()
-                        .filter(|(i, _)| i % every == offset)
-                        .map(|(_, &p)| {
-                            EmptyElement::at(p)
-                                + Poly::new(sh.clone(), col.filled())
-                                + PathElement::new(ol.clone(), BLACK.stroke_width(1))
-                        }),
-                )?
+                .draw_series(pts.map(|(_, &p)| marker_el!(p, &shape, col, false)))?
                 .label(c.label)
-                .legend(move |(x, y)| {
-                    EmptyElement::at((x, y))
-                        + PathElement::new(vec![(-12, 0), (12, 0)], col.stroke_width(2))
-                        + Poly::new(shape.clone(), col.filled())
-                        + PathElement::new(outline.clone(), BLACK.stroke_width(1))
-                });
+                .legend(move |(x, y)| marker_el!((x, y), &shape, col, true));
         }
         if !curves.is_empty() {
             let pos = match corner {

@@ -42,8 +42,18 @@ fn run_writes_every_output_and_the_resolved_scene_repeats_it() {
     let scene = d.path().join("plane.toml");
     std::fs::write(&scene, SCENE).unwrap();
     let out = d.path().join("out");
-    let st = granava().args(["-q", "run"]).arg(&scene).arg("--out").arg(&out).output().unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let st = granava()
+        .args(["-q", "run"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
     for f in [
         "peak_depth_m.tif",
         "peak_speed_m_s.tif",
@@ -81,12 +91,17 @@ fn run_writes_every_output_and_the_resolved_scene_repeats_it() {
     let released = s["released_volume_m3"].as_f64().unwrap();
     // 30 m × 30 m at 1.5 m slope-normal on 35°: volume per horizontal area 1.5/cos 35°.
     let expect = 6.0 * 6.0 * 25.0 * 1.5 / 35f64.to_radians().cos();
-    assert!((released - expect).abs() < 1e-9 * expect, "{released} vs {expect}");
+    assert!(
+        (released - expect).abs() < 1e-9 * expect,
+        "{released} vs {expect}"
+    );
 
     // The time series has a header and one row per second, starting at 0.
     let ts = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
     let mut lines = ts.lines();
-    assert!(lines.next().unwrap().starts_with("t_s,flowing_volume_m3,deposited_volume_m3,eroded_volume_m3,inflow_volume_m3"));
+    assert!(lines.next().unwrap().starts_with(
+        "t_s,flowing_volume_m3,deposited_volume_m3,eroded_volume_m3,inflow_volume_m3"
+    ));
     assert!(lines.next().unwrap().starts_with("0.0,"));
 
     // The resolved scene carries the version and repeats the run exactly.
@@ -95,10 +110,26 @@ fn run_writes_every_output_and_the_resolved_scene_repeats_it() {
     assert!(text.starts_with("# granava "));
     assert!(text.contains("h_min_m"), "defaults are not written out");
     let out2 = d.path().join("out2");
-    let st = granava().args(["-q", "run"]).arg(&resolved).arg("--out").arg(&out2).output().unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let st = granava()
+        .args(["-q", "run"])
+        .arg(&resolved)
+        .arg("--out")
+        .arg(&out2)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
     let s2 = summary(&out2);
-    for k in ["steps", "max_speed_m_s", "runout_m", "affected_area_m2", "final_volume_m3"] {
+    for k in [
+        "steps",
+        "max_speed_m_s",
+        "runout_m",
+        "affected_area_m2",
+        "final_volume_m3",
+    ] {
         assert_eq!(s[k], s2[k], "{k} differs on re-run");
     }
 }
@@ -111,12 +142,28 @@ fn results_do_not_depend_on_the_thread_count() {
     let mut outs = vec![];
     for n in ["1", "2"] {
         let out = d.path().join(format!("t{n}"));
-        let st = granava().args(["-q", "--threads", n, "run"]).arg(&scene).arg("--out").arg(&out).arg("--format").arg("ascii").output().unwrap();
+        let st = granava()
+            .args(["-q", "--threads", n, "run"])
+            .arg(&scene)
+            .arg("--out")
+            .arg(&out)
+            .arg("--format")
+            .arg("ascii")
+            .output()
+            .unwrap();
         assert!(st.status.success());
         outs.push(out);
     }
-    for f in ["peak_depth_m.asc", "peak_pressure_kpa.asc", "deposit_depth_m.asc"] {
-        assert_eq!(std::fs::read(outs[0].join(f)).unwrap(), std::fs::read(outs[1].join(f)).unwrap(), "{f}");
+    for f in [
+        "peak_depth_m.asc",
+        "peak_pressure_kpa.asc",
+        "deposit_depth_m.asc",
+    ] {
+        assert_eq!(
+            std::fs::read(outs[0].join(f)).unwrap(),
+            std::fs::read(outs[1].join(f)).unwrap(),
+            "{f}"
+        );
     }
 }
 
@@ -125,9 +172,18 @@ fn bad_scene_exits_non_zero_with_the_key_named() {
     let d = tempfile::tempdir().unwrap();
     let scene = d.path().join("bad.toml");
     std::fs::write(&scene, SCENE.replace("thickness_m", "thikness_m")).unwrap();
-    let st = granava().args(["-q", "run"]).arg(&scene).arg("--out").arg(d.path().join("o")).output().unwrap();
+    let st = granava()
+        .args(["-q", "run"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(d.path().join("o"))
+        .output()
+        .unwrap();
     assert!(!st.status.success());
     let err = String::from_utf8_lossy(&st.stderr);
-    assert!(err.contains("thikness_m") && err.contains("bad.toml"), "{err}");
+    assert!(
+        err.contains("thikness_m") && err.contains("bad.toml"),
+        "{err}"
+    );
     assert!(!d.path().join("o/summary.json").exists());
 }

@@ -17,7 +17,10 @@ fn err_of(dir: &Path, text: &str) -> String {
         Ok(_) => panic!("scene was accepted:\n{text}"),
         Err(e) => {
             let msg = format!("{e}");
-            assert!(msg.contains("scene.toml") || msg.contains(dir.to_str().unwrap()), "error does not name a file: {msg}");
+            assert!(
+                msg.contains("scene.toml") || msg.contains(dir.to_str().unwrap()),
+                "error does not name a file: {msg}"
+            );
             msg
         }
     }
@@ -52,7 +55,13 @@ fn a_valid_scene_loads() {
 #[test]
 fn misspelled_top_level_key() {
     let d = tempfile::tempdir().unwrap();
-    let m = err_of(d.path(), &format!("{}\n[numerics]\ncfl = 0.4\nend_time = 3.0\n", plane_scene(REL, FRIC)));
+    let m = err_of(
+        d.path(),
+        &format!(
+            "{}\n[numerics]\ncfl = 0.4\nend_time = 3.0\n",
+            plane_scene(REL, FRIC)
+        ),
+    );
     assert!(m.contains("end_time"), "{m}");
 }
 
@@ -67,25 +76,43 @@ fn misspelled_release_key() {
 #[test]
 fn unknown_friction_law_and_key() {
     let d = tempfile::tempdir().unwrap();
-    let m = err_of(d.path(), &plane_scene(REL, "[friction]\nlaw = \"voelmy\"\nmu = 0.2\n"));
+    let m = err_of(
+        d.path(),
+        &plane_scene(REL, "[friction]\nlaw = \"voelmy\"\nmu = 0.2\n"),
+    );
     assert!(m.contains("voelmy"), "{m}");
-    let m = err_of(d.path(), &plane_scene(REL, "[friction]\nlaw = \"coulomb\"\nmu = 0.2\nxi = 100.0\n"));
+    let m = err_of(
+        d.path(),
+        &plane_scene(REL, "[friction]\nlaw = \"coulomb\"\nmu = 0.2\nxi = 100.0\n"),
+    );
     assert!(m.contains("xi"), "{m}");
 }
 
 #[test]
 fn negative_thickness() {
     let d = tempfile::tempdir().unwrap();
-    let m = err_of(d.path(), &plane_scene(&REL.replace("thickness_m = 1.0", "thickness_m = -0.5"), FRIC));
+    let m = err_of(
+        d.path(),
+        &plane_scene(
+            &REL.replace("thickness_m = 1.0", "thickness_m = -0.5"),
+            FRIC,
+        ),
+    );
     assert!(m.contains("-0.5") && m.contains("thickness"), "{m}");
 }
 
 #[test]
 fn bad_friction_and_numerics_values() {
     let d = tempfile::tempdir().unwrap();
-    let m = err_of(d.path(), &plane_scene(REL, "[friction]\nlaw = \"voellmy\"\nmu = 0.2\nxi = -5.0\n"));
+    let m = err_of(
+        d.path(),
+        &plane_scene(REL, "[friction]\nlaw = \"voellmy\"\nmu = 0.2\nxi = -5.0\n"),
+    );
     assert!(m.contains("friction.xi"), "{m}");
-    let m = err_of(d.path(), &format!("{}\n[numerics]\ncfl = 0.9\n", plane_scene(REL, FRIC)));
+    let m = err_of(
+        d.path(),
+        &format!("{}\n[numerics]\ncfl = 0.9\n", plane_scene(REL, FRIC)),
+    );
     assert!(m.contains("numerics.cfl"), "{m}");
 }
 
@@ -129,7 +156,9 @@ fn dem_and_polygons_in_different_crs() {
     )
     .unwrap();
     let dem = root().join("data/avaKot/avaKot.asc");
-    let text = format!("[terrain]\ndem = {dem:?}\n[release]\nareas = \"rel.geojson\"\nthickness_m = 1.0\n{FRIC}");
+    let text = format!(
+        "[terrain]\ndem = {dem:?}\n[release]\nareas = \"rel.geojson\"\nthickness_m = 1.0\n{FRIC}"
+    );
     let m = err_of(d.path(), &text);
     assert!(m.contains("CRS") && m.contains("rel.geojson"), "{m}");
 }
@@ -153,7 +182,10 @@ fn inflow_segment_leaving_the_dem() {
     let d = tempfile::tempdir().unwrap();
     let rel = "[release.inflow]\nfrom = [10.0, -20.0]\nto = [10.0, 900.0]\ndepth_m = 2.5\nunit_discharge_m2_s = 24.0\nduration_s = 10.0\n";
     let m = err_of(d.path(), &plane_scene(rel, FRIC));
-    assert!(m.contains("release.inflow") && m.contains("leaves the DEM"), "{m}");
+    assert!(
+        m.contains("release.inflow") && m.contains("leaves the DEM"),
+        "{m}"
+    );
 }
 
 #[test]

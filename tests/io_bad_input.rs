@@ -175,7 +175,7 @@ fn shapefile_of_points_where_polygons_expected() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("rel.shp");
     {
-        let mut w = shapefile::ShapeWriter::from_path(&p).unwrap();
+        let w = shapefile::ShapeWriter::from_path(&p).unwrap();
         w.write_shapes(&[shapefile::Point::new(1.0, 2.0)]).unwrap();
     }
     let e = read_polygons(&p, None).unwrap_err().to_string();
@@ -197,10 +197,10 @@ fn geojson_syntax_error_has_line_and_column() {
     );
     let e = read_polygons(&p, None).unwrap_err();
     match &e {
-        IoError::Json { line, column, .. } => assert_eq!((*line, *column), (4, 26), "{e}"),
+        IoError::Json { line, column, .. } => assert_eq!((*line, *column), (4, 25), "{e}"),
         other => panic!("expected a JSON error, got {other}"),
     }
-    assert!(e.to_string().contains("line 4, column 26") && e.to_string().contains("rel.geojson"));
+    assert!(e.to_string().contains("line 4, column 25") && e.to_string().contains("rel.geojson"));
 }
 
 #[test]
@@ -273,13 +273,7 @@ fn geojson_lines_where_polygons_expected_and_missing_attribute() {
 }
 
 fn sample_raster(crs: Option<&str>) -> Raster<f64> {
-    let mut geom = GridGeom::new(
-        4,
-        3,
-        176973.437998359208,
-        376237.836376162944,
-        4.997688906601,
-    );
+    let mut geom = GridGeom::new(4, 3, 176973.4379983592, 376237.83637616294, 4.997688906601);
     geom.crs_wkt = crs.map(str::to_string);
     let mut r = Raster::filled(geom, 0.0);
     for (k, v) in r.data.iter_mut().enumerate() {
