@@ -103,7 +103,15 @@ impl View<'_> {
 
 /// Primitive variables of one row: flowing depth (0 below the per-cell threshold) and velocity.
 #[inline]
-pub fn primitives_row(h: &[f64], qx: &[f64], qy: &[f64], thr: &[f64], hw: &mut [f64], u: &mut [f64], v: &mut [f64]) {
+pub fn primitives_row(
+    h: &[f64],
+    qx: &[f64],
+    qy: &[f64],
+    thr: &[f64],
+    hw: &mut [f64],
+    u: &mut [f64],
+    v: &mut [f64],
+) {
     for i in 0..h.len() {
         if h[i] >= thr[i] {
             let inv = 1.0 / h[i];
@@ -192,17 +200,115 @@ fn hll(hl: f64, ul: f64, hr: f64, ur: f64, k: f64) -> (f64, f64, f64) {
     }
 }
 
-/// Flux through face `f` between cells `a` (behind) and `b` (ahead); returns it and the largest
-/// wave speed there.
+/// Limited slopes of the cells along one sweep direction, precomputed once per stage:
+/// σ_H, σ_η, σ_un, σ_ut (grid-sized; only the cells around the active region are valid).
+#[derive(Clone, Debug)]
+pub struct SlopeSet {
+    pub h: Vec<f64>,
+    pub e: Vec<f64>,
+    pub u: Vec<f64>,
+    pub t: Vec<f64>,
+}
+
+impl SlopeSet {
+    pub fn zeros(n: usize) -> Self {
+        Self {
+            h: vec![0.0; n],
+            e: vec![0.0; n],
+            u: vec![0.0; n],
+            t: vec![0.0; n],
+        }
+    }
+}
+
+/// Read-only view of a direction's slopes.
+#[derive(Clone, Copy)]
+pub struct Slopes<'a> {
+    pub h: &'a [f64],
+    pub e: &'a [f64],
+    pub u: &'a [f64],
+    pub t: &'a [f64],
+    pub second_order: bool,
+}
+
+impl Slopes<'_> {
+    #[inline(always)]
+    pub fn get(&self, c: usize) -> (f64, f64, f64, f64) {
+        if self.second_order {
+            (self.h[c], self.e[c], self.u[c], self.t[c])
+        } else {
+            (0.0, self.e[c], 0.0, 0.0)
+        }
+    }
+}
+
+/// Branch-free minmod (the same values as `minmod`).
 #[inline(always)]
-pub fn face_flux(v: &View, d: &Dir, f: usize, a: usize, b: usize) -> (Flux, f64) {
+fn minmod_bf(a: f64, b: f64) -> f64 {
+    let m = if a.abs() < b.abs() { a } else { b };
+    if a * b <= 0.0 { 0.0 } else { m }
+}
+
+/// Slopes of cells `lo..hi` of one row: `frow0 + i` is the face behind cell i of the row, the
+/// face ahead is `fstride` further. Outputs are the row's slices (index i). The same values as
+/// `slopes`, without branches: a missing neighbour is replaced by the cell itself, which gives
+/// exact zero differences.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn slopes_row(
+    v: &View,
+    d: &Dir,
+    crow0: usize,
+    frow0: usize,
+    lo: usize,
+    hi: usize,
+    oh: &mut [f64],
+    oe: &mut [f64],
+    ou: &mut [f64],
+    ot: &mut [f64],
+) {
+    let kind = &d.faces.kind;
+    let stretch = &d.faces.stretch;
+    let cs = d.cstride;
+    let (hw, bed, un, ut) = (v.hw, v.bed, v.un, v.ut);
+    for i in lo..hi {
+        let c = crow0 + i;
+        let fl = frow0 + i;
+        let fr = fl + d.fstride;
+        let l = if kind[fl] == INTERIOR { c - cs } else { c };
+        let r = if kind[fr] == INTERIOR { c + cs } else { c };
+        let (hl, hc, hr) = (hw[l], hw[c], hw[r]);
+        let (bl, bc, br) = (bed[l], bed[c], bed[r]);
+        let dhl = hc - hl;
+        let dhr = hr - hc;
+        let del = dhl + (bc - bl) * stretch[fl];
+        let der = dhr + (br - bc) * stretch[fr];
+        oe[i] = minmod_bf(del, der);
+        if v.second_order {
+            oh[i] = minmod_bf(dhl, dhr);
+            let (ul, uc, ur) = (un[l], un[c], un[r]);
+            let (tl, tc, tr) = (ut[l], ut[c], ut[r]);
+            ou[i] = minmod_bf(uc - ul, ur - uc);
+            ot[i] = minmod_bf(tc - tl, tr - tc);
+        } else {
+            oh[i] = 0.0;
+            ou[i] = 0.0;
+            ot[i] = 0.0;
+        }
+    }
+}
+
+/// Flux through face `f` between cells `a` (behind) and `b` (ahead), from the precomputed
+/// limited slopes; returns it and the largest wave speed there.
+#[inline(always)]
+pub fn face_flux(v: &View, d: &Dir, sl: &Slopes, f: usize, a: usize, b: usize) -> (Flux, f64) {
     let kind = d.faces.kind[f];
     match kind {
         // Two dry cells exchange nothing, whatever their neighbours (the limited slopes vanish).
         INTERIOR if v.hw[a] == 0.0 && v.hw[b] == 0.0 => (Flux::default(), 0.0),
         INTERIOR => {
-            let (sha, sea, sua, sta) = slopes(v, d, a, f - d.fstride, f);
-            let (shb, seb, sub, stb) = slopes(v, d, b, f, f + d.fstride);
+            let (sha, sea, sua, sta) = sl.get(a);
+            let (shb, seb, sub, stb) = sl.get(b);
             let hl = v.depth(a) + 0.5 * sha;
             let hr = v.depth(b) - 0.5 * shb;
             // Bed on each side, relative to a's centre, in stretched units.
@@ -231,16 +337,16 @@ pub fn face_flux(v: &View, d: &Dir, f: usize, a: usize, b: usize) -> (Flux, f64)
         LEFT_INSIDE | RIGHT_INSIDE => {
             // Open where the flow leaves, wall where it would enter: the ghost mirrors the inside
             // state, with the normal velocity reflected unless it points out.
-            let (c, out_sign, fb) = if kind == LEFT_INSIDE {
-                (a, 1.0, f - d.fstride)
+            let (c, out_sign) = if kind == LEFT_INSIDE {
+                (a, 1.0)
             } else {
-                (b, -1.0, f + d.fstride)
+                (b, -1.0)
             };
-            let (sh, _, su, _) = if kind == LEFT_INSIDE {
-                slopes(v, d, c, fb, f)
-            } else {
-                slopes(v, d, c, f, fb)
-            };
+            if v.hw[c] == 0.0 {
+                // A dry inside cell: hll of two dry states.
+                return (Flux::default(), 0.0);
+            }
+            let (sh, _, su, _) = sl.get(c);
             let hs = v.depth(c) + out_sign * 0.5 * sh;
             let (u, t) = v.vel(c);
             let us = u + out_sign * 0.5 * su;
@@ -268,8 +374,28 @@ pub fn face_flux(v: &View, d: &Dir, f: usize, a: usize, b: usize) -> (Flux, f64)
     }
 }
 
-/// Fluxes through all x-faces of one row j within the box; returns the largest wave speed.
-pub fn x_faces_row(m: &Metric, v: &View, j: usize, bx: &Bbox, out: &mut [Flux]) -> f64 {
+/// Outflow rate through a boundary face (positive out of the domain), per metre of face.
+#[inline(always)]
+pub fn boundary_outflow(kind: u8, m: f64) -> f64 {
+    match kind {
+        LEFT_INSIDE => m,
+        RIGHT_INSIDE => -m,
+        _ => 0.0,
+    }
+}
+
+#[allow(clippy::needless_range_loop)]
+/// Fluxes through the x-faces `lo..=hi` of row j (`out` is the row's face slice); returns the
+/// largest wave speed and the outflow rate per metre of face.
+pub fn x_faces_row(
+    m: &Metric,
+    v: &View,
+    sl: &Slopes,
+    j: usize,
+    lo: usize,
+    hi: usize,
+    out: &mut [Flux],
+) -> (f64, f64) {
     let d = Dir {
         faces: &m.fx,
         cstride: 1,
@@ -278,19 +404,30 @@ pub fn x_faces_row(m: &Metric, v: &View, j: usize, bx: &Bbox, out: &mut [Flux]) 
     };
     let nx = m.nx;
     let mut smax: f64 = 0.0;
-    for i in bx.i0..=bx.i1 {
+    let mut outflow = 0.0;
+    for i in lo..=hi {
         let f = j * (nx + 1) + i;
         let a = (j * nx + i).wrapping_sub(1);
         let b = j * nx + i;
-        let (fl, s) = face_flux(v, &d, f, a, b);
+        let (fl, s) = face_flux(v, &d, sl, f, a, b);
+        outflow += boundary_outflow(m.fx.kind[f], fl.m);
         out[i] = fl;
         smax = smax.max(s);
     }
-    smax
+    (smax, outflow)
 }
 
-/// Fluxes through the y-faces between rows j−1 and j within the box.
-pub fn y_faces_row(m: &Metric, v: &View, j: usize, bx: &Bbox, out: &mut [Flux]) -> f64 {
+#[allow(clippy::needless_range_loop)]
+/// Fluxes through the y-faces `lo..hi` between rows j−1 and j (`out` is the face row's slice).
+pub fn y_faces_row(
+    m: &Metric,
+    v: &View,
+    sl: &Slopes,
+    j: usize,
+    lo: usize,
+    hi: usize,
+    out: &mut [Flux],
+) -> (f64, f64) {
     let d = Dir {
         faces: &m.fy,
         cstride: m.nx,
@@ -299,13 +436,15 @@ pub fn y_faces_row(m: &Metric, v: &View, j: usize, bx: &Bbox, out: &mut [Flux]) 
     };
     let nx = m.nx;
     let mut smax: f64 = 0.0;
-    for i in bx.i0..bx.i1 {
+    let mut outflow = 0.0;
+    for i in lo..hi {
         let f = j * nx + i;
         let a = (j * nx + i).wrapping_sub(nx);
         let b = j * nx + i;
-        let (fl, s) = face_flux(v, &d, f, a, b);
+        let (fl, s) = face_flux(v, &d, sl, f, a, b);
+        outflow += boundary_outflow(m.fy.kind[f], fl.m);
         out[i] = fl;
         smax = smax.max(s);
     }
-    smax
+    (smax, outflow)
 }

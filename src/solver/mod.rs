@@ -1,11 +1,19 @@
 //! The flow solver: one simulation as a pure function from a `Scene` to an `Outcome`. No I/O.
 //!
-//! Step structure (each stage of SSP-RK2, or the single stage of first order):
-//! 1. fluxes through every face of the active box (`kernel`), in parallel by rows;
-//! 2. the cell update: flux differences plus the centred well-balancing source;
-//! then, once per step, the inflow hydrograph and the implicit friction (which can stop a flow
-//! but never reverse it); finally one pass that updates peaks, checks finiteness, positivity and
-//! divergence, and shrinks or grows the active box.
+//! Work is done only in the active region: per grid row, the interval of wet cells dilated by
+//! three cells in both directions (mass moves at most one cell per stage), plus the inflow cells
+//! while the inflow lasts. Each stage of SSP-RK2 (or the single stage of first order) is:
+//! 1. primitive variables over the region (zeros outside it);
+//! 2. the limited slopes of every cell, once per direction, into arrays;
+//! 3. the y-face fluxes (`kernel`);
+//! 4. per row, the x-face fluxes and the cell update: flux differences plus the centred
+//!    well-balancing source.
+//!
+//! Then, once per step, the inflow hydrograph and the implicit friction (which can stop a flow
+//! but never reverse it), and the statistics (peaks, finiteness, positivity and divergence
+//! checks, the next region); without inflow these are fused into the last update pass. Passes
+//! run in parallel by rows when there is enough work; every reduction is done in row order, so
+//! the results do not depend on the number of threads.
 
 pub mod kernel;
 pub mod metric;
@@ -14,7 +22,7 @@ use rayon::prelude::*;
 
 use crate::physics::{BasalState, FrictionLaw, G};
 use crate::scene::{Order, Scene, StopRule};
-use kernel::{Bbox, Dir, Fields, Flux, View};
+use kernel::{Bbox, Dir, Fields, Flux, SlopeSet, Slopes, View};
 use metric::Metric;
 
 /// Why a run ended normally.
@@ -164,6 +172,206 @@ struct Stats {
     bad: Option<(usize, bool, f64)>,
 }
 
+impl Stats {
+    fn empty() -> Self {
+        Self {
+            volume: 0.0,
+            at_rest_volume: 0.0,
+            ke: 0.0,
+            max_speed: 0.0,
+            max_depth: 0.0,
+            front: f64::NAN,
+            wet: None,
+            bad: None,
+        }
+    }
+}
+
+/// A raw pointer into a grid-sized array, for parallel tasks that each write their own rows.
+struct Sp<T> {
+    ptr: *mut T,
+    len: usize,
+}
+
+impl<T> Clone for Sp<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for Sp<T> {}
+
+// SAFETY: used only to hand disjoint row ranges to the tasks of one parallel pass, while the
+// array is not otherwise borrowed.
+unsafe impl<T: Send> Send for Sp<T> {}
+unsafe impl<T: Send> Sync for Sp<T> {}
+
+impl<T> Sp<T> {
+    fn new(v: &mut [T]) -> Self {
+        Self {
+            ptr: v.as_mut_ptr(),
+            len: v.len(),
+        }
+    }
+    /// # Safety
+    /// No two live slices may overlap, and the array must outlive them.
+    #[allow(clippy::mut_from_ref)]
+    #[inline(always)]
+    unsafe fn slice(&self, start: usize, len: usize) -> &mut [T] {
+        assert!(start + len <= self.len);
+        // SAFETY: in bounds (checked); disjointness is the caller's promise.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), len) }
+    }
+}
+
+/// Below this many cells a pass runs on the calling thread (rayon's fork-join costs more).
+const PAR_MIN_CELLS: usize = 6000;
+/// Cells per parallel task, roughly.
+const TASK_CELLS: usize = 1500;
+
+/// Runs `f(j)` for rows `j0..j1`, in parallel when there is enough work. Each row's results
+/// depend only on the row, never on the split, so any thread count gives the same bits.
+fn for_rows<F: Fn(usize) + Sync + Send>(j0: usize, j1: usize, cells: usize, f: F) {
+    let n = j1.saturating_sub(j0);
+    if n == 0 {
+        return;
+    }
+    if n < 2 || cells < PAR_MIN_CELLS || rayon::current_num_threads() < 2 {
+        (j0..j1).for_each(f);
+    } else {
+        let per_row = cells.div_ceil(n).max(1);
+        let min_len = TASK_CELLS.div_ceil(per_row).max(1);
+        (j0..j1).into_par_iter().with_min_len(min_len).for_each(f);
+    }
+}
+
+/// Where work is done: per row an interval of cells [lo, hi) (empty where lo ≥ hi), the wet
+/// cells dilated by `MARGIN` in both directions (mass moves at most one cell per stage, the
+/// stencils read two more), plus the inflow cells while the inflow lasts.
+#[derive(Clone)]
+struct Region {
+    j0: usize,
+    j1: usize,
+    lo: Vec<usize>,
+    hi: Vec<usize>,
+    cells: usize,
+    /// Cells whose limited slopes the faces read: the region dilated by one cell.
+    hj0: usize,
+    hj1: usize,
+    hlo: Vec<usize>,
+    hhi: Vec<usize>,
+    /// y-face rows j0..=j1 (face row j between cell rows j−1 and j): faces `ylo..yhi`.
+    ylo: Vec<usize>,
+    yhi: Vec<usize>,
+}
+
+const MARGIN: usize = 3;
+
+impl Region {
+    fn empty(nx: usize, ny: usize) -> Self {
+        Self {
+            j0: 0,
+            j1: 0,
+            lo: vec![nx; ny],
+            hi: vec![0; ny],
+            cells: 0,
+            hj0: 0,
+            hj1: 0,
+            hlo: vec![nx; ny],
+            hhi: vec![0; ny],
+            ylo: vec![nx; ny + 1],
+            yhi: vec![0; ny + 1],
+        }
+    }
+
+    /// Rebuilds from the wet extent of each row (`wet[j]`: inclusive columns) and an extra box.
+    fn rebuild(
+        &mut self,
+        nx: usize,
+        ny: usize,
+        wet: impl Iterator<Item = (usize, usize, usize)>,
+        extra: Option<Bbox>,
+    ) {
+        self.lo.iter_mut().for_each(|v| *v = nx);
+        self.hi.iter_mut().for_each(|v| *v = 0);
+        let (mut j0, mut j1) = (ny, 0);
+        let mut add = |s: &mut Self, ja: usize, jb: usize, a: usize, b: usize| {
+            for j in ja..jb {
+                s.lo[j] = s.lo[j].min(a);
+                s.hi[j] = s.hi[j].max(b);
+            }
+            if ja < jb {
+                j0 = j0.min(ja);
+                j1 = j1.max(jb);
+            }
+        };
+        for (j, i0, i1) in wet {
+            add(
+                self,
+                j.saturating_sub(MARGIN),
+                (j + 1 + MARGIN).min(ny),
+                i0.saturating_sub(MARGIN),
+                (i1 + 1 + MARGIN).min(nx),
+            );
+        }
+        if let Some(b) = extra
+            && !b.is_empty()
+        {
+            add(self, b.j0, b.j1, b.i0, b.i1);
+        }
+        if j0 >= j1 {
+            (j0, j1) = (0, 0);
+        }
+        self.j0 = j0;
+        self.j1 = j1;
+        self.cells = (j0..j1)
+            .map(|j| self.hi[j].saturating_sub(self.lo[j]))
+            .sum();
+        // Halo for the slopes.
+        self.hlo.iter_mut().for_each(|v| *v = nx);
+        self.hhi.iter_mut().for_each(|v| *v = 0);
+        if j0 < j1 {
+            self.hj0 = j0.saturating_sub(1);
+            self.hj1 = (j1 + 1).min(ny);
+            for j in self.hj0..self.hj1 {
+                let (mut a, mut b) = (nx, 0);
+                for jj in j.saturating_sub(1)..(j + 2).min(ny) {
+                    if self.lo[jj] < self.hi[jj] {
+                        a = a.min(self.lo[jj]);
+                        b = b.max(self.hi[jj]);
+                    }
+                }
+                if a < b {
+                    self.hlo[j] = a.saturating_sub(1);
+                    self.hhi[j] = (b + 1).min(nx);
+                }
+            }
+        } else {
+            self.hj0 = 0;
+            self.hj1 = 0;
+        }
+        self.ylo.iter_mut().for_each(|v| *v = nx);
+        self.yhi.iter_mut().for_each(|v| *v = 0);
+        for fj in j0..(j1 + 1).min(ny + 1).max(j0) {
+            let (mut a, mut b) = (nx, 0);
+            for jj in [fj.wrapping_sub(1), fj] {
+                if jj < ny && self.lo[jj] < self.hi[jj] {
+                    a = a.min(self.lo[jj]);
+                    b = b.max(self.hi[jj]);
+                }
+            }
+            self.ylo[fj] = a;
+            self.yhi[fj] = b;
+        }
+    }
+}
+
+/// Per-row results of the last pass.
+#[derive(Clone, Copy, Default)]
+struct RowOut {
+    smax: f64,
+    out: f64,
+}
+
 struct Sim<'a> {
     sc: &'a Scene,
     opts: &'a RunOptions,
@@ -173,22 +381,204 @@ struct Sim<'a> {
     a: Fields,
     /// Primitive state of the stage being computed: flowing depth, u, v.
     prim: Fields,
+    /// Rows/intervals where `prim` was last written (outside them it is zero).
+    prim_lo: Vec<usize>,
+    prim_hi: Vec<usize>,
+    prim_j: (usize, usize),
+    sx: SlopeSet,
+    sy: SlopeSet,
     b: Fields,
     fx: Vec<Flux>,
     fy: Vec<Flux>,
-    bbox: Bbox,
+    reg: Region,
+    xrow: Vec<RowOut>,
+    yrow: Vec<RowOut>,
+    srow: Vec<Stats>,
     inflow_box: Option<Bbox>,
     peak_depth: Vec<f64>,
     peak_speed: Vec<f64>,
     peak_p: Vec<f64>,
     arrival: Vec<f64>,
     speed: Vec<f64>,
-    at_rest: Vec<bool>,
     t: f64,
     dt_next: f64,
     steps: usize,
     outflow: f64,
     cell_updates: u64,
+}
+
+/// Everything the friction + statistics of one row need (read-only).
+struct RowCtx<'a> {
+    m: &'a Metric,
+    law: &'a crate::physics::Friction,
+    thr: &'a [f64],
+    thal: Option<&'a [f64]>,
+    area: f64,
+    rho: f64,
+    front_h: f64,
+    max_speed: f64,
+    /// Time and step count after the step (for arrival and rest).
+    t: f64,
+    steps: usize,
+}
+
+/// Output arrays of the statistics pass.
+#[derive(Clone, Copy)]
+struct StatPtrs {
+    pd: Sp<f64>,
+    ps: Sp<f64>,
+    pp: Sp<f64>,
+    ar: Sp<f64>,
+    sp: Sp<f64>,
+    rows: Sp<Stats>,
+}
+
+/// Backward-Euler friction on the momentum magnitude of cells `lo..hi` of a row, direction
+/// kept. Friction per unit horizontal area on the horizontal momentum is g H cosθ μ_b · v/|u_s|.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn friction_row(
+    cx: &RowCtx,
+    dt: f64,
+    row0: usize,
+    lo: usize,
+    hi: usize,
+    hr: &[f64],
+    qxr: &mut [f64],
+    qyr: &mut [f64],
+) {
+    let m = cx.m;
+    for i in lo..hi {
+        let c = row0 + i;
+        let h = hr[i];
+        if h <= 0.0 {
+            // Round-off negatives cannot occur under the CFL limit; a true zero has no momentum.
+            qxr[i] = 0.0;
+            qyr[i] = 0.0;
+            continue;
+        }
+        let (qx, qy) = (qxr[i], qyr[i]);
+        let ms = (qx * qx + qy * qy).sqrt();
+        if ms == 0.0 {
+            continue;
+        }
+        let rr = m.speed_ratio(c, qx, qy);
+        let cos = m.cos[c];
+        let state = BasalState {
+            h: h * cos,
+            speed: ms * rr / h,
+            cos_theta: cos,
+            tan_theta: (m.zx[c].powi(2) + m.zy[c].powi(2)).sqrt(),
+            c1: 0.0,
+        };
+        let mm = cx
+            .law
+            .implicit_momentum(ms, dt * G * h * cos / rr, rr / h, &state);
+        let f = mm / ms;
+        qxr[i] = qx * f;
+        qyr[i] = qy * f;
+    }
+}
+
+/// Peaks, arrival, finiteness and divergence checks of cells `lo..hi` of row j.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn stats_row(
+    cx: &RowCtx,
+    o: &StatPtrs,
+    j: usize,
+    lo: usize,
+    hi: usize,
+    hr: &[f64],
+    qxr: &[f64],
+    qyr: &[f64],
+) {
+    let m = cx.m;
+    let nx = m.nx;
+    let row0 = j * nx;
+    // SAFETY: row j belongs to this task only.
+    let (pd, ps, pp, ar, sp, out) = unsafe {
+        (
+            o.pd.slice(row0, nx),
+            o.ps.slice(row0, nx),
+            o.pp.slice(row0, nx),
+            o.ar.slice(row0, nx),
+            o.sp.slice(row0, nx),
+            &mut o.rows.slice(j, 1)[0],
+        )
+    };
+    let area = cx.area;
+    let mut s = Stats::empty();
+    for i in lo..hi {
+        let c = row0 + i;
+        let h = hr[i];
+        let (qx, qy) = (qxr[i], qyr[i]);
+        if !(h.is_finite() && qx.is_finite() && qy.is_finite()) {
+            s.bad.get_or_insert((c, true, 0.0));
+            continue;
+        }
+        if h <= 0.0 {
+            sp[i] = 0.0;
+            continue;
+        }
+        s.wet = Some(match s.wet {
+            None => (i, i),
+            Some((lo, hi)) => (lo.min(i), hi.max(i)),
+        });
+        let depth = h * m.cos[c];
+        let speed = if h >= cx.thr[c] {
+            let v2 = qx * qx + qy * qy;
+            if v2 > 0.0 {
+                v2.sqrt() * m.speed_ratio(c, qx, qy) / h
+            } else {
+                0.0
+            }
+        } else {
+            0.0
+        };
+        sp[i] = speed;
+        s.volume += h * area;
+        let resting = cx.steps > 0 && qx == 0.0 && qy == 0.0;
+        if resting {
+            s.at_rest_volume += h * area;
+        }
+        s.ke += 0.5 * h * area * speed * speed;
+        s.max_speed = s.max_speed.max(speed);
+        s.max_depth = s.max_depth.max(depth);
+        if s.bad.is_none() && speed > cx.max_speed {
+            s.bad = Some((c, false, speed));
+        }
+        pd[i] = pd[i].max(depth);
+        ps[i] = ps[i].max(speed);
+        pp[i] = pp[i].max(cx.rho * speed * speed * 1e-3);
+        if depth > cx.front_h {
+            if ar[i].is_nan() {
+                ar[i] = cx.t;
+            }
+            if let Some(ts) = cx.thal {
+                let sv = ts[c];
+                if sv.is_finite() && (s.front.is_nan() || sv > s.front) {
+                    s.front = sv;
+                }
+            }
+        }
+    }
+    *out = s;
+}
+
+fn row_ctx<'b>(m: &'b Metric, sc: &'b Scene, thr: &'b [f64], t: f64, steps: usize) -> RowCtx<'b> {
+    RowCtx {
+        m,
+        law: &sc.friction,
+        thr,
+        thal: sc.thalweg_s.as_deref(),
+        area: m.dx * m.dx,
+        rho: sc.density_kg_m3,
+        front_h: sc.front_depth_m,
+        max_speed: sc.numerics.max_speed_m_s,
+        t,
+        steps,
+    }
 }
 
 impl<'a> Sim<'a> {
@@ -247,6 +637,7 @@ impl<'a> Sim<'a> {
             }
             bx
         });
+        let (nx, ny) = (g.ncols, g.nrows);
         let mut s = Self {
             sc,
             opts,
@@ -254,21 +645,23 @@ impl<'a> Sim<'a> {
             thr,
             b: Fields::zeros(n),
             prim: Fields::zeros(n),
-            fy: vec![Flux::default(); g.ncols * (g.nrows + 1)],
-            fx: vec![Flux::default(); (g.ncols + 1) * g.nrows],
-            bbox: Bbox {
-                i0: 0,
-                i1: 0,
-                j0: 0,
-                j1: 0,
-            },
+            prim_lo: vec![nx; ny],
+            prim_hi: vec![0; ny],
+            prim_j: (0, 0),
+            sx: SlopeSet::zeros(n),
+            sy: SlopeSet::zeros(n),
+            fy: vec![Flux::default(); nx * (ny + 1)],
+            fx: vec![Flux::default(); (nx + 1) * ny],
+            reg: Region::empty(nx, ny),
+            xrow: vec![RowOut::default(); ny],
+            yrow: vec![RowOut::default(); ny + 1],
+            srow: (0..ny).map(|_| Stats::empty()).collect(),
             inflow_box,
             peak_depth: vec![0.0; n],
             peak_speed: vec![0.0; n],
             peak_p: vec![0.0; n],
             arrival: vec![f64::NAN; n],
             speed: vec![0.0; n],
-            at_rest: vec![false; n],
             t: 0.0,
             dt_next: f64::INFINITY,
             steps: 0,
@@ -277,226 +670,440 @@ impl<'a> Sim<'a> {
             m,
             a,
         };
-        let wet = s.wet_extent_full();
-        s.bbox = s.grow_box(wet);
+        let mut wet = Vec::new();
+        for j in 0..ny {
+            let row = &s.a.h[j * nx..(j + 1) * nx];
+            let first = row.iter().position(|h| *h > 0.0);
+            let last = row.iter().rposition(|h| *h > 0.0);
+            if let (Some(i0), Some(i1)) = (first, last) {
+                wet.push((j, i0, i1));
+            }
+        }
+        // The initial box as before: wet rows only, dilated, plus the inflow.
+        let extra = s.inflow_extra();
+        let mut reg = std::mem::replace(&mut s.reg, Region::empty(0, 0));
+        reg.rebuild(nx, ny, wet.into_iter(), extra);
+        s.reg = reg;
         Ok(s)
     }
 
-    fn wet_extent_full(&self) -> Option<(usize, usize, usize, usize)> {
-        let nx = self.m.nx;
-        let mut e: Option<(usize, usize, usize, usize)> = None;
-        for (c, h) in self.a.h.iter().enumerate() {
-            if *h > 0.0 {
-                let (i, j) = (c % nx, c / nx);
-                e = Some(match e {
-                    None => (i, i, j, j),
-                    Some((a, b, cc, d)) => (a.min(i), b.max(i), cc.min(j), d.max(j)),
-                });
-            }
-        }
-        e
-    }
-
-    /// Box of the wet extent plus a margin of 3 cells (mass moves at most one cell per stage),
-    /// together with the inflow cells while the inflow lasts.
-    fn grow_box(&self, wet: Option<(usize, usize, usize, usize)>) -> Bbox {
-        const MARGIN: usize = 3;
+    /// The inflow cells with the margin, while the inflow lasts.
+    fn inflow_extra(&self) -> Option<Bbox> {
         let (nx, ny) = (self.m.nx, self.m.ny);
-        let mut bx = match wet {
-            Some((i0, i1, j0, j1)) => Bbox {
-                i0: i0.saturating_sub(MARGIN),
-                i1: (i1 + 1 + MARGIN).min(nx),
-                j0: j0.saturating_sub(MARGIN),
-                j1: (j1 + 1 + MARGIN).min(ny),
-            },
-            None => Bbox {
-                i0: 0,
-                i1: 0,
-                j0: 0,
-                j1: 0,
-            },
-        };
-        if let (Some(ib), Some(inf)) = (self.inflow_box, self.sc.inflow.as_ref())
-            && self.t < inf.duration_s
-        {
-            let ib = Bbox {
+        match (self.inflow_box, self.sc.inflow.as_ref()) {
+            (Some(ib), Some(inf)) if self.t < inf.duration_s => Some(Bbox {
                 i0: ib.i0.saturating_sub(MARGIN),
                 i1: (ib.i1 + MARGIN).min(nx),
                 j0: ib.j0.saturating_sub(MARGIN),
                 j1: (ib.j1 + MARGIN).min(ny),
-            };
-            if bx.is_empty() {
-                bx = ib;
-            } else {
-                bx = Bbox {
-                    i0: bx.i0.min(ib.i0),
-                    i1: bx.i1.max(ib.i1),
-                    j0: bx.j0.min(ib.j0),
-                    j1: bx.j1.max(ib.j1),
-                };
-            }
+            }),
+            _ => None,
         }
-        bx
     }
 
-    /// Fluxes of `u` into the face arrays; returns (max wave speed, outflow rate m³/s).
-    /// Primitive variables of `a` or `b` over the box; cells outside it are dry and keep zeros.
-    fn primitives(&mut self, from_b: bool) {
-        let u = if from_b { &self.b } else { &self.a };
-        let (nx, ny) = (self.m.nx, self.m.ny);
-        // Two cells beyond the box too: the face stencils read them, and stale values from an
-        // earlier, larger box must not survive there.
-        let b0 = self.bbox;
-        let bx = Bbox { i0: b0.i0.saturating_sub(2), i1: (b0.i1 + 2).min(nx), j0: b0.j0.saturating_sub(2), j1: (b0.j1 + 2).min(ny) };
-        let thr = &self.thr;
-        let p = &mut self.prim;
-        p.h.par_chunks_mut(nx)
-            .zip(p.qx.par_chunks_mut(nx))
-            .zip(p.qy.par_chunks_mut(nx))
-            .enumerate()
-            .skip(bx.j0)
-            .take(bx.j1 - bx.j0)
-            .for_each(|(j, ((hw, uu), vv))| {
-                let r = j * nx + bx.i0..j * nx + bx.i1;
-                let s = bx.i0..bx.i1;
-                kernel::primitives_row(
-                    &u.h[r.clone()],
-                    &u.qx[r.clone()],
-                    &u.qy[r.clone()],
-                    &thr[r],
-                    &mut hw[s.clone()],
-                    &mut uu[s.clone()],
-                    &mut vv[s],
-                );
+    /// Primitive variables of `a` or `b` over the region, their limited slopes over the halo,
+    /// and the y-face fluxes; returns the y-faces' (max wave speed, outflow rate m³/s).
+    fn prepare(&mut self, from_b: bool) -> (f64, f64) {
+        let second = self.sc.numerics.order == Order::Second;
+        let nx = self.m.nx;
+        let reg = &self.reg;
+        // 1. Primitives; zero what an earlier, larger region left outside this one.
+        {
+            let u = if from_b { &self.b } else { &self.a };
+            let thr = &self.thr;
+            let (ph, pu, pv) = (
+                Sp::new(&mut self.prim.h),
+                Sp::new(&mut self.prim.qx),
+                Sp::new(&mut self.prim.qy),
+            );
+            let (plo, phi) = (&self.prim_lo, &self.prim_hi);
+            let ja = reg.j0.min(self.prim_j.0);
+            let jb = reg.j1.max(self.prim_j.1);
+            let ja = if reg.j0 >= reg.j1 { self.prim_j.0 } else { ja };
+            let jb = if reg.j0 >= reg.j1 { self.prim_j.1 } else { jb };
+            let ja = if self.prim_j.0 >= self.prim_j.1 {
+                reg.j0
+            } else {
+                ja
+            };
+            let jb = if self.prim_j.0 >= self.prim_j.1 {
+                reg.j1
+            } else {
+                jb
+            };
+            for_rows(ja, jb, reg.cells, |j| {
+                let r0 = j * nx;
+                // SAFETY: row j is this task's.
+                let (hw, uu, vv) =
+                    unsafe { (ph.slice(r0, nx), pu.slice(r0, nx), pv.slice(r0, nx)) };
+                let (lo, hi) = (reg.lo[j], reg.hi[j]);
+                let (olo, ohi) = (plo[j], phi[j]);
+                if olo < ohi {
+                    let mut zero = |a: usize, b: usize| {
+                        if a < b {
+                            hw[a..b].fill(0.0);
+                            uu[a..b].fill(0.0);
+                            vv[a..b].fill(0.0);
+                        }
+                    };
+                    if lo < hi {
+                        zero(olo, ohi.min(lo));
+                        zero(olo.max(hi), ohi);
+                    } else {
+                        zero(olo, ohi);
+                    }
+                }
+                if lo < hi {
+                    kernel::primitives_row(
+                        &u.h[r0 + lo..r0 + hi],
+                        &u.qx[r0 + lo..r0 + hi],
+                        &u.qy[r0 + lo..r0 + hi],
+                        &thr[r0 + lo..r0 + hi],
+                        &mut hw[lo..hi],
+                        &mut uu[lo..hi],
+                        &mut vv[lo..hi],
+                    );
+                }
             });
-    }
-
-    fn faces(&mut self, from_b: bool) -> (f64, f64) {
-        self.primitives(from_b);
+            self.prim_lo.copy_from_slice(&reg.lo);
+            self.prim_hi.copy_from_slice(&reg.hi);
+            self.prim_j = (reg.j0, reg.j1);
+        }
         let p = &self.prim;
-        let second = self.sc.numerics.order == Order::Second;
         let m = &self.m;
-        let bx = self.bbox;
-        let nx = m.nx;
-        let vx = View { hw: &p.h, un: &p.qx, ut: &p.qy, bed: &self.bed, second_order: second };
-        let vy = View { hw: &p.h, un: &p.qy, ut: &p.qx, bed: &self.bed, second_order: second };
+        let vx = View {
+            hw: &p.h,
+            un: &p.qx,
+            ut: &p.qy,
+            bed: &self.bed,
+            second_order: second,
+        };
+        let vy = View {
+            hw: &p.h,
+            un: &p.qy,
+            ut: &p.qx,
+            bed: &self.bed,
+            second_order: second,
+        };
+        // 2. Limited slopes, once per cell and direction.
+        {
+            let dxr = Dir {
+                faces: &m.fx,
+                cstride: 1,
+                fstride: 1,
+                kcell: &m.kx,
+            };
+            let dyr = Dir {
+                faces: &m.fy,
+                cstride: nx,
+                fstride: nx,
+                kcell: &m.ky,
+            };
+            let (xh, xe, xu, xt) = (
+                Sp::new(&mut self.sx.h),
+                Sp::new(&mut self.sx.e),
+                Sp::new(&mut self.sx.u),
+                Sp::new(&mut self.sx.t),
+            );
+            let (yh, ye, yu, yt) = (
+                Sp::new(&mut self.sy.h),
+                Sp::new(&mut self.sy.e),
+                Sp::new(&mut self.sy.u),
+                Sp::new(&mut self.sy.t),
+            );
+            for_rows(reg.hj0, reg.hj1, reg.cells, |j| {
+                let (lo, hi) = (reg.hlo[j], reg.hhi[j]);
+                if lo >= hi {
+                    return;
+                }
+                let r0 = j * nx;
+                // SAFETY: row j is this task's.
+                unsafe {
+                    kernel::slopes_row(
+                        &vx,
+                        &dxr,
+                        r0,
+                        j * (nx + 1),
+                        lo,
+                        hi,
+                        xh.slice(r0, nx),
+                        xe.slice(r0, nx),
+                        xu.slice(r0, nx),
+                        xt.slice(r0, nx),
+                    );
+                    kernel::slopes_row(
+                        &vy,
+                        &dyr,
+                        r0,
+                        r0,
+                        lo,
+                        hi,
+                        yh.slice(r0, nx),
+                        ye.slice(r0, nx),
+                        yu.slice(r0, nx),
+                        yt.slice(r0, nx),
+                    );
+                }
+            });
+        }
+        // 3. y-faces.
+        let sly = Slopes {
+            h: &self.sy.h,
+            e: &self.sy.e,
+            u: &self.sy.u,
+            t: &self.sy.t,
+            second_order: second,
+        };
+        let fj1 = if reg.j0 < reg.j1 { reg.j1 + 1 } else { reg.j0 };
+        {
+            let fyp = Sp::new(&mut self.fy);
+            let yr = Sp::new(&mut self.yrow);
+            for_rows(reg.j0, fj1, reg.cells, |fj| {
+                let (lo, hi) = (reg.ylo[fj], reg.yhi[fj]);
+                // SAFETY: face row fj is this task's.
+                let (row, ro) = unsafe { (fyp.slice(fj * nx, nx), &mut yr.slice(fj, 1)[0]) };
+                *ro = if lo < hi {
+                    let (smax, out) = kernel::y_faces_row(m, &vy, &sly, fj, lo, hi, row);
+                    RowOut { smax, out }
+                } else {
+                    RowOut::default()
+                };
+            });
+        }
         let dx = m.dx;
-        let rx: Vec<(f64, f64)> = self
-            .fx
-            .par_chunks_mut(nx + 1)
-            .enumerate()
-            .skip(bx.j0)
-            .take(bx.j1 - bx.j0)
-            .map(|(j, row)| {
-                let s = kernel::x_faces_row(m, &vx, j, &bx, row);
-                let mut out = 0.0;
-                for i in [bx.i0, bx.i1] {
-                    let f = j * (nx + 1) + i;
-                    out += boundary_outflow(m.fx.kind[f], row[i].m) * dx;
-                }
-                // Interior NODATA holes: scan the box only when such faces exist in this row.
-                (
-                    s,
-                    out + interior_outflow(
-                        &m.fx.kind[j * (nx + 1)..(j + 1) * (nx + 1)],
-                        row,
-                        bx.i0 + 1,
-                        bx.i1,
-                    ) * dx,
-                )
-            })
-            .collect();
-        let ry: Vec<(f64, f64)> = self
-            .fy
-            .par_chunks_mut(nx)
-            .enumerate()
-            .skip(bx.j0)
-            .take(bx.j1 - bx.j0 + 1)
-            .map(|(j, row)| {
-                let s = kernel::y_faces_row(m, &vy, j, &bx, row);
-                let kinds = &m.fy.kind[j * nx..(j + 1) * nx];
-                let mut out = 0.0;
-                for i in bx.i0..bx.i1 {
-                    out += boundary_outflow(kinds[i], row[i].m);
-                }
-                (s, out * dx)
-            })
-            .collect();
-        let smax = rx.iter().chain(ry.iter()).map(|r| r.0).fold(0.0, f64::max);
-        let out: f64 = rx.iter().map(|r| r.1).sum::<f64>() + ry.iter().map(|r| r.1).sum::<f64>();
-        (smax, out)
+        let mut smax: f64 = 0.0;
+        let mut out = 0.0;
+        for r in &self.yrow[reg.j0..fj1] {
+            smax = smax.max(r.smax);
+            out += r.out;
+        }
+        (smax, out * dx)
     }
 
-    /// Cell update. `stage2 == false`: b = a + dt·L(a). `stage2 == true`: a = ½a + ½(b + dt·L(b)).
-    fn update(&mut self, dt: f64, stage2: bool) {
-        let m = &self.m;
-        let nx = m.nx;
-        let bx = self.bbox;
+    /// x-faces and the cell update. `stage2 == false`: b = a + dt·L(a). `stage2 == true`:
+    /// a = ½a + ½(b + dt·L(b)). With `finish`, friction and statistics follow on each row
+    /// (the caller guarantees no inflow comes between). Returns the x-faces' (max wave speed,
+    /// outflow rate m³/s).
+    fn update(&mut self, dt: f64, stage2: bool, finish: Option<(f64, usize)>) -> (f64, f64) {
         let second = self.sc.numerics.order == Order::Second;
-        let r = dt / m.dx;
+        let nx = self.m.nx;
+        let r = dt / self.m.dx;
+        let sc = self.sc;
+        let ctx = finish.map(|(t, steps)| row_ctx(&self.m, sc, &self.thr, t, steps));
+        let stp = StatPtrs {
+            pd: Sp::new(&mut self.peak_depth),
+            ps: Sp::new(&mut self.peak_speed),
+            pp: Sp::new(&mut self.peak_p),
+            ar: Sp::new(&mut self.arrival),
+            sp: Sp::new(&mut self.speed),
+            rows: Sp::new(&mut self.srow),
+        };
+        let m = &self.m;
+        let reg = &self.reg;
         let p = &self.prim;
         let (src, dst) = if stage2 {
             (&self.b, &mut self.a)
         } else {
             (&self.a, &mut self.b)
         };
-        let vx = View { hw: &p.h, un: &p.qx, ut: &p.qy, bed: &self.bed, second_order: second };
-        let vy = View { hw: &p.h, un: &p.qy, ut: &p.qx, bed: &self.bed, second_order: second };
-        let dxr = Dir {
-            faces: &m.fx,
-            cstride: 1,
-            fstride: 1,
-            kcell: &m.kx,
+        let vx = View {
+            hw: &p.h,
+            un: &p.qx,
+            ut: &p.qy,
+            bed: &self.bed,
+            second_order: second,
         };
-        let dyr = Dir {
-            faces: &m.fy,
-            cstride: nx,
-            fstride: nx,
-            kcell: &m.ky,
+        let slx = Slopes {
+            h: &self.sx.h,
+            e: &self.sx.e,
+            u: &self.sx.u,
+            t: &self.sx.t,
+            second_order: second,
         };
-        let (fx, fy) = (&self.fx, &self.fy);
-        dst.h
-            .par_chunks_mut(nx)
-            .zip(dst.qx.par_chunks_mut(nx))
-            .zip(dst.qy.par_chunks_mut(nx))
-            .enumerate()
-            .skip(bx.j0)
-            .take(bx.j1 - bx.j0)
-            .for_each(|(j, ((hr, qxr), qyr))| {
-                for i in bx.i0..bx.i1 {
-                    let c = j * nx + i;
-                    if !m.valid[c] {
-                        continue;
-                    }
-                    let f = j * (nx + 1) + i;
-                    let g = j * nx + i;
-                    let (xl, xr) = (fx[f], fx[f + 1]);
-                    let (yl, yr) = (fy[g], fy[g + nx]);
-                    let hc = p.h[c];
-                    let (mut sx, mut sy) = (0.0, 0.0);
-                    if hc > 0.0 {
-                        let (shx, sex, _, _) = kernel::slopes(&vx, &dxr, c, f, f + 1);
-                        let (shy, sey, _, _) = kernel::slopes(&vy, &dyr, c, g, g + nx);
-                        sx = -m.kx[c] * hc * (sex - shx);
-                        sy = -m.ky[c] * hc * (sey - shy);
-                    }
-                    let dh = -(xr.m - xl.m + yr.m - yl.m);
-                    let dqx = -(xr.ml - xl.mr + yr.t - yl.t) + sx;
-                    let dqy = -(xr.t - xl.t + yr.ml - yl.mr) + sy;
-                    let (h1, qx1, qy1) =
-                        (src.h[c] + r * dh, src.qx[c] + r * dqx, src.qy[c] + r * dqy);
-                    if stage2 {
-                        hr[i] = 0.5 * (hr[i] + h1);
-                        qxr[i] = 0.5 * (qxr[i] + qx1);
-                        qyr[i] = 0.5 * (qyr[i] + qy1);
-                    } else {
-                        hr[i] = h1;
-                        qxr[i] = qx1;
-                        qyr[i] = qy1;
-                    }
+        let (sx, sy) = (&self.sx, &self.sy);
+        let fy = &self.fy;
+        let fxp = Sp::new(&mut self.fx);
+        let xr = Sp::new(&mut self.xrow);
+        let (dh, dqx, dqy) = (
+            Sp::new(&mut dst.h),
+            Sp::new(&mut dst.qx),
+            Sp::new(&mut dst.qy),
+        );
+        let valid = &m.valid;
+        for_rows(reg.j0, reg.j1, reg.cells, |j| {
+            let (lo, hi) = (reg.lo[j], reg.hi[j]);
+            // SAFETY: row j (cells, x-faces, row outputs) is this task's.
+            let (frow, ro, hr, qxr, qyr) = unsafe {
+                (
+                    fxp.slice(j * (nx + 1), nx + 1),
+                    &mut xr.slice(j, 1)[0],
+                    dh.slice(j * nx, nx),
+                    dqx.slice(j * nx, nx),
+                    dqy.slice(j * nx, nx),
+                )
+            };
+            if lo >= hi {
+                *ro = RowOut::default();
+                if let Some(cx) = &ctx {
+                    stats_row(cx, &stp, j, lo, hi, hr, qxr, qyr);
+                }
+                return;
+            }
+            let (smax, out) = kernel::x_faces_row(m, &vx, &slx, j, lo, hi, frow);
+            *ro = RowOut { smax, out };
+            let row0 = j * nx;
+            let frow = &frow[..];
+            let fyl = &fy[j * nx..(j + 1) * nx];
+            let fyr = &fy[(j + 1) * nx..(j + 2) * nx];
+            let ph = &p.h[row0..row0 + nx];
+            let (kx, ky) = (&m.kx[row0..row0 + nx], &m.ky[row0..row0 + nx]);
+            let (shx, sex) = (&sx.h[row0..row0 + nx], &sx.e[row0..row0 + nx]);
+            let (shy, sey) = (&sy.h[row0..row0 + nx], &sy.e[row0..row0 + nx]);
+            let (sh, sqx, sqy) = (
+                &src.h[row0..row0 + nx],
+                &src.qx[row0..row0 + nx],
+                &src.qy[row0..row0 + nx],
+            );
+            let vrow = &valid[row0..row0 + nx];
+            for i in lo..hi {
+                if !vrow[i] {
+                    continue;
+                }
+                let (xl, xr) = (frow[i], frow[i + 1]);
+                let (yl, yr) = (fyl[i], fyr[i]);
+                let hc = ph[i];
+                let (mut sxs, mut sys) = (0.0, 0.0);
+                if hc > 0.0 {
+                    sxs = -kx[i] * hc * (sex[i] - shx[i]);
+                    sys = -ky[i] * hc * (sey[i] - shy[i]);
+                }
+                let dh = -(xr.m - xl.m + yr.m - yl.m);
+                let dqx = -(xr.ml - xl.mr + yr.t - yl.t) + sxs;
+                let dqy = -(xr.t - xl.t + yr.ml - yl.mr) + sys;
+                let (h1, qx1, qy1) = (sh[i] + r * dh, sqx[i] + r * dqx, sqy[i] + r * dqy);
+                if stage2 {
+                    hr[i] = 0.5 * (hr[i] + h1);
+                    qxr[i] = 0.5 * (qxr[i] + qx1);
+                    qyr[i] = 0.5 * (qyr[i] + qy1);
+                } else {
+                    hr[i] = h1;
+                    qxr[i] = qx1;
+                    qyr[i] = qy1;
+                }
+            }
+            if let Some(cx) = &ctx {
+                friction_row(cx, dt, row0, lo, hi, hr, qxr, qyr);
+                stats_row(cx, &stp, j, lo, hi, hr, qxr, qyr);
+            }
+        });
+        self.cell_updates += reg.cells as u64;
+        let mut smax: f64 = 0.0;
+        let mut out = 0.0;
+        for rr in &self.xrow[reg.j0..reg.j1] {
+            smax = smax.max(rr.smax);
+            out += rr.out;
+        }
+        (smax, out * self.m.dx)
+    }
+
+    /// Friction (when `dt` is given) and statistics of `a` over the region, as a separate pass.
+    fn finish_pass(&mut self, dt: Option<f64>, t: f64, steps: usize) {
+        let nx = self.m.nx;
+        let ctx = row_ctx(&self.m, self.sc, &self.thr, t, steps);
+        let stp = StatPtrs {
+            pd: Sp::new(&mut self.peak_depth),
+            ps: Sp::new(&mut self.peak_speed),
+            pp: Sp::new(&mut self.peak_p),
+            ar: Sp::new(&mut self.arrival),
+            sp: Sp::new(&mut self.speed),
+            rows: Sp::new(&mut self.srow),
+        };
+        let reg = &self.reg;
+        let (ah, aqx, aqy) = (
+            Sp::new(&mut self.a.h),
+            Sp::new(&mut self.a.qx),
+            Sp::new(&mut self.a.qy),
+        );
+        for_rows(reg.j0, reg.j1, reg.cells, |j| {
+            let (lo, hi) = (reg.lo[j], reg.hi[j]);
+            // SAFETY: row j is this task's.
+            let (hr, qxr, qyr) = unsafe {
+                (
+                    ah.slice(j * nx, nx),
+                    aqx.slice(j * nx, nx),
+                    aqy.slice(j * nx, nx),
+                )
+            };
+            if let Some(dt) = dt {
+                friction_row(&ctx, dt, j * nx, lo, hi, hr, qxr, qyr);
+            }
+            stats_row(&ctx, &stp, j, lo, hi, hr, qxr, qyr);
+        });
+    }
+
+    /// Reduces the row statistics in row order, checks them, and moves the region.
+    fn reduce_stats(&mut self) -> Result<Stats, SolverError> {
+        let nx = self.m.nx;
+        let t = self.t;
+        let (j0, j1) = (self.reg.j0, self.reg.j1);
+        let mut tot = Stats::empty();
+        let mut jext: Option<(usize, usize)> = None;
+        for j in j0..j1 {
+            let r = &self.srow[j];
+            tot.volume += r.volume;
+            tot.at_rest_volume += r.at_rest_volume;
+            tot.ke += r.ke;
+            tot.max_speed = tot.max_speed.max(r.max_speed);
+            tot.max_depth = tot.max_depth.max(r.max_depth);
+            if r.front.is_finite() && (tot.front.is_nan() || r.front > tot.front) {
+                tot.front = r.front;
+            }
+            if tot.bad.is_none() {
+                tot.bad = r.bad;
+            }
+            if let Some((lo, hi)) = r.wet {
+                tot.wet = Some(match tot.wet {
+                    None => (lo, hi),
+                    Some((a, b)) => (a.min(lo), b.max(hi)),
+                });
+                jext = Some(match jext {
+                    None => (j, j),
+                    Some((a, b)) => (a.min(j), b.max(j)),
+                });
+            }
+        }
+        if let Some((c, nonfinite, speed)) = tot.bad {
+            let g = &self.sc.dem.geom;
+            let (i, j) = (c % nx, c / nx);
+            let (x, y) = g.center(i, j);
+            return Err(if nonfinite {
+                SolverError::NonFinite {
+                    i,
+                    j,
+                    x,
+                    y,
+                    t,
+                    steps: self.steps,
+                }
+            } else {
+                SolverError::Diverged {
+                    speed,
+                    limit: self.sc.numerics.max_speed_m_s,
+                    i,
+                    j,
+                    x,
+                    y,
+                    t,
                 }
             });
-        self.cell_updates += bx.cells() as u64;
+        }
+        let _ = jext;
+        let extra = self.inflow_extra();
+        let (nx, ny) = (self.m.nx, self.m.ny);
+        let srow = &self.srow;
+        let wet = (j0..j1).filter_map(|j| srow[j].wet.map(|(a, b)| (j, a, b)));
+        self.reg.rebuild(nx, ny, wet, extra);
+        Ok(tot)
     }
 
     fn run(mut self, obs: &mut dyn Observer) -> Result<Outcome, SolverError> {
@@ -521,7 +1128,8 @@ impl<'a> Sim<'a> {
         let mut max_speed: f64 = 0.0;
         let mut max_depth: f64 = 0.0;
         let inflow_end = sc.inflow.as_ref().map_or(0.0, |i| i.duration_s);
-        let mut st = self.stats(0.0)?;
+        self.finish_pass(None, 0.0, 0);
+        let mut st = self.reduce_stats()?;
         let stop_reason;
         loop {
             // Samples and snapshots due at the current time.
@@ -591,8 +1199,7 @@ impl<'a> Sim<'a> {
             if self.t + dt > t_next {
                 dt = (t_next - self.t).max(1e-12);
             }
-            self.step(dt)?;
-            st = self.stats(dt)?;
+            st = self.step(dt)?;
         }
         let depth = self.depth_field();
         let deposited = st.at_rest_volume;
@@ -652,41 +1259,53 @@ impl<'a> Sim<'a> {
         }
     }
 
-    /// One time step; retried with a smaller step if the waves found exceed the CFL limit.
-    fn step(&mut self, mut dt: f64) -> Result<(), SolverError> {
+    /// One time step (retried with a smaller step if the waves found exceed the CFL limit),
+    /// then inflow, friction and the statistics.
+    fn step(&mut self, mut dt: f64) -> Result<Stats, SolverError> {
         let cfl = self.sc.numerics.cfl;
         let second = self.sc.numerics.order == Order::Second;
         let dx = self.m.dx;
-        loop {
-            let (s1, out1) = self.faces(false);
+        let (sy1, oy1) = self.prepare(false);
+        let mut fused = false;
+        let (s1, out1) = loop {
+            let (sx1, ox1) = self.update(dt, false, None);
+            let s1 = sx1.max(sy1);
             // Positivity of the 2-D scheme needs s·dt/dx ≤ ½; accept up to that, aim at `cfl`.
             if s1 * dt > 0.5 * dx * (1.0 + 1e-9) {
                 dt = cfl * dx / s1;
                 continue;
             }
-            self.update(dt, false);
-            let mut smax = s1;
-            if second {
-                let (s2, out2) = self.faces(true);
-                self.update(dt, true);
-                smax = smax.max(s2);
-                self.outflow += 0.5 * dt * (out1 + out2);
-            } else {
-                std::mem::swap(&mut self.a, &mut self.b);
-                self.outflow += dt * out1;
-            }
-            self.dt_next = if smax > 0.0 {
-                cfl * dx / smax
-            } else {
-                f64::INFINITY
-            };
-            break;
+            break (s1, ox1 + oy1);
+        };
+        let inflow_active = self
+            .sc
+            .inflow
+            .as_ref()
+            .is_some_and(|inf| inf.duration_s.min(self.t + dt) - self.t > 0.0);
+        let mut smax = s1;
+        if second {
+            let (sy2, oy2) = self.prepare(true);
+            let finish = (!inflow_active).then_some((self.t + dt, self.steps + 1));
+            fused = finish.is_some();
+            let (sx2, ox2) = self.update(dt, true, finish);
+            smax = smax.max(sx2.max(sy2));
+            self.outflow += 0.5 * dt * (out1 + (ox2 + oy2));
+        } else {
+            std::mem::swap(&mut self.a, &mut self.b);
+            self.outflow += dt * out1;
         }
-        self.inflow(dt);
-        self.friction(dt);
+        self.dt_next = if smax > 0.0 {
+            cfl * dx / smax
+        } else {
+            f64::INFINITY
+        };
+        if !fused {
+            self.inflow(dt);
+            self.finish_pass(Some(dt), self.t + dt, self.steps + 1);
+        }
         self.t += dt;
         self.steps += 1;
-        Ok(())
+        self.reduce_stats()
     }
 
     fn inflow(&mut self, dt: f64) {
@@ -707,212 +1326,6 @@ impl<'a> Sim<'a> {
         }
     }
 
-    /// Backward-Euler friction on the momentum magnitude, direction kept. Friction per unit
-    /// horizontal area on the horizontal momentum is g H cosθ μ_b · v/|u_s|.
-    fn friction(&mut self, dt: f64) {
-        let m = &self.m;
-        let nx = m.nx;
-        let bx = self.bbox;
-        let law = &self.sc.friction;
-        let a = &mut self.a;
-        a.h.par_chunks_mut(nx)
-            .zip(a.qx.par_chunks_mut(nx))
-            .zip(a.qy.par_chunks_mut(nx))
-            .enumerate()
-            .skip(bx.j0)
-            .take(bx.j1 - bx.j0)
-            .for_each(|(j, ((hr, qxr), qyr))| {
-                for i in bx.i0..bx.i1 {
-                    let c = j * nx + i;
-                    let h = hr[i];
-                    if h <= 0.0 {
-                        // Round-off negatives cannot occur under the CFL limit; a true zero has no momentum.
-                        qxr[i] = 0.0;
-                        qyr[i] = 0.0;
-                        continue;
-                    }
-                    let (qx, qy) = (qxr[i], qyr[i]);
-                    let ms = (qx * qx + qy * qy).sqrt();
-                    if ms == 0.0 {
-                        continue;
-                    }
-                    let rr = m.speed_ratio(c, qx, qy);
-                    let cos = m.cos[c];
-                    let state = BasalState {
-                        h: h * cos,
-                        speed: ms * rr / h,
-                        cos_theta: cos,
-                        tan_theta: (m.zx[c].powi(2) + m.zy[c].powi(2)).sqrt(),
-                        c1: 0.0,
-                    };
-                    let mm = law.implicit_momentum(ms, dt * G * h * cos / rr, rr / h, &state);
-                    let f = mm / ms;
-                    qxr[i] = qx * f;
-                    qyr[i] = qy * f;
-                }
-            });
-    }
-
-    /// Peaks, arrival, finiteness and divergence checks, box update; returns integrals.
-    fn stats(&mut self, _dt: f64) -> Result<Stats, SolverError> {
-        let m = &self.m;
-        let nx = m.nx;
-        let bx = self.bbox;
-        let area = m.dx * m.dx;
-        let t = self.t;
-        let rho = self.sc.density_kg_m3;
-        let front_h = self.sc.front_depth_m;
-        let thal = self.sc.thalweg_s.as_deref();
-        let a = &self.a;
-        let thr = &self.thr;
-        let rows: Vec<Stats> = self
-            .peak_depth
-            .par_chunks_mut(nx)
-            .zip(self.peak_speed.par_chunks_mut(nx))
-            .zip(self.peak_p.par_chunks_mut(nx))
-            .zip(self.arrival.par_chunks_mut(nx))
-            .zip(self.speed.par_chunks_mut(nx))
-            .zip(self.at_rest.par_chunks_mut(nx))
-            .enumerate()
-            .skip(bx.j0)
-            .take(bx.j1 - bx.j0)
-            .map(|(j, (((((pd, ps), pp), ar), sp), rest))| {
-                let mut s = Stats {
-                    volume: 0.0,
-                    at_rest_volume: 0.0,
-                    ke: 0.0,
-                    max_speed: 0.0,
-                    max_depth: 0.0,
-                    front: f64::NAN,
-                    wet: None,
-                    bad: None,
-                };
-                for i in bx.i0..bx.i1 {
-                    let c = j * nx + i;
-                    let h = a.h[c];
-                    let (qx, qy) = (a.qx[c], a.qy[c]);
-                    if !(h.is_finite() && qx.is_finite() && qy.is_finite()) {
-                        s.bad.get_or_insert((c, true, 0.0));
-                        continue;
-                    }
-                    if h <= 0.0 {
-                        sp[i] = 0.0;
-                        continue;
-                    }
-                    s.wet = Some(match s.wet {
-                        None => (i, i),
-                        Some((lo, hi)) => (lo.min(i), hi.max(i)),
-                    });
-                    let depth = h * m.cos[c];
-                    let speed = if h >= thr[c] {
-                        let v2 = qx * qx + qy * qy;
-                        if v2 > 0.0 {
-                            v2.sqrt() * m.speed_ratio(c, qx, qy) / h
-                        } else {
-                            0.0
-                        }
-                    } else {
-                        0.0
-                    };
-                    sp[i] = speed;
-                    s.volume += h * area;
-                    let resting = self.steps > 0 && qx == 0.0 && qy == 0.0;
-                    rest[i] = resting;
-                    if resting {
-                        s.at_rest_volume += h * area;
-                    }
-                    s.ke += 0.5 * h * area * speed * speed;
-                    s.max_speed = s.max_speed.max(speed);
-                    s.max_depth = s.max_depth.max(depth);
-                    if s.bad.is_none() && speed > self.sc.numerics.max_speed_m_s {
-                        s.bad = Some((c, false, speed));
-                    }
-                    pd[i] = pd[i].max(depth);
-                    ps[i] = ps[i].max(speed);
-                    pp[i] = pp[i].max(rho * speed * speed * 1e-3);
-                    if depth > front_h {
-                        if ar[i].is_nan() {
-                            ar[i] = t;
-                        }
-                        if let Some(ts) = thal {
-                            let sv = ts[c];
-                            if sv.is_finite() && !(sv <= s.front) {
-                                s.front = sv;
-                            }
-                        }
-                    }
-                }
-                s
-            })
-            .collect();
-        let mut tot = Stats {
-            volume: 0.0,
-            at_rest_volume: 0.0,
-            ke: 0.0,
-            max_speed: 0.0,
-            max_depth: 0.0,
-            front: f64::NAN,
-            wet: None,
-            bad: None,
-        };
-        let mut jext: Option<(usize, usize)> = None;
-        for (k, r) in rows.iter().enumerate() {
-            let j = bx.j0 + k;
-            tot.volume += r.volume;
-            tot.at_rest_volume += r.at_rest_volume;
-            tot.ke += r.ke;
-            tot.max_speed = tot.max_speed.max(r.max_speed);
-            tot.max_depth = tot.max_depth.max(r.max_depth);
-            if r.front.is_finite() && !(r.front <= tot.front) {
-                tot.front = r.front;
-            }
-            if tot.bad.is_none() {
-                tot.bad = r.bad;
-            }
-            if let Some((lo, hi)) = r.wet {
-                tot.wet = Some(match tot.wet {
-                    None => (lo, hi),
-                    Some((a, b)) => (a.min(lo), b.max(hi)),
-                });
-                jext = Some(match jext {
-                    None => (j, j),
-                    Some((a, b)) => (a.min(j), b.max(j)),
-                });
-            }
-        }
-        if let Some((c, nonfinite, speed)) = tot.bad {
-            let g = &self.sc.dem.geom;
-            let (i, j) = (c % nx, c / nx);
-            let (x, y) = g.center(i, j);
-            return Err(if nonfinite {
-                SolverError::NonFinite {
-                    i,
-                    j,
-                    x,
-                    y,
-                    t,
-                    steps: self.steps,
-                }
-            } else {
-                SolverError::Diverged {
-                    speed,
-                    limit: self.sc.numerics.max_speed_m_s,
-                    i,
-                    j,
-                    x,
-                    y,
-                    t,
-                }
-            });
-        }
-        let wet4 = match (tot.wet, jext) {
-            (Some((i0, i1)), Some((j0, j1))) => Some((i0, i1, j0, j1)),
-            _ => None,
-        };
-        self.bbox = self.grow_box(wet4);
-        Ok(tot)
-    }
-
     fn row(&self, st: &Stats, _released: f64) -> SeriesRow {
         SeriesRow {
             t_s: self.t,
@@ -929,23 +1342,4 @@ impl<'a> Sim<'a> {
             front_m: st.front,
         }
     }
-}
-
-/// Outflow rate through a boundary face (positive out of the domain), per metre of face.
-#[inline]
-fn boundary_outflow(kind: u8, m: f64) -> f64 {
-    match kind {
-        metric::LEFT_INSIDE => m,
-        metric::RIGHT_INSIDE => -m,
-        _ => 0.0,
-    }
-}
-
-/// Outflow through boundary faces strictly inside the box of one row (NODATA holes).
-fn interior_outflow(kinds: &[u8], row: &[Flux], i0: usize, i1: usize) -> f64 {
-    let mut out = 0.0;
-    for i in i0..i1 {
-        out += boundary_outflow(kinds[i], row[i].m);
-    }
-    out
 }
