@@ -307,10 +307,14 @@ impl Synthetic {
                 pos("cell_m", cell_m)?;
                 pos("channel_width_m", channel_width_m)?;
                 if !(channel_depth_m >= 0.0 && transition_m >= 0.0 && top_elevation_m.is_finite()) {
-                    return Err(SyntheticError("`channel_depth_m` and `transition_m` must be ≥ 0".into()));
+                    return Err(SyntheticError(
+                        "`channel_depth_m` and `transition_m` must be ≥ 0".into(),
+                    ));
                 }
                 if segments.is_empty() {
-                    return Err(SyntheticError("`segments` must list at least one reach".into()));
+                    return Err(SyntheticError(
+                        "`segments` must list at least one reach".into(),
+                    ));
                 }
                 // Break points (horizontal x, z) of the long profile.
                 let mut pts = vec![(0.0, top_elevation_m)];
@@ -339,7 +343,10 @@ impl Synthetic {
                 let n_avg = 16;
                 Ok(sample(geom, |x, y| {
                     let along = if w > 0.0 {
-                        (0..n_avg).map(|m| zline(x + w * ((m as f64 + 0.5) / n_avg as f64 - 0.5))).sum::<f64>() / n_avg as f64
+                        (0..n_avg)
+                            .map(|m| zline(x + w * ((m as f64 + 0.5) / n_avg as f64 - 0.5)))
+                            .sum::<f64>()
+                            / n_avg as f64
                     } else {
                         zline(x)
                     };

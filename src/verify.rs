@@ -34,20 +34,33 @@ pub fn errors(num: &[f64], exact: &[f64]) -> Errors {
     }
 }
 
-/// Scene of a flat-bottomed problem on a plane inclined at `slope_deg` down the x axis, with
-/// `ny` cells across (uniform in y), cell size `dx_slope` measured along the slope, covering
-/// slope coordinates [xi_min, xi_max]. Returns the scene and each column's slope coordinate ξ.
+/// A grid on a plane inclined at `slope_deg` down the x axis: `ny` cells across, cell size
+/// `dx_slope` measured along the slope, covering slope coordinates [xi_min, xi_max].
+#[derive(Clone, Copy, Debug)]
+pub struct InclineGrid {
+    pub slope_deg: f64,
+    pub xi_min: f64,
+    pub xi_max: f64,
+    pub dx_slope: f64,
+    pub ny: usize,
+}
+
+/// Scene of a flat-bottomed problem on an inclined plane, uniform across it. Returns the scene
+/// and each column's slope coordinate ξ.
 pub fn incline_scene(
-    slope_deg: f64,
-    xi_min: f64,
-    xi_max: f64,
-    dx_slope: f64,
-    ny: usize,
+    grid: InclineGrid,
     depth_of_xi: impl Fn(f64) -> f64,
     friction: Friction,
     order: Order,
     t_end_s: f64,
 ) -> (Scene, Vec<f64>) {
+    let InclineGrid {
+        slope_deg,
+        xi_min,
+        xi_max,
+        dx_slope,
+        ny,
+    } = grid;
     let th = slope_deg.to_radians();
     let dxh = dx_slope * th.cos();
     let nx = ((xi_max - xi_min) / dx_slope).round() as usize;
@@ -145,11 +158,13 @@ impl DamBreak {
         let ahead = self.front(t_end) + 20.0;
         let h0 = self.h0;
         incline_scene(
-            self.slope_deg,
-            -back,
-            ahead,
-            dx_slope,
-            ny,
+            InclineGrid {
+                slope_deg: self.slope_deg,
+                xi_min: -back,
+                xi_max: ahead,
+                dx_slope,
+                ny,
+            },
             move |xi| {
                 if xi < 0.0 && xi > -back + 1e-9 {
                     h0
@@ -299,11 +314,13 @@ impl SavageHutterCap {
     ) -> (Scene, Vec<f64>, Vec<f64>) {
         let cap = *self;
         let (mut sc, xis) = incline_scene(
-            self.slope_deg,
-            xi_min,
-            xi_max,
-            dx_slope,
-            ny,
+            InclineGrid {
+                slope_deg: self.slope_deg,
+                xi_min,
+                xi_max,
+                dx_slope,
+                ny,
+            },
             |_| 0.0,
             Friction::Coulomb {
                 mu: self.delta_deg.to_radians().tan(),

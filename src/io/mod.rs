@@ -304,8 +304,10 @@ mod tests {
         assert_eq!(RasterFormat::GeoTiff.extension(), "tif");
         assert_eq!(RasterFormat::Ascii.extension(), "asc");
         let s = serde_json::to_string(&RasterFormat::GeoTiff).unwrap();
-        assert_eq!(s, "\"geo_tiff\"");
-        let f: RasterFormat = serde_json::from_str("\"geotiff\"").unwrap();
-        assert_eq!(f, RasterFormat::GeoTiff);
+        assert_eq!(s, "\"geotiff\"");
+        for name in ["\"geotiff\"", "\"geo_tiff\"", "\"tif\""] {
+            let f: RasterFormat = serde_json::from_str(name).unwrap();
+            assert_eq!(f, RasterFormat::GeoTiff);
+        }
     }
 }

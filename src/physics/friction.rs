@@ -93,7 +93,7 @@ pub enum Friction {
     /// Voellmy: τ_b = μ ρ g h cosθ + ρ g u²/ξ, i.e. μ_b = μ + u²/(ξ h cosθ); ξ in m/s².
     Voellmy { mu: f64, xi: f64 },
     /// The paper's granular law (MODEL.md §1–3): φ′, δ, and the constants of §6.
-    Granular(Granular),
+    Granular(Box<Granular>),
 }
 
 impl Friction {
@@ -125,7 +125,7 @@ impl Friction {
 }
 
 fn check_mu(mu: f64) -> Result<(), String> {
-    if mu.is_finite() && mu >= 0.0 && mu < 10.0 {
+    if (0.0..10.0).contains(&mu) {
         Ok(())
     } else {
         Err(format!(
@@ -258,17 +258,33 @@ mod tests {
     fn granular_closed_form_matches_generic_root() {
         for p in [
             GranularParams::default(),
-            GranularParams { phi_prime: 0.125, delta_deg: 5.0, ..Default::default() },
-            GranularParams { form: ResistanceForm::PaperLiteral, ..Default::default() },
+            GranularParams {
+                phi_prime: 0.125,
+                delta_deg: 5.0,
+                ..Default::default()
+            },
+            GranularParams {
+                form: ResistanceForm::PaperLiteral,
+                ..Default::default()
+            },
         ] {
-            let f = Friction::Granular(p.into());
+            let f = Friction::Granular(Box::new(p.into()));
             for c1 in [0.0, 0.3] {
-                let s = BasalState { h: 2.0, speed: 0.0, cos_theta: 0.7, tan_theta: 1.0, c1 };
+                let s = BasalState {
+                    h: 2.0,
+                    speed: 0.0,
+                    cos_theta: 0.7,
+                    tan_theta: 1.0,
+                    c1,
+                };
                 for m_star in [0.01, 1.0, 10.0, 60.0, 300.0] {
                     let (a, w) = (0.05 * 9.81 * 2.0, 0.9 / 2.5);
                     let exact = f.implicit_momentum(m_star, a, w, &s);
                     let generic = Generic(f.clone()).implicit_momentum(m_star, a, w, &s);
-                    assert!((exact - generic).abs() <= 1e-9 * m_star.max(1.0), "{m_star}: {exact} vs {generic}");
+                    assert!(
+                        (exact - generic).abs() <= 1e-9 * m_star.max(1.0),
+                        "{m_star}: {exact} vs {generic}"
+                    );
                 }
             }
         }
@@ -276,13 +292,19 @@ mod tests {
 
     #[test]
     fn granular_scene_syntax() {
-        let f: Friction = toml::from_str("law = \"granular\"\nphi_prime = 0.125\ndelta_deg = 5.0\n").unwrap();
-        let Friction::Granular(g) = &f else { panic!("{f:?}") };
+        let f: Friction =
+            toml::from_str("law = \"granular\"\nphi_prime = 0.125\ndelta_deg = 5.0\n").unwrap();
+        let Friction::Granular(g) = &f else {
+            panic!("{f:?}")
+        };
         assert_eq!(g.params.phi_prime, 0.125);
         assert_eq!(g.params.cs0, 0.56);
         assert!(toml::from_str::<Friction>("law = \"granular\"\nphi_primes = 0.1\n").is_err());
         let back = toml::to_string(&f).unwrap();
-        assert!(back.contains("law = \"granular\"") && back.contains("phi_prime = 0.125"), "{back}");
+        assert!(
+            back.contains("law = \"granular\"") && back.contains("phi_prime = 0.125"),
+            "{back}"
+        );
     }
 
     #[test]

@@ -127,10 +127,18 @@ impl GranularParams {
         let p = self;
         let bad = |k: &str, why: &str, v: f64| Err(format!("friction.{k} {why}, got {v}"));
         if !(p.phi_prime > 0.0 && p.phi_prime <= 1.0) {
-            return bad("phi_prime", "(specularity coefficient) must be in (0, 1]", p.phi_prime);
+            return bad(
+                "phi_prime",
+                "(specularity coefficient) must be in (0, 1]",
+                p.phi_prime,
+            );
         }
         if !(p.delta_deg >= 0.0 && p.delta_deg < 60.0) {
-            return bad("delta_deg", "(bed friction angle) must be in [0, 60) degrees", p.delta_deg);
+            return bad(
+                "delta_deg",
+                "(bed friction angle) must be in [0, 60) degrees",
+                p.delta_deg,
+            );
         }
         if !(p.c_star > 0.0 && p.c_star < 0.75) {
             return bad("c_star", "must be in (0, 0.75)", p.c_star);
@@ -142,7 +150,11 @@ impl GranularParams {
             return bad("cs_min", "must be in [0, cs0)", p.cs_min);
         }
         if !(p.d_ps_m > 0.0 && p.d_p1_m > p.d_ps_m && p.d_p1_m < 10.0) {
-            return bad("d_p1_m", "must exceed d_ps_m > 0 (snowballs are larger than particles)", p.d_p1_m);
+            return bad(
+                "d_p1_m",
+                "must exceed d_ps_m > 0 (snowballs are larger than particles)",
+                p.d_p1_m,
+            );
         }
         for (k, e) in [("e_s", p.e_s), ("e_1", p.e_1)] {
             if !(0.0..1.0).contains(&e) {
@@ -153,7 +165,11 @@ impl GranularParams {
             return bad("m_exponent", "must be positive", p.m_exponent);
         }
         if !(p.plug_below_deg > 0.0 && p.plug_below_deg < 89.0) {
-            return bad("plug_below_deg", "must be in (0, 89) degrees", p.plug_below_deg);
+            return bad(
+                "plug_below_deg",
+                "must be in (0, 89) degrees",
+                p.plug_below_deg,
+            );
         }
         if !(p.us1_floor > 0.0) {
             return bad("us1_floor", "must be positive", p.us1_floor);
@@ -166,7 +182,9 @@ impl GranularParams {
             ));
         }
         if l.b <= l.a {
-            return Err("friction: the plug limit tan(plug_below_deg) must exceed α tan(delta_deg)".into());
+            return Err(
+                "friction: the plug limit tan(plug_below_deg) must exceed α tan(delta_deg)".into(),
+            );
         }
         Ok(())
     }
@@ -213,7 +231,13 @@ impl GranularLaw {
         let cs = self.cs0 - c1;
         let g01 = g0(c1, self.c_star);
         let g0s = g0(cs, self.c_star);
-        let k1 = A_COLL * (1.0 + self.e_s) / (1.0 - self.e_s).sqrt() * cs * cs * g0s * self.d_ratio * self.d_ratio / g01;
+        let k1 = A_COLL * (1.0 + self.e_s) / (1.0 - self.e_s).sqrt()
+            * cs
+            * cs
+            * g0s
+            * self.d_ratio
+            * self.d_ratio
+            / g01;
         let k2 = A_COLL * (1.0 + self.e_1) / (1.0 - self.e_1).sqrt() * c1 * c1 * g01;
         let k3 = 1.0 / (3.0 * g01 * (15.0 * std::f64::consts::PI * (1.0 - self.e_1)).sqrt());
         (k1, k2, k3)
@@ -248,7 +272,10 @@ impl GranularLaw {
     /// K of Eq. 11 (uniform-flow reading).
     pub fn k_uniform(&self, h: f64, tan_theta: f64, c1: f64) -> f64 {
         let r = h / self.d_p1;
-        self.cs0 / self.k_sum(c1) * r * r * (1.0 - self.alpha * self.tan_phi_s / tan_theta.max(1e-12)).max(0.0)
+        self.cs0 / self.k_sum(c1)
+            * r
+            * r
+            * (1.0 - self.alpha * self.tan_phi_s / tan_theta.max(1e-12)).max(0.0)
     }
 
     /// Eq. 10 as printed: μ_b = f U² / (g h cosθ), f = (0.4√K + U_s1)⁻², U_s1 floored.
@@ -351,11 +378,22 @@ mod tests {
         GranularParams::default().law()
     }
     fn wet() -> GranularLaw {
-        GranularParams { phi_prime: 0.125, delta_deg: 5.0, ..Default::default() }.law()
+        GranularParams {
+            phi_prime: 0.125,
+            delta_deg: 5.0,
+            ..Default::default()
+        }
+        .law()
     }
     fn state(h: f64, speed: f64, theta_deg: f64, c1: f64) -> BasalState {
         let t = theta_deg.to_radians();
-        BasalState { h, speed, cos_theta: t.cos(), tan_theta: t.tan(), c1 }
+        BasalState {
+            h,
+            speed,
+            cos_theta: t.cos(),
+            tan_theta: t.tan(),
+            c1,
+        }
     }
 
     #[test]
@@ -386,7 +424,10 @@ mod tests {
                 for c1 in [0.0, 0.1, 0.3] {
                     let u = law.uniform_speed(th.to_radians(), 2.5, c1);
                     let mu = law.regularised(&state(2.5, u, th, c1)).0;
-                    assert!((mu - th.to_radians().tan()).abs() < 1e-9, "{th}° c1 {c1}: {mu}");
+                    assert!(
+                        (mu - th.to_radians().tan()).abs() < 1e-9,
+                        "{th}° c1 {c1}: {mu}"
+                    );
                 }
             }
         }
@@ -456,9 +497,15 @@ mod tests {
 
     #[test]
     fn validation_names_keys() {
-        let p = GranularParams { phi_prime: 0.0, ..Default::default() };
+        let p = GranularParams {
+            phi_prime: 0.0,
+            ..Default::default()
+        };
         assert!(p.validate().unwrap_err().contains("friction.phi_prime"));
-        let p = GranularParams { cs_min: 0.6, ..Default::default() };
+        let p = GranularParams {
+            cs_min: 0.6,
+            ..Default::default()
+        };
         assert!(p.validate().unwrap_err().contains("cs_min"));
         assert!(GranularParams::default().validate().is_ok());
     }

@@ -22,7 +22,12 @@ pub struct Snow {
 
 impl Default for Snow {
     fn default() -> Self {
-        Self { temperature_c: -6.0, a_c: 0.8, flocculation: true, volume: FlocculationVolume::BulkFraction }
+        Self {
+            temperature_c: -6.0,
+            a_c: 0.8,
+            flocculation: true,
+            volume: FlocculationVolume::BulkFraction,
+        }
     }
 }
 
@@ -40,7 +45,11 @@ pub struct Erosion {
 
 impl Default for Erosion {
     fn default() -> Self {
-        Self { enabled: true, head_length_m: 100.0, u_min_m_s: 0.5 }
+        Self {
+            enabled: true,
+            head_length_m: 100.0,
+            u_min_m_s: 0.5,
+        }
     }
 }
 
@@ -59,17 +68,30 @@ pub struct Deposition {
 
 impl Default for Deposition {
     fn default() -> Self {
-        Self { enabled: None, u_min_m_s: 0.5, relax_time_s: 2.0 }
+        Self {
+            enabled: None,
+            u_min_m_s: 0.5,
+            relax_time_s: 2.0,
+        }
     }
 }
 
 impl Snow {
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.temperature_c.is_finite() && self.temperature_c <= 0.0 && self.temperature_c > -60.0) {
-            return Err(format!("snow.temperature_c must be in (−60, 0] °C, got {}", self.temperature_c));
+        if !(self.temperature_c.is_finite()
+            && self.temperature_c <= 0.0
+            && self.temperature_c > -60.0)
+        {
+            return Err(format!(
+                "snow.temperature_c must be in (−60, 0] °C, got {}",
+                self.temperature_c
+            ));
         }
         if !(self.a_c > 0.0 && self.a_c.is_finite()) {
-            return Err(format!("snow.a_c (flocculation temperature constant) must be positive, got {}", self.a_c));
+            return Err(format!(
+                "snow.a_c (flocculation temperature constant) must be positive, got {}",
+                self.a_c
+            ));
         }
         Ok(())
     }
@@ -78,10 +100,16 @@ impl Snow {
 impl Erosion {
     pub fn validate(&self) -> Result<(), String> {
         if !(self.head_length_m > 0.0 && self.head_length_m.is_finite()) {
-            return Err(format!("erosion.head_length_m (L_h) must be positive, got {}", self.head_length_m));
+            return Err(format!(
+                "erosion.head_length_m (L_h) must be positive, got {}",
+                self.head_length_m
+            ));
         }
         if !(self.u_min_m_s >= 0.0) {
-            return Err(format!("erosion.u_min_m_s must be ≥ 0, got {}", self.u_min_m_s));
+            return Err(format!(
+                "erosion.u_min_m_s must be ≥ 0, got {}",
+                self.u_min_m_s
+            ));
         }
         Ok(())
     }
@@ -90,10 +118,16 @@ impl Erosion {
 impl Deposition {
     pub fn validate(&self) -> Result<(), String> {
         if !(self.relax_time_s > 0.0 && self.relax_time_s.is_finite()) {
-            return Err(format!("deposition.relax_time_s (ΔT) must be positive, got {}", self.relax_time_s));
+            return Err(format!(
+                "deposition.relax_time_s (ΔT) must be positive, got {}",
+                self.relax_time_s
+            ));
         }
         if !(self.u_min_m_s >= 0.0) {
-            return Err(format!("deposition.u_min_m_s must be ≥ 0, got {}", self.u_min_m_s));
+            return Err(format!(
+                "deposition.u_min_m_s must be ≥ 0, got {}",
+                self.u_min_m_s
+            ));
         }
         Ok(())
     }
@@ -133,8 +167,32 @@ mod tests {
 
     #[test]
     fn settings_reject_bad_values_naming_the_key() {
-        assert!(Snow { temperature_c: 3.0, ..Default::default() }.validate().unwrap_err().contains("snow.temperature_c"));
-        assert!(Erosion { head_length_m: 0.0, ..Default::default() }.validate().unwrap_err().contains("erosion.head_length_m"));
-        assert!(Deposition { relax_time_s: -1.0, ..Default::default() }.validate().unwrap_err().contains("relax_time_s"));
+        assert!(
+            Snow {
+                temperature_c: 3.0,
+                ..Default::default()
+            }
+            .validate()
+            .unwrap_err()
+            .contains("snow.temperature_c")
+        );
+        assert!(
+            Erosion {
+                head_length_m: 0.0,
+                ..Default::default()
+            }
+            .validate()
+            .unwrap_err()
+            .contains("erosion.head_length_m")
+        );
+        assert!(
+            Deposition {
+                relax_time_s: -1.0,
+                ..Default::default()
+            }
+            .validate()
+            .unwrap_err()
+            .contains("relax_time_s")
+        );
     }
 }
