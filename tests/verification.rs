@@ -613,15 +613,10 @@ fn bumpy_lake_flat_surface_small_speeds() {
 /// μ g cosθ everywhere, so the implicit friction zeroes every momentum each step and the
 /// reported speed must be exactly 0 for 20 s (TEnd rule), and the depth unchanged.
 ///
-/// Fails: the pile moves from the first step (max speed 0.18 m/s second order, depth changes by
-/// up to 0.36 m of 0.5 m within 20 s). It also moves on a 0.001° plane and with μ = tan 45°,
-/// so it is not the driving: the HLL flux has mass diffusion at zero velocity
-/// (s_L s_R (h_R − h_L)/(s_R − s_L), and (2/3)√(kH)·H at the pile's wet/dry edge), applied
-/// before the implicit friction, which can only zero momenta, so mass creeps and newly wetted
-/// edge cells receive pressure momentum ∝ H_neighbour² while their friction impulse ∝ their own
-/// tiny H cannot hold it.
+/// Regression: before the static-face rule of `kernel::face_flux` the pile crept (max speed
+/// 0.18 m/s, depth changes of 0.36 m in 20 s): HLL diffuses mass at zero velocity before the
+/// friction step, and the averaged face pressure over-pushes the thin edge cells.
 #[test]
-#[ignore = "solver bug: a pile below its friction angle creeps (HLL mass diffusion at rest before the friction step; edge cells accelerate), max speed 0.18 m/s instead of 0"]
 fn pile_below_friction_angle_stays_at_rest() {
     for order in [Order::Second, Order::First] {
         let dem = Synthetic::InclinedPlane {

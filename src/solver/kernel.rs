@@ -88,6 +88,11 @@ pub struct View<'a> {
     pub ut: &'a [f64],
     pub bed: &'a [f64],
     pub second_order: bool,
+    /// √g · μ_rest · Δx: a face between two resting cells whose free-surface jump Δη̃ satisfies
+    /// √k·|Δη̃| below this carries no mass (see `face_flux`).
+    pub static_limit: f64,
+    /// Cells without momentum at the start of the step.
+    pub still: &'a [bool],
 }
 
 impl View<'_> {
@@ -323,6 +328,28 @@ pub fn face_flux(v: &View, d: &Dir, sl: &Slopes, f: usize, a: usize, b: usize) -
             let (ur, tr) = (ub - 0.5 * sub, tb - 0.5 * stb);
             let k = d.faces.k[f];
             let (fm, fq, s) = hll(hls, ul, hrs, ur, k);
+            // Material at rest on both sides stays put unless the free-surface slope across the
+            // face, k|Δη̃|/Δx (the force per unit mass pushing it), exceeds the yield of the
+            // friction law at rest, g cosθ μ_rest/√(1+s²) = √(g k) μ_rest. Such a face carries
+            // no mass, and each side feels only its own hydrostatic pressure, so a resting
+            // column is pushed by its own (limited) surface slope −k̄ H σ_η/Δx and the implicit
+            // friction decides whether it moves. Otherwise HLL's numerical diffusion at zero
+            // velocity, and the averaged pressure it applies to the thin edge cells of a pile,
+            // would spread a pile that friction holds.
+            if v.still[a] && v.still[b] {
+                let jump = v.depth(b) - v.depth(a) + (v.bed[b] - v.bed[a]) * d.faces.stretch[f];
+                if k.sqrt() * jump.abs() <= v.static_limit {
+                    return (
+                        Flux {
+                            m: 0.0,
+                            ml: 0.5 * d.kcell[a] * hl * hl,
+                            mr: 0.5 * d.kcell[b] * hr * hr,
+                            t: 0.0,
+                        },
+                        s,
+                    );
+                }
+            }
             let ft = fm * if fm > 0.0 { tl } else { tr };
             (
                 Flux {

@@ -378,6 +378,10 @@ struct Sim<'a> {
     m: Metric,
     bed: Vec<f64>,
     thr: Vec<f64>,
+    /// √g·μ_rest·Δx for the static-face rule of `kernel::face_flux`.
+    static_limit: f64,
+    /// Cells without momentum at the start of the step.
+    still: Vec<bool>,
     a: Fields,
     /// Primitive state of the stage being computed: flowing depth, u, v.
     prim: Fields,
@@ -597,6 +601,7 @@ impl<'a> Sim<'a> {
         }
         sc.numerics.validate().map_err(SolverError::BadScene)?;
         let m = Metric::new(&sc.dem);
+        let m_dx = m.dx;
         let bed: Vec<f64> = sc
             .dem
             .data
@@ -643,6 +648,11 @@ impl<'a> Sim<'a> {
             opts,
             bed,
             thr,
+            still: vec![true; n],
+            static_limit: {
+                let rest = BasalState { h: 1.0, speed: 0.0, cos_theta: 1.0, tan_theta: 0.0, c1: 0.0 };
+                G.sqrt() * sc.friction.mu_static(&rest) * m_dx
+            },
             b: Fields::zeros(n),
             prim: Fields::zeros(n),
             prim_lo: vec![nx; ny],
@@ -777,6 +787,8 @@ impl<'a> Sim<'a> {
             ut: &p.qy,
             bed: &self.bed,
             second_order: second,
+            static_limit: self.static_limit,
+            still: &self.still,
         };
         let vy = View {
             hw: &p.h,
@@ -784,6 +796,8 @@ impl<'a> Sim<'a> {
             ut: &p.qx,
             bed: &self.bed,
             second_order: second,
+            static_limit: self.static_limit,
+            still: &self.still,
         };
         // 2. Limited slopes, once per cell and direction.
         {
@@ -912,6 +926,8 @@ impl<'a> Sim<'a> {
             ut: &p.qy,
             bed: &self.bed,
             second_order: second,
+            static_limit: self.static_limit,
+            still: &self.still,
         };
         let slx = Slopes {
             h: &self.sx.h,
@@ -1261,10 +1277,24 @@ impl<'a> Sim<'a> {
 
     /// One time step (retried with a smaller step if the waves found exceed the CFL limit),
     /// then inflow, friction and the statistics.
+    /// Cells without momentum at the start of the step, over the cells the faces read (the
+    /// region dilated by one): the static-face rule of `kernel::face_flux` asks for both stages.
+    fn mark_still(&mut self) {
+        let nx = self.m.nx;
+        let reg = &self.reg;
+        for j in reg.hj0..reg.hj1 {
+            let r = j * nx + reg.hlo[j]..j * nx + reg.hhi[j];
+            for ((st, qx), qy) in self.still[r.clone()].iter_mut().zip(&self.a.qx[r.clone()]).zip(&self.a.qy[r]) {
+                *st = *qx == 0.0 && *qy == 0.0;
+            }
+        }
+    }
+
     fn step(&mut self, mut dt: f64) -> Result<Stats, SolverError> {
         let cfl = self.sc.numerics.cfl;
         let second = self.sc.numerics.order == Order::Second;
         let dx = self.m.dx;
+        self.mark_still();
         let (sy1, oy1) = self.prepare(false);
         let mut fused = false;
         let (s1, out1) = loop {
