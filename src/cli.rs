@@ -160,6 +160,11 @@ pub struct Summary {
     pub deposited_volume_m3: f64,
     pub outflow_volume_m3: f64,
     pub mass_balance_rel_error: f64,
+    /// Residual of the number-density budget (Eq. 25), relative; 0 without snowballs.
+    pub number_balance_rel_error: f64,
+    /// Largest snowball fraction c1, and when (s).
+    pub max_c1: f64,
+    pub max_c1_time_s: f64,
     pub stop_reason: StopReason,
     pub runout_m: Option<f64>,
     pub runout_angle_deg: Option<f64>,
@@ -216,13 +221,20 @@ pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> 
         data: v.clone(),
     };
     let ext = fmt.extension();
-    let fields: [(&str, &Vec<f64>); 5] = [
+    let mut fields: Vec<(&str, &Vec<f64>)> = vec![
         ("peak_depth_m", &outcome.peak_depth),
         ("peak_speed_m_s", &outcome.peak_speed),
         ("peak_pressure_kpa", &outcome.peak_pressure_kpa),
         ("deposit_depth_m", &outcome.final_depth),
         ("arrival_time_s", &outcome.arrival_s),
     ];
+    if scene.flocculates() {
+        fields.push(("peak_c1", &outcome.peak_c1));
+        fields.push(("final_c1", &outcome.final_c1));
+    }
+    if scene.erodes() {
+        fields.push(("eroded_depth_m", &outcome.eroded_depth));
+    }
     for (name, v) in fields {
         let mut r = raster(v);
         mask_outside(&mut r, &scene.dem);
@@ -260,6 +272,9 @@ pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> 
         deposited_volume_m3: outcome.budget.deposited_m3,
         outflow_volume_m3: outcome.budget.outflow_m3,
         mass_balance_rel_error: outcome.budget.rel_error(),
+        number_balance_rel_error: outcome.number_budget.rel_error(),
+        max_c1: outcome.max_c1,
+        max_c1_time_s: outcome.max_c1_time_s,
         stop_reason: outcome.stop_reason,
         runout_m: runout,
         runout_angle_deg: runout.and_then(|r| observe::runout_angle_deg(scene, &mask, r)),
@@ -334,6 +349,25 @@ fn write_pictures(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &st
         &overlays,
         &[thr],
     )?;
+    if scene.flocculates() {
+        let c1 = Raster {
+            geom: g.clone(),
+            data: out.peak_c1.clone(),
+        };
+        plot::map_png(
+            &dir.join("map_c1.png"),
+            &format!("{title}: peak snowball fraction c1"),
+            &scene.dem,
+            &MapLayer {
+                field: &c1,
+                label: "peak snowball fraction c1",
+                log_scale: false,
+                min_visible: 1e-4,
+            },
+            &overlays,
+            &[],
+        )?;
+    }
     let t: Vec<f64> = out.series.iter().map(|r| r.t_s).collect();
     let col = |f: fn(&SeriesRow) -> f64| out.series.iter().map(f).collect::<Vec<f64>>();
     let speed = col(|r| r.max_speed_m_s);
@@ -357,6 +391,14 @@ fn write_pictures(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &st
             values: &flowing,
         },
     ];
+    let c1s = col(|r| r.max_c1);
+    if scene.flocculates() {
+        panels.push(Series {
+            label: "max snowball fraction c1",
+            unit: "-",
+            values: &c1s,
+        });
+    }
     if scene.thalweg.is_some() {
         panels.push(Series {
             label: "front along thalweg",

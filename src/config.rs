@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::io::{self, IoError, RasterFormat};
 use crate::physics::Friction;
+use crate::physics::processes::{Deposition, Erosion, Snow};
 use crate::scene::{Inflow, Numerics, Scene};
 use crate::terrain::{Polygon, Polyline, Raster, Synthetic, rasterize};
 
@@ -50,6 +51,15 @@ pub struct SceneFile {
     pub numerics: Numerics,
     #[serde(default)]
     pub material: MaterialCfg,
+    /// Snow temperature and flocculation (granular law).
+    #[serde(default)]
+    pub snow: Snow,
+    /// Erosion at the head, where `[erodible]` snow lies.
+    #[serde(default)]
+    pub erosion: Erosion,
+    /// Deposition of slow plugs (default: on with the granular law).
+    #[serde(default)]
+    pub deposition: Deposition,
     #[serde(default)]
     pub output: OutputCfg,
 }
@@ -281,6 +291,9 @@ impl SceneFile {
     pub fn resolve(&self, path: &Path) -> Result<Scene, ConfigError> {
         self.numerics.validate().map_err(|m| invalid(path, m))?;
         self.friction.validate().map_err(|m| invalid(path, m))?;
+        self.snow.validate().map_err(|m| invalid(path, m))?;
+        self.erosion.validate().map_err(|m| invalid(path, m))?;
+        self.deposition.validate().map_err(|m| invalid(path, m))?;
         let rho = self.material.density_kg_m3;
         if !(rho > 0.0 && rho < 2000.0) {
             return Err(invalid(
@@ -463,6 +476,9 @@ impl SceneFile {
             thalweg,
             thalweg_s,
             front_depth_m: o.front_depth_m,
+            snow: self.snow.clone(),
+            erosion: self.erosion.clone(),
+            deposition: self.deposition.clone(),
         })
     }
 

@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::physics::Friction;
+use crate::physics::processes::{Deposition, Erosion, Snow};
 use crate::terrain::{Polygon, Polyline, Raster};
 
 /// Spatial order of the reconstruction.
@@ -149,4 +150,27 @@ pub struct Scene {
     pub thalweg_s: Option<Vec<f64>>,
     /// Depth (m) above which a cell counts as reached by the flow (arrival, front).
     pub front_depth_m: f64,
+    /// Snow temperature and flocculation (acts with the granular law).
+    pub snow: Snow,
+    /// Erosion at the head (acts where `erodible_depth` > 0).
+    pub erosion: Erosion,
+    /// Deposition of slow plugs.
+    pub deposition: Deposition,
+}
+
+impl Scene {
+    /// Whether snowballs form: the granular law with flocculation on.
+    pub fn flocculates(&self) -> bool {
+        self.snow.flocculation && matches!(self.friction, Friction::Granular(_))
+    }
+    /// Whether slow plugs deposit: as configured, or by default with the granular law only.
+    pub fn deposits(&self) -> bool {
+        self.deposition
+            .enabled
+            .unwrap_or(matches!(self.friction, Friction::Granular(_)))
+    }
+    /// Whether the bed erodes: enabled, and some erodible snow in the scene.
+    pub fn erodes(&self) -> bool {
+        self.erosion.enabled && self.erodible_depth.iter().any(|d| *d > 0.0)
+    }
 }

@@ -100,6 +100,9 @@ pub fn incline_scene(
         thalweg: None,
         thalweg_s: None,
         front_depth_m: 1e-3,
+        snow: Default::default(),
+        erosion: Default::default(),
+        deposition: Default::default(),
     };
     (scene, xis)
 }
@@ -216,6 +219,9 @@ pub fn scene_on(
         thalweg: None,
         thalweg_s: None,
         front_depth_m: 1e-3,
+        snow: Default::default(),
+        erosion: Default::default(),
+        deposition: Default::default(),
     }
 }
 

@@ -17,6 +17,7 @@
 
 pub mod kernel;
 pub mod metric;
+mod snow;
 
 use rayon::prelude::*;
 
@@ -76,6 +77,8 @@ pub struct SeriesRow {
     pub inflow_volume_m3: f64,
     pub max_speed_m_s: f64,
     pub max_depth_m: f64,
+    /// Largest snowball fraction c1 in the flow (0 without flocculation).
+    pub max_c1: f64,
     /// Furthest thalweg position (m) reached by depth above the front threshold; NaN without thalweg.
     pub front_m: f64,
 }
@@ -136,6 +139,43 @@ pub struct Outcome {
     pub max_depth_m: f64,
     /// Cell updates done (active cells × stages), for throughput figures.
     pub cell_updates: u64,
+    /// Peak snowball fraction c1 per cell.
+    pub peak_c1: Vec<f64>,
+    /// Snowball fraction c1 of the material in each cell at the end.
+    pub final_c1: Vec<f64>,
+    /// Depth eroded from the snow cover per cell (m, slope-normal).
+    pub eroded_depth: Vec<f64>,
+    pub max_c1: f64,
+    /// When the largest c1 occurred (s).
+    pub max_c1_time_s: f64,
+    /// Number-density budget (fresh-snow-equivalent volumes).
+    pub number_budget: NumberBudget,
+}
+
+/// The number-density budget of Eq. 25 in fresh-snow-equivalent volumes ∫ν dV (m³), ν = n∞/n_b:
+/// flowing + deposited − eroded + flocculated = released + inflow − outflow.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct NumberBudget {
+    pub released_m3: f64,
+    pub inflow_m3: f64,
+    pub eroded_m3: f64,
+    pub flowing_m3: f64,
+    pub deposited_m3: f64,
+    /// Lost to snowball formation.
+    pub flocculated_m3: f64,
+    pub outflow_m3: f64,
+}
+
+impl NumberBudget {
+    /// |residual| / (released + inflow + eroded); 0 when snowballs are not tracked.
+    pub fn rel_error(&self) -> f64 {
+        let r = self.flowing_m3 + self.deposited_m3 - self.eroded_m3 + self.flocculated_m3
+            - self.released_m3
+            - self.inflow_m3
+            + self.outflow_m3;
+        let src = self.released_m3 + self.inflow_m3 + self.eroded_m3;
+        if src > 0.0 { r.abs() / src } else { r.abs() }
+    }
 }
 
 /// Hooks called during a run (progress bars); all no-ops by default.
@@ -409,6 +449,8 @@ struct Sim<'a> {
     steps: usize,
     outflow: f64,
     cell_updates: u64,
+    /// Snowballs, erosion and deposition (`snow.rs`).
+    snow: snow::SnowState,
 }
 
 /// Everything the friction + statistics of one row need (read-only).
@@ -424,6 +466,10 @@ struct RowCtx<'a> {
     /// Time and step count after the step (for arrival and rest).
     t: f64,
     steps: usize,
+    /// H·ν per cell (ν = n∞/n_b) when snowballs form, for c1 in the friction law.
+    n: Option<&'a [f64]>,
+    cs0: f64,
+    d_ratio: f64,
 }
 
 /// Output arrays of the statistics pass.
@@ -473,7 +519,9 @@ fn friction_row(
             speed: ms * rr / h,
             cos_theta: cos,
             tan_theta: (m.zx[c].powi(2) + m.zy[c].powi(2)).sqrt(),
-            c1: 0.0,
+            c1: cx.n.map_or(0.0, |n| {
+                crate::physics::granular::c1_of_nu(n[c] / h, cx.cs0, cx.d_ratio)
+            }),
         };
         let mm = cx
             .law
@@ -570,8 +618,22 @@ fn stats_row(
     *out = s;
 }
 
-fn row_ctx<'b>(m: &'b Metric, sc: &'b Scene, thr: &'b [f64], t: f64, steps: usize) -> RowCtx<'b> {
+fn row_ctx<'b>(
+    m: &'b Metric,
+    sc: &'b Scene,
+    thr: &'b [f64],
+    t: f64,
+    steps: usize,
+    n: Option<&'b [f64]>,
+) -> RowCtx<'b> {
+    let (cs0, d_ratio) = match &sc.friction {
+        crate::physics::Friction::Granular(g) => (g.law.cs0(), g.law.d_ratio()),
+        _ => (0.0, 0.0),
+    };
     RowCtx {
+        n,
+        cs0,
+        d_ratio,
         m,
         law: &sc.friction,
         thr,
@@ -650,7 +712,13 @@ impl<'a> Sim<'a> {
             thr,
             still: vec![true; n],
             static_limit: {
-                let rest = BasalState { h: 1.0, speed: 0.0, cos_theta: 1.0, tan_theta: 0.0, c1: 0.0 };
+                let rest = BasalState {
+                    h: 1.0,
+                    speed: 0.0,
+                    cos_theta: 1.0,
+                    tan_theta: 0.0,
+                    c1: 0.0,
+                };
                 G.sqrt() * sc.friction.mu_static(&rest) * m_dx
             },
             b: Fields::zeros(n),
@@ -677,6 +745,7 @@ impl<'a> Sim<'a> {
             steps: 0,
             outflow: 0.0,
             cell_updates: 0,
+            snow: snow::SnowState::new(sc, &a.h),
             m,
             a,
         };
@@ -903,7 +972,7 @@ impl<'a> Sim<'a> {
         let nx = self.m.nx;
         let r = dt / self.m.dx;
         let sc = self.sc;
-        let ctx = finish.map(|(t, steps)| row_ctx(&self.m, sc, &self.thr, t, steps));
+        let ctx = finish.map(|(t, steps)| row_ctx(&self.m, sc, &self.thr, t, steps, None));
         let stp = StatPtrs {
             pd: Sp::new(&mut self.peak_depth),
             ps: Sp::new(&mut self.peak_speed),
@@ -1024,8 +1093,18 @@ impl<'a> Sim<'a> {
 
     /// Friction (when `dt` is given) and statistics of `a` over the region, as a separate pass.
     fn finish_pass(&mut self, dt: Option<f64>, t: f64, steps: usize) {
+        self.finish_pass_with(dt, true, t, steps)
+    }
+
+    /// Friction (when `dt` is given) and, when `stats`, the statistics, as a separate pass.
+    fn finish_pass_with(&mut self, dt: Option<f64>, stats: bool, t: f64, steps: usize) {
         let nx = self.m.nx;
-        let ctx = row_ctx(&self.m, self.sc, &self.thr, t, steps);
+        let n = if self.snow.n_on {
+            Some(&self.snow.na[..])
+        } else {
+            None
+        };
+        let ctx = row_ctx(&self.m, self.sc, &self.thr, t, steps, n);
         let stp = StatPtrs {
             pd: Sp::new(&mut self.peak_depth),
             ps: Sp::new(&mut self.peak_speed),
@@ -1053,7 +1132,9 @@ impl<'a> Sim<'a> {
             if let Some(dt) = dt {
                 friction_row(&ctx, dt, j * nx, lo, hi, hr, qxr, qyr);
             }
-            stats_row(&ctx, &stp, j, lo, hi, hr, qxr, qyr);
+            if stats {
+                stats_row(&ctx, &stp, j, lo, hi, hr, qxr, qyr);
+            }
         });
     }
 
@@ -1217,16 +1298,22 @@ impl<'a> Sim<'a> {
             }
             st = self.step(dt)?;
         }
-        let depth = self.depth_field();
-        let deposited = st.at_rest_volume;
+        let mut depth = self.depth_field();
+        let layer = self.snow.deposit_volume(area);
         let budget = Budget {
             released_m3: released,
             inflow_m3: sc.inflow.as_ref().map_or(0.0, |i| i.volume_until(self.t)),
-            eroded_m3: 0.0,
-            flowing_m3: st.volume - deposited,
-            deposited_m3: deposited,
+            eroded_m3: self.snow.eroded_volume(area),
+            flowing_m3: st.volume - st.at_rest_volume,
+            deposited_m3: st.at_rest_volume + layer,
             outflow_m3: self.outflow,
         };
+        // The deposit: material at rest plus the deposited layer, slope-normal.
+        for (c, d) in depth.iter_mut().enumerate() {
+            *d += self.snow.deposit_h.get(c).copied().unwrap_or(0.0) * self.m.cos[c];
+        }
+        let number_budget = self.snow.number_budget(released, budget.inflow_m3, area);
+        let final_c1 = self.snow.c1_field(&self.a.h);
         Ok(Outcome {
             peak_depth: self.peak_depth,
             peak_speed: self.peak_speed,
@@ -1243,6 +1330,12 @@ impl<'a> Sim<'a> {
             max_speed_m_s: max_speed,
             max_depth_m: max_depth,
             cell_updates: self.cell_updates,
+            peak_c1: std::mem::take(&mut self.snow.peak_c1),
+            final_c1,
+            eroded_depth: self.snow.eroded_depth_field(&self.m.cos),
+            max_c1: self.snow.max_c1,
+            max_c1_time_s: self.snow.max_c1_t,
+            number_budget,
         })
     }
 
@@ -1284,7 +1377,11 @@ impl<'a> Sim<'a> {
         let reg = &self.reg;
         for j in reg.hj0..reg.hj1 {
             let r = j * nx + reg.hlo[j]..j * nx + reg.hhi[j];
-            for ((st, qx), qy) in self.still[r.clone()].iter_mut().zip(&self.a.qx[r.clone()]).zip(&self.a.qy[r]) {
+            for ((st, qx), qy) in self.still[r.clone()]
+                .iter_mut()
+                .zip(&self.a.qx[r.clone()])
+                .zip(&self.a.qy[r])
+            {
                 *st = *qx == 0.0 && *qy == 0.0;
             }
         }
@@ -1313,15 +1410,26 @@ impl<'a> Sim<'a> {
             .as_ref()
             .is_some_and(|inf| inf.duration_s.min(self.t + dt) - self.t > 0.0);
         let mut smax = s1;
+        let procs = self.snow.active;
+        let w1 = if second { 0.5 * dt } else { dt };
+        if self.snow.n_on {
+            self.transport_number(dt, false, w1);
+        }
         if second {
             let (sy2, oy2) = self.prepare(true);
-            let finish = (!inflow_active).then_some((self.t + dt, self.steps + 1));
+            let finish = (!inflow_active && !procs).then_some((self.t + dt, self.steps + 1));
             fused = finish.is_some();
             let (sx2, ox2) = self.update(dt, true, finish);
+            if self.snow.n_on {
+                self.transport_number(dt, true, 0.5 * dt);
+            }
             smax = smax.max(sx2.max(sy2));
             self.outflow += 0.5 * dt * (out1 + (ox2 + oy2));
         } else {
             std::mem::swap(&mut self.a, &mut self.b);
+            if self.snow.n_on {
+                std::mem::swap(&mut self.snow.na, &mut self.snow.nb);
+            }
             self.outflow += dt * out1;
         }
         self.dt_next = if smax > 0.0 {
@@ -1331,7 +1439,13 @@ impl<'a> Sim<'a> {
         };
         if !fused {
             self.inflow(dt);
-            self.finish_pass(Some(dt), self.t + dt, self.steps + 1);
+            if procs {
+                self.finish_pass_with(Some(dt), false, self.t + dt, self.steps + 1);
+                self.processes(dt);
+                self.finish_pass_with(None, true, self.t + dt, self.steps + 1);
+            } else {
+                self.finish_pass(Some(dt), self.t + dt, self.steps + 1);
+            }
         }
         self.t += dt;
         self.steps += 1;
@@ -1353,6 +1467,10 @@ impl<'a> Sim<'a> {
             self.a.h[c] += dh;
             self.a.qx[c] += dh * v * ex;
             self.a.qy[c] += dh * v * ey;
+            if self.snow.n_on {
+                // Inflow is fresh snow: ν = 1.
+                self.snow.na[c] += dh;
+            }
         }
     }
 
@@ -1360,8 +1478,10 @@ impl<'a> Sim<'a> {
         SeriesRow {
             t_s: self.t,
             flowing_volume_m3: st.volume - st.at_rest_volume,
-            deposited_volume_m3: st.at_rest_volume,
-            eroded_volume_m3: 0.0,
+            deposited_volume_m3: st.at_rest_volume
+                + self.snow.deposit_volume(self.m.dx * self.m.dx),
+            eroded_volume_m3: self.snow.eroded_volume(self.m.dx * self.m.dx),
+            max_c1: self.snow.cur_max_c1,
             inflow_volume_m3: self
                 .sc
                 .inflow

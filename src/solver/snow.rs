@@ -1,0 +1,311 @@
+//! Snowballs, erosion and deposition inside the time loop (MODEL.md §4–5; Eqs. 17–21, 25).
+//!
+//! The number density is carried as N = H·ν with ν = n∞/n_b (1 for fresh snow), a passive
+//! scalar moved by the same face mass fluxes as H in every stage, upwinded, so a uniform ν stays
+//! uniform and N stays ≥ 0 under the CFL limit. Once per step, after friction, each cell then
+//! (1) flocculates ν exactly over dt at its depth-mean shear rate, (2) erodes the snow cover at
+//! the head (entrained snow at rest, ν = 1, bed lowered), or (3) deposits a slow plug (the layer
+//! decays as e^{−dt/ΔT}, bed raised). Every exchange is booked, so the mass and number budgets
+//! close to round-off. A scene without these processes allocates nothing here.
+
+use super::Sim;
+use super::metric::{INTERIOR, OUTSIDE};
+use crate::physics::granular::{
+    FlocculationVolume, GranularLaw, c1_of_nu, flocculate, temperature_factor,
+};
+use crate::physics::processes::{deposition_keep, eroded_depth};
+use crate::physics::{BasalState, Friction};
+use crate::scene::Scene;
+
+pub(super) struct SnowState {
+    /// Any process on: the solver then runs friction, processes and statistics as three passes.
+    pub active: bool,
+    /// Snowballs tracked (granular law with flocculation).
+    pub n_on: bool,
+    erode_on: bool,
+    deposit_on: bool,
+    /// N = H·ν of the state `a` and of the stage buffer `b`.
+    pub na: Vec<f64>,
+    pub nb: Vec<f64>,
+    /// Erodible depth at the start and what is left (m, slope-normal).
+    d_n: Vec<f64>,
+    left: Vec<f64>,
+    /// Eroded and deposited depth per cell, in H units (volume per horizontal area).
+    eroded_h: Vec<f64>,
+    pub deposit_h: Vec<f64>,
+    pub peak_c1: Vec<f64>,
+    pub max_c1: f64,
+    pub max_c1_t: f64,
+    /// Largest c1 at the last step, for the time series.
+    pub cur_max_c1: f64,
+    eroded_total: f64,
+    deposit_total: f64,
+    n_outflow: f64,
+    n_flocc: f64,
+    n_dep: f64,
+    law: Option<GranularLaw>,
+    e_t: f64,
+    volume: FlocculationVolume,
+    plug_tan: f64,
+    h_min: f64,
+    head_length: f64,
+    u_min_erode: f64,
+    u_min_dep: f64,
+    relax: f64,
+}
+
+impl SnowState {
+    pub fn new(sc: &Scene, h0: &[f64]) -> Self {
+        let n = h0.len();
+        let n_on = sc.flocculates();
+        let erode_on = sc.erodes();
+        let deposit_on = sc.deposits();
+        let active = n_on || erode_on || deposit_on;
+        let law = match &sc.friction {
+            Friction::Granular(g) => Some(g.law),
+            _ => None,
+        };
+        let alloc = |on: bool, v: f64| if on { vec![v; n] } else { Vec::new() };
+        Self {
+            active,
+            n_on,
+            erode_on,
+            deposit_on,
+            // The release is fresh snow: ν = 1, so N = H.
+            na: if n_on { h0.to_vec() } else { Vec::new() },
+            nb: alloc(n_on, 0.0),
+            d_n: if erode_on {
+                sc.erodible_depth.clone()
+            } else {
+                Vec::new()
+            },
+            left: if erode_on {
+                sc.erodible_depth.clone()
+            } else {
+                Vec::new()
+            },
+            eroded_h: alloc(erode_on, 0.0),
+            deposit_h: alloc(deposit_on, 0.0),
+            peak_c1: vec![0.0; n],
+            max_c1: 0.0,
+            max_c1_t: 0.0,
+            cur_max_c1: 0.0,
+            eroded_total: 0.0,
+            deposit_total: 0.0,
+            n_outflow: 0.0,
+            n_flocc: 0.0,
+            n_dep: 0.0,
+            law,
+            e_t: temperature_factor(sc.snow.temperature_c, sc.snow.a_c),
+            volume: sc.snow.volume,
+            plug_tan: sc.friction.plug_tan(),
+            h_min: sc.numerics.h_min_m,
+            head_length: sc.erosion.head_length_m,
+            u_min_erode: sc.erosion.u_min_m_s,
+            u_min_dep: sc.deposition.u_min_m_s,
+            relax: sc.deposition.relax_time_s,
+        }
+    }
+
+    pub fn eroded_volume(&self, area: f64) -> f64 {
+        self.eroded_total * area
+    }
+    pub fn deposit_volume(&self, area: f64) -> f64 {
+        self.deposit_total * area
+    }
+    pub fn eroded_depth_field(&self, cos: &[f64]) -> Vec<f64> {
+        if self.eroded_h.is_empty() {
+            return vec![0.0; cos.len()];
+        }
+        self.eroded_h.iter().zip(cos).map(|(e, c)| e * c).collect()
+    }
+    /// c1 of the material in each cell (0 where none, or without snowballs).
+    pub fn c1_field(&self, h: &[f64]) -> Vec<f64> {
+        match (&self.law, self.n_on) {
+            (Some(l), true) => h
+                .iter()
+                .zip(&self.na)
+                .map(|(h, n)| {
+                    if *h > 0.0 {
+                        c1_of_nu(n / h, l.cs0(), l.d_ratio())
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+            _ => vec![0.0; h.len()],
+        }
+    }
+    pub fn number_budget(&self, released: f64, inflow: f64, area: f64) -> super::NumberBudget {
+        if !self.n_on {
+            return super::NumberBudget::default();
+        }
+        super::NumberBudget {
+            released_m3: released,
+            inflow_m3: inflow,
+            eroded_m3: self.eroded_total * area,
+            flowing_m3: self.na.iter().sum::<f64>() * area,
+            deposited_m3: self.n_dep * area,
+            flocculated_m3: self.n_flocc * area,
+            outflow_m3: self.n_outflow * area,
+        }
+    }
+}
+
+impl Sim<'_> {
+    /// Moves N with the mass fluxes of the stage just computed (in `fx`, `fy`).
+    /// Stage 1: N_b = N_a + dt·L(N_a); stage 2: N_a = ½N_a + ½(N_b + dt·L(N_b)). `w` is the
+    /// stage's weight in the step, for the outflow booking.
+    pub(super) fn transport_number(&mut self, dt: f64, stage2: bool, w: f64) {
+        let m = &self.m;
+        let nx = m.nx;
+        let r = dt / m.dx;
+        let (hs, ns, nd) = if stage2 {
+            (&self.b.h, &self.snow.nb, &mut self.snow.na)
+        } else {
+            (&self.a.h, &self.snow.na, &mut self.snow.nb)
+        };
+        let nu = |c: usize| if hs[c] > 0.0 { ns[c] / hs[c] } else { 0.0 };
+        // Upwind ν across a face with mass flux `mf` from `a` to `b` (either may be outside).
+        let up = |mf: f64, a: usize, b: usize, a_in: bool, b_in: bool| -> f64 {
+            if mf == 0.0 {
+                0.0
+            } else if (mf > 0.0 && a_in) || !b_in {
+                mf * nu(a)
+            } else {
+                mf * nu(b)
+            }
+        };
+        let mut out = 0.0;
+        let reg = &self.reg;
+        for j in reg.j0..reg.j1 {
+            for i in reg.lo[j]..reg.hi[j] {
+                let c = j * nx + i;
+                if !m.valid[c] {
+                    continue;
+                }
+                let fl = j * (nx + 1) + i;
+                let gl = j * nx + i;
+                let kx = (m.fx.kind[fl], m.fx.kind[fl + 1]);
+                let ky = (m.fy.kind[gl], m.fy.kind[gl + nx]);
+                // Flux of N through the four faces, positive along +x / +y.
+                let fxl = up(self.fx[fl].m, c.wrapping_sub(1), c, kx.0 == INTERIOR, true);
+                let fxr = up(self.fx[fl + 1].m, c, c + 1, true, kx.1 == INTERIOR);
+                let fyl = up(self.fy[gl].m, c.wrapping_sub(nx), c, ky.0 == INTERIOR, true);
+                let fyr = up(self.fy[gl + nx].m, c, c + nx, true, ky.1 == INTERIOR);
+                // Boundary faces touch one valid cell each: book what leaves through them here.
+                let open = |k: u8| k != INTERIOR && k != OUTSIDE;
+                if open(kx.0) {
+                    out -= fxl;
+                }
+                if open(kx.1) {
+                    out += fxr;
+                }
+                if open(ky.0) {
+                    out -= fyl;
+                }
+                if open(ky.1) {
+                    out += fyr;
+                }
+                let n1 = ns[c] - r * (fxr - fxl + fyr - fyl);
+                nd[c] = if stage2 { 0.5 * (nd[c] + n1) } else { n1 };
+            }
+        }
+        self.snow.n_outflow += w * out * m.dx / (m.dx * m.dx);
+    }
+
+    /// Flocculation, erosion and deposition of every active cell over dt (after friction).
+    pub(super) fn processes(&mut self, dt: f64) {
+        let m = &self.m;
+        let nx = m.nx;
+        let sn = &mut self.snow;
+        let a = &mut self.a;
+        let t_after = self.t + dt;
+        let mut cur_max: f64 = 0.0;
+        let reg = &self.reg;
+        for j in reg.j0..reg.j1 {
+            for i in reg.lo[j]..reg.hi[j] {
+                let c = j * nx + i;
+                let mut h = a.h[c];
+                if h <= 0.0 || !m.valid[c] {
+                    continue;
+                }
+                let cos = m.cos[c];
+                let tan = (m.zx[c].powi(2) + m.zy[c].powi(2)).sqrt();
+                let (qx, qy) = (a.qx[c], a.qy[c]);
+                let v2 = qx * qx + qy * qy;
+                let speed = if h >= self.thr[c] && v2 > 0.0 {
+                    v2.sqrt() * m.speed_ratio(c, qx, qy) / h
+                } else {
+                    0.0
+                };
+                // (1) Snowballs: ν decays at the depth-mean shear rate (zero in a plug).
+                if sn.n_on
+                    && let Some(law) = &sn.law
+                {
+                    let nu = sn.na[c] / h;
+                    let state = BasalState {
+                        h: h * cos,
+                        speed,
+                        cos_theta: cos,
+                        tan_theta: tan,
+                        c1: c1_of_nu(nu, law.cs0(), law.d_ratio()),
+                    };
+                    let gamma = law.mean_shear_rate(&state);
+                    if gamma > 0.0 {
+                        let nu1 = flocculate(nu, gamma, sn.e_t, law.cs0(), dt, sn.volume);
+                        sn.n_flocc += (nu - nu1) * h;
+                        sn.na[c] = nu1 * h;
+                    }
+                }
+                // (2) Erosion at a moving head; (3) deposition of a slow plug.
+                let hn = h * cos;
+                if sn.erode_on && sn.left[c] > 0.0 && hn > sn.h_min && speed > sn.u_min_erode {
+                    let e = eroded_depth(sn.d_n[c], sn.left[c], speed, dt, sn.head_length);
+                    let dh = e / cos;
+                    sn.left[c] -= e;
+                    sn.eroded_h[c] += dh;
+                    sn.eroded_total += dh;
+                    self.bed[c] -= dh;
+                    h += dh;
+                    if sn.n_on {
+                        sn.na[c] += dh;
+                    }
+                } else if sn.deposit_on && speed <= sn.u_min_dep && tan <= sn.plug_tan {
+                    let mut keep = deposition_keep(dt, sn.relax);
+                    if hn * keep < sn.h_min {
+                        keep = 0.0;
+                    }
+                    let dh = h * (1.0 - keep);
+                    sn.deposit_h[c] += dh;
+                    sn.deposit_total += dh;
+                    self.bed[c] += dh;
+                    h -= dh;
+                    if keep == 0.0 {
+                        h = 0.0;
+                    }
+                    a.qx[c] *= keep;
+                    a.qy[c] *= keep;
+                    if sn.n_on {
+                        sn.n_dep += sn.na[c] * (1.0 - keep);
+                        sn.na[c] *= keep;
+                    }
+                }
+                a.h[c] = h;
+                if sn.n_on
+                    && h >= self.thr[c]
+                    && let Some(law) = &sn.law
+                {
+                    let c1 = c1_of_nu(sn.na[c] / h, law.cs0(), law.d_ratio());
+                    sn.peak_c1[c] = sn.peak_c1[c].max(c1);
+                    cur_max = cur_max.max(c1);
+                }
+            }
+        }
+        sn.cur_max_c1 = cur_max;
+        if cur_max > sn.max_c1 {
+            sn.max_c1 = cur_max;
+            sn.max_c1_t = t_after;
+        }
+    }
+}
