@@ -320,10 +320,17 @@ fn write_pictures(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &st
         data: out.peak_pressure_kpa.clone(),
     };
     let lines: Vec<_> = scene.thalweg.iter().cloned().collect();
+    let inflow: Vec<_> = scene
+        .inflow
+        .iter()
+        .map(|i| crate::terrain::Polyline {
+            points: i.segment.to_vec(),
+        })
+        .collect();
     let overlays = [
         Overlay {
             polygons: &scene.release_outline,
-            lines: &[],
+            lines: &inflow,
             points: &[],
             color: (20, 20, 160),
             label: "release",
@@ -392,11 +399,17 @@ fn write_pictures(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &st
         },
     ];
     let c1s = col(|r| r.max_c1);
+    let c1m = col(|r| r.mean_c1);
     if scene.flocculates() {
         panels.push(Series {
             label: "max snowball fraction c1",
             unit: "-",
             values: &c1s,
+        });
+        panels.push(Series {
+            label: "mean c1 of the moving snow",
+            unit: "-",
+            values: &c1m,
         });
     }
     if scene.thalweg.is_some() {

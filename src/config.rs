@@ -582,6 +582,7 @@ impl SceneFile {
             unit_discharge_m2_s: c.unit_discharge_m2_s,
             duration_s: c.duration_s,
             direction,
+            segment: [(ax, ay), (bx, by)],
         })
     }
 

@@ -119,6 +119,8 @@ pub struct Inflow {
     pub duration_s: f64,
     /// Unit horizontal direction of the inflow velocity.
     pub direction: (f64, f64),
+    /// The inflow segment (map coordinates, m), for maps.
+    pub segment: [(f64, f64); 2],
 }
 
 impl Inflow {

@@ -79,6 +79,8 @@ pub struct SeriesRow {
     pub max_depth_m: f64,
     /// Largest snowball fraction c1 in the flow (0 without flocculation).
     pub max_c1: f64,
+    /// Mass-weighted mean c1 of the moving material.
+    pub mean_c1: f64,
     /// Furthest thalweg position (m) reached by depth above the front threshold; NaN without thalweg.
     pub front_m: f64,
 }
@@ -1482,6 +1484,7 @@ impl<'a> Sim<'a> {
                 + self.snow.deposit_volume(self.m.dx * self.m.dx),
             eroded_volume_m3: self.snow.eroded_volume(self.m.dx * self.m.dx),
             max_c1: self.snow.cur_max_c1,
+            mean_c1: self.snow.cur_mean_c1,
             inflow_volume_m3: self
                 .sc
                 .inflow

@@ -36,8 +36,9 @@ pub(super) struct SnowState {
     pub peak_c1: Vec<f64>,
     pub max_c1: f64,
     pub max_c1_t: f64,
-    /// Largest c1 at the last step, for the time series.
+    /// Largest and mass-weighted mean c1 of the moving material at the last step.
     pub cur_max_c1: f64,
+    pub cur_mean_c1: f64,
     eroded_total: f64,
     deposit_total: f64,
     n_outflow: f64,
@@ -90,6 +91,7 @@ impl SnowState {
             max_c1: 0.0,
             max_c1_t: 0.0,
             cur_max_c1: 0.0,
+            cur_mean_c1: 0.0,
             eroded_total: 0.0,
             deposit_total: 0.0,
             n_outflow: 0.0,
@@ -222,6 +224,7 @@ impl Sim<'_> {
         let a = &mut self.a;
         let t_after = self.t + dt;
         let mut cur_max: f64 = 0.0;
+        let (mut c1h, mut hsum) = (0.0, 0.0);
         let reg = &self.reg;
         for j in reg.j0..reg.j1 {
             for i in reg.lo[j]..reg.hi[j] {
@@ -299,10 +302,15 @@ impl Sim<'_> {
                     let c1 = c1_of_nu(sn.na[c] / h, law.cs0(), law.d_ratio());
                     sn.peak_c1[c] = sn.peak_c1[c].max(c1);
                     cur_max = cur_max.max(c1);
+                    if speed > 0.0 {
+                        c1h += c1 * h;
+                        hsum += h;
+                    }
                 }
             }
         }
         sn.cur_max_c1 = cur_max;
+        sn.cur_mean_c1 = if hsum > 0.0 { c1h / hsum } else { 0.0 };
         if cur_max > sn.max_c1 {
             sn.max_c1 = cur_max;
             sn.max_c1_t = t_after;
