@@ -72,6 +72,10 @@ pub struct TerrainCfg {
     pub dem: Option<PathBuf>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub synthetic: Option<Synthetic>,
+    /// Resample the DEM to this cell size (m) before running: block means when coarsening,
+    /// bilinear when refining. Default: the DEM's own cells.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resample_m: Option<f64>,
 }
 
 /// Release: polygons with a slope-normal thickness, and/or an inflow hydrograph.
@@ -484,7 +488,20 @@ impl SceneFile {
 
     fn terrain_raster(&self, path: &Path) -> Result<(Raster<f64>, Option<Polyline>), ConfigError> {
         match (&self.terrain.dem, &self.terrain.synthetic) {
-            (Some(f), None) => Ok((io::read_dem(f)?, None)),
+            (Some(f), None) => {
+                let dem = io::read_dem(f)?;
+                match self.terrain.resample_m {
+                    None => Ok((dem, None)),
+                    Some(c) if c.is_finite() && c > 0.0 && c <= 1000.0 => {
+                        Ok((crate::terrain::resample(&dem, c), None))
+                    }
+                    Some(c) => Err(invalid(path, format!("terrain.resample_m must be in (0, 1000] m, got {c}"))),
+                }
+            }
+            (None, Some(_)) if self.terrain.resample_m.is_some() => Err(invalid(
+                path,
+                "terrain.resample_m applies to a DEM file; set terrain.synthetic.cell_m instead",
+            )),
             (None, Some(s)) => {
                 let r = s
                     .build()

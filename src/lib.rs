@@ -9,5 +9,6 @@ pub mod physics;
 pub mod plot;
 pub mod scene;
 pub mod solver;
+pub mod study;
 pub mod terrain;
 pub mod verify;

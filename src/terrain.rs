@@ -581,3 +581,92 @@ mod tests {
         assert!((l.length() - 20.0).abs() < 1e-12);
     }
 }
+
+/// Resamples a DEM to square cells of `cell` metres over the same extent (rounded to whole
+/// cells): block averages of the original cell centres when coarsening by 2× or more (so the
+/// coarse DEM keeps the mean relief, not one sample of it), bilinear interpolation otherwise.
+/// A new cell is NODATA when its block holds any NODATA, or when a bilinear neighbour is NODATA.
+pub fn resample(dem: &Raster<f64>, cell: f64) -> Raster<f64> {
+    let g = &dem.geom;
+    let ncols = ((g.ncols as f64 * g.cell) / cell).floor().max(1.0) as usize;
+    let nrows = ((g.nrows as f64 * g.cell) / cell).floor().max(1.0) as usize;
+    let mut ng = GridGeom::new(ncols, nrows, g.x_min, g.y_min, cell);
+    ng.crs_wkt = g.crs_wkt.clone();
+    let mut out = Raster::filled(ng.clone(), f64::NAN);
+    let coarsen = cell >= 2.0 * g.cell;
+    for j in 0..nrows {
+        for i in 0..ncols {
+            let (x, y) = ng.center(i, j);
+            let v = if coarsen {
+                let (x0, x1) = (x - cell / 2.0, x + cell / 2.0);
+                let (y0, y1) = (y - cell / 2.0, y + cell / 2.0);
+                let ia = (((x0 - g.x_min) / g.cell - 0.5).ceil().max(0.0)) as usize;
+                let ib = ((((x1 - g.x_min) / g.cell - 0.5).ceil()).max(0.0) as usize).min(g.ncols);
+                let ja = (((y0 - g.y_min) / g.cell - 0.5).ceil().max(0.0)) as usize;
+                let jb = ((((y1 - g.y_min) / g.cell - 0.5).ceil()).max(0.0) as usize).min(g.nrows);
+                let (mut s, mut n) = (0.0, 0usize);
+                let mut any_nan = false;
+                for jj in ja..jb {
+                    for ii in ia..ib {
+                        let z = dem.get(ii, jj);
+                        if z.is_finite() {
+                            s += z;
+                            n += 1;
+                        } else {
+                            any_nan = true;
+                        }
+                    }
+                }
+                if any_nan || n == 0 { f64::NAN } else { s / n as f64 }
+            } else {
+                let fx = ((x - g.x_min) / g.cell - 0.5).clamp(0.0, (g.ncols - 1) as f64);
+                let fy = ((y - g.y_min) / g.cell - 0.5).clamp(0.0, (g.nrows - 1) as f64);
+                let (i0, j0) = (fx.floor() as usize, fy.floor() as usize);
+                let (i1, j1) = ((i0 + 1).min(g.ncols - 1), (j0 + 1).min(g.nrows - 1));
+                let (tx, ty) = (fx - i0 as f64, fy - j0 as f64);
+                let z00 = dem.get(i0, j0);
+                let z10 = dem.get(i1, j0);
+                let z01 = dem.get(i0, j1);
+                let z11 = dem.get(i1, j1);
+                (1.0 - ty) * ((1.0 - tx) * z00 + tx * z10) + ty * ((1.0 - tx) * z01 + tx * z11)
+            };
+            out.set(i, j, v);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod resample_tests {
+    use super::*;
+
+    #[test]
+    fn resampling_a_plane_keeps_the_plane() {
+        let mut dem = Raster::filled(GridGeom::new(40, 30, 100.0, 200.0, 5.0), 0.0);
+        for j in 0..30 {
+            for i in 0..40 {
+                let (x, y) = dem.geom.center(i, j);
+                dem.set(i, j, 3.0 * x - 2.0 * y);
+            }
+        }
+        for cell in [20.0, 10.0, 2.5] {
+            let r = resample(&dem, cell);
+            assert!((r.geom.cell - cell).abs() < 1e-12);
+            for j in 1..r.geom.nrows - 1 {
+                for i in 1..r.geom.ncols - 1 {
+                    let (x, y) = r.geom.center(i, j);
+                    assert!((r.get(i, j) - (3.0 * x - 2.0 * y)).abs() < 1e-9, "cell {cell}: ({i},{j})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn nodata_stays_nodata() {
+        let mut dem = Raster::filled(GridGeom::new(8, 8, 0.0, 0.0, 5.0), 1.0);
+        dem.set(0, 0, f64::NAN);
+        let r = resample(&dem, 10.0);
+        assert!(r.get(0, 0).is_nan());
+        assert_eq!(r.get(3, 3), 1.0);
+    }
+}
