@@ -41,6 +41,18 @@ pub struct Cli {
 pub enum Cmd {
     /// Run one avalanche: peak rasters, time series, summary, maps.
     Run(RunArgs),
+    /// Run the closed-form verification suite: verify.csv, speed_accuracy.png, verify.md.
+    Verify(VerifyArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct VerifyArgs {
+    /// Two coarse resolutions per case only (a few seconds; what the tests run).
+    #[arg(long)]
+    pub quick: bool,
+    /// Output directory (created; existing results in it are replaced).
+    #[arg(long, short)]
+    pub out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -76,7 +88,47 @@ pub fn main_with(cli: Cli) -> Result<()> {
     }
     match cli.cmd {
         Cmd::Run(a) => cmd_run(a, cli.quiet),
+        Cmd::Verify(a) => cmd_verify(a, cli.quiet),
     }
+}
+
+fn cmd_verify(a: VerifyArgs, quiet: bool) -> Result<()> {
+    use crate::suite;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("creating the output directory {}", a.out.display()))?;
+    let pb = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(suite::configs(a.quick).len() as u64)
+    };
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let rows = suite::run_suite(a.quick, &mut |label| {
+        pb.inc(1);
+        pb.set_message(label.to_string());
+    });
+    pb.finish_and_clear();
+    let rows = rows.context("running the verification suite")?;
+    let res = suite::write_outputs(&rows, &a.out, a.quick)?;
+    let mut so = std::io::stdout().lock();
+    for r in &res {
+        let _ = writeln!(so, "{}", r.line());
+    }
+    if a.quick {
+        let _ = writeln!(
+            so,
+            "(quick suite: coarse resolutions only; run without --quick to check the targets)"
+        );
+    }
+    let _ = writeln!(
+        so,
+        "{} runs; results in {} (verify.csv, speed_accuracy.png, verify.md)",
+        rows.len(),
+        a.out.display()
+    );
+    Ok(())
 }
 
 struct Progress(Option<ProgressBar>);

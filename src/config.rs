@@ -495,7 +495,10 @@ impl SceneFile {
                     Some(c) if c.is_finite() && c > 0.0 && c <= 1000.0 => {
                         Ok((crate::terrain::resample(&dem, c), None))
                     }
-                    Some(c) => Err(invalid(path, format!("terrain.resample_m must be in (0, 1000] m, got {c}"))),
+                    Some(c) => Err(invalid(
+                        path,
+                        format!("terrain.resample_m must be in (0, 1000] m, got {c}"),
+                    )),
                 }
             }
             (None, Some(_)) if self.terrain.resample_m.is_some() => Err(invalid(

@@ -10,5 +10,6 @@ pub mod plot;
 pub mod scene;
 pub mod solver;
 pub mod study;
+pub mod suite;
 pub mod terrain;
 pub mod verify;

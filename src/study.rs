@@ -41,7 +41,11 @@ pub fn resolution_study(
     progress: &mut dyn FnMut(f64),
 ) -> Result<Vec<ResolutionRow>, StudyError> {
     let base = config::read_scene_file(scene, overrides)?;
-    let key = if base.terrain.dem.is_some() { "terrain.resample_m" } else { "terrain.synthetic.cell_m" };
+    let key = if base.terrain.dem.is_some() {
+        "terrain.resample_m"
+    } else {
+        "terrain.synthetic.cell_m"
+    };
     let mut rows = Vec::new();
     for &cell in cells {
         if !(cell.is_finite() && cell > 0.0) {
@@ -52,8 +56,12 @@ pub fn resolution_study(
         ov.push((key.to_string(), toml::Value::Float(cell)));
         let (sf, sc) = config::load_scene(scene, &ov)?;
         let t0 = Instant::now();
-        let out = solver::run(&sc, &RunOptions::default(), &mut ())
-            .map_err(|source| StudyError::Solver { cell_m: cell, source })?;
+        let out = solver::run(&sc, &RunOptions::default(), &mut ()).map_err(|source| {
+            StudyError::Solver {
+                cell_m: cell,
+                source,
+            }
+        })?;
         let wall = t0.elapsed().as_secs_f64();
         let mask = observe::affected_mask(&out, sf.output.pressure_threshold_kpa);
         rows.push(ResolutionRow {
@@ -73,22 +81,34 @@ pub fn resolution_study(
 
 /// Relative difference (%) of each outcome from the finest rung, for the chart.
 pub fn relative_to_finest(rows: &[ResolutionRow]) -> Vec<(String, Vec<f64>, Vec<f64>)> {
-    let Some(fine) = rows.iter().min_by(|a, b| a.cell_m.total_cmp(&b.cell_m)) else { return vec![] };
+    let Some(fine) = rows.iter().min_by(|a, b| a.cell_m.total_cmp(&b.cell_m)) else {
+        return vec![];
+    };
     let rel = |v: f64, r: f64| if r != 0.0 { 100.0 * (v - r) / r } else { 0.0 };
     let wall: Vec<f64> = rows.iter().map(|r| r.wall_time_s).collect();
     let mut out = vec![];
     if let Some(rf) = fine.runout_m {
-        out.push(("runout".to_string(), wall.clone(), rows.iter().map(|r| rel(r.runout_m.unwrap_or(f64::NAN), rf)).collect()));
+        out.push((
+            "runout".to_string(),
+            wall.clone(),
+            rows.iter()
+                .map(|r| rel(r.runout_m.unwrap_or(f64::NAN), rf))
+                .collect(),
+        ));
     }
     out.push((
         "affected area".to_string(),
         wall.clone(),
-        rows.iter().map(|r| rel(r.affected_area_m2, fine.affected_area_m2)).collect(),
+        rows.iter()
+            .map(|r| rel(r.affected_area_m2, fine.affected_area_m2))
+            .collect(),
     ));
     out.push((
         "deposited volume".to_string(),
         wall,
-        rows.iter().map(|r| rel(r.deposited_volume_m3, fine.deposited_volume_m3)).collect(),
+        rows.iter()
+            .map(|r| rel(r.deposited_volume_m3, fine.deposited_volume_m3))
+            .collect(),
     ));
     out
 }

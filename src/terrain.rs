@@ -617,7 +617,11 @@ pub fn resample(dem: &Raster<f64>, cell: f64) -> Raster<f64> {
                         }
                     }
                 }
-                if any_nan || n == 0 { f64::NAN } else { s / n as f64 }
+                if any_nan || n == 0 {
+                    f64::NAN
+                } else {
+                    s / n as f64
+                }
             } else {
                 let fx = ((x - g.x_min) / g.cell - 0.5).clamp(0.0, (g.ncols - 1) as f64);
                 let fy = ((y - g.y_min) / g.cell - 0.5).clamp(0.0, (g.nrows - 1) as f64);
@@ -655,7 +659,10 @@ mod resample_tests {
             for j in 1..r.geom.nrows - 1 {
                 for i in 1..r.geom.ncols - 1 {
                     let (x, y) = r.geom.center(i, j);
-                    assert!((r.get(i, j) - (3.0 * x - 2.0 * y)).abs() < 1e-9, "cell {cell}: ({i},{j})");
+                    assert!(
+                        (r.get(i, j) - (3.0 * x - 2.0 * y)).abs() < 1e-9,
+                        "cell {cell}: ({i},{j})"
+                    );
                 }
             }
         }

@@ -5,7 +5,9 @@ use granava::physics::{Friction, G};
 use granava::scene::{Order, Scene, StopRule};
 use granava::solver::{Outcome, RunOptions, run};
 use granava::terrain::{GridGeom, Raster, Synthetic};
-use granava::verify::{DamBreak, SavageHutterCap, errors, scene_on};
+use granava::verify::{
+    DamBreak, SavageHutterCap, SlidingBlock, cos_field, front_at, lake_scene, scene_on,
+};
 
 /// Runs a scene and checks what must hold for every run: mass balance to round-off (volumes are
 /// sums of O(10⁴) cell values, so 1e-12 leaves three orders of margin over accumulated rounding),
@@ -55,15 +57,6 @@ fn mirror_y_diff(f: &[f64], nx: usize, ny: usize) -> f64 {
 // 1. Dam break on an incline (Mangeney et al. 2000)
 // ------------------------------------------------------------------------------------------
 
-/// Numerical front: furthest ξ of the row starting at `row0` where h > h_f.
-fn front_at(depth: &[f64], row0: usize, xis: &[f64], hf: f64) -> f64 {
-    xis.iter()
-        .enumerate()
-        .filter(|(i, _)| depth[row0 + i] > hf)
-        .map(|(_, x)| *x)
-        .fold(f64::NEG_INFINITY, f64::max)
-}
-
 /// Dam break at t = 5 s: relative L2 error of h in the window, and the front lag (exact ξ where
 /// h = h_f minus the numerical one, m) for h_f = 1e-3 and 0.05 m.
 fn dam_break(dx: f64, order: Order) -> (f64, [f64; 2]) {
@@ -81,21 +74,11 @@ fn dam_break(dx: f64, order: Order) -> (f64, [f64; 2]) {
             assert!((a - b).abs() <= 1e-12, "row {j} col {i}: {a} vs {b}");
         }
     }
-    let (lo, hi) = db.window(t);
-    let (mut num, mut ex) = (vec![], vec![]);
-    let row = nx; // row 1
-    for (i, xi) in xis.iter().enumerate() {
-        if *xi >= lo && *xi <= hi {
-            num.push(out.final_depth[row + i]);
-            ex.push(db.depth(*xi, t));
-        }
-    }
-    let e = errors(&num, &ex);
-    // Exact ξ where h = h_f: (2c0t − s)² = 9 g cosθ t² h_f, s = ξ − m t²/2.
-    let gn = G * db.slope_deg.to_radians().cos();
-    let lag = [1e-3, 0.05].map(|hf| {
-        db.front(t) - 3.0 * t * (gn * hf).sqrt() - front_at(&out.final_depth, row, &xis, hf)
-    });
+    // Row 1, over the window of `DamBreak::compare`.
+    let (depth, speed) = (&out.final_depth[nx..2 * nx], &out.final_speed[nx..2 * nx]);
+    let e = db.compare(&xis, depth, speed, t, 0.05).h;
+    // Lag: exact ξ where h = h_f minus the numerical one.
+    let lag = [1e-3, 0.05].map(|hf| db.contour(t, hf) - front_at(depth, 0, &xis, hf));
     (e.rel_l2, lag)
 }
 
@@ -184,15 +167,7 @@ fn savage_hutter_cap_constants() {
         let (l, lp) = cap.half_length(t);
         let xc = cap.centre(t);
         let uc = cap.accel() * t;
-        let vel = |xi: f64, y: f64, t: f64| {
-            let (l, lp) = cap.half_length(t);
-            let xc = cap.centre(t);
-            let uc = cap.accel() * t;
-            (
-                uc + (xi - xc) * lp / l,
-                if radial { y * lp / l } else { 0.0 },
-            )
-        };
+        let vel = |xi: f64, y: f64, t: f64| cap.velocity(xi, y, t);
         for (sx, sy) in [(0.3, 0.2), (-0.6, 0.1), (0.1, -0.5), (0.0, 0.0)] {
             let (xi, y) = (xc + sx * l, if radial { sy * l } else { 0.0 });
             let h = |xi: f64, y: f64, t: f64| cap.depth(xi, y, t);
@@ -237,33 +212,24 @@ fn savage_hutter_cap_constants() {
 /// One cap run; returns (rel L2 error of h over the whole grid, centre-of-mass displacement
 /// error relative to ½u_c′t², y-mirror asymmetry of final_depth, the outcome's volume error).
 fn cap_run(cap: &SavageHutterCap, dx: f64, order: Order, t: f64) -> (f64, f64, f64) {
-    let (l_end, _) = cap.half_length(t);
-    let lo = cap.xi0 - cap.l0 - 6.0;
-    let hi = cap.centre(t) + l_end + 6.0;
-    let dxh = dx * cap.slope_deg.to_radians().cos();
-    let ny = if cap.radial {
-        2 * ((l_end + 4.0) / dxh).ceil() as usize
-    } else {
-        3
-    };
-    let (sc, xis, ys) = cap.scene(lo, hi, dx, ny, order, t);
+    let (sc, xis, ys) = cap.scene_until(dx, order, t);
     let out = checked(&sc, &opts());
     let nx = sc.dem.geom.ncols;
-    let xc = cap.centre(t);
-    let (mut num, mut ex) = (vec![], vec![]);
+    let ny = ys.len();
+    let e = cap
+        .compare(&xis, &ys, &out.final_depth, &out.final_speed, t, 0.05)
+        .h
+        .rel_l2;
     let (mut m0, mut m1, mut w0, mut w1) = (0.0, 0.0, 0.0, 0.0);
-    for (j, y) in ys.iter().enumerate() {
+    for j in 0..ys.len() {
         for (i, xi) in xis.iter().enumerate() {
             let c = j * nx + i;
-            num.push(out.final_depth[c]);
-            ex.push(cap.depth_with(*xi, *y, l_end, xc));
             m0 += out.final_depth[c];
             m1 += out.final_depth[c] * xi;
             w0 += sc.release_depth[c];
             w1 += sc.release_depth[c] * xi;
         }
     }
-    let e = errors(&num, &ex).rel_l2;
     // On a plane cosθ is uniform, so slope-normal depth weights like mass.
     let shift = m1 / m0 - w1 / w0;
     let exact_shift = 0.5 * cap.accel() * t * t;
@@ -348,39 +314,6 @@ fn savage_hutter_cap_1d_and_2d() {
 }
 
 // ------------------------------------------------------------------------------------------
-// Shared helpers for DEM scenes.
-// ------------------------------------------------------------------------------------------
-
-/// cosθ of each cell as the solver computes it (central-difference gradient).
-fn cos_field(dem: &Raster<f64>) -> Vec<f64> {
-    let g = &dem.geom;
-    let mut c = vec![1.0; g.len()];
-    for j in 0..g.nrows {
-        for i in 0..g.ncols {
-            let (gx, gy) = granava::terrain::gradient(dem, i, j);
-            c[g.idx(i, j)] = (1.0 / (1.0 + gx * gx + gy * gy)).sqrt();
-        }
-    }
-    c
-}
-
-/// Mass-weighted centre (x, z) of a slope-normal depth field (weights H = h/cosθ).
-fn centre_xz(dem: &Raster<f64>, depth: &[f64], cos: &[f64]) -> (f64, f64) {
-    let g = &dem.geom;
-    let (mut m, mut mx, mut mz) = (0.0, 0.0, 0.0);
-    for j in 0..g.nrows {
-        for i in 0..g.ncols {
-            let c = g.idx(i, j);
-            let w = depth[c] / cos[c];
-            m += w;
-            mx += w * g.center(i, j).0;
-            mz += w * dem.data[c];
-        }
-    }
-    (mx / m, mz / m)
-}
-
-// ------------------------------------------------------------------------------------------
 // 3. Sliding mass: plug acceleration on the slope and the energy line
 // ------------------------------------------------------------------------------------------
 
@@ -400,148 +333,55 @@ fn centre_xz(dem: &Raster<f64>, depth: &[f64], cos: &[f64]) -> (f64, f64) {
 /// at the deposit's rear. Tolerance: the release length (20 m, horizontally 17 m) plus 3 cells.
 #[test]
 fn sliding_mass_plug_and_energy_line() {
-    let (th_deg, mu_deg, dx) = (30.0f64, 20.0f64, 1.0);
-    let th = th_deg.to_radians();
-    let mu = mu_deg.to_radians().tan();
-    let dem = Synthetic::InclinedPlane {
-        slope_deg: th_deg,
-        length_m: 100.0,
-        runout_m: 150.0,
-        width_m: 4.0,
-        cell_m: dx,
-        transition_radius_m: 30.0,
-    }
-    .build()
-    .unwrap();
-    let g = dem.geom.clone();
-    let cap = SavageHutterCap {
-        slope_deg: th_deg,
-        delta_deg: mu_deg,
-        h0: 1.0,
-        l0: 10.0,
-        xi0: 15.0,
-        radial: false,
-    };
-    assert!(cap.valid());
-    let mut release = vec![0.0; g.len()];
-    for j in 0..g.nrows {
-        for i in 0..g.ncols {
-            let s = g.center(i, j).0 / th.cos();
-            release[g.idx(i, j)] = cap.depth_with(s, 0.0, cap.l0, cap.xi0);
-        }
-    }
-    let cos = cos_field(&dem);
-    let mut sc = scene_on(
-        dem.clone(),
-        release.clone(),
-        Friction::Coulomb { mu },
-        Order::Second,
-        200.0,
-    );
-    sc.numerics.stop = StopRule::Deposited;
-    sc.numerics.h_min_m = 1e-4;
+    let dx = 1.0;
+    let block = SlidingBlock::standard();
+    assert!(block.cap().valid());
+    let th = block.slope_deg.to_radians();
+    let sc = block.scene(dx, Order::Second).unwrap();
     let out = checked(
         &sc,
         &RunOptions {
-            snapshot_times_s: vec![4.0],
+            snapshot_times_s: vec![block.t_plug],
         },
     );
-    let (x0, z0) = centre_xz(&dem, &release, &cos);
-    let a = G * (th.sin() - mu * th.cos());
-    for s in &out.snapshots {
-        let (x, _) = centre_xz(&dem, &s.depth, &cos);
-        let shift = (x - x0) / th.cos();
-        let (mut m, mut mu_) = (0.0, 0.0);
-        for ((d, c), v) in s.depth.iter().zip(&cos).zip(&s.speed) {
-            let w = d / c;
-            m += w;
-            mu_ += w * v;
-        }
-        let u = mu_ / m;
-        let (es, eu) = (0.5 * a * s.t_s * s.t_s, a * s.t_s);
-        println!(
-            "plug t={}: centre shift {shift:.3} m vs ½at² = {es:.3}; mean speed {u:.3} vs at = {eu:.3}",
-            s.t_s
-        );
-        // Momentum: exact up to margin cells (measured 3e-4): 1 %. Mass transport: HLL's
-        // diffusive mass flux at the margins moves the centre O(Δx) ahead of ∫U dt (0.52 m =
-        // 3.6 % at Δx = 1, as in the cap test, which converges at first order): 8 %·Δx.
-        assert!((u - eu).abs() < 0.01 * eu, "speed {u} vs {eu}");
-        assert!((shift - es).abs() < 0.08 * dx * es, "shift {shift} vs {es}");
-    }
-    assert_eq!(out.stop_reason, granava::solver::StopReason::Deposited);
-    let (xf, zf) = centre_xz(&dem, &out.final_depth, &cos);
-    let tan_alpha = (z0 - zf) / (xf - x0);
-    let reach = (z0 - zf) / mu;
+    let r = block
+        .evaluate(&sc, &out)
+        .expect("snapshot at the plug time");
     println!(
-        "energy line: release centre ({x0:.2}, {z0:.2}), deposit centre ({xf:.2}, {zf:.4}); tan α = {tan_alpha:.4} vs μ = {mu:.4}; travel {:.2} m vs Δz/μ = {reach:.2} m (t = {:.1} s)",
-        xf - x0,
+        "plug t={}: centre shift {:.3} m vs ½at² = {:.3}; mean speed {:.3} vs at = {:.3}",
+        block.t_plug, r.shift, r.shift_exact, r.speed, r.speed_exact
+    );
+    // Momentum: exact up to margin cells (measured 3e-4): 1 %. Mass transport: HLL's
+    // diffusive mass flux at the margins moves the centre O(Δx) ahead of ∫U dt (0.52 m =
+    // 3.6 % at Δx = 1, as in the cap test, which converges at first order): 8 %·Δx.
+    assert!(
+        (r.speed - r.speed_exact).abs() < 0.01 * r.speed_exact,
+        "speed {r:?}"
+    );
+    assert!(
+        (r.shift - r.shift_exact).abs() < 0.08 * dx * r.shift_exact,
+        "shift {r:?}"
+    );
+    assert_eq!(out.stop_reason, granava::solver::StopReason::Deposited);
+    println!(
+        "energy line: tan α = {:.4} vs μ = {:.4}; travel {:.2} m vs Δz/μ = {:.2} m (t = {:.1} s)",
+        r.tan_alpha,
+        block.mu(),
+        r.travel,
+        r.reach,
         out.simulated_time_s
     );
     // Measured: 105.2 m vs 116.7 m (tan α = 0.404 vs 0.364): short by dissipation.
     let tol = 20.0 * th.cos() + 3.0 * dx;
-    assert!(((xf - x0) - reach).abs() < tol);
+    assert!((r.travel - r.reach).abs() < tol);
 }
 
 // ------------------------------------------------------------------------------------------
 // 4. Lake at rest (the scheme's discrete equilibrium) and a pile at rest
 // ------------------------------------------------------------------------------------------
 
-/// The discrete lake at rest of the scheme: H + z̃ constant, with z̃ built from the face rule
-/// Δz̃ = Δz (1 + s²), s = Δz/Δx, per direction. That is path-independent (so consistent in 2-D)
-/// when z = f(x) + g(y): each x-face stretch depends on i only and each y-face stretch on j only.
-/// (A flat free surface in z is *not* the scheme's equilibrium on a bumpy bed: k H ∂(H + z̃) ≠ 0
-/// there by g cos²θ H ∂z s², see `bumpy_lake_flat_surface_small_speeds`.)
-fn stretched_bed(f: &[f64], dx: f64) -> Vec<f64> {
-    let mut zt = vec![f[0]; f.len()];
-    for i in 1..f.len() {
-        let d = f[i] - f[i - 1];
-        let s = d / dx;
-        zt[i] = zt[i - 1] + d * (1.0 + s * s);
-    }
-    zt
-}
-
-/// Lake on the separable bed z = f(x) + g(y); `eta` the level in z̃ units. Returns the scene.
-fn lake(nx: usize, ny: usize, dx: f64, eta: f64, order: Order, fy: bool) -> Scene {
-    let f: Vec<f64> = (0..nx)
-        .map(|i| {
-            let x = (i as f64 + 0.5) * dx;
-            0.4 * (2.0 * std::f64::consts::PI * x / 20.0).sin()
-                + 0.15 * (2.0 * std::f64::consts::PI * x / 11.0).cos()
-        })
-        .collect();
-    let gy: Vec<f64> = (0..ny)
-        .map(|j| {
-            let y = (j as f64 + 0.5) * dx;
-            if fy {
-                0.3 * (2.0 * std::f64::consts::PI * y / 17.0).sin()
-            } else {
-                0.0
-            }
-        })
-        .collect();
-    let (ft, gt) = (stretched_bed(&f, dx), stretched_bed(&gy, dx));
-    let geom = GridGeom::new(nx, ny, 0.0, 0.0, dx);
-    let mut dem = Raster::filled(geom.clone(), 0.0);
-    for (j, gj) in gy.iter().enumerate() {
-        for (i, fi) in f.iter().enumerate() {
-            dem.set(i, j, fi + gj);
-        }
-    }
-    let cos = cos_field(&dem);
-    let mut rel = vec![0.0; geom.len()];
-    for (j, gj) in gt.iter().enumerate() {
-        for (i, fi) in ft.iter().enumerate() {
-            let c = geom.idx(i, j);
-            rel[c] = (eta - fi - gj).max(0.0) * cos[c];
-        }
-    }
-    let mut sc = scene_on(dem, rel, Friction::Coulomb { mu: 0.0 }, order, 20.0);
-    sc.numerics.series_interval_s = 1.0;
-    sc
-}
-
+/// The lake of `granava::verify::lake_scene`: the scheme's discrete lake at rest (H + z̃
+/// constant, z̃ from the face rule Δz̃ = Δz (1 + s²) per direction) on a separable bed.
 /// Frictionless lakes at rest on bumps of slope ≤ 0.21, 20 s (≈ 130–260 steps): x-only bed,
 /// separable 2-D bed, each fully covered and with dry islands, both orders. The equilibrium is
 /// exact in the scheme's arithmetic except for rounding (the face pressures ½kH² and the cell
@@ -551,7 +391,7 @@ fn lake_at_rest_is_exact() {
     for order in [Order::Second, Order::First] {
         for (fy, ny) in [(false, 3), (true, 34)] {
             for (eta, what) in [(1.5, "covered"), (0.2, "islands")] {
-                let sc = lake(60, ny, 1.0, eta, order, fy);
+                let sc = lake_scene(60, ny, 1.0, eta, order, fy);
                 let dry = sc.release_depth.iter().filter(|h| **h == 0.0).count();
                 assert_eq!(dry == 0, what == "covered");
                 let out = checked(&sc, &opts());

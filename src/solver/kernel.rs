@@ -59,17 +59,6 @@ impl Bbox {
     }
 }
 
-#[inline(always)]
-fn minmod(a: f64, b: f64) -> f64 {
-    if a * b <= 0.0 {
-        0.0
-    } else if a.abs() < b.abs() {
-        a
-    } else {
-        b
-    }
-}
-
 /// What one sweep direction needs: faces, strides, normal/tangential momenta and cell k.
 pub struct Dir<'a> {
     pub faces: &'a FaceSet,
@@ -128,48 +117,6 @@ pub fn primitives_row(
             u[i] = 0.0;
             v[i] = 0.0;
         }
-    }
-}
-
-/// Limited slopes of a cell along a direction: (σ_H, σ_η, σ_un, σ_ut), from its neighbours
-/// across faces `fl` (behind) and `fr` (ahead). A missing neighbour gives a zero slope.
-#[inline(always)]
-pub fn slopes(v: &View, d: &Dir, c: usize, fl: usize, fr: usize) -> (f64, f64, f64, f64) {
-    let hc = v.depth(c);
-    let (mut dhl, mut del, mut dhr, mut der) = (0.0, 0.0, 0.0, 0.0);
-    let (mut dul, mut dtl, mut dur, mut dtr) = (0.0, 0.0, 0.0, 0.0);
-    let (uc, tc) = if v.second_order { v.vel(c) } else { (0.0, 0.0) };
-    if d.faces.kind[fl] == INTERIOR {
-        let l = c - d.cstride;
-        let hl = v.depth(l);
-        dhl = hc - hl;
-        del = dhl + (v.bed[c] - v.bed[l]) * d.faces.stretch[fl];
-        if v.second_order {
-            let (ul, tl) = v.vel(l);
-            dul = uc - ul;
-            dtl = tc - tl;
-        }
-    }
-    if d.faces.kind[fr] == INTERIOR {
-        let r = c + d.cstride;
-        let hr = v.depth(r);
-        dhr = hr - hc;
-        der = dhr + (v.bed[r] - v.bed[c]) * d.faces.stretch[fr];
-        if v.second_order {
-            let (ur, tr) = v.vel(r);
-            dur = ur - uc;
-            dtr = tr - tc;
-        }
-    }
-    if v.second_order {
-        (
-            minmod(dhl, dhr),
-            minmod(del, der),
-            minmod(dul, dur),
-            minmod(dtl, dtr),
-        )
-    } else {
-        (0.0, minmod(del, der), 0.0, 0.0)
     }
 }
 
@@ -316,9 +263,22 @@ pub fn face_flux(v: &View, d: &Dir, sl: &Slopes, f: usize, a: usize, b: usize) -
             let (shb, seb, sub, stb) = sl.get(b);
             let hl = v.depth(a) + 0.5 * sha;
             let hr = v.depth(b) - 0.5 * shb;
-            // Bed on each side, relative to a's centre, in stretched units.
-            let zl = 0.5 * (sea - sha);
-            let zr = (v.bed[b] - v.bed[a]) * d.faces.stretch[f] - 0.5 * (seb - shb);
+            // Bed on each side, relative to a's centre, in stretched units. A dry cell shows its
+            // own centre bed: its limited free-surface slope would put its face bed level with
+            // the midpoint surface of a wet neighbour above it, and dam a thin layer in place
+            // on a slope (no mass flux, the layer kept moving against a wall). A lake shore is
+            // still held: the wet cell's own surface slope is zero there.
+            let zl = if v.hw[a] > 0.0 {
+                0.5 * (sea - sha)
+            } else {
+                0.0
+            };
+            let zr = (v.bed[b] - v.bed[a]) * d.faces.stretch[f]
+                - if v.hw[b] > 0.0 {
+                    0.5 * (seb - shb)
+                } else {
+                    0.0
+                };
             let zs = zl.max(zr);
             let hls = (hl + zl - zs).max(0.0);
             let hrs = (hr + zr - zs).max(0.0);

@@ -1253,7 +1253,9 @@ impl<'a> Sim<'a> {
             let inflow_left = self.t < inflow_end;
             if self.steps > 0 && !inflow_left {
                 if st.wet.is_none() {
-                    stop_reason = StopReason::LeftDomain;
+                    // Nothing is left in the flow, whatever the rule: it has all deposited or
+                    // left the DEM, and further steps could change nothing.
+                    stop_reason = self.empty_reason(area);
                     break;
                 }
                 let all_rest = st.volume - st.at_rest_volume <= 1e-12 * st.volume.max(1e-300);
@@ -1278,7 +1280,7 @@ impl<'a> Sim<'a> {
                 break;
             }
             if st.wet.is_none() && !inflow_left {
-                stop_reason = StopReason::LeftDomain;
+                stop_reason = self.empty_reason(area);
                 break;
             }
             // Step size: CFL from the last step's waves (cells at the first step), clipped to land
@@ -1339,6 +1341,15 @@ impl<'a> Sim<'a> {
             max_c1_time_s: self.snow.max_c1_t,
             number_budget,
         })
+    }
+
+    /// Why a run with no material left in the flow ended: deposited, unless most of it left.
+    fn empty_reason(&self, area: f64) -> StopReason {
+        if self.outflow > self.snow.deposit_volume(area) {
+            StopReason::LeftDomain
+        } else {
+            StopReason::Deposited
+        }
     }
 
     fn depth_field(&self) -> Vec<f64> {

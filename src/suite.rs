@@ -1,0 +1,622 @@
+//! The closed-form verification suite behind `granava verify`: every case of [`crate::verify`]
+//! at a ladder of resolutions and both scheme orders, timed, with its errors; the outputs
+//! `verify.csv`, `speed_accuracy.png` and `verify.md`, and the accuracy-per-time targets.
+//!
+//! granava computes in f64 only, so every row's precision is `f64`.
+
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+use crate::io::{self, IoError};
+use crate::plot::{self, Curve, PlotError};
+use crate::scene::{Order, Scene};
+use crate::solver::{self, Outcome, RunOptions, SolverError};
+use crate::verify::{DamBreak, SavageHutterCap, SlidingBlock, UniformFlow, errors, lake_scene};
+
+/// Depth (m) of the contour whose position is the front (dam break and caps).
+pub const FRONT_DEPTH_M: f64 = 0.05;
+
+/// A case of the suite.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Case {
+    /// Dam break on a 35° incline with Coulomb δ = 25°, h0 = 1 m, compared at t = 5 s.
+    DamBreak,
+    /// 1-D Savage–Hutter cap, 35° incline, δ = 25°, h0 = 1 m, L0 = 20 m, t = 4 s.
+    Cap1d,
+    /// Radial (2-D) Savage–Hutter cap, 35° incline, δ = 0, h0 = 1 m, L0 = 10 m, t = 4 s.
+    Cap2d,
+    /// Sliding block on a 30° plane onto flat ground, μ = tan 20°.
+    SlidingBlock,
+    /// Frictionless lake at rest on a separable bumpy bed with dry islands, 20 s.
+    LakeAtRest,
+    /// Uniform dry granular flow, 2.5 m on 30°, 60 s.
+    UniformFlow,
+}
+
+impl Case {
+    pub const ALL: [Case; 6] = [
+        Case::DamBreak,
+        Case::Cap1d,
+        Case::Cap2d,
+        Case::SlidingBlock,
+        Case::LakeAtRest,
+        Case::UniformFlow,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Case::DamBreak => "dam_break",
+            Case::Cap1d => "cap_1d",
+            Case::Cap2d => "cap_2d",
+            Case::SlidingBlock => "sliding_block",
+            Case::LakeAtRest => "lake_at_rest",
+            Case::UniformFlow => "uniform_flow",
+        }
+    }
+    /// Cell sizes (m) of the ladder.
+    pub fn ladder(self, quick: bool) -> &'static [f64] {
+        match (self, quick) {
+            (Case::DamBreak | Case::Cap1d, false) => &[2.0, 1.0, 0.5, 0.25, 0.125, 0.0625],
+            (Case::Cap2d, false) => &[2.0, 1.0, 0.5, 0.25],
+            (Case::SlidingBlock | Case::LakeAtRest, false) => &[2.0, 1.0, 0.5, 0.25],
+            (Case::UniformFlow, false) => &[8.0, 4.0, 2.0, 1.0],
+            (Case::UniformFlow, true) => &[8.0, 4.0],
+            (_, true) => &[2.0, 1.0],
+        }
+    }
+}
+
+/// One run of the suite.
+#[derive(Clone, Copy, Debug)]
+pub struct Config {
+    pub case: Case,
+    pub dx: f64,
+    pub order: Order,
+}
+
+impl Config {
+    pub fn label(&self) -> String {
+        format!(
+            "{} dx={} {}",
+            self.case.name(),
+            self.dx,
+            order_name(self.order)
+        )
+    }
+}
+
+pub fn order_name(o: Order) -> &'static str {
+    match o {
+        Order::First => "first",
+        Order::Second => "second",
+    }
+}
+
+/// Every configuration of the suite, in the order they run.
+pub fn configs(quick: bool) -> Vec<Config> {
+    let mut v = vec![];
+    for case in Case::ALL {
+        for order in [Order::First, Order::Second] {
+            for &dx in case.ladder(quick) {
+                v.push(Config { case, dx, order });
+            }
+        }
+    }
+    v
+}
+
+/// One row of `verify.csv`. Empty (None) where the case has no such quantity (see verify.md).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SuiteRow {
+    pub case: &'static str,
+    /// Cell size (m): along the slope on inclines, horizontal on DEMs.
+    pub resolution_m: f64,
+    pub order: &'static str,
+    pub precision: &'static str,
+    /// Wall time of the solver run alone (s).
+    pub wall_time_s: f64,
+    pub cells: usize,
+    pub steps: usize,
+    pub h_rel_l1: Option<f64>,
+    pub h_rel_l2: Option<f64>,
+    pub h_rel_linf: Option<f64>,
+    pub hu_rel_l1: Option<f64>,
+    pub hu_rel_l2: Option<f64>,
+    pub hu_rel_linf: Option<f64>,
+    /// Numerical − exact front position (m); for the sliding block the centre-of-mass travel
+    /// minus the energy line's.
+    pub front_error_m: Option<f64>,
+    /// Relative mass-budget residual.
+    pub mass_error: f64,
+    /// Relative speed error: uniform flow's middle against the uniform-flow speed; the sliding
+    /// block's mean plug speed against a·t.
+    pub speed_rel_error: Option<f64>,
+    /// Largest speed of the run (m/s); the lake at rest's error measure.
+    pub max_speed_m_s: f64,
+}
+
+/// A failure of the suite; I/O errors name their file.
+#[derive(Debug, thiserror::Error)]
+pub enum SuiteError {
+    #[error("verification case {case}: {source}")]
+    Solver {
+        case: String,
+        #[source]
+        source: SolverError,
+    },
+    #[error("verification case {case}: {msg}")]
+    Case { case: String, msg: String },
+    #[error(transparent)]
+    Io(#[from] IoError),
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+}
+
+fn timed(c: &Config, sc: &Scene, opts: &RunOptions) -> Result<(Outcome, f64), SuiteError> {
+    let t0 = Instant::now();
+    let out = solver::run(sc, opts, &mut ()).map_err(|source| SuiteError::Solver {
+        case: c.label(),
+        source,
+    })?;
+    Ok((out, t0.elapsed().as_secs_f64()))
+}
+
+/// Runs one configuration and compares it with its closed form.
+pub fn run_config(c: &Config) -> Result<SuiteRow, SuiteError> {
+    let mut row = SuiteRow {
+        case: c.case.name(),
+        resolution_m: c.dx,
+        order: order_name(c.order),
+        precision: "f64",
+        wall_time_s: 0.0,
+        cells: 0,
+        steps: 0,
+        h_rel_l1: None,
+        h_rel_l2: None,
+        h_rel_linf: None,
+        hu_rel_l1: None,
+        hu_rel_l2: None,
+        hu_rel_linf: None,
+        front_error_m: None,
+        mass_error: 0.0,
+        speed_rel_error: None,
+        max_speed_m_s: 0.0,
+    };
+    let none = RunOptions::default();
+    let cmp = match c.case {
+        Case::DamBreak => {
+            let db = DamBreak::standard();
+            let t = 5.0;
+            let (sc, xis) = db.scene(c.dx, 4, c.order, t);
+            let (out, wall) = timed(c, &sc, &none)?;
+            let nx = sc.dem.geom.ncols;
+            // Row 1 (the scene is uniform across).
+            let r = nx..2 * nx;
+            let cmp = db.compare(
+                &xis,
+                &out.final_depth[r.clone()],
+                &out.final_speed[r],
+                t,
+                FRONT_DEPTH_M,
+            );
+            fill_run(&mut row, &sc, &out, wall);
+            Some(cmp)
+        }
+        Case::Cap1d | Case::Cap2d => {
+            let radial = c.case == Case::Cap2d;
+            let cap = SavageHutterCap {
+                slope_deg: 35.0,
+                delta_deg: if radial { 0.0 } else { 25.0 },
+                h0: 1.0,
+                l0: if radial { 10.0 } else { 20.0 },
+                xi0: 0.0,
+                radial,
+            };
+            let t = 4.0;
+            let (sc, xis, ys) = cap.scene_until(c.dx, c.order, t);
+            let (out, wall) = timed(c, &sc, &none)?;
+            fill_run(&mut row, &sc, &out, wall);
+            Some(cap.compare(
+                &xis,
+                &ys,
+                &out.final_depth,
+                &out.final_speed,
+                t,
+                FRONT_DEPTH_M,
+            ))
+        }
+        Case::SlidingBlock => {
+            let b = SlidingBlock::standard();
+            let sc = b.scene(c.dx, c.order).map_err(|e| SuiteError::Case {
+                case: c.label(),
+                msg: e.0,
+            })?;
+            let opts = RunOptions {
+                snapshot_times_s: vec![b.t_plug],
+            };
+            let (out, wall) = timed(c, &sc, &opts)?;
+            fill_run(&mut row, &sc, &out, wall);
+            let r = b.evaluate(&sc, &out).ok_or_else(|| SuiteError::Case {
+                case: c.label(),
+                msg: "no snapshot at the plug time".into(),
+            })?;
+            row.front_error_m = Some(r.travel - r.reach);
+            row.speed_rel_error = Some((r.speed - r.speed_exact) / r.speed_exact);
+            None
+        }
+        Case::LakeAtRest => {
+            let (nx, ny) = (
+                (60.0 / c.dx).round() as usize,
+                (34.0 / c.dx).round() as usize,
+            );
+            let sc = lake_scene(nx, ny, c.dx, 0.2, c.order, true);
+            let (out, wall) = timed(c, &sc, &none)?;
+            fill_run(&mut row, &sc, &out, wall);
+            let e = errors(&out.final_depth, &sc.release_depth);
+            set_h(&mut row, e);
+            None
+        }
+        Case::UniformFlow => {
+            let uf = UniformFlow::standard();
+            let (sc, xis) = uf.scene(c.dx, c.order);
+            let (out, wall) = timed(c, &sc, &none)?;
+            fill_run(&mut row, &sc, &out, wall);
+            let (_, u) = uf.at_probe(&out.final_depth, &out.final_speed, xis.len());
+            let ue = uf.exact_speed();
+            row.speed_rel_error = Some((u - ue) / ue);
+            None
+        }
+    };
+    if let Some(cmp) = cmp {
+        set_h(&mut row, cmp.h);
+        row.hu_rel_l1 = Some(cmp.hu.rel_l1);
+        row.hu_rel_l2 = Some(cmp.hu.rel_l2);
+        row.hu_rel_linf = Some(cmp.hu.rel_linf);
+        row.front_error_m = Some(cmp.front_error_m);
+    }
+    Ok(row)
+}
+
+fn set_h(row: &mut SuiteRow, e: crate::verify::Errors) {
+    row.h_rel_l1 = Some(e.rel_l1);
+    row.h_rel_l2 = Some(e.rel_l2);
+    row.h_rel_linf = Some(e.rel_linf);
+}
+
+fn fill_run(row: &mut SuiteRow, sc: &Scene, out: &Outcome, wall: f64) {
+    row.wall_time_s = wall;
+    row.cells = sc.dem.geom.len();
+    row.steps = out.steps;
+    row.mass_error = out.budget.rel_error();
+    row.max_speed_m_s = out.max_speed_m_s;
+}
+
+/// Runs the whole suite (`quick`: two coarse resolutions per case); `progress` is called with
+/// each configuration's label once it has run.
+pub fn run_suite(quick: bool, progress: &mut dyn FnMut(&str)) -> Result<Vec<SuiteRow>, SuiteError> {
+    let mut rows = vec![];
+    for c in configs(quick) {
+        rows.push(run_config(&c)?);
+        progress(&c.label());
+    }
+    Ok(rows)
+}
+
+/// An accuracy-per-time target: relative L2 error of h below `max_error` in under `max_wall_s`.
+#[derive(Clone, Copy, Debug)]
+pub struct Target {
+    pub name: &'static str,
+    pub case: Case,
+    pub max_error: f64,
+    pub max_wall_s: f64,
+}
+
+pub const TARGETS: [Target; 2] = [
+    Target {
+        name: "dam break, rel. L2 error of h at t = 5 s",
+        case: Case::DamBreak,
+        max_error: 0.02,
+        max_wall_s: 1.0,
+    },
+    Target {
+        name: "Savage-Hutter cap (1-D), rel. L2 error of h at t = 4 s",
+        case: Case::Cap1d,
+        max_error: 0.01,
+        max_wall_s: 1.0,
+    },
+];
+
+/// A target and the configuration that meets it fastest, or (when none does) the closest one:
+/// the least max(error / bound, wall / bound).
+#[derive(Clone, Debug)]
+pub struct TargetResult {
+    pub target: Target,
+    pub pass: bool,
+    /// (resolution, order, error, wall time); None when the case did not run.
+    pub best: Option<(f64, &'static str, f64, f64)>,
+}
+
+impl TargetResult {
+    pub fn line(&self) -> String {
+        let t = &self.target;
+        let verdict = if self.pass { "PASS" } else { "MISS" };
+        match self.best {
+            Some((dx, order, e, w)) => format!(
+                "{verdict}  {} < {} in < {} s: {} dx = {dx} m, {order} order: error {e:.4} in {w:.3} s",
+                t.name,
+                t.max_error,
+                t.max_wall_s,
+                if self.pass {
+                    "fastest meeting it"
+                } else {
+                    "closest"
+                },
+            ),
+            None => format!("{verdict}  {}: not run", t.name),
+        }
+    }
+}
+
+/// Evaluates [`TARGETS`] on the rows.
+pub fn targets(rows: &[SuiteRow]) -> Vec<TargetResult> {
+    TARGETS
+        .iter()
+        .map(|t| {
+            let cands: Vec<(f64, &'static str, f64, f64)> = rows
+                .iter()
+                .filter(|r| r.case == t.case.name())
+                .filter_map(|r| {
+                    r.h_rel_l2
+                        .map(|e| (r.resolution_m, r.order, e, r.wall_time_s))
+                })
+                .collect();
+            let meets = |c: &&(f64, &str, f64, f64)| c.2 < t.max_error && c.3 < t.max_wall_s;
+            let fastest = cands
+                .iter()
+                .filter(meets)
+                .min_by(|a, b| a.3.total_cmp(&b.3))
+                .copied();
+            let score = |c: &(f64, &str, f64, f64)| (c.2 / t.max_error).max(c.3 / t.max_wall_s);
+            let closest = cands
+                .iter()
+                .min_by(|a, b| score(a).total_cmp(&score(b)))
+                .copied();
+            TargetResult {
+                target: *t,
+                pass: fastest.is_some(),
+                best: fastest.or(closest),
+            }
+        })
+        .collect()
+}
+
+/// Indices of the points not dominated in (wall time, error): no other point is at least as
+/// fast and at least as accurate, and better in one. Sorted by wall time.
+pub fn pareto(points: &[(f64, f64)]) -> Vec<usize> {
+    let mut idx: Vec<usize> = (0..points.len())
+        .filter(|&i| {
+            let (w, e) = points[i];
+            w.is_finite()
+                && e.is_finite()
+                && !points
+                    .iter()
+                    .enumerate()
+                    .any(|(j, &(w2, e2))| j != i && w2 <= w && e2 <= e && (w2 < w || e2 < e))
+        })
+        .collect();
+    idx.sort_by(|a, b| points[*a].0.total_cmp(&points[*b].0));
+    idx
+}
+
+/// The cases charted: those with a relative error of h that is not round-off.
+const CHARTED: [Case; 3] = [Case::DamBreak, Case::Cap1d, Case::Cap2d];
+
+/// Writes `verify.csv`, `speed_accuracy.png` and `verify.md` into `dir` (created), each
+/// atomically; returns the targets' results.
+pub fn write_outputs(
+    rows: &[SuiteRow],
+    dir: &Path,
+    quick: bool,
+) -> Result<Vec<TargetResult>, SuiteError> {
+    io::write_with_atomic(&dir.join("verify.csv"), |w| {
+        let mut wr = csv::Writer::from_writer(w);
+        for r in rows {
+            wr.serialize(r).map_err(std::io::Error::other)?;
+        }
+        wr.flush()
+    })?;
+    write_chart(rows, &dir.join("speed_accuracy.png"))?;
+    let res = targets(rows);
+    io::write_bytes_atomic(
+        &dir.join("verify.md"),
+        summary_md(rows, &res, quick).as_bytes(),
+    )?;
+    Ok(res)
+}
+
+fn write_chart(rows: &[SuiteRow], path: &Path) -> Result<(), SuiteError> {
+    let mut series: Vec<(String, Vec<f64>, Vec<f64>)> = vec![];
+    let (mut px, mut py) = (vec![], vec![]);
+    for case in CHARTED {
+        let mut pts = vec![];
+        for order in [Order::First, Order::Second] {
+            let sel: Vec<&SuiteRow> = rows
+                .iter()
+                .filter(|r| r.case == case.name() && r.order == order_name(order))
+                .filter(|r| r.h_rel_l2.is_some())
+                .collect();
+            if sel.is_empty() {
+                continue;
+            }
+            let x: Vec<f64> = sel.iter().map(|r| r.wall_time_s).collect();
+            let y: Vec<f64> = sel.iter().filter_map(|r| r.h_rel_l2).collect();
+            pts.extend(x.iter().copied().zip(y.iter().copied()));
+            series.push((
+                format!("{}, {} order", case.name(), order_name(order)),
+                x,
+                y,
+            ));
+        }
+        // The per-case front as markers only: a NaN after each point breaks every line, so
+        // the marks sit on the case's own curves without hiding their colours.
+        for i in pareto(&pts) {
+            px.extend([pts[i].0, f64::NAN]);
+            py.extend([pts[i].1, f64::NAN]);
+        }
+    }
+    let mut curves: Vec<Curve> = series
+        .iter()
+        .map(|(l, x, y)| Curve { label: l, x, y })
+        .collect();
+    curves.push(Curve {
+        label: "Pareto-optimal (per case)",
+        x: &px,
+        y: &py,
+    });
+    plot::xy_png(
+        path,
+        "granava verify: accuracy against wall time",
+        "wall time of the run (s)",
+        "relative L2 error of h",
+        true,
+        true,
+        &curves,
+    )?;
+    Ok(())
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or(String::new(), |x| format!("{x:.3e}"))
+}
+
+fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
+    let mut s = String::new();
+    let total: f64 = rows.iter().map(|r| r.wall_time_s).sum();
+    let _ = writeln!(s, "# granava verify\n");
+    let _ = writeln!(
+        s,
+        "{} suite, {} runs, {:.1} s of solver time on {} threads; precision f64 (granava computes in f64 only). Results in `verify.csv`, chart in `speed_accuracy.png`.\n",
+        if quick { "Quick" } else { "Full" },
+        rows.len(),
+        total,
+        rayon::current_num_threads()
+    );
+    let _ = writeln!(s, "## Targets\n");
+    for r in res {
+        let _ = writeln!(s, "- {}", r.line());
+    }
+    if quick {
+        let _ = writeln!(
+            s,
+            "\n(Quick suite: coarse resolutions only; run `granava verify` without `--quick` to check the targets.)"
+        );
+    }
+    let _ = writeln!(s, "\n## Best error per case\n");
+    let _ = writeln!(
+        s,
+        "| case | measure (abs.) | best | at dx (m), order | wall (s) | cheapest run: error (dx, order) | wall (s) |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    for case in Case::ALL {
+        let (measure, f): (&str, fn(&SuiteRow) -> Option<f64>) = match case {
+            Case::DamBreak | Case::Cap1d | Case::Cap2d | Case::LakeAtRest => {
+                ("rel. L2 of h", |r| r.h_rel_l2)
+            }
+            Case::SlidingBlock => ("plug speed rel. error", |r| r.speed_rel_error),
+            Case::UniformFlow => ("speed rel. error", |r| r.speed_rel_error),
+        };
+        let sel: Vec<(&SuiteRow, f64)> = rows
+            .iter()
+            .filter(|r| r.case == case.name())
+            .filter_map(|r| f(r).map(|e| (r, e.abs())))
+            .collect();
+        let best = sel.iter().min_by(|a, b| a.1.total_cmp(&b.1));
+        let cheap = sel
+            .iter()
+            .min_by(|a, b| a.0.wall_time_s.total_cmp(&b.0.wall_time_s));
+        if let (Some((b, be)), Some((c, ce))) = (best, cheap) {
+            let _ = writeln!(
+                s,
+                "| {} | {measure} | {be:.3e} | {}, {} | {:.4} | {ce:.3e} ({}, {}) | {:.4} |",
+                case.name(),
+                b.resolution_m,
+                b.order,
+                b.wall_time_s,
+                c.resolution_m,
+                c.order,
+                c.wall_time_s
+            );
+        }
+    }
+    let _ = writeln!(s, "\n## What each case's columns mean\n");
+    let _ = writeln!(
+        s,
+        "Every row: `resolution_m` is the cell size (along the slope on the inclines, horizontal on the DEM cases), `wall_time_s` the solver run alone (scene building and comparison excluded), `mass_error` the relative residual of the volume budget, `max_speed_m_s` the largest speed of the run. Empty cells: the case has no such quantity. Errors are relative: ‖num − exact‖ / ‖exact‖ in L1, L2 and L∞ over the cells compared; hu is slope-normal depth × slope-parallel speed.\n"
+    );
+    let docs = [
+        (
+            Case::DamBreak,
+            "Mangeney et al. (2000): 35° incline, Coulomb δ = 25°, h0 = 1 m, 4 rows, t = 5 s. h and hu against the exact solution (u = m t behind the rarefaction, (2/3)(ξ/t + c0 + m t) in the fan) over the disturbed window [rarefaction tail − 5 m, front + 5 m]. `front_error_m`: numerical − exact position of the 5 cm contour (negative: the front lags).",
+        ),
+        (
+            Case::Cap1d,
+            "Savage–Hutter parabolic cap, uniform across (3 rows): 35°, δ = 25°, h0 = 1 m, L0 = 20 m, t = 4 s. h and hu (u = u_c + ξ̂ L′) over the whole grid; `front_error_m` as for the dam break, at the leading edge.",
+        ),
+        (
+            Case::Cap2d,
+            "Radial cap: 35°, δ = 0 (the only friction with a 2-D similarity solution), h0 = 1 m, L0 = 10 m, t = 4 s; hu against h·|u|, u = u_c e_ξ + r⃗ L′/L; front along the centre row.",
+        ),
+        (
+            Case::SlidingBlock,
+            "A 1-D cap (1 m × 20 m) on a 30° plane running out onto flat ground over a 30 m-radius transition, Coulomb μ = tan 20°, until at rest. No exact depth or velocity field: `speed_rel_error` is the mass-weighted mean speed at t = 4 s (whole mass on the plane) against the plug's a·t, a = g(sinθ − μ cosθ); `front_error_m` is the runout error: horizontal travel of the centre of mass minus the energy line's Δz/μ (negative: short; the mass's spreading and dissipation in the transition make it a model property, not a discretisation error, ≈ −11.5 m).",
+        ),
+        (
+            Case::LakeAtRest,
+            "Frictionless lake at rest, 60 m × 34 m, on the separable bed z = f(x) + g(y) with dry islands, 20 s: the scheme's discrete equilibrium. h errors: final against initial depth (exact: unchanged); `max_speed_m_s` is the error measure (exact: 0); no hu error (the exact hu is 0) and no front. Not charted (round-off).",
+        ),
+        (
+            Case::UniformFlow,
+            "Uniform dry granular flow (MODEL.md §6 defaults, flocculation, erosion and deposition off): a 2000 m strip of 2.5 m on a 30° plane, from rest, one row, t = 80 s. `speed_rel_error` is the speed at 60 % of the strip's mass counted from the rear (still uniform there) against `GranularLaw::uniform_speed` (30.5 m/s); the transient from rest has decayed to about 5e-6 by then, the floor of this column. No h, hu or front columns. Not charted (its error is not an error of h).",
+        ),
+    ];
+    for (c, d) in docs {
+        let _ = writeln!(s, "- `{}`: {d}", c.name());
+    }
+    let _ = writeln!(
+        s,
+        "\nChart: relative L2 error of h against wall time, log–log, one curve per case and order (dam break and caps); the \"Pareto-optimal (per case)\" marks sit on each case's configurations that no other configuration of the same case beats in both wall time and error.\n"
+    );
+    let _ = writeln!(s, "## All runs\n");
+    let _ = writeln!(
+        s,
+        "| case | dx (m) | order | wall (s) | cells | steps | h L1 | h L2 | h L∞ | hu L1 | hu L2 | hu L∞ | front (m) | mass | speed | max speed (m/s) |"
+    );
+    let _ = writeln!(
+        s,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1e} | {} | {:.3e} |",
+            r.case,
+            r.resolution_m,
+            r.order,
+            r.wall_time_s,
+            r.cells,
+            r.steps,
+            opt(r.h_rel_l1),
+            opt(r.h_rel_l2),
+            opt(r.h_rel_linf),
+            opt(r.hu_rel_l1),
+            opt(r.hu_rel_l2),
+            opt(r.hu_rel_linf),
+            r.front_error_m
+                .map_or(String::new(), |x| format!("{x:+.2}")),
+            r.mass_error,
+            opt(r.speed_rel_error),
+            r.max_speed_m_s
+        );
+    }
+    s
+}

@@ -1,0 +1,94 @@
+//! `granava verify --quick`: the closed-form suite through the binary, as a user runs it.
+
+use std::collections::BTreeMap;
+use std::process::Command;
+
+/// (case, order) → [(resolution, rel. L2 error of h)].
+type Ladders = BTreeMap<(String, String), Vec<(f64, Option<f64>)>>;
+
+const HEADER: &str = "case,resolution_m,order,precision,wall_time_s,cells,steps,h_rel_l1,h_rel_l2,h_rel_linf,hu_rel_l1,hu_rel_l2,hu_rel_linf,front_error_m,mass_error,speed_rel_error,max_speed_m_s";
+
+#[test]
+fn verify_quick_writes_csv_chart_and_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("v");
+    let res = Command::new(env!("CARGO_BIN_EXE_granava"))
+        .args(["-q", "verify", "--quick", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&res.stdout);
+    assert!(
+        res.status.success(),
+        "verify failed: {stdout}\n{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    // Both targets are reported with a verdict.
+    assert_eq!(
+        stdout
+            .lines()
+            .filter(|l| l.starts_with("PASS") || l.starts_with("MISS"))
+            .count(),
+        2,
+        "{stdout}"
+    );
+
+    let csv = std::fs::read_to_string(out.join("verify.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some(HEADER));
+    let cols: Vec<&str> = HEADER.split(',').collect();
+    let col = |name: &str| cols.iter().position(|c| *c == name).unwrap();
+    let mut seen = Ladders::new();
+    let mut n = 0;
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        assert_eq!(f.len(), cols.len(), "{l}");
+        assert_eq!(f[col("precision")], "f64");
+        let num = |name: &str| -> Option<f64> {
+            let s = f[col(name)];
+            (!s.is_empty()).then(|| s.parse::<f64>().unwrap())
+        };
+        // Every error present is finite; wall time and mass error always present.
+        for name in &cols[4..] {
+            if let Some(v) = num(name) {
+                assert!(v.is_finite(), "{name} = {v} in {l}");
+            }
+        }
+        assert!(num("wall_time_s").unwrap() > 0.0);
+        assert!(num("mass_error").unwrap() < 1e-12, "{l}");
+        seen.entry((f[0].to_string(), f[2].to_string()))
+            .or_default()
+            .push((num("resolution_m").unwrap(), num("h_rel_l2")));
+        n += 1;
+    }
+    // One row per (case, resolution, order): six cases × two orders × two resolutions.
+    let cases = [
+        "dam_break",
+        "cap_1d",
+        "cap_2d",
+        "sliding_block",
+        "lake_at_rest",
+        "uniform_flow",
+    ];
+    assert_eq!(n, cases.len() * 2 * 2, "{csv}");
+    for c in cases {
+        for o in ["first", "second"] {
+            let rows = &seen[&(c.to_string(), o.to_string())];
+            assert_eq!(rows.len(), 2, "{c} {o}");
+            assert!(rows[0].0 != rows[1].0, "{c} {o}: resolutions repeat");
+        }
+    }
+    // The dam break converges at second order: the finer grid has the smaller error.
+    let mut db = seen[&("dam_break".to_string(), "second".to_string())].clone();
+    db.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let (coarse, fine) = (db[0].1.unwrap(), db[1].1.unwrap());
+    assert!(fine < coarse, "dam break second order: {db:?}");
+
+    let png = std::fs::read(out.join("speed_accuracy.png")).unwrap();
+    assert!(png.len() > 5_000 && &png[1..4] == b"PNG");
+    let md = std::fs::read_to_string(out.join("verify.md")).unwrap();
+    assert!(
+        md.contains("## Targets") && md.contains("dam_break"),
+        "{md}"
+    );
+}
