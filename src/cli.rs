@@ -43,6 +43,23 @@ pub enum Cmd {
     Run(RunArgs),
     /// Run the closed-form verification suite: verify.csv, speed_accuracy.png, verify.md.
     Verify(VerifyArgs),
+    /// Run one scene at several cell sizes: runout, affected area and deposit against cost.
+    Resolution(ResolutionArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ResolutionArgs {
+    /// Scene file (TOML).
+    pub scene: PathBuf,
+    /// Cell sizes (m), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "20,10,5,2.5")]
+    pub cells: Vec<f64>,
+    /// Output directory (resolution.csv, resolution.png).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Override a scene value by its dotted name (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 #[derive(Args, Debug)]
@@ -89,6 +106,7 @@ pub fn main_with(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Run(a) => cmd_run(a, cli.quiet),
         Cmd::Verify(a) => cmd_verify(a, cli.quiet),
+        Cmd::Resolution(a) => cmd_resolution(a, cli.quiet),
     }
 }
 
@@ -126,6 +144,84 @@ fn cmd_verify(a: VerifyArgs, quiet: bool) -> Result<()> {
         so,
         "{} runs; results in {} (verify.csv, speed_accuracy.png, verify.md)",
         rows.len(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn cmd_resolution(a: ResolutionArgs, quiet: bool) -> Result<()> {
+    use crate::study;
+    let overrides = a
+        .set
+        .iter()
+        .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("creating the output directory {}", a.out.display()))?;
+    let pb = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(a.cells.len() as u64)
+    };
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let rows = study::resolution_study(&a.scene, &overrides, &a.cells, &mut |c| {
+        pb.set_message(format!("{c} m cells"));
+        pb.inc(1);
+    });
+    pb.finish_and_clear();
+    let rows = rows?;
+    io::write_with_atomic(&a.out.join("resolution.csv"), |w| {
+        let mut wr = csv::Writer::from_writer(w);
+        for r in &rows {
+            wr.serialize(r).map_err(std::io::Error::other)?;
+        }
+        wr.flush()
+    })?;
+    let series = study::relative_to_finest(&rows);
+    let curves: Vec<plot::Curve> = series
+        .iter()
+        .map(|(l, x, y)| plot::Curve { label: l, x, y })
+        .collect();
+    let name = a
+        .scene
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let cells: Vec<String> = rows.iter().map(|r| format!("{}", r.cell_m)).collect();
+    plot::xy_png(
+        &a.out.join("resolution.png"),
+        &format!(
+            "{name}: outcome against cost at {} m cells",
+            cells.join(", ")
+        ),
+        "wall time of one run (s)",
+        "difference from the finest run (%)",
+        true,
+        false,
+        &curves,
+    )?;
+    let mut so = std::io::stdout().lock();
+    let _ = writeln!(
+        so,
+        "cell (m)  wall (s)  runout (m)  affected area (m²)  deposited (m³)"
+    );
+    for r in &rows {
+        let _ = writeln!(
+            so,
+            "{:8}  {:8.2}  {:10}  {:18.0}  {:14.0}",
+            r.cell_m,
+            r.wall_time_s,
+            r.runout_m.map_or("n/a".into(), |v| format!("{v:.0}")),
+            r.affected_area_m2,
+            r.deposited_volume_m3
+        );
+    }
+    let _ = writeln!(
+        so,
+        "results in {} (resolution.csv, resolution.png)",
         a.out.display()
     );
     Ok(())
