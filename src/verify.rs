@@ -131,31 +131,7 @@ pub fn incline_scene(
             release[geom.idx(i, j)] = depth_of_xi(*xi).max(0.0);
         }
     }
-    let n = geom.len();
-    let scene = Scene {
-        dem,
-        release_depth: release,
-        release_outline: vec![],
-        inflow: None,
-        erodible_depth: vec![0.0; n],
-        friction,
-        numerics: Numerics {
-            order,
-            h_min_m: 1e-6,
-            t_end_s,
-            stop: StopRule::TEnd,
-            series_interval_s: t_end_s,
-            ..Numerics::default()
-        },
-        density_kg_m3: 300.0,
-        thalweg: None,
-        thalweg_s: None,
-        front_depth_m: 1e-3,
-        snow: Default::default(),
-        erosion: Default::default(),
-        deposition: Default::default(),
-    };
-    (scene, xis)
+    (scene_on(dem, release, friction, order, t_end_s), xis)
 }
 
 /// Dam break on an incline with Coulomb friction (Mangeney et al. 2000).
