@@ -45,6 +45,29 @@ pub enum Cmd {
     Verify(VerifyArgs),
     /// Run one scene at several cell sizes: runout, affected area and deposit against cost.
     Resolution(ResolutionArgs),
+    /// Run a scene and write its result as a synthetic observation site (a "twin").
+    Observe(ObserveArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ObserveArgs {
+    /// Scene file (TOML) to run.
+    pub scene: PathBuf,
+    /// Site folder to write: site.toml, affected.geojson, deposit.geojson, truth.toml.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Seed of every random draw (outline jitter, volume error).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Move each outline vertex by a random offset of up to this many metres.
+    #[arg(long, default_value_t = 0.0, value_name = "M")]
+    pub outline_jitter_m: f64,
+    /// Relative error R of the deposit volume: σ = R × volume, value drawn from N(volume, σ).
+    #[arg(long, value_name = "R")]
+    pub volume_error: Option<f64>,
+    /// Override a scene value by its dotted name, e.g. --set friction.mu=0.2 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 #[derive(Args, Debug)]
@@ -107,6 +130,7 @@ pub fn main_with(cli: Cli) -> Result<()> {
         Cmd::Run(a) => cmd_run(a, cli.quiet),
         Cmd::Verify(a) => cmd_verify(a, cli.quiet),
         Cmd::Resolution(a) => cmd_resolution(a, cli.quiet),
+        Cmd::Observe(a) => cmd_observe(a, cli.quiet),
     }
 }
 
@@ -287,6 +311,44 @@ fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
     );
     let _ = writeln!(so, "results in {}", a.out.display());
     let _ = writeln!(so, "  map: {}", a.out.join("map.png").display());
+    Ok(())
+}
+
+fn cmd_observe(a: ObserveArgs, quiet: bool) -> Result<()> {
+    use crate::site;
+    let overrides = a
+        .set
+        .iter()
+        .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
+    let req = site::TwinRequest {
+        scene: &a.scene,
+        out: &a.out,
+        overrides: &overrides,
+        seed: a.seed,
+        outline_jitter_m: a.outline_jitter_m,
+        volume_error: a.volume_error,
+    };
+    let mut prog = progress(quiet);
+    let result = site::make_twin(&req, &mut prog);
+    if let Some(pb) = &prog.0 {
+        pb.finish_and_clear();
+    }
+    let r = result?;
+    let mut so = std::io::stdout().lock();
+    let _ = writeln!(
+        so,
+        "{}: affected {} cells ({:.0} m²), deposit {} cells holding {:.4e} m³ (written as observed: {:.4e} m³); runout {}",
+        a.scene.display(),
+        r.affected_cells,
+        r.affected_area_m2,
+        r.deposit_cells,
+        r.deposited_m3,
+        r.observed_volume_m3,
+        r.runout_m
+            .map_or("n/a (no thalweg)".to_string(), |v| format!("{v:.0} m"))
+    );
+    let _ = writeln!(so, "site written: {}", r.site_path.display());
     Ok(())
 }
 

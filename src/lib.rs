@@ -4,10 +4,12 @@
 pub mod cli;
 pub mod config;
 pub mod io;
+pub mod metrics;
 pub mod observe;
 pub mod physics;
 pub mod plot;
 pub mod scene;
+pub mod site;
 pub mod solver;
 pub mod study;
 pub mod suite;

@@ -1,0 +1,472 @@
+//! Site observations: bad site files get one clear error naming the file and the key, and
+//! `granava observe` writes a synthetic twin that loads back and reproduces the simulated mask.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use granava::config::load_scene;
+use granava::observe::affected_mask;
+use granava::site::{Site, Volume};
+use granava::solver::{self, RunOptions};
+use granava::terrain::rasterize;
+
+fn granava() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_granava"))
+}
+
+/// 55 × 12 cells of 5 m: x 0..275, y −30..30.
+const SCENE: &str = r#"
+name = "site test plane"
+[terrain.synthetic]
+kind = "inclined_plane"
+slope_deg = 35.0
+length_m = 150.0
+runout_m = 150.0
+width_m = 60.0
+cell_m = 5.0
+transition_radius_m = 50.0
+
+[release]
+polygon = [[10.0, -15.0], [40.0, -15.0], [40.0, 15.0], [10.0, 15.0]]
+thickness_m = 1.5
+
+[friction]
+law = "voellmy"
+mu = 0.3
+xi = 800.0
+"#;
+
+/// A temp dir holding `scene.toml` and an empty `site/` folder.
+fn setup() -> (tempfile::TempDir, PathBuf) {
+    let d = tempfile::tempdir().unwrap();
+    std::fs::write(d.path().join("scene.toml"), SCENE).unwrap();
+    let site = d.path().join("site");
+    std::fs::create_dir_all(&site).unwrap();
+    (d, site)
+}
+
+fn polygon_geojson(rings: &[&[(f64, f64)]]) -> String {
+    let rings: Vec<Vec<[f64; 2]>> = rings
+        .iter()
+        .map(|r| {
+            let mut v: Vec<[f64; 2]> = r.iter().map(|&(x, y)| [x, y]).collect();
+            v.push(v[0]);
+            v
+        })
+        .collect();
+    serde_json::json!({
+        "type": "FeatureCollection",
+        "features": [{
+            "type": "Feature",
+            "properties": {},
+            "geometry": { "type": "Polygon", "coordinates": rings },
+        }],
+    })
+    .to_string()
+}
+
+/// Writes `site.toml` (with `body` after the name and scene) and loads it, returning the error.
+fn err_of(site: &Path, body: &str) -> String {
+    let p = site.join("site.toml");
+    std::fs::write(
+        &p,
+        format!("name = \"test\"\nscene = \"../scene.toml\"\n{body}\n"),
+    )
+    .unwrap();
+    match Site::load(&p) {
+        Ok(s) => panic!("site was accepted: {body}\n{:?}", s.file),
+        Err(e) => {
+            let msg = e.to_string();
+            assert!(
+                msg.contains("site.toml"),
+                "error does not name the file: {msg}"
+            );
+            msg
+        }
+    }
+}
+
+const SQUARE: &[(f64, f64)] = &[(50.0, -10.0), (100.0, -10.0), (100.0, 10.0), (50.0, 10.0)];
+
+#[test]
+fn a_good_site_loads() {
+    let (_d, site) = setup();
+    std::fs::write(site.join("a.geojson"), polygon_geojson(&[SQUARE])).unwrap();
+    let p = site.join("site.toml");
+    std::fs::write(
+        &p,
+        r#"name = "good"
+scene = "../scene.toml"
+affected = "a.geojson"
+runout_points = [[120.0, 0.0]]
+deposit_volume = { min_m3 = 100.0, max_m3 = 300.0 }
+front_positions = [{ t_s = 5.0, distance_m = 60.0 }]
+"#,
+    )
+    .unwrap();
+    let s = Site::load(&p).unwrap();
+    assert_eq!(
+        s.deposit_volume,
+        Some(Volume::Range {
+            min_m3: 100.0,
+            max_m3: 300.0
+        })
+    );
+    assert_eq!(s.affected_by.threshold, 1.0);
+    // 10 × 4 cells of 5 m have their centres in the square.
+    let m = s.affected_mask().unwrap();
+    assert_eq!(m.iter().filter(|v| **v).count(), 40);
+    assert!(
+        s.domain.iter().all(|v| *v),
+        "the corridor covers the narrow plane"
+    );
+}
+
+#[test]
+fn polygon_outside_the_dem_is_refused() {
+    let (_d, site) = setup();
+    let far: &[(f64, f64)] = &[(1000.0, 0.0), (1100.0, 0.0), (1100.0, 50.0), (1000.0, 50.0)];
+    std::fs::write(site.join("a.geojson"), polygon_geojson(&[far])).unwrap();
+    let e = err_of(&site, "affected = \"a.geojson\"");
+    assert!(
+        e.contains("`affected`") && e.contains("outside the DEM") && e.contains("a.geojson"),
+        "{e}"
+    );
+}
+
+#[test]
+fn empty_polygon_is_refused() {
+    let (_d, site) = setup();
+    let empty = serde_json::json!({
+        "type": "FeatureCollection",
+        "features": [{ "type": "Feature", "properties": {},
+                       "geometry": { "type": "Polygon", "coordinates": [] } }],
+    });
+    std::fs::write(site.join("a.geojson"), empty.to_string()).unwrap();
+    let e = err_of(&site, "affected = \"a.geojson\"");
+    assert!(
+        e.contains("`affected`") && e.contains("empty polygon"),
+        "{e}"
+    );
+    // A layer without features, and a ring of two points.
+    std::fs::write(
+        site.join("b.geojson"),
+        r#"{"type": "FeatureCollection", "features": []}"#,
+    )
+    .unwrap();
+    let e = err_of(&site, "deposit = \"b.geojson\"");
+    assert!(e.contains("`deposit`") && e.contains("no features"), "{e}");
+    std::fs::write(
+        site.join("c.geojson"),
+        polygon_geojson(&[&[(50.0, 0.0), (60.0, 0.0)]]),
+    )
+    .unwrap();
+    let e = err_of(&site, "affected = \"c.geojson\"");
+    assert!(e.contains("degenerate"), "{e}");
+}
+
+#[test]
+fn self_intersecting_polygon_is_refused() {
+    let (_d, site) = setup();
+    // An uneven bow-tie (a symmetric one has zero area and is refused as degenerate).
+    let bow: &[(f64, f64)] = &[(50.0, -10.0), (100.0, 10.0), (100.0, -10.0), (50.0, 20.0)];
+    std::fs::write(site.join("a.geojson"), polygon_geojson(&[bow])).unwrap();
+    let e = err_of(&site, "affected = \"a.geojson\"");
+    assert!(
+        e.contains("`affected`")
+            && e.contains("intersects itself")
+            && e.contains("edges 0 and 2 meet at (80.0, 2.0)"),
+        "{e}"
+    );
+}
+
+#[test]
+fn bad_volumes_are_refused() {
+    let (_d, site) = setup();
+    let e = err_of(&site, "deposit_volume = { min_m3 = 3e5, max_m3 = 1e5 }");
+    assert!(
+        e.contains("`deposit_volume`") && e.contains("larger than max_m3"),
+        "{e}"
+    );
+    let e = err_of(
+        &site,
+        "deposit_volume = { value_m3 = -5.0, sigma_m3 = 1.0 }",
+    );
+    assert!(e.contains("value_m3") && e.contains("≥ 0"), "{e}");
+    let e = err_of(&site, "deposit_volume = { value_m3 = 5.0, min_m3 = 1.0 }");
+    assert!(e.contains("either"), "{e}");
+}
+
+#[test]
+fn unknown_keys_are_refused() {
+    let (_d, site) = setup();
+    let e = err_of(&site, "runout_points = [[100.0, 0.0]]\ncolour = \"red\"");
+    assert!(e.contains("unknown field") && e.contains("colour"), "{e}");
+    let e = err_of(
+        &site,
+        "runout_points = [[100.0, 0.0]]\n[affected_by]\nfield = \"peak_pressure_kpa\"\nlimit = 2.0",
+    );
+    assert!(e.contains("unknown field") && e.contains("limit"), "{e}");
+    let e = err_of(&site, "[affected_by]\nfield = \"pressure\"");
+    assert!(e.contains("peak_pressure_kpa"), "{e}");
+}
+
+#[test]
+fn other_bad_inputs_are_refused() {
+    let (_d, site) = setup();
+    let e = err_of(&site, "");
+    assert!(e.contains("no observation"), "{e}");
+    let e = err_of(&site, "runout_points = [[5000.0, 0.0]]");
+    assert!(
+        e.contains("`runout_points`") && e.contains("outside"),
+        "{e}"
+    );
+    let e = err_of(
+        &site,
+        "front_positions = [{ t_s = -1.0, distance_m = 10.0 }]",
+    );
+    assert!(e.contains("`front_positions`"), "{e}");
+    let e = err_of(&site, "affected = \"missing.geojson\"");
+    assert!(e.contains("`affected`") && e.contains("not found"), "{e}");
+    let p = site.join("site.toml");
+    std::fs::write(
+        &p,
+        "name = \"x\"\nscene = \"../nowhere.toml\"\nrunout_points = [[1.0, 0.0]]\n",
+    )
+    .unwrap();
+    let e = Site::load(&p).unwrap_err().to_string();
+    assert!(e.contains("`scene`") && e.contains("nowhere.toml"), "{e}");
+}
+
+fn observe(scene: &Path, out: &Path, extra: &[&str]) {
+    let st = granava()
+        .args(["-q", "observe"])
+        .arg(scene)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+}
+
+#[test]
+fn observe_round_trip_reproduces_the_simulated_mask() {
+    let (d, _) = setup();
+    let scene = d.path().join("scene.toml");
+    let out = d.path().join("obs/twin");
+    observe(&scene, &out, &["--set", "friction.mu=0.35"]);
+    for f in [
+        "site.toml",
+        "affected.geojson",
+        "deposit.geojson",
+        "truth.toml",
+    ] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    let site = Site::load(&out.join("site.toml")).unwrap();
+    assert_eq!(
+        site.file.affected.as_deref(),
+        Some(out.join("affected.geojson").as_path())
+    );
+    let text = std::fs::read_to_string(out.join("site.toml")).unwrap();
+    assert!(text.contains("scene = \"../../scene.toml\""), "{text}");
+    assert!(text.contains("#   friction.mu = 0.35"), "{text}");
+    assert!(text.contains("#   friction.mu=0.35"), "{text}");
+    let truth: toml::Table =
+        toml::from_str(&std::fs::read_to_string(out.join("truth.toml")).unwrap()).unwrap();
+    assert_eq!(truth["overrides"]["friction.mu"].as_float(), Some(0.35));
+    assert_eq!(truth["friction"]["mu"].as_float(), Some(0.35));
+
+    // The same run in the library.
+    let ov = vec![granava::config::parse_override("friction.mu=0.35").unwrap()];
+    let (_, sc) = load_scene(&scene, &ov).unwrap();
+    let outcome = solver::run(&sc, &RunOptions::default(), &mut ()).unwrap();
+    let mask = affected_mask(&outcome, 1.0);
+    assert!(mask.iter().filter(|m| **m).count() > 20);
+    assert_eq!(site.affected_mask().unwrap(), mask);
+    let dep: Vec<bool> = outcome.final_depth.iter().map(|h| *h > 0.1).collect();
+    assert_eq!(site.deposit_mask().unwrap(), dep);
+    assert_eq!(
+        site.deposit_volume,
+        Some(Volume::Value {
+            value_m3: outcome.budget.deposited_m3 + outcome.budget.flowing_m3,
+            sigma_m3: 0.0
+        })
+    );
+    // The runout point is the masked cell furthest along the thalweg.
+    let r = granava::observe::runout_m(&sc, &mask).unwrap();
+    let (x, y) = site.runout_points[0];
+    let g = &sc.dem.geom;
+    let (i, j) = g.cell_of(x, y).unwrap();
+    assert!(mask[g.idx(i, j)]);
+    assert_eq!(sc.thalweg_s.as_ref().unwrap()[g.idx(i, j)], r);
+    assert_eq!(rasterize(g, site.affected.as_ref().unwrap()), mask);
+}
+
+#[test]
+fn jitter_and_volume_error_follow_the_seed() {
+    let (d, _) = setup();
+    let scene = d.path().join("scene.toml");
+    let args = |seed: &'static str| {
+        [
+            "--seed",
+            seed,
+            "--outline-jitter-m",
+            "4.0",
+            "--volume-error",
+            "0.2",
+        ]
+    };
+    let (a, b, c) = (d.path().join("a"), d.path().join("b"), d.path().join("c"));
+    observe(&scene, &a, &args("7"));
+    observe(&scene, &b, &args("7"));
+    observe(&scene, &c, &args("8"));
+    let read = |dir: &Path, f: &str| std::fs::read(dir.join(f)).unwrap();
+    for f in [
+        "affected.geojson",
+        "deposit.geojson",
+        "site.toml",
+        "truth.toml",
+    ] {
+        assert_eq!(read(&a, f), read(&b, f), "{f} differs for the same seed");
+    }
+    for f in ["affected.geojson", "deposit.geojson", "site.toml"] {
+        assert_ne!(read(&a, f), read(&c, f), "{f} is the same for another seed");
+    }
+    let (sa, sc) = (
+        Site::load(&a.join("site.toml")).unwrap(),
+        Site::load(&c.join("site.toml")).unwrap(),
+    );
+    let Some(Volume::Value { value_m3, sigma_m3 }) = sa.deposit_volume else {
+        panic!("{:?}", sa.deposit_volume)
+    };
+    assert!(
+        sigma_m3 > 0.0 && value_m3 != sigma_m3 / 0.2,
+        "{value_m3} ± {sigma_m3}"
+    );
+    assert_ne!(sa.deposit_volume, sc.deposit_volume);
+    // Jitter of up to 4 m on 5 m cells moves some cell centres (2.5 m from an edge) across the
+    // outline, but most of the mask survives rasterising.
+    let exact = d.path().join("exact");
+    observe(&scene, &exact, &[]);
+    let m0 = Site::load(&exact.join("site.toml"))
+        .unwrap()
+        .affected_mask()
+        .unwrap();
+    let m1 = sa.affected_mask().unwrap();
+    let differ = m0.iter().zip(&m1).filter(|(x, y)| x != y).count();
+    let n = m0.iter().filter(|v| **v).count();
+    assert!(differ > 0 && differ * 4 < n, "{differ} of {n} cells differ");
+}
+
+#[test]
+fn observe_refuses_bad_arguments() {
+    let (d, _) = setup();
+    let scene = d.path().join("scene.toml");
+    let st = granava()
+        .args(["-q", "observe"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(d.path().join("x"))
+        .arg("--outline-jitter-m=-1")
+        .output()
+        .unwrap();
+    assert!(!st.status.success());
+    let e = String::from_utf8_lossy(&st.stderr);
+    assert!(e.contains("--outline-jitter-m"), "{e}");
+    let st = granava()
+        .args(["-q", "observe"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(d.path().join("y"))
+        .args(["--set", "terrain.synthetic.cell_m=10.0"])
+        .output()
+        .unwrap();
+    assert!(!st.status.success());
+    let e = String::from_utf8_lossy(&st.stderr);
+    assert!(e.contains("change the grid"), "{e}");
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn shipped_sites_load() {
+    for name in ["avakot-twin", "gongen-dry-twin", "gongen-dry-paper"] {
+        let p = root().join("observations").join(name).join("site.toml");
+        let s = Site::load(&p).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!s.name.is_empty());
+    }
+    let paper = Site::load(&root().join("observations/gongen-dry-paper/site.toml")).unwrap();
+    assert!(paper.affected.is_none());
+    assert_eq!(
+        paper.deposit_volume,
+        Some(Volume::Range {
+            min_m3: 1e5,
+            max_m3: 3e5
+        })
+    );
+    assert_eq!(paper.flow_volumes.len(), 1);
+}
+
+#[test]
+fn gongen_twin_is_reproduced_from_its_truth() {
+    let dir = root().join("observations/gongen-dry-twin");
+    let site = Site::load(&dir.join("site.toml")).unwrap();
+    let truth: toml::Table =
+        toml::from_str(&std::fs::read_to_string(dir.join("truth.toml")).unwrap()).unwrap();
+    let ov: Vec<(String, toml::Value)> = truth["overrides"]
+        .as_table()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    assert_eq!(
+        ov.len(),
+        2,
+        "phi_prime and delta_deg differ from the defaults"
+    );
+    let (_, sc) = load_scene(&site.scene_path, &ov).unwrap();
+    let outcome = solver::run(&sc, &RunOptions::default(), &mut ()).unwrap();
+    assert_eq!(site.affected_mask().unwrap(), affected_mask(&outcome, 1.0));
+}
+
+#[test]
+fn polygon_in_another_crs_is_refused() {
+    let (_d, site) = setup();
+    let (x, y) = (178425.0, 377960.0); // inside the avaKot DEM (EPSG:31287)
+    let mut fc: serde_json::Value = serde_json::from_str(&polygon_geojson(&[&[
+        (x - 50.0, y - 50.0),
+        (x + 50.0, y - 50.0),
+        (x + 50.0, y + 50.0),
+        (x - 50.0, y + 50.0),
+    ]]))
+    .unwrap();
+    fc["crs"] = serde_json::json!({ "type": "name", "properties": { "name": "urn:ogc:def:crs:EPSG::4326" } });
+    std::fs::write(site.join("a.geojson"), fc.to_string()).unwrap();
+    let scene = root().join("configs/avakot.toml");
+    let p = site.join("site.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "name = \"crs\"\nscene = {:?}\naffected = \"a.geojson\"\n",
+            scene.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let e = Site::load(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("site.toml") && e.contains("`affected`") && e.contains("CRS"),
+        "{e}"
+    );
+    // The same polygon without a CRS is accepted.
+    fc.as_object_mut().unwrap().remove("crs");
+    std::fs::write(site.join("a.geojson"), fc.to_string()).unwrap();
+    Site::load(&p).unwrap();
+}
