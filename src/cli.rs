@@ -47,6 +47,20 @@ pub enum Cmd {
     Resolution(ResolutionArgs),
     /// Run a scene and write its result as a synthetic observation site (a "twin").
     Observe(ObserveArgs),
+    /// Calibrate scene parameters against a site's observations (Nelder–Mead or particle swarm).
+    Calibrate(CalibrateArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct CalibrateArgs {
+    /// Calibration file (TOML): site, [[parameter]], [objective], [optimiser].
+    pub calib: PathBuf,
+    /// Output directory: trace.csv, best.toml, report.md, objective.png, best_map.png.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Override the evaluation budget (`optimiser.max_evaluations`).
+    #[arg(long, value_name = "N")]
+    pub max_evaluations: Option<usize>,
 }
 
 #[derive(Args, Debug)]
@@ -131,6 +145,7 @@ pub fn main_with(cli: Cli) -> Result<()> {
         Cmd::Verify(a) => cmd_verify(a, cli.quiet),
         Cmd::Resolution(a) => cmd_resolution(a, cli.quiet),
         Cmd::Observe(a) => cmd_observe(a, cli.quiet),
+        Cmd::Calibrate(a) => cmd_calibrate(a, cli.quiet),
     }
 }
 
@@ -349,6 +364,80 @@ fn cmd_observe(a: ObserveArgs, quiet: bool) -> Result<()> {
             .map_or("n/a (no thalweg)".to_string(), |v| format!("{v:.0} m"))
     );
     let _ = writeln!(so, "site written: {}", r.site_path.display());
+    Ok(())
+}
+
+fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
+    use crate::calibrate::{self, Calibration};
+    let cal = Calibration::load(&a.calib)?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("creating the output directory {}", a.out.display()))?;
+    for stale in [calibrate::BEST_FILE, calibrate::REPORT_FILE] {
+        let p = a.out.join(stale);
+        if p.exists() {
+            std::fs::remove_file(&p)
+                .with_context(|| format!("removing the old {}", p.display()))?;
+        }
+    }
+    let budget = a
+        .max_evaluations
+        .unwrap_or(cal.file.optimiser.max_evaluations);
+    let pb = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(budget as u64)
+    };
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let progress = |e: &calibrate::Evaluation, best: f64| {
+        pb.inc(1);
+        pb.set_message(format!("J = {:.4} (best {best:.4})", e.objective));
+    };
+    let res = cal.run(
+        &a.out.join(calibrate::TRACE_FILE),
+        a.max_evaluations,
+        &progress,
+    );
+    pb.finish_and_clear();
+    let res = res?;
+    calibrate::write_outputs(&cal, &res, &a.out, VERSION_LINE)?;
+    let mut so = std::io::stdout().lock();
+    let failed = res.evaluations.iter().filter(|e| !e.ok()).count();
+    let _ = writeln!(
+        so,
+        "{}: {} simulations ({failed} failed) in {:.1} s; {}",
+        a.calib.display(),
+        res.evaluations.len(),
+        res.wall_s,
+        res.stop
+    );
+    match res.best_evaluation() {
+        Some(b) => {
+            let vals: Vec<String> = cal
+                .params
+                .iter()
+                .zip(&b.params)
+                .map(|(p, v)| format!("{} = {v:.5}", p.name))
+                .collect();
+            let _ = writeln!(
+                so,
+                "best (evaluation {}): {}; objective {:.5}",
+                b.index,
+                vals.join(", "),
+                b.objective
+            );
+        }
+        None => {
+            let _ = writeln!(so, "no simulation succeeded; see trace.csv for why");
+        }
+    }
+    let _ = writeln!(
+        so,
+        "results in {} (trace.csv, best.toml, report.md, objective.png, best_map.png)",
+        a.out.display()
+    );
     Ok(())
 }
 

@@ -197,7 +197,7 @@ fn granular_implicit(l: &GranularLaw, m_star: f64, imp: f64, w: f64, s: &BasalSt
         return m;
     }
     // Shear: c (s² + q s + b − a) + imp (b + s²) = m*, c = V_g/(w B), q = A′B.
-    let q = 0.4 * (s.h.max(1e-9) / l.d_p1()) * (l.cs0() / l.k_sum(s.c1)).sqrt() * bb;
+    let q = 0.4 * (s.h.max(1e-9) / l.d_p1()) * l.sqrt_cs0_over_ksum(s.c1) * bb;
     let c = vg / (w * bb);
     let qa = c + imp;
     let qb = c * q;

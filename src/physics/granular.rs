@@ -119,6 +119,9 @@ pub struct GranularLaw {
     tan_phi_s: f64,
     pub form: ResistanceForm,
     us1_floor: f64,
+    /// √(c̃_s0/ΣK) at c1 = 0 (the factor of A′ without snowballs), cached: `k_sum` costs two
+    /// cube roots and the friction step asks for it in every sheared cell.
+    sqrt_cs0_ksum0: f64,
 }
 
 impl GranularParams {
@@ -214,11 +217,30 @@ impl GranularParams {
             tan_phi_s,
             form: p.form,
             us1_floor: p.us1_floor,
+            sqrt_cs0_ksum0: 0.0,
         }
+        .with_cache()
     }
 }
 
 impl GranularLaw {
+    /// Fills the cached constants from the others.
+    fn with_cache(mut self) -> Self {
+        self.sqrt_cs0_ksum0 = (self.cs0 / self.k_sum(0.0)).sqrt();
+        self
+    }
+
+    /// √(c̃_s0/ΣK(c1)): the same value as computing it, from the cache when c1 ≤ 0 (`k_sum`
+    /// clamps c1 to [0, c̃_s0], so any c1 ≤ 0 is c1 = 0).
+    #[inline]
+    pub(crate) fn sqrt_cs0_over_ksum(&self, c1: f64) -> f64 {
+        if c1 <= 0.0 {
+            self.sqrt_cs0_ksum0
+        } else {
+            (self.cs0 / self.k_sum(c1)).sqrt()
+        }
+    }
+
     /// K1 + K2 + K3 (Eq. 5) at snowball fraction c1.
     pub fn k_sum(&self, c1: f64) -> f64 {
         let (k1, k2, k3) = self.k_parts(c1);
@@ -246,7 +268,7 @@ impl GranularLaw {
     /// A′ = 0.4 (h/d_p1) √(ρ_m/(ρ_p1 ΣK)): shear speed per √(g h cosθ) per s (MODEL.md §3).
     #[inline]
     fn a_prime(&self, h: f64, c1: f64) -> f64 {
-        0.4 * (h / self.d_p1) * (self.cs0 / self.k_sum(c1)).sqrt()
+        0.4 * (h / self.d_p1) * self.sqrt_cs0_over_ksum(c1)
     }
 
     /// Effective friction μ_b and the shear part of the speed U − u_s (m/s), regularised form.

@@ -192,6 +192,16 @@ impl Slopes<'_> {
             (0.0, self.e[c], 0.0, 0.0)
         }
     }
+
+    /// `get` with the order known at compile time (`SECOND` must equal `second_order`).
+    #[inline(always)]
+    fn get_o<const SECOND: bool>(&self, c: usize) -> (f64, f64, f64, f64) {
+        if SECOND {
+            (self.h[c], self.e[c], self.u[c], self.t[c])
+        } else {
+            (0.0, self.e[c], 0.0, 0.0)
+        }
+    }
 }
 
 /// Branch-free minmod (the same values as `minmod`).
@@ -204,7 +214,8 @@ fn minmod_bf(a: f64, b: f64) -> f64 {
 /// Slopes of cells `lo..hi` of one row: `frow0 + i` is the face behind cell i of the row, the
 /// face ahead is `fstride` further. Outputs are the row's slices (index i). The same values as
 /// `slopes`, without branches: a missing neighbour is replaced by the cell itself, which gives
-/// exact zero differences.
+/// exact zero differences. In first order only σ_η is written: σ_H, σ_un and σ_ut are zero
+/// there, and the arrays, zero from their allocation, are never written in a first-order run.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn slopes_row(
@@ -219,10 +230,67 @@ pub fn slopes_row(
     ou: &mut [f64],
     ot: &mut [f64],
 ) {
+    if v.second_order {
+        slopes_row_o::<true>(v, d, crow0, frow0, lo, hi, oh, oe, ou, ot)
+    } else {
+        slopes_row_o::<false>(v, d, crow0, frow0, lo, hi, oh, oe, ou, ot)
+    }
+}
+
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+#[inline(always)]
+fn slopes_row_o<const SECOND: bool>(
+    v: &View,
+    d: &Dir,
+    crow0: usize,
+    frow0: usize,
+    lo: usize,
+    hi: usize,
+    oh: &mut [f64],
+    oe: &mut [f64],
+    ou: &mut [f64],
+    ot: &mut [f64],
+) {
     let kind = &d.faces.kind;
     let stretch = &d.faces.stretch;
     let cs = d.cstride;
+    let fs = d.fstride;
     let (hw, bed, un, ut) = (v.hw, v.bed, v.un, v.ut);
+    if lo >= hi {
+        return;
+    }
+    // Fast path: every face behind and ahead is interior, so the neighbours are c ∓ cs and the
+    // loop runs over contiguous slices (no gathers, vectorisable); the same arithmetic.
+    let n = hi - lo;
+    let interior = |f0: usize| kind[f0..f0 + n].iter().all(|k| *k == INTERIOR);
+    if interior(frow0 + lo) && interior(frow0 + fs + lo) {
+        let c0 = crow0 + lo;
+        let (f0, f1) = (frow0 + lo, frow0 + fs + lo);
+        let (hl, hc, hr) = (&hw[c0 - cs..][..n], &hw[c0..][..n], &hw[c0 + cs..][..n]);
+        let (bl, bc, br) = (&bed[c0 - cs..][..n], &bed[c0..][..n], &bed[c0 + cs..][..n]);
+        let (sl, sr) = (&stretch[f0..][..n], &stretch[f1..][..n]);
+        let oe = &mut oe[lo..hi];
+        for k in 0..n {
+            let dhl = hc[k] - hl[k];
+            let dhr = hr[k] - hc[k];
+            let del = dhl + (bc[k] - bl[k]) * sl[k];
+            let der = dhr + (br[k] - bc[k]) * sr[k];
+            oe[k] = minmod_bf(del, der);
+        }
+        if SECOND {
+            let oh = &mut oh[lo..hi];
+            for k in 0..n {
+                oh[k] = minmod_bf(hc[k] - hl[k], hr[k] - hc[k]);
+            }
+            for (src, o) in [(un, &mut ou[lo..hi]), (ut, &mut ot[lo..hi])] {
+                let (ul, uc, ur) = (&src[c0 - cs..][..n], &src[c0..][..n], &src[c0 + cs..][..n]);
+                for k in 0..n {
+                    o[k] = minmod_bf(uc[k] - ul[k], ur[k] - uc[k]);
+                }
+            }
+        }
+        return;
+    }
     for i in lo..hi {
         let c = crow0 + i;
         let fl = frow0 + i;
@@ -236,16 +304,12 @@ pub fn slopes_row(
         let del = dhl + (bc - bl) * stretch[fl];
         let der = dhr + (br - bc) * stretch[fr];
         oe[i] = minmod_bf(del, der);
-        if v.second_order {
+        if SECOND {
             oh[i] = minmod_bf(dhl, dhr);
             let (ul, uc, ur) = (un[l], un[c], un[r]);
             let (tl, tc, tr) = (ut[l], ut[c], ut[r]);
             ou[i] = minmod_bf(uc - ul, ur - uc);
             ot[i] = minmod_bf(tc - tl, tr - tc);
-        } else {
-            oh[i] = 0.0;
-            ou[i] = 0.0;
-            ot[i] = 0.0;
         }
     }
 }
@@ -254,13 +318,30 @@ pub fn slopes_row(
 /// limited slopes; returns it and the largest wave speed there.
 #[inline(always)]
 pub fn face_flux(v: &View, d: &Dir, sl: &Slopes, f: usize, a: usize, b: usize) -> (Flux, f64) {
+    if sl.second_order {
+        face_flux_o::<true>(v, d, sl, f, a, b)
+    } else {
+        face_flux_o::<false>(v, d, sl, f, a, b)
+    }
+}
+
+/// `face_flux` with the order known at compile time (`SECOND == sl.second_order`).
+#[inline(always)]
+fn face_flux_o<const SECOND: bool>(
+    v: &View,
+    d: &Dir,
+    sl: &Slopes,
+    f: usize,
+    a: usize,
+    b: usize,
+) -> (Flux, f64) {
     let kind = d.faces.kind[f];
     match kind {
         // Two dry cells exchange nothing, whatever their neighbours (the limited slopes vanish).
         INTERIOR if v.hw[a] == 0.0 && v.hw[b] == 0.0 => (Flux::default(), 0.0),
         INTERIOR => {
-            let (sha, sea, sua, sta) = sl.get(a);
-            let (shb, seb, sub, stb) = sl.get(b);
+            let (sha, sea, sua, sta) = sl.get_o::<SECOND>(a);
+            let (shb, seb, sub, stb) = sl.get_o::<SECOND>(b);
             let hl = v.depth(a) + 0.5 * sha;
             let hr = v.depth(b) - 0.5 * shb;
             // Bed on each side, relative to a's centre, in stretched units. A dry cell shows its
@@ -333,7 +414,7 @@ pub fn face_flux(v: &View, d: &Dir, sl: &Slopes, f: usize, a: usize, b: usize) -
                 // A dry inside cell: hll of two dry states.
                 return (Flux::default(), 0.0);
             }
-            let (sh, _, su, _) = sl.get(c);
+            let (sh, _, su, _) = sl.get_o::<SECOND>(c);
             let hs = v.depth(c) + out_sign * 0.5 * sh;
             let (u, t) = v.vel(c);
             let us = u + out_sign * 0.5 * su;
@@ -383,6 +464,24 @@ pub fn x_faces_row(
     hi: usize,
     out: &mut [Flux],
 ) -> (f64, f64) {
+    if sl.second_order {
+        x_faces_row_o::<true>(m, v, sl, j, lo, hi, out)
+    } else {
+        x_faces_row_o::<false>(m, v, sl, j, lo, hi, out)
+    }
+}
+
+#[allow(clippy::needless_range_loop)]
+#[inline(always)]
+fn x_faces_row_o<const SECOND: bool>(
+    m: &Metric,
+    v: &View,
+    sl: &Slopes,
+    j: usize,
+    lo: usize,
+    hi: usize,
+    out: &mut [Flux],
+) -> (f64, f64) {
     let d = Dir {
         faces: &m.fx,
         cstride: 1,
@@ -396,7 +495,7 @@ pub fn x_faces_row(
         let f = j * (nx + 1) + i;
         let a = (j * nx + i).wrapping_sub(1);
         let b = j * nx + i;
-        let (fl, s) = face_flux(v, &d, sl, f, a, b);
+        let (fl, s) = face_flux_o::<SECOND>(v, &d, sl, f, a, b);
         outflow += boundary_outflow(m.fx.kind[f], fl.m);
         out[i] = fl;
         smax = smax.max(s);
@@ -407,6 +506,24 @@ pub fn x_faces_row(
 #[allow(clippy::needless_range_loop)]
 /// Fluxes through the y-faces `lo..hi` between rows j−1 and j (`out` is the face row's slice).
 pub fn y_faces_row(
+    m: &Metric,
+    v: &View,
+    sl: &Slopes,
+    j: usize,
+    lo: usize,
+    hi: usize,
+    out: &mut [Flux],
+) -> (f64, f64) {
+    if sl.second_order {
+        y_faces_row_o::<true>(m, v, sl, j, lo, hi, out)
+    } else {
+        y_faces_row_o::<false>(m, v, sl, j, lo, hi, out)
+    }
+}
+
+#[allow(clippy::needless_range_loop)]
+#[inline(always)]
+fn y_faces_row_o<const SECOND: bool>(
     m: &Metric,
     v: &View,
     sl: &Slopes,
@@ -428,7 +545,7 @@ pub fn y_faces_row(
         let f = j * nx + i;
         let a = (j * nx + i).wrapping_sub(nx);
         let b = j * nx + i;
-        let (fl, s) = face_flux(v, &d, sl, f, a, b);
+        let (fl, s) = face_flux_o::<SECOND>(v, &d, sl, f, a, b);
         outflow += boundary_outflow(m.fy.kind[f], fl.m);
         out[i] = fl;
         smax = smax.max(s);

@@ -44,6 +44,8 @@ pub struct Metric {
     pub cos: Vec<f64>,
     pub zx: Vec<f64>,
     pub zy: Vec<f64>,
+    /// tan θ = |∇z| of each cell (0 outside the domain), for the friction laws.
+    pub tan: Vec<f64>,
     /// Cell pressure coefficients per direction (m/s²).
     pub kx: Vec<f64>,
     pub ky: Vec<f64>,
@@ -135,6 +137,11 @@ impl Metric {
             ny,
             dx,
             valid,
+            tan: zx
+                .iter()
+                .zip(&zy)
+                .map(|(gx, gy)| (gx.powi(2) + gy.powi(2)).sqrt())
+                .collect(),
             cos,
             zx,
             zy,

@@ -520,7 +520,7 @@ fn friction_row(
             h: h * cos,
             speed: ms * rr / h,
             cos_theta: cos,
-            tan_theta: (m.zx[c].powi(2) + m.zy[c].powi(2)).sqrt(),
+            tan_theta: m.tan[c],
             c1: cx.n.map_or(0.0, |n| {
                 crate::physics::granular::c1_of_nu(n[c] / h, cx.cs0, cx.d_ratio)
             }),
@@ -534,8 +534,35 @@ fn friction_row(
     }
 }
 
+/// Slope-parallel speeds of a row segment into `sp` (arguments are the segment's slices; as a
+/// function of its own so that the slices are known not to alias and the loop vectorises).
+#[inline(never)]
+fn speeds_row(
+    h: &[f64],
+    qx: &[f64],
+    qy: &[f64],
+    thr: &[f64],
+    zx: &[f64],
+    zy: &[f64],
+    sp: &mut [f64],
+) {
+    let n = sp.len();
+    let (h, qx, qy, thr, zx, zy) = (&h[..n], &qx[..n], &qy[..n], &thr[..n], &zx[..n], &zy[..n]);
+    for k in 0..n {
+        let (h, qx, qy) = (h[k], qx[k], qy[k]);
+        let v2 = qx * qx + qy * qy;
+        let flows = (h > 0.0) & (h >= thr[k]) & (v2 > 0.0);
+        let v2s = if v2 > 0.0 { v2 } else { 1.0 };
+        let vz = qx * zx[k] + qy * zy[k];
+        let rr = (1.0 + vz * vz / v2s).sqrt();
+        let hs = if flows { h } else { 1.0 };
+        let speed = v2.sqrt() * rr / hs;
+        sp[k] = if flows { speed } else { 0.0 };
+    }
+}
+
 /// Peaks, arrival, finiteness and divergence checks of cells `lo..hi` of row j.
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 #[inline]
 fn stats_row(
     cx: &RowCtx,
@@ -563,6 +590,23 @@ fn stats_row(
     };
     let area = cx.area;
     let mut s = Stats::empty();
+    if lo >= hi {
+        *out = s;
+        return;
+    }
+    // Speeds first, branch-free over contiguous slices so that the square roots and divisions
+    // vectorise: the same arithmetic as `v2.sqrt() * m.speed_ratio(c, qx, qy) / h` where the
+    // cell flows (h ≥ threshold, q ≠ 0), else 0 (dry cells included: their threshold is > 0).
+    // A non-finite cell ends the run with an error, so what it writes here is never seen.
+    speeds_row(
+        &hr[lo..hi],
+        &qxr[lo..hi],
+        &qyr[lo..hi],
+        &cx.thr[row0 + lo..row0 + hi],
+        &m.zx[row0 + lo..row0 + hi],
+        &m.zy[row0 + lo..row0 + hi],
+        &mut sp[lo..hi],
+    );
     for i in lo..hi {
         let c = row0 + i;
         let h = hr[i];
@@ -572,7 +616,6 @@ fn stats_row(
             continue;
         }
         if h <= 0.0 {
-            sp[i] = 0.0;
             continue;
         }
         s.wet = Some(match s.wet {
@@ -580,17 +623,7 @@ fn stats_row(
             Some((lo, hi)) => (lo.min(i), hi.max(i)),
         });
         let depth = h * m.cos[c];
-        let speed = if h >= cx.thr[c] {
-            let v2 = qx * qx + qy * qy;
-            if v2 > 0.0 {
-                v2.sqrt() * m.speed_ratio(c, qx, qy) / h
-            } else {
-                0.0
-            }
-        } else {
-            0.0
-        };
-        sp[i] = speed;
+        let speed = sp[i];
         s.volume += h * area;
         let resting = cx.steps > 0 && qx == 0.0 && qy == 0.0;
         if resting {
@@ -1061,8 +1094,10 @@ impl<'a> Sim<'a> {
                 let hc = ph[i];
                 let (mut sxs, mut sys) = (0.0, 0.0);
                 if hc > 0.0 {
-                    sxs = -kx[i] * hc * (sex[i] - shx[i]);
-                    sys = -ky[i] * hc * (sey[i] - shy[i]);
+                    // First order never writes σ_H (zero): skip reading it.
+                    let (shxi, shyi) = if second { (shx[i], shy[i]) } else { (0.0, 0.0) };
+                    sxs = -kx[i] * hc * (sex[i] - shxi);
+                    sys = -ky[i] * hc * (sey[i] - shyi);
                 }
                 let dh = -(xr.m - xl.m + yr.m - yl.m);
                 let dqx = -(xr.ml - xl.mr + yr.t - yl.t) + sxs;

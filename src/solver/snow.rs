@@ -234,7 +234,7 @@ impl Sim<'_> {
                     continue;
                 }
                 let cos = m.cos[c];
-                let tan = (m.zx[c].powi(2) + m.zy[c].powi(2)).sqrt();
+                let tan = m.tan[c];
                 let (qx, qy) = (a.qx[c], a.qy[c]);
                 let v2 = qx * qx + qy * qy;
                 let speed = if h >= self.thr[c] && v2 > 0.0 {
