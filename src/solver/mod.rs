@@ -266,7 +266,7 @@ impl<T> Sp<T> {
 }
 
 /// Below this many cells a pass runs on the calling thread (rayon's fork-join costs more).
-const PAR_MIN_CELLS: usize = 6000;
+const PAR_MIN_CELLS: usize = 20000;
 /// Cells per parallel task, roughly.
 const TASK_CELLS: usize = 1500;
 
