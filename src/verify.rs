@@ -753,3 +753,35 @@ impl UniformFlow {
         (f64::NAN, f64::NAN)
     }
 }
+
+/// What must hold for every run: mass balance to round-off (volumes are sums of O(10⁴) cell
+/// values, so 1e-12 leaves three orders of margin over accumulated rounding) and finite,
+/// non-negative depths and speeds in every output field and snapshot. Names the first breach.
+pub fn check_physical(out: &Outcome) -> Result<(), String> {
+    let e = out.budget.rel_error();
+    if !(e < 1e-12) {
+        return Err(format!("mass budget error {e:e}: {:?}", out.budget));
+    }
+    let mut fields: Vec<(&str, &[f64])> = vec![
+        ("final_depth", &out.final_depth),
+        ("peak_depth", &out.peak_depth),
+        ("peak_speed", &out.peak_speed),
+        ("final_speed", &out.final_speed),
+        ("peak_pressure", &out.peak_pressure_kpa),
+        ("eroded_depth", &out.eroded_depth),
+    ];
+    for s in &out.snapshots {
+        fields.push(("snapshot depth", &s.depth));
+        fields.push(("snapshot speed", &s.speed));
+    }
+    for (name, f) in fields {
+        if let Some((c, v)) = f
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !(v.is_finite() && **v >= 0.0))
+        {
+            return Err(format!("{name}[{c}] = {v}"));
+        }
+    }
+    Ok(())
+}

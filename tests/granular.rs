@@ -40,31 +40,15 @@ fn law_of(sc: &Scene) -> GranularLaw {
 /// speeds in every output field, c1 in [0, c̃_s0], and no cell eroded below its erodible cover.
 fn checked(sc: &Scene, opts: &RunOptions) -> Outcome {
     let out = run(sc, opts, &mut ()).expect("run failed");
-    let e = out.budget.rel_error();
-    assert!(e < 1e-12, "mass budget error {e:e}: {:?}", out.budget);
+    if let Err(e) = granava::verify::check_physical(&out) {
+        panic!("{e}");
+    }
     let en = out.number_budget.rel_error();
     assert!(
         en < 1e-12,
         "number budget error {en:e}: {:?}",
         out.number_budget
     );
-    let mut fields: Vec<(&str, &[f64])> = vec![
-        ("final_depth", &out.final_depth),
-        ("peak_depth", &out.peak_depth),
-        ("peak_speed", &out.peak_speed),
-        ("final_speed", &out.final_speed),
-        ("peak_pressure", &out.peak_pressure_kpa),
-        ("eroded_depth", &out.eroded_depth),
-    ];
-    for s in &out.snapshots {
-        fields.push(("snapshot depth", &s.depth));
-        fields.push(("snapshot speed", &s.speed));
-    }
-    for (name, f) in fields {
-        for (c, v) in f.iter().enumerate() {
-            assert!(v.is_finite() && *v >= 0.0, "{name}[{c}] = {v}");
-        }
-    }
     let cs0 = match &sc.friction {
         Friction::Granular(g) => g.params.cs0,
         _ => 0.0,

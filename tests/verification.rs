@@ -9,28 +9,11 @@ use granava::verify::{
     DamBreak, SavageHutterCap, SlidingBlock, cos_field, front_at, lake_scene, scene_on,
 };
 
-/// Runs a scene and checks what must hold for every run: mass balance to round-off (volumes are
-/// sums of O(10⁴) cell values, so 1e-12 leaves three orders of margin over accumulated rounding),
-/// finite and non-negative depths and speeds in every output field.
+/// Runs a scene and checks what must hold for every run (`verify::check_physical`).
 fn checked(sc: &Scene, opts: &RunOptions) -> Outcome {
     let out = run(sc, opts, &mut ()).expect("run failed");
-    let e = out.budget.rel_error();
-    assert!(e < 1e-12, "mass budget error {e:e}: {:?}", out.budget);
-    let mut fields: Vec<(&str, &[f64])> = vec![
-        ("final_depth", &out.final_depth),
-        ("peak_depth", &out.peak_depth),
-        ("peak_speed", &out.peak_speed),
-        ("final_speed", &out.final_speed),
-        ("peak_pressure", &out.peak_pressure_kpa),
-    ];
-    for s in &out.snapshots {
-        fields.push(("snapshot depth", &s.depth));
-        fields.push(("snapshot speed", &s.speed));
-    }
-    for (name, f) in fields {
-        for (c, v) in f.iter().enumerate() {
-            assert!(v.is_finite() && *v >= 0.0, "{name}[{c}] = {v}");
-        }
+    if let Err(e) = granava::verify::check_physical(&out) {
+        panic!("{e}");
     }
     out
 }

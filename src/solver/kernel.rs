@@ -452,101 +452,72 @@ pub fn boundary_outflow(kind: u8, m: f64) -> f64 {
     }
 }
 
-#[allow(clippy::needless_range_loop)]
-/// Fluxes through the x-faces `lo..=hi` of row j (`out` is the row's face slice); returns the
-/// largest wave speed and the outflow rate per metre of face.
-pub fn x_faces_row(
+/// The two sweep directions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Axis {
+    /// x-faces of cell row j: face index j·(nx+1) + i, between cells (i−1, j) and (i, j).
+    X,
+    /// y-faces of face row j: face index j·nx + i, between cells (i, j−1) and (i, j).
+    Y,
+}
+
+/// Fluxes through the faces `faces` (column indices) of face row j along `axis` (`out` is the
+/// row's face slice); returns the largest wave speed and the outflow rate per metre of face.
+pub fn faces_row(
     m: &Metric,
     v: &View,
     sl: &Slopes,
+    axis: Axis,
     j: usize,
-    lo: usize,
-    hi: usize,
+    faces: std::ops::Range<usize>,
     out: &mut [Flux],
 ) -> (f64, f64) {
     if sl.second_order {
-        x_faces_row_o::<true>(m, v, sl, j, lo, hi, out)
+        faces_row_o::<true>(m, v, sl, axis, j, faces, out)
     } else {
-        x_faces_row_o::<false>(m, v, sl, j, lo, hi, out)
+        faces_row_o::<false>(m, v, sl, axis, j, faces, out)
     }
 }
 
-#[allow(clippy::needless_range_loop)]
 #[inline(always)]
-fn x_faces_row_o<const SECOND: bool>(
+fn faces_row_o<const SECOND: bool>(
     m: &Metric,
     v: &View,
     sl: &Slopes,
+    axis: Axis,
     j: usize,
-    lo: usize,
-    hi: usize,
+    faces: std::ops::Range<usize>,
     out: &mut [Flux],
 ) -> (f64, f64) {
-    let d = Dir {
-        faces: &m.fx,
-        cstride: 1,
-        fstride: 1,
-        kcell: &m.kx,
-    };
     let nx = m.nx;
+    let (d, frow0) = match axis {
+        Axis::X => (
+            Dir {
+                faces: &m.fx,
+                cstride: 1,
+                fstride: 1,
+                kcell: &m.kx,
+            },
+            j * (nx + 1),
+        ),
+        Axis::Y => (
+            Dir {
+                faces: &m.fy,
+                cstride: nx,
+                fstride: nx,
+                kcell: &m.ky,
+            },
+            j * nx,
+        ),
+    };
     let mut smax: f64 = 0.0;
     let mut outflow = 0.0;
-    for i in lo..=hi {
-        let f = j * (nx + 1) + i;
-        let a = (j * nx + i).wrapping_sub(1);
+    for i in faces {
+        let f = frow0 + i;
         let b = j * nx + i;
+        let a = b.wrapping_sub(d.cstride);
         let (fl, s) = face_flux_o::<SECOND>(v, &d, sl, f, a, b);
-        outflow += boundary_outflow(m.fx.kind[f], fl.m);
-        out[i] = fl;
-        smax = smax.max(s);
-    }
-    (smax, outflow)
-}
-
-#[allow(clippy::needless_range_loop)]
-/// Fluxes through the y-faces `lo..hi` between rows j−1 and j (`out` is the face row's slice).
-pub fn y_faces_row(
-    m: &Metric,
-    v: &View,
-    sl: &Slopes,
-    j: usize,
-    lo: usize,
-    hi: usize,
-    out: &mut [Flux],
-) -> (f64, f64) {
-    if sl.second_order {
-        y_faces_row_o::<true>(m, v, sl, j, lo, hi, out)
-    } else {
-        y_faces_row_o::<false>(m, v, sl, j, lo, hi, out)
-    }
-}
-
-#[allow(clippy::needless_range_loop)]
-#[inline(always)]
-fn y_faces_row_o<const SECOND: bool>(
-    m: &Metric,
-    v: &View,
-    sl: &Slopes,
-    j: usize,
-    lo: usize,
-    hi: usize,
-    out: &mut [Flux],
-) -> (f64, f64) {
-    let d = Dir {
-        faces: &m.fy,
-        cstride: m.nx,
-        fstride: m.nx,
-        kcell: &m.ky,
-    };
-    let nx = m.nx;
-    let mut smax: f64 = 0.0;
-    let mut outflow = 0.0;
-    for i in lo..hi {
-        let f = j * nx + i;
-        let a = (j * nx + i).wrapping_sub(nx);
-        let b = j * nx + i;
-        let (fl, s) = face_flux_o::<SECOND>(v, &d, sl, f, a, b);
-        outflow += boundary_outflow(m.fy.kind[f], fl.m);
+        outflow += boundary_outflow(d.faces.kind[f], fl.m);
         out[i] = fl;
         smax = smax.max(s);
     }

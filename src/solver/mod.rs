@@ -981,7 +981,8 @@ impl<'a> Sim<'a> {
                 // SAFETY: face row fj is this task's.
                 let (row, ro) = unsafe { (fyp.slice(fj * nx, nx), &mut yr.slice(fj, 1)[0]) };
                 *ro = if lo < hi {
-                    let (smax, out) = kernel::y_faces_row(m, &vy, &sly, fj, lo, hi, row);
+                    let (smax, out) =
+                        kernel::faces_row(m, &vy, &sly, kernel::Axis::Y, fj, lo..hi, row);
                     RowOut { smax, out }
                 } else {
                     RowOut::default()
@@ -1007,15 +1008,8 @@ impl<'a> Sim<'a> {
         let nx = self.m.nx;
         let r = dt / self.m.dx;
         let sc = self.sc;
+        let stp = self.stat_ptrs();
         let ctx = finish.map(|(t, steps)| row_ctx(&self.m, sc, &self.thr, t, steps, None));
-        let stp = StatPtrs {
-            pd: Sp::new(&mut self.peak_depth),
-            ps: Sp::new(&mut self.peak_speed),
-            pp: Sp::new(&mut self.peak_p),
-            ar: Sp::new(&mut self.arrival),
-            sp: Sp::new(&mut self.speed),
-            rows: Sp::new(&mut self.srow),
-        };
         let m = &self.m;
         let reg = &self.reg;
         let p = &self.prim;
@@ -1069,7 +1063,7 @@ impl<'a> Sim<'a> {
                 }
                 return;
             }
-            let (smax, out) = kernel::x_faces_row(m, &vx, &slx, j, lo, hi, frow);
+            let (smax, out) = kernel::faces_row(m, &vx, &slx, kernel::Axis::X, j, lo..hi + 1, frow);
             *ro = RowOut { smax, out };
             let row0 = j * nx;
             let frow = &frow[..];
@@ -1135,6 +1129,7 @@ impl<'a> Sim<'a> {
 
     /// Friction (when `dt` is given) and, when `stats`, the statistics, as a separate pass.
     fn finish_pass_with(&mut self, dt: Option<f64>, stats: bool, t: f64, steps: usize) {
+        let stp = self.stat_ptrs();
         let nx = self.m.nx;
         let n = if self.snow.n_on {
             Some(&self.snow.na[..])
@@ -1142,14 +1137,6 @@ impl<'a> Sim<'a> {
             None
         };
         let ctx = row_ctx(&self.m, self.sc, &self.thr, t, steps, n);
-        let stp = StatPtrs {
-            pd: Sp::new(&mut self.peak_depth),
-            ps: Sp::new(&mut self.peak_speed),
-            pp: Sp::new(&mut self.peak_p),
-            ar: Sp::new(&mut self.arrival),
-            sp: Sp::new(&mut self.speed),
-            rows: Sp::new(&mut self.srow),
-        };
         let reg = &self.reg;
         let (ah, aqx, aqy) = (
             Sp::new(&mut self.a.h),
@@ -1376,6 +1363,18 @@ impl<'a> Sim<'a> {
             max_c1_time_s: self.snow.max_c1_t,
             number_budget,
         })
+    }
+
+    /// Raw row access to the arrays the statistics pass writes.
+    fn stat_ptrs(&mut self) -> StatPtrs {
+        StatPtrs {
+            pd: Sp::new(&mut self.peak_depth),
+            ps: Sp::new(&mut self.peak_speed),
+            pp: Sp::new(&mut self.peak_p),
+            ar: Sp::new(&mut self.arrival),
+            sp: Sp::new(&mut self.speed),
+            rows: Sp::new(&mut self.srow),
+        }
     }
 
     /// Why a run with no material left in the flow ended: deposited, unless most of it left.
