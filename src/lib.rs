@@ -9,6 +9,7 @@ pub mod metrics;
 pub mod observe;
 pub mod physics;
 pub mod plot;
+pub mod sampling;
 pub mod scene;
 pub mod site;
 pub mod solver;
