@@ -56,12 +56,14 @@ use argmin::solver::neldermead::NelderMead;
 use argmin::solver::particleswarm::ParticleSwarm;
 use serde::{Deserialize, Serialize};
 
+use crate::bayes::{BayesCfg, LikelihoodCfg, Prior};
 use crate::config::{self, ConfigError};
 use crate::io::{self, IoError};
 use crate::metrics::{
     self, MetricReport, Objective, SoftScale, SoftThreshold, VolumeRange, soft_confusion,
 };
 use crate::plot::{self, MapLayer, Overlay};
+use crate::sampling::Dist;
 use crate::site::{AffectedField, Site, SiteError, Volume};
 use crate::solver::{self, RunOptions};
 use crate::terrain::{GridGeom, Raster};
@@ -118,6 +120,12 @@ pub struct CalibFile {
     pub soft: SoftCfg,
     #[serde(default)]
     pub optimiser: OptimiserCfg,
+    /// The Bayesian calibration (`crate::bayes`); its presence turns it on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bayes: Option<BayesCfg>,
+    /// The noise model of the Bayesian likelihood.
+    #[serde(default)]
+    pub likelihood: LikelihoodCfg,
 }
 
 /// One free parameter: a numeric scene value by its dotted name, and its bounds.
@@ -130,6 +138,9 @@ pub struct ParameterCfg {
     /// Starting value; default the middle of [min, max].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start: Option<f64>,
+    /// Prior of the Bayesian calibration, truncated to [min, max]; default uniform on it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prior: Option<Dist>,
 }
 
 /// The soft threshold of the soft CSI; the threshold itself is the site's `affected_by`.
@@ -193,6 +204,8 @@ pub struct Parameter {
     pub min: f64,
     pub max: f64,
     pub start: f64,
+    /// The prior, truncated to [min, max].
+    pub prior: Prior,
 }
 
 impl Parameter {
@@ -231,6 +244,8 @@ pub struct Calibration {
     /// Observed runout along the thalweg (m): the furthest projected runout point.
     pub obs_runout_m: Option<f64>,
     pub obs_volume: Option<VolumeRange>,
+    /// Whether the file has an `[optimiser]` section (see `crate::bayes` for the rule).
+    pub has_optimiser: bool,
 }
 
 fn overrides_for(params: &[Parameter], x: &[f64]) -> Vec<(String, toml::Value)> {
@@ -258,6 +273,9 @@ impl Calibration {
             path: path.to_path_buf(),
             source: Box::new(e),
         })?;
+        let has_optimiser = text
+            .parse::<toml::Table>()
+            .is_ok_and(|t| t.contains_key("optimiser"));
         let base = path.parent().unwrap_or(Path::new("."));
         let site_path = if file.site.is_absolute() {
             file.site.clone()
@@ -403,11 +421,14 @@ impl Calibration {
                     ));
                 }
             }
+            let prior = Prior::new(p.prior, p.min, p.max)
+                .map_err(|e| invalid(path, format!("{key}: `prior`: {e}")))?;
             params.push(Parameter {
                 name: p.name.clone(),
                 min: p.min,
                 max: p.max,
                 start,
+                prior,
             });
         }
 
@@ -430,6 +451,25 @@ impl Calibration {
                 VolumeRange::new(lo, value_m3 + sigma_m3).ok()
             }
         };
+        if !has_optimiser && file.bayes.is_some() {
+            // Bayesian calibration alone: the objective only fills the trace's `objective`
+            // column, so the terms the site does not observe are left out of it.
+            let obj = &mut file.objective;
+            if obs_mask.is_none() {
+                obj.area = 0.0;
+                obj.d2pc = 0.0;
+            }
+            if obs_runout_m.is_none() {
+                obj.runout = 0.0;
+            }
+            if obs_volume.is_none() {
+                obj.volume = 0.0;
+            }
+        }
+        if let Some(b) = &file.bayes {
+            b.validate(n).map_err(|e| invalid(path, e))?;
+            file.likelihood.validate().map_err(|e| invalid(path, e))?;
+        }
         let obj = &file.objective;
         if (obj.area > 0.0 || obj.d2pc > 0.0) && obs_mask.is_none() {
             return Err(invalid(
@@ -466,6 +506,7 @@ impl Calibration {
             obs_mask,
             obs_runout_m,
             obs_volume,
+            has_optimiser,
         })
     }
 
@@ -535,10 +576,17 @@ impl Calibration {
                 _ => f64::NAN,
             })
             .collect();
+        let flow_volumes_m3 = self
+            .site
+            .flow_volumes
+            .iter()
+            .map(|fv| volume_at(&out.series, fv.t_s))
+            .collect();
         Ok(Measured {
             objective: rep.objective.unwrap_or(FAILED_PENALTY),
             report: rep,
             classes,
+            flow_volumes_m3,
         })
     }
 }
@@ -550,6 +598,27 @@ pub struct Measured {
     pub report: MetricReport,
     /// Per cell: 1 TP, 2 FP, 3 FN, NaN for TN and outside the domain.
     pub classes: Vec<f64>,
+    /// Simulated volume (flowing + deposited, m³) at each of the site's `flow_volumes` times.
+    pub flow_volumes_m3: Vec<f64>,
+}
+
+/// Volume of the avalanche (flowing + deposited) at `t_s`, linear between the recorded rows;
+/// the last row's volume once the run has stopped before `t_s`.
+pub fn volume_at(series: &[solver::SeriesRow], t_s: f64) -> f64 {
+    let v = |r: &solver::SeriesRow| r.flowing_volume_m3 + r.deposited_volume_m3;
+    match series.iter().position(|r| r.t_s >= t_s) {
+        None => series.last().map_or(0.0, v),
+        Some(0) => v(&series[0]),
+        Some(k) => {
+            let (a, b) = (&series[k - 1], &series[k]);
+            let w = if b.t_s > a.t_s {
+                (t_s - a.t_s) / (b.t_s - a.t_s)
+            } else {
+                1.0
+            };
+            v(a) + w * (v(b) - v(a))
+        }
+    }
 }
 
 /// One evaluation of the trace.
@@ -565,6 +634,12 @@ pub struct Evaluation {
     pub wall_s: f64,
     /// "ok" or "failed: <why>".
     pub status: String,
+    /// Which stage asked for it: "optimiser", "design", "active" or "rerun".
+    pub phase: &'static str,
+    /// Simulated volumes at the site's `flow_volumes` times (empty when failed).
+    pub flow_volumes_m3: Vec<f64>,
+    /// Log-likelihood of the Bayesian calibration's noise model, when it is configured.
+    pub log_likelihood: Option<f64>,
 }
 
 impl Evaluation {
@@ -642,6 +717,10 @@ impl CostFunction for Cost<'_> {
         let t0 = Instant::now();
         let res = self.cal.evaluate(&x);
         let wall_s = t0.elapsed().as_secs_f64();
+        let flow_volumes_m3 = res
+            .as_ref()
+            .map(|m| m.flow_volumes_m3.clone())
+            .unwrap_or_default();
         let (objective, report, status, measured) = match res {
             Ok(m) => (
                 m.objective,
@@ -658,6 +737,9 @@ impl CostFunction for Cost<'_> {
             objective,
             wall_s,
             status,
+            phase: "optimiser",
+            flow_volumes_m3,
+            log_likelihood: None,
         };
         let best = {
             let mut s = self.shared.lock().map_err(|_| anyhow::anyhow!("lock"))?;
@@ -681,7 +763,8 @@ impl CostFunction for Cost<'_> {
     }
 }
 
-fn trace_header(params: &[Parameter]) -> Vec<String> {
+/// The header of `trace.csv`.
+pub fn trace_header(params: &[Parameter]) -> Vec<String> {
     let mut h = vec!["index".to_string()];
     h.extend(params.iter().map(|p| p.name.clone()));
     for k in [
@@ -699,13 +782,19 @@ fn trace_header(params: &[Parameter]) -> Vec<String> {
         "volume_log_distance",
         "wall_s",
         "status",
+        "phase",
+        "log_likelihood",
     ] {
         h.push(k.to_string());
     }
     h
 }
 
-fn write_trace_row(w: &mut csv::Writer<File>, e: &Evaluation) -> Result<(), csv::Error> {
+/// One row of `trace.csv`, flushed.
+pub fn write_trace_row<W: std::io::Write>(
+    w: &mut csv::Writer<W>,
+    e: &Evaluation,
+) -> Result<(), csv::Error> {
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v}"));
     let mut row = vec![e.index.to_string()];
     row.extend(e.params.iter().map(|v| format!("{v}")));
@@ -726,6 +815,8 @@ fn write_trace_row(w: &mut csv::Writer<File>, e: &Evaluation) -> Result<(), csv:
     }
     row.push(format!("{:.4}", e.wall_s));
     row.push(e.status.replace(['\n', '\r'], " "));
+    row.push(e.phase.to_string());
+    row.push(opt(e.log_likelihood));
     w.write_record(&row)?;
     w.flush()?;
     Ok(())
@@ -741,6 +832,8 @@ pub struct Outcome {
     pub stop: String,
     pub wall_s: f64,
     pub geom: GridGeom,
+    /// What produced it, for the report ("NelderMead", "Bayesian (...)").
+    pub method: String,
 }
 
 impl Outcome {
@@ -840,6 +933,7 @@ impl Calibration {
             stop,
             wall_s,
             geom: self.site.geom.clone(),
+            method: format!("{:?}", o.method),
         })
     }
 }
@@ -1059,11 +1153,11 @@ fn report_md(cal: &Calibration, res: &Outcome, version: &str) -> String {
     let failed = res.evaluations.iter().filter(|e| !e.ok()).count();
     s.push_str(&format!("# Calibration: {}\n\n", cal.site.name));
     s.push_str(&format!(
-        "- calibration file: `{}`\n- site: `{}`\n- scene: `{}`\n- method: {:?}; stopped: {}\n- simulations: {} ({} failed)\n- wall time: {:.1} s\n- {version}\n\n",
+        "- calibration file: `{}`\n- site: `{}`\n- scene: `{}`\n- method: {}; stopped: {}\n- simulations: {} ({} failed)\n- wall time: {:.1} s\n- {version}\n\n",
         cal.path.display(),
         cal.site.path.display(),
         cal.site.scene_path.display(),
-        cal.file.optimiser.method,
+        res.method,
         res.stop,
         res.evaluations.len(),
         failed,

@@ -53,12 +53,12 @@ pub enum Cmd {
 
 #[derive(Args, Debug)]
 pub struct CalibrateArgs {
-    /// Calibration file (TOML): site, [[parameter]], [objective], [optimiser].
+    /// Calibration file (TOML): site, [[parameter]], [objective], [optimiser], [bayes], [likelihood].
     pub calib: PathBuf,
     /// Output directory: trace.csv, best.toml, report.md, objective.png, best_map.png.
     #[arg(long, short)]
     pub out: PathBuf,
-    /// Override the evaluation budget (`optimiser.max_evaluations`).
+    /// Override the optimiser's evaluation budget (`optimiser.max_evaluations`).
     #[arg(long, value_name = "N")]
     pub max_evaluations: Option<usize>,
 }
@@ -379,9 +379,13 @@ fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
                 .with_context(|| format!("removing the old {}", p.display()))?;
         }
     }
-    let budget = a
+    let opt_budget = a
         .max_evaluations
         .unwrap_or(cal.file.optimiser.max_evaluations);
+    let budget = match &cal.file.bayes {
+        None => opt_budget,
+        Some(b) => (if cal.has_optimiser { opt_budget } else { 0 }) + b.design + b.active + b.rerun,
+    };
     let pb = if quiet {
         ProgressBar::hidden()
     } else {
@@ -393,16 +397,29 @@ fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
     );
     let progress = |e: &calibrate::Evaluation, best: f64| {
         pb.inc(1);
-        pb.set_message(format!("J = {:.4} (best {best:.4})", e.objective));
+        pb.set_message(format!(
+            "{} J = {:.4} (best {best:.4})",
+            e.phase, e.objective
+        ));
     };
-    let res = cal.run(
-        &a.out.join(calibrate::TRACE_FILE),
-        a.max_evaluations,
-        &progress,
-    );
-    pb.finish_and_clear();
-    let res = res?;
-    calibrate::write_outputs(&cal, &res, &a.out, VERSION_LINE)?;
+    let trace = a.out.join(calibrate::TRACE_FILE);
+    let (res, bayes) = match &cal.file.bayes {
+        Some(_) => {
+            let r = crate::bayes::run(&cal, &a.out, a.max_evaluations, &progress);
+            pb.finish_and_clear();
+            let b = r?;
+            (b.outcome.clone(), Some(b))
+        }
+        None => {
+            let r = cal.run(&trace, a.max_evaluations, &progress);
+            pb.finish_and_clear();
+            (r?, None)
+        }
+    };
+    match &bayes {
+        Some(b) => crate::bayes::write_outputs(&cal, b, &a.out, VERSION_LINE)?,
+        None => calibrate::write_outputs(&cal, &res, &a.out, VERSION_LINE)?,
+    }
     let mut so = std::io::stdout().lock();
     let failed = res.evaluations.iter().filter(|e| !e.ok()).count();
     let _ = writeln!(
@@ -433,10 +450,34 @@ fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
             let _ = writeln!(so, "no simulation succeeded; see trace.csv for why");
         }
     }
+    if let Some(b) = &bayes {
+        for p in &b.summary {
+            let _ = writeln!(
+                so,
+                "posterior {}: median {:.5}, 90 % interval [{:.5}, {:.5}], R-hat {:.3}, ESS {:.0}{}",
+                p.name,
+                p.median,
+                p.q05,
+                p.q95,
+                p.rhat,
+                p.ess,
+                if p.constrained {
+                    ""
+                } else {
+                    "; NOT CONSTRAINED by these observations"
+                }
+            );
+        }
+    }
     let _ = writeln!(
         so,
-        "results in {} (trace.csv, best.toml, report.md, objective.png, best_map.png)",
-        a.out.display()
+        "results in {} (trace.csv, best.toml, report.md, objective.png, best_map.png{})",
+        a.out.display(),
+        if bayes.is_some() {
+            ", posterior.csv, sobol.csv, emulator.csv, corner.png"
+        } else {
+            ""
+        }
     );
     Ok(())
 }

@@ -65,12 +65,12 @@ pub struct Curve<'a> {
     pub y: &'a [f64],
 }
 
-type Res<T = ()> = Result<T, Box<dyn Error>>;
-type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+pub(crate) type Res<T = ()> = Result<T, Box<dyn Error>>;
+pub(crate) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
 const FONT: &str = "sans-serif";
 
-fn ensure_fonts() {
+pub(crate) fn ensure_fonts() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         let _ = register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
@@ -78,7 +78,7 @@ fn ensure_fonts() {
     });
 }
 
-fn font(size: f64) -> TextStyle<'static> {
+pub(crate) fn font(size: f64) -> TextStyle<'static> {
     TextStyle::from((FONT, size).into_font()).color(&BLACK)
 }
 
@@ -86,12 +86,12 @@ fn bold(size: f64) -> TextStyle<'static> {
     TextStyle::from((FONT, size, FontStyle::Bold).into_font()).color(&BLACK)
 }
 
-fn rgb(c: (u8, u8, u8)) -> RGBColor {
+pub(crate) fn rgb(c: (u8, u8, u8)) -> RGBColor {
     RGBColor(c.0, c.1, c.2)
 }
 
 /// Renders into a temporary PNG next to `path`, then renames it into place.
-fn write_atomic(
+pub(crate) fn write_atomic(
     path: &Path,
     size: (u32, u32),
     draw: impl FnOnce(&Area) -> Res,
@@ -212,7 +212,7 @@ fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
 }
 
 /// Compact tick label: up to 3 significant digits, no trailing zeros.
-fn fmt_num(v: f64) -> String {
+pub(crate) fn fmt_num(v: f64) -> String {
     if !v.is_finite() {
         return "NaN".into();
     }
@@ -260,7 +260,7 @@ fn cmap(t: f64) -> [u8; 3] {
 }
 
 /// Distinct colours for curves (Tableau 10).
-const PALETTE: [(u8, u8, u8); 10] = [
+pub(crate) const PALETTE: [(u8, u8, u8); 10] = [
     (31, 119, 180),
     (255, 127, 14),
     (44, 160, 44),
