@@ -70,7 +70,7 @@ pub(crate) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
 const FONT: &str = "sans-serif";
 
-pub(crate) fn ensure_fonts() {
+fn ensure_fonts() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         let _ = register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
@@ -86,7 +86,7 @@ fn bold(size: f64) -> TextStyle<'static> {
     TextStyle::from((FONT, size, FontStyle::Bold).into_font()).color(&BLACK)
 }
 
-pub(crate) fn rgb(c: (u8, u8, u8)) -> RGBColor {
+fn rgb(c: (u8, u8, u8)) -> RGBColor {
     RGBColor(c.0, c.1, c.2)
 }
 
@@ -260,7 +260,7 @@ fn cmap(t: f64) -> [u8; 3] {
 }
 
 /// Distinct colours for curves (Tableau 10).
-pub(crate) const PALETTE: [(u8, u8, u8); 10] = [
+const PALETTE: [(u8, u8, u8); 10] = [
     (31, 119, 180),
     (255, 127, 14),
     (44, 160, 44),
