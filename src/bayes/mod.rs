@@ -1398,6 +1398,49 @@ fn report_section(cal: &Calibration, r: &BayesOutcome) -> String {
             verdict
         ));
     }
+    // Correlations of the kept draws.
+    let d = cal.params.len();
+    if d >= 2 && r.draws.len() > 2 {
+        let n = r.draws.len() as f64;
+        let mean: Vec<f64> = (0..d)
+            .map(|k| r.draws.iter().map(|x| x.1[k]).sum::<f64>() / n)
+            .collect();
+        let cv = |a: usize, b: usize| {
+            r.draws
+                .iter()
+                .map(|x| (x.1[a] - mean[a]) * (x.1[b] - mean[b]))
+                .sum::<f64>()
+                / n
+        };
+        let mut pairs = Vec::new();
+        for a in 0..d {
+            for b in a + 1..d {
+                let c = cv(a, b) / (cv(a, a) * cv(b, b)).sqrt().max(1e-300);
+                pairs.push(format!(
+                    "`{}`–`{}` {c:.2}",
+                    cal.params[a].name, cal.params[b].name
+                ));
+            }
+        }
+        s.push_str(&format!(
+            "\nPosterior correlations: {}. A strong correlation means the observations constrain a combination of the two (a ridge), not each alone.\n",
+            pairs.join(", ")
+        ));
+    }
+    for (p, q) in r.summary.iter().zip(&cal.params) {
+        let span = q.max - q.min;
+        if p.constrained && (p.q95 > q.max - 0.02 * span || p.q05 < q.min + 0.02 * span) {
+            let which = if p.q95 > q.max - 0.02 * span {
+                "upper"
+            } else {
+                "lower"
+            };
+            s.push_str(&format!(
+                "\n**Warning:** the posterior of `{}` lies against its {which} bound: the observations ask for values outside [{}, {}]; widen the bounds if they are not physical limits, or suspect the model (or the terrain) rather than the parameter.\n",
+                p.name, q.min, q.max
+            ));
+        }
+    }
     for p in &r.summary {
         if p.rhat > 1.01 {
             s.push_str(&format!(
