@@ -3,8 +3,10 @@
 //! Model: y(u) = μ + s·f(u), with μ, s the mean and standard deviation of the training data
 //! (fixed standardisation), and f a zero-mean GP with covariance
 //!
-//!     k(u, u') = σ_c² + σ_f² m52(r) + σ_n² δ(u, u'),   r² = Σ_d ((u_d − u'_d) / ℓ_d)²,
-//!     m52(r) = (1 + √5 r + 5r²/3) e^{−√5 r}
+//! ```text
+//! k(u, u') = σ_c² + σ_f² m52(r) + σ_n² δ(u, u'),   r² = Σ_d ((u_d − u'_d) / ℓ_d)²,
+//! m52(r) = (1 + √5 r + 5r²/3) e^{−√5 r}
+//! ```
 //!
 //! (Matérn-5/2 with automatic relevance determination; σ_c² = 1 is a constant mean with a
 //! standard-normal prior, integrated out, so the closed-form leave-one-out formulas hold

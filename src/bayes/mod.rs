@@ -631,6 +631,10 @@ pub struct TermFit {
     pub nugget: f64,
 }
 
+/// A training point and its leave-one-out prediction: (unit-cube inputs, simulated, LOO
+/// mean, LOO sd).
+pub type LooPoint = (Vec<f64>, f64, f64, f64);
+
 /// The result of a Bayesian calibration.
 pub struct BayesOutcome {
     /// Every simulation (optimiser, design, active, rerun), in index order.
@@ -648,7 +652,8 @@ pub struct BayesOutcome {
     pub best_index: Option<usize>,
     pub bayes_wall_s: f64,
     pub mcmc_wall_s: f64,
-    pub emulator_data: Vec<Vec<(Vec<f64>, f64, f64, f64)>>,
+    /// Per term: every training point's (unit-cube inputs, simulated, LOO mean, LOO sd).
+    pub emulator_data: Vec<Vec<LooPoint>>,
     pub truth: Option<Vec<Option<f64>>>,
 }
 

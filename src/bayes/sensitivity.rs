@@ -3,9 +3,11 @@
 //! base samples A, B of N points each (an Owen-scrambled Sobol design in 2d dimensions) and
 //! the d matrices A_B^(i) (A with column i from B): N(d + 2) evaluations in all.
 //!
-//!     V   = Var f over A ∪ B
-//!     S_i = (1/N) Σ_j f(B)_j (f(A_B^(i))_j − f(A)_j) / V
-//!     T_i = (1/2N) Σ_j (f(A)_j − f(A_B^(i))_j)² / V
+//! ```text
+//! V   = Var f over A ∪ B
+//! S_i = (1/N) Σ_j f(B)_j (f(A_B^(i))_j − f(A)_j) / V
+//! T_i = (1/2N) Σ_j (f(A)_j − f(A_B^(i))_j)² / V
+//! ```
 
 use rayon::prelude::*;
 
