@@ -147,7 +147,8 @@ fn submit(
         .arg(N.to_string())
         .args(SBATCH_OPTS)
         .env("GRANAVA", granava)
-        .env_remove("SHARDS");
+        .env_remove("SHARDS")
+        .env_remove("HAZARD_ARGS");
     for (k, v) in env {
         c.env(k, v);
     }

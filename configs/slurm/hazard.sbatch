@@ -9,6 +9,10 @@
 #   granava hazard ENSEMBLE.toml --out OUT --shard K/N --quiet
 # and writes OUT/part-KKKK-of-NNNN.gvpart; configs/slurm/merge.sbatch turns the parts into maps.
 #
+# Environment: GRANAVA (the binary, default `granava` on PATH); HAZARD_ARGS, extra options
+# for `granava hazard`, split on spaces (e.g. HAZARD_ARGS=--resume to carry on from the
+# checkpoint a shard left when it hit its time limit).
+#
 # Arguments: ENSEMBLE.toml OUT_DIR [N_SHARDS]. Give N_SHARDS: without it the shard count is
 # SLURM_ARRAY_TASK_COUNT, which is wrong when only some shards are rerun (--array=7 has a
 # task count of 1).
@@ -41,6 +45,7 @@ K="${SLURM_ARRAY_TASK_ID:?not an array task: submit with sbatch --array=1-N}"
 N="${3:-${SLURM_ARRAY_TASK_COUNT:?no N_SHARDS argument and no SLURM_ARRAY_TASK_COUNT}}"
 GRANAVA="${GRANAVA:-granava}"
 THREADS="${SLURM_CPUS_PER_TASK:-1}"
+read -r -a extra <<<"${HAZARD_ARGS:-}"
 
 # module load ...   # <- your site's modules, if any
 
@@ -50,5 +55,5 @@ export RAYON_NUM_THREADS="$THREADS"
 
 echo "granava hazard shard $K/$N: job ${SLURM_ARRAY_JOB_ID:-?}_$K on $(hostname) at $(date -Is)"
 echo "  binary $GRANAVA, ensemble $ENSEMBLE, out $OUT, $THREADS threads"
-"$GRANAVA" --threads "$THREADS" hazard "$ENSEMBLE" --out "$OUT" --shard "$K/$N" --quiet
+"$GRANAVA" --threads "$THREADS" hazard "$ENSEMBLE" --out "$OUT" --shard "$K/$N" --quiet ${extra[@]+"${extra[@]}"}
 echo "shard $K/$N done at $(date -Is)"

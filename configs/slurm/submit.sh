@@ -16,6 +16,7 @@
 #             the jobs with --export=ALL,GRANAVA=<absolute path>
 #   SHARDS    rerun only these shards, e.g. SHARDS=7 or SHARDS=3,7-9 (an sbatch --array
 #             list); the merge then uses these new parts and the ones already in OUT_DIR
+#   HAZARD_ARGS extra options for `granava hazard` in every shard, e.g. --resume
 #
 # Prints the job ids on stdout, as shell assignments:
 #   HAZARD_JOB_ID=1234
