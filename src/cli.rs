@@ -49,6 +49,39 @@ pub enum Cmd {
     Observe(ObserveArgs),
     /// Calibrate scene parameters against a site's observations (Nelder–Mead or particle swarm).
     Calibrate(CalibrateArgs),
+    /// Run an ensemble over uncertain inputs: probability and percentile maps, members.csv.
+    Hazard(HazardArgs),
+    /// Merge the partial files of a sharded ensemble into its maps.
+    Merge(MergeArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct HazardArgs {
+    /// Ensemble file (TOML): scene, members, seed, design, [[input]], [[threshold]], ...
+    pub ensemble: PathBuf,
+    /// Output directory: maps, members.csv, report.md (or the shard's partial file).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Run only shard K of N (1-based): members floor((K-1)·M/N) .. floor(K·M/N); writes
+    /// DIR/part-KKKK-of-NNNN.gvpart for `granava merge`.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<String>,
+    /// Override the number of members (`members`).
+    #[arg(long, value_name = "M")]
+    pub members: Option<usize>,
+    /// Carry on from the checkpoint in DIR (members already done are not run again).
+    #[arg(long)]
+    pub resume: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct MergeArgs {
+    /// Partial files (.gvpart) written by `granava hazard --shard K/N`.
+    #[arg(required = true)]
+    pub parts: Vec<PathBuf>,
+    /// Output directory for the maps.
+    #[arg(long, short)]
+    pub out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -146,7 +179,167 @@ pub fn main_with(cli: Cli) -> Result<()> {
         Cmd::Resolution(a) => cmd_resolution(a, cli.quiet),
         Cmd::Observe(a) => cmd_observe(a, cli.quiet),
         Cmd::Calibrate(a) => cmd_calibrate(a, cli.quiet),
+        Cmd::Hazard(a) => cmd_hazard(a, cli.quiet),
+        Cmd::Merge(a) => cmd_merge(a),
     }
+}
+
+/// Parses `K/N` (1 ≤ K ≤ N).
+pub fn parse_shard(s: &str) -> Result<(usize, usize)> {
+    let bad = || anyhow::anyhow!("--shard {s:?}: expected K/N with 1 ≤ K ≤ N, e.g. --shard 2/8");
+    let (k, n) = s.split_once('/').ok_or_else(bad)?;
+    let (k, n): (usize, usize) = (
+        k.trim().parse().map_err(|_| bad())?,
+        n.trim().parse().map_err(|_| bad())?,
+    );
+    if k == 0 || n == 0 || k > n {
+        return Err(bad());
+    }
+    Ok((k, n))
+}
+
+fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
+    use crate::hazard::{Ensemble, accum, maps, run};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let shard = a.shard.as_deref().map(parse_shard).transpose()?;
+    let ens = Ensemble::load(&a.ensemble, a.members)?;
+    if let Some((_, n)) = shard
+        && n > ens.members()
+    {
+        bail!(
+            "--shard K/{n}: more shards than the {} members",
+            ens.members()
+        );
+    }
+    let pb = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} members, {per_sec}, ETA {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let failed = AtomicUsize::new(0);
+    let req = run::Request {
+        ens: &ens,
+        out: &a.out,
+        shard,
+        resume: a.resume,
+        stop_after: None,
+    };
+    let res = run::run(
+        &req,
+        &|n| pb.set_length(n as u64),
+        &|row| {
+            pb.inc(1);
+            if !row.ok() {
+                let f = failed.fetch_add(1, Ordering::Relaxed) + 1;
+                pb.set_message(format!("({f} failed)"));
+            }
+        },
+    );
+    pb.finish_and_clear();
+    let res = res?;
+    let mut so = std::io::stdout().lock();
+    if res.stopped {
+        bail!(
+            "stopped after {} members ({} set); {} members done are in the checkpoint {}: rerun with --resume",
+            res.ran,
+            run::STOP_AFTER_ENV,
+            res.accum.rows.len(),
+            res.checkpoint.display()
+        );
+    }
+    let acc = &res.accum;
+    let (n_ok, n_failed) = (acc.n_ok(), acc.n_failed());
+    if let Some((k, n)) = shard {
+        let part = a.out.join(run::part_name(k, n));
+        let bytes = accum::encode(run::header(&ens, res.range.clone(), shard, true), acc);
+        io::write_bytes_atomic(&part, &bytes)?;
+        if res.checkpoint.exists() {
+            std::fs::remove_file(&res.checkpoint)
+                .with_context(|| format!("removing {}", res.checkpoint.display()))?;
+        }
+        let _ = writeln!(
+            so,
+            "shard {k}/{n}: members {}..{} ({n_ok} ok, {n_failed} failed; {} run now in {:.1} s); partial file {}",
+            res.range.start,
+            res.range.end,
+            res.ran,
+            res.wall_s,
+            part.display()
+        );
+        let _ = writeln!(so, "merge the shards with: granava merge {}/part-*-of-{n:04}.gvpart --out DIR", a.out.display());
+        return Ok(());
+    }
+    let info = maps::RunInfo {
+        wall_s: Some(res.wall_s),
+        ran: res.ran,
+        resumed: res.resumed,
+        threads: rayon::current_num_threads(),
+        parts: 0,
+        peak_rss_mib: maps::peak_rss_mib(),
+    };
+    if n_ok == 0 {
+        maps::write_members_csv(&a.out.join("members.csv"), &ens, acc)?;
+        bail!(
+            "no member succeeded ({n_failed} failed); see {} for their reasons",
+            a.out.join("members.csv").display()
+        );
+    }
+    let w = maps::write_outputs(&ens, acc, &a.out, &info)?;
+    if res.checkpoint.exists() {
+        std::fs::remove_file(&res.checkpoint)
+            .with_context(|| format!("removing {}", res.checkpoint.display()))?;
+    }
+    let _ = writeln!(
+        so,
+        "{}: {} members ({n_ok} ok, {n_failed} failed), {} run now in {:.1} s ({:.0} members/hour)",
+        a.ensemble.display(),
+        acc.rows.len(),
+        res.ran,
+        res.wall_s,
+        res.ran as f64 / res.wall_s.max(1e-9) * 3600.0
+    );
+    print_written(&mut so, &a.out, &w);
+    Ok(())
+}
+
+fn print_written(so: &mut impl std::io::Write, out: &Path, w: &crate::hazard::maps::Written) {
+    let _ = writeln!(so, "results in {}", out.display());
+    for p in &w.maps {
+        let _ = writeln!(so, "  map: {}", p.display());
+    }
+    let _ = writeln!(so, "  report: {}", w.report.display());
+}
+
+fn cmd_merge(a: MergeArgs) -> Result<()> {
+    use crate::hazard::{maps, merge};
+    let (ens, acc) = merge::merge_parts(&a.parts)?;
+    let info = maps::RunInfo {
+        parts: a.parts.len(),
+        threads: rayon::current_num_threads(),
+        ..Default::default()
+    };
+    if acc.n_ok() == 0 {
+        maps::write_members_csv(&a.out.join("members.csv"), &ens, &acc)?;
+        bail!("no member succeeded; see {}", a.out.join("members.csv").display());
+    }
+    let w = maps::write_outputs(&ens, &acc, &a.out, &info)?;
+    let mut so = std::io::stdout().lock();
+    let _ = writeln!(
+        so,
+        "merged {} parts: {} members ({} ok, {} failed)",
+        a.parts.len(),
+        acc.rows.len(),
+        acc.n_ok(),
+        acc.n_failed()
+    );
+    print_written(&mut so, &a.out, &w);
+    Ok(())
 }
 
 fn cmd_verify(a: VerifyArgs, quiet: bool) -> Result<()> {

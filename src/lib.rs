@@ -4,6 +4,7 @@
 pub mod calibrate;
 pub mod cli;
 pub mod config;
+pub mod hazard;
 pub mod io;
 pub mod metrics;
 pub mod observe;

@@ -551,6 +551,20 @@ pub fn map_png(
     overlays: &[Overlay],
     contours: &[f64],
 ) -> Result<(), PlotError> {
+    map_png_range(path, title, dem, layer, overlays, contours, None)
+}
+
+/// [`map_png`] with the colour scale fixed to `range` (lo, hi) when given, e.g. (0, 100) for
+/// probabilities in percent, instead of the range of the visible values.
+pub fn map_png_range(
+    path: &Path,
+    title: &str,
+    dem: &Raster<f64>,
+    layer: &MapLayer,
+    overlays: &[Overlay],
+    contours: &[f64],
+    range: Option<(f64, f64)>,
+) -> Result<(), PlotError> {
     let g = &dem.geom;
     if g.is_empty() || dem.data.len() != g.len() || g.cell.is_nan() || g.cell <= 0.0 {
         return Err(PlotError::Data {
@@ -603,7 +617,10 @@ pub fn map_png(
     let panel_h = M + 30 + bar_h + 50 + 24 * (overlays.len() + contours.len()) as u32 + 42 + 135;
     let size = (left_w + PANEL_W, TITLE_H + (map_h + 10).max(panel_h));
 
-    let scale = field_scale(layer);
+    let scale = field_scale(layer).map(|sc| match range {
+        Some((lo, hi)) if hi > lo => Scale { lo, hi, log: sc.log },
+        _ => sc,
+    });
     let title = if scale.is_none() {
         format!("{title} (no values above threshold)")
     } else {

@@ -1,0 +1,488 @@
+//! Per-cell integer accumulators of an ensemble, and the partial accumulator file (`.gvpart`)
+//! that shards, checkpoints and `granava merge` exchange.
+//!
+//! Only integers are accumulated — exceedance counts per (field, threshold) and cell, histogram
+//! bin counts per (field, cell) — so adding members in any order, on any number of threads or
+//! in any number of parts gives the same bits. Memory is fixed by the grid, not by the number
+//! of members: exceedance counts are dense `u32` per cell; histograms live in 16 × 16-cell tiles
+//! allocated only where some member reached the field's floor.
+//!
+//! # Histogram bins
+//!
+//! Bin edges are fixed per field ([`crate::hazard::Field::bins`]): `e_k = floor · 10^(k/per_decade)`,
+//! k = 0..=bins. Stored bin `b` (0-based) counts values in `[e_b, e_{b+1})`; the last stored bin
+//! also takes every value ≥ e_bins (overflow). Values below `floor` (not reached) are not stored:
+//! their count is the number of successful members minus the stored counts.
+//!
+//! # File format (version 1)
+//!
+//! ```text
+//! 8 bytes   magic "GVPART\r\n"
+//! u32 LE    format version (1)
+//! u64 LE    header length H
+//! H bytes   header, JSON (PartHeader: granava version, config hash, ensemble path, members,
+//!           member range, shard, grid, thresholds, histogram bins, counts, member rows)
+//! u64 LE    payload length P
+//! P bytes   payload: for each threshold, ncols·nrows u32 LE counts (row 0 = south);
+//!           for each histogram field, u32 LE number of tiles, then per tile its u32 LE index
+//!           and 256·(bins) u32 LE counts (cell-major within the tile, row-major tiles)
+//! u32 LE    CRC-32 of header and payload
+//! ```
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::{Field, HazardError};
+use crate::solver::Outcome;
+use crate::terrain::GridGeom;
+
+pub const MAGIC: &[u8; 8] = b"GVPART\r\n";
+pub const FORMAT_VERSION: u32 = 1;
+/// Tile side (cells) of the histogram storage.
+pub const TILE: usize = 16;
+
+/// Fixed logarithmic histogram bins of a field.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Bins {
+    /// Lower edge of the first bin; values below it are "not reached".
+    pub floor: f64,
+    pub per_decade: u32,
+    /// Number of bins (the last also holds the overflow).
+    pub bins: u32,
+}
+
+impl Bins {
+    /// Bin of `v`, None below the floor (or NaN).
+    #[inline]
+    pub fn bin(&self, v: f64) -> Option<usize> {
+        if !(v >= self.floor) {
+            return None;
+        }
+        let b = ((v / self.floor).log10() * self.per_decade as f64).floor();
+        Some((b.max(0.0) as usize).min(self.bins as usize - 1))
+    }
+
+    /// Edge k (k = 0..=bins).
+    pub fn edge(&self, k: f64) -> f64 {
+        self.floor * 10f64.powf(k / self.per_decade as f64)
+    }
+
+    /// The value below which a fraction q of `n` members lies, given the stored counts of a
+    /// cell: 0 where that rank falls among the members below the floor; log-linear
+    /// interpolation within a bin otherwise.
+    pub fn percentile(&self, counts: &[u32], n: u64, q: f64) -> f64 {
+        let stored: u64 = counts.iter().map(|c| *c as u64).sum();
+        let below = n.saturating_sub(stored) as f64;
+        let r = q * n as f64;
+        if r <= below || n == 0 {
+            return 0.0;
+        }
+        let mut cum = below;
+        for (b, &c) in counts.iter().enumerate() {
+            let c = c as f64;
+            if c > 0.0 && cum + c >= r {
+                let frac = ((r - cum) / c).clamp(0.0, 1.0);
+                return self.edge(b as f64 + frac);
+            }
+            cum += c;
+        }
+        self.edge(self.bins as f64)
+    }
+}
+
+/// One member's line of `members.csv`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MemberRow {
+    pub member: usize,
+    /// "ok" or "failed".
+    pub status: String,
+    /// Why it failed (empty when ok).
+    pub reason: String,
+    pub params: Vec<f64>,
+    pub posterior_row: Option<usize>,
+    pub runout_m: Option<f64>,
+    /// Released plus inflow volume (m³).
+    pub released_m3: Option<f64>,
+    /// Final volume, flowing and deposited (m³), with what was entrained.
+    pub final_volume_m3: Option<f64>,
+    pub deposited_m3: Option<f64>,
+    pub max_speed_m_s: Option<f64>,
+    pub max_depth_m: Option<f64>,
+    /// Wall time of the member (s): informative only, never used by the maps.
+    pub wall_s: f64,
+}
+
+impl MemberRow {
+    pub fn ok(&self) -> bool {
+        self.status == "ok"
+    }
+}
+
+/// Grid geometry as stored in a partial file (the CRS is not: it comes from the scene).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GridHeader {
+    pub ncols: usize,
+    pub nrows: usize,
+    pub x_min: f64,
+    pub y_min: f64,
+    pub cell: f64,
+}
+
+impl GridHeader {
+    pub fn of(g: &GridGeom) -> Self {
+        Self {
+            ncols: g.ncols,
+            nrows: g.nrows,
+            x_min: g.x_min,
+            y_min: g.y_min,
+            cell: g.cell,
+        }
+    }
+    pub fn cells(&self) -> usize {
+        self.ncols * self.nrows
+    }
+}
+
+/// What the accumulators are laid out for.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Layout {
+    pub grid: GridHeader,
+    pub thresholds: Vec<(Field, f64)>,
+    pub hists: Vec<(Field, Bins)>,
+}
+
+impl Layout {
+    fn tiles(&self) -> (usize, usize) {
+        (
+            self.grid.ncols.div_ceil(TILE),
+            self.grid.nrows.div_ceil(TILE),
+        )
+    }
+}
+
+/// The accumulated counts of a set of members.
+#[derive(Clone, Debug)]
+pub struct Accum {
+    pub layout: Layout,
+    /// Per threshold, per cell: members whose field exceeds the threshold.
+    pub exceed: Vec<Vec<u32>>,
+    /// Per histogram field, per tile: `TILE²·bins` counts, or None where nothing was stored.
+    pub hist: Vec<Vec<Option<Vec<u32>>>>,
+    /// Every member done (ok or failed), by index.
+    pub rows: BTreeMap<usize, MemberRow>,
+}
+
+impl Accum {
+    pub fn new(layout: Layout) -> Self {
+        let n = layout.grid.cells();
+        let (tx, ty) = layout.tiles();
+        Self {
+            exceed: vec![vec![0; n]; layout.thresholds.len()],
+            hist: vec![vec![None; tx * ty]; layout.hists.len()],
+            rows: BTreeMap::new(),
+            layout,
+        }
+    }
+
+    pub fn n_ok(&self) -> u64 {
+        self.rows.values().filter(|r| r.ok()).count() as u64
+    }
+
+    pub fn n_failed(&self) -> u64 {
+        self.rows.len() as u64 - self.n_ok()
+    }
+
+    /// Adds a member: its row, and (when it succeeded) its outcome's fields.
+    pub fn add(&mut self, row: MemberRow, outcome: Option<&Outcome>) {
+        debug_assert!(!self.rows.contains_key(&row.member));
+        if let Some(o) = outcome {
+            for (t, &(f, thr)) in self.layout.thresholds.iter().enumerate() {
+                for (c, v) in self.exceed[t].iter_mut().zip(f.values(o)) {
+                    *c += (*v > thr) as u32;
+                }
+            }
+            let g = self.layout.grid;
+            let (tx, _) = self.layout.tiles();
+            for (h, &(f, bins)) in self.layout.hists.iter().enumerate() {
+                let nb = bins.bins as usize;
+                for (c, v) in f.values(o).iter().enumerate() {
+                    let Some(b) = bins.bin(*v) else { continue };
+                    let (i, j) = (c % g.ncols, c / g.ncols);
+                    let tile = (j / TILE) * tx + i / TILE;
+                    let local = (j % TILE) * TILE + i % TILE;
+                    let t = self.hist[h][tile].get_or_insert_with(|| vec![0; TILE * TILE * nb]);
+                    t[local * nb + b] += 1;
+                }
+            }
+        }
+        self.rows.insert(row.member, row);
+    }
+
+    /// Adds another accumulator of the same layout (checked by the caller).
+    pub fn merge(&mut self, o: &Accum) {
+        for (a, b) in self.exceed.iter_mut().zip(&o.exceed) {
+            for (x, y) in a.iter_mut().zip(b) {
+                *x += y;
+            }
+        }
+        for (a, b) in self.hist.iter_mut().zip(&o.hist) {
+            for (ta, tb) in a.iter_mut().zip(b) {
+                if let Some(tb) = tb {
+                    match ta {
+                        Some(ta) => {
+                            for (x, y) in ta.iter_mut().zip(tb) {
+                                *x += y;
+                            }
+                        }
+                        None => *ta = Some(tb.clone()),
+                    }
+                }
+            }
+        }
+        for (k, r) in &o.rows {
+            self.rows.insert(*k, r.clone());
+        }
+    }
+
+    /// Histogram counts of cell c for histogram h (None: nothing stored, all below the floor).
+    pub fn cell_hist(&self, h: usize, c: usize) -> Option<&[u32]> {
+        let g = self.layout.grid;
+        let (tx, _) = self.layout.tiles();
+        let (i, j) = (c % g.ncols, c / g.ncols);
+        let nb = self.layout.hists[h].1.bins as usize;
+        let t = self.hist[h][(j / TILE) * tx + i / TILE].as_ref()?;
+        let local = (j % TILE) * TILE + i % TILE;
+        Some(&t[local * nb..(local + 1) * nb])
+    }
+
+    /// Bytes held by the counters (for the report).
+    pub fn counter_bytes(&self) -> usize {
+        let e: usize = self.exceed.iter().map(|v| v.len() * 4).sum();
+        let h: usize = self
+            .hist
+            .iter()
+            .flat_map(|t| t.iter().flatten())
+            .map(|t| t.len() * 4)
+            .sum();
+        e + h
+    }
+}
+
+/// The JSON header of a partial file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PartHeader {
+    pub granava_version: String,
+    /// Hash of the resolved ensemble, hex.
+    pub config_hash: String,
+    /// The ensemble file (absolute) and its member count (after `--members`).
+    pub ensemble: String,
+    pub members: usize,
+    /// Member range [start, end) this part is responsible for.
+    pub range: [usize; 2],
+    /// (K, N) for a shard.
+    pub shard: Option<[usize; 2]>,
+    /// False for a checkpoint (some members of the range may not be done yet).
+    pub complete: bool,
+    pub layout: Layout,
+    pub tile: usize,
+    pub n_ok: u64,
+    pub n_failed: u64,
+    pub param_names: Vec<String>,
+    pub rows: Vec<MemberRow>,
+}
+
+/// A partial file read back.
+pub struct Part {
+    pub header: PartHeader,
+    pub accum: Accum,
+}
+
+fn crc(header: &[u8], payload: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(header);
+    h.update(payload);
+    h.finalize()
+}
+
+/// Serialises an accumulator with its header (rows taken from the accumulator).
+pub fn encode(mut header: PartHeader, acc: &Accum) -> Vec<u8> {
+    header.rows = acc.rows.values().cloned().collect();
+    header.n_ok = acc.n_ok();
+    header.n_failed = acc.n_failed();
+    header.layout = acc.layout.clone();
+    header.tile = TILE;
+    let hj = serde_json::to_vec(&header).expect("the header serialises");
+    let mut payload: Vec<u8> = Vec::with_capacity(acc.counter_bytes() + 64);
+    for e in &acc.exceed {
+        for c in e {
+            payload.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    for tiles in &acc.hist {
+        let present = tiles.iter().filter(|t| t.is_some()).count() as u32;
+        payload.extend_from_slice(&present.to_le_bytes());
+        for (k, t) in tiles.iter().enumerate() {
+            if let Some(t) = t {
+                payload.extend_from_slice(&(k as u32).to_le_bytes());
+                for c in t {
+                    payload.extend_from_slice(&c.to_le_bytes());
+                }
+            }
+        }
+    }
+    let mut out = Vec::with_capacity(hj.len() + payload.len() + 32);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&(hj.len() as u64).to_le_bytes());
+    out.extend_from_slice(&hj);
+    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    out.extend_from_slice(&payload);
+    out.extend_from_slice(&crc(&hj, &payload).to_le_bytes());
+    out
+}
+
+/// Reads and checks a partial file: magic, version, lengths (truncation), checksum, layout.
+pub fn read_part(path: &Path) -> Result<Part, HazardError> {
+    let bad = |m: String| HazardError::Other(format!("{}: {m}", path.display()));
+    let bytes =
+        std::fs::read(path).map_err(|e| bad(format!("cannot read the partial file: {e}")))?;
+    decode(&bytes).map_err(|m| bad(m))
+}
+
+struct Cursor<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Cursor<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], String> {
+        if self.b.len() - self.at < n {
+            return Err(format!(
+                "truncated partial file: {} bytes, but its {what} needs {} more from byte {} (was the file copied or written completely?)",
+                self.b.len(),
+                n,
+                self.at
+            ));
+        }
+        let s = &self.b[self.at..self.at + n];
+        self.at += n;
+        Ok(s)
+    }
+    fn u32(&mut self, what: &str) -> Result<u32, String> {
+        Ok(u32::from_le_bytes(
+            self.take(4, what)?.try_into().expect("4 bytes"),
+        ))
+    }
+    fn u64(&mut self, what: &str) -> Result<u64, String> {
+        Ok(u64::from_le_bytes(
+            self.take(8, what)?.try_into().expect("8 bytes"),
+        ))
+    }
+}
+
+/// Decodes a partial file's bytes.
+pub fn decode(bytes: &[u8]) -> Result<Part, String> {
+    let mut c = Cursor { b: bytes, at: 0 };
+    let magic = c
+        .take(8, "magic number")
+        .map_err(|_| "not a granava partial file (too short for its magic number)".to_string())?;
+    if magic != MAGIC {
+        return Err("not a granava partial file (wrong magic number)".into());
+    }
+    let ver = c.u32("format version")?;
+    if ver != FORMAT_VERSION {
+        return Err(format!(
+            "partial file format version {ver}; this granava reads version {FORMAT_VERSION}"
+        ));
+    }
+    let hl = c.u64("header length")? as usize;
+    let hj = c.take(hl, "header")?;
+    let pl = c.u64("payload length")? as usize;
+    let payload = c.take(pl, "payload")?;
+    let stored = c.u32("checksum")?;
+    if c.at != bytes.len() {
+        return Err(format!(
+            "{} unexpected bytes after the checksum (corrupt file)",
+            bytes.len() - c.at
+        ));
+    }
+    let actual = crc(hj, payload);
+    if stored != actual {
+        return Err(format!(
+            "checksum mismatch (stored {stored:08x}, computed {actual:08x}): the file is corrupt; rerun its shard"
+        ));
+    }
+    let header: PartHeader =
+        serde_json::from_slice(hj).map_err(|e| format!("unreadable header: {e}"))?;
+    if header.tile != TILE {
+        return Err(format!("tile size {} (expected {TILE})", header.tile));
+    }
+    let layout = header.layout.clone();
+    let mut acc = Accum::new(layout.clone());
+    let mut p = Cursor { b: payload, at: 0 };
+    for e in acc.exceed.iter_mut() {
+        let raw = p.take(e.len() * 4, "exceedance counts")?;
+        for (x, ch) in e.iter_mut().zip(raw.chunks_exact(4)) {
+            *x = u32::from_le_bytes(ch.try_into().expect("4 bytes"));
+        }
+    }
+    for (h, (_, bins)) in layout.hists.iter().enumerate() {
+        let ntiles = acc.hist[h].len();
+        let present = p.u32("tile count")? as usize;
+        let per = TILE * TILE * bins.bins as usize;
+        for _ in 0..present {
+            let k = p.u32("tile index")? as usize;
+            if k >= ntiles || acc.hist[h][k].is_some() {
+                return Err(format!("bad histogram tile index {k}"));
+            }
+            let raw = p.take(per * 4, "histogram tile")?;
+            acc.hist[h][k] = Some(
+                raw.chunks_exact(4)
+                    .map(|ch| u32::from_le_bytes(ch.try_into().expect("4 bytes")))
+                    .collect(),
+            );
+        }
+    }
+    if p.at != payload.len() {
+        return Err("payload longer than its layout (corrupt file)".into());
+    }
+    for r in &header.rows {
+        if r.member < header.range[0] || r.member >= header.range[1] {
+            return Err(format!(
+                "member {} lies outside the part's range {}..{}",
+                r.member, header.range[0], header.range[1]
+            ));
+        }
+        if acc.rows.insert(r.member, r.clone()).is_some() {
+            return Err(format!("member {} is listed twice", r.member));
+        }
+    }
+    if acc.n_ok() != header.n_ok || acc.n_failed() != header.n_failed {
+        return Err("member counts disagree with the member rows (corrupt file)".into());
+    }
+    Ok(Part { header, accum: acc })
+}
+
+/// Writes index sets as ranges: "3, 7–9, 12".
+pub fn ranges_text(idx: &[usize]) -> String {
+    let mut out: Vec<String> = Vec::new();
+    let mut k = 0;
+    while k < idx.len() {
+        let start = idx[k];
+        let mut end = start;
+        while k + 1 < idx.len() && idx[k + 1] == end + 1 {
+            k += 1;
+            end = idx[k];
+        }
+        out.push(if start == end {
+            format!("{start}")
+        } else {
+            format!("{start}–{end}")
+        });
+        k += 1;
+    }
+    out.join(", ")
+}

@@ -1,0 +1,698 @@
+//! `granava hazard` and `granava merge`: ensembles of simulations over uncertain inputs,
+//! streamed into per-cell integer accumulators, and the probabilistic hazard maps made from them.
+//!
+//! # The ensemble file
+//!
+//! ```toml
+//! scene = "avakot.toml"            # the base scene, relative to this file
+//! members = 1000                   # number of members (`--members M` overrides it)
+//! seed = 2026                      # seed of every draw
+//! design = "latin_hypercube"       # monte_carlo | latin_hypercube (default) | sobol
+//! site = "../observations/avakot-twin/site.toml"  # optional: its observed outline is drawn
+//!
+//! [[input]]                        # any number; any numeric scene value by its dotted name
+//! name = "friction.mu"
+//! dist = { dist = "truncnormal", mean = 0.155, sd = 0.02, min = 0.1, max = 0.25 }
+//!
+//! [posterior]                      # optional: draws of a `granava calibrate` posterior
+//! csv = "../results/calib/posterior.csv"
+//!
+//! [[threshold]]                    # exceedance probability maps P(field > value)
+//! field = "peak_pressure_kpa"
+//! values = [1.0, 3.0, 30.0]
+//!
+//! [[percentile]]                   # percentile maps of a field (q in (0, 100))
+//! field = "peak_depth_m"
+//! values = [50, 90]
+//!
+//! [output]
+//! format = "geotiff"               # or "ascii"
+//! checkpoint_every = 50            # members between checkpoints (default 50)
+//! precision = 0.02                 # target standard error of a probability (default 0.02)
+//! ```
+//!
+//! Unknown keys are rejected everywhere. Distributions are those of [`crate::sampling::Dist`]
+//! (uniform, normal, truncnormal, lognormal, triangular). Fields: `peak_pressure_kpa`,
+//! `peak_depth_m`, `peak_speed_m_s`, `deposit_depth_m` (the names of `granava run`'s rasters);
+//! "reached" is `peak_depth_m > 0.01`.
+//!
+//! A posterior CSV has a header `draw,chain,<dotted names...>,log_posterior`; every column but
+//! `draw`, `chain` and `log_posterior` is a scene value. Member i takes row ⌊u_i · rows⌋ with
+//! u_i the last coordinate of its design point (so Latin hypercube and Sobol designs stratify
+//! over the rows too); a name may not be both an `[[input]]` and a posterior column.
+//!
+//! # Reproducible, splittable, resumable
+//!
+//! Member i's inputs depend only on (design, seed, members, i) ([`crate::sampling::design_point`]),
+//! and each member's result is added into integer counters (exceedance counts per threshold and
+//! cell, histogram bin counts per cell), so the maps do not depend on the thread count, the order
+//! in which members finish, or on how the members were split into shards. Shard K of N (1-based)
+//! runs the members `floor((K-1)·M/N) .. floor(K·M/N)` (a contiguous block) and writes
+//! `part-KKKK-of-NNNN.gvpart` ([`accum`] describes the format); `granava merge` adds the parts.
+
+pub mod accum;
+pub mod maps;
+pub mod merge;
+pub mod run;
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{self, ConfigError, SceneFile};
+use crate::io::RasterFormat;
+use crate::sampling::{Design, Dist, SOBOL_MAX_DIMS, design_point};
+use crate::scene::Scene;
+use crate::site::Site;
+use crate::terrain::Polygon;
+
+/// An ensemble error; the message names the file and says what to change.
+#[derive(Debug, thiserror::Error)]
+pub enum HazardError {
+    #[error("{path}: {msg}")]
+    Invalid { path: PathBuf, msg: String },
+    #[error("{path}: {source}")]
+    Toml {
+        path: PathBuf,
+        source: Box<toml::de::Error>,
+    },
+    #[error("{0}")]
+    Other(String),
+}
+
+pub(crate) fn invalid(path: &Path, msg: impl Into<String>) -> HazardError {
+    HazardError::Invalid {
+        path: path.to_path_buf(),
+        msg: msg.into(),
+    }
+}
+
+/// The ensemble file as written.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnsembleFile {
+    /// Base scene file (relative to the ensemble file).
+    pub scene: PathBuf,
+    pub members: usize,
+    pub seed: u64,
+    #[serde(default)]
+    pub design: Design,
+    /// Site file whose observed outline is drawn on the maps.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub site: Option<PathBuf>,
+    #[serde(default, rename = "input", skip_serializing_if = "Vec::is_empty")]
+    pub inputs: Vec<InputCfg>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub posterior: Option<PosteriorCfg>,
+    #[serde(default, rename = "threshold", skip_serializing_if = "Vec::is_empty")]
+    pub thresholds: Vec<ThresholdCfg>,
+    #[serde(default, rename = "percentile", skip_serializing_if = "Vec::is_empty")]
+    pub percentiles: Vec<PercentileCfg>,
+    #[serde(default)]
+    pub output: HazardOutputCfg,
+}
+
+/// One uncertain input: a numeric scene value by dotted name, and its distribution.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputCfg {
+    pub name: String,
+    pub dist: Dist,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PosteriorCfg {
+    /// A `posterior.csv` written by `granava calibrate` (relative to the ensemble file).
+    pub csv: PathBuf,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThresholdCfg {
+    pub field: String,
+    pub values: Vec<f64>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PercentileCfg {
+    pub field: String,
+    /// Percentiles in (0, 100).
+    pub values: Vec<f64>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HazardOutputCfg {
+    pub format: RasterFormat,
+    /// Members between two checkpoints.
+    pub checkpoint_every: usize,
+    /// Target standard error of a probability, for the "members needed" line of the report.
+    pub precision: f64,
+}
+
+impl Default for HazardOutputCfg {
+    fn default() -> Self {
+        Self {
+            format: RasterFormat::GeoTiff,
+            checkpoint_every: 50,
+            precision: 0.02,
+        }
+    }
+}
+
+/// A per-cell field of an outcome that maps can be made of.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Field {
+    PeakPressureKpa,
+    PeakDepthM,
+    PeakSpeedMS,
+    DepositDepthM,
+}
+
+impl Field {
+    pub const ALL: [Field; 4] = [
+        Field::PeakPressureKpa,
+        Field::PeakDepthM,
+        Field::PeakSpeedMS,
+        Field::DepositDepthM,
+    ];
+
+    /// The name used in files (as `granava run` names its rasters).
+    pub fn name(self) -> &'static str {
+        match self {
+            Field::PeakPressureKpa => "peak_pressure_kpa",
+            Field::PeakDepthM => "peak_depth_m",
+            Field::PeakSpeedMS => "peak_speed_m_s",
+            Field::DepositDepthM => "deposit_depth_m",
+        }
+    }
+
+    /// Words and unit, for titles.
+    pub fn label(self) -> (&'static str, &'static str) {
+        match self {
+            Field::PeakPressureKpa => ("peak pressure", "kPa"),
+            Field::PeakDepthM => ("peak flow depth", "m"),
+            Field::PeakSpeedMS => ("peak speed", "m/s"),
+            Field::DepositDepthM => ("deposit depth", "m"),
+        }
+    }
+
+    pub fn parse(s: &str) -> Result<Field, String> {
+        Field::ALL
+            .into_iter()
+            .find(|f| f.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Field::ALL.iter().map(|f| f.name()).collect();
+                format!(
+                    "unknown field `{s}`; valid fields are: {} (for \"reached\" use peak_depth_m > 0.01)",
+                    names.join(", ")
+                )
+            })
+    }
+
+    /// Fixed histogram bins of the field (see [`accum::Bins`]): values from `floor` to
+    /// `floor · 10^(bins/per_decade)`, 20 bins per decade (12 % wide).
+    pub fn bins(self) -> accum::Bins {
+        let (floor, decades) = match self {
+            // 1 cm to 100 m.
+            Field::PeakDepthM | Field::DepositDepthM => (0.01, 4),
+            // 0.1 m/s to 1,000 m/s.
+            Field::PeakSpeedMS => (0.1, 4),
+            // 0.01 kPa to 10 MPa.
+            Field::PeakPressureKpa => (0.01, 6),
+        };
+        accum::Bins {
+            floor,
+            per_decade: 20,
+            bins: 20 * decades,
+        }
+    }
+
+    /// The field's values in an outcome.
+    pub fn values(self, o: &crate::solver::Outcome) -> &[f64] {
+        match self {
+            Field::PeakPressureKpa => &o.peak_pressure_kpa,
+            Field::PeakDepthM => &o.peak_depth,
+            Field::PeakSpeedMS => &o.peak_speed,
+            Field::DepositDepthM => &o.final_depth,
+        }
+    }
+}
+
+/// Formats a number minimally: 1, 3, 30, 0.5 (Rust's shortest round-trip form).
+pub fn fmt_min(v: f64) -> String {
+    format!("{v}")
+}
+
+/// Draws of a calibration posterior.
+#[derive(Clone, Debug)]
+pub struct Posterior {
+    pub path: PathBuf,
+    pub names: Vec<String>,
+    pub rows: Vec<Vec<f64>>,
+    /// FNV-1a hash of the file's bytes.
+    pub hash: u64,
+}
+
+/// A checked ensemble: the file with absolute paths, the base scene resolved, every name checked.
+#[derive(Clone, Debug)]
+pub struct Ensemble {
+    pub path: PathBuf,
+    pub file: EnsembleFile,
+    pub scene_path: PathBuf,
+    pub scene_file: SceneFile,
+    pub scene: Scene,
+    pub site: Option<Site>,
+    pub posterior: Option<Posterior>,
+    /// (field, threshold) pairs, in file order.
+    pub thresholds: Vec<(Field, f64)>,
+    /// Fields with percentile maps, and their percentiles.
+    pub percentiles: Vec<(Field, Vec<f64>)>,
+    /// Names of the members' parameters: the inputs, then the posterior columns.
+    pub param_names: Vec<String>,
+    /// Hash of everything that determines the members' counts (see [`Ensemble::canonical`]).
+    pub hash: u64,
+}
+
+/// FNV-1a, 64 bits: a stable hash of bytes (identity of configurations, not security).
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+fn abs(base: &Path, p: &Path) -> PathBuf {
+    let j = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    };
+    std::path::absolute(&j).unwrap_or(j)
+}
+
+fn check_name(path: &Path, what: &str, name: &str) -> Result<(), HazardError> {
+    if name.trim().is_empty() || name.split('.').any(|s| s.trim().is_empty()) {
+        return Err(invalid(
+            path,
+            format!("{what}: `name` = {name:?} is not a dotted scene name like friction.mu"),
+        ));
+    }
+    Ok(())
+}
+
+impl Ensemble {
+    /// Reads and checks an ensemble file; `members` overrides its `members`.
+    pub fn load(path: &Path, members: Option<usize>) -> Result<Ensemble, HazardError> {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            invalid(
+                path,
+                format!("cannot read the ensemble file: {e}; check the path"),
+            )
+        })?;
+        let mut file: EnsembleFile = toml::from_str(&text).map_err(|e| HazardError::Toml {
+            path: path.to_path_buf(),
+            source: Box::new(e),
+        })?;
+        let path = std::path::absolute(path).unwrap_or(path.to_path_buf());
+        let path = path.as_path();
+        if let Some(m) = members {
+            file.members = m;
+        }
+        if file.members == 0 {
+            return Err(invalid(path, "`members` must be at least 1"));
+        }
+        if file.members > u32::MAX as usize {
+            return Err(invalid(path, "`members` must be below 2^32"));
+        }
+        let base = path.parent().unwrap_or(Path::new("."));
+        file.scene = abs(base, &file.scene);
+        if let Some(s) = &mut file.site {
+            *s = abs(base, s);
+        }
+        if let Some(p) = &mut file.posterior {
+            p.csv = abs(base, &p.csv);
+        }
+        let o = &file.output;
+        if o.checkpoint_every == 0 {
+            return Err(invalid(
+                path,
+                "`output.checkpoint_every` must be at least 1",
+            ));
+        }
+        if !(o.precision > 0.0 && o.precision < 0.5) {
+            return Err(invalid(
+                path,
+                format!(
+                    "`output.precision` is a standard error of a probability, in (0, 0.5); got {}",
+                    o.precision
+                ),
+            ));
+        }
+        let scene_path = file.scene.clone();
+        let (scene_file, scene) = config::load_scene(&scene_path, &[])
+            .map_err(|e| invalid(path, format!("`scene` = {}: {e}", scene_path.display())))?;
+
+        // Thresholds and percentiles.
+        if file.thresholds.is_empty() && file.percentiles.is_empty() {
+            return Err(invalid(
+                path,
+                "nothing to map: add a [[threshold]] (field, values) or a [[percentile]]",
+            ));
+        }
+        let mut thresholds = Vec::new();
+        for (k, t) in file.thresholds.iter().enumerate() {
+            let f = Field::parse(&t.field)
+                .map_err(|m| invalid(path, format!("threshold[{k}]: {m}")))?;
+            if t.values.is_empty() {
+                return Err(invalid(path, format!("threshold[{k}]: `values` is empty")));
+            }
+            for &v in &t.values {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(invalid(
+                        path,
+                        format!(
+                            "threshold[{k}] ({}): {v} is not a finite value ≥ 0",
+                            t.field
+                        ),
+                    ));
+                }
+                if thresholds.contains(&(f, v)) {
+                    return Err(invalid(
+                        path,
+                        format!("threshold {} > {v} is given twice", t.field),
+                    ));
+                }
+                thresholds.push((f, v));
+            }
+        }
+        let mut percentiles: Vec<(Field, Vec<f64>)> = Vec::new();
+        for (k, p) in file.percentiles.iter().enumerate() {
+            let f = Field::parse(&p.field)
+                .map_err(|m| invalid(path, format!("percentile[{k}]: {m}")))?;
+            if p.values.is_empty() {
+                return Err(invalid(path, format!("percentile[{k}]: `values` is empty")));
+            }
+            if let Some(q) = p.values.iter().find(|q| !(**q > 0.0 && **q < 100.0)) {
+                return Err(invalid(
+                    path,
+                    format!("percentile[{k}] ({}): {q} is not in (0, 100)", p.field),
+                ));
+            }
+            match percentiles.iter_mut().find(|(g, _)| *g == f) {
+                Some((_, qs)) => {
+                    for q in &p.values {
+                        if !qs.contains(q) {
+                            qs.push(*q);
+                        }
+                    }
+                }
+                None => percentiles.push((f, p.values.clone())),
+            }
+        }
+
+        // Inputs: valid distributions, names the scene takes, the grid unchanged.
+        let mut names: Vec<String> = Vec::new();
+        for (k, inp) in file.inputs.iter().enumerate() {
+            let what = format!("input[{k}] `{}`", inp.name);
+            check_name(path, &what, &inp.name)?;
+            inp.dist
+                .validate()
+                .map_err(|m| invalid(path, format!("{what}: distribution: {m}")))?;
+            if names.contains(&inp.name) {
+                return Err(invalid(path, format!("{what} is given twice")));
+            }
+            check_param(
+                path,
+                &what,
+                &scene_path,
+                &scene,
+                &inp.name,
+                inp.dist.quantile(0.5),
+            )?;
+            names.push(inp.name.clone());
+        }
+        let posterior = match &file.posterior {
+            None => None,
+            Some(p) => {
+                let post = read_posterior(path, &p.csv)?;
+                for (c, n) in post.names.iter().enumerate() {
+                    let what = format!("posterior column `{n}`");
+                    check_name(path, &what, n)?;
+                    if names.contains(n) {
+                        return Err(invalid(
+                            path,
+                            format!(
+                                "`{n}` is both an [[input]] and a column of the posterior {}; drop one",
+                                post.path.display()
+                            ),
+                        ));
+                    }
+                    check_param(path, &what, &scene_path, &scene, n, post.rows[0][c])?;
+                    names.push(n.clone());
+                }
+                Some(post)
+            }
+        };
+        let dims = file.inputs.len() + posterior.is_some() as usize;
+        if file.design == Design::Sobol && dims > SOBOL_MAX_DIMS {
+            return Err(invalid(
+                path,
+                format!("a Sobol design takes at most {SOBOL_MAX_DIMS} inputs, got {dims}"),
+            ));
+        }
+        if file.design == Design::Sobol && file.members > u32::MAX as usize {
+            return Err(invalid(path, "too many members for a Sobol design"));
+        }
+
+        let site = match &file.site {
+            None => None,
+            Some(s) => {
+                let site = Site::load(s)
+                    .map_err(|e| invalid(path, format!("`site` = {}: {e}", s.display())))?;
+                if !site.geom.same_grid(&scene.dem.geom) {
+                    return Err(invalid(
+                        path,
+                        format!(
+                            "`site` = {}: its scene's grid differs from the ensemble's scene grid",
+                            s.display()
+                        ),
+                    ));
+                }
+                Some(site)
+            }
+        };
+
+        let mut ens = Ensemble {
+            path: path.to_path_buf(),
+            file,
+            scene_path,
+            scene_file,
+            scene,
+            site,
+            posterior,
+            thresholds,
+            percentiles,
+            param_names: names,
+            hash: 0,
+        };
+        ens.hash = fnv1a64(ens.canonical().as_bytes());
+        Ok(ens)
+    }
+
+    /// Everything that determines the accumulated counts, as text: the granava version, the
+    /// resolved base scene, the inputs, the posterior (path and content hash), members, seed,
+    /// design, thresholds, percentile fields and their bins. Output settings, the site and the
+    /// percentiles asked for (computed from the histograms) are not part of it.
+    pub fn canonical(&self) -> String {
+        let f = &self.file;
+        let mut s = format!(
+            "{}\nmembers = {}\nseed = {}\ndesign = {:?}\n",
+            crate::cli::VERSION_LINE,
+            f.members,
+            f.seed,
+            f.design
+        );
+        for i in &f.inputs {
+            s += &format!("input {} = {:?}\n", i.name, i.dist);
+        }
+        if let Some(p) = &self.posterior {
+            s += &format!(
+                "posterior {} {:016x} {}\n",
+                p.path.display(),
+                p.hash,
+                p.names.join(",")
+            );
+        }
+        for (fl, v) in &self.thresholds {
+            s += &format!("threshold {} > {v:?}\n", fl.name());
+        }
+        for (fl, _) in &self.percentiles {
+            s += &format!("histogram {} {:?}\n", fl.name(), fl.bins());
+        }
+        s += "scene:\n";
+        s += &self.scene_file.to_toml();
+        s
+    }
+
+    /// The resolved ensemble as TOML (`ensemble.resolved.toml`).
+    pub fn resolved_toml(&self) -> String {
+        let body = toml::to_string_pretty(&self.file)
+            .unwrap_or_else(|e| format!("# could not serialise the ensemble: {e}\n"));
+        format!(
+            "# {}\n# resolved ensemble (paths absolute); config hash {:016x}\n{body}",
+            crate::cli::VERSION_LINE,
+            self.hash
+        )
+    }
+
+    /// Number of members.
+    pub fn members(&self) -> usize {
+        self.file.members
+    }
+
+    /// Member i's parameter values (inputs, then posterior columns) and its posterior row:
+    /// a function of (design, seed, members, i) only.
+    pub fn member_params(&self, i: usize) -> (Vec<f64>, Option<usize>) {
+        let f = &self.file;
+        let dims = f.inputs.len() + self.posterior.is_some() as usize;
+        let u = design_point(f.design, f.seed, f.members, i, dims);
+        let mut v: Vec<f64> = f
+            .inputs
+            .iter()
+            .zip(&u)
+            .map(|(inp, u)| inp.dist.quantile(*u))
+            .collect();
+        let row = self.posterior.as_ref().map(|p| {
+            let r = ((u[dims - 1] * p.rows.len() as f64).floor() as usize).min(p.rows.len() - 1);
+            v.extend_from_slice(&p.rows[r]);
+            r
+        });
+        (v, row)
+    }
+
+    /// The release outline and the observed outline (if a site gives one).
+    pub fn outlines(&self) -> (&[Polygon], &[Polygon]) {
+        (
+            &self.scene.release_outline,
+            self.site
+                .as_ref()
+                .and_then(|s| s.affected.as_deref())
+                .unwrap_or(&[]),
+        )
+    }
+
+    /// Members of shard k (1-based) of n: `floor((k-1)·M/n) .. floor(k·M/n)`.
+    pub fn shard_range(&self, k: usize, n: usize) -> std::ops::Range<usize> {
+        shard_range(self.members(), k, n)
+    }
+}
+
+/// Members of shard k (1-based) of n out of m: `floor((k-1)·m/n) .. floor(k·m/n)`.
+pub fn shard_range(m: usize, k: usize, n: usize) -> std::ops::Range<usize> {
+    let at = |k: usize| ((k as u128 * m as u128) / n as u128) as usize;
+    at(k - 1)..at(k)
+}
+
+/// Checks that the scene takes `name` as a number (at `value`) and that it keeps the grid.
+fn check_param(
+    path: &Path,
+    what: &str,
+    scene_path: &Path,
+    scene: &Scene,
+    name: &str,
+    value: f64,
+) -> Result<(), HazardError> {
+    let ov = [(name.to_string(), toml::Value::Float(value))];
+    let sf = config::read_scene_file(scene_path, &ov).map_err(|e| {
+        invalid(
+            path,
+            format!(
+                "{what}: the scene does not accept this parameter (is the name right, and is it a number?): {e}"
+            ),
+        )
+    })?;
+    let sc = sf.resolve(scene_path).map_err(|e: ConfigError| {
+        invalid(
+            path,
+            format!("{what}: the scene rejects its median value {value}: {e}"),
+        )
+    })?;
+    if !sc.dem.geom.same_grid(&scene.dem.geom) {
+        return Err(invalid(
+            path,
+            format!("{what} changes the scene's grid; terrain grids cannot vary in an ensemble"),
+        ));
+    }
+    Ok(())
+}
+
+/// Reads a posterior CSV (`draw,chain,<names...>,log_posterior`).
+pub fn read_posterior(ens: &Path, csv_path: &Path) -> Result<Posterior, HazardError> {
+    let bytes = std::fs::read(csv_path).map_err(|e| {
+        invalid(
+            ens,
+            format!(
+                "posterior: cannot read {}: {e}; `granava calibrate` with a Bayesian method writes it",
+                csv_path.display()
+            ),
+        )
+    })?;
+    let bad = |m: String| invalid(ens, format!("posterior {}: {m}", csv_path.display()));
+    let mut rd = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .trim(csv::Trim::All)
+        .from_reader(bytes.as_slice());
+    let header = rd
+        .headers()
+        .map_err(|e| bad(format!("bad header: {e}")))?
+        .clone();
+    let cols: Vec<(usize, String)> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| !matches!(*h, "draw" | "chain" | "log_posterior"))
+        .map(|(k, h)| (k, h.to_string()))
+        .collect();
+    if cols.is_empty() {
+        return Err(bad(
+            "no parameter column (expected draw,chain,<dotted names...>,log_posterior)".into(),
+        ));
+    }
+    let mut rows = Vec::new();
+    for (r, rec) in rd.records().enumerate() {
+        let rec = rec.map_err(|e| bad(format!("row {}: {e}", r + 1)))?;
+        let mut row = Vec::with_capacity(cols.len());
+        for (k, name) in &cols {
+            let s = rec.get(*k).unwrap_or("");
+            let v: f64 = s.parse().map_err(|_| {
+                bad(format!(
+                    "row {} (line {}), column `{name}`: {s:?} is not a number",
+                    r + 1,
+                    r + 2
+                ))
+            })?;
+            if !v.is_finite() {
+                return Err(bad(format!(
+                    "row {}, column `{name}`: {v} is not finite",
+                    r + 1
+                )));
+            }
+            row.push(v);
+        }
+        rows.push(row);
+    }
+    if rows.is_empty() {
+        return Err(bad("no draws (the file has a header only)".into()));
+    }
+    Ok(Posterior {
+        path: csv_path.to_path_buf(),
+        names: cols.into_iter().map(|(_, n)| n).collect(),
+        rows,
+        hash: fnv1a64(&bytes),
+    })
+}

@@ -1,0 +1,331 @@
+//! Running the members of an ensemble (or of one shard) in parallel, with checkpoints.
+//!
+//! Each member builds its scene from the base scene and its overrides, runs the solver and is
+//! added to the accumulators under a lock (integer additions: the order does not matter). Every
+//! `output.checkpoint_every` members the accumulators and the set of members done are written
+//! atomically to `checkpoint.gvpart` (`checkpoint-KKKK-of-NNNN.gvpart` for a shard); `--resume`
+//! reads it back and runs only the members not done. A member that fails (the scene rejects its
+//! values, the solver diverges, or anything panics) is recorded with its reason and left out of
+//! the counts.
+
+use std::panic::AssertUnwindSafe;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::accum::{self, Accum, Layout, MemberRow, PartHeader};
+use super::{Ensemble, HazardError};
+use crate::config;
+use crate::observe;
+use crate::scene::Scene;
+use crate::solver::{self, Outcome, RunOptions};
+use crate::terrain::GridGeom;
+
+/// Environment variable that stops a run after this many members (a simulated kill, for tests:
+/// the checkpoint is written and the command fails; `--resume` carries on).
+pub const STOP_AFTER_ENV: &str = "GRANAVA_HAZARD_STOP_AFTER";
+
+/// The accumulator layout of an ensemble.
+pub fn layout(ens: &Ensemble) -> Layout {
+    Layout {
+        grid: accum::GridHeader::of(&ens.scene.dem.geom),
+        thresholds: ens.thresholds.clone(),
+        hists: ens
+            .percentiles
+            .iter()
+            .map(|(f, _)| (*f, f.bins()))
+            .collect(),
+    }
+}
+
+/// `part-KKKK-of-NNNN.gvpart`.
+pub fn part_name(k: usize, n: usize) -> String {
+    format!("part-{k:04}-of-{n:04}.gvpart")
+}
+
+/// The checkpoint's file name.
+pub fn checkpoint_name(shard: Option<(usize, usize)>) -> String {
+    match shard {
+        None => "checkpoint.gvpart".into(),
+        Some((k, n)) => format!("checkpoint-{k:04}-of-{n:04}.gvpart"),
+    }
+}
+
+/// The header of a part written for `ens`.
+pub fn header(
+    ens: &Ensemble,
+    range: std::ops::Range<usize>,
+    shard: Option<(usize, usize)>,
+    complete: bool,
+) -> PartHeader {
+    PartHeader {
+        granava_version: crate::cli::VERSION_LINE.to_string(),
+        config_hash: format!("{:016x}", ens.hash),
+        ensemble: ens.path.display().to_string(),
+        members: ens.members(),
+        range: [range.start, range.end],
+        shard: shard.map(|(k, n)| [k, n]),
+        complete,
+        layout: layout(ens),
+        tile: accum::TILE,
+        n_ok: 0,
+        n_failed: 0,
+        param_names: ens.param_names.clone(),
+        rows: Vec::new(),
+    }
+}
+
+fn same_grid(a: &GridGeom, b: &GridGeom) -> bool {
+    a.same_grid(b)
+}
+
+/// Builds member i's scene: the base scene with the member's values. When only physics
+/// sections change (friction, numerics, material, snow, erosion, deposition) the base scene's
+/// arrays are reused; otherwise the scene is resolved again (reading its files).
+fn member_scene(ens: &Ensemble, params: &[f64]) -> Result<(Scene, f64), String> {
+    let ov: Vec<(String, toml::Value)> = ens
+        .param_names
+        .iter()
+        .zip(params)
+        .map(|(n, v)| (n.clone(), toml::Value::Float(*v)))
+        .collect();
+    let base = &ens.scene_file;
+    let sf = config::read_scene_file(&ens.scene_path, &ov).map_err(|e| e.to_string())?;
+    let arrays_same = tv(&sf.terrain) == tv(&base.terrain)
+        && tv(&sf.release) == tv(&base.release)
+        && tv(&sf.erodible) == tv(&base.erodible)
+        && tv(&sf.output) == tv(&base.output);
+    let thr = sf.output.pressure_threshold_kpa;
+    if !arrays_same {
+        let sc = sf.resolve(&ens.scene_path).map_err(|e| e.to_string())?;
+        if !same_grid(&sc.dem.geom, &ens.scene.dem.geom) {
+            return Err("the member's values change the scene's grid".into());
+        }
+        return Ok((sc, thr));
+    }
+    sf.numerics.validate()?;
+    sf.friction.validate()?;
+    sf.snow.validate()?;
+    sf.erosion.validate()?;
+    sf.deposition.validate()?;
+    let rho = sf.material.density_kg_m3;
+    if !(rho > 0.0 && rho < 2000.0) {
+        return Err(format!(
+            "material.density_kg_m3 must be in (0, 2000), got {rho}"
+        ));
+    }
+    let mut sc = ens.scene.clone();
+    sc.friction = sf.friction.clone();
+    sc.numerics = sf.numerics.clone();
+    sc.density_kg_m3 = rho;
+    sc.snow = sf.snow.clone();
+    sc.erosion = sf.erosion.clone();
+    sc.deposition = sf.deposition.clone();
+    Ok((sc, thr))
+}
+
+/// A scene section in TOML form, for comparing sections.
+fn tv<T: serde::Serialize>(v: &T) -> Option<toml::Value> {
+    toml::Value::try_from(v).ok()
+}
+
+/// Runs member i: its row, and its outcome when it succeeded.
+pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
+    let (params, posterior_row) = ens.member_params(i);
+    let t0 = Instant::now();
+    let result = std::panic::catch_unwind(AssertUnwindSafe(
+        || -> Result<(Outcome, Option<f64>), String> {
+            let (scene, thr) = member_scene(ens, &params)?;
+            let o =
+                solver::run(&scene, &RunOptions::default(), &mut ()).map_err(|e| e.to_string())?;
+            let mask = observe::affected_mask(&o, thr);
+            let runout = observe::runout_m(&scene, &mask);
+            Ok((o, runout))
+        },
+    ));
+    let wall_s = t0.elapsed().as_secs_f64();
+    let mut row = MemberRow {
+        member: i,
+        status: "ok".into(),
+        reason: String::new(),
+        params,
+        posterior_row,
+        runout_m: None,
+        released_m3: None,
+        final_volume_m3: None,
+        deposited_m3: None,
+        max_speed_m_s: None,
+        max_depth_m: None,
+        wall_s,
+    };
+    let fail = |row: &mut MemberRow, why: String| {
+        row.status = "failed".into();
+        row.reason = why.replace(['\n', '\r'], " ");
+    };
+    match result {
+        Ok(Ok((o, runout))) => {
+            let b = &o.budget;
+            row.runout_m = runout;
+            row.released_m3 = Some(b.released_m3 + b.inflow_m3);
+            row.final_volume_m3 = Some(b.flowing_m3 + b.deposited_m3);
+            row.deposited_m3 = Some(b.deposited_m3);
+            row.max_speed_m_s = Some(o.max_speed_m_s);
+            row.max_depth_m = Some(o.max_depth_m);
+            (row, Some(o))
+        }
+        Ok(Err(e)) => {
+            fail(&mut row, e);
+            (row, None)
+        }
+        Err(p) => {
+            let msg = p
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "unknown panic".into());
+            fail(&mut row, format!("internal error (panic): {msg}"));
+            (row, None)
+        }
+    }
+}
+
+/// What to run.
+pub struct Request<'a> {
+    pub ens: &'a Ensemble,
+    pub out: &'a Path,
+    /// (K, N), 1-based.
+    pub shard: Option<(usize, usize)>,
+    pub resume: bool,
+    /// Stop after this many members (a simulated kill); None: from [`STOP_AFTER_ENV`].
+    pub stop_after: Option<usize>,
+}
+
+/// What a run did.
+pub struct RunResult {
+    pub accum: Accum,
+    pub range: std::ops::Range<usize>,
+    /// Members done before this run (from the checkpoint).
+    pub resumed: usize,
+    /// Members run now.
+    pub ran: usize,
+    pub wall_s: f64,
+    /// True when the run stopped early (the checkpoint holds what was done).
+    pub stopped: bool,
+    pub checkpoint: PathBuf,
+}
+
+/// Runs the members of the request not done yet. `on_start(pending)` is called once,
+/// `on_done(row)` after each member.
+pub fn run(
+    req: &Request,
+    on_start: &dyn Fn(usize),
+    on_done: &(dyn Fn(&MemberRow) + Sync),
+) -> Result<RunResult, HazardError> {
+    let ens = req.ens;
+    let range = match req.shard {
+        None => 0..ens.members(),
+        Some((k, n)) => ens.shard_range(k, n),
+    };
+    std::fs::create_dir_all(req.out).map_err(|e| {
+        HazardError::Other(format!(
+            "creating the output directory {}: {e}",
+            req.out.display()
+        ))
+    })?;
+    let ckpt = req.out.join(checkpoint_name(req.shard));
+    let mut acc = Accum::new(layout(ens));
+    if req.resume {
+        let from = if ckpt.is_file() {
+            Some(ckpt.clone())
+        } else {
+            req.shard
+                .map(|(k, n)| req.out.join(part_name(k, n)))
+                .filter(|p| p.is_file())
+        };
+        if let Some(p) = from {
+            let part = accum::read_part(&p)?;
+            let h = &part.header;
+            let want = format!("{:016x}", ens.hash);
+            if h.config_hash != want {
+                return Err(HazardError::Other(format!(
+                    "{}: written for a different ensemble configuration (config hash {}, now {want}); run without --resume to start again, or restore the ensemble it was made with",
+                    p.display(),
+                    h.config_hash
+                )));
+            }
+            if h.range != [range.start, range.end] || part.accum.layout != acc.layout {
+                return Err(HazardError::Other(format!(
+                    "{}: covers members {}..{}, this run {}..{}; resume with the same --shard",
+                    p.display(),
+                    h.range[0],
+                    h.range[1],
+                    range.start,
+                    range.end
+                )));
+            }
+            acc = part.accum;
+        }
+    }
+    let resumed = acc.rows.len();
+    let pending: Vec<usize> = range
+        .clone()
+        .filter(|i| !acc.rows.contains_key(i))
+        .collect();
+    let stop_after = req.stop_after.or_else(|| {
+        std::env::var(STOP_AFTER_ENV)
+            .ok()
+            .and_then(|s| s.trim().parse().ok())
+    });
+    on_start(pending.len());
+    let every = ens.file.output.checkpoint_every;
+    let state = Mutex::new((acc, 0usize, None::<HazardError>));
+    let started = AtomicUsize::new(0);
+    let skipped = AtomicUsize::new(0);
+    let t0 = Instant::now();
+    let write_ckpt = |acc: &Accum| -> Result<(), HazardError> {
+        let bytes = accum::encode(header(ens, range.clone(), req.shard, false), acc);
+        crate::io::write_bytes_atomic(&ckpt, &bytes)
+            .map_err(|e| HazardError::Other(format!("writing the checkpoint: {e}")))
+    };
+    pending.par_iter().with_max_len(1).for_each(|&i| {
+        if let Some(k) = stop_after
+            && started.fetch_add(1, Ordering::SeqCst) >= k
+        {
+            skipped.fetch_add(1, Ordering::SeqCst);
+            return;
+        }
+        let (row, outcome) = run_member(ens, i);
+        on_done(&row);
+        let mut st = state.lock().unwrap_or_else(|p| p.into_inner());
+        st.0.add(row, outcome.as_ref());
+        drop(outcome);
+        st.1 += 1;
+        if st.1 >= every {
+            st.1 = 0;
+            if let Err(e) = write_ckpt(&st.0) {
+                st.2.get_or_insert(e);
+            }
+        }
+    });
+    let wall_s = t0.elapsed().as_secs_f64();
+    let (acc, _, err) = state.into_inner().unwrap_or_else(|p| p.into_inner());
+    if let Some(e) = err {
+        return Err(e);
+    }
+    let stopped = skipped.load(Ordering::SeqCst) > 0;
+    if stopped {
+        write_ckpt(&acc)?;
+    }
+    Ok(RunResult {
+        ran: acc.rows.len() - resumed,
+        accum: acc,
+        range,
+        resumed,
+        wall_s,
+        stopped,
+        checkpoint: ckpt,
+    })
+}

@@ -1,0 +1,684 @@
+//! `granava hazard` and `granava merge` end to end on tiny ensembles of the inclined plane:
+//! bit-identical maps across shards, thread counts and resumed runs; failed members left out;
+//! probabilities against an independent computation; percentiles; bad input.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn granava() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_granava"))
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn test_ensemble() -> PathBuf {
+    root().join("configs/hazard-test.toml")
+}
+
+fn run(args: &[&str]) -> Output {
+    let o = granava().arg("--quiet").args(args).output().unwrap();
+    o
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = run(args);
+    assert!(
+        o.status.success(),
+        "granava {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn fails(args: &[&str]) -> String {
+    let o = run(args);
+    assert!(
+        !o.status.success(),
+        "granava {args:?} should have failed:\n{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Every raster (.tif) in a directory, by name.
+fn rasters(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut m = BTreeMap::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        let n = p.file_name().unwrap().to_string_lossy().into_owned();
+        if n.ends_with(".tif") {
+            m.insert(n, std::fs::read(&p).unwrap());
+        }
+    }
+    m
+}
+
+/// members.csv without its wall-time column.
+fn members_no_wall(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("members.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
+}
+
+fn members(dir: &Path) -> Vec<BTreeMap<String, String>> {
+    let mut rd = csv::Reader::from_path(dir.join("members.csv")).unwrap();
+    let h = rd.headers().unwrap().clone();
+    rd.records()
+        .map(|r| {
+            let r = r.unwrap();
+            h.iter()
+                .zip(r.iter())
+                .map(|(a, b)| (a.to_string(), b.to_string()))
+                .collect()
+        })
+        .collect()
+}
+
+fn assert_same_maps(a: &Path, b: &Path) {
+    let (ra, rb) = (rasters(a), rasters(b));
+    assert!(ra.len() >= 10, "expected the rasters in {}", a.display());
+    assert_eq!(ra.keys().collect::<Vec<_>>(), rb.keys().collect::<Vec<_>>());
+    for (k, v) in &ra {
+        assert!(
+            v == &rb[k],
+            "{k} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+    assert_eq!(members_no_wall(a), members_no_wall(b));
+}
+
+fn write_ensemble(dir: &Path, body: &str) -> PathBuf {
+    let p = dir.join("ens.toml");
+    let scene = root().join("configs/inclined-plane.toml");
+    std::fs::write(&p, format!("scene = {:?}\n{body}", scene.to_str().unwrap())).unwrap();
+    p
+}
+
+#[test]
+fn shards_merge_to_the_unsharded_maps_bit_for_bit() {
+    let t = tempfile::tempdir().unwrap();
+    let one = t.path().join("one");
+    let parts = t.path().join("parts");
+    let merged = t.path().join("merged");
+    let out = ok(&["hazard", s(&test_ensemble()), "--out", s(&one)]);
+    assert!(out.contains("prob_peak_pressure_kpa_gt_1.png"), "{out}");
+    for f in [
+        "prob_peak_pressure_kpa_gt_1.tif",
+        "prob_peak_pressure_kpa_gt_30.tif",
+        "prob_peak_depth_m_gt_0.01.tif",
+        "se_prob_peak_pressure_kpa_gt_3.tif",
+        "p50_peak_depth_m.tif",
+        "p90_peak_depth_m.tif",
+        "members.csv",
+        "ensemble.resolved.toml",
+        "runout_exceedance.csv",
+        "runout_exceedance.png",
+        "prob_peak_pressure_kpa_gt_1.png",
+        "report.md",
+    ] {
+        assert!(one.join(f).is_file(), "{f} missing");
+    }
+    assert!(!one.join("checkpoint.gvpart").exists());
+    for k in 1..=3 {
+        let o = ok(&[
+            "hazard",
+            s(&test_ensemble()),
+            "--shard",
+            &format!("{k}/3"),
+            "--out",
+            s(&parts),
+        ]);
+        assert!(o.contains(&format!("part-{k:04}-of-0003.gvpart")), "{o}");
+    }
+    // Shard K of 3 over 12 members: 4 members each, contiguous.
+    let part2 = parts.join("part-0002-of-0003.gvpart");
+    assert!(part2.is_file());
+    let names: Vec<String> = (1..=3)
+        .map(|k| s(&parts.join(format!("part-{k:04}-of-0003.gvpart"))).to_string())
+        .collect();
+    let mut args = vec!["merge"];
+    args.extend(names.iter().map(|n| n.as_str()));
+    args.extend(["--out", s(&merged)]);
+    ok(&args);
+    assert_same_maps(&one, &merged);
+    let m = members(&merged);
+    assert_eq!(m.len(), 12);
+    assert!(
+        m.iter()
+            .enumerate()
+            .all(|(k, r)| r["member"] == k.to_string())
+    );
+
+    // Merge errors: a part twice, a part missing, truncated and corrupt files.
+    let e = fails(&[
+        "merge",
+        &names[0],
+        &names[0],
+        &names[1],
+        &names[2],
+        "--out",
+        s(&merged),
+    ]);
+    assert!(e.contains("0–3") && e.contains("in both"), "{e}");
+    let e = fails(&["merge", &names[0], &names[2], "--out", s(&merged)]);
+    assert!(
+        e.contains("missing") && e.contains("4–7") && e.contains("part-0002-of-0003.gvpart"),
+        "{e}"
+    );
+    let bytes = std::fs::read(&part2).unwrap();
+    let trunc = t.path().join("trunc.gvpart");
+    std::fs::write(&trunc, &bytes[..bytes.len() / 2]).unwrap();
+    let e = fails(&[
+        "merge",
+        &names[0],
+        s(&trunc),
+        &names[2],
+        "--out",
+        s(&merged),
+    ]);
+    assert!(e.contains("trunc.gvpart") && e.contains("truncated"), "{e}");
+    let mut bad = bytes.clone();
+    let k = bad.len() - 100;
+    bad[k] ^= 0x55;
+    let corrupt = t.path().join("corrupt.gvpart");
+    std::fs::write(&corrupt, &bad).unwrap();
+    let e = fails(&[
+        "merge",
+        &names[0],
+        s(&corrupt),
+        &names[2],
+        "--out",
+        s(&merged),
+    ]);
+    assert!(
+        e.contains("corrupt.gvpart") && e.contains("checksum"),
+        "{e}"
+    );
+    let junk = t.path().join("junk.gvpart");
+    std::fs::write(&junk, b"hello").unwrap();
+    let e = fails(&["merge", s(&junk), "--out", s(&merged)]);
+    assert!(e.contains("not a granava partial file"), "{e}");
+
+    // Parts of a different configuration (another seed) and of a different grid.
+    let other = t.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    let text = std::fs::read_to_string(test_ensemble()).unwrap();
+    let scene = root().join("configs/inclined-plane.toml");
+    let text = text.replace("\"inclined-plane.toml\"", &format!("{:?}", s(&scene)));
+    let seed8 = other.join("seed8.toml");
+    std::fs::write(&seed8, text.replace("seed = 7", "seed = 8")).unwrap();
+    ok(&["hazard", s(&seed8), "--shard", "2/3", "--out", s(&other)]);
+    let e = fails(&[
+        "merge",
+        &names[0],
+        s(&other.join("part-0002-of-0003.gvpart")),
+        &names[2],
+        "--out",
+        s(&merged),
+    ]);
+    assert!(
+        e.contains("configuration") && e.contains("config hash"),
+        "{e}"
+    );
+    let coarse_scene = other.join("coarse.toml");
+    std::fs::write(
+        &coarse_scene,
+        std::fs::read_to_string(&scene)
+            .unwrap()
+            .replace("cell_m = 5.0", "cell_m = 10.0"),
+    )
+    .unwrap();
+    let coarse = other.join("coarse-ens.toml");
+    std::fs::write(
+        &coarse,
+        text.replace(
+            &format!("{:?}", s(&scene)),
+            &format!("{:?}", s(&coarse_scene)),
+        ),
+    )
+    .unwrap();
+    let cdir = other.join("coarse");
+    ok(&["hazard", s(&coarse), "--shard", "3/3", "--out", s(&cdir)]);
+    let e = fails(&[
+        "merge",
+        &names[0],
+        &names[1],
+        s(&cdir.join("part-0003-of-0003.gvpart")),
+        "--out",
+        s(&merged),
+    ]);
+    assert!(e.contains("grid") && e.contains("10 m"), "{e}");
+}
+
+#[test]
+fn maps_do_not_depend_on_the_thread_count() {
+    let t = tempfile::tempdir().unwrap();
+    let (a, b) = (t.path().join("t1"), t.path().join("t2"));
+    ok(&[
+        "--threads",
+        "1",
+        "hazard",
+        s(&test_ensemble()),
+        "--out",
+        s(&a),
+    ]);
+    ok(&[
+        "hazard",
+        s(&test_ensemble()),
+        "--threads",
+        "2",
+        "--out",
+        s(&b),
+    ]);
+    assert_same_maps(&a, &b);
+}
+
+#[test]
+fn a_killed_run_resumes_without_counting_a_member_twice() {
+    let t = tempfile::tempdir().unwrap();
+    let (one, killed) = (t.path().join("one"), t.path().join("killed"));
+    ok(&["hazard", s(&test_ensemble()), "--out", s(&one)]);
+    let o = granava()
+        .args([
+            "--quiet",
+            "hazard",
+            s(&test_ensemble()),
+            "--out",
+            s(&killed),
+        ])
+        .env("GRANAVA_HAZARD_STOP_AFTER", "5")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--resume") && e.contains("checkpoint"), "{e}");
+    assert!(killed.join("checkpoint.gvpart").is_file());
+    assert!(!killed.join("prob_peak_pressure_kpa_gt_1.tif").exists());
+    let out = ok(&[
+        "hazard",
+        s(&test_ensemble()),
+        "--out",
+        s(&killed),
+        "--resume",
+    ]);
+    assert!(out.contains("7 run now"), "{out}");
+    assert!(!killed.join("checkpoint.gvpart").exists());
+    assert_same_maps(&one, &killed);
+    let report = std::fs::read_to_string(killed.join("report.md")).unwrap();
+    assert!(report.contains("5 members resumed"), "{report}");
+
+    // A shard resumes too; a checkpoint of another configuration is refused.
+    let sh = t.path().join("shard");
+    let o = granava()
+        .args([
+            "--quiet",
+            "hazard",
+            s(&test_ensemble()),
+            "--shard",
+            "1/2",
+            "--out",
+            s(&sh),
+        ])
+        .env("GRANAVA_HAZARD_STOP_AFTER", "2")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(sh.join("checkpoint-0001-of-0002.gvpart").is_file());
+    let text = std::fs::read_to_string(test_ensemble()).unwrap();
+    let scene = root().join("configs/inclined-plane.toml");
+    let changed = t.path().join("changed.toml");
+    std::fs::write(
+        &changed,
+        text.replace("\"inclined-plane.toml\"", &format!("{:?}", s(&scene)))
+            .replace("min = 0.2, max = 0.35", "min = 0.2, max = 0.36"),
+    )
+    .unwrap();
+    let e = fails(&[
+        "hazard",
+        s(&changed),
+        "--shard",
+        "1/2",
+        "--out",
+        s(&sh),
+        "--resume",
+    ]);
+    assert!(e.contains("different ensemble configuration"), "{e}");
+    ok(&[
+        "hazard",
+        s(&test_ensemble()),
+        "--shard",
+        "1/2",
+        "--out",
+        s(&sh),
+        "--resume",
+    ]);
+    ok(&[
+        "hazard",
+        s(&test_ensemble()),
+        "--shard",
+        "2/2",
+        "--out",
+        s(&sh),
+    ]);
+    let merged = t.path().join("merged");
+    ok(&[
+        "merge",
+        s(&sh.join("part-0001-of-0002.gvpart")),
+        s(&sh.join("part-0002-of-0002.gvpart")),
+        "--out",
+        s(&merged),
+    ]);
+    assert_same_maps(&one, &merged);
+}
+
+#[test]
+fn failed_members_are_recorded_and_left_out_of_the_counts() {
+    let t = tempfile::tempdir().unwrap();
+    // μ < 0 is rejected by the scene: about a third of the members fail.
+    let ens = write_ensemble(
+        t.path(),
+        r#"members = 12
+seed = 3
+[[input]]
+name = "friction.mu"
+dist = { dist = "uniform", min = -0.2, max = 0.4 }
+[[threshold]]
+field = "peak_depth_m"
+values = [0.01]
+"#,
+    );
+    let out = t.path().join("out");
+    let o = ok(&["hazard", s(&ens), "--out", s(&out)]);
+    let m = members(&out);
+    let failed: Vec<_> = m.iter().filter(|r| r["status"] == "failed").collect();
+    let n_ok = m.len() - failed.len();
+    assert!(!failed.is_empty() && n_ok > 0, "{o}");
+    for r in &failed {
+        assert!(r["friction.mu"].parse::<f64>().unwrap() < 0.0);
+        assert!(r["reason"].contains("friction.mu"), "{:?}", r["reason"]);
+    }
+    assert!(
+        o.contains(&format!("({n_ok} ok, {} failed)", failed.len())),
+        "{o}"
+    );
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains(&format!("{n_ok} ok, {} failed", failed.len())));
+    // Every successful member covers the release area: p = 1 there, over n_ok members.
+    let p = granava::io::read_raster(&out.join("prob_peak_depth_m_gt_0.01.tif")).unwrap();
+    let (i, j) = p.geom.cell_of(50.0, 0.0).unwrap();
+    assert_eq!(p.get(i, j), 1.0);
+}
+
+#[test]
+fn probabilities_equal_an_independent_count_over_single_runs() {
+    let t = tempfile::tempdir().unwrap();
+    let dir = t.path().join("ens");
+    ok(&["hazard", s(&test_ensemble()), "--out", s(&dir)]);
+    let m = members(&dir);
+    assert_eq!(m.len(), 12);
+    // Re-run every member with `granava run --set` from its members.csv row (values written
+    // in shortest round-trip form) and count the exceedances independently.
+    let mut count: Vec<u32> = Vec::new();
+    let mut geom = None;
+    let mut thick = Vec::new();
+    for r in &m {
+        let d = t.path().join(format!("m{}", r["member"]));
+        ok(&[
+            "run",
+            s(&root().join("configs/inclined-plane.toml")),
+            "--out",
+            s(&d),
+            "--set",
+            &format!("friction.mu={}", r["friction.mu"]),
+            "--set",
+            &format!("release.thickness_m={}", r["release.thickness_m"]),
+        ]);
+        let p = granava::io::read_raster(&d.join("peak_pressure_kpa.tif")).unwrap();
+        count.resize(p.data.len(), 0);
+        for (c, v) in count.iter_mut().zip(&p.data) {
+            *c += (*v > 3.0) as u32;
+        }
+        geom = Some(p.geom.clone());
+        thick.push(r["release.thickness_m"].parse::<f64>().unwrap());
+    }
+    let prob = granava::io::read_raster(&dir.join("prob_peak_pressure_kpa_gt_3.tif")).unwrap();
+    assert!(prob.geom.same_grid(geom.as_ref().unwrap()));
+    for (c, (p, n)) in prob.data.iter().zip(&count).enumerate() {
+        // GeoTIFF rasters hold f32.
+        assert_eq!(*p, (*n as f64 / 12.0) as f32 as f64, "cell {c}");
+    }
+    // Monotone outcome: in the middle of the release the peak depth is the release thickness
+    // (slope-normal), so P(depth > 2 m) there is the fraction of members thicker than 2 m.
+    let depth_p50 = granava::io::read_raster(&dir.join("p50_peak_depth_m.tif")).unwrap();
+    let (i, j) = depth_p50.geom.cell_of(50.0, 0.0).unwrap();
+    let mut sorted = thick.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = 0.5 * (sorted[5] + sorted[6]);
+    let got = depth_p50.get(i, j);
+    assert!(
+        (got / median).ln().abs() < 0.2,
+        "p50 depth in the release {got} vs median thickness {median}"
+    );
+}
+
+#[test]
+fn percentile_of_a_deterministic_member_is_its_field_within_a_bin() {
+    let t = tempfile::tempdir().unwrap();
+    let ens = write_ensemble(
+        t.path(),
+        r#"members = 3
+seed = 1
+[[percentile]]
+field = "peak_depth_m"
+values = [10, 50, 90]
+[[percentile]]
+field = "peak_pressure_kpa"
+values = [50]
+[[threshold]]
+field = "peak_pressure_kpa"
+values = [1.0]
+"#,
+    );
+    let out = t.path().join("out");
+    ok(&["hazard", s(&ens), "--out", s(&out)]);
+    let single = t.path().join("single");
+    ok(&[
+        "run",
+        s(&root().join("configs/inclined-plane.toml")),
+        "--out",
+        s(&single),
+    ]);
+    let ratio = 10f64.powf(1.0 / 20.0);
+    for (pct, field, floor) in [
+        ("p50_peak_depth_m.tif", "peak_depth_m.tif", 0.01),
+        ("p10_peak_depth_m.tif", "peak_depth_m.tif", 0.01),
+        ("p90_peak_depth_m.tif", "peak_depth_m.tif", 0.01),
+        ("p50_peak_pressure_kpa.tif", "peak_pressure_kpa.tif", 0.01),
+    ] {
+        let p = granava::io::read_raster(&out.join(pct)).unwrap();
+        let v = granava::io::read_raster(&single.join(field)).unwrap();
+        let mut reached = 0;
+        for (a, b) in p.data.iter().zip(&v.data) {
+            if *b >= floor {
+                reached += 1;
+                assert!((a / b).max(b / a) <= ratio * 1.000001, "{pct}: {a} vs {b}");
+            } else {
+                assert_eq!(*a, 0.0, "{pct}: {a} vs {b}");
+            }
+        }
+        assert!(reached > 100);
+    }
+    let p = granava::io::read_raster(&out.join("prob_peak_pressure_kpa_gt_1.tif")).unwrap();
+    assert!(p.data.iter().all(|v| *v == 0.0 || *v == 1.0));
+}
+
+#[test]
+fn a_posterior_drives_the_members() {
+    let t = tempfile::tempdir().unwrap();
+    let csv = t.path().join("posterior.csv");
+    let mut text = String::from("draw,chain,friction.mu,friction.xi,log_posterior\n");
+    for k in 0..8 {
+        text += &format!(
+            "{k},{},{},{},-1.5\n",
+            k % 2,
+            0.2 + 0.01 * k as f64,
+            800 + 50 * k
+        );
+    }
+    std::fs::write(&csv, text).unwrap();
+    let body = format!(
+        r#"members = 8
+seed = 5
+design = "sobol"
+[posterior]
+csv = {:?}
+[[input]]
+name = "release.thickness_m"
+dist = {{ dist = "uniform", min = 1.0, max = 2.0 }}
+[[threshold]]
+field = "peak_speed_m_s"
+values = [5.0]
+"#,
+        s(&csv)
+    );
+    let ens = write_ensemble(t.path(), &body);
+    let out = t.path().join("out");
+    ok(&["hazard", s(&ens), "--out", s(&out)]);
+    let m = members(&out);
+    assert_eq!(m.len(), 8);
+    let mut rows = Vec::new();
+    for r in &m {
+        let row: usize = r["posterior_row"].parse().unwrap();
+        let mu: f64 = r["friction.mu"].parse().unwrap();
+        assert_eq!(mu, 0.2 + 0.01 * row as f64);
+        rows.push(row);
+    }
+    // Stratified over the rows: a Sobol design of 8 points takes every row once.
+    rows.sort();
+    assert_eq!(rows, (0..8).collect::<Vec<_>>());
+    // A name both an input and a posterior column is refused.
+    let both = body.replace("release.thickness_m", "friction.mu");
+    let ens = write_ensemble(t.path(), &both);
+    let e = fails(&["hazard", s(&ens), "--out", s(&out)]);
+    assert!(e.contains("both an [[input]] and a column"), "{e}");
+}
+
+#[test]
+fn bad_ensembles_are_refused_with_a_clear_message() {
+    let t = tempfile::tempdir().unwrap();
+    let out = t.path().join("out");
+    let thr = "[[threshold]]\nfield = \"peak_pressure_kpa\"\nvalues = [1.0]\n";
+    let cases: Vec<(String, &[&str])> = vec![
+        (
+            format!(
+                "members = 4\nseed = 1\n[[input]]\nname = \"friction.mu\"\ndist = {{ dist = \"normal\", mean = 0.2, sd = 0.0 }}\n{thr}"
+            ),
+            &["input[0] `friction.mu`", "`sd` must be > 0"],
+        ),
+        (
+            format!(
+                "members = 4\nseed = 1\n[[input]]\nname = \"friction.mu\"\ndist = {{ dist = \"uniform\", min = 0.3, max = 0.3 }}\n{thr}"
+            ),
+            &["`min` must be less than `max`"],
+        ),
+        (
+            format!(
+                "members = 4\nseed = 1\n[[input]]\nname = \"friction.mu\"\ndist = {{ dist = \"lognormal\", mu = 0.0, sigma = -1.0 }}\n{thr}"
+            ),
+            &["`sigma` must be > 0"],
+        ),
+        (
+            "members = 4\nseed = 1\n[[threshold]]\nfield = \"peak_presure\"\nvalues = [1.0]\n"
+                .into(),
+            &[
+                "unknown field `peak_presure`",
+                "peak_pressure_kpa, peak_depth_m, peak_speed_m_s",
+            ],
+        ),
+        (
+            format!(
+                "members = 4\nseed = 1\n[[input]]\nname = \"friction.muu\"\ndist = {{ dist = \"uniform\", min = 0.2, max = 0.3 }}\n{thr}"
+            ),
+            &["friction.muu", "does not accept this parameter"],
+        ),
+        (
+            format!(
+                "members = 4\nseed = 1\n[[input]]\nname = \"release.polygon\"\ndist = {{ dist = \"uniform\", min = 0.2, max = 0.3 }}\n{thr}"
+            ),
+            &["release.polygon", "does not accept this parameter"],
+        ),
+        (
+            format!("memebers = 4\nseed = 1\n{thr}"),
+            &["unknown field `memebers`"],
+        ),
+        (
+            format!("members = 4\nseed = 1\n{thr}[output]\ncheckpoint = 3\n"),
+            &["unknown field `checkpoint`"],
+        ),
+        (
+            format!(
+                "members = 4\nseed = 1\n[[input]]\nnme = \"friction.mu\"\ndist = {{ dist = \"uniform\", min = 0.2, max = 0.3 }}\n{thr}"
+            ),
+            &["unknown field `nme`"],
+        ),
+        (
+            format!(
+                "members = 4\nseed = 1\n[[input]]\nname = \"friction.mu\"\ndist = {{ dist = \"uniform\", min = 0.2, max = 0.3, sd = 1.0 }}\n{thr}"
+            ),
+            &["unknown field `sd`"],
+        ),
+        ("members = 4\nseed = 1\n".into(), &["nothing to map"]),
+        (
+            format!(
+                "members = 4\nseed = 1\n[[percentile]]\nfield = \"peak_depth_m\"\nvalues = [100]\n{thr}"
+            ),
+            &["percentile[0]", "not in (0, 100)"],
+        ),
+        (
+            format!(
+                "members = 4\nseed = 1\n[posterior]\ncsv = \"/nonexistent/posterior.csv\"\n{thr}"
+            ),
+            &["posterior", "cannot read"],
+        ),
+    ];
+    for (body, needles) in cases {
+        let ens = write_ensemble(t.path(), &body);
+        let e = fails(&["hazard", s(&ens), "--out", s(&out)]);
+        for n in needles {
+            assert!(
+                e.contains(n),
+                "expected {n:?} in the error for\n{body}\ngot: {e}"
+            );
+        }
+    }
+    let e = fails(&[
+        "hazard",
+        s(&test_ensemble()),
+        "--shard",
+        "4/3",
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("K/N"), "{e}");
+    let e = fails(&[
+        "hazard",
+        s(&test_ensemble()),
+        "--shard",
+        "0/3",
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("K/N"), "{e}");
+}
