@@ -230,17 +230,13 @@ fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
         resume: a.resume,
         stop_after: None,
     };
-    let res = run::run(
-        &req,
-        &|n| pb.set_length(n as u64),
-        &|row| {
-            pb.inc(1);
-            if !row.ok() {
-                let f = failed.fetch_add(1, Ordering::Relaxed) + 1;
-                pb.set_message(format!("({f} failed)"));
-            }
-        },
-    );
+    let res = run::run(&req, &|n| pb.set_length(n as u64), &|row| {
+        pb.inc(1);
+        if !row.ok() {
+            let f = failed.fetch_add(1, Ordering::Relaxed) + 1;
+            pb.set_message(format!("({f} failed)"));
+        }
+    });
     pb.finish_and_clear();
     let res = res?;
     let mut so = std::io::stdout().lock();
@@ -272,7 +268,11 @@ fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
             res.wall_s,
             part.display()
         );
-        let _ = writeln!(so, "merge the shards with: granava merge {}/part-*-of-{n:04}.gvpart --out DIR", a.out.display());
+        let _ = writeln!(
+            so,
+            "merge the shards with: granava merge {}/part-*-of-{n:04}.gvpart --out DIR",
+            a.out.display()
+        );
         return Ok(());
     }
     let info = maps::RunInfo {
@@ -326,7 +326,10 @@ fn cmd_merge(a: MergeArgs) -> Result<()> {
     };
     if acc.n_ok() == 0 {
         maps::write_members_csv(&a.out.join("members.csv"), &ens, &acc)?;
-        bail!("no member succeeded; see {}", a.out.join("members.csv").display());
+        bail!(
+            "no member succeeded; see {}",
+            a.out.join("members.csv").display()
+        );
     }
     let w = maps::write_outputs(&ens, &acc, &a.out, &info)?;
     let mut so = std::io::stdout().lock();

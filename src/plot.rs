@@ -618,7 +618,11 @@ pub fn map_png_range(
     let size = (left_w + PANEL_W, TITLE_H + (map_h + 10).max(panel_h));
 
     let scale = field_scale(layer).map(|sc| match range {
-        Some((lo, hi)) if hi > lo => Scale { lo, hi, log: sc.log },
+        Some((lo, hi)) if hi > lo => Scale {
+            lo,
+            hi,
+            log: sc.log,
+        },
         _ => sc,
     });
     let title = if scale.is_none() {

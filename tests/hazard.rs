@@ -19,8 +19,7 @@ fn test_ensemble() -> PathBuf {
 }
 
 fn run(args: &[&str]) -> Output {
-    let o = granava().arg("--quiet").args(args).output().unwrap();
-    o
+    granava().arg("--quiet").args(args).output().unwrap()
 }
 
 fn ok(args: &[&str]) -> String {

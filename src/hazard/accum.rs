@@ -295,6 +295,7 @@ pub struct PartHeader {
 }
 
 /// A partial file read back.
+#[derive(Debug)]
 pub struct Part {
     pub header: PartHeader,
     pub accum: Accum,
@@ -349,7 +350,7 @@ pub fn read_part(path: &Path) -> Result<Part, HazardError> {
     let bad = |m: String| HazardError::Other(format!("{}: {m}", path.display()));
     let bytes =
         std::fs::read(path).map_err(|e| bad(format!("cannot read the partial file: {e}")))?;
-    decode(&bytes).map_err(|m| bad(m))
+    decode(&bytes).map_err(bad)
 }
 
 struct Cursor<'a> {
@@ -485,4 +486,95 @@ pub fn ranges_text(idx: &[usize]) -> String {
         k += 1;
     }
     out.join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn layout() -> Layout {
+        Layout {
+            grid: GridHeader {
+                ncols: 37,
+                nrows: 21,
+                x_min: 0.0,
+                y_min: 0.0,
+                cell: 5.0,
+            },
+            thresholds: vec![(Field::PeakDepthM, 0.5)],
+            hists: vec![(Field::PeakDepthM, Field::PeakDepthM.bins())],
+        }
+    }
+
+    #[test]
+    fn bins_cover_the_range_and_percentiles_stay_in_their_bin() {
+        let b = Field::PeakDepthM.bins();
+        assert_eq!(b.bin(0.005), None);
+        assert_eq!(b.bin(0.01), Some(0));
+        assert_eq!(b.bin(1e9), Some(b.bins as usize - 1));
+        for v in [0.0123, 0.5, 1.0, 2.7, 33.0] {
+            let k = b.bin(v).unwrap();
+            let mut c = vec![0u32; b.bins as usize];
+            c[k] = 1;
+            let p = b.percentile(&c, 1, 0.5);
+            assert!(p >= b.edge(k as f64) && p <= b.edge(k as f64 + 1.0));
+            assert!(v >= b.edge(k as f64) * (1.0 - 1e-12) && v < b.edge(k as f64 + 1.0));
+            // Three members below the floor: the median is 0.
+            assert_eq!(b.percentile(&c, 4, 0.5), 0.0);
+        }
+    }
+
+    #[test]
+    fn encode_decode_round_trip_and_detect_damage() {
+        let mut a = Accum::new(layout());
+        a.exceed[0][5] = 7;
+        a.hist[0][3] = Some(vec![
+            2;
+            TILE * TILE * Field::PeakDepthM.bins().bins as usize
+        ]);
+        let h = PartHeader {
+            granava_version: "x".into(),
+            config_hash: "0".into(),
+            ensemble: "e".into(),
+            members: 1,
+            range: [0, 1],
+            shard: None,
+            complete: true,
+            layout: layout(),
+            tile: TILE,
+            n_ok: 0,
+            n_failed: 0,
+            param_names: vec![],
+            rows: vec![],
+        };
+        let bytes = encode(h, &a);
+        let p = decode(&bytes).unwrap();
+        assert_eq!(p.accum.exceed, a.exceed);
+        assert_eq!(p.accum.hist, a.hist);
+        assert!(
+            decode(&bytes[..bytes.len() - 1])
+                .unwrap_err()
+                .contains("truncated")
+        );
+        let mut bad = bytes.clone();
+        bad[40] ^= 1;
+        assert!(decode(&bad).is_err());
+        assert_eq!(ranges_text(&[1, 2, 3, 7, 9, 10]), "1–3, 7, 9–10");
+    }
+
+    #[test]
+    fn shards_split_the_members_into_contiguous_blocks() {
+        for m in [1usize, 7, 12, 1000] {
+            for n in 1..=m.min(9) {
+                let mut next = 0;
+                for k in 1..=n {
+                    let r = crate::hazard::shard_range(m, k, n);
+                    assert_eq!(r.start, next);
+                    next = r.end;
+                }
+                assert_eq!(next, m);
+            }
+        }
+        assert_eq!(crate::hazard::shard_range(12, 2, 3), 4..8);
+    }
 }

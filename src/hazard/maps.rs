@@ -198,7 +198,7 @@ pub fn write_outputs(
             polygons: observed,
             lines: &[],
             points: &[],
-            color: (200, 0, 160),
+            color: (220, 20, 20),
             label: "observed outline",
         });
     }

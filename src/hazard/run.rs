@@ -14,8 +14,6 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use rayon::prelude::*;
-
 use super::accum::{self, Accum, Layout, MemberRow, PartHeader};
 use super::{Ensemble, HazardError};
 use crate::config;
@@ -290,24 +288,51 @@ pub fn run(
         crate::io::write_bytes_atomic(&ckpt, &bytes)
             .map_err(|e| HazardError::Other(format!("writing the checkpoint: {e}")))
     };
-    pending.par_iter().with_max_len(1).for_each(|&i| {
-        if let Some(k) = stop_after
-            && started.fetch_add(1, Ordering::SeqCst) >= k
-        {
-            skipped.fetch_add(1, Ordering::SeqCst);
-            return;
-        }
-        let (row, outcome) = run_member(ens, i);
-        on_done(&row);
-        let mut st = state.lock().unwrap_or_else(|p| p.into_inner());
-        st.0.add(row, outcome.as_ref());
-        drop(outcome);
-        st.1 += 1;
-        if st.1 >= every {
-            st.1 = 0;
-            if let Err(e) = write_ckpt(&st.0) {
-                st.2.get_or_insert(e);
+    // Members are the parallel work: `threads` workers (the rayon pool's size) take member
+    // indices in turn, each running its members' solver on a private one-thread rayon pool (the
+    // solver then takes its sequential path; results do not depend on it). Nested fork-join
+    // inside members on one shared pool left workers idle; a private pool installed from a rayon
+    // worker would let that worker steal further members while it waits.
+    // With fewer members than threads, members run on the shared pool instead.
+    let threads = rayon::current_num_threads().max(1);
+    let private = pending.len() >= threads;
+    let threads = threads.min(pending.len()).max(1);
+    let next = AtomicUsize::new(0);
+    let work = |pool: Option<&rayon::ThreadPool>| {
+        loop {
+            let k = next.fetch_add(1, Ordering::SeqCst);
+            let Some(&i) = pending.get(k) else { break };
+            if let Some(k) = stop_after
+                && started.fetch_add(1, Ordering::SeqCst) >= k
+            {
+                skipped.fetch_add(1, Ordering::SeqCst);
+                continue;
             }
+            let (row, outcome) = match pool {
+                Some(p) => p.install(|| run_member(ens, i)),
+                None => run_member(ens, i),
+            };
+            on_done(&row);
+            let mut st = state.lock().unwrap_or_else(|p| p.into_inner());
+            st.0.add(row, outcome.as_ref());
+            drop(outcome);
+            st.1 += 1;
+            if st.1 >= every {
+                st.1 = 0;
+                if let Err(e) = write_ckpt(&st.0) {
+                    st.2.get_or_insert(e);
+                }
+            }
+        }
+    };
+    std::thread::scope(|sc| {
+        for _ in 0..threads {
+            sc.spawn(|| {
+                let pool = private
+                    .then(|| rayon::ThreadPoolBuilder::new().num_threads(1).build().ok())
+                    .flatten();
+                work(pool.as_ref());
+            });
         }
     });
     let wall_s = t0.elapsed().as_secs_f64();
