@@ -1009,6 +1009,17 @@ impl Calibration {
 pub const TRACE_FILE: &str = "trace.csv";
 pub const BEST_FILE: &str = "best.toml";
 pub const REPORT_FILE: &str = "report.md";
+pub const RESOLVED_FILE: &str = "calibration.resolved.toml";
+
+/// `calibration.resolved.toml`: the calibration with every default filled in. Its text
+/// identifies a calibration: `granava hazard` reuses a posterior only when the resolved
+/// calibration beside it is this text.
+pub fn resolved_toml(cal: &Calibration, version: &str) -> String {
+    format!(
+        "# {version}\n# resolved calibration: every default filled in, paths absolute\n{}",
+        cal.to_toml()
+    )
+}
 
 fn fmt_opt(v: Option<f64>, unit: &str) -> String {
     v.map_or("n/a".into(), |v| format!("{v:.4}{unit}"))
@@ -1058,12 +1069,8 @@ pub fn write_outputs(
     version: &str,
 ) -> Result<(), CalibError> {
     io::write_bytes_atomic(
-        &out.join("calibration.resolved.toml"),
-        format!(
-            "# {version}\n# resolved calibration: every default filled in, paths absolute\n{}",
-            cal.to_toml()
-        )
-        .as_bytes(),
+        &out.join(RESOLVED_FILE),
+        resolved_toml(cal, version).as_bytes(),
     )?;
     let best = res.best_evaluation();
     if let Some(b) = best {

@@ -18,7 +18,7 @@ use crate::scene::Scene;
 use crate::solver::{self, Observer, Outcome, RunOptions, SeriesRow, StopReason};
 use crate::terrain::Raster;
 
-pub const VERSION_LINE: &str = concat!("granava ", env!("CARGO_PKG_VERSION"));
+pub use crate::VERSION_LINE;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -202,6 +202,9 @@ fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
     use crate::hazard::{Ensemble, accum, maps, run};
     use std::sync::atomic::{AtomicUsize, Ordering};
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
+    if let Some((calib, csv)) = crate::hazard::posterior_source(&a.ensemble)? {
+        ensure_posterior(&calib, &csv, shard.is_some(), quiet)?;
+    }
     let ens = Ensemble::load(&a.ensemble, a.members)?;
     if let Some((_, n)) = shard
         && n > ens.members()
@@ -314,6 +317,76 @@ fn print_written(so: &mut impl std::io::Write, out: &Path, w: &crate::hazard::ma
         let _ = writeln!(so, "  map: {}", p.display());
     }
     let _ = writeln!(so, "  report: {}", w.report.display());
+}
+
+/// Makes sure the posterior `csv` is the one `calib` writes: reuses it when the resolved
+/// calibration beside it matches `calib` as it resolves now, else runs the calibration into
+/// the CSV's folder (not from a shard: parallel shards would race on that folder).
+fn ensure_posterior(calib: &Path, csv: &Path, is_shard: bool, quiet: bool) -> Result<()> {
+    use crate::calibrate::{self, Calibration};
+    let cal = Calibration::load(calib)?;
+    if cal.file.bayes.is_none() {
+        bail!(
+            "{}: `posterior.calibration` names a calibration without a [bayes] section, which writes no posterior; add [bayes] to it or drop `calibration`",
+            calib.display()
+        );
+    }
+    let dir = csv.parent().unwrap_or(Path::new("."));
+    if csv.file_name() != Some(std::ffi::OsStr::new(crate::bayes::POSTERIOR_FILE)) {
+        bail!(
+            "`posterior.csv` = {} with `posterior.calibration`: the calibration writes {}, so name that file",
+            csv.display(),
+            crate::bayes::POSTERIOR_FILE
+        );
+    }
+    let current = std::fs::read_to_string(dir.join(calibrate::RESOLVED_FILE)).ok();
+    let wanted = calibrate::resolved_toml(&cal, VERSION_LINE);
+    let mut so = std::io::stdout().lock();
+    if csv.is_file() && current.as_deref() == Some(wanted.as_str()) {
+        let _ = writeln!(
+            so,
+            "posterior: {} (made by {}, unchanged)",
+            csv.display(),
+            calib.display()
+        );
+        return Ok(());
+    }
+    let why = if csv.is_file() {
+        "was made by a different calibration"
+    } else {
+        "does not exist yet"
+    };
+    if is_shard {
+        bail!(
+            "the posterior {} {why}; run `granava calibrate {} --out {}` once before the shards",
+            csv.display(),
+            calib.display(),
+            dir.display()
+        );
+    }
+    let _ = writeln!(
+        so,
+        "posterior: {} {why}; calibrating first with {}",
+        csv.display(),
+        calib.display()
+    );
+    drop(so);
+    cmd_calibrate(
+        CalibrateArgs {
+            calib: calib.to_path_buf(),
+            out: dir.to_path_buf(),
+            max_evaluations: None,
+        },
+        quiet,
+    )?;
+    if !csv.is_file() {
+        bail!(
+            "the calibration {} did not write {}",
+            calib.display(),
+            csv.display()
+        );
+    }
+    Ok(())
 }
 
 fn cmd_merge(a: MergeArgs) -> Result<()> {
@@ -568,7 +641,13 @@ fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
     let cal = Calibration::load(&a.calib)?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("creating the output directory {}", a.out.display()))?;
-    for stale in [calibrate::BEST_FILE, calibrate::REPORT_FILE] {
+    // A failed calibration must not leave an older result looking current.
+    for stale in [
+        calibrate::BEST_FILE,
+        calibrate::REPORT_FILE,
+        calibrate::RESOLVED_FILE,
+        crate::bayes::POSTERIOR_FILE,
+    ] {
         let p = a.out.join(stale);
         if p.exists() {
             std::fs::remove_file(&p)

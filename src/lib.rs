@@ -19,3 +19,6 @@ pub mod study;
 pub mod suite;
 pub mod terrain;
 pub mod verify;
+
+/// "granava X.Y.Z": written into every result so that it can be reproduced.
+pub const VERSION_LINE: &str = concat!("granava ", env!("CARGO_PKG_VERSION"));

@@ -953,7 +953,7 @@ pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport
     let mut head = String::new();
     head.push_str(&format!(
         "# Synthetic twin of the scene {scene_rel}, made by {}:\n",
-        crate::cli::VERSION_LINE
+        crate::VERSION_LINE
     ));
     head.push_str(&format!(
         "#   granava observe SCENE --out SITE --seed {}{}{}{}\n",

@@ -681,3 +681,99 @@ fn bad_ensembles_are_refused_with_a_clear_message() {
     ]);
     assert!(e.contains("K/N"), "{e}");
 }
+
+/// `[posterior] calibration`: one `granava hazard` calibrates first (the posterior is
+/// missing), reuses the posterior while the calibration is unchanged, calibrates again when it
+/// changes, and a shard refuses to calibrate. A twin of the inclined plane made with μ = 0.3;
+/// ~15 simulations and 8 members of ~0.05 s.
+#[test]
+fn a_named_calibration_runs_first_and_its_posterior_is_reused() {
+    let t = tempfile::tempdir().unwrap();
+    let site = t.path().join("site");
+    ok(&[
+        "observe",
+        s(&root().join("configs/inclined-plane.toml")),
+        "--out",
+        s(&site),
+        "--set",
+        "friction.mu=0.3",
+    ]);
+    let calib = t.path().join("calib.toml");
+    let calib_body = |seed: u64| {
+        format!(
+            "site = {:?}\n\
+             [[parameter]]\nname = \"friction.mu\"\nmin = 0.15\nmax = 0.45\n\
+             [bayes]\ndesign = 8\nactive = 4\nbatch = 4\nchains = 2\nsteps = 3000\nrerun = 2\nsobol_samples = 256\nseed = {seed}\n\
+             [likelihood]\nrunout_sigma_m = 10.0\narea_sigma = 0.02\n",
+            s(&site.join("site.toml"))
+        )
+    };
+    std::fs::write(&calib, calib_body(1)).unwrap();
+    let body = r#"scene = "PLANE"
+members = 8
+seed = 3
+[posterior]
+csv = "calib-out/posterior.csv"
+calibration = "calib.toml"
+[[threshold]]
+field = "peak_pressure_kpa"
+values = [1.0]
+"#
+    .replace("PLANE", s(&root().join("configs/inclined-plane.toml")));
+    let ens = t.path().join("ens.toml");
+    std::fs::write(&ens, body).unwrap();
+    let post = t.path().join("calib-out/posterior.csv");
+    let out = t.path().join("out");
+
+    // A shard does not calibrate: it names the command to run first.
+    let e = fails(&["hazard", s(&ens), "--out", s(&out), "--shard", "1/2"]);
+    assert!(
+        e.contains("does not exist yet") && e.contains("granava calibrate"),
+        "{e}"
+    );
+    assert!(!post.exists());
+
+    let first = ok(&["hazard", s(&ens), "--out", s(&out)]);
+    assert!(first.contains("calibrating first"), "{first}");
+    let drawn = std::fs::read(&post).expect("the calibration wrote the posterior");
+    let rows = String::from_utf8_lossy(&drawn).lines().count() - 1;
+    let m = members(&out);
+    assert_eq!(m.len(), 8);
+    // Every member's μ is one of the posterior's draws: the members came from it.
+    let text = String::from_utf8_lossy(&drawn).into_owned();
+    for r in &m {
+        let row: usize = r["posterior_row"].parse().unwrap();
+        assert!(row < rows);
+        let mu = &r["friction.mu"];
+        let line = text.lines().nth(row + 1).unwrap();
+        let v: f64 = line.split(',').nth(2).unwrap().parse().unwrap();
+        assert_eq!(mu.parse::<f64>().unwrap(), v, "member {r:?} vs draw {line}");
+    }
+    let maps = rasters(&out);
+
+    // Unchanged calibration: reused, the posterior and the maps stay the same.
+    let again = ok(&["hazard", s(&ens), "--out", s(&out)]);
+    assert!(
+        again.contains("unchanged") && !again.contains("calibrating first"),
+        "{again}"
+    );
+    assert_eq!(std::fs::read(&post).unwrap(), drawn);
+    assert_eq!(rasters(&out), maps);
+    // Now a shard may run: the posterior is current.
+    ok(&[
+        "hazard",
+        s(&ens),
+        "--out",
+        s(&t.path().join("parts")),
+        "--shard",
+        "1/2",
+    ]);
+
+    // An edited calibration makes the posterior stale: calibrated again.
+    std::fs::write(&calib, calib_body(2)).unwrap();
+    let e = fails(&["hazard", s(&ens), "--out", s(&out), "--shard", "2/2"]);
+    assert!(e.contains("made by a different calibration"), "{e}");
+    let third = ok(&["hazard", s(&ens), "--out", s(&out)]);
+    assert!(third.contains("calibrating first"), "{third}");
+    assert_ne!(std::fs::read(&post).unwrap(), drawn);
+}

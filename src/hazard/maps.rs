@@ -401,7 +401,7 @@ pub fn write_outputs(
     let f = &ens.file;
     let mut r = String::new();
     let _ = writeln!(r, "# Hazard ensemble: {name}\n");
-    let _ = writeln!(r, "- {}", crate::cli::VERSION_LINE);
+    let _ = writeln!(r, "- {}", crate::VERSION_LINE);
     let _ = writeln!(
         r,
         "- ensemble: `{}` (config hash `{:016x}`)",

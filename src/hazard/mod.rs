@@ -16,6 +16,8 @@
 //!
 //! [posterior]                      # optional: draws of a `granava calibrate` posterior
 //! csv = "../results/calib/posterior.csv"
+//! calibration = "calibrate-avakot-twin.toml"   # optional: what writes csv; run first when
+//!                                  # csv is missing or was made by another calibration
 //!
 //! [[threshold]]                    # exceedance probability maps P(field > value)
 //! field = "peak_pressure_kpa"
@@ -125,6 +127,38 @@ pub struct InputCfg {
 pub struct PosteriorCfg {
     /// A `posterior.csv` written by `granava calibrate` (relative to the ensemble file).
     pub csv: PathBuf,
+    /// The calibration file that writes it (relative to the ensemble file): `granava hazard`
+    /// runs it into the folder of `csv` first when the posterior there is missing or was made
+    /// by a different calibration (see [`posterior_source`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<PathBuf>,
+}
+
+/// Reads an ensemble file as written (no checks beyond its syntax and keys).
+fn read_file(path: &Path) -> Result<EnsembleFile, HazardError> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        invalid(
+            path,
+            format!("cannot read the ensemble file: {e}; check the path"),
+        )
+    })?;
+    toml::from_str(&text).map_err(|e| HazardError::Toml {
+        path: path.to_path_buf(),
+        source: Box::new(e),
+    })
+}
+
+/// The calibration behind an ensemble's posterior, if the file names one: (calibration file,
+/// posterior CSV), both absolute. The caller runs the calibration into the CSV's folder when
+/// the posterior there is missing or stale, before [`Ensemble::load`] reads it.
+pub fn posterior_source(path: &Path) -> Result<Option<(PathBuf, PathBuf)>, HazardError> {
+    let file = read_file(path)?;
+    let path = std::path::absolute(path).unwrap_or(path.to_path_buf());
+    let base = path.parent().unwrap_or(Path::new("."));
+    Ok(file.posterior.and_then(|p| {
+        let csv = abs(base, &p.csv);
+        p.calibration.map(|c| (abs(base, &c), csv))
+    }))
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -309,16 +343,7 @@ fn check_name(path: &Path, what: &str, name: &str) -> Result<(), HazardError> {
 impl Ensemble {
     /// Reads and checks an ensemble file; `members` overrides its `members`.
     pub fn load(path: &Path, members: Option<usize>) -> Result<Ensemble, HazardError> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            invalid(
-                path,
-                format!("cannot read the ensemble file: {e}; check the path"),
-            )
-        })?;
-        let mut file: EnsembleFile = toml::from_str(&text).map_err(|e| HazardError::Toml {
-            path: path.to_path_buf(),
-            source: Box::new(e),
-        })?;
+        let mut file = read_file(path)?;
         let path = std::path::absolute(path).unwrap_or(path.to_path_buf());
         let path = path.as_path();
         if let Some(m) = members {
@@ -337,6 +362,9 @@ impl Ensemble {
         }
         if let Some(p) = &mut file.posterior {
             p.csv = abs(base, &p.csv);
+            if let Some(c) = &mut p.calibration {
+                *c = abs(base, c);
+            }
         }
         let o = &file.output;
         if o.checkpoint_every == 0 {
@@ -513,7 +541,7 @@ impl Ensemble {
         let f = &self.file;
         let mut s = format!(
             "{}\nmembers = {}\nseed = {}\ndesign = {:?}\n",
-            crate::cli::VERSION_LINE,
+            crate::VERSION_LINE,
             f.members,
             f.seed,
             f.design
@@ -546,7 +574,7 @@ impl Ensemble {
             .unwrap_or_else(|e| format!("# could not serialise the ensemble: {e}\n"));
         format!(
             "# {}\n# resolved ensemble (paths absolute); config hash {:016x}\n{body}",
-            crate::cli::VERSION_LINE,
+            crate::VERSION_LINE,
             self.hash
         )
     }

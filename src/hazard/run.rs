@@ -60,7 +60,7 @@ pub fn header(
     complete: bool,
 ) -> PartHeader {
     PartHeader {
-        granava_version: crate::cli::VERSION_LINE.to_string(),
+        granava_version: crate::VERSION_LINE.to_string(),
         config_hash: format!("{:016x}", ens.hash),
         ensemble: ens.path.display().to_string(),
         members: ens.members(),
