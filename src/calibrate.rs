@@ -277,12 +277,7 @@ impl Calibration {
             .parse::<toml::Table>()
             .is_ok_and(|t| t.contains_key("optimiser"));
         let base = path.parent().unwrap_or(Path::new("."));
-        let site_path = if file.site.is_absolute() {
-            file.site.clone()
-        } else {
-            base.join(&file.site)
-        };
-        file.site = std::path::absolute(&site_path).unwrap_or(site_path);
+        file.site = config::abs(base, &file.site);
         if !file.site.is_file() {
             return Err(invalid(
                 path,

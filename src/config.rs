@@ -260,13 +260,29 @@ pub fn read_scene_file(
     Ok(sf.absolutize(base))
 }
 
-fn abs(base: &Path, p: &Path) -> PathBuf {
+/// `p` made absolute against `base` (the folder of the file that names it), with `.` and `..`
+/// removed lexically so that messages show `/site/results/x`, not `/site/configs/../results/x`.
+pub(crate) fn abs(base: &Path, p: &Path) -> PathBuf {
+    use std::path::Component;
     let j = if p.is_absolute() {
         p.to_path_buf()
     } else {
         base.join(p)
     };
-    std::path::absolute(&j).unwrap_or(j)
+    let j = std::path::absolute(&j).unwrap_or(j);
+    let mut out = PathBuf::new();
+    for c in j.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir
+                if matches!(out.components().next_back(), Some(Component::Normal(_))) =>
+            {
+                out.pop();
+            }
+            c => out.push(c),
+        }
+    }
+    out
 }
 
 impl SceneFile {

@@ -225,14 +225,7 @@ pub struct Site {
     pub affected_by: AffectedBy,
 }
 
-fn abs(base: &Path, p: &Path) -> PathBuf {
-    let j = if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        base.join(p)
-    };
-    std::path::absolute(&j).unwrap_or(j)
-}
+use crate::config::abs;
 
 impl Site {
     /// Reads and checks a site file (see the module documentation for the format).

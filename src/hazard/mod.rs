@@ -61,7 +61,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{self, ConfigError, SceneFile};
+use crate::config::{self, ConfigError, SceneFile, abs};
 use crate::io::RasterFormat;
 use crate::sampling::{Design, Dist, SOBOL_MAX_DIMS, design_point};
 use crate::scene::Scene;
@@ -319,15 +319,6 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
     h
-}
-
-fn abs(base: &Path, p: &Path) -> PathBuf {
-    let j = if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        base.join(p)
-    };
-    std::path::absolute(&j).unwrap_or(j)
 }
 
 fn check_name(path: &Path, what: &str, name: &str) -> Result<(), HazardError> {
