@@ -258,10 +258,7 @@ fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
         let part = a.out.join(run::part_name(k, n));
         let bytes = accum::encode(run::header(&ens, res.range.clone(), shard, true), acc);
         io::write_bytes_atomic(&part, &bytes)?;
-        if res.checkpoint.exists() {
-            std::fs::remove_file(&res.checkpoint)
-                .with_context(|| format!("removing {}", res.checkpoint.display()))?;
-        }
+        remove_checkpoint(&res.checkpoint)?;
         let _ = writeln!(
             so,
             "shard {k}/{n}: members {}..{} ({n_ok} ok, {n_failed} failed; {} run now in {:.1} s); partial file {}",
@@ -294,10 +291,7 @@ fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
         );
     }
     let w = maps::write_outputs(&ens, acc, &a.out, &info)?;
-    if res.checkpoint.exists() {
-        std::fs::remove_file(&res.checkpoint)
-            .with_context(|| format!("removing {}", res.checkpoint.display()))?;
-    }
+    remove_checkpoint(&res.checkpoint)?;
     let _ = writeln!(
         so,
         "{}: {} members ({n_ok} ok, {n_failed} failed), {} run now in {:.1} s ({:.0} members/hour)",
@@ -317,6 +311,14 @@ fn print_written(so: &mut impl std::io::Write, out: &Path, w: &crate::hazard::ma
         let _ = writeln!(so, "  map: {}", p.display());
     }
     let _ = writeln!(so, "  report: {}", w.report.display());
+}
+
+/// A finished run's checkpoint is stale: its counts are in the part or the maps now.
+fn remove_checkpoint(path: &Path) -> Result<()> {
+    if path.exists() {
+        std::fs::remove_file(path).with_context(|| format!("removing {}", path.display()))?;
+    }
+    Ok(())
 }
 
 /// Makes sure the posterior `csv` is the one `calib` writes: reuses it when the resolved

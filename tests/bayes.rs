@@ -2,7 +2,9 @@
 //! indices against closed forms, bad `[bayes]` / `[likelihood]` / `prior` input, and one cheap
 //! end-to-end `granava calibrate` on a synthetic twin of the inclined plane.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::read_csv;
+use std::path::PathBuf;
 use std::process::Command;
 
 use granava::bayes::gp::{Gp, Hyper};
@@ -287,16 +289,6 @@ fn bad_bayes_settings_are_named() {
 // ------------------------------------------------------------------------------------------
 // End to end
 // ------------------------------------------------------------------------------------------
-
-fn read_csv(p: &Path) -> (Vec<String>, Vec<Vec<String>>) {
-    let mut r = csv::Reader::from_path(p).unwrap();
-    let h = r.headers().unwrap().iter().map(String::from).collect();
-    let rows = r
-        .records()
-        .map(|x| x.unwrap().iter().map(String::from).collect())
-        .collect();
-    (h, rows)
-}
 
 /// A twin of the inclined plane made with Voellmy μ = 0.3; the calibration frees μ and the
 /// flocculation constant snow.a_c, which the Voellmy law never reads. The posterior's 90 %

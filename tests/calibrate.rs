@@ -7,6 +7,8 @@
 //! soft CSI by 0.012; φ′ ± 10 % moves the runout by 10–20 m (one to two cells). So a found
 //! point with φ′ within 10 % and δ within 0.3° is one the observations single out.
 
+mod common;
+use common::read_csv;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -121,17 +123,6 @@ fn missing_site_is_named() {
     assert!(err.contains("`site`"), "{err}");
 }
 
-/// Reads trace.csv: header and rows.
-fn read_trace(p: &Path) -> (Vec<String>, Vec<Vec<String>>) {
-    let mut r = csv::Reader::from_path(p).unwrap();
-    let h = r.headers().unwrap().iter().map(String::from).collect();
-    let rows = r
-        .records()
-        .map(|x| x.unwrap().iter().map(String::from).collect())
-        .collect();
-    (h, rows)
-}
-
 #[test]
 fn nelder_mead_recovers_the_gongen_twin() {
     let d = tempfile::tempdir().unwrap();
@@ -156,7 +147,7 @@ fn nelder_mead_recovers_the_gongen_twin() {
     let sc = best["scene"]["friction"].as_table().unwrap();
     assert_eq!(sc["phi_prime"].as_float(), Some(phi));
     // The trace: one row per simulation, the best among them.
-    let (h, rows) = read_trace(&out.join("trace.csv"));
+    let (h, rows) = read_csv(&out.join("trace.csv"));
     assert_eq!(h[0], "index");
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
@@ -190,7 +181,7 @@ fn trace_has_one_row_per_evaluation() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("7 simulations"), "{stdout}");
-    let (h, rows) = read_trace(&out.join("trace.csv"));
+    let (h, rows) = read_csv(&out.join("trace.csv"));
     assert_eq!(
         &h[..3],
         ["index", "friction.phi_prime", "friction.delta_deg"]
