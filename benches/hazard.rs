@@ -39,7 +39,7 @@ fn accumulate(c: &mut Criterion) {
     let (row, outcome) = run::run_member(&ens, 0);
     let outcome = outcome.expect("member 0 runs");
     let mut g = c.benchmark_group("hazard_accumulate");
-    g.throughput(Throughput::Elements(ens.scene.dem.geom.len() as u64));
+    g.throughput(Throughput::Elements(ens.base.scene.dem.geom.len() as u64));
     g.bench_function("avakot_member", |b| {
         b.iter_batched(
             || Accum::new(run::layout(&ens)),

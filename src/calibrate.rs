@@ -246,6 +246,8 @@ pub struct Calibration {
     pub obs_volume: Option<VolumeRange>,
     /// Whether the file has an `[optimiser]` section (see `crate::bayes` for the rule).
     pub has_optimiser: bool,
+    /// The site's scene, read once: each evaluation is a variant of it.
+    pub base: config::SceneBase,
 }
 
 fn overrides_for(params: &[Parameter], x: &[f64]) -> Vec<(String, toml::Value)> {
@@ -287,10 +289,11 @@ impl Calibration {
                 ),
             ));
         }
-        let (site, _, scene) = Site::load_with_scene(&file.site).map_err(|e| CalibError::Site {
-            path: path.to_path_buf(),
-            source: Box::new(e),
-        })?;
+        let (site, scene_file, scene) =
+            Site::load_with_scene(&file.site).map_err(|e| CalibError::Site {
+                path: path.to_path_buf(),
+                source: Box::new(e),
+            })?;
 
         // Optimiser settings.
         let o = &file.optimiser;
@@ -495,13 +498,18 @@ impl Calibration {
         Ok(Self {
             path: path.to_path_buf(),
             file,
-            site,
             params,
             soft,
             obs_mask,
             obs_runout_m,
             obs_volume,
             has_optimiser,
+            base: config::SceneBase {
+                path: site.scene_path.clone(),
+                file: scene_file,
+                scene,
+            },
+            site,
         })
     }
 
@@ -514,8 +522,7 @@ impl Calibration {
     /// Runs the scene with the parameters `x` (in the order of `params`) and measures it.
     pub fn evaluate(&self, x: &[f64]) -> Result<Measured, String> {
         let ov = overrides_for(&self.params, x);
-        let (_, scene) =
-            config::load_scene(&self.site.scene_path, &ov).map_err(|e| e.to_string())?;
+        let (_, scene) = self.base.variant(&ov).map_err(|e| e.to_string())?;
         if !scene.dem.geom.same_grid(&self.site.geom) {
             return Err("the parameters change the scene's grid".into());
         }
@@ -1112,9 +1119,10 @@ pub fn write_outputs(
         )?;
     }
     if let (Some((_, m)), Some(b)) = (&res.best, best) {
-        let (_, scene) =
-            config::load_scene(&cal.site.scene_path, &overrides_for(&cal.params, &b.params))
-                .map_err(|e| invalid(&cal.path, e.to_string()))?;
+        let (_, scene) = cal
+            .base
+            .variant(&overrides_for(&cal.params, &b.params))
+            .map_err(|e| invalid(&cal.path, e.to_string()))?;
         let field = Raster {
             geom: res.geom.clone(),
             data: m.classes.clone(),

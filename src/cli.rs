@@ -155,6 +155,10 @@ pub struct RunArgs {
     /// Raster format of the outputs (overrides output.format).
     #[arg(long, value_enum)]
     pub format: Option<FormatArg>,
+    /// Time each part of the solver's loop and write the breakdown into summary.json
+    /// (`profile`, seconds); friction and statistics then run as passes of their own.
+    #[arg(long)]
+    pub profile: bool,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -578,7 +582,10 @@ fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
         };
     }
     let scene = sf.resolve(&a.scene)?;
-    let summary = run_and_write(&sf, &scene, &a.out, quiet)?;
+    // On a worker of the pool, so that the solver's parallel passes split their rows between
+    // this thread and the others (from outside the pool each pass would be injected and this
+    // thread would sleep until it completes).
+    let summary = rayon::scope(|_| run_and_write(&sf, &scene, &a.out, a.profile, quiet))?;
     // Printing must not panic when the reader has gone (e.g. `| head`).
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
@@ -788,6 +795,9 @@ pub struct Summary {
     pub affected_area_m2: f64,
     pub pressure_threshold_kpa: f64,
     pub threads: usize,
+    /// With `--profile`: seconds per part of the solver's loop.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub profile: Option<solver::Profile>,
 }
 
 impl Summary {
@@ -803,7 +813,13 @@ impl Summary {
 
 /// Runs a resolved scene and writes every result into `out`. `summary.json` is written last,
 /// so its presence means the directory is complete.
-pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> Result<Summary> {
+pub fn run_and_write(
+    sf: &SceneFile,
+    scene: &Scene,
+    out: &Path,
+    profile: bool,
+    quiet: bool,
+) -> Result<Summary> {
     std::fs::create_dir_all(out)
         .with_context(|| format!("creating the output directory {}", out.display()))?;
     let summary_path = out.join("summary.json");
@@ -820,6 +836,7 @@ pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> 
 
     let opts = RunOptions {
         snapshot_times_s: sf.output.snapshots.clone(),
+        profile,
     };
     let mut prog = progress(quiet);
     let t0 = Instant::now();
@@ -898,6 +915,7 @@ pub fn run_and_write(sf: &SceneFile, scene: &Scene, out: &Path, quiet: bool) -> 
         affected_area_m2: observe::affected_area_m2(scene, &mask),
         pressure_threshold_kpa: thr,
         threads: rayon::current_num_threads(),
+        profile: outcome.profile.clone(),
     };
     write_pictures(
         scene,

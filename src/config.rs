@@ -307,8 +307,9 @@ impl SceneFile {
             .unwrap_or_else(|e| format!("# could not serialise the scene: {e}\n"))
     }
 
-    /// Reads the files the scene names and builds the arrays the solver runs on.
-    pub fn resolve(&self, path: &Path) -> Result<Scene, ConfigError> {
+    /// Checks the physics sections (friction, numerics, material, snow, erosion, deposition),
+    /// the ones that build no array.
+    fn check_physics(&self, path: &Path) -> Result<(), ConfigError> {
         self.numerics.validate().map_err(|m| invalid(path, m))?;
         self.friction.validate().map_err(|m| invalid(path, m))?;
         self.snow.validate().map_err(|m| invalid(path, m))?;
@@ -321,6 +322,13 @@ impl SceneFile {
                 format!("material.density_kg_m3 must be in (0, 2000), got {rho}"),
             ));
         }
+        Ok(())
+    }
+
+    /// Reads the files the scene names and builds the arrays the solver runs on.
+    pub fn resolve(&self, path: &Path) -> Result<Scene, ConfigError> {
+        self.check_physics(path)?;
+        let rho = self.material.density_kg_m3;
         let o = &self.output;
         for (k, v) in [
             ("output.pressure_threshold_kpa", o.pressure_threshold_kpa),
@@ -746,4 +754,62 @@ pub fn load_scene(
     let sf = read_scene_file(path, overrides)?;
     let sc = sf.resolve(path)?;
     Ok((sf, sc))
+}
+
+/// A scene read and resolved once, from which variants by overrides are made without reading
+/// its files again where that is possible: calibrations and ensembles run hundreds of
+/// variants of one scene that differ only in their physics.
+#[derive(Clone, Debug)]
+pub struct SceneBase {
+    /// The scene file.
+    pub path: PathBuf,
+    pub file: SceneFile,
+    pub scene: Scene,
+}
+
+impl SceneBase {
+    /// Reads and resolves the scene at `path` with no overrides.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let (file, scene) = load_scene(path, &[])?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            file,
+            scene,
+        })
+    }
+
+    /// The scene with `overrides`, as `load_scene` would give it. When the overrides leave
+    /// every section that builds arrays as it is (terrain, release, erodible, output), the
+    /// base's arrays are reused and only the physics sections (friction, numerics, material,
+    /// snow, erosion, deposition) are taken from the overridden file, after the same checks
+    /// `resolve` makes; otherwise the variant is resolved from its files.
+    pub fn variant(
+        &self,
+        overrides: &[(String, toml::Value)],
+    ) -> Result<(SceneFile, Scene), ConfigError> {
+        let sf = read_scene_file(&self.path, overrides)?;
+        let base = &self.file;
+        let arrays_same = section(&sf.terrain) == section(&base.terrain)
+            && section(&sf.release) == section(&base.release)
+            && section(&sf.erodible) == section(&base.erodible)
+            && section(&sf.output) == section(&base.output);
+        if !arrays_same {
+            let sc = sf.resolve(&self.path)?;
+            return Ok((sf, sc));
+        }
+        sf.check_physics(&self.path)?;
+        let mut sc = self.scene.clone();
+        sc.friction = sf.friction.clone();
+        sc.numerics = sf.numerics.clone();
+        sc.density_kg_m3 = sf.material.density_kg_m3;
+        sc.snow = sf.snow.clone();
+        sc.erosion = sf.erosion.clone();
+        sc.deposition = sf.deposition.clone();
+        Ok((sf, sc))
+    }
+}
+
+/// A scene section in TOML form, for comparing sections.
+fn section<T: Serialize>(v: &T) -> Option<toml::Value> {
+    toml::Value::try_from(v).ok()
 }

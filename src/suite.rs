@@ -233,6 +233,7 @@ pub fn run_config(c: &Config) -> Result<SuiteRow, SuiteError> {
             })?;
             let opts = RunOptions {
                 snapshot_times_s: vec![b.t_plug],
+                ..RunOptions::default()
             };
             let (out, wall) = timed(c, &sc, &opts)?;
             fill_run(&mut row, &sc, &out, wall);

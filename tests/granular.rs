@@ -198,6 +198,7 @@ fn uniform_flow_converges_to_the_law() {
             &sc,
             &RunOptions {
                 snapshot_times_s: times.clone(),
+                ..RunOptions::default()
             },
         );
         assert_eq!(out.snapshots.len(), times.len());
@@ -345,6 +346,7 @@ fn runout_run(sc: &Scene) -> (Outcome, f64) {
         sc,
         &RunOptions {
             snapshot_times_s: times,
+            ..RunOptions::default()
         },
     );
     let front = (0..g.ncols)
@@ -520,6 +522,7 @@ fn thin_front_on_45_degrees_is_bounded() {
             &sc,
             &RunOptions {
                 snapshot_times_s: times,
+                ..RunOptions::default()
             },
         );
         let mut worst_t = f64::NEG_INFINITY;
@@ -835,6 +838,7 @@ fn snowball_ode_in_a_uniform_flow() {
         &sc,
         &RunOptions {
             snapshot_times_s: times,
+            ..RunOptions::default()
         },
     );
     let nx = sc.dem.geom.ncols;

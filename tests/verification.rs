@@ -325,6 +325,7 @@ fn sliding_mass_plug_and_energy_line() {
         &sc,
         &RunOptions {
             snapshot_times_s: vec![block.t_plug],
+            ..RunOptions::default()
         },
     );
     let r = block
@@ -544,6 +545,7 @@ fn positivity_case(cases: &[(Order, f64)]) {
                 &sc,
                 &RunOptions {
                     snapshot_times_s: (1..12).map(f64::from).collect(),
+                    ..RunOptions::default()
                 },
             );
             println!(

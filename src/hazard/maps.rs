@@ -167,13 +167,14 @@ pub fn write_outputs(
     let n_failed = acc.n_failed();
     let fmt = ens.file.output.format;
     let ext = fmt.extension();
-    let scene = &ens.scene;
+    let scene = &ens.base.scene;
     let g = &scene.dem.geom;
     let inside: Vec<bool> = scene.dem.data.iter().map(|z| z.is_finite()).collect();
     let mut maps = Vec::new();
     let mut rasters = Vec::new();
     let name = ens
-        .scene_file
+        .base
+        .file
         .name
         .clone()
         .unwrap_or_else(|| "ensemble".into());
@@ -408,7 +409,7 @@ pub fn write_outputs(
         ens.path.display(),
         ens.hash
     );
-    let _ = writeln!(r, "- scene: `{}`", ens.scene_path.display());
+    let _ = writeln!(r, "- scene: `{}`", ens.base.path.display());
     let _ = writeln!(
         r,
         "- members: {} requested, {} done: **{n_ok} ok, {n_failed} failed** (failed members are left out: every probability is a count over the {n_ok} successful members)",

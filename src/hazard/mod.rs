@@ -61,7 +61,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{self, ConfigError, SceneFile, abs};
+use crate::config::{self, ConfigError, SceneBase, abs};
 use crate::io::RasterFormat;
 use crate::sampling::{Design, Dist, SOBOL_MAX_DIMS, design_point};
 use crate::scene::Scene;
@@ -296,9 +296,8 @@ pub struct Posterior {
 pub struct Ensemble {
     pub path: PathBuf,
     pub file: EnsembleFile,
-    pub scene_path: PathBuf,
-    pub scene_file: SceneFile,
-    pub scene: Scene,
+    /// The scene, read once; members are its variants.
+    pub base: SceneBase,
     pub site: Option<Site>,
     pub posterior: Option<Posterior>,
     /// (field, threshold) pairs, in file order.
@@ -510,9 +509,11 @@ impl Ensemble {
         let mut ens = Ensemble {
             path: path.to_path_buf(),
             file,
-            scene_path,
-            scene_file,
-            scene,
+            base: SceneBase {
+                path: scene_path,
+                file: scene_file,
+                scene,
+            },
             site,
             posterior,
             thresholds,
@@ -555,7 +556,7 @@ impl Ensemble {
             s += &format!("histogram {} {:?}\n", fl.name(), fl.bins());
         }
         s += "scene:\n";
-        s += &self.scene_file.to_toml();
+        s += &self.base.file.to_toml();
         s
     }
 
@@ -598,7 +599,7 @@ impl Ensemble {
     /// The release outline and the observed outline (if a site gives one).
     pub fn outlines(&self) -> (&[Polygon], &[Polygon]) {
         (
-            &self.scene.release_outline,
+            &self.base.scene.release_outline,
             self.site
                 .as_ref()
                 .and_then(|s| s.affected.as_deref())

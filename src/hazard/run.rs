@@ -16,7 +16,6 @@ use std::time::Instant;
 
 use super::accum::{self, Accum, Layout, MemberRow, PartHeader};
 use super::{Ensemble, HazardError};
-use crate::config;
 use crate::observe;
 use crate::scene::Scene;
 use crate::solver::{self, Outcome, RunOptions};
@@ -29,7 +28,7 @@ pub const STOP_AFTER_ENV: &str = "GRANAVA_HAZARD_STOP_AFTER";
 /// The accumulator layout of an ensemble.
 pub fn layout(ens: &Ensemble) -> Layout {
     Layout {
-        grid: accum::GridHeader::of(&ens.scene.dem.geom),
+        grid: accum::GridHeader::of(&ens.base.scene.dem.geom),
         thresholds: ens.thresholds.clone(),
         hists: ens
             .percentiles
@@ -80,9 +79,8 @@ fn same_grid(a: &GridGeom, b: &GridGeom) -> bool {
     a.same_grid(b)
 }
 
-/// Builds member i's scene: the base scene with the member's values. When only physics
-/// sections change (friction, numerics, material, snow, erosion, deposition) the base scene's
-/// arrays are reused; otherwise the scene is resolved again (reading its files).
+/// Builds member i's scene: the base scene with the member's values (`SceneBase::variant`:
+/// the base's arrays are reused when only physics sections change).
 fn member_scene(ens: &Ensemble, params: &[f64]) -> Result<(Scene, f64), String> {
     let ov: Vec<(String, toml::Value)> = ens
         .param_names
@@ -90,44 +88,11 @@ fn member_scene(ens: &Ensemble, params: &[f64]) -> Result<(Scene, f64), String> 
         .zip(params)
         .map(|(n, v)| (n.clone(), toml::Value::Float(*v)))
         .collect();
-    let base = &ens.scene_file;
-    let sf = config::read_scene_file(&ens.scene_path, &ov).map_err(|e| e.to_string())?;
-    let arrays_same = tv(&sf.terrain) == tv(&base.terrain)
-        && tv(&sf.release) == tv(&base.release)
-        && tv(&sf.erodible) == tv(&base.erodible)
-        && tv(&sf.output) == tv(&base.output);
-    let thr = sf.output.pressure_threshold_kpa;
-    if !arrays_same {
-        let sc = sf.resolve(&ens.scene_path).map_err(|e| e.to_string())?;
-        if !same_grid(&sc.dem.geom, &ens.scene.dem.geom) {
-            return Err("the member's values change the scene's grid".into());
-        }
-        return Ok((sc, thr));
+    let (sf, sc) = ens.base.variant(&ov).map_err(|e| e.to_string())?;
+    if !same_grid(&sc.dem.geom, &ens.base.scene.dem.geom) {
+        return Err("the member's values change the scene's grid".into());
     }
-    sf.numerics.validate()?;
-    sf.friction.validate()?;
-    sf.snow.validate()?;
-    sf.erosion.validate()?;
-    sf.deposition.validate()?;
-    let rho = sf.material.density_kg_m3;
-    if !(rho > 0.0 && rho < 2000.0) {
-        return Err(format!(
-            "material.density_kg_m3 must be in (0, 2000), got {rho}"
-        ));
-    }
-    let mut sc = ens.scene.clone();
-    sc.friction = sf.friction.clone();
-    sc.numerics = sf.numerics.clone();
-    sc.density_kg_m3 = rho;
-    sc.snow = sf.snow.clone();
-    sc.erosion = sf.erosion.clone();
-    sc.deposition = sf.deposition.clone();
-    Ok((sc, thr))
-}
-
-/// A scene section in TOML form, for comparing sections.
-fn tv<T: serde::Serialize>(v: &T) -> Option<toml::Value> {
-    toml::Value::try_from(v).ok()
+    Ok((sc, sf.output.pressure_threshold_kpa))
 }
 
 /// Runs member i: its row, and its outcome when it succeeded.

@@ -152,6 +152,8 @@ pub struct Outcome {
     pub max_c1_time_s: f64,
     /// Number-density budget (fresh-snow-equivalent volumes).
     pub number_budget: NumberBudget,
+    /// Where the time went, when `RunOptions::profile` asked for it.
+    pub profile: Option<Profile>,
 }
 
 /// The number-density budget of Eq. 25 in fresh-snow-equivalent volumes ∫ν dV (m³), ν = n∞/n_b:
@@ -192,6 +194,33 @@ impl Observer for () {}
 pub struct RunOptions {
     /// Times (s) at which to keep depth and speed fields.
     pub snapshot_times_s: Vec<f64>,
+    /// Time each part of the loop (`Outcome::profile`). Friction and statistics then run as a
+    /// pass of their own instead of fused into the last update, so that they can be timed: the
+    /// same arithmetic, so the same results.
+    pub profile: bool,
+}
+
+/// Wall time (s) spent in each part of the time loop, summed over the run (`--profile`).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Profile {
+    /// Primitive variables, limited slopes and y-face fluxes (`prepare`), both stages.
+    pub primitives_slopes_yfaces_s: f64,
+    /// x-face fluxes and the cell update, both stages, rejected steps included.
+    pub xfaces_update_s: f64,
+    /// Implicit friction.
+    pub friction_s: f64,
+    /// Peaks, arrival, finiteness and divergence checks, kinetic energy and volumes.
+    pub statistics_s: f64,
+    /// Number-density transport, flocculation, erosion, deposition and the inflow.
+    pub processes_s: f64,
+    /// Reductions in row order, the next active region, the still-cell marks.
+    pub region_s: f64,
+    /// Everything else in `solver::run`: set-up (metric, arrays), samples, snapshots, outputs.
+    pub other_s: f64,
+    /// Steps retried with a smaller time step after the CFL check.
+    pub cfl_retries: usize,
+    /// Mean active cells per stage.
+    pub mean_active_cells: f64,
 }
 
 /// Runs one simulation.
@@ -265,8 +294,10 @@ impl<T> Sp<T> {
     }
 }
 
-/// Below this many cells a pass runs on the calling thread (rayon's fork-join costs more).
-const PAR_MIN_CELLS: usize = 20000;
+/// Below this many active cells a pass runs on the calling thread (rayon's fork-join costs
+/// more). Measured on avaKot (5,400 active cells on average): 4,000 runs it 1.3× faster on 2
+/// cores than the former 20,000 (docs/speed-accuracy.md).
+pub const PAR_MIN_CELLS: usize = 4000;
 /// Cells per parallel task, roughly.
 const TASK_CELLS: usize = 1500;
 
@@ -453,6 +484,8 @@ struct Sim<'a> {
     cell_updates: u64,
     /// Snowballs, erosion and deposition (`snow.rs`).
     snow: snow::SnowState,
+    /// Timings, with `RunOptions::profile`.
+    prof: Option<Profile>,
 }
 
 /// Everything the friction + statistics of one row need (read-only).
@@ -781,6 +814,7 @@ impl<'a> Sim<'a> {
             outflow: 0.0,
             cell_updates: 0,
             snow: snow::SnowState::new(sc, &a.h),
+            prof: opts.profile.then(Profile::default),
             m,
             a,
         };
@@ -1228,6 +1262,7 @@ impl<'a> Sim<'a> {
     }
 
     fn run(mut self, obs: &mut dyn Observer) -> Result<Outcome, SolverError> {
+        let t_run = std::time::Instant::now();
         let sc = self.sc;
         let num = &sc.numerics;
         let g = &sc.dem.geom;
@@ -1340,6 +1375,18 @@ impl<'a> Sim<'a> {
         }
         let number_budget = self.snow.number_budget(released, budget.inflow_m3, area);
         let final_c1 = self.snow.c1_field(&self.a.h);
+        let stages = self.steps.max(1) * if num.order == Order::Second { 2 } else { 1 };
+        let profile = self.prof.take().map(|mut p| {
+            let parts = p.primitives_slopes_yfaces_s
+                + p.xfaces_update_s
+                + p.friction_s
+                + p.statistics_s
+                + p.processes_s
+                + p.region_s;
+            p.other_s = (t_run.elapsed().as_secs_f64() - parts).max(0.0);
+            p.mean_active_cells = self.cell_updates as f64 / stages as f64;
+            p
+        });
         Ok(Outcome {
             peak_depth: self.peak_depth,
             peak_speed: self.peak_speed,
@@ -1362,6 +1409,7 @@ impl<'a> Sim<'a> {
             max_c1: self.snow.max_c1,
             max_c1_time_s: self.snow.max_c1_t,
             number_budget,
+            profile,
         })
     }
 
@@ -1434,23 +1482,44 @@ impl<'a> Sim<'a> {
         }
     }
 
+    /// The start of a timed part, with `--profile`.
+    fn tick(&self) -> Option<std::time::Instant> {
+        self.prof.as_ref().map(|_| std::time::Instant::now())
+    }
+
+    /// Adds the time since `t0` to the part `slot` picks.
+    fn tock(&mut self, t0: Option<std::time::Instant>, slot: fn(&mut Profile) -> &mut f64) {
+        if let (Some(p), Some(t0)) = (self.prof.as_mut(), t0) {
+            *slot(p) += t0.elapsed().as_secs_f64();
+        }
+    }
+
     fn step(&mut self, mut dt: f64) -> Result<Stats, SolverError> {
         let cfl = self.sc.numerics.cfl;
         let second = self.sc.numerics.order == Order::Second;
         let dx = self.m.dx;
+        let t0 = self.tick();
         self.mark_still();
+        self.tock(t0, |p| &mut p.region_s);
+        let t0 = self.tick();
         let (sy1, oy1) = self.prepare(false);
+        self.tock(t0, |p| &mut p.primitives_slopes_yfaces_s);
         let mut fused = false;
+        let t0 = self.tick();
         let (s1, out1) = loop {
             let (sx1, ox1) = self.update(dt, false, None);
             let s1 = sx1.max(sy1);
             // Positivity of the 2-D scheme needs s·dt/dx ≤ ½; accept up to that, aim at `cfl`.
             if s1 * dt > 0.5 * dx * (1.0 + 1e-9) {
                 dt = cfl * dx / s1;
+                if let Some(p) = self.prof.as_mut() {
+                    p.cfl_retries += 1;
+                }
                 continue;
             }
             break (s1, ox1 + oy1);
         };
+        self.tock(t0, |p| &mut p.xfaces_update_s);
         let inflow_active = self
             .sc
             .inflow
@@ -1460,15 +1529,24 @@ impl<'a> Sim<'a> {
         let procs = self.snow.active;
         let w1 = if second { 0.5 * dt } else { dt };
         if self.snow.n_on {
+            let t0 = self.tick();
             self.transport_number(dt, false, w1);
+            self.tock(t0, |p| &mut p.processes_s);
         }
         if second {
+            let t0 = self.tick();
             let (sy2, oy2) = self.prepare(true);
-            let finish = (!inflow_active && !procs).then_some((self.t + dt, self.steps + 1));
+            self.tock(t0, |p| &mut p.primitives_slopes_yfaces_s);
+            let finish = (!inflow_active && !procs && self.prof.is_none())
+                .then_some((self.t + dt, self.steps + 1));
             fused = finish.is_some();
+            let t0 = self.tick();
             let (sx2, ox2) = self.update(dt, true, finish);
+            self.tock(t0, |p| &mut p.xfaces_update_s);
             if self.snow.n_on {
+                let t0 = self.tick();
                 self.transport_number(dt, true, 0.5 * dt);
+                self.tock(t0, |p| &mut p.processes_s);
             }
             smax = smax.max(sx2.max(sy2));
             self.outflow += 0.5 * dt * (out1 + (ox2 + oy2));
@@ -1485,18 +1563,34 @@ impl<'a> Sim<'a> {
             f64::INFINITY
         };
         if !fused {
+            let t0 = self.tick();
             self.inflow(dt);
-            if procs {
-                self.finish_pass_with(Some(dt), false, self.t + dt, self.steps + 1);
-                self.processes(dt);
-                self.finish_pass_with(None, true, self.t + dt, self.steps + 1);
+            self.tock(t0, |p| &mut p.processes_s);
+            let (t_after, steps_after) = (self.t + dt, self.steps + 1);
+            if procs || self.prof.is_some() {
+                // Friction of every row, [the processes,] then the statistics: per row the same
+                // operations in the same order as the fused pass.
+                let t0 = self.tick();
+                self.finish_pass_with(Some(dt), false, t_after, steps_after);
+                self.tock(t0, |p| &mut p.friction_s);
+                if procs {
+                    let t0 = self.tick();
+                    self.processes(dt);
+                    self.tock(t0, |p| &mut p.processes_s);
+                }
+                let t0 = self.tick();
+                self.finish_pass_with(None, true, t_after, steps_after);
+                self.tock(t0, |p| &mut p.statistics_s);
             } else {
-                self.finish_pass(Some(dt), self.t + dt, self.steps + 1);
+                self.finish_pass(Some(dt), t_after, steps_after);
             }
         }
         self.t += dt;
         self.steps += 1;
-        self.reduce_stats()
+        let t0 = self.tick();
+        let st = self.reduce_stats();
+        self.tock(t0, |p| &mut p.region_s);
+        st
     }
 
     fn inflow(&mut self, dt: f64) {

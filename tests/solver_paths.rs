@@ -1,0 +1,146 @@
+//! The solver's results do not depend on how it runs: the number of threads (passes split by
+//! rows, or run on the calling thread below the parallel threshold) and `--profile` (friction
+//! and statistics as passes of their own instead of fused into the last update) must give
+//! the same bits. Checked on a Voellmy run with inflow-free release (the fused path) and a
+//! granular run with inflow, erosion, deposition and snowballs (the unfused path).
+
+use std::path::Path;
+
+use granava::config::load_scene;
+use granava::scene::Scene;
+use granava::solver::{Outcome, RunOptions, run};
+
+fn scene(name: &str, overrides: &[(&str, f64)]) -> Scene {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("configs")
+        .join(name);
+    let ov: Vec<(String, toml::Value)> = overrides
+        .iter()
+        .map(|(k, v)| (k.to_string(), toml::Value::Float(*v)))
+        .collect();
+    load_scene(&path, &ov).expect("shipped scene").1
+}
+
+fn run_on(sc: &Scene, threads: usize, profile: bool) -> Outcome {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("pool");
+    let opts = RunOptions {
+        profile,
+        ..RunOptions::default()
+    };
+    pool.install(|| run(sc, &opts, &mut ()).expect("run"))
+}
+
+/// Every field and figure of two outcomes, bit for bit (NaN equal to NaN).
+fn assert_same(a: &Outcome, b: &Outcome, what: &str) {
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for (name, x, y) in [
+        ("peak_depth", &a.peak_depth, &b.peak_depth),
+        ("peak_speed", &a.peak_speed, &b.peak_speed),
+        ("peak_pressure", &a.peak_pressure_kpa, &b.peak_pressure_kpa),
+        ("arrival", &a.arrival_s, &b.arrival_s),
+        ("final_depth", &a.final_depth, &b.final_depth),
+        ("final_speed", &a.final_speed, &b.final_speed),
+        ("peak_c1", &a.peak_c1, &b.peak_c1),
+        ("eroded_depth", &a.eroded_depth, &b.eroded_depth),
+    ] {
+        assert!(bits(x) == bits(y), "{what}: field {name} differs");
+    }
+    assert_eq!(a.steps, b.steps, "{what}: steps");
+    assert_eq!(a.stop_reason, b.stop_reason, "{what}: stop reason");
+    assert_eq!(
+        a.simulated_time_s.to_bits(),
+        b.simulated_time_s.to_bits(),
+        "{what}: simulated time"
+    );
+    assert_eq!(
+        a.budget.deposited_m3.to_bits(),
+        b.budget.deposited_m3.to_bits(),
+        "{what}: deposited volume"
+    );
+    assert_eq!(
+        a.budget.outflow_m3.to_bits(),
+        b.budget.outflow_m3.to_bits(),
+        "{what}: outflow"
+    );
+    let series = |o: &Outcome| {
+        o.series
+            .iter()
+            .map(|r| (r.flowing_volume_m3.to_bits(), r.max_speed_m_s.to_bits()))
+            .collect::<Vec<_>>()
+    };
+    assert!(series(a) == series(b), "{what}: time series differ");
+}
+
+fn check(sc: &Scene, label: &str) -> (Outcome, granava::solver::Profile) {
+    let plain = run_on(sc, 1, false);
+    let profiled = run_on(sc, 1, true);
+    let two = run_on(sc, 2, false);
+    let two_profiled = run_on(sc, 2, true);
+    assert_same(&plain, &profiled, &format!("{label}: 1 thread, profiled"));
+    assert_same(&plain, &two, &format!("{label}: 2 threads"));
+    assert_same(
+        &plain,
+        &two_profiled,
+        &format!("{label}: 2 threads, profiled"),
+    );
+    assert!(plain.profile.is_none(), "no profile unless asked for");
+    let p = profiled.profile.expect("profile asked for");
+    let parts = [
+        p.primitives_slopes_yfaces_s,
+        p.xfaces_update_s,
+        p.friction_s,
+        p.statistics_s,
+        p.processes_s,
+        p.region_s,
+        p.other_s,
+    ];
+    assert!(
+        parts.iter().all(|s| s.is_finite() && *s >= 0.0),
+        "{parts:?}"
+    );
+    assert!(p.xfaces_update_s > 0.0 && p.primitives_slopes_yfaces_s > 0.0);
+    let stages = plain.steps
+        * if sc.numerics.order == granava::scene::Order::Second {
+            2
+        } else {
+            1
+        };
+    assert!(
+        (p.mean_active_cells * stages as f64 - plain.cell_updates as f64).abs()
+            <= 1e-6 * plain.cell_updates as f64,
+        "mean active cells {} × {stages} stages ≠ {} cell updates",
+        p.mean_active_cells,
+        plain.cell_updates
+    );
+    (plain, p)
+}
+
+#[test]
+fn voellmy_run_is_the_same_on_any_thread_count_and_when_profiled() {
+    // 2.5 m cells: the flow covers more than the parallel threshold's cells, so the 2-thread
+    // runs split passes by rows.
+    let sc = scene("inclined-plane.toml", &[("terrain.synthetic.cell_m", 2.5)]);
+    let (_, p) = check(&sc, "inclined plane");
+    assert!(
+        p.mean_active_cells > granava::solver::PAR_MIN_CELLS as f64,
+        "{} active cells on average: the parallel passes were not exercised",
+        p.mean_active_cells
+    );
+}
+
+#[test]
+fn granular_run_with_processes_is_the_same_on_any_thread_count_and_when_profiled() {
+    let sc = scene(
+        "gongen-dry.toml",
+        &[
+            ("terrain.synthetic.cell_m", 20.0),
+            ("numerics.t_end_s", 120.0),
+        ],
+    );
+    let (out, _) = check(&sc, "Gongen dry, 20 m");
+    assert!(out.budget.eroded_m3 > 0.0, "the case must erode");
+    assert!(out.max_c1 > 0.0, "the case must form snowballs");
+}
