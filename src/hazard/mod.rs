@@ -372,9 +372,9 @@ impl Ensemble {
                 ),
             ));
         }
-        let scene_path = file.scene.clone();
-        let (scene_file, scene) = config::load_scene(&scene_path, &[])
-            .map_err(|e| invalid(path, format!("`scene` = {}: {e}", scene_path.display())))?;
+        let base = SceneBase::load(&file.scene)
+            .map_err(|e| invalid(path, format!("`scene` = {}: {e}", file.scene.display())))?;
+        let (scene_path, scene) = (&base.path, &base.scene);
 
         // Thresholds and percentiles.
         if file.thresholds.is_empty() && file.percentiles.is_empty() {
@@ -448,8 +448,8 @@ impl Ensemble {
             check_param(
                 path,
                 &what,
-                &scene_path,
-                &scene,
+                scene_path,
+                scene,
                 &inp.name,
                 inp.dist.quantile(0.5),
             )?;
@@ -471,7 +471,7 @@ impl Ensemble {
                             ),
                         ));
                     }
-                    check_param(path, &what, &scene_path, &scene, n, post.rows[0][c])?;
+                    check_param(path, &what, scene_path, scene, n, post.rows[0][c])?;
                     names.push(n.clone());
                 }
                 Some(post)
@@ -509,11 +509,7 @@ impl Ensemble {
         let mut ens = Ensemble {
             path: path.to_path_buf(),
             file,
-            base: SceneBase {
-                path: scene_path,
-                file: scene_file,
-                scene,
-            },
+            base,
             site,
             posterior,
             thresholds,
