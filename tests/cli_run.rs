@@ -1,12 +1,10 @@
 //! The `granava run` command end to end on a small synthetic scene: the files a user gets, the
 //! resolved scene that repeats the run, and errors that exit non-zero with a message.
 
-use std::path::Path;
-use std::process::Command;
+mod common;
 
-fn granava() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_granava"))
-}
+use common::granava;
+use std::path::Path;
 
 const SCENE: &str = r#"
 name = "cli test plane"

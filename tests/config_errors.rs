@@ -1,13 +1,12 @@
 //! Bad scene input: each case gets one clear error naming the file, the key or the cell, with a
 //! fix. No panics on user input.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::root;
+use std::path::Path;
 
 use granava::config::{load_scene, parse_override};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
 
 /// Writes a scene into a temp dir and loads it, returning the error text.
 fn err_of(dir: &Path, text: &str) -> String {

@@ -2,17 +2,12 @@
 //! bit-identical maps across shards, thread counts and resumed runs; failed members left out;
 //! probabilities against an independent computation; percentiles; bad input.
 
+mod common;
+
+use common::{granava, root};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn granava() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_granava"))
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+use std::process::Output;
 
 fn test_ensemble() -> PathBuf {
     root().join("configs/hazard-test.toml")

@@ -1,18 +1,16 @@
 //! Site observations: bad site files get one clear error naming the file and the key, and
 //! `granava observe` writes a synthetic twin that loads back and reproduces the simulated mask.
 
+mod common;
+
+use common::{granava, root};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use granava::config::load_scene;
 use granava::observe::affected_mask;
 use granava::site::{Site, Volume};
 use granava::solver::{self, RunOptions};
 use granava::terrain::rasterize;
-
-fn granava() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_granava"))
-}
 
 /// 55 × 12 cells of 5 m: x 0..275, y −30..30.
 const SCENE: &str = r#"
@@ -390,10 +388,6 @@ fn observe_refuses_bad_arguments() {
     assert!(!st.status.success());
     let e = String::from_utf8_lossy(&st.stderr);
     assert!(e.contains("change the grid"), "{e}");
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
 #[test]

@@ -15,6 +15,9 @@
 //! * `failed_shard_cancels_the_merge_and_a_rerun_of_it_completes`: the recovery documented in
 //!   SLURM-NOTES.md (`SHARDS=K configs/slurm/submit.sh ...`).
 
+mod common;
+
+use common::root;
 use std::collections::BTreeMap;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -29,10 +32,6 @@ const JOB_TIMEOUT: Duration = Duration::from_secs(300);
 /// Options for both sbatch calls: the test node may have as few as 2 cores, and the headers
 /// ask for more.
 const SBATCH_OPTS: [&str; 2] = ["--cpus-per-task=1", "--time=00:15:00"];
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
 
 /// Straight to the process's stderr, past the test harness's capture, so that a skip is seen
 /// in a plain `cargo test` too.
@@ -62,7 +61,7 @@ fn slurm() -> &'static Result<Option<String>, String> {
             Err(e) => e,
         };
         // Not there or not answering: bring up the single-node test cluster.
-        let script = repo().join("tests/slurm/cluster.sh");
+        let script = root().join("tests/slurm/cluster.sh");
         let started = Command::new("bash").arg(&script).arg("start").output();
         let o = match started {
             Ok(o) => o,
@@ -141,7 +140,7 @@ fn submit(
     env: &[(&str, &str)],
 ) -> (String, String) {
     let mut c = slurm_cmd("bash", conf);
-    c.arg(repo().join("configs/slurm/submit.sh"))
+    c.arg(root().join("configs/slurm/submit.sh"))
         .arg(ensemble)
         .arg(out)
         .arg(N.to_string())
@@ -308,7 +307,7 @@ fn sharded_slurm_run_matches_the_unsharded_run() {
     };
     let config = std::env::var_os("GRANAVA_HAZARD_TEST_CONFIG")
         .map(PathBuf::from)
-        .unwrap_or_else(|| repo().join("configs/hazard-test.toml"));
+        .unwrap_or_else(|| root().join("configs/hazard-test.toml"));
     assert!(
         config.is_file(),
         "no ensemble config {} (set GRANAVA_HAZARD_TEST_CONFIG)",
