@@ -4,6 +4,10 @@
 //!     cell updates per second (cells × steps; a second-order step has two stages), first and
 //!     second order, on 1 and 2 threads (local rayon pools).
 //! (b) The whole avaKot run of `configs/avakot.toml` (real DEM, ~1330 steps).
+//! (c) Work proportional to the flow: the same pile sliding down a 30° plane on a grid and on
+//!     a grid of ten times its area (the flow covers the same cells, the steps are the same);
+//!     the time per step of the larger grid as a multiple of the smaller's is printed first
+//!     (best of 3), then both run as criterion benchmarks.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -63,6 +67,72 @@ fn wet_grid(c: &mut Criterion) {
     g.finish();
 }
 
+/// A 200 m × 200 m pile, 3 m thick, near the top of a 30° plane of `n`² cells of 5 m, Voellmy,
+/// second order, 20 s: the flow covers a few thousand cells whatever the grid's size.
+fn pile_on_plane(n: usize) -> Scene {
+    let geom = GridGeom::new(n, n, 0.0, 0.0, CELL_M);
+    let slope = 30f64.to_radians().tan();
+    let mut dem = Raster::filled(geom.clone(), 0.0);
+    let mut release = vec![0.0; n * n];
+    let (j0, i0) = (n / 2 - 20, 10);
+    for j in 0..n {
+        for i in 0..n {
+            let x = (i as f64 + 0.5) * CELL_M;
+            dem.set(i, j, 4000.0 - slope * x);
+            if (i0..i0 + 40).contains(&i) && (j0..j0 + 40).contains(&j) {
+                release[geom.idx(i, j)] = 3.0;
+            }
+        }
+    }
+    let voellmy = Friction::Voellmy {
+        mu: 0.155,
+        xi: 1000.0,
+    };
+    scene_on(dem, release, voellmy, Order::Second, 20.0)
+}
+
+fn grid_size(c: &mut Criterion) {
+    // 200² and 632² cells: 10.0× the area around the same flow.
+    let sizes = [200usize, 632];
+    let opts = RunOptions::default();
+    let p = pool(1);
+    let per_step: Vec<(usize, u64, f64)> = sizes
+        .iter()
+        .map(|&n| {
+            let sc = pile_on_plane(n);
+            let best = (0..3)
+                .map(|_| {
+                    let t0 = std::time::Instant::now();
+                    let o = p.install(|| run(&sc, &opts, &mut ()).expect("run"));
+                    (o.steps as u64, t0.elapsed().as_secs_f64() / o.steps as f64)
+                })
+                .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
+            (n, best.0, best.1)
+        })
+        .collect();
+    println!("grid size (same pile on a 30° plane, Voellmy, second order, 1 thread, best of 3):");
+    for (n, steps, t) in &per_step {
+        println!("  {n}² cells: {steps} steps, {:.3} ms per step", t * 1e3);
+    }
+    println!(
+        "  {}² / {}² ({:.1}× the area): {:.2}× the time per step",
+        sizes[1],
+        sizes[0],
+        (sizes[1] * sizes[1]) as f64 / (sizes[0] * sizes[0]) as f64,
+        per_step[1].2 / per_step[0].2
+    );
+    let mut g = c.benchmark_group("grid_size");
+    g.sample_size(10);
+    for (n, steps, _) in per_step {
+        let sc = pile_on_plane(n);
+        g.throughput(Throughput::Elements(steps));
+        g.bench_function(BenchmarkId::new("pile", format!("{n}x{n}")), |b| {
+            b.iter(|| p.install(|| black_box(run(&sc, &opts, &mut ()).expect("run"))));
+        });
+    }
+    g.finish();
+}
+
 fn avakot(c: &mut Criterion) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/avakot.toml");
     let (_, sc) = granava::config::load_scene(&path, &[]).expect("configs/avakot.toml");
@@ -78,5 +148,5 @@ fn avakot(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, wet_grid, avakot);
+criterion_group!(benches, wet_grid, avakot, grid_size);
 criterion_main!(benches);

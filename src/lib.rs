@@ -8,6 +8,7 @@ pub mod config;
 pub mod hazard;
 pub mod io;
 pub mod metrics;
+pub mod numfmt;
 pub mod observe;
 pub mod physics;
 pub mod plot;
