@@ -1,16 +1,20 @@
 //! File formats: DEMs and result rasters (ESRI ASCII grid, GeoTIFF), polygon and line layers
-//! (shapefile, GeoJSON), CRS comparison, and atomic writes.
+//! (shapefile, GeoJSON), CRS comparison, atomic writes, and reading TOML input files.
 //!
-//! Every failure is an [`IoError`] that names the file, says what is wrong where (line, field,
-//! cell) and how to fix it, because these messages are what a user sees when a run is refused.
+//! Every failure of a file format is an [`IoError`] that names the file, says what is wrong
+//! where (line, field, cell) and how to fix it, because these messages are what a user sees when
+//! a run is refused. [`FileError`] adds the two cases of an input file a user wrote (a bad value,
+//! bad TOML) and is what the modules reading such files embed in their errors.
 //! Rasters in memory are south-up (see [`crate::terrain`]); the readers and writers flip rows.
 
 pub mod ascii;
 pub mod crs;
+pub mod file;
 pub mod geotiff;
 pub mod vector;
 
 pub use crs::{crs_equivalent, epsg_of};
+pub use file::{FileError, parse_toml, read_toml, read_toml_text};
 pub use vector::{VectorLayer, read_lines, read_polygons, write_polygons_geojson};
 
 use crate::terrain::Raster;
