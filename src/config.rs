@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::io::{self, IoError, RasterFormat};
+use crate::io::{self, FileError, IoError, RasterFormat};
 use crate::physics::Friction;
 use crate::physics::processes::{Deposition, Erosion, Snow};
 use crate::scene::{Inflow, Numerics, Scene};
@@ -17,21 +17,14 @@ use crate::terrain::{Polygon, Polyline, Raster, Synthetic, rasterize};
 /// A configuration error; the message names the file and the key, and says how to fix it.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{path}: {msg}")]
-    Invalid { path: PathBuf, msg: String },
-    #[error("{path}: {source}")]
-    Toml {
-        path: PathBuf,
-        source: Box<toml::de::Error>,
-    },
+    /// The scene file, or a file it names, is unreadable or wrong.
     #[error(transparent)]
-    Io(#[from] IoError),
+    File(#[from] FileError),
 }
 
-fn invalid(path: &Path, msg: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid {
-        path: path.to_path_buf(),
-        msg: msg.into(),
+impl From<IoError> for ConfigError {
+    fn from(e: IoError) -> Self {
+        ConfigError::File(e.into())
     }
 }
 
@@ -226,34 +219,20 @@ pub fn read_scene_file(
     path: &Path,
     overrides: &[(String, toml::Value)],
 ) -> Result<SceneFile, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|e| {
-        invalid(
-            path,
-            format!("cannot read the scene file: {e}; check the path"),
-        )
-    })?;
-    let mut table: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Toml {
-        path: path.to_path_buf(),
-        source: Box::new(e),
-    })?;
+    let text = io::read_toml_text(path, "scene file")?;
+    let mut table: toml::Table = io::parse_toml(path, &text)?;
     for (k, v) in overrides {
-        set_dotted(&mut table, k, v.clone()).map_err(|m| invalid(path, m))?;
+        set_dotted(&mut table, k, v.clone()).map_err(|m| FileError::invalid(path, m))?;
     }
     let sf: SceneFile = table.try_into().map_err(|e: toml::de::Error| {
         if overrides.is_empty() {
             // Re-parse the text for an error with line and column.
-            match toml::from_str::<SceneFile>(&text) {
-                Err(e2) => ConfigError::Toml {
-                    path: path.to_path_buf(),
-                    source: Box::new(e2),
-                },
-                Ok(_) => ConfigError::Toml {
-                    path: path.to_path_buf(),
-                    source: Box::new(e),
-                },
+            match io::parse_toml::<SceneFile>(path, &text) {
+                Err(e2) => e2,
+                Ok(_) => FileError::toml(path, e),
             }
         } else {
-            invalid(path, format!("after overrides: {e}"))
+            FileError::invalid(path, format!("after overrides: {e}"))
         }
     })?;
     let base = path.parent().unwrap_or(Path::new("."));
@@ -310,17 +289,28 @@ impl SceneFile {
     /// Checks the physics sections (friction, numerics, material, snow, erosion, deposition),
     /// the ones that build no array.
     fn check_physics(&self, path: &Path) -> Result<(), ConfigError> {
-        self.numerics.validate().map_err(|m| invalid(path, m))?;
-        self.friction.validate().map_err(|m| invalid(path, m))?;
-        self.snow.validate().map_err(|m| invalid(path, m))?;
-        self.erosion.validate().map_err(|m| invalid(path, m))?;
-        self.deposition.validate().map_err(|m| invalid(path, m))?;
+        self.numerics
+            .validate()
+            .map_err(|m| FileError::invalid(path, m))?;
+        self.friction
+            .validate()
+            .map_err(|m| FileError::invalid(path, m))?;
+        self.snow
+            .validate()
+            .map_err(|m| FileError::invalid(path, m))?;
+        self.erosion
+            .validate()
+            .map_err(|m| FileError::invalid(path, m))?;
+        self.deposition
+            .validate()
+            .map_err(|m| FileError::invalid(path, m))?;
         let rho = self.material.density_kg_m3;
         if !(rho > 0.0 && rho < 2000.0) {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 format!("material.density_kg_m3 must be in (0, 2000), got {rho}"),
-            ));
+            )
+            .into());
         }
         Ok(())
     }
@@ -336,14 +326,17 @@ impl SceneFile {
             ("output.front_depth_m", o.front_depth_m),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(invalid(path, format!("{k} must be positive, got {v}")));
+                return Err(
+                    FileError::invalid(path, format!("{k} must be positive, got {v}")).into(),
+                );
             }
         }
         if let Some(t) = o.snapshots.iter().find(|t| !(t.is_finite() && **t >= 0.0)) {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 format!("output.snapshots: {t} is not a time ≥ 0 s"),
-            ));
+            )
+            .into());
         }
         let (dem, default_thalweg) = self.terrain_raster(path)?;
         let geom = dem.geom.clone();
@@ -355,10 +348,11 @@ impl SceneFile {
         let mut outline = Vec::new();
         let mut polys: Vec<(Polygon, f64, String)> = Vec::new();
         if r.areas.is_some() && r.polygon.is_some() {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 "release: give either `areas` (a file) or `polygon` (inline), not both",
-            ));
+            )
+            .into());
         }
         if let Some(areas) = &r.areas {
             let attr = if r.thickness_m.is_some() {
@@ -367,10 +361,11 @@ impl SceneFile {
                 r.thickness_attribute.as_deref()
             };
             if r.thickness_m.is_none() && attr.is_none() {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     "release: set `thickness_m` or `thickness_attribute` for the release areas",
-                ));
+                )
+                .into());
             }
             let layer = io::read_polygons(areas, attr)?;
             check_crs(path, &dem, areas, layer.crs_wkt.as_deref())?;
@@ -378,14 +373,14 @@ impl SceneFile {
                 let th = match r.thickness_m {
                     Some(t) => t,
                     None => layer.values.get(k).copied().flatten().ok_or_else(|| {
-                        invalid(path, format!("release: polygon {k} of {} has no value for the thickness attribute", areas.display()))
+                        FileError::invalid(path, format!("release: polygon {k} of {} has no value for the thickness attribute", areas.display()))
                     })?,
                 };
                 polys.push((p, th, format!("polygon {k} of {}", areas.display())));
             }
         } else if let Some(ring) = &r.polygon {
             let th = r.thickness_m.ok_or_else(|| {
-                invalid(
+                FileError::invalid(
                     path,
                     "release.thickness_m is required with an inline release.polygon",
                 )
@@ -400,12 +395,13 @@ impl SceneFile {
         }
         for (p, th, what) in &polys {
             if !(th.is_finite() && *th >= 0.0) {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!(
                         "release thickness of {what} is {th} m; it must be ≥ 0 (slope-normal, m)"
                     ),
-                ));
+                )
+                .into());
             }
             let mask = rasterize(&geom, std::slice::from_ref(p));
             let mut cells = 0usize;
@@ -421,16 +417,16 @@ impl SceneFile {
                 }
             }
             if nodata > 0 {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!(
                         "release {what} covers {nodata} NODATA cells of the DEM; move it onto the terrain or fill the DEM"
                     ),
-                ));
+                ).into());
             }
             if cells == 0 {
                 let (x0, y0, x1, y1) = p.bbox().unwrap_or_default();
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!(
                         "release {what} (x {x0:.1}..{x1:.1}, y {y0:.1}..{y1:.1}) covers no cell of the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check its coordinates and CRS",
@@ -439,7 +435,7 @@ impl SceneFile {
                         geom.y_min,
                         geom.y_max()
                     ),
-                ));
+                ).into());
             }
             outline.push(p.clone());
         }
@@ -450,26 +446,28 @@ impl SceneFile {
             Some(c) => Some(self.inflow(path, &dem, c)?),
         };
         if polys.is_empty() && inflow.is_none() {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 "release: nothing is released; give `areas`, `polygon` or `inflow`",
-            ));
+            )
+            .into());
         }
 
         let erodible_depth = self.erodible(path, &dem)?;
 
         let thalweg = match (&o.thalweg, &o.thalweg_line) {
             (Some(_), Some(_)) => {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     "output: give either `thalweg` (file) or `thalweg_line`, not both",
-                ));
+                )
+                .into());
             }
             (Some(f), None) => {
                 let (lines, crs) = io::read_lines(f)?;
                 check_crs(path, &dem, f, crs.as_deref())?;
                 let l = lines.into_iter().next().ok_or_else(|| {
-                    invalid(
+                    FileError::invalid(
                         path,
                         format!("output.thalweg: {} holds no line", f.display()),
                     )
@@ -484,10 +482,11 @@ impl SceneFile {
         if let Some(l) = &thalweg
             && (l.points.len() < 2 || l.length() <= 0.0)
         {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 "output: the thalweg needs at least two distinct points",
-            ));
+            )
+            .into());
         }
         let thalweg_s = thalweg
             .as_ref()
@@ -519,20 +518,22 @@ impl SceneFile {
                     Some(c) if c.is_finite() && c > 0.0 && c <= 1000.0 => {
                         Ok((crate::terrain::resample(&dem, c), None))
                     }
-                    Some(c) => Err(invalid(
+                    Some(c) => Err(FileError::invalid(
                         path,
                         format!("terrain.resample_m must be in (0, 1000] m, got {c}"),
-                    )),
+                    )
+                    .into()),
                 }
             }
-            (None, Some(_)) if self.terrain.resample_m.is_some() => Err(invalid(
+            (None, Some(_)) if self.terrain.resample_m.is_some() => Err(FileError::invalid(
                 path,
                 "terrain.resample_m applies to a DEM file; set terrain.synthetic.cell_m instead",
-            )),
+            )
+            .into()),
             (None, Some(s)) => {
                 let r = s
                     .build()
-                    .map_err(|e| invalid(path, format!("terrain.synthetic: {}", e.0)))?;
+                    .map_err(|e| FileError::invalid(path, format!("terrain.synthetic: {}", e.0)))?;
                 // Synthetic paths run down the x axis at y = 0.
                 let g = &r.geom;
                 let line = match s {
@@ -543,10 +544,11 @@ impl SceneFile {
                 };
                 Ok((r, line))
             }
-            _ => Err(invalid(
+            _ => Err(FileError::invalid(
                 path,
                 "terrain: give exactly one of `dem` (a file) or `synthetic` (a table)",
-            )),
+            )
+            .into()),
         }
     }
 
@@ -558,20 +560,22 @@ impl SceneFile {
             ("duration_s", c.duration_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!("release.inflow.{k} must be positive, got {v}"),
-                ));
+                )
+                .into());
             }
         }
         let (ax, ay) = (c.from[0], c.from[1]);
         let (bx, by) = (c.to[0], c.to[1]);
         let width = ((bx - ax).powi(2) + (by - ay).powi(2)).sqrt();
         if width <= 0.0 {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 "release.inflow: `from` and `to` are the same point",
-            ));
+            )
+            .into());
         }
         // Length of the segment in each cell, by fine sampling (exact sums: each sample carries
         // width/ns, so the lengths add up to the width).
@@ -581,19 +585,21 @@ impl SceneFile {
             let s = (k as f64 + 0.5) / ns as f64;
             let (x, y) = (ax + s * (bx - ax), ay + s * (by - ay));
             let Some((i, j)) = g.cell_of(x, y) else {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!("release.inflow: the segment leaves the DEM at ({x:.1}, {y:.1})"),
-                ));
+                )
+                .into());
             };
             let cidx = g.idx(i, j);
             if !dem.data[cidx].is_finite() {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!(
                         "release.inflow: the segment crosses a NODATA cell at ({x:.1}, {y:.1})"
                     ),
-                ));
+                )
+                .into());
             }
             *acc.entry(cidx).or_default() += width / ns as f64;
         }
@@ -638,13 +644,14 @@ impl SceneFile {
         let mut bands = e.bands.clone();
         for b in &bands {
             if !(b.depth_m.is_finite() && b.depth_m >= 0.0 && b.above_m.is_finite()) {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!(
                         "erodible.bands: band above {} m has depth {} m; depths must be ≥ 0",
                         b.above_m, b.depth_m
                     ),
-                ));
+                )
+                .into());
             }
         }
         bands.sort_by(|a, b| b.above_m.total_cmp(&a.above_m));
@@ -652,10 +659,9 @@ impl SceneFile {
         if let Some(d) = base_depth
             && !(d.is_finite() && d >= 0.0)
         {
-            return Err(invalid(
-                path,
-                format!("erodible.depth_m must be ≥ 0, got {d}"),
-            ));
+            return Err(
+                FileError::invalid(path, format!("erodible.depth_m must be ≥ 0, got {d}")).into(),
+            );
         }
         let by_band = |z: f64| bands.iter().find(|b| z >= b.above_m).map(|b| b.depth_m);
         let mut out = vec![0.0; n];
@@ -683,10 +689,11 @@ impl SceneFile {
             }
         };
         if area_depth.is_none() && bands.is_empty() && base_depth.is_none() {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 "erodible: give `areas` with `depth_m`/`depth_attribute`, `bands`, or `depth_m`",
-            ));
+            )
+            .into());
         }
         for c in 0..n {
             let z = dem.data[c];
@@ -717,7 +724,7 @@ fn check_crs(
         && !io::crs_equivalent(a, b)
     {
         let name = |w: &str| w.split('"').nth(1).unwrap_or("?").to_string();
-        return Err(invalid(
+        return Err(FileError::invalid(
             scene,
             format!(
                 "{} is in CRS \"{}\" but the DEM is in \"{}\"; reproject one of them (e.g. in QGIS) so both use the same CRS",
@@ -725,7 +732,7 @@ fn check_crs(
                 name(b),
                 name(a)
             ),
-        ));
+        ).into());
     }
     Ok(())
 }
