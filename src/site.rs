@@ -36,7 +36,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{self, ConfigError, SceneFile};
-use crate::io::{self, IoError};
+use crate::io::{self, FileError, IoError};
 use crate::observe;
 use crate::scene::Scene;
 use crate::solver::{self, Observer, Outcome, RunOptions, SolverError};
@@ -52,15 +52,12 @@ pub const DEPOSIT_DEPTH_M: f64 = 0.1;
 /// Error of a site file or of making a twin. Each message names the file and the key.
 #[derive(Debug, thiserror::Error)]
 pub enum SiteError {
-    #[error("{path}: {msg}")]
-    Invalid { path: PathBuf, msg: String },
-    #[error("{path}: {source}")]
-    Toml {
-        path: PathBuf,
-        source: Box<toml::de::Error>,
-    },
+    /// The site file, or a file it names, is unreadable or wrong.
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// A polygon layer the site file names under `key` cannot be read.
     #[error("{path}: `{key}`: {source}")]
-    File {
+    Layer {
         path: PathBuf,
         key: &'static str,
         source: IoError,
@@ -74,16 +71,13 @@ pub enum SiteError {
     Config(#[from] ConfigError),
     #[error("simulating {path}: {source}")]
     Solver { path: PathBuf, source: SolverError },
-    #[error(transparent)]
-    Io(#[from] IoError),
     #[error("{0}")]
     Request(String),
 }
 
-fn invalid(path: &Path, msg: impl Into<String>) -> SiteError {
-    SiteError::Invalid {
-        path: path.to_path_buf(),
-        msg: msg.into(),
+impl From<IoError> for SiteError {
+    fn from(e: IoError) -> Self {
+        SiteError::File(e.into())
     }
 }
 
@@ -236,12 +230,9 @@ impl Site {
     /// Like [`Site::load`], also returning the scene it resolved (default parameters).
     pub fn load_with_scene(path: &Path) -> Result<(Site, SceneFile, Scene), SiteError> {
         let text = io::read_text(path)?;
-        let sf: SiteFile = toml::from_str(&text).map_err(|e| SiteError::Toml {
-            path: path.to_path_buf(),
-            source: Box::new(e),
-        })?;
+        let sf: SiteFile = io::parse_toml(path, &text)?;
         if sf.name.trim().is_empty() {
-            return Err(invalid(path, "`name` is empty; give the site a name"));
+            return Err(FileError::invalid(path, "`name` is empty; give the site a name").into());
         }
         let base = path.parent().unwrap_or(Path::new("."));
         let mut file = sf.clone();
@@ -276,7 +267,7 @@ impl Site {
         };
         for (k, p) in file.runout_points.iter().enumerate() {
             if !(p[0].is_finite() && p[1].is_finite() && inside(p[0], p[1])) {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!(
                         "`runout_points`: point {k} ({}, {}) lies outside the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check its coordinates and CRS",
@@ -287,46 +278,48 @@ impl Site {
                         geom.y_min,
                         geom.y_max()
                     ),
-                ));
+                ).into());
             }
         }
         for (k, f) in file.front_positions.iter().enumerate() {
             if !(f.t_s.is_finite() && f.t_s >= 0.0 && f.distance_m.is_finite())
                 || f.distance_m < 0.0
             {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!(
                         "`front_positions`: entry {k} has t_s = {}, distance_m = {}; both must be ≥ 0 (s, m along the thalweg)",
                         f.t_s, f.distance_m
                     ),
-                ));
+                ).into());
             }
         }
         if !file.front_positions.is_empty() && scene.thalweg.is_none() {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 "`front_positions` are distances along the thalweg, but the scene has none; set output.thalweg in the scene",
-            ));
+            ).into());
         }
         for (k, f) in file.flow_volumes.iter().enumerate() {
             if !(f.t_s.is_finite() && f.t_s >= 0.0 && f.volume_m3.is_finite()) || f.volume_m3 < 0.0
             {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!(
                         "`flow_volumes`: entry {k} has t_s = {}, volume_m3 = {}; both must be ≥ 0",
                         f.t_s, f.volume_m3
                     ),
-                ));
+                )
+                .into());
             }
         }
         let thr = file.affected_by.threshold;
         if !(thr.is_finite() && thr > 0.0) {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 format!("`affected_by.threshold` must be positive, got {thr}"),
-            ));
+            )
+            .into());
         }
         if affected.is_none()
             && deposit.is_none()
@@ -335,10 +328,10 @@ impl Site {
             && file.front_positions.is_empty()
             && file.flow_volumes.is_empty()
         {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 "the site holds no observation; give at least one of `affected`, `deposit`, `deposit_volume`, `runout_points`, `front_positions`, `flow_volumes`",
-            ));
+            ).into());
         }
 
         let finite: Vec<bool> = scene.dem.data.iter().map(|z| z.is_finite()).collect();
@@ -352,10 +345,10 @@ impl Site {
             (None, None) => finite,
         };
         if !domain.iter().any(|d| *d) {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 "the evaluation domain holds no cell of the DEM; check `domain` (or the scene's thalweg and corridor)",
-            ));
+            ).into());
         }
         let site = Site {
             path: path.to_path_buf(),
@@ -388,7 +381,9 @@ impl Site {
 }
 
 fn check_volume(path: &Path, v: &VolumeCfg) -> Result<Volume, SiteError> {
-    let bad = |msg: String| invalid(path, format!("`deposit_volume`: {msg}"));
+    let bad = |msg: String| -> SiteError {
+        FileError::invalid(path, format!("`deposit_volume`: {msg}")).into()
+    };
     let nonneg = |k: &str, x: f64| {
         if x.is_finite() && x >= 0.0 {
             Ok(x)
@@ -426,7 +421,7 @@ fn read_checked(
     file: &Path,
     geom: &GridGeom,
 ) -> Result<Vec<Polygon>, SiteError> {
-    let layer = io::read_polygons(file, None).map_err(|e| SiteError::File {
+    let layer = io::read_polygons(file, None).map_err(|e| SiteError::Layer {
         path: site.to_path_buf(),
         key,
         source: e,
@@ -436,28 +431,30 @@ fn read_checked(
         && !io::crs_equivalent(a, b)
     {
         let name = |w: &str| w.split('"').nth(1).unwrap_or("?").to_string();
-        return Err(invalid(
+        return Err(FileError::invalid(
             site,
             format!(
                 "`{key}`: {fd} is in CRS \"{}\" but the scene's DEM is in \"{}\"; reproject it (e.g. in QGIS) to the DEM's CRS",
                 name(b),
                 name(a)
             ),
-        ));
+        ).into());
     }
     if layer.polygons.is_empty() {
-        return Err(invalid(
+        return Err(FileError::invalid(
             site,
             format!("`{key}`: {fd} holds no polygon; draw at least one"),
-        ));
+        )
+        .into());
     }
     let tol = 1e-6 * geom.cell;
     for (k, p) in layer.polygons.iter().enumerate() {
         if p.rings.first().is_none_or(|r| r.len() < 3) || !(p.area() > 0.0) {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 site,
                 format!("`{key}`: polygon {k} of {fd} is empty (no area); delete it or redraw it"),
-            ));
+            )
+            .into());
         }
         for (r, ring) in p.rings.iter().enumerate() {
             if let Some(&(x, y)) = ring.iter().find(|(x, y)| {
@@ -466,7 +463,7 @@ fn read_checked(
                     && *y >= geom.y_min - tol
                     && *y <= geom.y_max() + tol)
             }) {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     site,
                     format!(
                         "`{key}`: polygon {k} of {fd} has a vertex at ({x:.1}, {y:.1}) outside the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check its coordinates and CRS",
@@ -475,15 +472,15 @@ fn read_checked(
                         geom.y_min,
                         geom.y_max()
                     ),
-                ));
+                ).into());
             }
             if let Some((a, b, (x, y))) = ring_crossing(ring) {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     site,
                     format!(
                         "`{key}`: ring {r} of polygon {k} of {fd} intersects itself: edges {a} and {b} meet at ({x:.1}, {y:.1}); redraw the outline so its edges do not cross (a bow-tie is two polygons)"
                     ),
-                ));
+                ).into());
             }
         }
     }
