@@ -62,7 +62,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{self, ConfigError, SceneBase, abs};
-use crate::io::RasterFormat;
+use crate::io::{self, FileError, RasterFormat};
 use crate::sampling::{Design, Dist, SOBOL_MAX_DIMS, design_point};
 use crate::scene::Scene;
 use crate::site::Site;
@@ -71,22 +71,11 @@ use crate::terrain::Polygon;
 /// An ensemble error; the message names the file and says what to change.
 #[derive(Debug, thiserror::Error)]
 pub enum HazardError {
-    #[error("{path}: {msg}")]
-    Invalid { path: PathBuf, msg: String },
-    #[error("{path}: {source}")]
-    Toml {
-        path: PathBuf,
-        source: Box<toml::de::Error>,
-    },
+    /// The ensemble file, or a file it names, is unreadable or wrong.
+    #[error(transparent)]
+    File(#[from] FileError),
     #[error("{0}")]
     Other(String),
-}
-
-pub(crate) fn invalid(path: &Path, msg: impl Into<String>) -> HazardError {
-    HazardError::Invalid {
-        path: path.to_path_buf(),
-        msg: msg.into(),
-    }
 }
 
 /// The ensemble file as written.
@@ -136,16 +125,7 @@ pub struct PosteriorCfg {
 
 /// Reads an ensemble file as written (no checks beyond its syntax and keys).
 fn read_file(path: &Path) -> Result<EnsembleFile, HazardError> {
-    let text = std::fs::read_to_string(path).map_err(|e| {
-        invalid(
-            path,
-            format!("cannot read the ensemble file: {e}; check the path"),
-        )
-    })?;
-    toml::from_str(&text).map_err(|e| HazardError::Toml {
-        path: path.to_path_buf(),
-        source: Box::new(e),
-    })
+    io::read_toml(path, "ensemble file").map_err(HazardError::from)
 }
 
 /// The calibration behind an ensemble's posterior, if the file names one: (calibration file,
@@ -322,10 +302,11 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
 
 fn check_name(path: &Path, what: &str, name: &str) -> Result<(), HazardError> {
     if name.trim().is_empty() || name.split('.').any(|s| s.trim().is_empty()) {
-        return Err(invalid(
+        return Err(FileError::invalid(
             path,
             format!("{what}: `name` = {name:?} is not a dotted scene name like friction.mu"),
-        ));
+        )
+        .into());
     }
     Ok(())
 }
@@ -340,10 +321,10 @@ impl Ensemble {
             file.members = m;
         }
         if file.members == 0 {
-            return Err(invalid(path, "`members` must be at least 1"));
+            return Err(FileError::invalid(path, "`members` must be at least 1").into());
         }
         if file.members > u32::MAX as usize {
-            return Err(invalid(path, "`members` must be below 2^32"));
+            return Err(FileError::invalid(path, "`members` must be below 2^32").into());
         }
         let base = path.parent().unwrap_or(Path::new("."));
         file.scene = abs(base, &file.scene);
@@ -358,53 +339,59 @@ impl Ensemble {
         }
         let o = &file.output;
         if o.checkpoint_every == 0 {
-            return Err(invalid(
-                path,
-                "`output.checkpoint_every` must be at least 1",
-            ));
+            return Err(
+                FileError::invalid(path, "`output.checkpoint_every` must be at least 1").into(),
+            );
         }
         if !(o.precision > 0.0 && o.precision < 0.5) {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 format!(
                     "`output.precision` is a standard error of a probability, in (0, 0.5); got {}",
                     o.precision
                 ),
-            ));
+            )
+            .into());
         }
-        let base = SceneBase::load(&file.scene)
-            .map_err(|e| invalid(path, format!("`scene` = {}: {e}", file.scene.display())))?;
+        let base = SceneBase::load(&file.scene).map_err(|e| {
+            FileError::invalid(path, format!("`scene` = {}: {e}", file.scene.display()))
+        })?;
         let (scene_path, scene) = (&base.path, &base.scene);
 
         // Thresholds and percentiles.
         if file.thresholds.is_empty() && file.percentiles.is_empty() {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 "nothing to map: add a [[threshold]] (field, values) or a [[percentile]]",
-            ));
+            )
+            .into());
         }
         let mut thresholds = Vec::new();
         for (k, t) in file.thresholds.iter().enumerate() {
             let f = Field::parse(&t.field)
-                .map_err(|m| invalid(path, format!("threshold[{k}]: {m}")))?;
+                .map_err(|m| FileError::invalid(path, format!("threshold[{k}]: {m}")))?;
             if t.values.is_empty() {
-                return Err(invalid(path, format!("threshold[{k}]: `values` is empty")));
+                return Err(
+                    FileError::invalid(path, format!("threshold[{k}]: `values` is empty")).into(),
+                );
             }
             for &v in &t.values {
                 if !(v.is_finite() && v >= 0.0) {
-                    return Err(invalid(
+                    return Err(FileError::invalid(
                         path,
                         format!(
                             "threshold[{k}] ({}): {v} is not a finite value ≥ 0",
                             t.field
                         ),
-                    ));
+                    )
+                    .into());
                 }
                 if thresholds.contains(&(f, v)) {
-                    return Err(invalid(
+                    return Err(FileError::invalid(
                         path,
                         format!("threshold {} > {v} is given twice", t.field),
-                    ));
+                    )
+                    .into());
                 }
                 thresholds.push((f, v));
             }
@@ -412,15 +399,20 @@ impl Ensemble {
         let mut percentiles: Vec<(Field, Vec<f64>)> = Vec::new();
         for (k, p) in file.percentiles.iter().enumerate() {
             let f = Field::parse(&p.field)
-                .map_err(|m| invalid(path, format!("percentile[{k}]: {m}")))?;
+                .map_err(|m| FileError::invalid(path, format!("percentile[{k}]: {m}")))?;
             if p.values.is_empty() {
-                return Err(invalid(path, format!("percentile[{k}]: `values` is empty")));
+                return Err(FileError::invalid(
+                    path,
+                    format!("percentile[{k}]: `values` is empty"),
+                )
+                .into());
             }
             if let Some(q) = p.values.iter().find(|q| !(**q > 0.0 && **q < 100.0)) {
-                return Err(invalid(
+                return Err(FileError::invalid(
                     path,
                     format!("percentile[{k}] ({}): {q} is not in (0, 100)", p.field),
-                ));
+                )
+                .into());
             }
             match percentiles.iter_mut().find(|(g, _)| *g == f) {
                 Some((_, qs)) => {
@@ -441,9 +433,9 @@ impl Ensemble {
             check_name(path, &what, &inp.name)?;
             inp.dist
                 .validate()
-                .map_err(|m| invalid(path, format!("{what}: distribution: {m}")))?;
+                .map_err(|m| FileError::invalid(path, format!("{what}: distribution: {m}")))?;
             if names.contains(&inp.name) {
-                return Err(invalid(path, format!("{what} is given twice")));
+                return Err(FileError::invalid(path, format!("{what} is given twice")).into());
             }
             check_param(
                 path,
@@ -463,13 +455,13 @@ impl Ensemble {
                     let what = format!("posterior column `{n}`");
                     check_name(path, &what, n)?;
                     if names.contains(n) {
-                        return Err(invalid(
+                        return Err(FileError::invalid(
                             path,
                             format!(
                                 "`{n}` is both an [[input]] and a column of the posterior {}; drop one",
                                 post.path.display()
                             ),
-                        ));
+                        ).into());
                     }
                     check_param(path, &what, scene_path, scene, n, post.rows[0][c])?;
                     names.push(n.clone());
@@ -479,28 +471,31 @@ impl Ensemble {
         };
         let dims = file.inputs.len() + posterior.is_some() as usize;
         if file.design == Design::Sobol && dims > SOBOL_MAX_DIMS {
-            return Err(invalid(
+            return Err(FileError::invalid(
                 path,
                 format!("a Sobol design takes at most {SOBOL_MAX_DIMS} inputs, got {dims}"),
-            ));
+            )
+            .into());
         }
         if file.design == Design::Sobol && file.members > u32::MAX as usize {
-            return Err(invalid(path, "too many members for a Sobol design"));
+            return Err(FileError::invalid(path, "too many members for a Sobol design").into());
         }
 
         let site = match &file.site {
             None => None,
             Some(s) => {
-                let site = Site::load(s)
-                    .map_err(|e| invalid(path, format!("`site` = {}: {e}", s.display())))?;
+                let site = Site::load(s).map_err(|e| {
+                    FileError::invalid(path, format!("`site` = {}: {e}", s.display()))
+                })?;
                 if !site.geom.same_grid(&scene.dem.geom) {
-                    return Err(invalid(
+                    return Err(FileError::invalid(
                         path,
                         format!(
                             "`site` = {}: its scene's grid differs from the ensemble's scene grid",
                             s.display()
                         ),
-                    ));
+                    )
+                    .into());
                 }
                 Some(site)
             }
@@ -626,7 +621,7 @@ fn check_param(
 ) -> Result<(), HazardError> {
     let ov = [(name.to_string(), toml::Value::Float(value))];
     let sf = config::read_scene_file(scene_path, &ov).map_err(|e| {
-        invalid(
+        FileError::invalid(
             path,
             format!(
                 "{what}: the scene does not accept this parameter (is the name right, and is it a number?): {e}"
@@ -634,16 +629,17 @@ fn check_param(
         )
     })?;
     let sc = sf.resolve(scene_path).map_err(|e: ConfigError| {
-        invalid(
+        FileError::invalid(
             path,
             format!("{what}: the scene rejects its median value {value}: {e}"),
         )
     })?;
     if !sc.dem.geom.same_grid(&scene.dem.geom) {
-        return Err(invalid(
+        return Err(FileError::invalid(
             path,
             format!("{what} changes the scene's grid; terrain grids cannot vary in an ensemble"),
-        ));
+        )
+        .into());
     }
     Ok(())
 }
@@ -651,7 +647,7 @@ fn check_param(
 /// Reads a posterior CSV (`draw,chain,<names...>,log_posterior`).
 pub fn read_posterior(ens: &Path, csv_path: &Path) -> Result<Posterior, HazardError> {
     let bytes = std::fs::read(csv_path).map_err(|e| {
-        invalid(
+        FileError::invalid(
             ens,
             format!(
                 "posterior: cannot read {}: {e}; `granava calibrate` with a Bayesian method writes it",
@@ -659,7 +655,9 @@ pub fn read_posterior(ens: &Path, csv_path: &Path) -> Result<Posterior, HazardEr
             ),
         )
     })?;
-    let bad = |m: String| invalid(ens, format!("posterior {}: {m}", csv_path.display()));
+    let bad = |m: String| -> HazardError {
+        FileError::invalid(ens, format!("posterior {}: {m}", csv_path.display())).into()
+    };
     let mut rd = csv::ReaderBuilder::new()
         .has_headers(true)
         .trim(csv::Trim::All)
