@@ -5,7 +5,7 @@ use crate::physics::friction::Granular;
 use crate::physics::granular::GranularParams;
 use crate::physics::{Friction, G};
 use crate::scene::{Numerics, Order, Scene, StopRule};
-use crate::solver::{Outcome, Snapshot};
+use crate::solver::{Budget, Outcome, Snapshot};
 use crate::terrain::{GridGeom, Raster, Synthetic, SyntheticError};
 
 /// Error norms of a computed field against an exact one.
@@ -754,15 +754,33 @@ impl UniformFlow {
     }
 }
 
+/// A breach of what must hold for every run (see [`check_physical`]).
+#[derive(Debug, thiserror::Error)]
+pub enum PhysicalError {
+    /// The volumes do not balance to round-off.
+    #[error("mass budget error {rel_error:e}: {budget:?}")]
+    MassBudget { rel_error: f64, budget: Budget },
+    /// A depth or speed that is negative or not finite, in output field `field` at cell `cell`.
+    #[error("{field}[{cell}] = {value}")]
+    BadValue {
+        field: &'static str,
+        cell: usize,
+        value: f64,
+    },
+}
+
 /// What must hold for every run: mass balance to round-off (volumes are sums of O(10⁴) cell
 /// values, so 1e-12 leaves three orders of margin over accumulated rounding) and finite,
 /// non-negative depths and speeds in every output field and snapshot. Names the first breach.
-pub fn check_physical(out: &Outcome) -> Result<(), String> {
+pub fn check_physical(out: &Outcome) -> Result<(), PhysicalError> {
     let e = out.budget.rel_error();
     if !(e < 1e-12) {
-        return Err(format!("mass budget error {e:e}: {:?}", out.budget));
+        return Err(PhysicalError::MassBudget {
+            rel_error: e,
+            budget: out.budget.clone(),
+        });
     }
-    let mut fields: Vec<(&str, &[f64])> = vec![
+    let mut fields: Vec<(&'static str, &[f64])> = vec![
         ("final_depth", &out.final_depth),
         ("peak_depth", &out.peak_depth),
         ("peak_speed", &out.peak_speed),
@@ -780,7 +798,11 @@ pub fn check_physical(out: &Outcome) -> Result<(), String> {
             .enumerate()
             .find(|(_, v)| !(v.is_finite() && **v >= 0.0))
         {
-            return Err(format!("{name}[{c}] = {v}"));
+            return Err(PhysicalError::BadValue {
+                field: name,
+                cell: c,
+                value: *v,
+            });
         }
     }
     Ok(())
