@@ -68,22 +68,46 @@ pub fn normal_quantile(u: f64) -> f64 {
     std_normal().inverse_cdf(u.clamp(1e-300, 1.0 - 1e-16))
 }
 
+/// Parameters of a [`Dist`] that make no distribution; the message names the offending one
+/// and says what is allowed.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum DistError {
+    #[error("`{name}` must be a finite number, got {value}")]
+    NotFinite { name: &'static str, value: f64 },
+    #[error("`{name}` must be > 0, got {value}")]
+    NotPositive { name: &'static str, value: f64 },
+    #[error("`min` must be less than `max`, got min = {min}, max = {max}")]
+    Unordered { min: f64, max: f64 },
+    /// A truncated normal whose bounds hold (numerically) no probability.
+    #[error(
+        "[min, max] = [{min}, {max}] holds no probability of N({mean}, {sd}²): move the bounds towards the mean"
+    )]
+    NoMass {
+        mean: f64,
+        sd: f64,
+        min: f64,
+        max: f64,
+    },
+    #[error("`mode` = {mode} must lie within [min, max] = [{min}, {max}]")]
+    ModeOutside { min: f64, mode: f64, max: f64 },
+}
+
 impl Dist {
-    /// Checks the parameters; the message names the offending one and says what is allowed.
-    pub fn validate(&self) -> Result<(), String> {
-        let finite = |name: &str, v: f64| {
-            if v.is_finite() {
+    /// Checks the parameters; the error names the offending one and says what is allowed.
+    pub fn validate(&self) -> Result<(), DistError> {
+        let finite = |name: &'static str, value: f64| {
+            if value.is_finite() {
                 Ok(())
             } else {
-                Err(format!("`{name}` must be a finite number, got {v}"))
+                Err(DistError::NotFinite { name, value })
             }
         };
-        let positive = |name: &str, v: f64| {
-            finite(name, v)?;
-            if v > 0.0 {
+        let positive = |name: &'static str, value: f64| {
+            finite(name, value)?;
+            if value > 0.0 {
                 Ok(())
             } else {
-                Err(format!("`{name}` must be > 0, got {v}"))
+                Err(DistError::NotPositive { name, value })
             }
         };
         let ordered = |min: f64, max: f64| {
@@ -92,9 +116,7 @@ impl Dist {
             if min < max {
                 Ok(())
             } else {
-                Err(format!(
-                    "`min` must be less than `max`, got min = {min}, max = {max}"
-                ))
+                Err(DistError::Unordered { min, max })
             }
         };
         match *self {
@@ -109,9 +131,7 @@ impl Dist {
                 ordered(min, max)?;
                 let (a, b) = ((min - mean) / sd, (max - mean) / sd);
                 if normal_cdf(b) - normal_cdf(a) < 1e-12 {
-                    return Err(format!(
-                        "[min, max] = [{min}, {max}] holds no probability of N({mean}, {sd}²): move the bounds towards the mean"
-                    ));
+                    return Err(DistError::NoMass { mean, sd, min, max });
                 }
                 Ok(())
             }
@@ -123,9 +143,7 @@ impl Dist {
                 ordered(min, max)?;
                 finite("mode", mode)?;
                 if mode < min || mode > max {
-                    return Err(format!(
-                        "`mode` = {mode} must lie within [min, max] = [{min}, {max}]"
-                    ));
+                    return Err(DistError::ModeOutside { min, mode, max });
                 }
                 Ok(())
             }

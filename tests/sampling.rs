@@ -124,7 +124,7 @@ fn invalid_parameters_are_named() {
     ];
     for (d, word) in cases {
         let e = d.validate().unwrap_err();
-        assert!(e.contains(word), "{d:?}: {e}");
+        assert!(e.to_string().contains(word), "{d:?}: {e}");
     }
 }
 

@@ -239,7 +239,7 @@ impl Prior {
     /// `dist` (default uniform on [min, max]) truncated to [min, max]; it must have mass there.
     pub fn new(dist: Option<Dist>, min: f64, max: f64) -> Result<Prior, String> {
         let dist = dist.unwrap_or(Dist::Uniform { min, max });
-        dist.validate()?;
+        dist.validate().map_err(|e| e.to_string())?;
         let cdf_lo = dist.cdf(min);
         let mass = dist.cdf(max) - cdf_lo;
         if !(mass > 1e-6) {
