@@ -184,11 +184,22 @@ impl Default for OutputCfg {
     }
 }
 
+/// A parameter override that cannot be applied; the message names the override.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum OverrideError {
+    /// The text has no `=`.
+    #[error("override `{0}` must look like key=value, e.g. friction.mu=0.2")]
+    NotKeyValue(String),
+    /// A part of the dotted key, before its last, names a value that is not a table.
+    #[error("`{key}`: `{part}` is not a table")]
+    NotATable { key: String, part: String },
+}
+
 /// Parses `key=value` overrides (`friction.mu=0.2`).
-pub fn parse_override(s: &str) -> Result<(String, toml::Value), String> {
+pub fn parse_override(s: &str) -> Result<(String, toml::Value), OverrideError> {
     let (k, v) = s
         .split_once('=')
-        .ok_or_else(|| format!("override `{s}` must look like key=value, e.g. friction.mu=0.2"))?;
+        .ok_or_else(|| OverrideError::NotKeyValue(s.to_string()))?;
     let k = k.trim();
     let v = v.trim();
     let value = toml::from_str::<toml::Table>(&format!("x = {v}"))
@@ -200,7 +211,11 @@ pub fn parse_override(s: &str) -> Result<(String, toml::Value), String> {
 
 /// Sets a dotted key in a TOML table; the key must already exist there, or be a documented
 /// optional field of that table (checked when the result is deserialised).
-pub fn set_dotted(root: &mut toml::Table, key: &str, value: toml::Value) -> Result<(), String> {
+pub fn set_dotted(
+    root: &mut toml::Table,
+    key: &str,
+    value: toml::Value,
+) -> Result<(), OverrideError> {
     let parts: Vec<&str> = key.split('.').collect();
     let mut t = root;
     for p in &parts[..parts.len() - 1] {
@@ -208,7 +223,10 @@ pub fn set_dotted(root: &mut toml::Table, key: &str, value: toml::Value) -> Resu
             .entry(p.to_string())
             .or_insert_with(|| toml::Value::Table(toml::Table::new()))
             .as_table_mut()
-            .ok_or_else(|| format!("`{key}`: `{p}` is not a table"))?;
+            .ok_or_else(|| OverrideError::NotATable {
+                key: key.to_string(),
+                part: p.to_string(),
+            })?;
     }
     t.insert(parts[parts.len() - 1].to_string(), value);
     Ok(())
@@ -222,7 +240,8 @@ pub fn read_scene_file(
     let text = io::read_toml_text(path, "scene file")?;
     let mut table: toml::Table = io::parse_toml(path, &text)?;
     for (k, v) in overrides {
-        set_dotted(&mut table, k, v.clone()).map_err(|m| FileError::invalid(path, m))?;
+        set_dotted(&mut table, k, v.clone())
+            .map_err(|m| FileError::invalid(path, m.to_string()))?;
     }
     let sf: SceneFile = table.try_into().map_err(|e: toml::de::Error| {
         if overrides.is_empty() {
@@ -291,7 +310,7 @@ impl SceneFile {
     fn check_physics(&self, path: &Path) -> Result<(), ConfigError> {
         self.numerics
             .validate()
-            .map_err(|m| FileError::invalid(path, m))?;
+            .map_err(|m| FileError::invalid(path, m.to_string()))?;
         self.friction
             .validate()
             .map_err(|m| FileError::invalid(path, m))?;

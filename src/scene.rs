@@ -69,9 +69,22 @@ impl Default for Numerics {
     }
 }
 
+/// A `[numerics]` value out of its range: `numerics.<key> <why>, got <value>`.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("numerics.{key} {why}, got {value}")]
+pub struct NumericsError {
+    pub key: &'static str,
+    /// The allowed range, as a phrase ("must be in (0, 1)").
+    pub why: &'static str,
+    pub value: f64,
+}
+
 impl Numerics {
-    pub fn validate(&self) -> Result<(), String> {
-        let bad = |k: &str, why: &str, v: f64| Err(format!("numerics.{k} {why}, got {v}"));
+    /// Checks every value against its range; the error names the first one outside.
+    pub fn validate(&self) -> Result<(), NumericsError> {
+        let bad = |key: &'static str, why: &'static str, value: f64| {
+            Err(NumericsError { key, why, value })
+        };
         if !(self.cfl > 0.0 && self.cfl <= 0.5) {
             return bad(
                 "cfl",

@@ -729,7 +729,9 @@ impl<'a> Sim<'a> {
                 )));
             }
         }
-        sc.numerics.validate().map_err(SolverError::BadScene)?;
+        sc.numerics
+            .validate()
+            .map_err(|e| SolverError::BadScene(e.to_string()))?;
         let m = Metric::new(&sc.dem);
         let m_dx = m.dx;
         let bed: Vec<f64> = sc
