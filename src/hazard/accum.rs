@@ -345,11 +345,59 @@ pub fn encode(mut header: PartHeader, acc: &Accum) -> Vec<u8> {
     out
 }
 
+/// What is wrong with a partial file's bytes (see [`decode`]).
+#[derive(Debug, thiserror::Error)]
+pub enum PartError {
+    #[error("cannot read the partial file: {0}")]
+    Read(#[source] std::io::Error),
+    #[error("not a granava partial file (too short for its magic number)")]
+    TooShort,
+    #[error("not a granava partial file (wrong magic number)")]
+    WrongMagic,
+    #[error(
+        "truncated partial file: {len} bytes, but its {what} needs {need} more from byte {at} (was the file copied or written completely?)"
+    )]
+    Truncated {
+        len: usize,
+        what: &'static str,
+        need: usize,
+        at: usize,
+    },
+    #[error("partial file format version {0}; this granava reads version {FORMAT_VERSION}")]
+    Version(u32),
+    #[error("{0} unexpected bytes after the checksum (corrupt file)")]
+    TrailingBytes(usize),
+    #[error(
+        "checksum mismatch (stored {stored:08x}, computed {actual:08x}): the file is corrupt; rerun its shard"
+    )]
+    Checksum { stored: u32, actual: u32 },
+    #[error("unreadable header: {0}")]
+    Header(#[source] serde_json::Error),
+    #[error("tile size {0} (expected {TILE})")]
+    TileSize(usize),
+    #[error("bad histogram tile index {0}")]
+    TileIndex(usize),
+    #[error("payload longer than its layout (corrupt file)")]
+    PayloadTooLong,
+    #[error("member {member} lies outside the part's range {start}..{end}")]
+    MemberOutside {
+        member: usize,
+        start: usize,
+        end: usize,
+    },
+    #[error("member {0} is listed twice")]
+    MemberTwice(usize),
+    #[error("member counts disagree with the member rows (corrupt file)")]
+    CountsDisagree,
+}
+
 /// Reads and checks a partial file: magic, version, lengths (truncation), checksum, layout.
 pub fn read_part(path: &Path) -> Result<Part, HazardError> {
-    let bad = |m: String| HazardError::Other(format!("{}: {m}", path.display()));
-    let bytes =
-        std::fs::read(path).map_err(|e| bad(format!("cannot read the partial file: {e}")))?;
+    let bad = |source: PartError| HazardError::Part {
+        path: path.to_path_buf(),
+        source,
+    };
+    let bytes = std::fs::read(path).map_err(|e| bad(PartError::Read(e)))?;
     decode(&bytes).map_err(bad)
 }
 
@@ -359,25 +407,25 @@ struct Cursor<'a> {
 }
 
 impl<'a> Cursor<'a> {
-    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], String> {
+    fn take(&mut self, n: usize, what: &'static str) -> Result<&'a [u8], PartError> {
         if self.b.len() - self.at < n {
-            return Err(format!(
-                "truncated partial file: {} bytes, but its {what} needs {} more from byte {} (was the file copied or written completely?)",
-                self.b.len(),
-                n,
-                self.at
-            ));
+            return Err(PartError::Truncated {
+                len: self.b.len(),
+                what,
+                need: n,
+                at: self.at,
+            });
         }
         let s = &self.b[self.at..self.at + n];
         self.at += n;
         Ok(s)
     }
-    fn u32(&mut self, what: &str) -> Result<u32, String> {
+    fn u32(&mut self, what: &'static str) -> Result<u32, PartError> {
         Ok(u32::from_le_bytes(
             self.take(4, what)?.try_into().expect("4 bytes"),
         ))
     }
-    fn u64(&mut self, what: &str) -> Result<u64, String> {
+    fn u64(&mut self, what: &'static str) -> Result<u64, PartError> {
         Ok(u64::from_le_bytes(
             self.take(8, what)?.try_into().expect("8 bytes"),
         ))
@@ -385,19 +433,15 @@ impl<'a> Cursor<'a> {
 }
 
 /// Decodes a partial file's bytes.
-pub fn decode(bytes: &[u8]) -> Result<Part, String> {
+pub fn decode(bytes: &[u8]) -> Result<Part, PartError> {
     let mut c = Cursor { b: bytes, at: 0 };
-    let magic = c
-        .take(8, "magic number")
-        .map_err(|_| "not a granava partial file (too short for its magic number)".to_string())?;
+    let magic = c.take(8, "magic number").map_err(|_| PartError::TooShort)?;
     if magic != MAGIC {
-        return Err("not a granava partial file (wrong magic number)".into());
+        return Err(PartError::WrongMagic);
     }
     let ver = c.u32("format version")?;
     if ver != FORMAT_VERSION {
-        return Err(format!(
-            "partial file format version {ver}; this granava reads version {FORMAT_VERSION}"
-        ));
+        return Err(PartError::Version(ver));
     }
     let hl = c.u64("header length")? as usize;
     let hj = c.take(hl, "header")?;
@@ -405,21 +449,15 @@ pub fn decode(bytes: &[u8]) -> Result<Part, String> {
     let payload = c.take(pl, "payload")?;
     let stored = c.u32("checksum")?;
     if c.at != bytes.len() {
-        return Err(format!(
-            "{} unexpected bytes after the checksum (corrupt file)",
-            bytes.len() - c.at
-        ));
+        return Err(PartError::TrailingBytes(bytes.len() - c.at));
     }
     let actual = crc(hj, payload);
     if stored != actual {
-        return Err(format!(
-            "checksum mismatch (stored {stored:08x}, computed {actual:08x}): the file is corrupt; rerun its shard"
-        ));
+        return Err(PartError::Checksum { stored, actual });
     }
-    let header: PartHeader =
-        serde_json::from_slice(hj).map_err(|e| format!("unreadable header: {e}"))?;
+    let header: PartHeader = serde_json::from_slice(hj).map_err(PartError::Header)?;
     if header.tile != TILE {
-        return Err(format!("tile size {} (expected {TILE})", header.tile));
+        return Err(PartError::TileSize(header.tile));
     }
     let layout = header.layout.clone();
     let mut acc = Accum::new(layout.clone());
@@ -437,7 +475,7 @@ pub fn decode(bytes: &[u8]) -> Result<Part, String> {
         for _ in 0..present {
             let k = p.u32("tile index")? as usize;
             if k >= ntiles || acc.hist[h][k].is_some() {
-                return Err(format!("bad histogram tile index {k}"));
+                return Err(PartError::TileIndex(k));
             }
             let raw = p.take(per * 4, "histogram tile")?;
             acc.hist[h][k] = Some(
@@ -448,21 +486,22 @@ pub fn decode(bytes: &[u8]) -> Result<Part, String> {
         }
     }
     if p.at != payload.len() {
-        return Err("payload longer than its layout (corrupt file)".into());
+        return Err(PartError::PayloadTooLong);
     }
     for r in &header.rows {
         if r.member < header.range[0] || r.member >= header.range[1] {
-            return Err(format!(
-                "member {} lies outside the part's range {}..{}",
-                r.member, header.range[0], header.range[1]
-            ));
+            return Err(PartError::MemberOutside {
+                member: r.member,
+                start: header.range[0],
+                end: header.range[1],
+            });
         }
         if acc.rows.insert(r.member, r.clone()).is_some() {
-            return Err(format!("member {} is listed twice", r.member));
+            return Err(PartError::MemberTwice(r.member));
         }
     }
     if acc.n_ok() != header.n_ok || acc.n_failed() != header.n_failed {
-        return Err("member counts disagree with the member rows (corrupt file)".into());
+        return Err(PartError::CountsDisagree);
     }
     Ok(Part { header, accum: acc })
 }
@@ -554,6 +593,7 @@ mod tests {
         assert!(
             decode(&bytes[..bytes.len() - 1])
                 .unwrap_err()
+                .to_string()
                 .contains("truncated")
         );
         let mut bad = bytes.clone();

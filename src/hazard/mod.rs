@@ -74,6 +74,12 @@ pub enum HazardError {
     /// The ensemble file, or a file it names, is unreadable or wrong.
     #[error(transparent)]
     File(#[from] FileError),
+    /// A partial file (checkpoint or shard result) that cannot be read or is corrupt.
+    #[error("{}: {source}", .path.display())]
+    Part {
+        path: PathBuf,
+        source: accum::PartError,
+    },
     #[error("{0}")]
     Other(String),
 }
@@ -214,17 +220,12 @@ impl Field {
         }
     }
 
-    pub fn parse(s: &str) -> Result<Field, String> {
+    /// The field named `s` (its [`Field::name`]).
+    pub fn parse(s: &str) -> Result<Field, UnknownField> {
         Field::ALL
             .into_iter()
             .find(|f| f.name() == s)
-            .ok_or_else(|| {
-                let names: Vec<&str> = Field::ALL.iter().map(|f| f.name()).collect();
-                format!(
-                    "unknown field `{s}`; valid fields are: {} (for \"reached\" use peak_depth_m > 0.01)",
-                    names.join(", ")
-                )
-            })
+            .ok_or_else(|| UnknownField(s.to_string()))
     }
 
     /// Fixed histogram bins of the field (see [`accum::Bins`]): values from `floor` to
@@ -255,6 +256,14 @@ impl Field {
         }
     }
 }
+
+/// A field name that is none of [`Field::ALL`]; the message lists the valid ones.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "unknown field `{0}`; valid fields are: {valid} (for \"reached\" use peak_depth_m > 0.01)",
+    valid = Field::ALL.map(Field::name).join(", ")
+)]
+pub struct UnknownField(pub String);
 
 /// Formats a number minimally: 1, 3, 30, 0.5 (Rust's shortest round-trip form).
 pub fn fmt_min(v: f64) -> String {

@@ -16,9 +16,10 @@ use std::time::Instant;
 
 use super::accum::{self, Accum, Layout, MemberRow, PartHeader};
 use super::{Ensemble, HazardError};
+use crate::config::ConfigError;
 use crate::observe;
 use crate::scene::Scene;
-use crate::solver::{self, Outcome, RunOptions};
+use crate::solver::{self, Outcome, RunOptions, SolverError};
 use crate::terrain::GridGeom;
 
 /// Environment variable that stops a run after this many members (a simulated kill, for tests:
@@ -79,18 +80,30 @@ fn same_grid(a: &GridGeom, b: &GridGeom) -> bool {
     a.same_grid(b)
 }
 
+/// Why a member failed; its message is the member's `reason` in `members.csv`.
+#[derive(Debug, thiserror::Error)]
+pub enum MemberError {
+    /// The member's values make an invalid scene.
+    #[error(transparent)]
+    Scene(#[from] ConfigError),
+    #[error("the member's values change the scene's grid")]
+    GridChanged,
+    #[error(transparent)]
+    Solver(#[from] SolverError),
+}
+
 /// Builds member i's scene: the base scene with the member's values (`SceneBase::variant`:
 /// the base's arrays are reused when only physics sections change).
-fn member_scene(ens: &Ensemble, params: &[f64]) -> Result<(Scene, f64), String> {
+fn member_scene(ens: &Ensemble, params: &[f64]) -> Result<(Scene, f64), MemberError> {
     let ov: Vec<(String, toml::Value)> = ens
         .param_names
         .iter()
         .zip(params)
         .map(|(n, v)| (n.clone(), toml::Value::Float(*v)))
         .collect();
-    let (sf, sc) = ens.base.variant(&ov).map_err(|e| e.to_string())?;
+    let (sf, sc) = ens.base.variant(&ov)?;
     if !same_grid(&sc.dem.geom, &ens.base.scene.dem.geom) {
-        return Err("the member's values change the scene's grid".into());
+        return Err(MemberError::GridChanged);
     }
     Ok((sc, sf.output.pressure_threshold_kpa))
 }
@@ -100,10 +113,9 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
     let (params, posterior_row) = ens.member_params(i);
     let t0 = Instant::now();
     let result = std::panic::catch_unwind(AssertUnwindSafe(
-        || -> Result<(Outcome, Option<f64>), String> {
+        || -> Result<(Outcome, Option<f64>), MemberError> {
             let (scene, thr) = member_scene(ens, &params)?;
-            let o =
-                solver::run(&scene, &RunOptions::default(), &mut ()).map_err(|e| e.to_string())?;
+            let o = solver::run(&scene, &RunOptions::default(), &mut ())?;
             let mask = observe::affected_mask(&o, thr);
             let runout = observe::runout_m(&scene, &mask);
             Ok((o, runout))
@@ -140,7 +152,7 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
             (row, Some(o))
         }
         Ok(Err(e)) => {
-            fail(&mut row, e);
+            fail(&mut row, e.to_string());
             (row, None)
         }
         Err(p) => {
