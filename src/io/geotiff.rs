@@ -78,21 +78,27 @@ pub fn read_geotiff(path: &Path) -> Result<Raster<f64>, IoError> {
     let scale = tag_f64(&mut dec, Tag::ModelPixelScaleTag)?;
     let tie = tag_f64(&mut dec, Tag::ModelTiepointTag)?;
     let transform = tag_f64(&mut dec, Tag::ModelTransformationTag)?;
-    let keys: Vec<u16> = match dec.find_tag(Tag::GeoKeyDirectoryTag) {
-        Ok(Some(v)) => v.into_u16_vec().unwrap_or_default(),
-        _ => Vec::new(),
+    // A tag that cannot be read from the file is an error; one of an unexpected type is
+    // treated as absent (no CRS, no NODATA), since the grid itself is still usable.
+    let mut find = |tag: Tag| {
+        dec.find_tag(tag)
+            .map_err(|e| tiff_err(path, &format!("cannot read {tag:?}"), e))
     };
-    let ascii_params = match dec.find_tag(Tag::GeoAsciiParamsTag) {
-        Ok(Some(v)) => v.into_string().unwrap_or_default(),
-        _ => String::new(),
+    let keys: Vec<u16> = match find(Tag::GeoKeyDirectoryTag)? {
+        Some(v) => v.into_u16_vec().unwrap_or_default(),
+        None => Vec::new(),
     };
-    let nodata: Option<f64> = match dec.find_tag(Tag::GdalNodata) {
-        Ok(Some(v)) => v.into_string().ok().and_then(|s| {
+    let ascii_params = match find(Tag::GeoAsciiParamsTag)? {
+        Some(v) => v.into_string().unwrap_or_default(),
+        None => String::new(),
+    };
+    let nodata: Option<f64> = match find(Tag::GdalNodata)? {
+        Some(v) => v.into_string().ok().and_then(|s| {
             s.trim_matches(|c: char| c == '\0' || c.is_whitespace())
                 .parse()
                 .ok()
         }),
-        _ => None,
+        None => None,
     };
 
     let geo_err = |msg: String| IoError::Tiff {

@@ -276,13 +276,32 @@ pub fn write_with_atomic(
         Ok(())
     })();
     if let Err(e) = result {
-        let _ = fs::remove_file(&tmp);
-        return Err(err("write the file", e));
+        return Err(err("write the file", discard_tmp(&tmp, e)));
     }
     fs::rename(&tmp, path).map_err(|e| {
-        let _ = fs::remove_file(&tmp);
-        err("move the finished temporary file into place", e)
+        err(
+            "move the finished temporary file into place",
+            discard_tmp(&tmp, e),
+        )
     })
+}
+
+/// Removes the temporary file of a failed atomic write and gives back the write's error `e`,
+/// which stays the one reported: with a note appended when the temporary cannot be removed
+/// either, so that a stray `<name>.tmp` is explained. One that was never created (NotFound)
+/// is nothing to remove.
+fn discard_tmp(tmp: &Path, e: std::io::Error) -> std::io::Error {
+    match fs::remove_file(tmp) {
+        Ok(()) => e,
+        Err(r) if r.kind() == std::io::ErrorKind::NotFound => e,
+        Err(r) => std::io::Error::new(
+            e.kind(),
+            format!(
+                "{e} (and the temporary file {} could not be removed: {r})",
+                tmp.display()
+            ),
+        ),
+    }
 }
 
 #[cfg(test)]
