@@ -492,6 +492,7 @@ fn opt(v: Option<f64>) -> String {
 
 fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
     let mut s = String::new();
+    // Writing to a String cannot fail, hence `let _ =` on each line below.
     let total: f64 = rows.iter().map(|r| r.wall_time_s).sum();
     let _ = writeln!(s, "# granava verify\n");
     let _ = writeln!(

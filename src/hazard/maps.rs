@@ -401,6 +401,7 @@ pub fn write_outputs(
     // Report.
     let f = &ens.file;
     let mut r = String::new();
+    // Writing to a String cannot fail, hence `let _ =` on each line below.
     let _ = writeln!(r, "# Hazard ensemble: {name}\n");
     let _ = writeln!(r, "- {}", crate::VERSION_LINE);
     let _ = writeln!(

@@ -351,6 +351,7 @@ pub fn write_ascii(path: &Path, r: &Raster<f64>) -> Result<(), IoError> {
                     line.push(' ');
                 }
                 let v = if v.is_finite() { v } else { NODATA_OUT };
+                // Writing to a String cannot fail.
                 let _ = write!(line, "{v}");
             }
             line.push('\n');
