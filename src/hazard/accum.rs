@@ -345,11 +345,12 @@ pub fn encode(mut header: PartHeader, acc: &Accum) -> Vec<u8> {
     out
 }
 
-/// What is wrong with a partial file's bytes (see [`decode`]).
+/// What is wrong with a partial file's bytes (see [`decode`]). The causes (I/O, JSON) are in
+/// the message and not `source`s, so that the CLI prints them once.
 #[derive(Debug, thiserror::Error)]
 pub enum PartError {
     #[error("cannot read the partial file: {0}")]
-    Read(#[source] std::io::Error),
+    Read(std::io::Error),
     #[error("not a granava partial file (too short for its magic number)")]
     TooShort,
     #[error("not a granava partial file (wrong magic number)")]
@@ -372,7 +373,7 @@ pub enum PartError {
     )]
     Checksum { stored: u32, actual: u32 },
     #[error("unreadable header: {0}")]
-    Header(#[source] serde_json::Error),
+    Header(serde_json::Error),
     #[error("tile size {0} (expected {TILE})")]
     TileSize(usize),
     #[error("bad histogram tile index {0}")]
@@ -393,9 +394,9 @@ pub enum PartError {
 
 /// Reads and checks a partial file: magic, version, lengths (truncation), checksum, layout.
 pub fn read_part(path: &Path) -> Result<Part, HazardError> {
-    let bad = |source: PartError| HazardError::Part {
+    let bad = |problem: PartError| HazardError::Part {
         path: path.to_path_buf(),
-        source,
+        problem,
     };
     let bytes = std::fs::read(path).map_err(|e| bad(PartError::Read(e)))?;
     decode(&bytes).map_err(bad)

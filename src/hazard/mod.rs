@@ -74,11 +74,13 @@ pub enum HazardError {
     /// The ensemble file, or a file it names, is unreadable or wrong.
     #[error(transparent)]
     File(#[from] FileError),
-    /// A partial file (checkpoint or shard result) that cannot be read or is corrupt.
-    #[error("{}: {source}", .path.display())]
+    /// A partial file (checkpoint or shard result) that cannot be read or is corrupt. The
+    /// problem is part of the message and deliberately not a `source`, so that the CLI does
+    /// not print it a second time as a cause.
+    #[error("{}: {problem}", .path.display())]
     Part {
         path: PathBuf,
-        source: accum::PartError,
+        problem: accum::PartError,
     },
     #[error("{0}")]
     Other(String),
