@@ -1,16 +1,20 @@
 //! File formats: DEMs and result rasters (ESRI ASCII grid, GeoTIFF), polygon and line layers
-//! (shapefile, GeoJSON), CRS comparison, and atomic writes.
+//! (shapefile, GeoJSON), CRS comparison, atomic writes, and reading TOML input files.
 //!
-//! Every failure is an [`IoError`] that names the file, says what is wrong where (line, field,
-//! cell) and how to fix it, because these messages are what a user sees when a run is refused.
+//! Every failure of a file format is an [`IoError`] that names the file, says what is wrong
+//! where (line, field, cell) and how to fix it, because these messages are what a user sees when
+//! a run is refused. [`FileError`] adds the two cases of an input file a user wrote (a bad value,
+//! bad TOML) and is what the modules reading such files embed in their errors.
 //! Rasters in memory are south-up (see [`crate::terrain`]); the readers and writers flip rows.
 
 pub mod ascii;
 pub mod crs;
+pub mod file;
 pub mod geotiff;
 pub mod vector;
 
 pub use crs::{crs_equivalent, epsg_of};
+pub use file::{FileError, parse_toml, read_toml, read_toml_text};
 pub use vector::{VectorLayer, read_lines, read_polygons, write_polygons_geojson};
 
 use crate::terrain::Raster;
@@ -272,13 +276,32 @@ pub fn write_with_atomic(
         Ok(())
     })();
     if let Err(e) = result {
-        let _ = fs::remove_file(&tmp);
-        return Err(err("write the file", e));
+        return Err(err("write the file", discard_tmp(&tmp, e)));
     }
     fs::rename(&tmp, path).map_err(|e| {
-        let _ = fs::remove_file(&tmp);
-        err("move the finished temporary file into place", e)
+        err(
+            "move the finished temporary file into place",
+            discard_tmp(&tmp, e),
+        )
     })
+}
+
+/// Removes the temporary file of a failed atomic write and gives back the write's error `e`,
+/// which stays the one reported: with a note appended when the temporary cannot be removed
+/// either, so that a stray `<name>.tmp` is explained. One that was never created (NotFound)
+/// is nothing to remove.
+fn discard_tmp(tmp: &Path, e: std::io::Error) -> std::io::Error {
+    match fs::remove_file(tmp) {
+        Ok(()) => e,
+        Err(r) if r.kind() == std::io::ErrorKind::NotFound => e,
+        Err(r) => std::io::Error::new(
+            e.kind(),
+            format!(
+                "{e} (and the temporary file {} could not be removed: {r})",
+                tmp.display()
+            ),
+        ),
+    }
 }
 
 #[cfg(test)]
