@@ -1097,14 +1097,13 @@ pub fn write_outputs(
             })
             .collect();
         let log_y = y.iter().all(|v| *v > 0.0);
-        plot::xy_png(
-            &out.join("objective.png"),
-            &format!("calibration against {}", cal.site.name),
-            "evaluation",
-            "objective J",
-            false,
+        let spec = plot::XySpec {
+            title: &format!("calibration against {}", cal.site.name),
+            x_label: "evaluation",
+            y_label: "objective J",
+            log_x: false,
             log_y,
-            &[
+            curves: &[
                 plot::Curve {
                     label: "J of each run",
                     x: &x,
@@ -1116,7 +1115,8 @@ pub fn write_outputs(
                     y: &yb,
                 },
             ],
-        )?;
+        };
+        plot::xy_png(&out.join("objective.png"), &spec)?;
     }
     if let (Some((_, m)), Some(b)) = (&res.best, best) {
         let (_, scene) = cal
@@ -1141,19 +1141,20 @@ pub fn write_outputs(
             .zip(&b.params)
             .map(|(p, v)| format!("{} = {v:.4}", p.name))
             .collect();
-        plot::map_png(
-            &out.join("best_map.png"),
-            &format!("best run: {}", names.join(", ")),
-            &scene.dem,
-            &MapLayer {
+        let spec = plot::MapSpec {
+            title: &format!("best run: {}", names.join(", ")),
+            dem: &scene.dem,
+            layer: MapLayer {
                 field: &field,
                 label: "1 TP (hit), 2 FP (false alarm), 3 FN (miss)",
                 log_scale: false,
                 min_visible: 0.5,
             },
-            &overlays,
-            &[],
-        )?;
+            overlays: &overlays,
+            contours: &[],
+            range: None,
+        };
+        plot::map_png(&out.join("best_map.png"), &spec)?;
     }
     Ok(())
 }

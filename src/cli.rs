@@ -13,7 +13,7 @@ use serde::Serialize;
 use crate::config::{self, SceneFile};
 use crate::io::{self, RasterFormat};
 use crate::observe;
-use crate::plot::{self, MapLayer, Overlay, Series};
+use crate::plot::{self, MapLayer, MapSpec, Overlay, Series};
 use crate::scene::Scene;
 use crate::solver::{self, Observer, Outcome, RunOptions, SeriesRow, StopReason};
 use crate::terrain::Raster;
@@ -505,18 +505,18 @@ fn cmd_resolution(a: ResolutionArgs, quiet: bool) -> Result<()> {
         .map(|s| s.to_string_lossy().to_string())
         .unwrap_or_default();
     let cells: Vec<String> = rows.iter().map(|r| format!("{}", r.cell_m)).collect();
-    plot::xy_png(
-        &a.out.join("resolution.png"),
-        &format!(
+    let spec = plot::XySpec {
+        title: &format!(
             "{name}: outcome against cost at {} m cells",
             cells.join(", ")
         ),
-        "wall time of one run (s)",
-        "difference from the finest run (%)",
-        true,
-        false,
-        &curves,
-    )?;
+        x_label: "wall time of one run (s)",
+        y_label: "difference from the finest run (%)",
+        log_x: true,
+        log_y: false,
+        curves: &curves,
+    };
+    plot::xy_png(&a.out.join("resolution.png"), &spec)?;
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
         so,
@@ -978,37 +978,39 @@ fn write_pictures(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &st
             label: "thalweg",
         },
     ];
-    plot::map_png(
-        &dir.join("map.png"),
-        &format!("{title}: peak pressure"),
-        &scene.dem,
-        &MapLayer {
+    let spec = MapSpec {
+        title: &format!("{title}: peak pressure"),
+        dem: &scene.dem,
+        layer: MapLayer {
             field: &field,
             label: "peak pressure (kPa)",
             log_scale: true,
             min_visible: thr.min(0.1),
         },
-        &overlays,
-        &[thr],
-    )?;
+        overlays: &overlays,
+        contours: &[thr],
+        range: None,
+    };
+    plot::map_png(&dir.join("map.png"), &spec)?;
     if scene.flocculates() {
         let c1 = Raster {
             geom: g.clone(),
             data: out.peak_c1.clone(),
         };
-        plot::map_png(
-            &dir.join("map_c1.png"),
-            &format!("{title}: peak snowball fraction c1"),
-            &scene.dem,
-            &MapLayer {
+        let spec = MapSpec {
+            title: &format!("{title}: peak snowball fraction c1"),
+            dem: &scene.dem,
+            layer: MapLayer {
                 field: &c1,
                 label: "peak snowball fraction c1",
                 log_scale: false,
                 min_visible: 1e-4,
             },
-            &overlays,
-            &[],
-        )?;
+            overlays: &overlays,
+            contours: &[],
+            range: None,
+        };
+        plot::map_png(&dir.join("map_c1.png"), &spec)?;
     }
     let t: Vec<f64> = out.series.iter().map(|r| r.t_s).collect();
     let col = |f: fn(&SeriesRow) -> f64| out.series.iter().map(f).collect::<Vec<f64>>();

@@ -474,15 +474,15 @@ fn write_chart(rows: &[SuiteRow], path: &Path) -> Result<(), SuiteError> {
         x: &px,
         y: &py,
     });
-    plot::xy_png(
-        path,
-        "granava verify: accuracy against wall time",
-        "wall time of the run (s)",
-        "relative L2 error of h",
-        true,
-        true,
-        &curves,
-    )?;
+    let spec = plot::XySpec {
+        title: "granava verify: accuracy against wall time",
+        x_label: "wall time of the run (s)",
+        y_label: "relative L2 error of h",
+        log_x: true,
+        log_y: true,
+        curves: &curves,
+    };
+    plot::xy_png(path, &spec)?;
     Ok(())
 }
 

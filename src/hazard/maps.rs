@@ -255,24 +255,23 @@ pub fn write_outputs(
             let pct = raster(p.iter().map(|v| v * 100.0).collect());
             let png = dir.join(format!("{stem}.png"));
             let (words, unit) = f.label();
-            plot::map_png_range(
-                &png,
-                &format!(
+            let spec = plot::MapSpec {
+                title: &format!(
                     "{name}: P({words} > {} {unit}), {n_ok} members",
                     fmt_min(thr)
                 ),
-                &scene.dem,
-                &MapLayer {
+                dem: &scene.dem,
+                layer: MapLayer {
                     field: &pct,
                     label: "probability (%)",
                     log_scale: false,
                     min_visible: 0.0,
                 },
-                &overlays,
-                &PROB_CONTOURS,
-                Some((0.0, 100.0)),
-            )
-            .map_err(herr)?;
+                overlays: &overlays,
+                contours: &PROB_CONTOURS,
+                range: Some((0.0, 100.0)),
+            };
+            plot::map_png(&png, &spec).map_err(herr)?;
             maps.push(png);
         }
         // Percentile maps.
@@ -301,23 +300,23 @@ pub fn write_outputs(
                 rasters.push(rp);
                 let png = dir.join(format!("{stem}.png"));
                 let (words, unit) = f.label();
-                plot::map_png(
-                    &png,
-                    &format!(
+                let spec = plot::MapSpec {
+                    title: &format!(
                         "{name}: {}th percentile of {words}, {n_ok} members",
                         fmt_min(q)
                     ),
-                    &scene.dem,
-                    &MapLayer {
+                    dem: &scene.dem,
+                    layer: MapLayer {
                         field: &r,
                         label: &format!("{words} ({unit})"),
                         log_scale: true,
                         min_visible: bins.floor,
                     },
-                    &overlays,
-                    &[],
-                )
-                .map_err(herr)?;
+                    overlays: &overlays,
+                    contours: &[],
+                    range: None,
+                };
+                plot::map_png(&png, &spec).map_err(herr)?;
                 maps.push(png);
             }
         }
@@ -369,14 +368,13 @@ pub fn write_outputs(
         let (x, y) = steps(0.0);
         let (xl, yl) = steps(-eps);
         let (xu, yu) = steps(eps);
-        plot::xy_png(
-            &dir.join("runout_exceedance.png"),
-            &format!("{name}: runout exceedance, {n_ok} members"),
-            "runout along the thalweg s (m)",
-            "P(runout > s)",
-            false,
-            false,
-            &[
+        let spec = plot::XySpec {
+            title: &format!("{name}: runout exceedance, {n_ok} members"),
+            x_label: "runout along the thalweg s (m)",
+            y_label: "P(runout > s)",
+            log_x: false,
+            log_y: false,
+            curves: &[
                 plot::Curve {
                     label: "P(runout > s)",
                     x: &x,
@@ -393,8 +391,8 @@ pub fn write_outputs(
                     y: &yu,
                 },
             ],
-        )
-        .map_err(herr)?;
+        };
+        plot::xy_png(&dir.join("runout_exceedance.png"), &spec).map_err(herr)?;
         maps.push(dir.join("runout_exceedance.png"));
     }
 
