@@ -1,0 +1,167 @@
+//! The command line: clap's structures, one per subcommand, and parsers of argument values.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "granava",
+    version,
+    about = "Granular dense-snow avalanche simulation, calibration and hazard maps"
+)]
+pub struct Cli {
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long, global = true)]
+    pub threads: Option<usize>,
+    /// No progress bar.
+    #[arg(long, short, global = true)]
+    pub quiet: bool,
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Cmd {
+    /// Run one avalanche: peak rasters, time series, summary, maps.
+    Run(RunArgs),
+    /// Run the closed-form verification suite: verify.csv, speed_accuracy.png, verify.md.
+    Verify(VerifyArgs),
+    /// Run one scene at several cell sizes: runout, affected area and deposit against cost.
+    Resolution(ResolutionArgs),
+    /// Run a scene and write its result as a synthetic observation site (a "twin").
+    Observe(ObserveArgs),
+    /// Calibrate scene parameters against a site's observations (Nelder–Mead or particle swarm).
+    Calibrate(CalibrateArgs),
+    /// Run an ensemble over uncertain inputs: probability and percentile maps, members.csv.
+    Hazard(HazardArgs),
+    /// Merge the partial files of a sharded ensemble into its maps.
+    Merge(MergeArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct HazardArgs {
+    /// Ensemble file (TOML): scene, members, seed, design, [[input]], [[threshold]], ...
+    pub ensemble: PathBuf,
+    /// Output directory: maps, members.csv, report.md (or the shard's partial file).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Run only shard K of N (1-based): members floor((K-1)·M/N) .. floor(K·M/N); writes
+    /// DIR/part-KKKK-of-NNNN.gvpart for `granava merge`.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<String>,
+    /// Override the number of members (`members`).
+    #[arg(long, value_name = "M")]
+    pub members: Option<usize>,
+    /// Carry on from the checkpoint in DIR (members already done are not run again).
+    #[arg(long)]
+    pub resume: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct MergeArgs {
+    /// Partial files (.gvpart) written by `granava hazard --shard K/N`.
+    #[arg(required = true)]
+    pub parts: Vec<PathBuf>,
+    /// Output directory for the maps.
+    #[arg(long, short)]
+    pub out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct CalibrateArgs {
+    /// Calibration file (TOML): site, [[parameter]], [objective], [optimiser], [bayes], [likelihood].
+    pub calib: PathBuf,
+    /// Output directory: trace.csv, best.toml, report.md, objective.png, best_map.png.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Override the optimiser's evaluation budget (`optimiser.max_evaluations`).
+    #[arg(long, value_name = "N")]
+    pub max_evaluations: Option<usize>,
+}
+
+#[derive(Args, Debug)]
+pub struct ObserveArgs {
+    /// Scene file (TOML) to run.
+    pub scene: PathBuf,
+    /// Site folder to write: site.toml, affected.geojson, deposit.geojson, truth.toml.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Seed of every random draw (outline jitter, volume error).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Move each outline vertex by a random offset of up to this many metres.
+    #[arg(long, default_value_t = 0.0, value_name = "M")]
+    pub outline_jitter_m: f64,
+    /// Relative error R of the deposit volume: σ = R × volume, value drawn from N(volume, σ).
+    #[arg(long, value_name = "R")]
+    pub volume_error: Option<f64>,
+    /// Override a scene value by its dotted name, e.g. --set friction.mu=0.2 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+#[derive(Args, Debug)]
+pub struct ResolutionArgs {
+    /// Scene file (TOML).
+    pub scene: PathBuf,
+    /// Cell sizes (m), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "20,10,5,2.5")]
+    pub cells: Vec<f64>,
+    /// Output directory (resolution.csv, resolution.png).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Override a scene value by its dotted name (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+#[derive(Args, Debug)]
+pub struct VerifyArgs {
+    /// Two coarse resolutions per case only (a few seconds; what the tests run).
+    #[arg(long)]
+    pub quick: bool,
+    /// Output directory (created; existing results in it are replaced).
+    #[arg(long, short)]
+    pub out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    /// Scene file (TOML).
+    pub scene: PathBuf,
+    /// Output directory (created; existing results in it are replaced).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Override a scene value by its dotted name, e.g. --set friction.mu=0.2 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Raster format of the outputs (overrides output.format).
+    #[arg(long, value_enum)]
+    pub format: Option<FormatArg>,
+    /// Time each part of the solver's loop and write the breakdown into summary.json
+    /// (`profile`, seconds); friction and statistics then run as passes of their own.
+    #[arg(long)]
+    pub profile: bool,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum FormatArg {
+    Geotiff,
+    Ascii,
+}
+
+/// Parses `K/N` (1 ≤ K ≤ N).
+pub fn parse_shard(s: &str) -> Result<(usize, usize)> {
+    let bad = || anyhow::anyhow!("--shard {s:?}: expected K/N with 1 ≤ K ≤ N, e.g. --shard 2/8");
+    let (k, n) = s.split_once('/').ok_or_else(bad)?;
+    let (k, n): (usize, usize) = (
+        k.trim().parse().map_err(|_| bad())?,
+        n.trim().parse().map_err(|_| bad())?,
+    );
+    if k == 0 || n == 0 || k > n {
+        return Err(bad());
+    }
+    Ok((k, n))
+}

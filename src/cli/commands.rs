@@ -1,0 +1,205 @@
+//! `granava run`, `verify`, `resolution` and `observe`: each parses its arguments, runs, writes
+//! and prints a summary.
+
+use std::io::Write as _;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::write::run_and_write;
+use super::{FormatArg, ObserveArgs, ResolutionArgs, RunArgs, VerifyArgs, progress};
+use crate::config;
+use crate::io::{self, RasterFormat};
+use crate::plot;
+use crate::{site, study, suite};
+
+pub(super) fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
+    let overrides = a
+        .set
+        .iter()
+        .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
+    let mut sf = config::read_scene_file(&a.scene, &overrides)?;
+    if let Some(f) = a.format {
+        sf.output.format = match f {
+            FormatArg::Geotiff => RasterFormat::GeoTiff,
+            FormatArg::Ascii => RasterFormat::Ascii,
+        };
+    }
+    let scene = sf.resolve(&a.scene)?;
+    // On a worker of the pool, so that the solver's parallel passes split their rows between
+    // this thread and the others (from outside the pool each pass would be injected and this
+    // thread would sleep until it completes).
+    let summary = rayon::scope(|_| run_and_write(&sf, &scene, &a.out, a.profile, quiet))?;
+    // Printing must not panic when the reader has gone (e.g. `| head`).
+    let mut so = std::io::stdout().lock();
+    let _ = writeln!(
+        so,
+        "{}: {} in {:.1} s simulated ({} steps, {:.2} s wall); runout {}; max speed {:.1} m/s; mass balance error {:.1e}",
+        a.scene.display(),
+        summary.stop_reason_text(),
+        summary.simulated_time_s,
+        summary.steps,
+        summary.wall_time_s,
+        summary
+            .runout_m
+            .map_or("n/a (no thalweg)".to_string(), |r| format!("{r:.0} m")),
+        summary.max_speed_m_s,
+        summary.mass_balance_rel_error
+    );
+    let _ = writeln!(so, "results in {}", a.out.display());
+    let _ = writeln!(so, "  map: {}", a.out.join("map.png").display());
+    Ok(())
+}
+
+pub(super) fn cmd_verify(a: VerifyArgs, quiet: bool) -> Result<()> {
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("creating the output directory {}", a.out.display()))?;
+    let pb = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(suite::configs(a.quick).len() as u64)
+    };
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let rows = suite::run_suite(a.quick, &mut |label| {
+        pb.inc(1);
+        pb.set_message(label.to_string());
+    });
+    pb.finish_and_clear();
+    let rows = rows.context("running the verification suite")?;
+    let res = suite::write_outputs(&rows, &a.out, a.quick)?;
+    let mut so = std::io::stdout().lock();
+    for r in &res {
+        let _ = writeln!(so, "{}", r.line());
+    }
+    if a.quick {
+        let _ = writeln!(
+            so,
+            "(quick suite: coarse resolutions only; run without --quick to check the targets)"
+        );
+    }
+    let _ = writeln!(
+        so,
+        "{} runs; results in {} (verify.csv, speed_accuracy.png, verify.md)",
+        rows.len(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool) -> Result<()> {
+    let overrides = a
+        .set
+        .iter()
+        .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("creating the output directory {}", a.out.display()))?;
+    let pb = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(a.cells.len() as u64)
+    };
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let rows = study::resolution_study(&a.scene, &overrides, &a.cells, &mut |c| {
+        pb.set_message(format!("{c} m cells"));
+        pb.inc(1);
+    });
+    pb.finish_and_clear();
+    let rows = rows?;
+    io::write_with_atomic(&a.out.join("resolution.csv"), |w| {
+        let mut wr = csv::Writer::from_writer(w);
+        for r in &rows {
+            wr.serialize(r).map_err(std::io::Error::other)?;
+        }
+        wr.flush()
+    })?;
+    let series = study::relative_to_finest(&rows);
+    let curves: Vec<plot::Curve> = series
+        .iter()
+        .map(|(l, x, y)| plot::Curve { label: l, x, y })
+        .collect();
+    let name = a
+        .scene
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let cells: Vec<String> = rows.iter().map(|r| format!("{}", r.cell_m)).collect();
+    let spec = plot::XySpec {
+        title: &format!(
+            "{name}: outcome against cost at {} m cells",
+            cells.join(", ")
+        ),
+        x_label: "wall time of one run (s)",
+        y_label: "difference from the finest run (%)",
+        log_x: true,
+        log_y: false,
+        curves: &curves,
+    };
+    plot::xy_png(&a.out.join("resolution.png"), &spec)?;
+    let mut so = std::io::stdout().lock();
+    let _ = writeln!(
+        so,
+        "cell (m)  wall (s)  runout (m)  affected area (m²)  deposited (m³)"
+    );
+    for r in &rows {
+        let _ = writeln!(
+            so,
+            "{:8}  {:8.2}  {:10}  {:18.0}  {:14.0}",
+            r.cell_m,
+            r.wall_time_s,
+            r.runout_m.map_or("n/a".into(), |v| format!("{v:.0}")),
+            r.affected_area_m2,
+            r.deposited_volume_m3
+        );
+    }
+    let _ = writeln!(
+        so,
+        "results in {} (resolution.csv, resolution.png)",
+        a.out.display()
+    );
+    Ok(())
+}
+
+pub(super) fn cmd_observe(a: ObserveArgs, quiet: bool) -> Result<()> {
+    let overrides = a
+        .set
+        .iter()
+        .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
+    let req = site::TwinRequest {
+        scene: &a.scene,
+        out: &a.out,
+        overrides: &overrides,
+        seed: a.seed,
+        outline_jitter_m: a.outline_jitter_m,
+        volume_error: a.volume_error,
+    };
+    let mut prog = progress(quiet);
+    let result = site::make_twin(&req, &mut prog);
+    if let Some(pb) = &prog.0 {
+        pb.finish_and_clear();
+    }
+    let r = result?;
+    let mut so = std::io::stdout().lock();
+    let _ = writeln!(
+        so,
+        "{}: affected {} cells ({:.0} m²), deposit {} cells holding {:.4e} m³ (written as observed: {:.4e} m³); runout {}",
+        a.scene.display(),
+        r.affected_cells,
+        r.affected_area_m2,
+        r.deposit_cells,
+        r.deposited_m3,
+        r.observed_volume_m3,
+        r.runout_m
+            .map_or("n/a (no thalweg)".to_string(), |v| format!("{v:.0} m"))
+    );
+    let _ = writeln!(so, "site written: {}", r.site_path.display());
+    Ok(())
+}

@@ -1,0 +1,191 @@
+//! `granava hazard` (an ensemble, whole or one shard of it) and `granava merge` (shards'
+//! partial files into the maps).
+
+use std::io::Write as _;
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::calibrate::ensure_posterior;
+use super::{HazardArgs, MergeArgs, parse_shard};
+use crate::hazard::{Ensemble, accum, maps, merge, run};
+use crate::io;
+
+pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
+    let shard = a.shard.as_deref().map(parse_shard).transpose()?;
+    if let Some((calib, csv)) = crate::hazard::posterior_source(&a.ensemble)? {
+        ensure_posterior(&calib, &csv, shard.is_some(), quiet)?;
+    }
+    let ens = Ensemble::load(&a.ensemble, a.members)?;
+    if let Some((_, n)) = shard
+        && n > ens.members()
+    {
+        bail!(
+            "--shard K/{n}: more shards than the {} members",
+            ens.members()
+        );
+    }
+    let res = run_members(&ens, &a, shard, quiet)?;
+    if res.stopped {
+        bail!(
+            "stopped after {} members ({} set); {} members done are in the checkpoint {}: rerun with --resume",
+            res.ran,
+            run::STOP_AFTER_ENV,
+            res.accum.rows.len(),
+            res.checkpoint.display()
+        );
+    }
+    match shard {
+        Some((k, n)) => write_shard(&ens, &a, &res, (k, n)),
+        None => write_whole(&ens, &a, &res),
+    }
+}
+
+/// Runs the members of `shard` (all without one) with a progress bar that counts failures.
+fn run_members(
+    ens: &Ensemble,
+    a: &HazardArgs,
+    shard: Option<(usize, usize)>,
+    quiet: bool,
+) -> Result<run::RunResult> {
+    let pb = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} members, {per_sec}, ETA {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let failed = AtomicUsize::new(0);
+    let req = run::Request {
+        ens,
+        out: &a.out,
+        shard,
+        resume: a.resume,
+        stop_after: None,
+    };
+    let res = run::run(&req, &|n| pb.set_length(n as u64), &|row| {
+        pb.inc(1);
+        if !row.ok() {
+            let f = failed.fetch_add(1, Ordering::Relaxed) + 1;
+            pb.set_message(format!("({f} failed)"));
+        }
+    });
+    pb.finish_and_clear();
+    Ok(res?)
+}
+
+/// Shard `k` of `n`: its counts go into a partial file for `granava merge`.
+fn write_shard(
+    ens: &Ensemble,
+    a: &HazardArgs,
+    res: &run::RunResult,
+    (k, n): (usize, usize),
+) -> Result<()> {
+    let acc = &res.accum;
+    let (n_ok, n_failed) = (acc.n_ok(), acc.n_failed());
+    let part = a.out.join(run::part_name(k, n));
+    let bytes = accum::encode(run::header(ens, res.range.clone(), Some((k, n)), true), acc);
+    io::write_bytes_atomic(&part, &bytes)?;
+    remove_checkpoint(&res.checkpoint)?;
+    let mut so = std::io::stdout().lock();
+    let _ = writeln!(
+        so,
+        "shard {k}/{n}: members {}..{} ({n_ok} ok, {n_failed} failed; {} run now in {:.1} s); partial file {}",
+        res.range.start,
+        res.range.end,
+        res.ran,
+        res.wall_s,
+        part.display()
+    );
+    let _ = writeln!(
+        so,
+        "merge the shards with: granava merge {}/part-*-of-{n:04}.gvpart --out DIR",
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// The whole ensemble: the maps, members.csv and the report.
+fn write_whole(ens: &Ensemble, a: &HazardArgs, res: &run::RunResult) -> Result<()> {
+    let acc = &res.accum;
+    let (n_ok, n_failed) = (acc.n_ok(), acc.n_failed());
+    let info = maps::RunInfo {
+        wall_s: Some(res.wall_s),
+        ran: res.ran,
+        resumed: res.resumed,
+        threads: rayon::current_num_threads(),
+        parts: 0,
+        peak_rss_mib: maps::peak_rss_mib(),
+    };
+    if n_ok == 0 {
+        maps::write_members_csv(&a.out.join("members.csv"), ens, acc)?;
+        bail!(
+            "no member succeeded ({n_failed} failed); see {} for their reasons",
+            a.out.join("members.csv").display()
+        );
+    }
+    let w = maps::write_outputs(ens, acc, &a.out, &info)?;
+    remove_checkpoint(&res.checkpoint)?;
+    let mut so = std::io::stdout().lock();
+    let _ = writeln!(
+        so,
+        "{}: {} members ({n_ok} ok, {n_failed} failed), {} run now in {:.1} s ({:.0} members/hour)",
+        a.ensemble.display(),
+        acc.rows.len(),
+        res.ran,
+        res.wall_s,
+        res.ran as f64 / res.wall_s.max(1e-9) * 3600.0
+    );
+    print_written(&mut so, &a.out, &w);
+    Ok(())
+}
+
+pub(super) fn cmd_merge(a: MergeArgs) -> Result<()> {
+    let (ens, acc) = merge::merge_parts(&a.parts)?;
+    let info = maps::RunInfo {
+        parts: a.parts.len(),
+        threads: rayon::current_num_threads(),
+        ..Default::default()
+    };
+    if acc.n_ok() == 0 {
+        maps::write_members_csv(&a.out.join("members.csv"), &ens, &acc)?;
+        bail!(
+            "no member succeeded; see {}",
+            a.out.join("members.csv").display()
+        );
+    }
+    let w = maps::write_outputs(&ens, &acc, &a.out, &info)?;
+    let mut so = std::io::stdout().lock();
+    let _ = writeln!(
+        so,
+        "merged {} parts: {} members ({} ok, {} failed)",
+        a.parts.len(),
+        acc.rows.len(),
+        acc.n_ok(),
+        acc.n_failed()
+    );
+    print_written(&mut so, &a.out, &w);
+    Ok(())
+}
+
+fn print_written(so: &mut impl std::io::Write, out: &Path, w: &maps::Written) {
+    let _ = writeln!(so, "results in {}", out.display());
+    for p in &w.maps {
+        let _ = writeln!(so, "  map: {}", p.display());
+    }
+    let _ = writeln!(so, "  report: {}", w.report.display());
+}
+
+/// A finished run's checkpoint is stale: its counts are in the part or the maps now.
+fn remove_checkpoint(path: &Path) -> Result<()> {
+    if path.exists() {
+        std::fs::remove_file(path).with_context(|| format!("removing {}", path.display()))?;
+    }
+    Ok(())
+}

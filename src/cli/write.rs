@@ -1,0 +1,343 @@
+//! The writers of one run's results: rasters, the time series CSV, pictures and
+//! `summary.json`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use super::progress;
+use crate::VERSION_LINE;
+use crate::config::SceneFile;
+use crate::io;
+use crate::observe;
+use crate::plot::{self, MapLayer, MapSpec, Overlay, Series};
+use crate::scene::Scene;
+use crate::solver::{self, Outcome, RunOptions, SeriesRow, StopReason};
+use crate::terrain::Raster;
+
+/// What `summary.json` holds.
+#[derive(Serialize, Debug)]
+pub struct Summary {
+    pub granava_version: String,
+    pub scene: String,
+    pub steps: usize,
+    pub simulated_time_s: f64,
+    pub wall_time_s: f64,
+    pub cell_updates_per_s: f64,
+    pub max_speed_m_s: f64,
+    pub max_depth_m: f64,
+    pub final_volume_m3: f64,
+    pub released_volume_m3: f64,
+    pub inflow_volume_m3: f64,
+    pub eroded_volume_m3: f64,
+    pub deposited_volume_m3: f64,
+    pub outflow_volume_m3: f64,
+    pub mass_balance_rel_error: f64,
+    /// Residual of the number-density budget (Eq. 25), relative; 0 without snowballs.
+    pub number_balance_rel_error: f64,
+    /// Largest snowball fraction c1, and when (s).
+    pub max_c1: f64,
+    pub max_c1_time_s: f64,
+    pub stop_reason: StopReason,
+    pub runout_m: Option<f64>,
+    pub runout_angle_deg: Option<f64>,
+    pub affected_area_m2: f64,
+    pub pressure_threshold_kpa: f64,
+    pub threads: usize,
+    /// With `--profile`: seconds per part of the solver's loop.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub profile: Option<solver::Profile>,
+}
+
+impl Summary {
+    /// The stop reason as `granava run` prints it.
+    pub(super) fn stop_reason_text(&self) -> &'static str {
+        match self.stop_reason {
+            StopReason::KineticEnergy => "stopped (kinetic energy below threshold)",
+            StopReason::Deposited => "stopped (everything at rest)",
+            StopReason::TEnd => "reached t_end",
+            StopReason::LeftDomain => "all material left the domain",
+        }
+    }
+}
+
+/// Runs a resolved scene and writes every result into `out`. `summary.json` is written last,
+/// so its presence means the directory is complete.
+pub fn run_and_write(
+    sf: &SceneFile,
+    scene: &Scene,
+    out: &Path,
+    profile: bool,
+    quiet: bool,
+) -> Result<Summary> {
+    let summary_path = prepare_out(sf, out)?;
+    let opts = RunOptions {
+        snapshot_times_s: sf.output.snapshots.clone(),
+        profile,
+    };
+    let mut prog = progress(quiet);
+    let t0 = Instant::now();
+    let result = solver::run(scene, &opts, &mut prog);
+    let wall = t0.elapsed().as_secs_f64();
+    if let Some(pb) = &prog.0 {
+        pb.finish_and_clear();
+    }
+    let outcome = result
+        .with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
+    write_rasters(sf, scene, &outcome, out)?;
+    write_series(&out.join("timeseries.csv"), &outcome.series)?;
+    let summary = summarise(sf, scene, &outcome, wall);
+    write_pictures(
+        scene,
+        &outcome,
+        out,
+        summary.pressure_threshold_kpa,
+        sf.name.as_deref().unwrap_or("granava run"),
+    )?;
+    let json = serde_json::to_string_pretty(&summary).context("serialising the summary")?;
+    io::write_bytes_atomic(&summary_path, json.as_bytes())?;
+    Ok(summary)
+}
+
+/// Creates `out`, removes an old `summary.json` (the mark of a complete directory) and writes
+/// `scene.resolved.toml`; returns the path of `summary.json`.
+fn prepare_out(sf: &SceneFile, out: &Path) -> Result<PathBuf> {
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating the output directory {}", out.display()))?;
+    let summary_path = out.join("summary.json");
+    if summary_path.exists() {
+        std::fs::remove_file(&summary_path)
+            .with_context(|| format!("removing the old {}", summary_path.display()))?;
+    }
+    let resolved = format!(
+        "# {VERSION_LINE}\n# resolved scene: every default filled in; re-run with `granava run {} --out DIR`\n{}",
+        out.join("scene.resolved.toml").display(),
+        sf.to_toml()
+    );
+    io::write_bytes_atomic(&out.join("scene.resolved.toml"), resolved.as_bytes())?;
+    Ok(summary_path)
+}
+
+/// The peak, final and arrival rasters and the snapshots, NaN outside the DEM.
+fn write_rasters(sf: &SceneFile, scene: &Scene, outcome: &Outcome, out: &Path) -> Result<()> {
+    let fmt = sf.output.format;
+    let g = &scene.dem.geom;
+    let raster = |v: &Vec<f64>| Raster {
+        geom: g.clone(),
+        data: v.clone(),
+    };
+    let ext = fmt.extension();
+    let mut fields: Vec<(&str, &Vec<f64>)> = vec![
+        ("peak_depth_m", &outcome.peak_depth),
+        ("peak_speed_m_s", &outcome.peak_speed),
+        ("peak_pressure_kpa", &outcome.peak_pressure_kpa),
+        ("deposit_depth_m", &outcome.final_depth),
+        ("arrival_time_s", &outcome.arrival_s),
+    ];
+    if scene.flocculates() {
+        fields.push(("peak_c1", &outcome.peak_c1));
+        fields.push(("final_c1", &outcome.final_c1));
+    }
+    if scene.erodes() {
+        fields.push(("eroded_depth_m", &outcome.eroded_depth));
+    }
+    for (name, v) in fields {
+        let mut r = raster(v);
+        mask_outside(&mut r, &scene.dem);
+        io::write_raster(&out.join(format!("{name}.{ext}")), &r, fmt)?;
+    }
+    for s in &outcome.snapshots {
+        for (name, v) in [("depth_m", &s.depth), ("speed_m_s", &s.speed)] {
+            let mut r = raster(v);
+            mask_outside(&mut r, &scene.dem);
+            io::write_raster(
+                &out.join(format!("snapshot_t{:07.1}s_{name}.{ext}", s.t_s)),
+                &r,
+                fmt,
+            )?;
+        }
+    }
+    Ok(())
+}
+
+/// The summary of a run that took `wall` seconds.
+fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Summary {
+    let thr = sf.output.pressure_threshold_kpa;
+    let mask = observe::affected_mask(outcome, thr);
+    let runout = observe::runout_m(scene, &mask);
+    Summary {
+        granava_version: VERSION_LINE.to_string(),
+        scene: sf.name.clone().unwrap_or_default(),
+        steps: outcome.steps,
+        simulated_time_s: outcome.simulated_time_s,
+        wall_time_s: wall,
+        cell_updates_per_s: outcome.cell_updates as f64 / wall.max(1e-9),
+        max_speed_m_s: outcome.max_speed_m_s,
+        max_depth_m: outcome.max_depth_m,
+        final_volume_m3: outcome.budget.flowing_m3 + outcome.budget.deposited_m3,
+        released_volume_m3: outcome.budget.released_m3,
+        inflow_volume_m3: outcome.budget.inflow_m3,
+        eroded_volume_m3: outcome.budget.eroded_m3,
+        deposited_volume_m3: outcome.budget.deposited_m3,
+        outflow_volume_m3: outcome.budget.outflow_m3,
+        mass_balance_rel_error: outcome.budget.rel_error(),
+        number_balance_rel_error: outcome.number_budget.rel_error(),
+        max_c1: outcome.max_c1,
+        max_c1_time_s: outcome.max_c1_time_s,
+        stop_reason: outcome.stop_reason,
+        runout_m: runout,
+        runout_angle_deg: runout.and_then(|r| observe::runout_angle_deg(scene, &mask, r)),
+        affected_area_m2: observe::affected_area_m2(scene, &mask),
+        pressure_threshold_kpa: thr,
+        threads: rayon::current_num_threads(),
+        profile: outcome.profile.clone(),
+    }
+}
+
+/// Sets `r` to NaN where the DEM has no value.
+fn mask_outside(r: &mut Raster<f64>, dem: &Raster<f64>) {
+    for (v, z) in r.data.iter_mut().zip(&dem.data) {
+        if !z.is_finite() {
+            *v = f64::NAN;
+        }
+    }
+}
+
+/// The sampled time series as CSV.
+fn write_series(path: &Path, rows: &[SeriesRow]) -> Result<()> {
+    io::write_with_atomic(path, |w| {
+        let mut wr = csv::Writer::from_writer(w);
+        for r in rows {
+            wr.serialize(r).map_err(std::io::Error::other)?;
+        }
+        wr.flush()
+    })?;
+    Ok(())
+}
+
+/// The maps (`map.png`, and `map_c1.png` with snowballs) and `timeseries.png` of a run;
+/// `thr` (kPa) is the affected-area threshold, drawn as the pressure contour.
+fn write_pictures(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -> Result<()> {
+    write_maps(scene, out, dir, thr, title)?;
+    write_timeseries_chart(scene, out, dir, title)
+}
+
+fn write_maps(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -> Result<()> {
+    let g = &scene.dem.geom;
+    let field = Raster {
+        geom: g.clone(),
+        data: out.peak_pressure_kpa.clone(),
+    };
+    let lines: Vec<_> = scene.thalweg.iter().cloned().collect();
+    let inflow: Vec<_> = scene
+        .inflow
+        .iter()
+        .map(|i| crate::terrain::Polyline {
+            points: i.segment.to_vec(),
+        })
+        .collect();
+    let overlays = [
+        Overlay {
+            polygons: &scene.release_outline,
+            lines: &inflow,
+            points: &[],
+            color: (20, 20, 160),
+            label: "release",
+        },
+        Overlay {
+            polygons: &[],
+            lines: &lines,
+            points: &[],
+            color: (40, 40, 40),
+            label: "thalweg",
+        },
+    ];
+    let spec = MapSpec {
+        title: &format!("{title}: peak pressure"),
+        dem: &scene.dem,
+        layer: MapLayer {
+            field: &field,
+            label: "peak pressure (kPa)",
+            log_scale: true,
+            min_visible: thr.min(0.1),
+        },
+        overlays: &overlays,
+        contours: &[thr],
+        range: None,
+    };
+    plot::map_png(&dir.join("map.png"), &spec)?;
+    if scene.flocculates() {
+        let c1 = Raster {
+            geom: g.clone(),
+            data: out.peak_c1.clone(),
+        };
+        let spec = MapSpec {
+            title: &format!("{title}: peak snowball fraction c1"),
+            dem: &scene.dem,
+            layer: MapLayer {
+                field: &c1,
+                label: "peak snowball fraction c1",
+                log_scale: false,
+                min_visible: 1e-4,
+            },
+            overlays: &overlays,
+            contours: &[],
+            range: None,
+        };
+        plot::map_png(&dir.join("map_c1.png"), &spec)?;
+    }
+    Ok(())
+}
+
+/// `timeseries.png`: speed, depth, moving volume, and with snowballs c1, and with a thalweg the
+/// front's position.
+fn write_timeseries_chart(scene: &Scene, out: &Outcome, dir: &Path, title: &str) -> Result<()> {
+    let t: Vec<f64> = out.series.iter().map(|r| r.t_s).collect();
+    let col = |f: fn(&SeriesRow) -> f64| out.series.iter().map(f).collect::<Vec<f64>>();
+    let speed = col(|r| r.max_speed_m_s);
+    let depth = col(|r| r.max_depth_m);
+    let flowing = col(|r| r.flowing_volume_m3);
+    let front = col(|r| r.front_m);
+    let mut panels = vec![
+        Series {
+            label: "max speed",
+            unit: "m/s",
+            values: &speed,
+        },
+        Series {
+            label: "max depth",
+            unit: "m",
+            values: &depth,
+        },
+        Series {
+            label: "moving volume",
+            unit: "m³",
+            values: &flowing,
+        },
+    ];
+    let c1s = col(|r| r.max_c1);
+    let c1m = col(|r| r.mean_c1);
+    if scene.flocculates() {
+        panels.push(Series {
+            label: "max snowball fraction c1",
+            unit: "-",
+            values: &c1s,
+        });
+        panels.push(Series {
+            label: "mean c1 of the moving snow",
+            unit: "-",
+            values: &c1m,
+        });
+    }
+    if scene.thalweg.is_some() {
+        panels.push(Series {
+            label: "front along thalweg",
+            unit: "m",
+            values: &front,
+        });
+    }
+    plot::timeseries_png(&dir.join("timeseries.png"), title, &t, &panels)?;
+    Ok(())
+}
