@@ -1,6 +1,6 @@
-//! Command-line interface: clap arguments turned into validated requests ([`args`]), the
-//! subcommands ([`commands`], [`hazard`], [`calibrate`]), and the writers of a run's results
-//! ([`write`]). Errors are anyhow here only.
+//! Command-line interface: clap arguments turned into validated requests (`args`), the
+//! subcommands (`commands`, `hazard`, `calibrate`), and the writers of a run's results
+//! (`write`). Errors are anyhow here only.
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
