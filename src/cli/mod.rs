@@ -1,0 +1,76 @@
+//! Command-line interface: clap arguments turned into validated requests (`args`), the
+//! subcommands (`commands`, `hazard`, `calibrate`), and the writers of a run's results
+//! (`write`). Errors are anyhow here only.
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::solver::{Observer, SeriesRow};
+
+mod args;
+mod calibrate;
+mod commands;
+mod hazard;
+mod write;
+
+pub use crate::VERSION_LINE;
+pub use args::{
+    CalibrateArgs, Cli, Cmd, FormatArg, HazardArgs, MergeArgs, ObserveArgs, ResolutionArgs,
+    RunArgs, VerifyArgs, parse_shard,
+};
+pub use write::{Summary, run_and_write};
+
+use calibrate::cmd_calibrate;
+use commands::{cmd_observe, cmd_resolution, cmd_run, cmd_verify};
+use hazard::{cmd_hazard, cmd_merge};
+
+/// Runs the subcommand `cli` names.
+pub fn main_with(cli: Cli) -> Result<()> {
+    if let Some(n) = cli.threads {
+        if n == 0 {
+            bail!("--threads must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("setting up the thread pool")?;
+    }
+    match cli.cmd {
+        Cmd::Run(a) => cmd_run(a, cli.quiet),
+        Cmd::Verify(a) => cmd_verify(a, cli.quiet),
+        Cmd::Resolution(a) => cmd_resolution(a, cli.quiet),
+        Cmd::Observe(a) => cmd_observe(a, cli.quiet),
+        Cmd::Calibrate(a) => cmd_calibrate(a, cli.quiet),
+        Cmd::Hazard(a) => cmd_hazard(a, cli.quiet),
+        Cmd::Merge(a) => cmd_merge(a),
+    }
+}
+
+/// The progress bar of one simulation (none when quiet), fed by the solver's samples.
+struct Progress(Option<ProgressBar>);
+
+impl Observer for Progress {
+    fn on_sample(&mut self, row: &SeriesRow, t_end_s: f64) {
+        if let Some(pb) = &self.0 {
+            pb.set_length((t_end_s * 10.0) as u64);
+            pb.set_position((row.t_s * 10.0) as u64);
+            pb.set_message(format!(
+                "t = {:.0} s, max speed {:.1} m/s, moving {:.0} m³",
+                row.t_s, row.max_speed_m_s, row.flowing_volume_m3
+            ));
+        }
+    }
+}
+
+/// A [`Progress`] for one simulation, hidden when `quiet`.
+fn progress(quiet: bool) -> Progress {
+    if quiet {
+        return Progress(None);
+    }
+    let pb = ProgressBar::new(1);
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    Progress(Some(pb))
+}
