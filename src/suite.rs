@@ -9,6 +9,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::io::{self, IoError};
+use crate::numfmt::sci_or_empty;
 use crate::plot::{self, Curve, PlotError};
 use crate::scene::{Order, Scene};
 use crate::solver::{self, Outcome, RunOptions, SolverError};
@@ -486,10 +487,6 @@ fn write_chart(rows: &[SuiteRow], path: &Path) -> Result<(), SuiteError> {
     Ok(())
 }
 
-fn opt(v: Option<f64>) -> String {
-    v.map_or(String::new(), |x| format!("{x:.3e}"))
-}
-
 fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
     let mut s = String::new();
     // Writing to a String cannot fail, hence `let _ =` on each line below.
@@ -607,16 +604,16 @@ fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
             r.wall_time_s,
             r.cells,
             r.steps,
-            opt(r.h_rel_l1),
-            opt(r.h_rel_l2),
-            opt(r.h_rel_linf),
-            opt(r.hu_rel_l1),
-            opt(r.hu_rel_l2),
-            opt(r.hu_rel_linf),
+            sci_or_empty(r.h_rel_l1, 3),
+            sci_or_empty(r.h_rel_l2, 3),
+            sci_or_empty(r.h_rel_linf, 3),
+            sci_or_empty(r.hu_rel_l1, 3),
+            sci_or_empty(r.hu_rel_l2, 3),
+            sci_or_empty(r.hu_rel_linf, 3),
             r.front_error_m
                 .map_or(String::new(), |x| format!("{x:+.2}")),
             r.mass_error,
-            opt(r.speed_rel_error),
+            sci_or_empty(r.speed_rel_error, 3),
             r.max_speed_m_s
         );
     }

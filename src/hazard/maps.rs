@@ -7,8 +7,9 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use super::accum::{Accum, MemberRow};
-use super::{Ensemble, Field, HazardError, fmt_min};
+use super::{Ensemble, Field, HazardError};
 use crate::io;
+use crate::numfmt::shortest;
 use crate::plot::{self, MapLayer, Overlay};
 use crate::terrain::{Polyline, Raster};
 
@@ -36,12 +37,12 @@ fn herr(e: impl std::fmt::Display) -> HazardError {
 
 /// `prob_<field>_gt_<t>`.
 pub fn prob_stem(f: Field, t: f64) -> String {
-    format!("prob_{}_gt_{}", f.name(), fmt_min(t))
+    format!("prob_{}_gt_{}", f.name(), shortest(t))
 }
 
 /// `p<q>_<field>`.
 pub fn pct_stem(f: Field, q: f64) -> String {
-    format!("p{}_{}", fmt_min(q), f.name())
+    format!("p{}_{}", shortest(q), f.name())
 }
 
 /// Peak resident memory of this process (MiB), from /proc/self/status (Linux).
@@ -241,7 +242,7 @@ pub fn write_outputs(
                 .map(|p| p * (1.0 - p))
                 .fold(0.0, f64::max);
             se_lines.push(SeLine {
-                what: format!("P({} > {} {})", f.name(), fmt_min(thr), f.label().1),
+                what: format!("P({} > {} {})", f.name(), shortest(thr), f.label().1),
                 cells_any: acc.exceed[t].iter().filter(|c| **c > 0).count(),
                 max_se: (max_pq / n).sqrt(),
                 max_pq,
@@ -258,7 +259,7 @@ pub fn write_outputs(
             let spec = plot::MapSpec {
                 title: &format!(
                     "{name}: P({words} > {} {unit}), {n_ok} members",
-                    fmt_min(thr)
+                    shortest(thr)
                 ),
                 dem: &scene.dem,
                 layer: MapLayer {
@@ -303,7 +304,7 @@ pub fn write_outputs(
                 let spec = plot::MapSpec {
                     title: &format!(
                         "{name}: {}th percentile of {words}, {n_ok} members",
-                        fmt_min(q)
+                        shortest(q)
                     ),
                     dem: &scene.dem,
                     layer: MapLayer {

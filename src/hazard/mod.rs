@@ -267,11 +267,6 @@ impl Field {
 )]
 pub struct UnknownField(pub String);
 
-/// Formats a number minimally: 1, 3, 30, 0.5 (Rust's shortest round-trip form).
-pub fn fmt_min(v: f64) -> String {
-    format!("{v}")
-}
-
 /// Draws of a calibration posterior.
 #[derive(Clone, Debug)]
 pub struct Posterior {

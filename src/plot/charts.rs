@@ -9,9 +9,9 @@ use plotters::element::Polygon as Poly;
 use plotters::prelude::*;
 
 use super::{
-    Area, PALETTE, PlotError, Res, fmt_num, font, linear_ticks, log_ticks, rgb, title_band,
-    write_atomic,
+    Area, PALETTE, PlotError, Res, font, linear_ticks, log_ticks, rgb, title_band, write_atomic,
 };
+use crate::numfmt::tick;
 
 /// One panel of a time-series figure.
 pub struct Series<'a> {
@@ -271,8 +271,8 @@ fn time_panel(
     let mut mesh = chart.configure_mesh();
     mesh.x_labels(12)
         .y_labels(6)
-        .x_label_formatter(&|v| fmt_num(*v))
-        .y_label_formatter(&|v| fmt_num(*v))
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
         .label_style(font(14.0))
         .axis_desc_style(font(dsize))
         .light_line_style(RGBColor(244, 244, 244))
@@ -397,8 +397,8 @@ fn xy_axes<'c, 'b>(
         .x_label_area_size(60)
         .y_label_area_size(100)
         .build_cartesian_2d(xs, ys)?;
-    let fx = move |v: &f64| fmt_num(if log_x { 10f64.powf(*v) } else { *v });
-    let fy = move |v: &f64| fmt_num(if log_y { 10f64.powf(*v) } else { *v });
+    let fx = move |v: &f64| tick(if log_x { 10f64.powf(*v) } else { *v });
+    let fy = move |v: &f64| tick(if log_y { 10f64.powf(*v) } else { *v });
     let ysize = fit_font(body, spec.y_label, 16.0, 600)?;
     chart
         .configure_mesh()

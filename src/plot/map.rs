@@ -10,9 +10,9 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::{
-    Area, PlotError, Res, bold, cmap, fmt_num, font, linear_ticks, log_ticks, rgb, title_band,
-    write_atomic,
+    Area, PlotError, Res, bold, cmap, font, linear_ticks, log_ticks, rgb, title_band, write_atomic,
 };
+use crate::numfmt::tick;
 use crate::terrain::{Polygon, Polyline, Raster, hillshade};
 
 /// The field shown in colour on a map.
@@ -307,9 +307,9 @@ fn level_text(label: &str, level: f64) -> String {
     match (label.rfind('('), label.trim_end().strip_suffix(')')) {
         (Some(k), Some(_)) => {
             let unit = label[k + 1..].trim_end().trim_end_matches(')').trim();
-            format!("{} {unit}", fmt_num(level))
+            format!("{} {unit}", tick(level))
         }
-        _ => format!("{label} = {}", fmt_num(level)),
+        _ => format!("{label} = {}", tick(level)),
     }
 }
 
@@ -686,7 +686,7 @@ impl Side<'_, '_> {
                 BLACK.stroke_width(1),
             ))?;
             root.draw_text(
-                &fmt_num(v),
+                &tick(v),
                 &font(14.0).pos(Pos::new(HPos::Left, VPos::Center)),
                 (bx + bw + 10, ty),
             )?;
@@ -765,7 +765,7 @@ impl Side<'_, '_> {
         y += 12;
         entry(
             y,
-            &format!("elevation contours, {} m", fmt_num(step)),
+            &format!("elevation contours, {} m", tick(step)),
             &line_swatch(RGBColor(110, 100, 90), 1),
         )?;
         Ok(y + 30)
@@ -801,9 +801,9 @@ impl Side<'_, '_> {
             BLACK.stroke_width(1),
         ))?;
         let lab = if len >= 1000.0 {
-            format!("{} km", fmt_num(len / 1000.0))
+            format!("{} km", tick(len / 1000.0))
         } else {
-            format!("{} m", fmt_num(len))
+            format!("{} m", tick(len))
         };
         let top = font(13.0).pos(Pos::new(HPos::Center, VPos::Bottom));
         root.draw_text("0", &top, (sx, sy - 11))?;

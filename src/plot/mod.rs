@@ -182,27 +182,8 @@ fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
     (major, minor)
 }
 
-/// Compact tick label: up to 3 significant digits, no trailing zeros.
-pub(crate) fn fmt_num(v: f64) -> String {
-    if !v.is_finite() {
-        return "NaN".into();
-    }
-    let a = v.abs();
-    if a < 1e-12 {
-        return "0".into();
-    }
-    if !(1e-3..1e6).contains(&a) {
-        let s = format!("{v:.1e}");
-        return s.replace(".0e", "e");
-    }
-    let dec = (2 - a.log10().floor() as i32).clamp(0, 6) as usize;
-    let s = format!("{v:.dec$}");
-    if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.').to_string()
-    } else {
-        s
-    }
-}
+/// Tick labels are `numfmt::tick` (callers outside plot name it here until they move).
+pub(crate) use crate::numfmt::tick as fmt_num;
 
 /// Light yellow → orange → red → purple → dark (a reversed "magma" segment).
 const CMAP: [[u8; 3]; 9] = [
@@ -281,12 +262,12 @@ mod tests {
 
     #[test]
     fn ticks_and_labels() {
-        let t: Vec<String> = linear_ticks(0.0, 1.0, 5).into_iter().map(fmt_num).collect();
+        let t: Vec<String> = linear_ticks(0.0, 1.0, 5)
+            .into_iter()
+            .map(crate::numfmt::tick)
+            .collect();
         assert_eq!(t, ["0", "0.2", "0.4", "0.6", "0.8", "1"]);
         let (major, _) = log_ticks(1.0, 1000.0);
         assert_eq!(major, vec![1.0, 10.0, 100.0, 1000.0]);
-        assert_eq!(fmt_num(0.30000000000000004), "0.3");
-        assert_eq!(fmt_num(1500.0), "1500");
-        assert_eq!(fmt_num(2.5e7), "2.5e7");
     }
 }
