@@ -7,8 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::G;
-use super::friction::BasalState;
+use super::basal::{BasalState, FrictionLaw, G};
 
 /// 4√15 / (75√π): the collisional prefactor of K1 and K2 (dense-limit kinetic theory).
 const A_COLL: f64 = 0.116_556_821_017_362_77;
@@ -87,6 +86,28 @@ impl Default for GranularParams {
             form: ResistanceForm::Regularised,
             us1_floor: 0.5,
         }
+    }
+}
+
+/// The granular law with its state-independent constants computed once (serde goes through
+/// `GranularParams`, so a scene names only the parameters).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(from = "GranularParams", into = "GranularParams")]
+pub struct Granular {
+    pub params: GranularParams,
+    pub law: GranularLaw,
+}
+
+impl From<GranularParams> for Granular {
+    fn from(params: GranularParams) -> Self {
+        let law = params.law();
+        Self { params, law }
+    }
+}
+
+impl From<Granular> for GranularParams {
+    fn from(g: Granular) -> Self {
+        g.params
     }
 }
 
@@ -349,6 +370,60 @@ impl GranularLaw {
     /// Slope below which a slow flow is a plug (deposition may act there): tan θ ≤ α tan φ_s.
     pub fn plug_tan(&self) -> f64 {
         self.b
+    }
+}
+
+impl FrictionLaw for GranularLaw {
+    #[inline]
+    fn mu(&self, s: &BasalState) -> f64 {
+        GranularLaw::mu(self, s)
+    }
+
+    #[inline]
+    fn mu_static(&self, _s: &BasalState) -> f64 {
+        GranularLaw::mu_static(self)
+    }
+
+    #[inline]
+    fn implicit_momentum(&self, m_star: f64, a: f64, w: f64, s: &BasalState) -> f64 {
+        match self.form {
+            ResistanceForm::Regularised => self.regularised_implicit(m_star, a, w, s),
+            ResistanceForm::PaperLiteral => {
+                // μ_b = c u² (printed Eq. 10): m + a c w² m² = m*.
+                let c = self.paper_literal(&BasalState { speed: 1.0, ..*s });
+                let b = a * c * w * w;
+                2.0 * m_star / (1.0 + (1.0 + 4.0 * b * m_star).sqrt())
+            }
+        }
+    }
+}
+
+impl GranularLaw {
+    /// Closed-form backward-Euler step for the regularised law. With x = m·w/V_g the law is
+    /// linear in x in the plug regime (μ = a + Bx) and, in the shear regime, x is a quadratic in
+    /// the shear variable s (Bx = s² + A′B s + b − a, μ = b + s²); both give a quadratic.
+    fn regularised_implicit(&self, m_star: f64, imp: f64, w: f64, s: &BasalState) -> f64 {
+        let l = self;
+        if m_star <= imp * l.a {
+            return 0.0;
+        }
+        let vg = (G * s.h.max(1e-9) * s.cos_theta).sqrt();
+        let (a, b, bb) = (l.a, l.b, l.big_b);
+        // Plug: m (1 + imp·B·w/V_g) = m* − imp·a.
+        let m = (m_star - imp * a) / (1.0 + imp * bb * w / vg);
+        let x0 = (b - a) / bb;
+        if m * w / vg <= x0 {
+            return m;
+        }
+        // Shear: c (s² + q s + b − a) + imp (b + s²) = m*, c = V_g/(w B), q = A′B.
+        let q = 0.4 * (s.h.max(1e-9) / l.d_p1()) * l.sqrt_cs0_over_ksum(s.c1) * bb;
+        let c = vg / (w * bb);
+        let qa = c + imp;
+        let qb = c * q;
+        let qc = c * (b - a) + imp * b - m_star;
+        // qc < 0 here (the plug root overshot x0); the positive root, without cancellation.
+        let sq = 2.0 * (-qc) / (qb + (qb * qb - 4.0 * qa * qc).sqrt());
+        c * (sq * sq + q * sq + b - a)
     }
 }
 

@@ -1,9 +1,14 @@
 //! Physical laws as pure functions of local state. Knows nothing of grids or files.
+//!
+//! Imports run one way: `basal` (the `FrictionLaw` trait, `BasalState`, `G`) imports nothing;
+//! each law (`coulomb`, `voellmy`, `granular`) imports only `basal`; `friction` (the law a scene
+//! names) imports the laws; `processes` imports `granular`.
+pub mod basal;
+pub mod coulomb;
 pub mod friction;
 pub mod granular;
 pub mod processes;
+pub mod voellmy;
 
-pub use friction::{BasalState, Friction, FrictionLaw};
-
-/// Gravitational acceleration (m/s²).
-pub const G: f64 = 9.81;
+pub use basal::{BasalState, FrictionLaw, G};
+pub use friction::Friction;

@@ -1,0 +1,27 @@
+//! Dry Coulomb friction: a constant coefficient μ_b = μ.
+
+use super::basal::{BasalState, FrictionLaw};
+
+/// Coulomb friction with coefficient `mu` (tan of the friction angle).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Coulomb {
+    pub mu: f64,
+}
+
+impl FrictionLaw for Coulomb {
+    #[inline]
+    fn mu(&self, _s: &BasalState) -> f64 {
+        self.mu
+    }
+
+    #[inline]
+    fn mu_static(&self, _s: &BasalState) -> f64 {
+        self.mu
+    }
+
+    /// Closed form: m + a μ = m*.
+    #[inline]
+    fn implicit_momentum(&self, m_star: f64, a: f64, _w: f64, _s: &BasalState) -> f64 {
+        (m_star - a * self.mu).max(0.0)
+    }
+}
