@@ -1,0 +1,383 @@
+//! The end of each step, per row: the implicit friction (`friction_row`) and the statistics
+//! (`stats_row`: peaks, arrival, finiteness and divergence checks, volumes, kinetic energy, the
+//! wet extent), either fused into the last update pass or as a pass of their own; then their
+//! reduction in row order and the checks.
+
+use super::metric::Metric;
+use super::rows::{Sp, for_rows};
+use super::{Sim, SolverError};
+use crate::physics::granular::c1_of_nu;
+use crate::physics::{BasalState, Friction, FrictionLaw, G};
+use crate::scene::Scene;
+
+/// Statistics of one row, then of the region (`Sim::sum_rows`).
+pub(super) struct Stats {
+    pub(super) volume: f64,
+    pub(super) at_rest_volume: f64,
+    pub(super) ke: f64,
+    pub(super) max_speed: f64,
+    pub(super) max_depth: f64,
+    pub(super) front: f64,
+    pub(super) wet: Option<(usize, usize)>,
+    pub(super) bad: Option<(usize, bool, f64)>,
+}
+
+impl Stats {
+    pub(super) fn empty() -> Self {
+        Self {
+            volume: 0.0,
+            at_rest_volume: 0.0,
+            ke: 0.0,
+            max_speed: 0.0,
+            max_depth: 0.0,
+            front: f64::NAN,
+            wet: None,
+            bad: None,
+        }
+    }
+}
+
+/// Everything the friction + statistics of one row need (read-only).
+pub(super) struct RowCtx<'a> {
+    m: &'a Metric,
+    law: &'a Friction,
+    thr: &'a [f64],
+    thal: Option<&'a [f64]>,
+    area: f64,
+    rho: f64,
+    front_h: f64,
+    max_speed: f64,
+    /// Time and step count after the step (for arrival and rest).
+    t: f64,
+    steps: usize,
+    /// H·ν per cell (ν = n∞/n_b) when snowballs form, for c1 in the friction law.
+    n: Option<&'a [f64]>,
+    cs0: f64,
+    d_ratio: f64,
+}
+
+/// Output arrays of the statistics pass.
+#[derive(Clone, Copy)]
+pub(super) struct StatPtrs {
+    pd: Sp<f64>,
+    ps: Sp<f64>,
+    pp: Sp<f64>,
+    ar: Sp<f64>,
+    sp: Sp<f64>,
+    rows: Sp<Stats>,
+}
+
+/// Backward-Euler friction on the momentum magnitude of cells `lo..hi` of a row, direction
+/// kept. Friction per unit horizontal area on the horizontal momentum is g H cosθ μ_b · v/|u_s|.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(super) fn friction_row(
+    cx: &RowCtx,
+    dt: f64,
+    row0: usize,
+    lo: usize,
+    hi: usize,
+    hr: &[f64],
+    qxr: &mut [f64],
+    qyr: &mut [f64],
+) {
+    let m = cx.m;
+    for i in lo..hi {
+        let c = row0 + i;
+        let h = hr[i];
+        if h <= 0.0 {
+            // Round-off negatives cannot occur under the CFL limit; a true zero has no momentum.
+            qxr[i] = 0.0;
+            qyr[i] = 0.0;
+            continue;
+        }
+        let (qx, qy) = (qxr[i], qyr[i]);
+        let ms = (qx * qx + qy * qy).sqrt();
+        if ms == 0.0 {
+            continue;
+        }
+        let rr = m.speed_ratio(c, qx, qy);
+        let cos = m.cos[c];
+        let state = BasalState {
+            h: h * cos,
+            speed: ms * rr / h,
+            cos_theta: cos,
+            tan_theta: m.tan[c],
+            c1: cx.n.map_or(0.0, |n| c1_of_nu(n[c] / h, cx.cs0, cx.d_ratio)),
+        };
+        let mm = cx
+            .law
+            .implicit_momentum(ms, dt * G * h * cos / rr, rr / h, &state);
+        let f = mm / ms;
+        qxr[i] = qx * f;
+        qyr[i] = qy * f;
+    }
+}
+
+/// Slope-parallel speeds of a row segment into `sp` (arguments are the segment's slices; as a
+/// function of its own so that the slices are known not to alias and the loop vectorises).
+#[inline(never)]
+fn speeds_row(
+    h: &[f64],
+    qx: &[f64],
+    qy: &[f64],
+    thr: &[f64],
+    zx: &[f64],
+    zy: &[f64],
+    sp: &mut [f64],
+) {
+    let n = sp.len();
+    let (h, qx, qy, thr, zx, zy) = (&h[..n], &qx[..n], &qy[..n], &thr[..n], &zx[..n], &zy[..n]);
+    for k in 0..n {
+        let (h, qx, qy) = (h[k], qx[k], qy[k]);
+        let v2 = qx * qx + qy * qy;
+        let flows = (h > 0.0) & (h >= thr[k]) & (v2 > 0.0);
+        let v2s = if v2 > 0.0 { v2 } else { 1.0 };
+        let vz = qx * zx[k] + qy * zy[k];
+        let rr = (1.0 + vz * vz / v2s).sqrt();
+        let hs = if flows { h } else { 1.0 };
+        let speed = v2.sqrt() * rr / hs;
+        sp[k] = if flows { speed } else { 0.0 };
+    }
+}
+
+/// Peaks, arrival, finiteness and divergence checks of cells `lo..hi` of row j.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+#[inline]
+pub(super) fn stats_row(
+    cx: &RowCtx,
+    o: &StatPtrs,
+    j: usize,
+    lo: usize,
+    hi: usize,
+    hr: &[f64],
+    qxr: &[f64],
+    qyr: &[f64],
+) {
+    let m = cx.m;
+    let nx = m.nx;
+    let row0 = j * nx;
+    // SAFETY: only the task of row j calls this for row j (rows.rs contract).
+    let (pd, ps, pp, ar, sp, out) = unsafe {
+        (
+            o.pd.slice(row0, nx),
+            o.ps.slice(row0, nx),
+            o.pp.slice(row0, nx),
+            o.ar.slice(row0, nx),
+            o.sp.slice(row0, nx),
+            &mut o.rows.slice(j, 1)[0],
+        )
+    };
+    let area = cx.area;
+    let mut s = Stats::empty();
+    if lo >= hi {
+        *out = s;
+        return;
+    }
+    // Speeds first, branch-free over contiguous slices so that the square roots and divisions
+    // vectorise: the same arithmetic as `v2.sqrt() * m.speed_ratio(c, qx, qy) / h` where the
+    // cell flows (h ≥ threshold, q ≠ 0), else 0 (dry cells included: their threshold is > 0).
+    // A non-finite cell ends the run with an error, so what it writes here is never seen.
+    speeds_row(
+        &hr[lo..hi],
+        &qxr[lo..hi],
+        &qyr[lo..hi],
+        &cx.thr[row0 + lo..row0 + hi],
+        &m.zx[row0 + lo..row0 + hi],
+        &m.zy[row0 + lo..row0 + hi],
+        &mut sp[lo..hi],
+    );
+    for i in lo..hi {
+        let c = row0 + i;
+        let h = hr[i];
+        let (qx, qy) = (qxr[i], qyr[i]);
+        if !(h.is_finite() && qx.is_finite() && qy.is_finite()) {
+            s.bad.get_or_insert((c, true, 0.0));
+            continue;
+        }
+        if h <= 0.0 {
+            continue;
+        }
+        s.wet = Some(match s.wet {
+            None => (i, i),
+            Some((lo, hi)) => (lo.min(i), hi.max(i)),
+        });
+        let depth = h * m.cos[c];
+        let speed = sp[i];
+        s.volume += h * area;
+        let resting = cx.steps > 0 && qx == 0.0 && qy == 0.0;
+        if resting {
+            s.at_rest_volume += h * area;
+        }
+        s.ke += 0.5 * h * area * speed * speed;
+        s.max_speed = s.max_speed.max(speed);
+        s.max_depth = s.max_depth.max(depth);
+        if s.bad.is_none() && speed > cx.max_speed {
+            s.bad = Some((c, false, speed));
+        }
+        pd[i] = pd[i].max(depth);
+        ps[i] = ps[i].max(speed);
+        pp[i] = pp[i].max(cx.rho * speed * speed * 1e-3);
+        if depth > cx.front_h {
+            if ar[i].is_nan() {
+                ar[i] = cx.t;
+            }
+            if let Some(ts) = cx.thal {
+                let sv = ts[c];
+                if sv.is_finite() && (s.front.is_nan() || sv > s.front) {
+                    s.front = sv;
+                }
+            }
+        }
+    }
+    *out = s;
+}
+
+pub(super) fn row_ctx<'b>(
+    m: &'b Metric,
+    sc: &'b Scene,
+    thr: &'b [f64],
+    t: f64,
+    steps: usize,
+    n: Option<&'b [f64]>,
+) -> RowCtx<'b> {
+    let (cs0, d_ratio) = match &sc.friction {
+        Friction::Granular(g) => (g.law.cs0(), g.law.d_ratio()),
+        _ => (0.0, 0.0),
+    };
+    RowCtx {
+        n,
+        cs0,
+        d_ratio,
+        m,
+        law: &sc.friction,
+        thr,
+        thal: sc.thalweg_s.as_deref(),
+        area: m.dx * m.dx,
+        rho: sc.density_kg_m3,
+        front_h: sc.front_depth_m,
+        max_speed: sc.numerics.max_speed_m_s,
+        t,
+        steps,
+    }
+}
+
+impl Sim<'_> {
+    /// Raw row access to the arrays the statistics pass writes.
+    pub(super) fn stat_ptrs(&mut self) -> StatPtrs {
+        StatPtrs {
+            pd: Sp::new(&mut self.peak_depth),
+            ps: Sp::new(&mut self.peak_speed),
+            pp: Sp::new(&mut self.peak_p),
+            ar: Sp::new(&mut self.arrival),
+            sp: Sp::new(&mut self.speed),
+            rows: Sp::new(&mut self.srow),
+        }
+    }
+
+    /// Friction (when `dt` is given) and statistics of `a` over the region, as a separate pass.
+    pub(super) fn finish_pass(&mut self, dt: Option<f64>, t: f64, steps: usize) {
+        self.finish_pass_with(dt, true, t, steps)
+    }
+
+    /// Friction (when `dt` is given) and, when `stats`, the statistics, as a separate pass.
+    pub(super) fn finish_pass_with(&mut self, dt: Option<f64>, stats: bool, t: f64, steps: usize) {
+        let stp = self.stat_ptrs();
+        let nx = self.m.nx;
+        let n = if self.snow.n_on {
+            Some(&self.snow.na[..])
+        } else {
+            None
+        };
+        let ctx = row_ctx(&self.m, self.sc, &self.thr, t, steps, n);
+        let reg = &self.reg;
+        let (ah, aqx, aqy) = (
+            Sp::new(&mut self.a.h),
+            Sp::new(&mut self.a.qx),
+            Sp::new(&mut self.a.qy),
+        );
+        for_rows(reg.j0, reg.j1, reg.cells, |j| {
+            let (lo, hi) = (reg.lo[j], reg.hi[j]);
+            // SAFETY: row j is this task's (rows.rs contract).
+            let (hr, qxr, qyr) = unsafe {
+                (
+                    ah.slice(j * nx, nx),
+                    aqx.slice(j * nx, nx),
+                    aqy.slice(j * nx, nx),
+                )
+            };
+            if let Some(dt) = dt {
+                friction_row(&ctx, dt, j * nx, lo, hi, hr, qxr, qyr);
+            }
+            if stats {
+                stats_row(&ctx, &stp, j, lo, hi, hr, qxr, qyr);
+            }
+        });
+    }
+
+    /// Reduces the row statistics in row order, checks them, and moves the region.
+    pub(super) fn reduce_stats(&mut self) -> Result<Stats, SolverError> {
+        let tot = self.sum_rows();
+        if let Some(bad) = tot.bad {
+            return Err(self.bad_cell_error(bad));
+        }
+        self.next_region();
+        Ok(tot)
+    }
+
+    /// The sum (volumes, energy) and the max (speed, depth, front) of the row statistics, and
+    /// the first bad cell, in row order: the same bits whatever the thread count.
+    fn sum_rows(&self) -> Stats {
+        let (j0, j1) = (self.reg.j0, self.reg.j1);
+        let mut tot = Stats::empty();
+        for j in j0..j1 {
+            let r = &self.srow[j];
+            tot.volume += r.volume;
+            tot.at_rest_volume += r.at_rest_volume;
+            tot.ke += r.ke;
+            tot.max_speed = tot.max_speed.max(r.max_speed);
+            tot.max_depth = tot.max_depth.max(r.max_depth);
+            if r.front.is_finite() && (tot.front.is_nan() || r.front > tot.front) {
+                tot.front = r.front;
+            }
+            if tot.bad.is_none() {
+                tot.bad = r.bad;
+            }
+            if let Some((lo, hi)) = r.wet {
+                tot.wet = Some(match tot.wet {
+                    None => (lo, hi),
+                    Some((a, b)) => (a.min(lo), b.max(hi)),
+                });
+            }
+        }
+        tot
+    }
+
+    /// The error that names the first non-finite or too fast cell.
+    fn bad_cell_error(&self, (c, nonfinite, speed): (usize, bool, f64)) -> SolverError {
+        let (nx, t) = (self.m.nx, self.t);
+        let g = &self.sc.dem.geom;
+        let (i, j) = (c % nx, c / nx);
+        let (x, y) = g.center(i, j);
+        if nonfinite {
+            SolverError::NonFinite {
+                i,
+                j,
+                x,
+                y,
+                t,
+                steps: self.steps,
+            }
+        } else {
+            SolverError::Diverged {
+                speed,
+                limit: self.sc.numerics.max_speed_m_s,
+                i,
+                j,
+                x,
+                y,
+                t,
+            }
+        }
+    }
+}

@@ -1,0 +1,542 @@
+//! One time step, as named steps: the still-cell marks, per stage the primitives, limited slopes
+//! and y-face fluxes (`prepare`), the x-face fluxes fused with the cell update (`update`), the
+//! number-density transport; then the inflow, the friction, the snow processes and the
+//! statistics (`end_of_step`, or fused into the last update), and the next region.
+
+use super::finish::{Stats, friction_row, row_ctx, stats_row};
+use super::kernel::{self, Dir, Fields, Flux, SlopeSet, Slopes, View};
+use super::metric::Metric;
+use super::rows::{Sp, for_rows};
+use super::{Profile, Sim, SolverError};
+use crate::scene::Order;
+
+/// Per-row results of a face pass: the largest wave speed, the outflow rate per metre of face.
+#[derive(Clone, Copy, Default)]
+pub(super) struct RowOut {
+    smax: f64,
+    out: f64,
+}
+
+/// The largest wave speed and the outflow rate (m³/s) of the face rows `rows`, reduced in row
+/// order.
+fn reduce_rows(rows: &[RowOut], dx: f64) -> (f64, f64) {
+    let mut smax: f64 = 0.0;
+    let mut out = 0.0;
+    for r in rows {
+        smax = smax.max(r.smax);
+        out += r.out;
+    }
+    (smax, out * dx)
+}
+
+/// The primitive state seen by the x-sweep and by the y-sweep (normal and tangential velocity
+/// swapped).
+fn views<'b>(
+    p: &'b Fields,
+    bed: &'b [f64],
+    still: &'b [bool],
+    second_order: bool,
+    static_limit: f64,
+) -> (View<'b>, View<'b>) {
+    let vx = View {
+        hw: &p.h,
+        un: &p.qx,
+        ut: &p.qy,
+        bed,
+        second_order,
+        static_limit,
+        still,
+    };
+    let vy = View {
+        hw: &p.h,
+        un: &p.qy,
+        ut: &p.qx,
+        bed,
+        second_order,
+        static_limit,
+        still,
+    };
+    (vx, vy)
+}
+
+/// Read-only view of a direction's slopes.
+fn slopes(s: &SlopeSet, second_order: bool) -> Slopes<'_> {
+    Slopes {
+        h: &s.h,
+        e: &s.e,
+        u: &s.u,
+        t: &s.t,
+        second_order,
+    }
+}
+
+/// What the cell update of a row reads: fluxes, slopes for the well-balancing source, the state
+/// the stage starts from.
+struct CellUpdate<'b> {
+    m: &'b Metric,
+    p: &'b Fields,
+    sx: &'b SlopeSet,
+    sy: &'b SlopeSet,
+    fy: &'b [Flux],
+    src: &'b Fields,
+    /// dt/Δx.
+    r: f64,
+    second: bool,
+    stage2: bool,
+}
+
+impl CellUpdate<'_> {
+    /// Cells `lo..hi` of row j: flux differences plus the centred well-balancing source
+    /// −k H (σ_η − σ_H)/Δx, into the row slices `hr`, `qxr`, `qyr` of the stage's output.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn row(
+        &self,
+        j: usize,
+        lo: usize,
+        hi: usize,
+        frow: &[Flux],
+        hr: &mut [f64],
+        qxr: &mut [f64],
+        qyr: &mut [f64],
+    ) {
+        let (m, p, sx, sy, fy, src) = (self.m, self.p, self.sx, self.sy, self.fy, self.src);
+        let (r, second, stage2) = (self.r, self.second, self.stage2);
+        let nx = m.nx;
+        let row0 = j * nx;
+        let fyl = &fy[j * nx..(j + 1) * nx];
+        let fyr = &fy[(j + 1) * nx..(j + 2) * nx];
+        let ph = &p.h[row0..row0 + nx];
+        let (kx, ky) = (&m.kx[row0..row0 + nx], &m.ky[row0..row0 + nx]);
+        let (shx, sex) = (&sx.h[row0..row0 + nx], &sx.e[row0..row0 + nx]);
+        let (shy, sey) = (&sy.h[row0..row0 + nx], &sy.e[row0..row0 + nx]);
+        let (sh, sqx, sqy) = (
+            &src.h[row0..row0 + nx],
+            &src.qx[row0..row0 + nx],
+            &src.qy[row0..row0 + nx],
+        );
+        let vrow = &m.valid[row0..row0 + nx];
+        for i in lo..hi {
+            if !vrow[i] {
+                continue;
+            }
+            let (xl, xr) = (frow[i], frow[i + 1]);
+            let (yl, yr) = (fyl[i], fyr[i]);
+            let hc = ph[i];
+            let (mut sxs, mut sys) = (0.0, 0.0);
+            if hc > 0.0 {
+                // First order never writes σ_H (zero): skip reading it.
+                let (shxi, shyi) = if second { (shx[i], shy[i]) } else { (0.0, 0.0) };
+                sxs = -kx[i] * hc * (sex[i] - shxi);
+                sys = -ky[i] * hc * (sey[i] - shyi);
+            }
+            let dh = -(xr.m - xl.m + yr.m - yl.m);
+            let dqx = -(xr.ml - xl.mr + yr.t - yl.t) + sxs;
+            let dqy = -(xr.t - xl.t + yr.ml - yl.mr) + sys;
+            let (h1, qx1, qy1) = (sh[i] + r * dh, sqx[i] + r * dqx, sqy[i] + r * dqy);
+            if stage2 {
+                hr[i] = 0.5 * (hr[i] + h1);
+                qxr[i] = 0.5 * (qxr[i] + qx1);
+                qyr[i] = 0.5 * (qyr[i] + qy1);
+            } else {
+                hr[i] = h1;
+                qxr[i] = qx1;
+                qyr[i] = qy1;
+            }
+        }
+    }
+}
+
+impl Sim<'_> {
+    /// Runs `f` and, with `--profile`, adds its wall time to the part `slot` picks.
+    fn timed<R>(
+        &mut self,
+        slot: fn(&mut Profile) -> &mut f64,
+        f: impl FnOnce(&mut Self) -> R,
+    ) -> R {
+        let t0 = self.prof.as_ref().map(|_| std::time::Instant::now());
+        let r = f(self);
+        if let (Some(p), Some(t0)) = (self.prof.as_mut(), t0) {
+            *slot(p) += t0.elapsed().as_secs_f64();
+        }
+        r
+    }
+
+    /// One time step (retried with a smaller step if the waves found exceed the CFL limit),
+    /// then inflow, friction, the processes and the statistics.
+    pub(super) fn step(&mut self, dt: f64) -> Result<Stats, SolverError> {
+        let cfl = self.sc.numerics.cfl;
+        let second = self.sc.numerics.order == Order::Second;
+        let dx = self.m.dx;
+        self.timed(|p| &mut p.region_s, Self::mark_still);
+        let (sy1, oy1) = self.timed(|p| &mut p.primitives_slopes_yfaces_s, |s| s.prepare(false));
+        let (dt, s1, out1) = self.timed(|p| &mut p.xfaces_update_s, |s| s.first_stage(dt, sy1));
+        let out1 = out1 + oy1;
+        let inflow_active = self
+            .sc
+            .inflow
+            .as_ref()
+            .is_some_and(|inf| inf.duration_s.min(self.t + dt) - self.t > 0.0);
+        let w1 = if second { 0.5 * dt } else { dt };
+        if self.snow.n_on {
+            self.timed(
+                |p| &mut p.processes_s,
+                |s| s.transport_number(dt, false, w1),
+            );
+        }
+        let (smax, fused) = if second {
+            self.second_stage(dt, s1, out1, inflow_active)
+        } else {
+            std::mem::swap(&mut self.a, &mut self.b);
+            if self.snow.n_on {
+                std::mem::swap(&mut self.snow.na, &mut self.snow.nb);
+            }
+            self.outflow += dt * out1;
+            (s1, false)
+        };
+        self.dt_next = if smax > 0.0 {
+            cfl * dx / smax
+        } else {
+            f64::INFINITY
+        };
+        if !fused {
+            self.end_of_step(dt);
+        }
+        self.t += dt;
+        self.steps += 1;
+        self.timed(|p| &mut p.region_s, Self::reduce_stats)
+    }
+
+    /// The first stage b = a + dt·L(a), retried with a smaller `dt` while the fastest wave
+    /// breaks the positivity limit; returns the `dt` taken, the fastest wave, and the x-faces'
+    /// outflow rate.
+    fn first_stage(&mut self, mut dt: f64, sy1: f64) -> (f64, f64, f64) {
+        let cfl = self.sc.numerics.cfl;
+        let dx = self.m.dx;
+        loop {
+            let (sx1, ox1) = self.update(dt, false, None);
+            let s1 = sx1.max(sy1);
+            // Positivity of the 2-D scheme needs s·dt/dx ≤ ½; accept up to that, aim at `cfl`.
+            if s1 * dt > 0.5 * dx * (1.0 + 1e-9) {
+                dt = cfl * dx / s1;
+                if let Some(p) = self.prof.as_mut() {
+                    p.cfl_retries += 1;
+                }
+                continue;
+            }
+            break (dt, s1, ox1);
+        }
+    }
+
+    /// The second stage of SSP-RK2, with friction and statistics fused into its update when
+    /// nothing comes between (no inflow, no processes, no profiling); books the step's outflow.
+    /// Returns the fastest wave of both stages and whether the end of the step was fused.
+    fn second_stage(&mut self, dt: f64, s1: f64, out1: f64, inflow_active: bool) -> (f64, bool) {
+        let procs = self.snow.active;
+        let (sy2, oy2) = self.timed(|p| &mut p.primitives_slopes_yfaces_s, |s| s.prepare(true));
+        let finish = (!inflow_active && !procs && self.prof.is_none())
+            .then_some((self.t + dt, self.steps + 1));
+        let (sx2, ox2) = self.timed(|p| &mut p.xfaces_update_s, |s| s.update(dt, true, finish));
+        if self.snow.n_on {
+            self.timed(
+                |p| &mut p.processes_s,
+                |s| s.transport_number(dt, true, 0.5 * dt),
+            );
+        }
+        self.outflow += 0.5 * dt * (out1 + (ox2 + oy2));
+        (s1.max(sx2.max(sy2)), finish.is_some())
+    }
+
+    /// Inflow, friction, [the processes,] statistics, when not fused into the last update.
+    fn end_of_step(&mut self, dt: f64) {
+        self.timed(|p| &mut p.processes_s, |s| s.inflow(dt));
+        let (t_after, steps_after) = (self.t + dt, self.steps + 1);
+        let procs = self.snow.active;
+        if procs || self.prof.is_some() {
+            // Friction of every row, [the processes,] then the statistics: per row the same
+            // operations in the same order as the fused pass.
+            self.timed(
+                |p| &mut p.friction_s,
+                |s| s.finish_pass_with(Some(dt), false, t_after, steps_after),
+            );
+            if procs {
+                self.timed(|p| &mut p.processes_s, |s| s.processes(dt));
+            }
+            self.timed(
+                |p| &mut p.statistics_s,
+                |s| s.finish_pass_with(None, true, t_after, steps_after),
+            );
+        } else {
+            self.finish_pass(Some(dt), t_after, steps_after);
+        }
+    }
+
+    /// Primitive variables of `a` or `b` over the region, their limited slopes over the halo,
+    /// and the y-face fluxes; returns the y-faces' (max wave speed, outflow rate m³/s).
+    fn prepare(&mut self, from_b: bool) -> (f64, f64) {
+        self.primitives(from_b);
+        self.limited_slopes();
+        self.y_faces()
+    }
+
+    /// Rows the primitives pass must visit: this region's and the last one's (whose leftovers
+    /// outside this region it zeroes).
+    fn primitive_rows(&self) -> (usize, usize) {
+        let (reg, prev) = (&self.reg, self.prim_j);
+        if prev.0 >= prev.1 {
+            (reg.j0, reg.j1)
+        } else if reg.j0 >= reg.j1 {
+            prev
+        } else {
+            (reg.j0.min(prev.0), reg.j1.max(prev.1))
+        }
+    }
+
+    /// Primitive variables (flowing depth, velocity) of `a` or `b` over the region; zeroes what
+    /// an earlier, larger region left outside this one.
+    fn primitives(&mut self, from_b: bool) {
+        let nx = self.m.nx;
+        let (ja, jb) = self.primitive_rows();
+        let reg = &self.reg;
+        let u = if from_b { &self.b } else { &self.a };
+        let thr = &self.thr;
+        let (ph, pu, pv) = (
+            Sp::new(&mut self.prim.h),
+            Sp::new(&mut self.prim.qx),
+            Sp::new(&mut self.prim.qy),
+        );
+        let (plo, phi) = (&self.prim_lo, &self.prim_hi);
+        for_rows(ja, jb, reg.cells, |j| {
+            let r0 = j * nx;
+            // SAFETY: row j is this task's (rows.rs contract).
+            let (hw, uu, vv) = unsafe { (ph.slice(r0, nx), pu.slice(r0, nx), pv.slice(r0, nx)) };
+            let (lo, hi) = (reg.lo[j], reg.hi[j]);
+            let (olo, ohi) = (plo[j], phi[j]);
+            if olo < ohi {
+                let mut zero = |a: usize, b: usize| {
+                    if a < b {
+                        hw[a..b].fill(0.0);
+                        uu[a..b].fill(0.0);
+                        vv[a..b].fill(0.0);
+                    }
+                };
+                if lo < hi {
+                    zero(olo, ohi.min(lo));
+                    zero(olo.max(hi), ohi);
+                } else {
+                    zero(olo, ohi);
+                }
+            }
+            if lo < hi {
+                kernel::primitives_row(
+                    &u.h[r0 + lo..r0 + hi],
+                    &u.qx[r0 + lo..r0 + hi],
+                    &u.qy[r0 + lo..r0 + hi],
+                    &thr[r0 + lo..r0 + hi],
+                    &mut hw[lo..hi],
+                    &mut uu[lo..hi],
+                    &mut vv[lo..hi],
+                );
+            }
+        });
+        self.prim_lo.copy_from_slice(&reg.lo);
+        self.prim_hi.copy_from_slice(&reg.hi);
+        self.prim_j = (reg.j0, reg.j1);
+    }
+
+    /// Limited slopes of the primitives, once per cell and direction, over the halo.
+    fn limited_slopes(&mut self) {
+        let second = self.sc.numerics.order == Order::Second;
+        let (m, reg, nx) = (&self.m, &self.reg, self.m.nx);
+        let (vx, vy) = views(
+            &self.prim,
+            &self.bed,
+            &self.still,
+            second,
+            self.static_limit,
+        );
+        let dxr = Dir {
+            faces: &m.fx,
+            cstride: 1,
+            fstride: 1,
+            kcell: &m.kx,
+        };
+        let dyr = Dir {
+            faces: &m.fy,
+            cstride: nx,
+            fstride: nx,
+            kcell: &m.ky,
+        };
+        let (xh, xe, xu, xt) = (
+            Sp::new(&mut self.sx.h),
+            Sp::new(&mut self.sx.e),
+            Sp::new(&mut self.sx.u),
+            Sp::new(&mut self.sx.t),
+        );
+        let (yh, ye, yu, yt) = (
+            Sp::new(&mut self.sy.h),
+            Sp::new(&mut self.sy.e),
+            Sp::new(&mut self.sy.u),
+            Sp::new(&mut self.sy.t),
+        );
+        for_rows(reg.hj0, reg.hj1, reg.cells, |j| {
+            let (lo, hi) = (reg.hlo[j], reg.hhi[j]);
+            if lo >= hi {
+                return;
+            }
+            let r0 = j * nx;
+            // SAFETY: row j is this task's (rows.rs contract).
+            unsafe {
+                kernel::slopes_row(
+                    &vx,
+                    &dxr,
+                    r0,
+                    j * (nx + 1),
+                    lo,
+                    hi,
+                    xh.slice(r0, nx),
+                    xe.slice(r0, nx),
+                    xu.slice(r0, nx),
+                    xt.slice(r0, nx),
+                );
+                kernel::slopes_row(
+                    &vy,
+                    &dyr,
+                    r0,
+                    r0,
+                    lo,
+                    hi,
+                    yh.slice(r0, nx),
+                    ye.slice(r0, nx),
+                    yu.slice(r0, nx),
+                    yt.slice(r0, nx),
+                );
+            }
+        });
+    }
+
+    /// The y-face fluxes over the region; returns their (max wave speed, outflow rate m³/s).
+    fn y_faces(&mut self) -> (f64, f64) {
+        let second = self.sc.numerics.order == Order::Second;
+        let (m, reg, nx) = (&self.m, &self.reg, self.m.nx);
+        let (_, vy) = views(
+            &self.prim,
+            &self.bed,
+            &self.still,
+            second,
+            self.static_limit,
+        );
+        let sly = slopes(&self.sy, second);
+        let fj1 = if reg.j0 < reg.j1 { reg.j1 + 1 } else { reg.j0 };
+        let fyp = Sp::new(&mut self.fy);
+        let yr = Sp::new(&mut self.yrow);
+        for_rows(reg.j0, fj1, reg.cells, |fj| {
+            let (lo, hi) = (reg.ylo[fj], reg.yhi[fj]);
+            // SAFETY: face row fj is this task's (rows.rs contract).
+            let (row, ro) = unsafe { (fyp.slice(fj * nx, nx), &mut yr.slice(fj, 1)[0]) };
+            *ro = if lo < hi {
+                let (smax, out) = kernel::faces_row(m, &vy, &sly, kernel::Axis::Y, fj, lo..hi, row);
+                RowOut { smax, out }
+            } else {
+                RowOut::default()
+            };
+        });
+        reduce_rows(&self.yrow[reg.j0..fj1], m.dx)
+    }
+
+    /// x-faces and the cell update. `stage2 == false`: b = a + dt·L(a). `stage2 == true`:
+    /// a = ½a + ½(b + dt·L(b)). With `finish`, friction and statistics follow on each row
+    /// (the caller guarantees no inflow comes between). Returns the x-faces' (max wave speed,
+    /// outflow rate m³/s).
+    fn update(&mut self, dt: f64, stage2: bool, finish: Option<(f64, usize)>) -> (f64, f64) {
+        let second = self.sc.numerics.order == Order::Second;
+        let nx = self.m.nx;
+        let sc = self.sc;
+        let stp = self.stat_ptrs();
+        let ctx = finish.map(|(t, steps)| row_ctx(&self.m, sc, &self.thr, t, steps, None));
+        let (m, reg) = (&self.m, &self.reg);
+        let (src, dst) = if stage2 {
+            (&self.b, &mut self.a)
+        } else {
+            (&self.a, &mut self.b)
+        };
+        let (vx, _) = views(
+            &self.prim,
+            &self.bed,
+            &self.still,
+            second,
+            self.static_limit,
+        );
+        let slx = slopes(&self.sx, second);
+        let cells = CellUpdate {
+            m,
+            p: &self.prim,
+            sx: &self.sx,
+            sy: &self.sy,
+            fy: &self.fy,
+            src,
+            r: dt / m.dx,
+            second,
+            stage2,
+        };
+        let fxp = Sp::new(&mut self.fx);
+        let xr = Sp::new(&mut self.xrow);
+        let (dh, dqx, dqy) = (
+            Sp::new(&mut dst.h),
+            Sp::new(&mut dst.qx),
+            Sp::new(&mut dst.qy),
+        );
+        for_rows(reg.j0, reg.j1, reg.cells, |j| {
+            let (lo, hi) = (reg.lo[j], reg.hi[j]);
+            // SAFETY: row j (cells, x-faces, row outputs) is this task's (rows.rs contract).
+            let (frow, ro, hr, qxr, qyr) = unsafe {
+                (
+                    fxp.slice(j * (nx + 1), nx + 1),
+                    &mut xr.slice(j, 1)[0],
+                    dh.slice(j * nx, nx),
+                    dqx.slice(j * nx, nx),
+                    dqy.slice(j * nx, nx),
+                )
+            };
+            if lo >= hi {
+                *ro = RowOut::default();
+                if let Some(cx) = &ctx {
+                    stats_row(cx, &stp, j, lo, hi, hr, qxr, qyr);
+                }
+                return;
+            }
+            let (smax, out) = kernel::faces_row(m, &vx, &slx, kernel::Axis::X, j, lo..hi + 1, frow);
+            *ro = RowOut { smax, out };
+            cells.row(j, lo, hi, frow, hr, qxr, qyr);
+            if let Some(cx) = &ctx {
+                friction_row(cx, dt, j * nx, lo, hi, hr, qxr, qyr);
+                stats_row(cx, &stp, j, lo, hi, hr, qxr, qyr);
+            }
+        });
+        self.cell_updates += reg.cells as u64;
+        reduce_rows(&self.xrow[reg.j0..reg.j1], self.m.dx)
+    }
+
+    /// The inflow hydrograph over the step: fresh material with its momentum into the inflow cells.
+    fn inflow(&mut self, dt: f64) {
+        let Some(inf) = &self.sc.inflow else { return };
+        let active = (inf.duration_s.min(self.t + dt) - self.t).max(0.0);
+        if active <= 0.0 {
+            return;
+        }
+        let area = self.m.dx * self.m.dx;
+        let u_in = inf.unit_discharge_m2_s / inf.depth_m;
+        let (ex, ey) = inf.direction;
+        for &(c, len) in &inf.cells {
+            let dh = active * inf.unit_discharge_m2_s * len / area;
+            let v = u_in / self.m.speed_ratio(c, ex, ey);
+            self.a.h[c] += dh;
+            self.a.qx[c] += dh * v * ex;
+            self.a.qy[c] += dh * v * ey;
+            if self.snow.n_on {
+                // Inflow is fresh snow: ν = 1.
+                self.snow.na[c] += dh;
+            }
+        }
+    }
+}
