@@ -212,9 +212,9 @@ fn minmod_bf(a: f64, b: f64) -> f64 {
 }
 
 /// Slopes of cells `lo..hi` of one row: `frow0 + i` is the face behind cell i of the row, the
-/// face ahead is `fstride` further. Outputs are the row's slices (index i). The same values as
-/// `slopes`, without branches: a missing neighbour is replaced by the cell itself, which gives
-/// exact zero differences. In first order only σ_η is written: σ_H, σ_un and σ_ut are zero
+/// face ahead is `fstride` further. Outputs are the row's slices (index i): minmod of the two
+/// one-sided differences of H, η̃ = H + z̃, u_n and u_t, without branches: a missing neighbour is
+/// replaced by the cell itself, which gives exact zero differences. In first order only σ_η is written: σ_H, σ_un and σ_ut are zero
 /// there, and the arrays, zero from their allocation, are never written in a first-order run.
 #[allow(clippy::too_many_arguments)]
 #[inline]
@@ -339,107 +339,148 @@ fn face_flux_o<const SECOND: bool>(
     match kind {
         // Two dry cells exchange nothing, whatever their neighbours (the limited slopes vanish).
         INTERIOR if v.hw[a] == 0.0 && v.hw[b] == 0.0 => (Flux::default(), 0.0),
-        INTERIOR => {
-            let (sha, sea, sua, sta) = sl.get_o::<SECOND>(a);
-            let (shb, seb, sub, stb) = sl.get_o::<SECOND>(b);
-            let hl = v.depth(a) + 0.5 * sha;
-            let hr = v.depth(b) - 0.5 * shb;
-            // Bed on each side, relative to a's centre, in stretched units. A dry cell shows its
-            // own centre bed: its limited free-surface slope would put its face bed level with
-            // the midpoint surface of a wet neighbour above it, and dam a thin layer in place
-            // on a slope (no mass flux, the layer kept moving against a wall). A lake shore is
-            // still held: the wet cell's own surface slope is zero there.
-            let zl = if v.hw[a] > 0.0 {
-                0.5 * (sea - sha)
-            } else {
-                0.0
-            };
-            let zr = (v.bed[b] - v.bed[a]) * d.faces.stretch[f]
-                - if v.hw[b] > 0.0 {
-                    0.5 * (seb - shb)
-                } else {
-                    0.0
-                };
-            let zs = zl.max(zr);
-            let hls = (hl + zl - zs).max(0.0);
-            let hrs = (hr + zr - zs).max(0.0);
-            let (ua, ta) = v.vel(a);
-            let (ub, tb) = v.vel(b);
-            let (ul, tl) = (ua + 0.5 * sua, ta + 0.5 * sta);
-            let (ur, tr) = (ub - 0.5 * sub, tb - 0.5 * stb);
-            let k = d.faces.k[f];
-            let (fm, fq, s) = hll(hls, ul, hrs, ur, k);
-            // Material at rest on both sides stays put unless the free-surface slope across the
-            // face, k|Δη̃|/Δx (the force per unit mass pushing it), exceeds the yield of the
-            // friction law at rest, g cosθ μ_rest/√(1+s²) = √(g k) μ_rest. Such a face carries
-            // no mass, and each side feels only its own hydrostatic pressure, so a resting
-            // column is pushed by its own (limited) surface slope −k̄ H σ_η/Δx and the implicit
-            // friction decides whether it moves. Otherwise HLL's numerical diffusion at zero
-            // velocity, and the averaged pressure it applies to the thin edge cells of a pile,
-            // would spread a pile that friction holds.
-            if v.still[a] && v.still[b] {
-                let jump = v.depth(b) - v.depth(a) + (v.bed[b] - v.bed[a]) * d.faces.stretch[f];
-                if k.sqrt() * jump.abs() <= v.static_limit {
-                    return (
-                        Flux {
-                            m: 0.0,
-                            ml: 0.5 * d.kcell[a] * hl * hl,
-                            mr: 0.5 * d.kcell[b] * hr * hr,
-                            t: 0.0,
-                        },
-                        s,
-                    );
-                }
-            }
-            let ft = fm * if fm > 0.0 { tl } else { tr };
-            (
-                Flux {
-                    m: fm,
-                    ml: fq + 0.5 * (d.kcell[a] * hl * hl - k * hls * hls),
-                    mr: fq + 0.5 * (d.kcell[b] * hr * hr - k * hrs * hrs),
-                    t: ft,
-                },
-                s,
-            )
-        }
-        LEFT_INSIDE | RIGHT_INSIDE => {
-            // Open where the flow leaves, wall where it would enter: the ghost mirrors the inside
-            // state, with the normal velocity reflected unless it points out.
-            let (c, out_sign) = if kind == LEFT_INSIDE {
-                (a, 1.0)
-            } else {
-                (b, -1.0)
-            };
-            if v.hw[c] == 0.0 {
-                // A dry inside cell: hll of two dry states.
-                return (Flux::default(), 0.0);
-            }
-            let (sh, _, su, _) = sl.get_o::<SECOND>(c);
-            let hs = v.depth(c) + out_sign * 0.5 * sh;
-            let (u, t) = v.vel(c);
-            let us = u + out_sign * 0.5 * su;
-            let ug = if us * out_sign > 0.0 { us } else { -us };
-            let k = d.kcell[c];
-            let (fm, fq, s) = if kind == LEFT_INSIDE {
-                hll(hs, us, hs, ug, k)
-            } else {
-                hll(hs, ug, hs, us, k)
-            };
-            (
-                Flux {
-                    m: fm,
-                    ml: fq,
-                    mr: fq,
-                    t: fm * t,
-                },
-                s,
-            )
-        }
+        INTERIOR => interior_flux::<SECOND>(v, d, sl, f, a, b),
+        LEFT_INSIDE | RIGHT_INSIDE => boundary_flux::<SECOND>(v, d, sl, kind, a, b),
         _ => {
             debug_assert_eq!(kind, OUTSIDE);
             (Flux::default(), 0.0)
         }
     }
+}
+
+/// Flux through the interior face `f` between cells `a` and `b`, not both dry: the
+/// hydrostatic reconstruction, HLL, and the static-face rule.
+#[inline(always)]
+fn interior_flux<const SECOND: bool>(
+    v: &View,
+    d: &Dir,
+    sl: &Slopes,
+    f: usize,
+    a: usize,
+    b: usize,
+) -> (Flux, f64) {
+    let (sha, sea, sua, sta) = sl.get_o::<SECOND>(a);
+    let (shb, seb, sub, stb) = sl.get_o::<SECOND>(b);
+    let (hl, hr, hls, hrs) = hydrostatic(v, d, f, a, b, (sha, sea), (shb, seb));
+    let (ua, ta) = v.vel(a);
+    let (ub, tb) = v.vel(b);
+    let (ul, tl) = (ua + 0.5 * sua, ta + 0.5 * sta);
+    let (ur, tr) = (ub - 0.5 * sub, tb - 0.5 * stb);
+    let k = d.faces.k[f];
+    let (fm, fq, s) = hll(hls, ul, hrs, ur, k);
+    // Material at rest on both sides stays put unless the free-surface slope across the
+    // face, k|Δη̃|/Δx (the force per unit mass pushing it), exceeds the yield of the
+    // friction law at rest, g cosθ μ_rest/√(1+s²) = √(g k) μ_rest. Such a face carries
+    // no mass, and each side feels only its own hydrostatic pressure, so a resting
+    // column is pushed by its own (limited) surface slope −k̄ H σ_η/Δx and the implicit
+    // friction decides whether it moves. Otherwise HLL's numerical diffusion at zero
+    // velocity, and the averaged pressure it applies to the thin edge cells of a pile,
+    // would spread a pile that friction holds.
+    if v.still[a] && v.still[b] {
+        let jump = v.depth(b) - v.depth(a) + (v.bed[b] - v.bed[a]) * d.faces.stretch[f];
+        if k.sqrt() * jump.abs() <= v.static_limit {
+            return (
+                Flux {
+                    m: 0.0,
+                    ml: 0.5 * d.kcell[a] * hl * hl,
+                    mr: 0.5 * d.kcell[b] * hr * hr,
+                    t: 0.0,
+                },
+                s,
+            );
+        }
+    }
+    let ft = fm * if fm > 0.0 { tl } else { tr };
+    (
+        Flux {
+            m: fm,
+            ml: fq + 0.5 * (d.kcell[a] * hl * hl - k * hls * hls),
+            mr: fq + 0.5 * (d.kcell[b] * hr * hr - k * hrs * hrs),
+            t: ft,
+        },
+        s,
+    )
+}
+
+/// The hydrostatic reconstruction at interior face `f` between cells `a` and `b`, from their
+/// limited slopes (σ_H, σ_η): the face depths (H_l, H_r) of the limited H, and the depths
+/// (H_l*, H_r*) cut at the higher of the two face beds, 0 ≤ H* ≤ H.
+#[inline(always)]
+fn hydrostatic(
+    v: &View,
+    d: &Dir,
+    f: usize,
+    a: usize,
+    b: usize,
+    (sha, sea): (f64, f64),
+    (shb, seb): (f64, f64),
+) -> (f64, f64, f64, f64) {
+    let hl = v.depth(a) + 0.5 * sha;
+    let hr = v.depth(b) - 0.5 * shb;
+    // Bed on each side, relative to a's centre, in stretched units. A dry cell shows its
+    // own centre bed: its limited free-surface slope would put its face bed level with
+    // the midpoint surface of a wet neighbour above it, and dam a thin layer in place
+    // on a slope (no mass flux, the layer kept moving against a wall). A lake shore is
+    // still held: the wet cell's own surface slope is zero there.
+    let zl = if v.hw[a] > 0.0 {
+        0.5 * (sea - sha)
+    } else {
+        0.0
+    };
+    let zr = (v.bed[b] - v.bed[a]) * d.faces.stretch[f]
+        - if v.hw[b] > 0.0 {
+            0.5 * (seb - shb)
+        } else {
+            0.0
+        };
+    let zs = zl.max(zr);
+    let hls = (hl + zl - zs).max(0.0);
+    let hrs = (hr + zr - zs).max(0.0);
+    (hl, hr, hls, hrs)
+}
+
+/// Flux through a DEM-edge or NODATA face of `kind` (`LEFT_INSIDE`: `a` is inside, or
+/// `RIGHT_INSIDE`: `b` is inside).
+#[inline(always)]
+fn boundary_flux<const SECOND: bool>(
+    v: &View,
+    d: &Dir,
+    sl: &Slopes,
+    kind: u8,
+    a: usize,
+    b: usize,
+) -> (Flux, f64) {
+    // Open where the flow leaves, wall where it would enter: the ghost mirrors the inside
+    // state, with the normal velocity reflected unless it points out.
+    let (c, out_sign) = if kind == LEFT_INSIDE {
+        (a, 1.0)
+    } else {
+        (b, -1.0)
+    };
+    if v.hw[c] == 0.0 {
+        // A dry inside cell: hll of two dry states.
+        return (Flux::default(), 0.0);
+    }
+    let (sh, _, su, _) = sl.get_o::<SECOND>(c);
+    let hs = v.depth(c) + out_sign * 0.5 * sh;
+    let (u, t) = v.vel(c);
+    let us = u + out_sign * 0.5 * su;
+    let ug = if us * out_sign > 0.0 { us } else { -us };
+    let k = d.kcell[c];
+    let (fm, fq, s) = if kind == LEFT_INSIDE {
+        hll(hs, us, hs, ug, k)
+    } else {
+        hll(hs, ug, hs, us, k)
+    };
+    (
+        Flux {
+            m: fm,
+            ml: fq,
+            mr: fq,
+            t: fm * t,
+        },
+        s,
+    )
 }
 
 /// Outflow rate through a boundary face (positive out of the domain), per metre of face.
@@ -522,4 +563,179 @@ fn faces_row_o<const SECOND: bool>(
         smax = smax.max(s);
     }
     (smax, outflow)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::physics::G;
+    use crate::terrain::{GridGeom, Raster};
+
+    const EPS: f64 = f64::EPSILON;
+
+    /// The metric of an `nx` × `ny` grid of cell `dx` with bed `z(i, j)`.
+    fn metric(nx: usize, ny: usize, dx: f64, z: impl Fn(usize, usize) -> f64) -> Metric {
+        let mut dem = Raster::filled(GridGeom::new(nx, ny, 0.0, 0.0, dx), 0.0);
+        for j in 0..ny {
+            for i in 0..nx {
+                dem.set(i, j, z(i, j));
+            }
+        }
+        Metric::new(&dem)
+    }
+
+    fn x_dir(m: &Metric) -> Dir<'_> {
+        Dir {
+            faces: &m.fx,
+            cstride: 1,
+            fstride: 1,
+            kcell: &m.kx,
+        }
+    }
+
+    #[test]
+    fn hll_of_equal_states_is_the_physical_flux() {
+        for k in [G, 4.2] {
+            for h in [1e-3, 0.7, 3.0] {
+                // Subcritical both ways and supercritical both ways (|u| > √(kH) up to 5.4).
+                for u in [0.0, 0.3, -1.2, 8.0, -15.0] {
+                    let (fm, fq, s) = hll(h, u, h, u, k);
+                    let (em, eq) = (h * u, h * u * u + 0.5 * k * h * h);
+                    // sr·F − sl·F over sr − sl: a few roundings of F.
+                    assert!(
+                        (fm - em).abs() <= 8.0 * EPS * em.abs(),
+                        "{h} {u}: {fm} vs {em}"
+                    );
+                    assert!((fq - eq).abs() <= 8.0 * EPS * eq, "{h} {u}: {fq} vs {eq}");
+                    let es = u.abs() + (k * h).sqrt();
+                    assert!((s - es).abs() <= 4.0 * EPS * es, "{h} {u}: {s} vs {es}");
+                }
+            }
+        }
+        assert_eq!(hll(0.0, 1.0, 0.0, -1.0, G), (0.0, 0.0, 0.0));
+    }
+
+    /// Face 1 of a flat 2 × 1 grid (dx = 2 m) between resting columns of 1 m and 1 m + `dh`,
+    /// with μ_rest = 0.5: the yield is crossed at a surface jump of μ Δx = 1 m.
+    fn two_columns(dh: f64, still: bool) -> Flux {
+        let (dx, mu) = (2.0, 0.5);
+        let m = metric(2, 1, dx, |_, _| 0.0);
+        let hw = [1.0, 1.0 + dh];
+        let zero = [0.0; 2];
+        let v = View {
+            hw: &hw,
+            un: &zero,
+            ut: &zero,
+            bed: &zero,
+            second_order: false,
+            static_limit: G.sqrt() * mu * dx,
+            still: &[still; 2],
+        };
+        let sl = Slopes {
+            h: &zero,
+            e: &zero,
+            u: &zero,
+            t: &zero,
+            second_order: false,
+        };
+        assert_eq!(m.fx.kind[1], INTERIOR);
+        face_flux(&v, &x_dir(&m), &sl, 1, 0, 1).0
+    }
+
+    #[test]
+    fn static_face_below_the_yield_carries_no_mass() {
+        let held = two_columns(0.5, true);
+        assert_eq!((held.m, held.t), (0.0, 0.0));
+        // Each side feels its own hydrostatic pressure only.
+        assert_eq!(held.ml, 0.5 * G * 1.0 * 1.0);
+        assert_eq!(held.mr, 0.5 * G * 1.5 * 1.5);
+        // The rule, not the state, holds it: moving cells, or a jump above the yield, flow
+        // from the higher column (b) to the lower (a).
+        assert!(two_columns(0.5, false).m < 0.0);
+        assert!(two_columns(1.5, true).m < 0.0);
+    }
+
+    #[test]
+    fn reconstructed_face_depths_are_not_negative() {
+        // A rough layer with dry cells on a rough bed, second order, from a fixed pseudo-random
+        // sequence: minmod keeps H ± σ_H/2 ≥ 0, the cut at the higher face bed keeps H* in [0, H].
+        let (nx, ny, dx) = (14, 9, 1.5);
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let z: Vec<f64> = (0..nx * ny).map(|_| 2.0 * next()).collect();
+        let m = metric(nx, ny, dx, |i, j| z[j * nx + i]);
+        let hw: Vec<f64> = (0..nx * ny)
+            .map(|_| {
+                let r = next();
+                if r < 0.3 { 0.0 } else { 3.0 * r * r }
+            })
+            .collect();
+        let un: Vec<f64> = (0..nx * ny).map(|_| 4.0 * next() - 2.0).collect();
+        let ut: Vec<f64> = (0..nx * ny).map(|_| 4.0 * next() - 2.0).collect();
+        let still = vec![false; nx * ny];
+        let n = nx * ny;
+        let (mut sh, mut se, mut su, mut st) =
+            (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let v = View {
+            hw: &hw,
+            un: &un,
+            ut: &ut,
+            bed: &z,
+            second_order: true,
+            static_limit: 0.0,
+            still: &still,
+        };
+        let d = x_dir(&m);
+        for j in 0..ny {
+            let r0 = j * nx;
+            slopes_row(
+                &v,
+                &d,
+                r0,
+                j * (nx + 1),
+                0,
+                nx,
+                &mut sh[r0..r0 + nx],
+                &mut se[r0..r0 + nx],
+                &mut su[r0..r0 + nx],
+                &mut st[r0..r0 + nx],
+            );
+        }
+        // H* = (H + z − max z) ≤ H up to the rounding of the sum: a few ulps of the largest
+        // depth and stretched bed step.
+        let dzt = (0..ny)
+            .flat_map(|j| (1..nx).map(move |i| (j, i)))
+            .map(|(j, i)| {
+                (z[j * nx + i] - z[j * nx + i - 1]).abs() * m.fx.stretch[j * (nx + 1) + i]
+            })
+            .fold(0.0f64, f64::max);
+        let tol = 8.0 * EPS * (3.0 + 2.0 * dzt);
+        let mut faces = 0;
+        for j in 0..ny {
+            for i in 1..nx {
+                let (f, a, b) = (j * (nx + 1) + i, j * nx + i - 1, j * nx + i);
+                let (hl, hr, hls, hrs) =
+                    hydrostatic(&v, &d, f, a, b, (sh[a], se[a]), (sh[b], se[b]));
+                assert!(
+                    hl >= 0.0 && hr >= 0.0,
+                    "face {f}: limited depths {hl}, {hr}"
+                );
+                assert!(
+                    hls >= 0.0 && hrs >= 0.0,
+                    "face {f}: cut depths {hls}, {hrs}"
+                );
+                assert!(
+                    hls <= hl + tol && hrs <= hr + tol,
+                    "face {f}: {hls} > {hl} or {hrs} > {hr}"
+                );
+                faces += 1;
+            }
+        }
+        assert_eq!(faces, ny * (nx - 1));
+    }
 }

@@ -540,3 +540,51 @@ impl Sim<'_> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::physics::G;
+    use crate::solver::RunOptions;
+    use crate::verify::lake_scene;
+
+    /// A frictionless lake at rest (H + z̃ constant) on a bumpy separable bed with dry islands:
+    /// one stage of the scheme (slopes, faces, well-balancing source) leaves it at rest to
+    /// round-off, in both orders, on the static-face path and on the HLL path.
+    #[test]
+    fn lake_at_rest_stays_at_rest() {
+        let eps = f64::EPSILON;
+        for order in [Order::First, Order::Second] {
+            for still in [true, false] {
+                let sc = lake_scene(24, 18, 1.0, 0.2, order, true);
+                let opts = RunOptions::default();
+                let mut sim = Sim::new(&sc, &opts).unwrap();
+                sim.mark_still();
+                if !still {
+                    sim.still.fill(false);
+                }
+                let dt = 0.05;
+                let (sy, _) = sim.prepare(false);
+                let (sx, _) = sim.update(dt, false, None);
+                assert!(sx.max(sy) > 0.0, "the lake has waves to speak of");
+                let hmax = sim.a.h.iter().fold(0.0f64, |a, b| a.max(*b));
+                let dry = sim.a.h.iter().filter(|h| **h == 0.0).count();
+                assert!(dry > 0 && hmax > 0.5, "dry islands and deep water");
+                // Each cell sums a few face values of size ½kH² (momentum) and √(kH)·H (mass),
+                // each rounded: tolerances of a few dozen roundings of those, times dt/Δx.
+                let r = dt / sim.m.dx;
+                let tol_q = 64.0 * eps * r * 0.5 * G * hmax * hmax;
+                let tol_h = 64.0 * eps * r * (G * hmax).sqrt() * hmax;
+                for c in 0..sim.a.h.len() {
+                    let dh = (sim.b.h[c] - sim.a.h[c]).abs();
+                    assert!(dh <= tol_h, "{order:?} still {still} cell {c}: ΔH {dh:e}");
+                    let q = sim.b.qx[c].abs().max(sim.b.qy[c].abs());
+                    assert!(
+                        q <= tol_q,
+                        "{order:?} still {still} cell {c}: q {q:e} > {tol_q:e}"
+                    );
+                }
+            }
+        }
+    }
+}
