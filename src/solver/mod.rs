@@ -11,10 +11,9 @@
 //!
 //! Then, once per step, the inflow hydrograph and the implicit friction (which can stop a flow
 //! but never reverse it), and the statistics (peaks, finiteness, positivity and divergence
-//! checks, the next region); without inflow these are fused into the last update pass. Passes
-//! run in parallel by rows when there is enough work; every reduction is done in row order, so
-//! the results do not depend on the number of threads.
-
+//! checks, the next region); without inflow, snow processes or `--profile` these are fused into
+//! the last update pass. Passes run in parallel by rows when there is enough work; every
+//! reduction is done in row order, so the results do not depend on the number of threads.
 //!
 //! Files, and what may import what: `mod.rs` (this: the public types, `run`, the state `Sim`);
 //! `sim` (set-up and the time loop) calls `step` (one step) and `finish` (friction and
