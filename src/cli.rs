@@ -338,11 +338,15 @@ fn ensure_posterior(calib: &Path, csv: &Path, is_shard: bool, quiet: bool) -> Re
         );
     }
     let dir = csv.parent().unwrap_or(Path::new("."));
-    if csv.file_name() != Some(std::ffi::OsStr::new(crate::bayes::POSTERIOR_FILE)) {
+    if csv.file_name()
+        != Some(std::ffi::OsStr::new(
+            crate::calibrate::bayes::POSTERIOR_FILE,
+        ))
+    {
         bail!(
             "`posterior.csv` = {} with `posterior.calibration`: the calibration writes {}, so name that file",
             csv.display(),
-            crate::bayes::POSTERIOR_FILE
+            crate::calibrate::bayes::POSTERIOR_FILE
         );
     }
     let current = std::fs::read_to_string(dir.join(calibrate::RESOLVED_FILE)).ok();
@@ -655,7 +659,7 @@ fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
         calibrate::BEST_FILE,
         calibrate::REPORT_FILE,
         calibrate::RESOLVED_FILE,
-        crate::bayes::POSTERIOR_FILE,
+        crate::calibrate::bayes::POSTERIOR_FILE,
     ] {
         let p = a.out.join(stale);
         if p.exists() {
@@ -689,7 +693,7 @@ fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
     let trace = a.out.join(calibrate::TRACE_FILE);
     let (res, bayes) = match &cal.file.bayes {
         Some(_) => {
-            let r = crate::bayes::run(&cal, &a.out, a.max_evaluations, &progress);
+            let r = crate::calibrate::bayes::run(&cal, &a.out, a.max_evaluations, &progress);
             pb.finish_and_clear();
             let b = r?;
             (b.outcome.clone(), Some(b))
@@ -701,7 +705,7 @@ fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
         }
     };
     match &bayes {
-        Some(b) => crate::bayes::write_outputs(&cal, b, &a.out, VERSION_LINE)?,
+        Some(b) => crate::calibrate::bayes::write_outputs(&cal, b, &a.out, VERSION_LINE)?,
         None => calibrate::write_outputs(&cal, &res, &a.out, VERSION_LINE)?,
     }
     let mut so = std::io::stdout().lock();

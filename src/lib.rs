@@ -1,7 +1,6 @@
 //! granava: granular dense-snow avalanche simulation, calibration and hazard maps.
 // Validation is written `!(x > 0.0)` on purpose: the negated form also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
-pub mod bayes;
 pub mod calibrate;
 pub mod cli;
 pub mod config;

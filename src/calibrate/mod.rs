@@ -56,7 +56,8 @@ use argmin::solver::neldermead::NelderMead;
 use argmin::solver::particleswarm::ParticleSwarm;
 use serde::{Deserialize, Serialize};
 
-use crate::bayes::{BayesCfg, LikelihoodCfg, Prior};
+pub mod bayes;
+
 use crate::config::{self, ConfigError};
 use crate::io::{self, IoError};
 use crate::metrics::{
@@ -67,6 +68,7 @@ use crate::sampling::Dist;
 use crate::site::{AffectedField, Site, SiteError, Volume};
 use crate::solver::{self, RunOptions};
 use crate::terrain::{GridGeom, Raster};
+use bayes::{BayesCfg, LikelihoodCfg, Prior};
 
 /// Objective value given to a failed evaluation: large, finite, far above any real J.
 pub const FAILED_PENALTY: f64 = 1.0e6;
