@@ -650,64 +650,37 @@ fn cmd_observe(a: ObserveArgs, quiet: bool) -> Result<()> {
 }
 
 fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
-    use crate::calibrate::{self, Calibration};
+    use crate::calibrate::{self, Calibration, Evaluation};
     let cal = Calibration::load(&a.calib)?;
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("creating the output directory {}", a.out.display()))?;
-    // A failed calibration must not leave an older result looking current.
-    for stale in [
-        calibrate::BEST_FILE,
-        calibrate::REPORT_FILE,
-        calibrate::RESOLVED_FILE,
-        crate::calibrate::bayes::POSTERIOR_FILE,
-    ] {
-        let p = a.out.join(stale);
-        if p.exists() {
-            std::fs::remove_file(&p)
-                .with_context(|| format!("removing the old {}", p.display()))?;
-        }
-    }
-    let opt_budget = a
-        .max_evaluations
-        .unwrap_or(cal.file.optimiser.max_evaluations);
-    let budget = match &cal.file.bayes {
-        None => opt_budget,
-        Some(b) => (if cal.has_optimiser { opt_budget } else { 0 }) + b.design + b.active + b.rerun,
-    };
     let pb = if quiet {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new(budget as u64)
+        ProgressBar::new(cal.simulation_budget(a.max_evaluations) as u64)
     };
     pb.set_style(
         ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let progress = |e: &calibrate::Evaluation, best: f64| {
+    let progress = |e: &Evaluation, best: f64| {
         pb.inc(1);
         pb.set_message(format!(
             "{} J = {:.4} (best {best:.4})",
             e.phase, e.objective
         ));
     };
-    let trace = a.out.join(calibrate::TRACE_FILE);
-    let (res, bayes) = match &cal.file.bayes {
-        Some(_) => {
-            let r = crate::calibrate::bayes::run(&cal, &a.out, a.max_evaluations, &progress);
-            pb.finish_and_clear();
-            let b = r?;
-            (b.outcome.clone(), Some(b))
-        }
-        None => {
-            let r = cal.run(&trace, a.max_evaluations, &progress);
-            pb.finish_and_clear();
-            (r?, None)
-        }
-    };
-    match &bayes {
-        Some(b) => crate::calibrate::bayes::write_outputs(&cal, b, &a.out, VERSION_LINE)?,
-        None => calibrate::write_outputs(&cal, &res, &a.out, VERSION_LINE)?,
-    }
+    let res = calibrate::run(&cal, &a.out, a.max_evaluations, VERSION_LINE, &progress);
+    pb.finish_and_clear();
+    print_calibration(&a, &cal, &res?);
+    Ok(())
+}
+
+/// The summary of a calibration on stdout: counts, the best run, the posterior, the files.
+fn print_calibration(
+    a: &CalibrateArgs,
+    cal: &crate::calibrate::Calibration,
+    r: &crate::calibrate::CalibResult,
+) {
+    let res = &r.outcome;
     let mut so = std::io::stdout().lock();
     let failed = res.evaluations.iter().filter(|e| !e.ok()).count();
     let _ = writeln!(
@@ -738,36 +711,29 @@ fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
             let _ = writeln!(so, "no simulation succeeded; see trace.csv for why");
         }
     }
-    if let Some(b) = &bayes {
-        for p in &b.summary {
-            let _ = writeln!(
-                so,
-                "posterior {}: median {:.5}, 90 % interval [{:.5}, {:.5}], R-hat {:.3}, ESS {:.0}{}",
-                p.name,
-                p.median,
-                p.q05,
-                p.q95,
-                p.rhat,
-                p.ess,
-                if p.constrained {
-                    ""
-                } else {
-                    "; NOT CONSTRAINED by these observations"
-                }
-            );
-        }
+    for p in r.bayes.iter().flat_map(|b| &b.summary) {
+        let _ = writeln!(
+            so,
+            "posterior {}: median {:.5}, 90 % interval [{:.5}, {:.5}], R-hat {:.3}, ESS {:.0}{}",
+            p.name,
+            p.median,
+            p.q05,
+            p.q95,
+            p.rhat,
+            p.ess,
+            if p.constrained {
+                ""
+            } else {
+                "; NOT CONSTRAINED by these observations"
+            }
+        );
     }
     let _ = writeln!(
         so,
-        "results in {} (trace.csv, best.toml, report.md, objective.png, best_map.png{})",
+        "results in {} ({})",
         a.out.display(),
-        if bayes.is_some() {
-            ", posterior.csv, sobol.csv, emulator.csv, corner.png"
-        } else {
-            ""
-        }
+        r.files.join(", ")
     );
-    Ok(())
 }
 
 /// What `summary.json` holds.

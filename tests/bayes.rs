@@ -7,11 +7,11 @@ use common::read_csv;
 use std::path::PathBuf;
 use std::process::Command;
 
-use granava::calibrate::Calibration;
+use granava::calibrate::bayes::POSTERIOR_FILE;
 use granava::calibrate::bayes::gp::{Gp, Hyper};
 use granava::calibrate::bayes::mcmc::{self, McmcSettings};
 use granava::calibrate::bayes::sensitivity::sobol_indices;
-use granava::calibrate::bayes::{POSTERIOR_FILE, Prior};
+use granava::calibrate::{Calibration, Prior};
 use granava::sampling::{Design, Dist, design_point};
 
 fn root() -> PathBuf {

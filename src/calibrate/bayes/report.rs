@@ -1,0 +1,448 @@
+//! The outputs of the Bayesian stage: posterior.csv, sobol.csv, emulator.csv, corner.png, the
+//! Bayesian section of report.md and what best.toml adds (which values are not constrained,
+//! the marginal posteriors). [`crate::calibrate`]'s writer calls them, once per file.
+
+use std::path::Path;
+
+use super::{
+    BayesOutcome, CORNER_FILE, EMULATOR_FILE, POSTERIOR_FILE, ParamSummary, SD_RATIO_UNCONSTRAINED,
+    SOBOL_FILE, SOBOL_INERT, corner,
+};
+use crate::calibrate::CalibError;
+use crate::calibrate::file::BayesCfg;
+use crate::calibrate::problem::{Calibration, Evaluation, Parameter};
+use crate::io::{self, IoError};
+
+// ------------------------------------------------------------------------------------------
+// posterior.csv, sobol.csv, emulator.csv, corner.png
+// ------------------------------------------------------------------------------------------
+
+/// Writes posterior.csv, sobol.csv, emulator.csv and corner.png into `out`.
+pub fn write_files(cal: &Calibration, r: &BayesOutcome, out: &Path) -> Result<(), CalibError> {
+    write_csv(&out.join(POSTERIOR_FILE), &posterior_rows(&cal.params, r))?;
+    write_csv(&out.join(SOBOL_FILE), &sobol_rows(&cal.params, r))?;
+    write_csv(&out.join(EMULATOR_FILE), &emulator_rows(&cal.params, r))?;
+    write_corner(cal, r, &out.join(CORNER_FILE))
+}
+
+fn write_csv(path: &Path, rows: &[Vec<String>]) -> Result<(), CalibError> {
+    let csv_err = |source| CalibError::Csv {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in rows {
+        w.write_record(r).map_err(csv_err)?;
+    }
+    let bytes = w.into_inner().map_err(|e| IoError::Io {
+        path: path.to_path_buf(),
+        action: "write",
+        source: e.into_error(),
+    })?;
+    io::write_bytes_atomic(path, &bytes)?;
+    Ok(())
+}
+
+/// posterior.csv: draw,chain,<parameters>,log_posterior.
+fn posterior_rows(params: &[Parameter], r: &BayesOutcome) -> Vec<Vec<String>> {
+    let mut rows = Vec::with_capacity(r.draws.len() + 1);
+    let mut h = vec!["draw".to_string(), "chain".to_string()];
+    h.extend(params.iter().map(|p| p.name.clone()));
+    h.push("log_posterior".into());
+    rows.push(h);
+    for (i, (c, x, lp)) in r.draws.iter().enumerate() {
+        let mut row = vec![i.to_string(), c.to_string()];
+        row.extend(x.iter().map(|v| format!("{v}")));
+        row.push(format!("{lp}"));
+        rows.push(row);
+    }
+    rows
+}
+
+/// sobol.csv: output,parameter,first_order,total.
+fn sobol_rows(params: &[Parameter], r: &BayesOutcome) -> Vec<Vec<String>> {
+    let mut rows = vec![vec![
+        "output".to_string(),
+        "parameter".into(),
+        "first_order".into(),
+        "total".into(),
+    ]];
+    let outs = std::iter::once(("log_likelihood".to_string(), &r.sobol_loglik)).chain(
+        r.terms
+            .iter()
+            .zip(&r.sobol_terms)
+            .map(|(t, s)| (t.name.clone(), s)),
+    );
+    for (name, s) in outs {
+        for (k, p) in params.iter().enumerate() {
+            rows.push(vec![
+                name.clone(),
+                p.name.clone(),
+                format!("{:.5}", s.first[k]),
+                format!("{:.5}", s.total[k]),
+            ]);
+        }
+    }
+    rows
+}
+
+/// emulator.csv: every training point, its leave-one-out prediction.
+fn emulator_rows(params: &[Parameter], r: &BayesOutcome) -> Vec<Vec<String>> {
+    let mut h = vec!["term".to_string()];
+    h.extend(params.iter().map(|p| p.name.clone()));
+    h.extend(["simulated", "loo_mean", "loo_sd", "loo_standardized"].map(String::from));
+    let mut rows = vec![h];
+    for (t, data) in r.terms.iter().zip(&r.emulator_data) {
+        for (u, y, m, s) in data {
+            let mut row = vec![t.name.clone()];
+            row.extend(
+                params
+                    .iter()
+                    .zip(u)
+                    .map(|(p, v)| format!("{}", p.from_unit(*v))),
+            );
+            row.extend([y, m, s, &((y - m) / s.max(1e-300))].map(|v| format!("{v}")));
+            rows.push(row);
+        }
+    }
+    rows
+}
+
+fn write_corner(cal: &Calibration, r: &BayesOutcome, path: &Path) -> Result<(), CalibError> {
+    let params = &cal.params;
+    let pdfs: Vec<Box<dyn Fn(f64) -> f64>> = params
+        .iter()
+        .map(|p| {
+            let pr = p.prior;
+            Box::new(move |x: f64| pr.ln_pdf(x).exp()) as Box<dyn Fn(f64) -> f64>
+        })
+        .collect();
+    let cps: Vec<corner::CornerParam> = params
+        .iter()
+        .zip(&r.summary)
+        .zip(&pdfs)
+        .map(|((p, s), f)| corner::CornerParam {
+            name: &p.name,
+            lo: p.min,
+            hi: p.max,
+            prior_pdf: f.as_ref(),
+            q05: s.q05,
+            q95: s.q95,
+            truth: s.truth,
+        })
+        .collect();
+    let xs: Vec<Vec<f64>> = r.draws.iter().map(|d| d.1.clone()).collect();
+    corner::corner_png(path, &format!("posterior: {}", cal.site.name), &cps, &xs)?;
+    Ok(())
+}
+
+// ------------------------------------------------------------------------------------------
+// best.toml
+// ------------------------------------------------------------------------------------------
+
+/// The lines best.toml starts with: what "best" means here, and each parameter the
+/// observations do not constrain.
+pub fn best_toml_head(r: &BayesOutcome) -> String {
+    let mut head = String::new();
+    head.push_str("# Best = the simulation with the highest simulated log posterior (trace.csv `log_likelihood` + log prior).\n");
+    for s in r.summary.iter().filter(|s| !s.constrained) {
+        head.push_str(&format!(
+            "# NOT CONSTRAINED by these observations: {} (posterior sd / prior sd = {:.2}, largest total Sobol index {:.3}); its value here is not a result: use the prior.\n",
+            s.name, s.sd_ratio, s.st_max_quantity
+        ));
+    }
+    head
+}
+
+/// What best.toml ends with: the `[posterior]` table, each parameter's marginal posterior.
+pub fn best_toml_posterior(r: &BayesOutcome) -> String {
+    let mut post = toml::Table::new();
+    for s in &r.summary {
+        let mut t = toml::Table::new();
+        t.insert("constrained".into(), toml::Value::Boolean(s.constrained));
+        for (k, v) in [
+            ("median", s.median),
+            ("mean", s.mean),
+            ("q05", s.q05),
+            ("q95", s.q95),
+            ("sd", s.sd),
+            ("prior_sd", s.prior_sd),
+        ] {
+            t.insert(k.into(), toml::Value::Float(v));
+        }
+        post.insert(s.name.clone(), toml::Value::Table(t));
+    }
+    let mut root = toml::Table::new();
+    root.insert("posterior".into(), toml::Value::Table(post));
+    format!(
+        "\n# [posterior]: the marginal posterior of each parameter (median, 5–95 % interval).\n{}",
+        toml::to_string(&root).unwrap_or_default()
+    )
+}
+
+// ------------------------------------------------------------------------------------------
+// report.md
+// ------------------------------------------------------------------------------------------
+
+/// A number in 4 decimals, or in scientific notation when very large or small.
+fn g(v: f64) -> String {
+    if !v.is_finite() {
+        return format!("{v}");
+    }
+    let a = v.abs();
+    if a != 0.0 && !(1e-3..1e5).contains(&a) {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
+/// The Bayesian section of report.md; `ev` are every simulation of the calibration.
+pub fn report_section(cal: &Calibration, ev: &[Evaluation], r: &BayesOutcome) -> String {
+    let b = cal.file.bayes.clone().unwrap_or_default();
+    let mut s = String::new();
+    s.push_str("\n## Bayesian calibration\n\n");
+    s.push_str(&simulations_md(ev, r));
+    s.push_str(&noise_model_md(r, b.inflate));
+    s.push_str(&emulators_md(r));
+    s.push_str(&posterior_md(r, &b));
+    s.push_str(&correlations_md(&cal.params, r));
+    s.push_str(&warnings_md(&cal.params, &r.summary));
+    s.push_str(&format!(
+        "\nRule: *not constrained* when the posterior sd exceeds {SD_RATIO_UNCONSTRAINED} of the prior sd, or the parameter's total Sobol index is below {SOBOL_INERT} for every emulated quantity; the values in parentheses are then the prior's, reshaped a little, not a result.\n\n"
+    ));
+    s.push_str(&sobol_md(&cal.params, r));
+    s.push_str(&reruns_md(r));
+    if let Some(i) = r.best_index {
+        s.push_str(&format!(
+            "\nBest simulation (highest simulated log posterior): evaluation {i} ({}).\n",
+            ev[i].phase
+        ));
+    }
+    s.push_str("\n![posterior](corner.png)\n\n![objective](objective.png)\n\n![best run](best_map.png)\n\nFiles: `posterior.csv` (draw, chain, parameters, log posterior), `sobol.csv`, `emulator.csv` (training points and leave-one-out predictions), `corner.png`.\n");
+    s
+}
+
+/// How many simulations each stage ran, and every failed one.
+fn simulations_md(ev: &[Evaluation], r: &BayesOutcome) -> String {
+    let count = |ph: &str| ev.iter().filter(|e| e.phase == ph).count();
+    let failed: Vec<&Evaluation> = ev.iter().filter(|e| !e.ok()).collect();
+    let mut s = format!(
+        "Simulations: {} in all: {} optimiser, {} design (Latin hypercube), {} active learning, {} re-run; {} failed. Wall time {:.1} s (MCMC {:.2} s).\n\n",
+        ev.len(),
+        count("optimiser"),
+        count("design"),
+        count("active"),
+        count("rerun"),
+        failed.len(),
+        r.bayes_wall_s,
+        r.mcmc_wall_s
+    );
+    for e in &failed {
+        s.push_str(&format!(
+            "- failed simulation {} ({}): {:?} — {}\n",
+            e.index, e.phase, e.params, e.status
+        ));
+    }
+    s
+}
+
+fn noise_model_md(r: &BayesOutcome, inflate: bool) -> String {
+    let mut s = String::from(
+        "### Noise model\n\nIndependent Gaussian terms, log L(θ) = −½ Σ_k (r_k(θ)/σ_k)²:\n\n| term | emulated quantity | observed | σ_k |\n|---|---|---|---|\n",
+    );
+    for t in &r.terms {
+        s.push_str(&format!(
+            "| {} | {} | {} | {} |\n",
+            t.name,
+            t.quantity,
+            t.observed(),
+            g(t.sigma)
+        ));
+    }
+    s.push_str(&format!(
+        "\nThe MCMC runs on the emulators{}.\n\n",
+        if inflate {
+            ", each σ_k² inflated by the emulator's predictive variance (−½ Σ_k [r_k²/(σ_k² + s_k²) + ln(1 + s_k²/σ_k²)])"
+        } else {
+            "' means"
+        }
+    ));
+    s
+}
+
+fn emulators_md(r: &BayesOutcome) -> String {
+    let mut s = String::from(
+        "### Emulators (leave-one-out)\n\n| term | training points | LOO RMSE | data sd | RMSE / sd | standardised LOO rms | within ±2σ | length scales (unit cube) |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for f in &r.fits {
+        let ls: Vec<String> = f.length_scales.iter().map(|l| format!("{l:.3}")).collect();
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {:.3} | {:.2} | {:.0} % | {} |\n",
+            f.term.name,
+            f.n,
+            g(f.loo.rmse),
+            g(f.loo.data_sd),
+            f.loo.relative,
+            f.loo.standardized_rms,
+            100.0 * f.loo.within_2sd,
+            ls.join(", ")
+        ));
+    }
+    s
+}
+
+/// The MCMC's settings and the per-parameter posterior table.
+fn posterior_md(r: &BayesOutcome, b: &BayesCfg) -> String {
+    let acc: Vec<String> = r.acceptance.iter().map(|a| format!("{a:.2}")).collect();
+    let mut s = format!(
+        "\n### Posterior\n\n{} chains × {} steps ({} burn-in), adaptive Metropolis in logit coordinates; acceptance {}; {} draws kept in `posterior.csv`.\n\n",
+        b.chains,
+        b.steps,
+        b.burn_in(),
+        acc.join(", "),
+        r.draws.len()
+    );
+    s.push_str("| parameter | prior | prior sd | posterior median | 90 % interval | posterior sd | sd ratio | R-hat | ESS | truth | verdict |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for p in &r.summary {
+        let verdict = if p.constrained {
+            "constrained".to_string()
+        } else {
+            "**not constrained by these observations**".to_string()
+        };
+        let (med, iv) = if p.constrained {
+            (g(p.median), format!("[{}, {}]", g(p.q05), g(p.q95)))
+        } else {
+            (
+                format!("({})", g(p.median)),
+                format!("([{}, {}])", g(p.q05), g(p.q95)),
+            )
+        };
+        s.push_str(&format!(
+            "| `{}` | {} | {} | {} | {} | {} | {:.2} | {:.3} | {:.0} | {} | {} |\n",
+            p.name,
+            p.prior,
+            g(p.prior_sd),
+            med,
+            iv,
+            g(p.sd),
+            p.sd_ratio,
+            p.rhat,
+            p.ess,
+            p.truth.map_or("–".into(), g),
+            verdict
+        ));
+    }
+    s
+}
+
+/// Correlations of the kept draws, for every pair of parameters.
+fn correlations_md(params: &[Parameter], r: &BayesOutcome) -> String {
+    let d = params.len();
+    if !(d >= 2 && r.draws.len() > 2) {
+        return String::new();
+    }
+    let n = r.draws.len() as f64;
+    let mean: Vec<f64> = (0..d)
+        .map(|k| r.draws.iter().map(|x| x.1[k]).sum::<f64>() / n)
+        .collect();
+    let cv = |a: usize, b: usize| {
+        r.draws
+            .iter()
+            .map(|x| (x.1[a] - mean[a]) * (x.1[b] - mean[b]))
+            .sum::<f64>()
+            / n
+    };
+    let mut pairs = Vec::new();
+    for a in 0..d {
+        for b in a + 1..d {
+            let c = cv(a, b) / (cv(a, a) * cv(b, b)).sqrt().max(1e-300);
+            pairs.push(format!("`{}`–`{}` {c:.2}", params[a].name, params[b].name));
+        }
+    }
+    format!(
+        "\nPosterior correlations: {}. A strong correlation means the observations constrain a combination of the two (a ridge), not each alone.\n",
+        pairs.join(", ")
+    )
+}
+
+/// Posteriors against a bound, R̂ too large, ESS too small.
+fn warnings_md(params: &[Parameter], summary: &[ParamSummary]) -> String {
+    let mut s = String::new();
+    for (p, q) in summary.iter().zip(params) {
+        let span = q.max - q.min;
+        if p.constrained && (p.q95 > q.max - 0.02 * span || p.q05 < q.min + 0.02 * span) {
+            let which = if p.q95 > q.max - 0.02 * span {
+                "upper"
+            } else {
+                "lower"
+            };
+            s.push_str(&format!(
+                "\n**Warning:** the posterior of `{}` lies against its {which} bound: the observations ask for values outside [{}, {}]; widen the bounds if they are not physical limits, or suspect the model (or the terrain) rather than the parameter.\n",
+                p.name, q.min, q.max
+            ));
+        }
+    }
+    for p in summary {
+        if p.rhat > 1.01 {
+            s.push_str(&format!(
+                "\n**Warning:** R-hat of `{}` is {:.3} > 1.01: the chains have not mixed; run more steps.\n",
+                p.name, p.rhat
+            ));
+        }
+        if p.ess < 400.0 {
+            s.push_str(&format!(
+                "\n**Warning:** ESS of `{}` is {:.0} < 400: the posterior summaries are noisy; run more steps.\n",
+                p.name, p.ess
+            ));
+        }
+    }
+    s
+}
+
+fn sobol_md(params: &[Parameter], r: &BayesOutcome) -> String {
+    let mut s = String::from("### Sobol indices (emulator means over the prior)\n\n| output | ");
+    s.push_str(
+        &params
+            .iter()
+            .map(|p| format!("S1 `{0}` | ST `{0}`", p.name))
+            .collect::<Vec<_>>()
+            .join(" | "),
+    );
+    s.push_str(" |\n|---|");
+    s.push_str(&"---|---|".repeat(params.len()));
+    s.push('\n');
+    let outs = std::iter::once(("log L", &r.sobol_loglik)).chain(
+        r.terms
+            .iter()
+            .zip(&r.sobol_terms)
+            .map(|(t, x)| (t.name.as_str(), x)),
+    );
+    for (name, x) in outs {
+        s.push_str(&format!("| {name} |"));
+        for k in 0..params.len() {
+            s.push_str(&format!(" {:.3} | {:.3} |", x.first[k], x.total[k]));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+fn reruns_md(r: &BayesOutcome) -> String {
+    let mut s = String::from(
+        "\n### Re-runs of the best posterior candidates\n\n| evaluation | parameters | emulated log L (± sd) | simulated log L |\n|---|---|---|---|\n",
+    );
+    for rr in &r.reruns {
+        let xs: Vec<String> = rr.params.iter().map(|v| g(*v)).collect();
+        s.push_str(&format!(
+            "| {} | {} | {:.3} ± {:.3} | {} |\n",
+            rr.index,
+            xs.join(", "),
+            rr.emulated_log_lik,
+            rr.emulated_sd,
+            rr.simulated_log_lik
+                .map_or("failed".into(), |v| format!("{v:.3}"))
+        ));
+    }
+    s
+}
