@@ -7,7 +7,7 @@ use std::path::Path;
 
 use super::bayes;
 use super::problem::{Calibration, Evaluation, Outcome, overrides_for};
-use super::{CalibError, CalibResult, invalid};
+use super::{CalibError, CalibResult};
 use crate::config;
 use crate::io;
 use crate::plot::{self, MapLayer, Overlay};
@@ -155,8 +155,7 @@ fn best_map_png(cal: &Calibration, res: &Outcome, out: &Path) -> Result<(), Cali
     };
     let (_, scene) = cal
         .base
-        .variant(&overrides_for(&cal.params, &b.params))
-        .map_err(|e| invalid(&cal.path, e.to_string()))?;
+        .variant(&overrides_for(&cal.params, &b.params))?;
     let field = Raster {
         geom: res.geom.clone(),
         data: m.classes.clone(),
