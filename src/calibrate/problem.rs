@@ -23,6 +23,7 @@ pub const FAILED_PENALTY: f64 = 1.0e6;
 // ------------------------------------------------------------------------------------------
 // Parameters
 // ------------------------------------------------------------------------------------------
+
 /// A checked free parameter.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Parameter {
@@ -444,13 +445,17 @@ impl Trace {
     }
 }
 
-/// The result of a calibration.
+// ------------------------------------------------------------------------------------------
+// The result
+// ------------------------------------------------------------------------------------------
+
+/// The simulations of a calibration (every stage) and the best one.
 #[derive(Clone, Debug)]
 pub struct Outcome {
     pub evaluations: Vec<Evaluation>,
     /// Index (into `evaluations`) and measurement of the best successful evaluation.
     pub best: Option<(usize, Measured)>,
-    /// Why the optimiser stopped.
+    /// Why the stages stopped: the optimiser's reason, then the Bayesian stage's counts.
     pub stop: String,
     pub wall_s: f64,
     pub geom: GridGeom,

@@ -153,9 +153,7 @@ fn best_map_png(cal: &Calibration, res: &Outcome, out: &Path) -> Result<(), Cali
     let (Some((_, m)), Some(b)) = (&res.best, res.best_evaluation()) else {
         return Ok(());
     };
-    let (_, scene) = cal
-        .base
-        .variant(&overrides_for(&cal.params, &b.params))?;
+    let (_, scene) = cal.base.variant(&overrides_for(&cal.params, &b.params))?;
     let field = Raster {
         geom: res.geom.clone(),
         data: m.classes.clone(),
