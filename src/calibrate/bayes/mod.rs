@@ -1,0 +1,661 @@
+//! Bayesian calibration (the `[bayes]` section of a calibration file): priors, a stated
+//! likelihood, Gaussian-process emulators trained on a Latin hypercube and refined by active
+//! learning, MCMC on the emulated posterior with R̂ and ESS, the best candidates re-run on the
+//! solver, and Sobol indices that say which parameters the observations constrain at all.
+//!
+//! ```toml
+//! [[parameter]]
+//! name = "friction.delta_deg"
+//! min = 1.0
+//! max = 6.0
+//! prior = { dist = "normal", mean = 3.0, sd = 1.5 }   # sampling::Dist; truncated to [min, max]
+//!                                                      # default: uniform on [min, max]
+//! [bayes]
+//! design = 30        # Latin hypercube simulations (in prior probability space), seeded
+//! active = 20        # active-learning simulations, `batch` at a time (run in parallel)
+//! batch = 4
+//! chains = 4
+//! steps = 4000       # per chain, burn-in included
+//! burn_in = 2000     # default steps / 2
+//! seed = 1
+//! rerun = 5          # best posterior candidates re-run on the solver
+//! sobol_samples = 4096
+//! inflate = true     # add the emulator's predictive variance to σ_k²
+//!
+//! [likelihood]       # Gaussian, independent terms, one σ per observed quantity
+//! area_sigma = 0.05        # on 1 − soft CSI (dimensionless)
+//! runout_sigma_m = 25.0    # on the runout along the thalweg (m)
+//! volume_sigma = 0.05      # on ln(deposit volume); default σ/value, or 0.05 (no σ), 0.1 (range)
+//! flow_volume_sigma = 0.1  # on ln(volume at a time) of each `flow_volumes` entry
+//! ```
+//!
+//! **Which stages run** is decided by [`crate::calibrate::run`]: with `[optimiser]` and
+//! `[bayes]`, this stage follows the optimiser and its emulators also train on the optimiser's
+//! simulations.
+//!
+//! **Noise model.** Every observation the site has gives one residual r_k(θ): the area term
+//! r = 1 − soft CSI (needs an outline), the runout r = s_sim − s_obs along the thalweg (needs a
+//! runout point; a run reaching no thalweg cell has s_sim = 0), the deposit volume
+//! r = ln V − ln V_obs (a value) or the distance of ln V outside [ln min, ln max] (a range: 0
+//! inside), and one r = ln V(t) − ln V_obs(t) per `flow_volumes` entry. They are independent
+//! and Gaussian:  log L(θ) = −½ Σ_k (r_k(θ)/σ_k)².
+//!
+//! **Emulator.** Each term's simulated quantity (1 − soft CSI, s_sim, ln V, ln V(t)) is
+//! emulated by its own GP ([`gp`], [`emulator`]) on the unit-cube coordinates of the parameters. With
+//! `inflate`, the emulated log-likelihood is −½ Σ_k [r_k(m_k)²/(σ_k² + s_k²) + ln(1 + s_k²/σ_k²)]
+//! (m_k, s_k² the GP's mean and variance): the marginal likelihood of the observation with the
+//! emulator's uncertainty integrated out, so the posterior does not trust the emulator where it
+//! has not seen the solver. Failed simulations are left out of the training and listed.
+//!
+//! **Active learning.** After the design: a short MCMC on the emulated posterior, then `batch`
+//! of its draws with the largest predictive variance of log L (a posterior draw is where the
+//! posterior mass is), at least 0.05 apart (unit cube) from each other and from the training
+//! points, are simulated; the emulators are refitted; until `active` simulations are done.
+//!
+//! **MCMC.** [`mcmc`]: adaptive Metropolis in logit coordinates z (x = min + (max − min)σ(z),
+//! with the log-Jacobian), one chain per `chains` from prior draws. R̂ and ESS per parameter;
+//! the report warns when R̂ > 1.01 or ESS < 400.
+//!
+//! **Constrained or not.** A parameter is reported *not constrained by these observations*
+//! when its posterior sd is more than 0.7 of its prior sd, or when its total Sobol index is
+//! below 0.05 for every emulated observed quantity (it moves none of them); otherwise
+//! constrained. Sobol indices ([`sensitivity`]) are computed from the emulators' means over
+//! the prior, for log L and for each quantity.
+
+pub mod corner;
+pub mod emulator;
+pub mod gp;
+pub mod likelihood;
+pub mod mcmc;
+pub mod report;
+pub mod sensitivity;
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::file::BayesCfg;
+use super::problem::{Calibration, Evaluation, Measured, Outcome, Parameter, Trace};
+use super::{CalibError, Progress};
+use crate::sampling::{Design, design_point};
+use crate::site::TRUTH_FILE;
+use emulator::{Emulator, dist2, from_z, sample_posterior, unit};
+use gp::LooSummary;
+use likelihood::{Term, log_likelihood, log_prior};
+use mcmc::McmcSettings;
+use sensitivity::SobolIndices;
+
+/// File names written by the Bayesian calibration.
+pub const POSTERIOR_FILE: &str = "posterior.csv";
+pub const SOBOL_FILE: &str = "sobol.csv";
+pub const EMULATOR_FILE: &str = "emulator.csv";
+pub const CORNER_FILE: &str = "corner.png";
+
+/// Posterior sd / prior sd above which a parameter counts as not constrained.
+pub const SD_RATIO_UNCONSTRAINED: f64 = 0.7;
+/// Total Sobol index below which a parameter moves an emulated quantity too little to matter.
+pub const SOBOL_INERT: f64 = 0.05;
+/// Most rows of posterior.csv.
+pub const MAX_POSTERIOR_ROWS: usize = 4000;
+
+/// Random streams of the MCMC's starting points: active-learning rounds, the final posterior.
+const STREAM_AL_START: u64 = 0xA11;
+const STREAM_FINAL_START: u64 = 0xF17;
+
+// ------------------------------------------------------------------------------------------
+// The result
+// ------------------------------------------------------------------------------------------
+
+/// Per-parameter posterior summary.
+#[derive(Clone, Debug)]
+pub struct ParamSummary {
+    pub name: String,
+    pub prior: String,
+    pub prior_mean: f64,
+    pub prior_sd: f64,
+    pub mean: f64,
+    pub median: f64,
+    pub q05: f64,
+    pub q95: f64,
+    pub sd: f64,
+    pub sd_ratio: f64,
+    pub s1_loglik: f64,
+    pub st_loglik: f64,
+    /// Largest total index over the emulated observed quantities.
+    pub st_max_quantity: f64,
+    pub rhat: f64,
+    pub ess: f64,
+    pub constrained: bool,
+    pub truth: Option<f64>,
+}
+
+/// One re-run candidate: emulated against simulated.
+#[derive(Clone, Debug)]
+pub struct Rerun {
+    pub index: usize,
+    pub params: Vec<f64>,
+    pub emulated_log_lik: f64,
+    pub emulated_sd: f64,
+    pub simulated_log_lik: Option<f64>,
+}
+
+/// Emulator quality of one term.
+#[derive(Clone, Debug)]
+pub struct TermFit {
+    pub term: Term,
+    pub n: usize,
+    pub loo: LooSummary,
+    pub length_scales: Vec<f64>,
+    pub nugget: f64,
+}
+
+/// A training point and its leave-one-out prediction: (unit-cube inputs, simulated, LOO
+/// mean, LOO sd).
+pub type LooPoint = (Vec<f64>, f64, f64, f64);
+
+/// A kept, thinned posterior draw: (chain, values, log posterior in x space).
+pub type Draw = (usize, Vec<f64>, f64);
+
+/// What the Bayesian stage found; its simulations are in the calibration's [`Outcome`].
+pub struct BayesOutcome {
+    pub terms: Vec<Term>,
+    pub fits: Vec<TermFit>,
+    pub summary: Vec<ParamSummary>,
+    /// Kept, thinned draws.
+    pub draws: Vec<Draw>,
+    pub acceptance: Vec<f64>,
+    pub sobol_loglik: SobolIndices,
+    pub sobol_terms: Vec<SobolIndices>,
+    pub reruns: Vec<Rerun>,
+    /// Index of the best simulation (highest simulated log posterior).
+    pub best_index: Option<usize>,
+    pub bayes_wall_s: f64,
+    pub mcmc_wall_s: f64,
+    /// Per term: every training point's (unit-cube inputs, simulated, LOO mean, LOO sd).
+    pub emulator_data: Vec<Vec<LooPoint>>,
+    pub truth: Option<Vec<Option<f64>>>,
+}
+
+// ------------------------------------------------------------------------------------------
+// Simulations
+// ------------------------------------------------------------------------------------------
+
+/// The simulations of the stage: run in parallel, recorded in index order in the trace.
+struct Sim<'a> {
+    cal: &'a Calibration,
+    terms: &'a [Term],
+    evals: Vec<Evaluation>,
+    trace: &'a mut Trace,
+    progress: &'a Progress<'a>,
+    best_j: f64,
+}
+
+impl Sim<'_> {
+    /// Simulates `points` in parallel; records them in index order.
+    fn run(&mut self, points: &[Vec<f64>], phase: &'static str) -> Result<(), CalibError> {
+        let chunk = 2 * rayon::current_num_threads().max(1);
+        for part in points.chunks(chunk) {
+            self.run_part(part, phase)?;
+        }
+        Ok(())
+    }
+
+    fn run_part(&mut self, points: &[Vec<f64>], phase: &'static str) -> Result<(), CalibError> {
+        let first = self.evals.len();
+        let cal = self.cal;
+        let results: Vec<(Result<Measured, CalibError>, f64)> = points
+            .par_iter()
+            .map(|x| {
+                let t0 = Instant::now();
+                let r = cal.evaluate(x);
+                (r, t0.elapsed().as_secs_f64())
+            })
+            .collect();
+        for (k, ((res, wall_s), x)) in results.into_iter().zip(points).enumerate() {
+            let mut ev = Evaluation::new(first + k, x.clone(), &res, wall_s, phase);
+            ev.log_likelihood = log_likelihood(self.terms, &ev);
+            self.trace.write(&ev).map_err(|e| self.trace.error(e))?;
+            if ev.ok() {
+                self.best_j = self.best_j.min(ev.objective);
+            }
+            (self.progress)(&ev, self.best_j);
+            self.evals.push(ev);
+        }
+        Ok(())
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// The stage
+// ------------------------------------------------------------------------------------------
+
+/// Runs the Bayesian stage after the optimiser's `prior` simulations (empty without one):
+/// design, active learning, MCMC, re-runs, Sobol indices and summaries. Every simulation is
+/// written to `trace` as it is done; `t0` is when the calibration began.
+pub fn run(
+    cal: &Calibration,
+    b: &BayesCfg,
+    terms: Vec<Term>,
+    prior: Option<Outcome>,
+    trace: &mut Trace,
+    progress: &Progress,
+    t0: Instant,
+) -> Result<(Outcome, BayesOutcome), CalibError> {
+    let params = &cal.params;
+    let stop = prior
+        .as_ref()
+        .map_or(String::new(), |r| format!("optimiser: {}; ", r.stop));
+    let evals = prior.map_or(Vec::new(), |r| r.evaluations);
+    let best_j = evals
+        .iter()
+        .filter(|e| e.ok())
+        .map(|e| e.objective)
+        .fold(super::FAILED_PENALTY, f64::min);
+    let mut sim = Sim {
+        cal,
+        terms: &terms,
+        evals,
+        trace,
+        progress,
+        best_j,
+    };
+    sim.run(&design(params, b), "design")?;
+    let em = active_learning(&mut sim, b)?;
+    let tm = Instant::now();
+    let post = posterior(params, &em, b);
+    let mcmc_wall_s = tm.elapsed().as_secs_f64();
+    let reruns = rerun_best(&mut sim, &em, &post.draws, b.rerun)?;
+    let (sobol_loglik, sobol_terms) = sobol(params, &em, b);
+    let truth = read_truth(cal);
+    let summary = summarise(params, &post.xs_chains, &sobol_loglik, &sobol_terms, &truth);
+    let fits = term_fits(&terms, &em);
+    let emulator_data = loo_points(&em);
+    let evals = std::mem::take(&mut sim.evals);
+    let (best_index, best) = best_simulation(cal, &evals);
+    let n_active = evals.iter().filter(|e| e.phase == "active").count();
+    let stop = format!(
+        "{stop}{} design + {n_active} active + {} re-run simulations",
+        b.design,
+        reruns.len()
+    );
+    let wall_s = t0.elapsed().as_secs_f64();
+    let outcome = Outcome {
+        evaluations: evals,
+        best,
+        stop,
+        wall_s,
+        geom: cal.site.geom.clone(),
+        method: if cal.has_optimiser {
+            format!(
+                "{:?}, then Bayesian (GP emulators, active learning, adaptive Metropolis)",
+                cal.file.optimiser.method
+            )
+        } else {
+            "Bayesian (GP emulators, active learning, adaptive Metropolis)".into()
+        },
+    };
+    let bayes = BayesOutcome {
+        terms,
+        fits,
+        summary,
+        draws: post.draws,
+        acceptance: post.acceptance,
+        sobol_loglik,
+        sobol_terms,
+        reruns,
+        best_index,
+        bayes_wall_s: wall_s,
+        mcmc_wall_s,
+        emulator_data,
+        truth,
+    };
+    Ok((outcome, bayes))
+}
+
+/// The design: a seeded Latin hypercube in prior probability space.
+fn design(params: &[Parameter], b: &BayesCfg) -> Vec<Vec<f64>> {
+    let d = params.len();
+    (0..b.design)
+        .map(|i| {
+            let u = design_point(Design::LatinHypercube, b.seed, b.design, i, d);
+            params
+                .iter()
+                .zip(&u)
+                .map(|(p, u)| p.prior.quantile(*u))
+                .collect()
+        })
+        .collect()
+}
+
+/// Active learning: emulators fitted on every simulation so far, then `batch` points of the
+/// largest predictive variance among short-MCMC posterior draws simulated, until `active`
+/// simulations are done. Returns the emulators fitted on every simulation.
+fn active_learning(sim: &mut Sim, b: &BayesCfg) -> Result<Emulator, CalibError> {
+    let (cal, terms) = (sim.cal, sim.terms);
+    let params = &cal.params;
+    let mut em = Emulator::fit(params, terms, &sim.evals, b.inflate)?;
+    let mut done = 0;
+    let mut round = 0u64;
+    while done < b.active {
+        let k = b.batch.min(b.active - done);
+        let pts = active_points(sim, &em, b, round, k);
+        if pts.is_empty() {
+            break;
+        }
+        sim.run(&pts, "active")?;
+        done += pts.len();
+        round += 1;
+        em = Emulator::fit(params, terms, &sim.evals, b.inflate)?;
+    }
+    Ok(em)
+}
+
+/// The `k` points of active-learning round `round`: posterior draws of the largest predictive
+/// variance of log L, at least 0.05 apart (unit cube) from each other and from the successful
+/// simulations; too few far-enough ones are made up by the highest-variance ones anyway.
+fn active_points(sim: &Sim, em: &Emulator, b: &BayesCfg, round: u64, k: usize) -> Vec<Vec<f64>> {
+    let params = &sim.cal.params;
+    let s = McmcSettings {
+        steps: 1500,
+        burn_in: 750,
+        seed: b.seed.wrapping_add(1000 + round),
+        init_scale: 0.3,
+    };
+    let ch = sample_posterior(params, em, b.chains, &s, STREAM_AL_START + round);
+    let mut cands: Vec<(f64, Vec<f64>)> = ch
+        .draws
+        .iter()
+        .flat_map(|c| c.iter().step_by(5))
+        .map(|z| {
+            let (u, _) = from_z(params, z);
+            (em.log_lik(&u).1, u)
+        })
+        .collect();
+    cands.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut taken: Vec<Vec<f64>> = sim
+        .evals
+        .iter()
+        .filter(|e| e.ok())
+        .map(|e| unit(params, &e.params))
+        .collect();
+    let mut chosen = Vec::new();
+    let min_d2 = 0.05f64.powi(2);
+    for (_, u) in &cands {
+        if chosen.len() >= k {
+            break;
+        }
+        if taken.iter().all(|t| dist2(t, u) >= min_d2) {
+            taken.push(u.clone());
+            chosen.push(u.clone());
+        }
+    }
+    for (_, u) in &cands {
+        if chosen.len() >= k {
+            break;
+        }
+        if chosen.iter().all(|c| dist2(c, u) > 1e-8) {
+            chosen.push(u.clone());
+        }
+    }
+    chosen
+        .iter()
+        .map(|u| params.iter().zip(u).map(|(p, v)| p.from_unit(*v)).collect())
+        .collect()
+}
+
+/// The final MCMC's draws.
+struct Posterior {
+    /// Kept, thinned to at most [`MAX_POSTERIOR_ROWS`].
+    draws: Vec<Draw>,
+    /// Every post-burn-in draw's values, per chain.
+    xs_chains: Vec<Vec<Vec<f64>>>,
+    acceptance: Vec<f64>,
+}
+
+/// The posterior: `chains` × `steps` of adaptive Metropolis on the emulators.
+fn posterior(params: &[Parameter], em: &Emulator, b: &BayesCfg) -> Posterior {
+    let s = McmcSettings {
+        steps: b.steps,
+        burn_in: b.burn_in(),
+        seed: b.seed,
+        init_scale: 0.3,
+    };
+    let ch = sample_posterior(params, em, b.chains, &s, STREAM_FINAL_START);
+    let kept = ch.draws.first().map_or(0, |c| c.len());
+    let thin = (b.chains * kept).div_ceil(MAX_POSTERIOR_ROWS).max(1);
+    let mut draws: Vec<Draw> = Vec::new();
+    let mut xs_chains: Vec<Vec<Vec<f64>>> = Vec::new();
+    for (c, chain) in ch.draws.iter().enumerate() {
+        let mut xc = Vec::new();
+        for (k, z) in chain.iter().enumerate() {
+            let (u, x) = from_z(params, z);
+            if k % thin == 0 {
+                let lp = log_prior(params, &x) + em.log_lik(&u).0;
+                draws.push((c, x.clone(), lp));
+            }
+            xc.push(x);
+        }
+        xs_chains.push(xc);
+    }
+    Posterior {
+        draws,
+        xs_chains,
+        acceptance: ch.acceptance,
+    }
+}
+
+/// Re-runs on the solver the `n` kept draws of the highest emulated log posterior, at least
+/// 0.02 apart (unit cube).
+fn rerun_best(
+    sim: &mut Sim,
+    em: &Emulator,
+    draws: &[Draw],
+    n: usize,
+) -> Result<Vec<Rerun>, CalibError> {
+    let cal = sim.cal;
+    let params = &cal.params;
+    let mut order: Vec<usize> = (0..draws.len()).collect();
+    order.sort_by(|a, b| draws[*b].2.total_cmp(&draws[*a].2));
+    let mut picks: Vec<Vec<f64>> = Vec::new();
+    for i in order {
+        if picks.len() >= n {
+            break;
+        }
+        let u = unit(params, &draws[i].1);
+        if picks
+            .iter()
+            .all(|p| dist2(&unit(params, p), &u) >= 0.02f64.powi(2))
+        {
+            picks.push(draws[i].1.clone());
+        }
+    }
+    let first = sim.evals.len();
+    sim.run(&picks, "rerun")?;
+    Ok(picks
+        .iter()
+        .enumerate()
+        .map(|(k, x)| {
+            let (ll, var) = em.log_lik(&unit(params, x));
+            Rerun {
+                index: first + k,
+                params: x.clone(),
+                emulated_log_lik: ll,
+                emulated_sd: var.sqrt(),
+                simulated_log_lik: sim.evals[first + k].log_likelihood,
+            }
+        })
+        .collect())
+}
+
+/// Sobol indices of the emulated log L and of each emulated quantity, over the prior.
+fn sobol(params: &[Parameter], em: &Emulator, b: &BayesCfg) -> (SobolIndices, Vec<SobolIndices>) {
+    let sob_f = |u: &[f64]| -> Vec<f64> {
+        let x: Vec<f64> = params
+            .iter()
+            .zip(u)
+            .map(|(p, v)| p.prior.quantile(*v))
+            .collect();
+        let uu = unit(params, &x);
+        let mut out = vec![em.log_lik_mean(&uu)];
+        out.extend(em.gps.iter().map(|g| g.mean(&uu)));
+        out
+    };
+    let nt = em.terms.len();
+    let mut sob = sensitivity::sobol_indices(
+        &sob_f,
+        params.len(),
+        nt + 1,
+        b.sobol_samples,
+        b.seed ^ 0x50B0,
+    );
+    let terms = sob.split_off(1);
+    (sob.remove(0), terms)
+}
+
+/// Per parameter: the posterior's moments and quantiles, R̂, ESS, and the verdict.
+fn summarise(
+    params: &[Parameter],
+    xs_chains: &[Vec<Vec<f64>>],
+    sobol_loglik: &SobolIndices,
+    sobol_terms: &[SobolIndices],
+    truth: &Option<Vec<Option<f64>>>,
+) -> Vec<ParamSummary> {
+    params
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let per_chain: Vec<Vec<f64>> = xs_chains
+                .iter()
+                .map(|c| c.iter().map(|x| x[k]).collect())
+                .collect();
+            let mut all: Vec<f64> = per_chain.iter().flatten().copied().collect();
+            all.sort_by(f64::total_cmp);
+            let n = all.len() as f64;
+            let mean = all.iter().sum::<f64>() / n;
+            let sd = (all.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+            let (pm, psd) = p.prior.mean_sd();
+            let st_max = sobol_terms
+                .iter()
+                .map(|s| s.total[k])
+                .fold(f64::NEG_INFINITY, f64::max);
+            let ratio = sd / psd;
+            ParamSummary {
+                name: p.name.clone(),
+                prior: p.prior.describe(),
+                prior_mean: pm,
+                prior_sd: psd,
+                mean,
+                median: quantile_sorted(&all, 0.5),
+                q05: quantile_sorted(&all, 0.05),
+                q95: quantile_sorted(&all, 0.95),
+                sd,
+                sd_ratio: ratio,
+                s1_loglik: sobol_loglik.first[k],
+                st_loglik: sobol_loglik.total[k],
+                st_max_quantity: st_max,
+                rhat: mcmc::rank_rhat(&per_chain),
+                ess: mcmc::ess(&per_chain),
+                constrained: ratio <= SD_RATIO_UNCONSTRAINED && st_max >= SOBOL_INERT,
+                truth: truth.as_ref().and_then(|t| t[k]),
+            }
+        })
+        .collect()
+}
+
+/// The emulators' quality per term.
+fn term_fits(terms: &[Term], em: &Emulator) -> Vec<TermFit> {
+    terms
+        .iter()
+        .zip(&em.gps)
+        .map(|(t, g)| TermFit {
+            term: t.clone(),
+            n: g.data().0.len(),
+            loo: g.loo_summary(),
+            length_scales: g.hyper.ln_len.iter().map(|l| l.exp()).collect(),
+            nugget: g.hyper.ln_nugget.exp() * g.y_scale * g.y_scale,
+        })
+        .collect()
+}
+
+/// Per term: every training point with its leave-one-out prediction.
+fn loo_points(em: &Emulator) -> Vec<Vec<LooPoint>> {
+    em.gps
+        .iter()
+        .map(|g| {
+            let (x, y) = g.data();
+            x.iter()
+                .zip(y)
+                .zip(g.loo())
+                .map(|((u, y), (m, v))| (u.clone(), *y, m, v.sqrt()))
+                .collect()
+        })
+        .collect()
+}
+
+/// The best simulation: the highest simulated log posterior; measured again for its map.
+fn best_simulation(
+    cal: &Calibration,
+    evals: &[Evaluation],
+) -> (Option<usize>, Option<(usize, Measured)>) {
+    let best_index = evals
+        .iter()
+        .filter_map(|e| {
+            Some((
+                e.index,
+                e.log_likelihood? + log_prior(&cal.params, &e.params),
+            ))
+        })
+        .filter(|(_, v)| v.is_finite())
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(i, _)| i);
+    let best = match best_index {
+        Some(i) => cal.evaluate(&evals[i].params).ok().map(|m| (i, m)),
+        None => None,
+    };
+    (best_index, best)
+}
+
+/// Reads the twin's truth (`truth.toml` next to the site, its `[overrides]`), if any.
+pub fn read_truth(cal: &Calibration) -> Option<Vec<Option<f64>>> {
+    let p = cal.site.path.parent()?.join(TRUTH_FILE);
+    let t: toml::Table = toml::from_str(&std::fs::read_to_string(p).ok()?).ok()?;
+    let ov = t.get("overrides")?.as_table()?;
+    let mut any = false;
+    let v: Vec<Option<f64>> = cal
+        .params
+        .iter()
+        .map(|p| {
+            let r = ov
+                .get(&p.name)
+                .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)));
+            // A parameter the twin did not override has the scene's own value.
+            let r = r.or_else(|| scene_value(cal, &p.name));
+            any |= r.is_some();
+            r
+        })
+        .collect();
+    any.then_some(v)
+}
+
+fn scene_value(cal: &Calibration, name: &str) -> Option<f64> {
+    let t: toml::Table =
+        toml::from_str(&std::fs::read_to_string(&cal.site.scene_path).ok()?).ok()?;
+    let mut v = toml::Value::Table(t);
+    for k in name.split('.') {
+        v = v.as_table()?.get(k)?.clone();
+    }
+    v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
+}
+
+fn quantile_sorted(s: &[f64], q: f64) -> f64 {
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    let pos = q * (s.len() - 1) as f64;
+    let (i, f) = (pos.floor() as usize, pos.fract());
+    if i + 1 < s.len() {
+        s[i] * (1.0 - f) + s[i + 1] * f
+    } else {
+        s[i]
+    }
+}

@@ -1,0 +1,283 @@
+//! Calibration of scene parameters against a site's observations (`granava calibrate`): an
+//! optimiser (Nelder–Mead or particle swarm, from argmin, [`optimise`]) minimising a
+//! [`crate::metrics::Objective`] of the simulated outcome against the observed one, and/or
+//! the Bayesian calibration ([`bayes`]: GP emulators, MCMC, Sobol indices).
+//!
+//! | file | what |
+//! |---|---|
+//! | [`file`] | the serde types of a calibration file, their validation, [`Calibration::load`] |
+//! | [`problem`] | parameters and priors, the logit transform, one evaluation, the trace |
+//! | [`optimise`] | the optimiser stage |
+//! | [`bayes`] | the Bayesian stage: likelihood, emulators, MCMC, Sobol, its outputs |
+//! | `write` | every output file, once, from the in-memory [`CalibResult`] |
+//! | `mod` | [`run`]: which stages run, then the writer |
+//!
+//! A calibration file names a site (which names its scene), the free parameters by their
+//! dotted scene names with bounds, the objective weights and the optimiser:
+//!
+//! ```toml
+//! site = "../observations/gongen-dry-twin/site.toml"   # relative to this file
+//!
+//! [[parameter]]
+//! name = "friction.phi_prime"     # any numeric scene value, by its dotted name
+//! min = 0.02
+//! max = 0.1
+//! start = 0.07                    # optional; default: the middle of [min, max]
+//!
+//! [objective]                     # metrics::Objective; every weight optional
+//! area = 1.0                      # weight of 1 − CSI (soft CSI by default)
+//! soft_area = true
+//! runout = 1.0                    # weight of |Δs| / runout_scale_m
+//! runout_scale_m = 100.0
+//! volume = 1.0                    # weight of the volume log distance
+//! d2pc = 0.0
+//!
+//! [soft]                          # the soft threshold of the soft CSI (optional)
+//! width = 0.1                     # logistic width: ln units on the log scale
+//! scale = "log"                   # or "linear" (width in the units of the field)
+//!
+//! [optimiser]
+//! method = "nelder_mead"          # or "particle_swarm"
+//! max_evaluations = 80            # simulations, in all
+//! seed = 1                        # particle swarm only
+//! particles = 8                   # particle swarm only
+//! tolerance = 1e-4                # Nelder–Mead: stop when the simplex costs' SD is below it
+//! ```
+//!
+//! **Bounds.** Nelder–Mead works on unbounded coordinates z with x = min + (max − min)·σ(z)
+//! (σ the logistic function), so every simulated parameter lies strictly inside its bounds;
+//! the particle swarm works on u ∈ [0, 1] with x = min + (max − min)·u (argmin clamps the
+//! particles to the box).
+//!
+//! **Failures.** A run that fails (the solver diverges, or the outcome lacks a weighted
+//! term, e.g. it reaches no thalweg cell) costs [`FAILED_PENALTY`] and is recorded as failed
+//! in the trace; the search goes on.
+//!
+//! **Which stages run.** `[optimiser]` alone (or neither section): the optimiser. `[bayes]`
+//! alone (its `[likelihood]` and priors: see [`bayes`]): the Bayesian calibration alone. Both:
+//! the optimiser first, then the Bayesian calibration, whose emulators also train on the
+//! optimiser's simulations.
+//!
+//! **Trace.** Every evaluation is appended to `trace.csv` and flushed as soon as it is done,
+//! so an interrupted calibration leaves a usable trace; with `[bayes]` each row carries its
+//! log-likelihood from the start.
+
+pub mod bayes;
+pub mod file;
+pub mod optimise;
+pub mod problem;
+mod write;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::config::ConfigError;
+use crate::io::IoError;
+use crate::metrics::MetricError;
+use crate::plot::PlotError;
+use crate::site::SiteError;
+use crate::solver::SolverError;
+
+pub use file::{BayesCfg, CalibFile, LikelihoodCfg, Method, OptimiserCfg, ParameterCfg, SoftCfg};
+pub use problem::{
+    Calibration, Evaluation, FAILED_PENALTY, Measured, Outcome, Parameter, Prior, Trace,
+    trace_header, volume_at, write_trace_row,
+};
+pub use write::{
+    BEST_FILE, REPORT_FILE, RESOLVED_FILE, TRACE_FILE, best_toml, resolved_toml, write_outputs,
+};
+
+/// An error of a calibration file or of a calibration; messages name the file and the key.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibError {
+    #[error("{path}: {msg}")]
+    Invalid { path: PathBuf, msg: String },
+    #[error("{path}: {source}")]
+    Toml {
+        path: PathBuf,
+        source: Box<toml::de::Error>,
+    },
+    #[error("{path}: `site`: {source}")]
+    Site {
+        path: PathBuf,
+        source: Box<SiteError>,
+    },
+    #[error(transparent)]
+    Io(#[from] IoError),
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+    #[error("optimiser: {0}")]
+    Optimiser(String),
+    /// The trace could not be written.
+    #[error("{path}: cannot write the trace: {source}")]
+    Trace { path: PathBuf, source: csv::Error },
+    /// A CSV output could not be written.
+    #[error("{path}: cannot write: {source}")]
+    Csv { path: PathBuf, source: csv::Error },
+    /// An evaluation's scene variant was refused.
+    #[error(transparent)]
+    Scene(Box<ConfigError>),
+    /// An evaluation's parameters moved the scene off the site's grid.
+    #[error("the parameters change the scene's grid")]
+    GridChanged,
+    /// An evaluation's solver run failed.
+    #[error(transparent)]
+    Solver(Box<SolverError>),
+    /// An evaluation's metrics could not be computed.
+    #[error(transparent)]
+    Metric(#[from] MetricError),
+    /// An emulator could not be fitted.
+    #[error("emulator of `{term}`: {msg}")]
+    Emulator { term: String, msg: String },
+}
+
+impl From<ConfigError> for CalibError {
+    fn from(e: ConfigError) -> Self {
+        CalibError::Scene(Box::new(e))
+    }
+}
+
+impl From<SolverError> for CalibError {
+    fn from(e: SolverError) -> Self {
+        CalibError::Solver(Box::new(e))
+    }
+}
+
+fn invalid(path: &Path, msg: impl Into<String>) -> CalibError {
+    CalibError::Invalid {
+        path: path.to_path_buf(),
+        msg: msg.into(),
+    }
+}
+
+/// Called after every simulation with it and the best objective so far.
+pub type Progress<'a> = dyn Fn(&Evaluation, f64) + Sync + 'a;
+
+/// What a calibration found; [`run`] has written its files.
+pub struct CalibResult {
+    /// Every simulation of every stage, in index order, and the best one.
+    pub outcome: Outcome,
+    /// The Bayesian stage's findings, when the file has `[bayes]`.
+    pub bayes: Option<bayes::BayesOutcome>,
+    /// The files written, in `out`.
+    pub files: Vec<&'static str>,
+}
+
+/// Files a failed calibration must not leave behind looking current.
+const STALE_FILES: [&str; 4] = [BEST_FILE, REPORT_FILE, RESOLVED_FILE, bayes::POSTERIOR_FILE];
+
+impl Calibration {
+    /// The simulations a calibration will run in all (for a progress bar), with
+    /// `max_evaluations` replacing the optimiser's budget.
+    pub fn simulation_budget(&self, max_evaluations: Option<usize>) -> usize {
+        let opt_budget = max_evaluations.unwrap_or(self.file.optimiser.max_evaluations);
+        match &self.file.bayes {
+            None => opt_budget,
+            Some(b) => {
+                (if self.has_optimiser { opt_budget } else { 0 }) + b.design + b.active + b.rerun
+            }
+        }
+    }
+}
+
+/// Runs the calibration into `out`: the stages the file asks for (the optimiser and/or the
+/// Bayesian calibration), `trace.csv` written as they go, then every other output written
+/// once from the result. `max_evaluations` replaces the optimiser's budget; `version` goes
+/// into the outputs.
+pub fn run(
+    cal: &Calibration,
+    out: &Path,
+    max_evaluations: Option<usize>,
+    version: &str,
+    progress: &Progress,
+) -> Result<CalibResult, CalibError> {
+    prepare_out(out)?;
+    let res = run_stages(cal, out, max_evaluations, progress)?;
+    write_outputs(cal, &res, out, version)?;
+    Ok(res)
+}
+
+/// Creates `out` and removes the results of an earlier calibration there.
+fn prepare_out(out: &Path) -> Result<(), CalibError> {
+    std::fs::create_dir_all(out).map_err(|e| IoError::Io {
+        path: out.to_path_buf(),
+        action: "create the output directory",
+        source: e,
+    })?;
+    for stale in STALE_FILES {
+        let p = out.join(stale);
+        if p.exists() {
+            std::fs::remove_file(&p).map_err(|e| IoError::Io {
+                path: p.clone(),
+                action: "remove the old result",
+                source: e,
+            })?;
+        }
+    }
+    Ok(())
+}
+
+/// Files every calibration writes, and those the Bayesian stage adds.
+const OPTIMISER_FILES: [&str; 5] = [
+    TRACE_FILE,
+    BEST_FILE,
+    REPORT_FILE,
+    "objective.png",
+    "best_map.png",
+];
+const BAYES_FILES: [&str; 4] = [
+    bayes::POSTERIOR_FILE,
+    bayes::SOBOL_FILE,
+    bayes::EMULATOR_FILE,
+    bayes::CORNER_FILE,
+];
+
+/// The stages, in memory; only the trace is written.
+fn run_stages(
+    cal: &Calibration,
+    out: &Path,
+    max_evaluations: Option<usize>,
+    progress: &Progress,
+) -> Result<CalibResult, CalibError> {
+    let t0 = Instant::now();
+    let trace_path = out.join(TRACE_FILE);
+    let Some(b) = &cal.file.bayes else {
+        let budget = optimise::budget(cal, max_evaluations)?;
+        let mut trace = Trace::create(&trace_path, &cal.params)?;
+        let outcome = optimise::run(cal, budget, &mut trace, None, progress)?;
+        return Ok(CalibResult {
+            outcome,
+            bayes: None,
+            files: OPTIMISER_FILES.to_vec(),
+        });
+    };
+    let terms = likelihood_terms(cal)?;
+    let budget = if cal.has_optimiser {
+        Some(optimise::budget(cal, max_evaluations)?)
+    } else {
+        None
+    };
+    let mut trace = Trace::create(&trace_path, &cal.params)?;
+    let optimised = match budget {
+        Some(n) => Some(optimise::run(cal, n, &mut trace, Some(&terms), progress)?),
+        None => None,
+    };
+    let (outcome, r) = bayes::run(cal, b, terms, optimised, &mut trace, progress, t0)?;
+    Ok(CalibResult {
+        outcome,
+        bayes: Some(r),
+        files: [OPTIMISER_FILES.as_slice(), &BAYES_FILES].concat(),
+    })
+}
+
+/// The likelihood's terms; the site must observe something they can use.
+fn likelihood_terms(cal: &Calibration) -> Result<Vec<bayes::likelihood::Term>, CalibError> {
+    let terms = bayes::likelihood::terms(cal);
+    if terms.is_empty() {
+        return Err(invalid(
+            &cal.path,
+            "the site observes nothing the likelihood can use (an outline, a runout point on the thalweg, a deposit volume or flow volumes)",
+        ));
+    }
+    Ok(terms)
+}
