@@ -3,7 +3,7 @@
 //!
 //! Grids are the flat row-major slices of [`crate::terrain::Raster`] (row 0 at the south); every
 //! slice passed together must be on the same grid. A simulated mask is typically
-//! [`crate::observe::affected_mask`] (peak pressure above a threshold) and an observed mask
+//! [`crate::measure::affected_mask`] (peak pressure above a threshold) and an observed mask
 //! [`crate::terrain::rasterize`] of the mapped polygons.
 //!
 //! # Area metrics
@@ -476,7 +476,7 @@ pub fn project_runout_point(thalweg: &Polyline, x_m: f64, y_m: f64) -> Option<Th
 
 /// Runout of a mask along the thalweg: `max { s[k] : mask[k], s[k] finite }` with `thalweg_s` as
 /// in [`crate::scene::Scene::thalweg_s`] (NaN outside the corridor). `None` when no masked cell
-/// lies in the corridor. The grid form of [`crate::observe::runout_m`].
+/// lies in the corridor. The grid form of [`crate::measure::runout_m`].
 pub fn runout_along_thalweg_m(thalweg_s: &[f64], mask: &[bool]) -> Option<f64> {
     thalweg_s
         .iter()

@@ -37,7 +37,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{self, ConfigError, SceneFile};
 use crate::io::{self, FileError, IoError};
-use crate::observe;
+use crate::measure;
 use crate::scene::Scene;
 use crate::solver::{self, Observer, Outcome, RunOptions, SolverError};
 use crate::terrain::{GridGeom, Polygon, rasterize};
@@ -891,7 +891,7 @@ pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport
         }
         _ => (deposited, 0.0),
     };
-    let runout = observe::runout_m(&scene, &mask);
+    let runout = measure::runout_m(&scene, &mask);
     let runout_point = match (&scene.thalweg_s, runout) {
         (Some(s), Some(r)) => s
             .iter()

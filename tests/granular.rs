@@ -1,4 +1,4 @@
-//! Integration tests of the granular snow model (MODEL.md §1–5) inside the solver: uniform flow,
+//! Integration tests of the granular snow model (docs/MODEL.md §1–5) inside the solver: uniform flow,
 //! flat ground, thin fronts, a deposit at rest, budgets on the paper's two cases, dry versus wet,
 //! process switches, and the snowball ODE. Run with `cargo test --release --test granular --
 //! --nocapture` to see the measured figures.
@@ -129,7 +129,7 @@ fn load(name: &str, overrides: &[&str]) -> Scene {
 }
 
 fn runout(sc: &Scene, out: &Outcome) -> f64 {
-    granava::observe::runout_m(sc, &granava::observe::affected_mask(out, 1.0))
+    granava::measure::runout_m(sc, &granava::measure::affected_mask(out, 1.0))
         .expect("runout along the thalweg")
 }
 
@@ -232,7 +232,7 @@ fn uniform_flow_converges_to_the_law() {
         let (t, umin, umax) = last;
         let final_err = ((umin - u_eq).abs()).max((umax - u_eq).abs()) / u_eq;
         println!(
-            "uniform flow {deg}°: U_eq = {u_eq:.3} m/s (MODEL.md {model_md}), λ = {lam:.4} 1/s \
+            "uniform flow {deg}°: U_eq = {u_eq:.3} m/s (docs/MODEL.md {model_md}), λ = {lam:.4} 1/s \
              (τ = {:.2} s); at t = {t} s the window speeds are {umin:.3}..{umax:.3} m/s \
              (|U/U_eq − 1| = {final_err:.2e}); worst transient error vs U_eq(1 − e^(−λt)): \
              {worst_tr:.2e} of U_eq; worst depth error {worst_h:.1e} ({cells} cell samples)",

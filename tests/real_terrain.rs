@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use granava::config::load_scene;
-use granava::observe;
+use granava::measure;
 use granava::solver::{RunOptions, StopReason, run};
 
 #[test]
@@ -25,8 +25,8 @@ fn avakot_runs_to_its_stop_rule_plausibly() {
     assert!(out.budget.outflow_m3 == 0.0, "material left the DEM");
     // 15,200 m² released 1 m slope-normal on ~35–40° slopes: 1.2–1.35 × 15,200 m³ per horizontal area.
     assert!(out.budget.released_m3 > 15_200.0 * 1.15 && out.budget.released_m3 < 15_200.0 * 1.45);
-    let mask = observe::affected_mask(&out, sf.output.pressure_threshold_kpa);
-    let runout = observe::runout_m(&sc, &mask).expect("runout along the thalweg");
+    let mask = measure::affected_mask(&out, sf.output.pressure_threshold_kpa);
+    let runout = measure::runout_m(&sc, &mask).expect("runout along the thalweg");
     // AvaFrame's com1DFA (samosAT) gives 1,565 m on this path. Along the thalweg the slope is
     // still 21° at 1,400 m and 12° at 1,500 m; the valley floor (< 3°) begins at ~1,540 m
     // (z ≈ 1,078 m) and the thalweg ends at 2,176 m. A Voellmy run in the usual parameter range
@@ -43,6 +43,6 @@ fn avakot_runs_to_its_stop_rule_plausibly() {
         "max depth {}",
         out.max_depth_m
     );
-    let alpha = observe::runout_angle_deg(&sc, &mask, runout).unwrap();
+    let alpha = measure::runout_angle_deg(&sc, &mask, runout).unwrap();
     assert!((25.0..40.0).contains(&alpha), "runout angle {alpha}°");
 }

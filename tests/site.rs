@@ -7,7 +7,7 @@ use common::{granava, root};
 use std::path::{Path, PathBuf};
 
 use granava::config::load_scene;
-use granava::observe::affected_mask;
+use granava::measure::affected_mask;
 use granava::site::{Site, Volume};
 use granava::solver::{self, RunOptions};
 use granava::terrain::rasterize;
@@ -297,7 +297,7 @@ fn observe_round_trip_reproduces_the_simulated_mask() {
         })
     );
     // The runout point is the masked cell furthest along the thalweg.
-    let r = granava::observe::runout_m(&sc, &mask).unwrap();
+    let r = granava::measure::runout_m(&sc, &mask).unwrap();
     let (x, y) = site.runout_points[0];
     let g = &sc.dem.geom;
     let (i, j) = g.cell_of(x, y).unwrap();

@@ -1,4 +1,4 @@
-//! Closed-form verification of the solver (MODEL.md §7–8). Every run also checks the mass
+//! Closed-form verification of the solver (docs/MODEL.md §7–8). Every run also checks the mass
 //! budget, finiteness and positivity of all output fields (`checked`).
 
 use granava::physics::{Friction, G};
@@ -121,7 +121,7 @@ fn dam_break_incline_converges() {
 
 /// The similarity ODEs of `SavageHutterCap` against a direct check of the PDEs: with the RK4
 /// L(t), the exact fields satisfy h_t + (hu)_ξ = 0 and the momentum equation at interior points
-/// (finite differences, residual relative to the terms' size), and MODEL.md's constants
+/// (finite differences, residual relative to the terms' size), and docs/MODEL.md's constants
 /// (h0 L = 3A/4, L″ = (3/2) g cosθ A/L²) agree with L″ = 2 g cosθ h0/L.
 #[test]
 fn savage_hutter_cap_constants() {
@@ -305,11 +305,11 @@ fn savage_hutter_cap_1d_and_2d() {
 ///
 /// (a) Plug on the slope: while the whole mass slides downslope, friction and gravity are
 /// uniform and pressure is internal, so the centre of mass obeys dU/dt = g(sinθ − μ cosθ)
-/// exactly (MODEL.md plug regime, λ = 0): checked at 4 s from a snapshot (centre-of-mass
+/// exactly (docs/MODEL.md plug regime, λ = 0): checked at 4 s from a snapshot (centre-of-mass
 /// shift and mass-weighted speed).
 ///
 /// (b) Energy line: a point mass (the plug) reaches the foot with U² = 2g(Δz − μ Δx_slope) and
-/// stops on the flat after U²/(2gμ) (MODEL.md, pure Coulomb); together: Δz_cm = μ Δx_cm,
+/// stops on the flat after U²/(2gμ) (docs/MODEL.md, pure Coulomb); together: Δz_cm = μ Δx_cm,
 /// tan α = μ, exact for the plug on a smooth path because the model's friction has no curvature
 /// term. The deposit's centre departs from it by the mass's spreading: the release's pressure
 /// head (h0/2 cosθ/μ ≈ 1.2 m extra reach) and dissipation in the transition's compression and
@@ -708,7 +708,7 @@ fn runout(out: &Outcome, g: &GridGeom, s_of: impl Fn(f64, f64) -> f64) -> f64 {
 /// one cell (the scheme treats x and y alike: the fields agree to round-off, measured and
 /// printed). A plane whose fall line runs at 45° to the grid against the grid-aligned one: the
 /// metric is exact only on grid-aligned planes (on the diagonal the per-direction k and bed
-/// stretch carry the cross term, MODEL.md §7), and the staircase resolves the front at ~√2
+/// stretch carry the cross term, docs/MODEL.md §7), and the staircase resolves the front at ~√2
 /// coarser spacing along s: runout within 2 cells.
 #[test]
 fn rotation_invariance() {

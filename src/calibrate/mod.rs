@@ -64,6 +64,7 @@
 
 pub mod bayes;
 pub mod file;
+mod load;
 pub mod optimise;
 pub mod problem;
 mod write;

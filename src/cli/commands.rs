@@ -11,7 +11,9 @@ use super::{FormatArg, ObserveArgs, ResolutionArgs, RunArgs, VerifyArgs, progres
 use crate::config;
 use crate::io::{self, RasterFormat};
 use crate::plot;
-use crate::{site, study, suite};
+use crate::resolution;
+use crate::site;
+use crate::verify::suite;
 
 pub(super) fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
     let overrides = a
@@ -107,7 +109,7 @@ pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool) -> Result<()> {
         ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let rows = study::resolution_study(&a.scene, &overrides, &a.cells, &mut |c| {
+    let rows = resolution::study(&a.scene, &overrides, &a.cells, &mut |c| {
         pb.set_message(format!("{c} m cells"));
         pb.inc(1);
     });
@@ -120,7 +122,7 @@ pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool) -> Result<()> {
         }
         wr.flush()
     })?;
-    let series = study::relative_to_finest(&rows);
+    let series = resolution::relative_to_finest(&rows);
     let curves: Vec<plot::Curve> = series
         .iter()
         .map(|(l, x, y)| plot::Curve { label: l, x, y })

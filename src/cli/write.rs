@@ -11,7 +11,7 @@ use super::progress;
 use crate::VERSION_LINE;
 use crate::config::SceneFile;
 use crate::io;
-use crate::observe;
+use crate::measure;
 use crate::plot::{self, MapLayer, MapSpec, Overlay, Series};
 use crate::scene::Scene;
 use crate::solver::{self, Outcome, RunOptions, SeriesRow, StopReason};
@@ -165,8 +165,8 @@ fn write_rasters(sf: &SceneFile, scene: &Scene, outcome: &Outcome, out: &Path) -
 /// The summary of a run that took `wall` seconds.
 fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Summary {
     let thr = sf.output.pressure_threshold_kpa;
-    let mask = observe::affected_mask(outcome, thr);
-    let runout = observe::runout_m(scene, &mask);
+    let mask = measure::affected_mask(outcome, thr);
+    let runout = measure::runout_m(scene, &mask);
     Summary {
         granava_version: VERSION_LINE.to_string(),
         scene: sf.name.clone().unwrap_or_default(),
@@ -188,8 +188,8 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         max_c1_time_s: outcome.max_c1_time_s,
         stop_reason: outcome.stop_reason,
         runout_m: runout,
-        runout_angle_deg: runout.and_then(|r| observe::runout_angle_deg(scene, &mask, r)),
-        affected_area_m2: observe::affected_area_m2(scene, &mask),
+        runout_angle_deg: runout.and_then(|r| measure::runout_angle_deg(scene, &mask, r)),
+        affected_area_m2: measure::affected_area_m2(scene, &mask),
         pressure_threshold_kpa: thr,
         threads: rayon::current_num_threads(),
         profile: outcome.profile.clone(),

@@ -17,7 +17,7 @@ use std::time::Instant;
 use super::accum::{self, Accum, Layout, MemberRow, PartHeader};
 use super::{Ensemble, HazardError};
 use crate::config::ConfigError;
-use crate::observe;
+use crate::measure;
 use crate::scene::Scene;
 use crate::solver::{self, Outcome, RunOptions, SolverError};
 use crate::terrain::GridGeom;
@@ -116,8 +116,8 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
         || -> Result<(Outcome, Option<f64>), MemberError> {
             let (scene, thr) = member_scene(ens, &params)?;
             let o = solver::run(&scene, &RunOptions::default(), &mut ())?;
-            let mask = observe::affected_mask(&o, thr);
-            let runout = observe::runout_m(&scene, &mask);
+            let mask = measure::affected_mask(&o, thr);
+            let runout = measure::runout_m(&scene, &mask);
             Ok((o, runout))
         },
     ));

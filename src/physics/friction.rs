@@ -17,7 +17,7 @@ pub enum Friction {
     Coulomb { mu: f64 },
     /// Voellmy: τ_b = μ ρ g h cosθ + ρ g u²/ξ, i.e. μ_b = μ + u²/(ξ h cosθ); ξ in m/s².
     Voellmy { mu: f64, xi: f64 },
-    /// The paper's granular law (MODEL.md §1–3): φ′, δ, and the constants of §6.
+    /// The paper's granular law (docs/MODEL.md §1–3): φ′, δ, and the constants of §6.
     Granular(Box<Granular>),
 }
 

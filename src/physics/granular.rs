@@ -1,5 +1,5 @@
 //! The granular snow model of the seed paper (J. Hydrosci. Hydraul. Eng. 17(1), 1999), in the
-//! implementable reading of MODEL.md: basal resistance (Eqs. 1–14), snowball flocculation
+//! implementable reading of docs/MODEL.md: basal resistance (Eqs. 1–14), snowball flocculation
 //! (Eqs. 15–19). Erosion and deposition rates (Eqs. 20–21) are in `processes`.
 //!
 //! Two solid phases: snow particles (d_ps, volume fraction c̃_s) and snowballs (d_p1, c1), with
@@ -16,7 +16,7 @@ const A_COLL: f64 = 0.116_556_821_017_362_77;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum ResistanceForm {
-    /// MODEL.md §3: Johnson–Jackson wall law plus the shear layer as an effective friction
+    /// docs/MODEL.md §3: Johnson–Jackson wall law plus the shear layer as an effective friction
     /// μ_b(U, h, c1), defined on any slope; equal to Eq. 10 at uniform equilibrium.
     #[default]
     Regularised,
@@ -25,7 +25,7 @@ pub enum ResistanceForm {
     PaperLiteral,
 }
 
-/// The solid volume V in the flocculation rate (Eq. 17), MODEL.md §4.
+/// The solid volume V in the flocculation rate (Eq. 17), docs/MODEL.md §4.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum FlocculationVolume {
@@ -36,7 +36,7 @@ pub enum FlocculationVolume {
     ParticleVolume,
 }
 
-/// Parameters of the granular law, defaults from MODEL.md §6 (the dry Gongen-dake case).
+/// Parameters of the granular law, defaults from docs/MODEL.md §6 (the dry Gongen-dake case).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GranularParams {
@@ -286,7 +286,7 @@ impl GranularLaw {
         (k1, k2, k3)
     }
 
-    /// A′ = 0.4 (h/d_p1) √(ρ_m/(ρ_p1 ΣK)): shear speed per √(g h cosθ) per s (MODEL.md §3).
+    /// A′ = 0.4 (h/d_p1) √(ρ_m/(ρ_p1 ΣK)): shear speed per √(g h cosθ) per s (docs/MODEL.md §3).
     #[inline]
     fn a_prime(&self, h: f64, c1: f64) -> f64 {
         0.4 * (h / self.d_p1) * self.sqrt_cs0_over_ksum(c1)
@@ -505,7 +505,7 @@ mod tests {
 
     #[test]
     fn uniform_flow_speeds_of_model_md() {
-        // MODEL.md §6, H = 2.5 m, c1 = 0, printed to 0.1 m/s.
+        // docs/MODEL.md §6, H = 2.5 m, c1 = 0, printed to 0.1 m/s.
         for (law, expect) in [(dry(), [30.5, 39.9, 106.8]), (wet(), [9.0, 12.0, 72.9])] {
             for (th, e) in [30.0f64, 38.0, 45.0].iter().zip(expect) {
                 let u = law.uniform_speed(th.to_radians(), 2.5, 0.0);

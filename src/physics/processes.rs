@@ -1,4 +1,4 @@
-//! Mass exchange with the snow cover and snowball flocculation (MODEL.md §4–5, Eqs. 17–21, 25):
+//! Mass exchange with the snow cover and snowball flocculation (docs/MODEL.md §4–5, Eqs. 17–21, 25):
 //! the settings a scene gives, and the per-cell updates the solver applies once per step. Pure
 //! functions of local state; the solver owns the bookkeeping.
 

@@ -1,4 +1,4 @@
-//! Snowballs, erosion and deposition inside the time loop (MODEL.md §4–5; Eqs. 17–21, 25).
+//! Snowballs, erosion and deposition inside the time loop (docs/MODEL.md §4–5; Eqs. 17–21, 25).
 //!
 //! The number density is carried as N = H·ν with ν = n∞/n_b (1 for fresh snow), a passive
 //! scalar moved by the same face mass fluxes as H in every stage, upwinded, so a uniform ν stays

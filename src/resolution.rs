@@ -5,7 +5,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::config::{self, ConfigError};
-use crate::observe;
+use crate::measure;
 use crate::solver::{self, RunOptions, SolverError};
 
 /// One rung of the ladder.
@@ -23,7 +23,7 @@ pub struct ResolutionRow {
 }
 
 #[derive(Debug, thiserror::Error)]
-pub enum StudyError {
+pub enum ResolutionError {
     #[error(transparent)]
     Config(#[from] ConfigError),
     #[error("at {cell_m} m cells: {source}")]
@@ -34,12 +34,12 @@ pub enum StudyError {
 
 /// Runs the scene at each cell size: DEM scenes are resampled (`terrain.resample_m`),
 /// synthetic ones rebuilt (`terrain.synthetic.cell_m`). `progress` hears each size as it starts.
-pub fn resolution_study(
+pub fn study(
     scene: &Path,
     overrides: &[(String, toml::Value)],
     cells: &[f64],
     progress: &mut dyn FnMut(f64),
-) -> Result<Vec<ResolutionRow>, StudyError> {
+) -> Result<Vec<ResolutionRow>, ResolutionError> {
     let base = config::read_scene_file(scene, overrides)?;
     let key = if base.terrain.dem.is_some() {
         "terrain.resample_m"
@@ -49,7 +49,7 @@ pub fn resolution_study(
     let mut rows = Vec::new();
     for &cell in cells {
         if !(cell.is_finite() && cell > 0.0) {
-            return Err(StudyError::BadCell(cell));
+            return Err(ResolutionError::BadCell(cell));
         }
         progress(cell);
         let mut ov = overrides.to_vec();
@@ -57,20 +57,20 @@ pub fn resolution_study(
         let (sf, sc) = config::load_scene(scene, &ov)?;
         let t0 = Instant::now();
         let out = solver::run(&sc, &RunOptions::default(), &mut ()).map_err(|source| {
-            StudyError::Solver {
+            ResolutionError::Solver {
                 cell_m: cell,
                 source,
             }
         })?;
         let wall = t0.elapsed().as_secs_f64();
-        let mask = observe::affected_mask(&out, sf.output.pressure_threshold_kpa);
+        let mask = measure::affected_mask(&out, sf.output.pressure_threshold_kpa);
         rows.push(ResolutionRow {
             cell_m: sc.dem.geom.cell,
             cells: sc.dem.geom.len(),
             steps: out.steps,
             wall_time_s: wall,
-            runout_m: observe::runout_m(&sc, &mask),
-            affected_area_m2: observe::affected_area_m2(&sc, &mask),
+            runout_m: measure::runout_m(&sc, &mask),
+            affected_area_m2: measure::affected_area_m2(&sc, &mask),
             deposited_volume_m3: out.budget.deposited_m3,
             max_speed_m_s: out.max_speed_m_s,
             mass_balance_rel_error: out.budget.rel_error(),

@@ -1,4 +1,4 @@
-//! Closed-form verification cases (MODEL.md §8): scene builders, exact solutions and error
+//! Closed-form verification cases (docs/MODEL.md §8): scene builders, exact solutions and error
 //! norms. Used by the tests and by `granava verify`.
 
 use crate::physics::friction::Granular;
@@ -143,7 +143,7 @@ pub struct DamBreak {
 }
 
 impl DamBreak {
-    /// The MODEL.md case: θ = 35°, δ = 25°, h0 = 1 m.
+    /// The docs/MODEL.md case: θ = 35°, δ = 25°, h0 = 1 m.
     pub fn standard() -> Self {
         Self {
             slope_deg: 35.0,
@@ -307,7 +307,7 @@ pub fn scene_on(
 /// 1-D (`radial == false`): h = h0(t)(1 − ξ̂²), ξ̂ = (ξ − ξ_c)/L, u = u_c + ξ̂ L′. Inserting this
 /// into h_t + (hu)_ξ = 0 and u_t + u u_ξ = g(sinθ − cosθ tanδ) − g cosθ h_ξ (valid while u > 0
 /// everywhere, so the friction has one sign) gives h0 L = const = 3A/4 (A = ∫h dξ = (4/3) h0 L),
-/// u_c′ = g(sinθ − cosθ tanδ) and L″ = 2 g cosθ h0 / L = (3/2) g cosθ A / L² (MODEL.md §8).
+/// u_c′ = g(sinθ − cosθ tanδ) and L″ = 2 g cosθ h0 / L = (3/2) g cosθ A / L² (docs/MODEL.md §8).
 ///
 /// 2-D (`radial == true`): h = h0(t)(1 − r²/L²), r² = (ξ − ξ_c)² + y², u = u_c e_ξ + r⃗ L′/L.
 /// Continuity now needs h0 L² = const (V = (π/2) h0 L²), and the momentum equation gives the same
@@ -676,7 +676,7 @@ impl SlidingBlock {
 }
 
 /// Uniform granular flow: a strip of uniform depth `h` (m) and length `length` (m) on a plane
-/// of `slope_deg`, the dry granular law (MODEL.md §6 defaults) with flocculation, erosion and
+/// of `slope_deg`, the dry granular law (docs/MODEL.md §6 defaults) with flocculation, erosion and
 /// deposition off, released from rest and run for `t_end` (s), one row across. Away from its
 /// ends the strip stays uniform (no gradients) and its speed relaxes to the uniform-flow speed
 /// of the law ([`GranularLaw::uniform_speed`]).

@@ -8,12 +8,12 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
 
+use super::{DamBreak, SavageHutterCap, SlidingBlock, UniformFlow, errors, lake_scene};
 use crate::io::{self, IoError};
 use crate::numfmt::sci_or_empty;
 use crate::plot::{self, Curve, PlotError};
 use crate::scene::{Order, Scene};
 use crate::solver::{self, Outcome, RunOptions, SolverError};
-use crate::verify::{DamBreak, SavageHutterCap, SlidingBlock, UniformFlow, errors, lake_scene};
 
 /// Depth (m) of the contour whose position is the front (dam break and caps).
 pub const FRONT_DEPTH_M: f64 = 0.05;
@@ -279,7 +279,7 @@ pub fn run_config(c: &Config) -> Result<SuiteRow, SuiteError> {
     Ok(row)
 }
 
-fn set_h(row: &mut SuiteRow, e: crate::verify::Errors) {
+fn set_h(row: &mut SuiteRow, e: super::Errors) {
     row.h_rel_l1 = Some(e.rel_l1);
     row.h_rel_l2 = Some(e.rel_l2);
     row.h_rel_linf = Some(e.rel_linf);
@@ -575,7 +575,7 @@ fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
         ),
         (
             Case::UniformFlow,
-            "Uniform dry granular flow (MODEL.md §6 defaults, flocculation, erosion and deposition off): a 2000 m strip of 2.5 m on a 30° plane, from rest, one row, t = 80 s. `speed_rel_error` is the speed at 60 % of the strip's mass counted from the rear (still uniform there) against `GranularLaw::uniform_speed` (30.5 m/s); the transient from rest has decayed to about 5e-6 by then, the floor of this column. No h, hu or front columns. Not charted (its error is not an error of h).",
+            "Uniform dry granular flow (docs/MODEL.md §6 defaults, flocculation, erosion and deposition off): a 2000 m strip of 2.5 m on a 30° plane, from rest, one row, t = 80 s. `speed_rel_error` is the speed at 60 % of the strip's mass counted from the rear (still uniform there) against `GranularLaw::uniform_speed` (30.5 m/s); the transient from rest has decayed to about 5e-6 by then, the floor of this column. No h, hu or front columns. Not charted (its error is not an error of h).",
         ),
     ];
     for (c, d) in docs {

@@ -1,0 +1,322 @@
+//! [`Calibration::load`]: reads a calibration file, loads its site and checks every parameter
+//! against the site's scene, in named steps, in the order their errors are reported.
+
+use std::path::Path;
+
+use super::file::{CalibFile, Method, ParameterCfg};
+use super::problem::{Calibration, Parameter, Prior};
+use super::{CalibError, invalid};
+use crate::config;
+use crate::metrics::{self, Objective, SoftThreshold, VolumeRange};
+use crate::scene::Scene;
+use crate::site::{Site, Volume};
+
+/// What the site observes, in the terms the evaluation measures.
+struct Observed {
+    mask: Option<Vec<bool>>,
+    runout_m: Option<f64>,
+    volume: Option<VolumeRange>,
+}
+
+impl Calibration {
+    /// Reads and checks a calibration file.
+    pub fn load(path: &Path) -> Result<Self, CalibError> {
+        let (mut file, has_optimiser) = read_file(path)?;
+        let (site, scene_file, scene) = load_site(path, &mut file)?;
+        check_optimiser(path, &file)?;
+        let params = check_parameters(path, &file, &site.scene_path, &scene)?;
+        let obs = observed(&site, &scene);
+        if !has_optimiser && file.bayes.is_some() {
+            drop_unobserved_terms(&mut file.objective, &obs);
+        }
+        if let Some(b) = &file.bayes {
+            b.validate(params.len()).map_err(|e| invalid(path, e))?;
+            file.likelihood.validate().map_err(|e| invalid(path, e))?;
+        }
+        check_objective_terms(path, &file.objective, &obs)?;
+        let soft = SoftThreshold {
+            threshold: site.affected_by.threshold,
+            width: file.soft.width,
+            scale: file.soft.scale,
+        };
+        soft.validate()
+            .map_err(|e| invalid(path, format!("`soft`: {e}")))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            file,
+            params,
+            soft,
+            obs_mask: obs.mask,
+            obs_runout_m: obs.runout_m,
+            obs_volume: obs.volume,
+            has_optimiser,
+            base: config::SceneBase {
+                path: site.scene_path.clone(),
+                file: scene_file,
+                scene,
+            },
+            site,
+        })
+    }
+}
+
+/// The parsed file, and whether it has an `[optimiser]` section (the parsed one always has
+/// its defaults, so only the text can tell).
+fn read_file(path: &Path) -> Result<(CalibFile, bool), CalibError> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        invalid(
+            path,
+            format!("cannot read the calibration file: {e}; check the path"),
+        )
+    })?;
+    let file: CalibFile = toml::from_str(&text).map_err(|e| CalibError::Toml {
+        path: path.to_path_buf(),
+        source: Box::new(e),
+    })?;
+    let has_optimiser = text
+        .parse::<toml::Table>()
+        .is_ok_and(|t| t.contains_key("optimiser"));
+    Ok((file, has_optimiser))
+}
+
+/// Makes `file.site` absolute and loads the site with its scene.
+fn load_site(
+    path: &Path,
+    file: &mut CalibFile,
+) -> Result<(Site, config::SceneFile, Scene), CalibError> {
+    let base = path.parent().unwrap_or(Path::new("."));
+    file.site = config::abs(base, &file.site);
+    if !file.site.is_file() {
+        return Err(invalid(
+            path,
+            format!(
+                "`site`: {} is not a file; give the path of a site.toml (relative to this file)",
+                file.site.display()
+            ),
+        ));
+    }
+    Site::load_with_scene(&file.site).map_err(|e| CalibError::Site {
+        path: path.to_path_buf(),
+        source: Box::new(e),
+    })
+}
+
+/// The optimiser's settings and the objective's weights.
+fn check_optimiser(path: &Path, file: &CalibFile) -> Result<(), CalibError> {
+    let o = &file.optimiser;
+    if file.parameter.is_empty() {
+        return Err(invalid(
+            path,
+            "no free parameter: add at least one [[parameter]] with name, min and max",
+        ));
+    }
+    let least = o.first_step(file.parameter.len());
+    if o.method == Method::ParticleSwarm && o.particles < 2 {
+        return Err(invalid(
+            path,
+            format!(
+                "`optimiser.particles` must be at least 2, got {}",
+                o.particles
+            ),
+        ));
+    }
+    if o.max_evaluations < least.max(1) {
+        return Err(invalid(
+            path,
+            format!(
+                "`optimiser.max_evaluations` = {} is too small: the first {} need {least} simulations",
+                o.max_evaluations,
+                match o.method {
+                    Method::NelderMead => "simplex",
+                    Method::ParticleSwarm => "swarm",
+                }
+            ),
+        ));
+    }
+    if !(o.tolerance.is_finite() && o.tolerance >= 0.0) {
+        return Err(invalid(
+            path,
+            format!(
+                "`optimiser.tolerance` must be a finite number ≥ 0, got {}",
+                o.tolerance
+            ),
+        ));
+    }
+    file.objective
+        .validate()
+        .map_err(|e| invalid(path, e.to_string()))
+}
+
+/// Every `[[parameter]]`: its name, bounds and start, its bounds tried on the scene, its prior.
+fn check_parameters(
+    path: &Path,
+    file: &CalibFile,
+    scene_path: &Path,
+    scene: &Scene,
+) -> Result<Vec<Parameter>, CalibError> {
+    let mut params: Vec<Parameter> = Vec::with_capacity(file.parameter.len());
+    for (k, p) in file.parameter.iter().enumerate() {
+        let key = format!("parameter[{k}] `{}`", p.name);
+        if p.name.trim().is_empty() || p.name.split('.').any(|s| s.trim().is_empty()) {
+            return Err(invalid(
+                path,
+                format!(
+                    "parameter[{k}]: `name` = {:?} is not a dotted scene name like friction.phi_prime",
+                    p.name
+                ),
+            ));
+        }
+        if params.iter().any(|q| q.name == p.name) {
+            return Err(invalid(path, format!("{key} is given twice")));
+        }
+        let start = check_bounds(path, &key, p)?;
+        check_in_scene(path, &key, p, scene_path, scene)?;
+        let prior = Prior::new(p.prior, p.min, p.max)
+            .map_err(|e| invalid(path, format!("{key}: `prior`: {e}")))?;
+        params.push(Parameter {
+            name: p.name.clone(),
+            min: p.min,
+            max: p.max,
+            start,
+            prior,
+        });
+    }
+    Ok(params)
+}
+
+/// Checks a parameter's bounds and start; returns the start (default the middle).
+fn check_bounds(path: &Path, key: &str, p: &ParameterCfg) -> Result<f64, CalibError> {
+    if !(p.min.is_finite() && p.max.is_finite()) {
+        return Err(invalid(
+            path,
+            format!(
+                "{key}: bounds must be finite numbers, got min = {}, max = {}",
+                p.min, p.max
+            ),
+        ));
+    }
+    if !(p.min < p.max) {
+        return Err(invalid(
+            path,
+            format!(
+                "{key}: min must be less than max, got min = {}, max = {}",
+                p.min, p.max
+            ),
+        ));
+    }
+    let start = p.start.unwrap_or(0.5 * (p.min + p.max));
+    if !(start.is_finite() && start >= p.min && start <= p.max) {
+        return Err(invalid(
+            path,
+            format!(
+                "{key}: start = {start} must lie within [min, max] = [{}, {}]",
+                p.min, p.max
+            ),
+        ));
+    }
+    Ok(start)
+}
+
+/// The name must exist in the scene and take a number; each bound must be a value the scene
+/// accepts and must keep the scene's grid (the observations lie on it).
+fn check_in_scene(
+    path: &Path,
+    key: &str,
+    p: &ParameterCfg,
+    scene_path: &Path,
+    scene: &Scene,
+) -> Result<(), CalibError> {
+    for (which, v) in [("min", p.min), ("max", p.max)] {
+        let ov = [(p.name.clone(), toml::Value::Float(v))];
+        let sf = config::read_scene_file(scene_path, &ov).map_err(|e| {
+            invalid(
+                path,
+                format!(
+                    "{key}: the scene does not accept this parameter (is the name right, and is it a number?): {e}"
+                ),
+            )
+        })?;
+        let sc = sf.resolve(scene_path).map_err(|e| {
+            invalid(
+                path,
+                format!(
+                    "{key}: {which} = {v} is outside the physical range the scene accepts: {e}"
+                ),
+            )
+        })?;
+        if !sc.dem.geom.same_grid(&scene.dem.geom) {
+            return Err(invalid(
+                path,
+                format!(
+                    "{key}: {which} = {v} changes the scene's grid; the site's observations lie on the scene's own grid, so terrain values cannot be calibrated"
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The site's observations: the outline as a mask, the runout along the thalweg (the furthest
+/// projected runout point) and the deposit volume as a range.
+fn observed(site: &Site, scene: &Scene) -> Observed {
+    let runout_m = match &scene.thalweg {
+        Some(line) => site
+            .runout_points
+            .iter()
+            .filter_map(|&(x, y)| metrics::project_runout_point(line, x, y))
+            .map(|p| p.s_m)
+            .reduce(f64::max),
+        None => None,
+    };
+    let volume = match site.deposit_volume {
+        None => None,
+        Some(Volume::Range { min_m3, max_m3 }) => VolumeRange::new(min_m3, max_m3).ok(),
+        Some(Volume::Value { value_m3, sigma_m3 }) => {
+            let lo = (value_m3 - sigma_m3).max(value_m3 * 1e-3);
+            VolumeRange::new(lo, value_m3 + sigma_m3).ok()
+        }
+    };
+    Observed {
+        mask: site.affected_mask(),
+        runout_m,
+        volume,
+    }
+}
+
+/// Bayesian calibration alone: the objective only fills the trace's `objective` column, so
+/// the terms the site does not observe are left out of it.
+fn drop_unobserved_terms(obj: &mut Objective, obs: &Observed) {
+    if obs.mask.is_none() {
+        obj.area = 0.0;
+        obj.d2pc = 0.0;
+    }
+    if obs.runout_m.is_none() {
+        obj.runout = 0.0;
+    }
+    if obs.volume.is_none() {
+        obj.volume = 0.0;
+    }
+}
+
+/// Every weighted term of the objective needs its observation.
+fn check_objective_terms(path: &Path, obj: &Objective, obs: &Observed) -> Result<(), CalibError> {
+    if (obj.area > 0.0 || obj.d2pc > 0.0) && obs.mask.is_none() {
+        return Err(invalid(
+            path,
+            "`objective.area` (or `d2pc`) is weighted but the site has no `affected` outline; set `objective.area = 0.0` and `objective.d2pc = 0.0`",
+        ));
+    }
+    if obj.runout > 0.0 && obs.runout_m.is_none() {
+        return Err(invalid(
+            path,
+            "`objective.runout` is weighted but the site has no runout point on a thalweg (`runout_points`, and a thalweg in the scene); set `objective.runout = 0.0`",
+        ));
+    }
+    if obj.volume > 0.0 && obs.volume.is_none() {
+        return Err(invalid(
+            path,
+            "`objective.volume` is weighted but the site has no usable `deposit_volume`; set `objective.volume = 0.0`",
+        ));
+    }
+    Ok(())
+}

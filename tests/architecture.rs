@@ -1,0 +1,451 @@
+//! The layer table of ARCHITECTURE.md as a tested invariant (in the manner of rust-analyzer's
+//! tidy tests): every `crate::` path in `src/**` must name a module that the table allows its
+//! module to import, every module must have a row, and neither the modules nor the files inside
+//! one module may import each other in a cycle.
+//!
+//! The scan is textual on purpose (no parser dependency): comments and string literals are
+//! removed, then `crate::a` and `super::b` paths, including grouped `use crate::{a, b::c}`, are
+//! read. A file's `super::x` names a sibling file when `x.rs` or `x/` exists beside it;
+//! references between a `mod.rs` and its own children (re-exports, shared constants) are how
+//! Rust modules are built and are not counted as cycles.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Every `.rs` file under `dir`, sorted.
+fn rust_files(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap_or_else(|e| panic!("{}: {e}", d.display())) {
+            let p = e.expect("directory entry").path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// Source text without comments, string and char literals (their contents become blanks), so
+/// that paths in doc comments or messages are not read as imports.
+fn code_only(src: &str) -> String {
+    let b = src.as_bytes();
+    let mut out = String::with_capacity(src.len());
+    let mut i = 0;
+    while i < b.len() {
+        let rest = &src[i..];
+        if rest.starts_with("//") {
+            let end = rest.find('\n').unwrap_or(rest.len());
+            i += end;
+        } else if rest.starts_with("/*") {
+            let end = rest.find("*/").map_or(rest.len(), |e| e + 2);
+            i += end;
+        } else if rest.starts_with("r#\"") || rest.starts_with("r\"") {
+            let hashes = rest[1..].chars().take_while(|&c| c == '#').count();
+            let close = format!("\"{}", "#".repeat(hashes));
+            let start = 2 + hashes;
+            let end = rest[start..]
+                .find(&close)
+                .map_or(rest.len(), |e| start + e + close.len());
+            out.push_str("\"\"");
+            i += end;
+        } else if b[i] == b'"' {
+            let mut j = i + 1;
+            while j < b.len() && b[j] != b'"' {
+                j += if b[j] == b'\\' { 2 } else { 1 };
+            }
+            out.push_str("\"\"");
+            i = j + 1;
+        } else if b[i] == b'\'' && is_char_literal(rest) {
+            // A char literal ('x' or an escape); lifetimes ('a) are left alone.
+            let end = rest[1..].find('\'').map_or(rest.len(), |e| e + 2);
+            out.push_str("' '");
+            i += end;
+        } else {
+            let c = rest.chars().next().expect("non-empty");
+            out.push(c);
+            i += c.len_utf8();
+        }
+    }
+    out
+}
+
+/// `'x'` or `'\…'` (a char literal) rather than a lifetime `'a`.
+fn is_char_literal(rest: &str) -> bool {
+    let mut it = rest.chars().skip(1);
+    match it.next() {
+        Some('\\') => true,
+        Some(_) => it.next() == Some('\''),
+        None => false,
+    }
+}
+
+fn is_ident(c: char) -> bool {
+    c.is_alphanumeric() || c == '_'
+}
+
+/// `code` without its `#[cfg(test)] mod … { … }` blocks: unit tests may use any layer (as
+/// dev-dependencies may), the layering is about the code that ships.
+fn without_test_modules(code: &str) -> String {
+    let mut out = String::with_capacity(code.len());
+    let mut rest = code;
+    while let Some(k) = rest.find("#[cfg(test)]") {
+        out.push_str(&rest[..k]);
+        let after = &rest[k + "#[cfg(test)]".len()..];
+        let t = after.trim_start();
+        let is_mod = t.starts_with("mod ") || t.starts_with("pub mod ");
+        match (is_mod, t.find('{')) {
+            (true, Some(open)) => {
+                let mut depth = 0usize;
+                let mut end = t.len();
+                for (i, c) in t[open..].char_indices() {
+                    match c {
+                        '{' => depth += 1,
+                        '}' => {
+                            depth -= 1;
+                            if depth == 0 {
+                                end = open + i + 1;
+                                break;
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+                rest = &t[end..];
+            }
+            _ => rest = after,
+        }
+    }
+    out.push_str(rest);
+    out
+}
+
+/// The first path segment after each occurrence of `prefix` (`crate::` or `super::`), with
+/// grouped imports `prefix{a, b::c}` expanded to `a`, `b`.
+fn first_segments(code: &str, prefix: &str) -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    let mut from = 0;
+    while let Some(k) = code[from..].find(prefix) {
+        let at = from + k;
+        from = at + prefix.len();
+        if code[..at].chars().next_back().is_some_and(is_ident) {
+            continue; // e.g. `mycrate::`
+        }
+        let rest = code[from..].trim_start();
+        if let Some(group) = rest.strip_prefix('{') {
+            // Top-level items of the group, split on commas outside nested braces.
+            let mut depth = 0;
+            let mut item = String::new();
+            for c in group.chars() {
+                match c {
+                    '{' => depth += 1,
+                    '}' if depth == 0 => break,
+                    '}' => depth -= 1,
+                    ',' if depth == 0 => {
+                        push_first(&mut out, &item);
+                        item.clear();
+                        continue;
+                    }
+                    _ => {}
+                }
+                item.push(c);
+            }
+            push_first(&mut out, &item);
+        } else {
+            push_first(&mut out, rest);
+        }
+    }
+    out
+}
+
+fn push_first(out: &mut BTreeSet<String>, path: &str) {
+    let seg: String = path
+        .trim_start()
+        .chars()
+        .take_while(|&c| is_ident(c))
+        .collect();
+    if !seg.is_empty() && seg != "self" {
+        out.insert(seg);
+    }
+}
+
+/// The top-level module of a file under `src/` (`src/a.rs` and `src/a/**` are `a`).
+fn top_module(src: &Path, file: &Path) -> String {
+    let rel = file.strip_prefix(src).expect("under src");
+    let first = rel.components().next().expect("non-empty path");
+    let s = first.as_os_str().to_string_lossy();
+    s.strip_suffix(".rs").unwrap_or(&s).to_string()
+}
+
+/// The layer table: module → the modules it may import (`None`: everything).
+fn layer_table() -> BTreeMap<String, Option<BTreeSet<String>>> {
+    let path = root().join("ARCHITECTURE.md");
+    let text = std::fs::read_to_string(&path).expect("ARCHITECTURE.md");
+    let start = text
+        .find("| module | what | may import |")
+        .expect("ARCHITECTURE.md has the code map table `| module | what | may import |`");
+    let mut table = BTreeMap::new();
+    for line in text[start..].lines().skip(2) {
+        if !line.starts_with('|') {
+            break;
+        }
+        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        // ["", module, what, may import, ""]
+        assert!(cells.len() >= 5, "malformed row of the layer table: {line}");
+        let names = |cell: &str| -> Vec<String> {
+            cell.split('`')
+                .skip(1)
+                .step_by(2)
+                .map(|s| s.split("::").next().unwrap_or(s).to_string())
+                .collect()
+        };
+        let allowed = cells[cells.len() - 2];
+        let set = if allowed.contains("everything") {
+            None
+        } else if allowed.contains("nothing of granava") {
+            Some(BTreeSet::new())
+        } else {
+            Some(names(allowed).into_iter().collect())
+        };
+        for m in names(cells[1]) {
+            table.insert(m, set.clone());
+        }
+    }
+    assert!(!table.is_empty(), "the layer table has no rows");
+    table
+}
+
+/// The modules `src/lib.rs` declares (`pub mod x;`).
+fn declared_modules(src: &Path) -> BTreeSet<String> {
+    let lib = code_only(&std::fs::read_to_string(src.join("lib.rs")).expect("src/lib.rs"));
+    lib.lines()
+        .filter_map(|l| {
+            let l = l.trim();
+            let l = l.strip_prefix("pub ").unwrap_or(l);
+            l.strip_prefix("mod ")?
+                .strip_suffix(';')
+                .map(|m| m.trim().to_string())
+        })
+        .collect()
+}
+
+/// Imports between top-level modules, as found in the code.
+fn module_imports(src: &Path) -> BTreeMap<String, BTreeMap<String, Vec<PathBuf>>> {
+    let modules = declared_modules(src);
+    let mut g: BTreeMap<String, BTreeMap<String, Vec<PathBuf>>> = BTreeMap::new();
+    for f in rust_files(src) {
+        let name = f.file_name().expect("file name").to_string_lossy();
+        if f.parent() == Some(src) && (name == "lib.rs" || name == "main.rs") {
+            continue;
+        }
+        let m = top_module(src, &f);
+        let code = without_test_modules(&code_only(
+            &std::fs::read_to_string(&f).expect("read source"),
+        ));
+        let entry = g.entry(m.clone()).or_default();
+        for dep in first_segments(&code, "crate::") {
+            // Items of the crate root (`crate::VERSION_LINE`) belong to no layer.
+            if dep != m && modules.contains(&dep) {
+                entry.entry(dep).or_default().push(f.clone());
+            }
+        }
+    }
+    g
+}
+
+/// A cycle in a directed graph, if any (nodes in order, the first repeated at the end).
+fn find_cycle(g: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>> {
+    fn visit(
+        n: &str,
+        g: &BTreeMap<String, BTreeSet<String>>,
+        state: &mut BTreeMap<String, u8>,
+        path: &mut Vec<String>,
+    ) -> Option<Vec<String>> {
+        state.insert(n.to_string(), 1);
+        path.push(n.to_string());
+        for d in g.get(n).into_iter().flatten() {
+            match state.get(d.as_str()).copied().unwrap_or(0) {
+                1 => {
+                    let k = path.iter().position(|p| p == d).expect("on the path");
+                    let mut c = path[k..].to_vec();
+                    c.push(d.clone());
+                    return Some(c);
+                }
+                0 => {
+                    if let Some(c) = visit(d, g, state, path) {
+                        return Some(c);
+                    }
+                }
+                _ => {}
+            }
+        }
+        path.pop();
+        state.insert(n.to_string(), 2);
+        None
+    }
+    let mut state = BTreeMap::new();
+    for n in g.keys() {
+        if state.get(n.as_str()).copied().unwrap_or(0) == 0 {
+            let mut path = Vec::new();
+            if let Some(c) = visit(n, g, &mut state, &mut path) {
+                return Some(c);
+            }
+        }
+    }
+    None
+}
+
+#[test]
+fn every_module_has_a_row_and_imports_only_what_its_row_allows() {
+    let src = root().join("src");
+    let table = layer_table();
+    let mut errors = Vec::new();
+    for (m, deps) in module_imports(&src) {
+        let Some(allowed) = table.get(&m) else {
+            errors.push(format!(
+                "module `{m}` has no row in ARCHITECTURE.md's code map: add one"
+            ));
+            continue;
+        };
+        let Some(allowed) = allowed else { continue };
+        for (dep, files) in deps {
+            if !allowed.contains(&dep) {
+                let files: Vec<String> = files
+                    .iter()
+                    .map(|f| f.strip_prefix(root()).unwrap_or(f).display().to_string())
+                    .collect();
+                errors.push(format!(
+                    "`{m}` imports `{dep}` ({}), which its row in ARCHITECTURE.md does not allow: \
+                     move the code, or change the table if the layering should change",
+                    files.join(", ")
+                ));
+            }
+        }
+    }
+    // Rows for modules that no longer exist keep the table from being true.
+    for m in table.keys() {
+        let exists = src.join(format!("{m}.rs")).exists() || src.join(m).is_dir();
+        if !exists {
+            errors.push(format!(
+                "ARCHITECTURE.md has a row for `{m}`, which is not a module"
+            ));
+        }
+    }
+    assert!(errors.is_empty(), "{}", errors.join("\n"));
+}
+
+#[test]
+fn top_level_modules_import_each_other_without_cycles() {
+    let g: BTreeMap<String, BTreeSet<String>> = module_imports(&root().join("src"))
+        .into_iter()
+        .map(|(m, deps)| (m, deps.into_keys().collect()))
+        .collect();
+    if let Some(c) = find_cycle(&g) {
+        panic!("import cycle between modules: {}", c.join(" → "));
+    }
+}
+
+#[test]
+fn files_inside_a_module_import_each_other_without_cycles() {
+    let src = root().join("src");
+    // Nodes: a file's module path relative to src (`physics/granular`); edges to sibling files
+    // named by `super::x` or by the full `crate::…` path.
+    let mut g: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for f in rust_files(&src) {
+        let dir = f.parent().expect("parent").to_path_buf();
+        let stem = f.file_stem().expect("stem").to_string_lossy().to_string();
+        if stem == "mod" || dir == src {
+            continue; // a module root and its children form the module, not a cycle
+        }
+        let rel_dir = dir.strip_prefix(&src).expect("under src").to_path_buf();
+        let node = format!("{}/{stem}", rel_dir.display());
+        let code = without_test_modules(&code_only(
+            &std::fs::read_to_string(&f).expect("read source"),
+        ));
+        let mut sibs = first_segments(&code, "super::");
+        // `crate::a::b::x`: the sibling x when the file lives in src/a/b/.
+        let crate_path = format!(
+            "crate::{}::",
+            rel_dir.display().to_string().replace('/', "::")
+        );
+        sibs.extend(first_segments(&code, &crate_path));
+        let edges = g.entry(node).or_default();
+        for s in sibs {
+            if s != stem && (dir.join(format!("{s}.rs")).exists() || dir.join(&s).is_dir()) {
+                edges.insert(format!("{}/{s}", rel_dir.display()));
+            }
+        }
+    }
+    if let Some(c) = find_cycle(&g) {
+        panic!(
+            "import cycle between files of one module: {}",
+            c.join(" → ")
+        );
+    }
+}
+
+#[test]
+fn the_scanner_reads_grouped_imports_and_ignores_comments_and_strings() {
+    let code = code_only(
+        "use crate::{io::{self, IoError}, terrain};\n// use crate::plot;\n\
+         let s = \"crate::cli\";\nlet t = r#\"crate::hazard\"#;\nfn f() { crate::solver::run(); }\n\
+         let c = '\"'; use super::{granular::X, G};",
+    );
+    let crate_deps = first_segments(&code, "crate::");
+    let want: BTreeSet<String> = ["io", "terrain", "solver"].map(String::from).into();
+    assert_eq!(crate_deps, want);
+    let sup = first_segments(&code, "super::");
+    assert_eq!(sup, ["granular", "G"].map(String::from).into());
+    let mut g = BTreeMap::new();
+    g.insert("a".to_string(), BTreeSet::from(["b".to_string()]));
+    g.insert("b".to_string(), BTreeSet::from(["a".to_string()]));
+    assert_eq!(
+        find_cycle(&g),
+        Some(vec!["a".into(), "b".into(), "a".into()])
+    );
+    g.insert("b".to_string(), BTreeSet::new());
+    assert_eq!(find_cycle(&g), None);
+    let shipped = without_test_modules(
+        "use crate::a;\n#[cfg(test)]\nmod tests {\n    use crate::b;\n    fn f() { {} }\n}\nuse crate::c;",
+    );
+    assert_eq!(
+        first_segments(&shipped, "crate::"),
+        ["a", "c"].map(String::from).into()
+    );
+}
+
+/// The layers that compute, as ARCHITECTURE.md says, never touch the disk: no `std::fs`, no
+/// `File`, no `io::` of granava's file layer.
+const PURE_LAYERS: [&str; 7] = [
+    "terrain", "physics", "scene", "solver", "metrics", "sampling", "measure",
+];
+
+#[test]
+fn the_computing_layers_do_no_file_io() {
+    let src = root().join("src");
+    let mut errors = Vec::new();
+    for f in rust_files(&src) {
+        let m = top_module(&src, &f);
+        if !PURE_LAYERS.contains(&m.as_str()) {
+            continue;
+        }
+        let code = code_only(&std::fs::read_to_string(&f).expect("read source"));
+        for needle in ["std::fs", "fs::", "File::", "crate::io", "OpenOptions"] {
+            if code.contains(needle) {
+                let rel = f.strip_prefix(root()).unwrap_or(&f).display().to_string();
+                errors.push(format!(
+                    "{rel} (layer `{m}`) uses `{needle}`: file I/O belongs in io or the commands"
+                ));
+            }
+        }
+    }
+    assert!(errors.is_empty(), "{}", errors.join("\n"));
+}
