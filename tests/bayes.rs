@@ -3,24 +3,14 @@
 //! end-to-end `granava calibrate` on a synthetic twin of the inclined plane.
 
 mod common;
-use common::read_csv;
-use std::path::PathBuf;
-use std::process::Command;
+use common::{granava, load_calib_err as load_err, read_csv, root};
 
+use granava::calibrate::Prior;
 use granava::calibrate::bayes::POSTERIOR_FILE;
 use granava::calibrate::bayes::gp::{Gp, Hyper};
 use granava::calibrate::bayes::mcmc::{self, McmcSettings};
 use granava::calibrate::bayes::sensitivity::sobol_indices;
-use granava::calibrate::{Calibration, Prior};
 use granava::sampling::{Design, Dist, design_point};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn granava() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_granava"))
-}
 
 fn lhs(n: usize, d: usize, seed: u64) -> Vec<Vec<f64>> {
     (0..n)
@@ -211,17 +201,6 @@ fn truncated_prior() {
 // ------------------------------------------------------------------------------------------
 // Bad input
 // ------------------------------------------------------------------------------------------
-
-fn load_err(body: &str) -> String {
-    let d = tempfile::tempdir().unwrap();
-    let p = d.path().join("calib.toml");
-    let site = root().join("observations/gongen-dry-twin/site.toml");
-    std::fs::write(&p, format!("site = {:?}\n{body}", site.to_string_lossy())).unwrap();
-    match Calibration::load(&p) {
-        Ok(_) => panic!("expected an error for:\n{body}"),
-        Err(e) => e.to_string(),
-    }
-}
 
 const DELTA: &str = "[[parameter]]\nname = \"friction.delta_deg\"\nmin = 1.0\nmax = 6.0\n";
 

@@ -8,40 +8,9 @@
 //! point with φ′ within 10 % and δ within 0.3° is one the observations single out.
 
 mod common;
-use common::read_csv;
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use common::{calib, granava, load_calib_err as load_err, read_csv, root};
 
 use granava::calibrate::Calibration;
-
-fn granava() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_granava"))
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn site() -> PathBuf {
-    root().join("observations/gongen-dry-twin/site.toml")
-}
-
-/// Writes a calibration file into `dir` with the site given absolutely.
-fn calib(dir: &Path, body: &str) -> PathBuf {
-    let p = dir.join("calib.toml");
-    let text = format!("site = {:?}\n{body}", site().to_string_lossy());
-    std::fs::write(&p, text).unwrap();
-    p
-}
-
-fn load_err(body: &str) -> String {
-    let d = tempfile::tempdir().unwrap();
-    let p = calib(d.path(), body);
-    match Calibration::load(&p) {
-        Ok(_) => panic!("expected an error for:\n{body}"),
-        Err(e) => e.to_string(),
-    }
-}
 
 const PHI: &str = "[[parameter]]\nname = \"friction.phi_prime\"\n";
 

@@ -10,6 +10,7 @@ use super::problem::{Calibration, Evaluation, Outcome, overrides_for};
 use super::{CalibError, CalibResult};
 use crate::config;
 use crate::io;
+use crate::numfmt;
 use crate::plot::{self, MapLayer, Overlay};
 use crate::terrain::Raster;
 
@@ -27,11 +28,6 @@ pub fn resolved_toml(cal: &Calibration, version: &str) -> String {
         "# {version}\n# resolved calibration: every default filled in, paths absolute\n{}",
         cal.to_toml()
     )
-}
-
-/// A value with its unit, or "n/a".
-fn fmt_opt(v: Option<f64>, unit: &str) -> String {
-    v.map_or("n/a".into(), |v| format!("{v:.4}{unit}"))
 }
 
 /// `best.toml`: the best parameters as dotted `[overrides]` (the keys `--set` takes) and as a
@@ -222,18 +218,18 @@ fn report_md(cal: &Calibration, res: &Outcome, version: &str) -> String {
                 s.push_str(&format!(
                     "\n## Metrics of the best run\n\n| metric | value |\n|---|---|\n| objective J | {:.6} |\n| soft CSI | {} |\n| CSI | {:.4} |\n| TPR | {:.4} |\n| FPR | {:.4} |\n| HSS | {:.4} |\n| D2PC | {:.4} |\n| FoC | {} |\n| simulated runout (m) | {} |\n| observed runout (m) | {} |\n| runout difference (m) | {} |\n| simulated volume (m³) | {} |\n| volume log distance | {} |\n",
                     b.objective,
-                    fmt_opt(r.soft_csi, ""),
+                    numfmt::fixed_or_na(r.soft_csi, 4, ""),
                     r.csi,
                     r.tpr,
                     r.fpr,
                     r.hss,
                     r.d2pc,
-                    fmt_opt(r.foc, ""),
-                    fmt_opt(r.sim_runout_m, ""),
-                    fmt_opt(r.obs_runout_m, ""),
-                    fmt_opt(r.runout_difference_m, ""),
-                    fmt_opt(r.sim_volume_m3, ""),
-                    fmt_opt(r.volume_log_distance, ""),
+                    numfmt::fixed_or_na(r.foc, 4, ""),
+                    numfmt::fixed_or_na(r.sim_runout_m, 4, ""),
+                    numfmt::fixed_or_na(r.obs_runout_m, 4, ""),
+                    numfmt::fixed_or_na(r.runout_difference_m, 4, ""),
+                    numfmt::fixed_or_na(r.sim_volume_m3, 4, ""),
+                    numfmt::fixed_or_na(r.volume_log_distance, 4, ""),
                 ));
             }
             s.push_str(&format!(

@@ -17,9 +17,11 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{FontStyle, register_font};
 
 pub mod charts;
+pub mod corner;
 pub mod map;
 
 pub use charts::{Curve, Series, XySpec, timeseries_png, xy_png};
+pub use corner::{CornerParam, corner_png};
 pub use map::{MapLayer, MapSpec, Overlay, map_png};
 
 /// Failure to produce a figure; every variant names the output path.
@@ -181,9 +183,6 @@ fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
     }
     (major, minor)
 }
-
-/// Tick labels are `numfmt::tick` (callers outside plot name it here until they move).
-pub(crate) use crate::numfmt::tick as fmt_num;
 
 /// Light yellow → orange → red → purple → dark (a reversed "magma" segment).
 const CMAP: [[u8; 3]; 9] = [

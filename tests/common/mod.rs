@@ -10,6 +10,29 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The synthetic twin of the Gongen-dake analog (`observations/gongen-dry-twin`).
+pub fn twin_site() -> PathBuf {
+    root().join("observations/gongen-dry-twin/site.toml")
+}
+
+/// Writes a calibration file `calib.toml` into `dir` against the twin site, given absolutely.
+pub fn calib(dir: &Path, body: &str) -> PathBuf {
+    let p = dir.join("calib.toml");
+    let text = format!("site = {:?}\n{body}", twin_site().to_string_lossy());
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The message of the error that loading the calibration `body` (against the twin) gives.
+pub fn load_calib_err(body: &str) -> String {
+    let d = tempfile::tempdir().unwrap();
+    let p = calib(d.path(), body);
+    match granava::calibrate::Calibration::load(&p) {
+        Ok(_) => panic!("expected an error for:\n{body}"),
+        Err(e) => e.to_string(),
+    }
+}
+
 /// The `granava` binary built for these tests.
 pub fn granava() -> Command {
     Command::new(env!("CARGO_BIN_EXE_granava"))

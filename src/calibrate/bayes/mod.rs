@@ -62,7 +62,6 @@
 //! constrained. Sobol indices ([`sensitivity`]) are computed from the emulators' means over
 //! the prior, for log L and for each quantity.
 
-pub mod corner;
 pub mod emulator;
 pub mod gp;
 pub mod likelihood;
@@ -181,7 +180,7 @@ pub struct BayesOutcome {
 // ------------------------------------------------------------------------------------------
 
 /// The simulations of the stage: run in parallel, recorded in index order in the trace.
-struct Sim<'a> {
+struct Simulations<'a> {
     cal: &'a Calibration,
     terms: &'a [Term],
     evals: Vec<Evaluation>,
@@ -190,7 +189,7 @@ struct Sim<'a> {
     best_j: f64,
 }
 
-impl Sim<'_> {
+impl Simulations<'_> {
     /// Simulates `points` in parallel; records them in index order.
     fn run(&mut self, points: &[Vec<f64>], phase: &'static str) -> Result<(), CalibError> {
         let chunk = 2 * rayon::current_num_threads().max(1);
@@ -251,7 +250,7 @@ pub fn run(
         .filter(|e| e.ok())
         .map(|e| e.objective)
         .fold(super::FAILED_PENALTY, f64::min);
-    let mut sim = Sim {
+    let mut sim = Simulations {
         cal,
         terms: &terms,
         evals,
@@ -330,7 +329,7 @@ fn design(params: &[Parameter], b: &BayesCfg) -> Vec<Vec<f64>> {
 /// Active learning: emulators fitted on every simulation so far, then `batch` points of the
 /// largest predictive variance among short-MCMC posterior draws simulated, until `active`
 /// simulations are done. Returns the emulators fitted on every simulation.
-fn active_learning(sim: &mut Sim, b: &BayesCfg) -> Result<Emulator, CalibError> {
+fn active_learning(sim: &mut Simulations, b: &BayesCfg) -> Result<Emulator, CalibError> {
     let (cal, terms) = (sim.cal, sim.terms);
     let params = &cal.params;
     let mut em = Emulator::fit(params, terms, &sim.evals, b.inflate)?;
@@ -353,7 +352,13 @@ fn active_learning(sim: &mut Sim, b: &BayesCfg) -> Result<Emulator, CalibError> 
 /// The `k` points of active-learning round `round`: posterior draws of the largest predictive
 /// variance of log L, at least 0.05 apart (unit cube) from each other and from the successful
 /// simulations; too few far-enough ones are made up by the highest-variance ones anyway.
-fn active_points(sim: &Sim, em: &Emulator, b: &BayesCfg, round: u64, k: usize) -> Vec<Vec<f64>> {
+fn active_points(
+    sim: &Simulations,
+    em: &Emulator,
+    b: &BayesCfg,
+    round: u64,
+    k: usize,
+) -> Vec<Vec<f64>> {
     let params = &sim.cal.params;
     let s = McmcSettings {
         steps: 1500,
@@ -447,7 +452,7 @@ fn posterior(params: &[Parameter], em: &Emulator, b: &BayesCfg) -> Posterior {
 /// Re-runs on the solver the `n` kept draws of the highest emulated log posterior, at least
 /// 0.02 apart (unit cube).
 fn rerun_best(
-    sim: &mut Sim,
+    sim: &mut Simulations,
     em: &Emulator,
     draws: &[Draw],
     n: usize,

@@ -6,12 +6,14 @@ use std::path::Path;
 
 use super::{
     BayesOutcome, CORNER_FILE, EMULATOR_FILE, POSTERIOR_FILE, ParamSummary, SD_RATIO_UNCONSTRAINED,
-    SOBOL_FILE, SOBOL_INERT, corner,
+    SOBOL_FILE, SOBOL_INERT,
 };
 use crate::calibrate::CalibError;
 use crate::calibrate::file::BayesCfg;
 use crate::calibrate::problem::{Calibration, Evaluation, Parameter};
 use crate::io::{self, IoError};
+use crate::numfmt;
+use crate::plot;
 
 // ------------------------------------------------------------------------------------------
 // posterior.csv, sobol.csv, emulator.csv, corner.png
@@ -117,11 +119,11 @@ fn write_corner(cal: &Calibration, r: &BayesOutcome, path: &Path) -> Result<(), 
             Box::new(move |x: f64| pr.ln_pdf(x).exp()) as Box<dyn Fn(f64) -> f64>
         })
         .collect();
-    let cps: Vec<corner::CornerParam> = params
+    let cps: Vec<plot::CornerParam> = params
         .iter()
         .zip(&r.summary)
         .zip(&pdfs)
-        .map(|((p, s), f)| corner::CornerParam {
+        .map(|((p, s), f)| plot::CornerParam {
             name: &p.name,
             lo: p.min,
             hi: p.max,
@@ -132,7 +134,7 @@ fn write_corner(cal: &Calibration, r: &BayesOutcome, path: &Path) -> Result<(), 
         })
         .collect();
     let xs: Vec<Vec<f64>> = r.draws.iter().map(|d| d.1.clone()).collect();
-    corner::corner_png(path, &format!("posterior: {}", cal.site.name), &cps, &xs)?;
+    plot::corner_png(path, &format!("posterior: {}", cal.site.name), &cps, &xs)?;
     Ok(())
 }
 
@@ -183,19 +185,6 @@ pub fn best_toml_posterior(r: &BayesOutcome) -> String {
 // ------------------------------------------------------------------------------------------
 // report.md
 // ------------------------------------------------------------------------------------------
-
-/// A number in 4 decimals, or in scientific notation when very large or small.
-fn g(v: f64) -> String {
-    if !v.is_finite() {
-        return format!("{v}");
-    }
-    let a = v.abs();
-    if a != 0.0 && !(1e-3..1e5).contains(&a) {
-        format!("{v:.3e}")
-    } else {
-        format!("{v:.4}")
-    }
-}
 
 /// The Bayesian section of report.md; `ev` are every simulation of the calibration.
 pub fn report_section(cal: &Calibration, ev: &[Evaluation], r: &BayesOutcome) -> String {
@@ -257,7 +246,7 @@ fn noise_model_md(r: &BayesOutcome, inflate: bool) -> String {
             t.name,
             t.quantity,
             t.observed(),
-            g(t.sigma)
+            numfmt::table(t.sigma)
         ));
     }
     s.push_str(&format!(
@@ -281,8 +270,8 @@ fn emulators_md(r: &BayesOutcome) -> String {
             "| {} | {} | {} | {} | {:.3} | {:.2} | {:.0} % | {} |\n",
             f.term.name,
             f.n,
-            g(f.loo.rmse),
-            g(f.loo.data_sd),
+            numfmt::table(f.loo.rmse),
+            numfmt::table(f.loo.data_sd),
             f.loo.relative,
             f.loo.standardized_rms,
             100.0 * f.loo.within_2sd,
@@ -311,25 +300,28 @@ fn posterior_md(r: &BayesOutcome, b: &BayesCfg) -> String {
             "**not constrained by these observations**".to_string()
         };
         let (med, iv) = if p.constrained {
-            (g(p.median), format!("[{}, {}]", g(p.q05), g(p.q95)))
+            (
+                numfmt::table(p.median),
+                format!("[{}, {}]", numfmt::table(p.q05), numfmt::table(p.q95)),
+            )
         } else {
             (
-                format!("({})", g(p.median)),
-                format!("([{}, {}])", g(p.q05), g(p.q95)),
+                format!("({})", numfmt::table(p.median)),
+                format!("([{}, {}])", numfmt::table(p.q05), numfmt::table(p.q95)),
             )
         };
         s.push_str(&format!(
             "| `{}` | {} | {} | {} | {} | {} | {:.2} | {:.3} | {:.0} | {} | {} |\n",
             p.name,
             p.prior,
-            g(p.prior_sd),
+            numfmt::table(p.prior_sd),
             med,
             iv,
-            g(p.sd),
+            numfmt::table(p.sd),
             p.sd_ratio,
             p.rhat,
             p.ess,
-            p.truth.map_or("–".into(), g),
+            p.truth.map_or("–".into(), numfmt::table),
             verdict
         ));
     }
@@ -433,7 +425,7 @@ fn reruns_md(r: &BayesOutcome) -> String {
         "\n### Re-runs of the best posterior candidates\n\n| evaluation | parameters | emulated log L (± sd) | simulated log L |\n|---|---|---|---|\n",
     );
     for rr in &r.reruns {
-        let xs: Vec<String> = rr.params.iter().map(|v| g(*v)).collect();
+        let xs: Vec<String> = rr.params.iter().map(|v| numfmt::table(*v)).collect();
         s.push_str(&format!(
             "| {} | {} | {:.3} ± {:.3} | {} |\n",
             rr.index,

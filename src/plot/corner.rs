@@ -5,7 +5,9 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use crate::plot::{self, PlotError};
+use super::PlotError;
+use crate::numfmt::tick;
+use crate::plot;
 
 /// One parameter of the plot.
 pub struct CornerParam<'a> {
@@ -116,7 +118,7 @@ fn marginal(area: &plot::Area, pi: &CornerParam, draws: &[Vec<f64>], at: Panel) 
     mesh.disable_mesh()
         .y_labels(0)
         .x_labels(4)
-        .x_label_formatter(&|v| plot::fmt_num(*v))
+        .x_label_formatter(&|v| tick(*v))
         .label_style(plot::font(12.0));
     if at.bottom {
         mesh.x_desc(pi.name).axis_desc_style(plot::font(14.0));
@@ -166,8 +168,8 @@ fn pair(
     mesh.disable_mesh()
         .x_labels(4)
         .y_labels(4)
-        .x_label_formatter(&|v| plot::fmt_num(*v))
-        .y_label_formatter(&|v| plot::fmt_num(*v))
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
         .label_style(plot::font(12.0))
         .axis_desc_style(plot::font(14.0));
     if at.bottom {
