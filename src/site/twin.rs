@@ -1,0 +1,808 @@
+//! `granava observe`: runs a scene and writes its result as a synthetic observation site (a
+//! "twin"), with the outline traced from the simulated cells, optional seeded jitter of its
+//! vertices and noise on the deposit volume, and a `truth.toml` of what produced it.
+
+use std::path::{Component, Path, PathBuf};
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+
+use super::file::{AffectedBy, AffectedField, Site, SiteFile, VolumeCfg, ring_crossing};
+use super::{DEPOSIT_DEPTH_M, SITE_FILE, SiteError, TRUTH_FILE};
+use crate::config::{self, SceneFile};
+use crate::io::{self, IoError};
+use crate::measure;
+use crate::scene::Scene;
+use crate::solver::{self, Observer, Outcome, RunOptions};
+use crate::terrain::{GridGeom, Polygon};
+
+/// What `granava observe` asks for.
+#[derive(Clone, Debug)]
+pub struct TwinRequest<'a> {
+    /// The scene file to run.
+    pub scene: &'a Path,
+    /// The site folder to write.
+    pub out: &'a Path,
+    /// `--set` overrides of the scene, by dotted name.
+    pub overrides: &'a [(String, toml::Value)],
+    /// Seed of every random draw.
+    pub seed: u64,
+    /// Largest random move of an outline vertex (m); 0: the exact cell outline.
+    pub outline_jitter_m: f64,
+    /// Relative error R of the deposit volume: σ = R × volume, value perturbed by N(0, σ).
+    pub volume_error: Option<f64>,
+}
+
+/// What a twin holds, for the caller to report.
+#[derive(Clone, Debug)]
+pub struct TwinReport {
+    /// The `site.toml` written.
+    pub site_path: PathBuf,
+    /// Cells of the affected mask.
+    pub affected_cells: usize,
+    /// Their area (m²).
+    pub affected_area_m2: f64,
+    /// Cells of the deposit mask.
+    pub deposit_cells: usize,
+    /// Volume left on the ground at the end of the run (m³): deposited plus still flowing.
+    pub deposited_m3: f64,
+    /// The volume written as observed (perturbed when a volume error is asked for).
+    pub observed_volume_m3: f64,
+    /// Runout along the thalweg (m), when the scene has one.
+    pub runout_m: Option<f64>,
+    /// Centre of the affected cell furthest along the thalweg.
+    pub runout_point: Option<(f64, f64)>,
+}
+
+/// What the run left, as a twin observes it before any noise.
+struct Observed {
+    affected_by: AffectedBy,
+    /// Affected cells (peak field above the threshold, where the DEM has a value).
+    affected: Vec<bool>,
+    /// Cells whose final depth exceeds [`DEPOSIT_DEPTH_M`].
+    deposit: Vec<bool>,
+    affected_cells: usize,
+    deposit_cells: usize,
+    /// All material on the ground at the end (m³).
+    deposited_m3: f64,
+    runout_m: Option<f64>,
+    runout_point: Option<(f64, f64)>,
+}
+
+/// Runs the scene and writes a synthetic twin site into `req.out`: `affected.geojson`,
+/// `deposit.geojson` (when anything deposits), `truth.toml` and, last, `site.toml`. The site
+/// written is loaded back with [`Site::load`] before returning.
+///
+/// Affected: peak pressure above the scene's `output.pressure_threshold_kpa`; deposit: final
+/// depth above [`DEPOSIT_DEPTH_M`]; deposit volume: all material on the ground at the end
+/// (`Budget.deposited_m3 + Budget.flowing_m3`, matching the deposit outline); runout point: the
+/// centre of the affected cell furthest along the thalweg.
+pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport, SiteError> {
+    check_request(req)?;
+    let (sf, scene, outcome) = run_scene(req, obs)?;
+    let geom = &scene.dem.geom;
+    let observed = observe(req, &sf, &scene, &outcome)?;
+    let (affected, deposit) = outlines(req, geom, &observed);
+    let (value, sigma) = observed_volume(req, observed.deposited_m3);
+
+    let site_path = req.out.join(SITE_FILE);
+    write_outlines(req.out, geom, &affected, &deposit)?;
+    let scene_rel = relative_to(req.out, req.scene);
+    let friction = toml::Value::try_from(&sf.friction)
+        .map_err(|e| SiteError::Request(format!("cannot write the friction parameters: {e}")))?;
+    let head = site_header(req, &scene_rel, &friction, &observed);
+    let site = twin_site_file(
+        req,
+        &sf,
+        &scene_rel,
+        &observed,
+        !deposit.is_empty(),
+        value,
+        sigma,
+    );
+    let body = toml::to_string(&site)
+        .map_err(|e| SiteError::Request(format!("cannot write {}: {e}", site_path.display())))?;
+    let truth = truth_text(req, &scene_rel, friction, &observed, &outcome, value, geom)?;
+    io::write_bytes_atomic(&req.out.join(TRUTH_FILE), truth.as_bytes())?;
+    io::write_bytes_atomic(&site_path, format!("{head}{body}").as_bytes())?;
+
+    Site::load(&site_path)?;
+    Ok(TwinReport {
+        site_path,
+        affected_cells: observed.affected_cells,
+        affected_area_m2: observed.affected_cells as f64 * geom.cell_area(),
+        deposit_cells: observed.deposit_cells,
+        deposited_m3: observed.deposited_m3,
+        observed_volume_m3: value,
+        runout_m: observed.runout_m,
+        runout_point: observed.runout_point,
+    })
+}
+
+/// The jitter and the volume error are finite and ≥ 0.
+fn check_request(req: &TwinRequest) -> Result<(), SiteError> {
+    let x = req.outline_jitter_m;
+    if !(x.is_finite() && x >= 0.0) {
+        return Err(SiteError::Request(format!(
+            "--outline-jitter-m must be a distance ≥ 0 m, got {x}"
+        )));
+    }
+    if let Some(r) = req.volume_error
+        && !(r.is_finite() && r >= 0.0)
+    {
+        return Err(SiteError::Request(format!(
+            "--volume-error must be a relative error ≥ 0 (e.g. 0.1 for 10 %), got {r}"
+        )));
+    }
+    Ok(())
+}
+
+/// Loads the scene with the overrides, checks they keep its grid, and runs it.
+fn run_scene(
+    req: &TwinRequest,
+    obs: &mut dyn Observer,
+) -> Result<(SceneFile, Scene, Outcome), SiteError> {
+    let (sf, scene) = config::load_scene(req.scene, req.overrides)?;
+    if !req.overrides.is_empty() {
+        // The site file names the scene without overrides: its grid must be the same.
+        let (_, plain) = config::load_scene(req.scene, &[])?;
+        if !plain.dem.geom.same_grid(&scene.dem.geom) {
+            return Err(SiteError::Request(format!(
+                "the overrides change the grid of {}; a twin must lie on the scene's own DEM, so put terrain changes into a scene file of their own",
+                req.scene.display()
+            )));
+        }
+    }
+    let outcome =
+        solver::run(&scene, &RunOptions::default(), obs).map_err(|e| SiteError::Solver {
+            path: req.scene.to_path_buf(),
+            source: e,
+        })?;
+    Ok((sf, scene, outcome))
+}
+
+/// The affected and deposit cells of the run, the volume left on the ground and the runout;
+/// an error when nothing was affected.
+fn observe(
+    req: &TwinRequest,
+    sf: &SceneFile,
+    scene: &Scene,
+    outcome: &Outcome,
+) -> Result<Observed, SiteError> {
+    let geom = &scene.dem.geom;
+    let thr = sf.output.pressure_threshold_kpa;
+    let affected_by = AffectedBy {
+        field: AffectedField::PeakPressureKpa,
+        threshold: thr,
+    };
+    let finite: Vec<bool> = scene.dem.data.iter().map(|z| z.is_finite()).collect();
+    let affected: Vec<bool> = affected_by
+        .mask(outcome)
+        .into_iter()
+        .zip(&finite)
+        .map(|(a, b)| a && *b)
+        .collect();
+    let affected_cells = affected.iter().filter(|m| **m).count();
+    if affected_cells == 0 {
+        return Err(SiteError::Request(format!(
+            "{}: no cell's peak pressure exceeds output.pressure_threshold_kpa = {thr} kPa, so the run affected nothing and there is nothing to observe",
+            req.scene.display()
+        )));
+    }
+    let deposit: Vec<bool> = outcome
+        .final_depth
+        .iter()
+        .zip(&finite)
+        .map(|(h, f)| *h > DEPOSIT_DEPTH_M && *f)
+        .collect();
+    let deposit_cells = deposit.iter().filter(|m| **m).count();
+    // The deposit is all the material left on the ground at the end (what `final_depth` holds
+    // and `deposit.geojson` outlines): what the deposition process laid down plus what was
+    // still counted as flowing when the run stopped (`Budget.deposited_m3` alone is often a
+    // small part of it).
+    let deposited_m3 = outcome.budget.deposited_m3 + outcome.budget.flowing_m3;
+    let runout_m = measure::runout_m(scene, &affected);
+    let runout_point = match (&scene.thalweg_s, runout_m) {
+        (Some(s), Some(r)) => s
+            .iter()
+            .zip(&affected)
+            .position(|(sv, m)| *m && *sv == r)
+            .map(|c| geom.center(c % geom.ncols, c / geom.ncols)),
+        _ => None,
+    };
+    Ok(Observed {
+        affected_by,
+        affected,
+        deposit,
+        affected_cells,
+        deposit_cells,
+        deposited_m3,
+        runout_m,
+        runout_point,
+    })
+}
+
+/// The random stream `k` of a seed. Every random draw comes from the seed, one stream per
+/// purpose, so that asking for a volume error does not change the outline and the other way
+/// round.
+fn stream(seed: u64, k: u64) -> StdRng {
+    StdRng::seed_from_u64(seed ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
+/// The affected and deposit outlines, jittered when asked for (streams 1 and 2).
+fn outlines(
+    req: &TwinRequest,
+    geom: &GridGeom,
+    observed: &Observed,
+) -> (Vec<Polygon>, Vec<Polygon>) {
+    let mut affected = trace_mask(geom, &observed.affected);
+    let mut deposit = trace_mask(geom, &observed.deposit);
+    let x = req.outline_jitter_m;
+    if x > 0.0 {
+        jitter(&mut affected, x, geom, &mut stream(req.seed, 1));
+        jitter(&mut deposit, x, geom, &mut stream(req.seed, 2));
+    }
+    (affected, deposit)
+}
+
+/// The deposit volume written as observed and its σ (m³): the simulated one drawn from
+/// N(volume, R × volume) with a volume error R > 0 (stream 3), else exact with σ 0.
+fn observed_volume(req: &TwinRequest, deposited_m3: f64) -> (f64, f64) {
+    match req.volume_error {
+        Some(r) if r > 0.0 => {
+            let s = r * deposited_m3;
+            let z: f64 = StandardNormal.sample(&mut stream(req.seed, 3));
+            ((deposited_m3 + s * z).max(0.0), s)
+        }
+        _ => (deposited_m3, 0.0),
+    }
+}
+
+/// Creates the site folder, removes a stale `site.toml` and `deposit.geojson` (so that a failed
+/// or deposit-free twin leaves no old site behind) and writes the outlines.
+fn write_outlines(
+    out: &Path,
+    geom: &GridGeom,
+    affected: &[Polygon],
+    deposit: &[Polygon],
+) -> Result<(), SiteError> {
+    std::fs::create_dir_all(out).map_err(|e| IoError::Io {
+        path: out.to_path_buf(),
+        action: "create the site folder",
+        source: e,
+    })?;
+    for stale in [out.join(SITE_FILE), out.join("deposit.geojson")] {
+        if stale.exists() {
+            std::fs::remove_file(&stale).map_err(|e| IoError::Io {
+                path: stale.clone(),
+                action: "remove the old file",
+                source: e,
+            })?;
+        }
+    }
+    let crs = geom.crs_wkt.as_deref();
+    io::write_polygons_geojson(&out.join("affected.geojson"), affected, crs)?;
+    if !deposit.is_empty() {
+        io::write_polygons_geojson(&out.join("deposit.geojson"), deposit, crs)?;
+    }
+    Ok(())
+}
+
+/// The overrides as `key=value`, in the order given.
+fn override_texts(req: &TwinRequest) -> Vec<String> {
+    req.overrides
+        .iter()
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect()
+}
+
+/// The comment block at the top of `site.toml`: how the twin was made, the parameters and
+/// overrides that produced it, and what it counts.
+fn site_header(
+    req: &TwinRequest,
+    scene_rel: &str,
+    friction: &toml::Value,
+    observed: &Observed,
+) -> String {
+    let x = req.outline_jitter_m;
+    let mut params = Vec::new();
+    flatten("friction", friction, &mut params);
+    let set_text = override_texts(req);
+    let mut head = String::new();
+    head.push_str(&format!(
+        "# Synthetic twin of the scene {scene_rel}, made by {}:\n",
+        crate::VERSION_LINE
+    ));
+    head.push_str(&format!(
+        "#   granava observe SCENE --out SITE --seed {}{}{}{}\n",
+        req.seed,
+        if x > 0.0 {
+            format!(" --outline-jitter-m {x}")
+        } else {
+            String::new()
+        },
+        req.volume_error
+            .map_or(String::new(), |r| format!(" --volume-error {r}")),
+        set_text
+            .iter()
+            .map(|s| format!(" --set {s}"))
+            .collect::<String>()
+    ));
+    head.push_str(
+        "# Parameters that produced it (the scene's resolved values, overrides applied):\n",
+    );
+    for (k, v) in &params {
+        head.push_str(&format!("#   {k} = {v}\n"));
+    }
+    if set_text.is_empty() {
+        head.push_str("# Overrides: none (the scene's own parameters).\n");
+    } else {
+        head.push_str("# Overrides:\n");
+        for s in &set_text {
+            head.push_str(&format!("#   {s}\n"));
+        }
+    }
+    let (thr, affected_cells, deposit_cells, deposited) = (
+        observed.affected_by.threshold,
+        observed.affected_cells,
+        observed.deposit_cells,
+        observed.deposited_m3,
+    );
+    head.push_str(&format!(
+        "# Truth (for checking a calibration): {TRUTH_FILE}. Affected: peak pressure > {thr} kPa \
+         ({affected_cells} cells); deposit: final depth > {DEPOSIT_DEPTH_M} m ({deposit_cells} cells); \
+         simulated deposit volume (deposited + flowing at the end) {deposited:.6e} m³.\n\n"
+    ));
+    head
+}
+
+/// The twin's site file: the outlines written, the runout point, the observed volume.
+fn twin_site_file(
+    req: &TwinRequest,
+    sf: &SceneFile,
+    scene_rel: &str,
+    observed: &Observed,
+    has_deposit: bool,
+    value_m3: f64,
+    sigma_m3: f64,
+) -> SiteFile {
+    let scene_name = sf.name.clone().unwrap_or_else(|| {
+        req.scene
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "scene".into())
+    });
+    SiteFile {
+        name: format!("{scene_name} (synthetic twin)"),
+        scene: PathBuf::from(scene_rel),
+        affected: Some(PathBuf::from("affected.geojson")),
+        deposit: has_deposit.then(|| PathBuf::from("deposit.geojson")),
+        domain: None,
+        runout_points: observed.runout_point.iter().map(|&(x, y)| [x, y]).collect(),
+        notes: Some(format!(
+            "synthetic twin: granava observe, seed {}, outline jitter {} m, volume error {}",
+            req.seed,
+            req.outline_jitter_m,
+            req.volume_error.map_or("none".into(), |r| format!("{r}"))
+        )),
+        deposit_volume: Some(VolumeCfg {
+            value_m3: Some(value_m3),
+            sigma_m3: Some(sigma_m3),
+            min_m3: None,
+            max_m3: None,
+        }),
+        affected_by: observed.affected_by,
+        front_positions: Vec::new(),
+        flow_volumes: Vec::new(),
+    }
+}
+
+/// `truth.toml`: what produced the twin (scene, seed, noise, overrides, resolved friction) and
+/// what the run gave, for tests of calibration.
+fn truth_text(
+    req: &TwinRequest,
+    scene_rel: &str,
+    friction: toml::Value,
+    observed: &Observed,
+    outcome: &Outcome,
+    observed_volume_m3: f64,
+    geom: &GridGeom,
+) -> Result<String, SiteError> {
+    let mut truth = toml::Table::new();
+    truth.insert("scene".into(), scene_rel.into());
+    truth.insert(
+        "seed".into(),
+        match i64::try_from(req.seed) {
+            Ok(s) => toml::Value::Integer(s),
+            // TOML integers are i64; a larger seed is kept exactly as text.
+            Err(_) => toml::Value::String(req.seed.to_string()),
+        },
+    );
+    truth.insert("outline_jitter_m".into(), req.outline_jitter_m.into());
+    if let Some(r) = req.volume_error {
+        truth.insert("volume_error".into(), r.into());
+    }
+    let mut ov = toml::Table::new();
+    for (k, v) in req.overrides {
+        ov.insert(k.clone(), v.clone());
+    }
+    truth.insert("overrides".into(), toml::Value::Table(ov));
+    truth.insert("friction".into(), friction);
+    let mut oc = toml::Table::new();
+    oc.insert("deposit_volume_m3".into(), observed.deposited_m3.into());
+    oc.insert("deposited_m3".into(), outcome.budget.deposited_m3.into());
+    oc.insert("flowing_at_end_m3".into(), outcome.budget.flowing_m3.into());
+    oc.insert(
+        "stop_reason".into(),
+        format!("{:?}", outcome.stop_reason).into(),
+    );
+    oc.insert("observed_volume_m3".into(), observed_volume_m3.into());
+    let affected_cells = observed.affected_cells;
+    oc.insert("affected_cells".into(), (affected_cells as i64).into());
+    oc.insert(
+        "affected_area_m2".into(),
+        (affected_cells as f64 * geom.cell_area()).into(),
+    );
+    oc.insert(
+        "deposit_cells".into(),
+        (observed.deposit_cells as i64).into(),
+    );
+    if let Some(r) = observed.runout_m {
+        oc.insert("runout_m".into(), r.into());
+    }
+    truth.insert("outcome".into(), toml::Value::Table(oc));
+    Ok(format!(
+        "# The truth behind the synthetic twin in this folder: the overrides applied to the scene \
+         and the resolved friction parameters of the run, for tests of calibration.\n{}",
+        toml::to_string(&truth)
+            .map_err(|e| SiteError::Request(format!("cannot write {TRUTH_FILE}: {e}")))?
+    ))
+}
+
+/// `to` relative to the directory `dir` (both made absolute; symlinks resolved where they
+/// exist), with `/` separators so the file reads the same everywhere.
+fn relative_to(dir: &Path, to: &Path) -> String {
+    let full = |p: &Path| {
+        p.canonicalize()
+            .or_else(|_| std::path::absolute(p))
+            .unwrap_or_else(|_| p.to_path_buf())
+    };
+    let (d, t) = (full(dir), full(to));
+    let dc: Vec<Component> = d.components().collect();
+    let tc: Vec<Component> = t.components().collect();
+    let common = dc.iter().zip(&tc).take_while(|(a, b)| a == b).count();
+    if common == 0 {
+        return t.to_string_lossy().into_owned();
+    }
+    let mut parts: Vec<String> = vec!["..".into(); dc.len() - common];
+    parts.extend(
+        tc[common..]
+            .iter()
+            .map(|c| c.as_os_str().to_string_lossy().into_owned()),
+    );
+    parts.join("/")
+}
+
+/// Flattens a TOML value into `prefix.key = value` lines.
+fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, String)>) {
+    match v {
+        toml::Value::Table(t) => {
+            for (k, x) in t {
+                flatten(&format!("{prefix}.{k}"), x, out);
+            }
+        }
+        other => out.push((prefix.to_string(), other.to_string())),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Outlines of a mask
+
+/// Traces the cell-boundary outline of a mask into polygons (outer rings counter-clockwise,
+/// holes clockwise, in map coordinates, vertices only at corners). Cells that meet only at a
+/// corner belong to different rings (4-connectivity), so `rasterize(geom, &trace_mask(..))`
+/// gives back the mask exactly.
+pub fn trace_mask(geom: &GridGeom, mask: &[bool]) -> Vec<Polygon> {
+    if mask.len() != geom.len() || geom.is_empty() {
+        return Vec::new();
+    }
+    let corners = Corners {
+        geom,
+        nv: geom.ncols + 1,
+    };
+    let (edges, n_edges) = boundary_edges(&corners, mask);
+    let mut used = vec![0u8; edges.len()];
+    let mut rings = Vec::new();
+    for v0 in 0..edges.len() {
+        for d0 in 0..4u8 {
+            if edges[v0] & (1 << d0) == 0 || used[v0] & (1 << d0) != 0 {
+                continue;
+            }
+            let pts = walk_ring(&corners, &edges, &mut used, (v0, d0), n_edges);
+            if pts.len() >= 4 {
+                rings.push(TracedRing {
+                    area: signed_area(&pts),
+                    pts,
+                    inside: corners.left_cell(v0, d0),
+                });
+            }
+        }
+    }
+    nest_holes(rings)
+}
+
+/// The corner lattice of a grid: vertex `v = j·(ncols + 1) + i` is the lower-left corner of
+/// cell (i, j); direction `d` is 0 E, 1 N, 2 W, 3 S.
+struct Corners<'a> {
+    geom: &'a GridGeom,
+    /// Vertices per row (ncols + 1).
+    nv: usize,
+}
+
+impl Corners<'_> {
+    fn id(&self, i: usize, j: usize) -> usize {
+        j * self.nv + i
+    }
+
+    /// The vertex one step from `v` in direction `d`.
+    fn step(&self, v: usize, d: u8) -> usize {
+        match d {
+            0 => v + 1,
+            1 => v + self.nv,
+            2 => v - 1,
+            _ => v - self.nv,
+        }
+    }
+
+    /// Map coordinates of vertex `v`.
+    fn xy(&self, v: usize) -> (f64, f64) {
+        let g = self.geom;
+        (
+            g.x_min + (v % self.nv) as f64 * g.cell,
+            g.y_min + (v / self.nv) as f64 * g.cell,
+        )
+    }
+
+    /// The centre of the cell on the left of edge (v, d).
+    fn left_cell(&self, v: usize, d: u8) -> (f64, f64) {
+        let g = self.geom;
+        let (vi, vj) = ((v % self.nv) as f64, (v / self.nv) as f64);
+        let (ci, cj) = match d {
+            0 => (vi, vj),
+            1 => (vi - 1.0, vj),
+            2 => (vi - 1.0, vj - 1.0),
+            _ => (vi, vj - 1.0),
+        };
+        (g.x_min + (ci + 0.5) * g.cell, g.y_min + (cj + 0.5) * g.cell)
+    }
+}
+
+/// Outgoing boundary edges per vertex (bit d for direction d), each with the inside cell on its
+/// left, and how many there are.
+fn boundary_edges(corners: &Corners, mask: &[bool]) -> (Vec<u8>, usize) {
+    let (nc, nr) = (corners.geom.ncols, corners.geom.nrows);
+    let inside = |i: isize, j: isize| {
+        i >= 0
+            && j >= 0
+            && (i as usize) < nc
+            && (j as usize) < nr
+            && mask[j as usize * nc + i as usize]
+    };
+    let mut edges = vec![0u8; corners.nv * (nr + 1)];
+    let mut n_edges = 0usize;
+    for j in 0..nr {
+        for i in 0..nc {
+            if !mask[j * nc + i] {
+                continue;
+            }
+            let (ii, jj) = (i as isize, j as isize);
+            for (nb, v, d) in [
+                (inside(ii, jj - 1), corners.id(i, j), 0u8),
+                (inside(ii + 1, jj), corners.id(i + 1, j), 1),
+                (inside(ii, jj + 1), corners.id(i + 1, j + 1), 2),
+                (inside(ii - 1, jj), corners.id(i, j + 1), 3),
+            ] {
+                if !nb {
+                    edges[v] |= 1 << d;
+                    n_edges += 1;
+                }
+            }
+        }
+    }
+    (edges, n_edges)
+}
+
+/// Follows the boundary from edge `start` until it closes, marking the edges walked in `used`,
+/// and returns the ring's corners (where it turns). At most `n_edges` + 1 steps, so a broken
+/// boundary cannot loop for ever.
+fn walk_ring(
+    corners: &Corners,
+    edges: &[u8],
+    used: &mut [u8],
+    start: (usize, u8),
+    n_edges: usize,
+) -> Vec<(f64, f64)> {
+    let mut pts = Vec::new();
+    let (mut v, mut d) = start;
+    for _ in 0..=n_edges {
+        used[v] |= 1 << d;
+        let w = corners.step(v, d);
+        // Prefer the left turn at a corner shared by two diagonal cells.
+        let Some(nd) = [(d + 1) % 4, d, (d + 3) % 4]
+            .into_iter()
+            .find(|c| edges[w] & (1 << c) != 0)
+        else {
+            break;
+        };
+        if nd != d {
+            pts.push(corners.xy(w));
+        }
+        (v, d) = (w, nd);
+        if (v, d) == start {
+            break;
+        }
+    }
+    pts
+}
+
+/// Signed area of a ring (shoelace): positive counter-clockwise.
+fn signed_area(pts: &[(f64, f64)]) -> f64 {
+    let n = pts.len();
+    let a2: f64 = (0..n)
+        .map(|k| {
+            let ((x0, y0), (x1, y1)) = (pts[k], pts[(k + 1) % n]);
+            x0 * y1 - x1 * y0
+        })
+        .sum();
+    a2 / 2.0
+}
+
+/// A traced ring with its signed area and a point inside the mask next to it.
+struct TracedRing {
+    pts: Vec<(f64, f64)>,
+    area: f64,
+    inside: (f64, f64),
+}
+
+/// Polygons from traced rings: each counter-clockwise ring is an outer ring, each clockwise one
+/// a hole of the smallest outer ring around a mask point next to it.
+fn nest_holes(rings: Vec<TracedRing>) -> Vec<Polygon> {
+    let mut polys: Vec<Polygon> = Vec::new();
+    let mut areas = Vec::new();
+    let mut holes = Vec::new();
+    for r in rings {
+        if r.area > 0.0 {
+            polys.push(Polygon { rings: vec![r.pts] });
+            areas.push(r.area);
+        } else {
+            holes.push((r.pts, r.inside));
+        }
+    }
+    for (h, (x, y)) in holes {
+        let parent = (0..polys.len())
+            .filter(|&k| {
+                Polygon {
+                    rings: vec![polys[k].rings[0].clone()],
+                }
+                .contains(x, y)
+            })
+            .min_by(|&a, &b| areas[a].total_cmp(&areas[b]));
+        if let Some(k) = parent {
+            polys[k].rings.push(h);
+        }
+    }
+    polys
+}
+
+/// Moves every vertex by a random offset of up to `r_max` m (uniform over the disc), kept in
+/// the DEM extent. A ring whose draw would cross itself is drawn again (up to 50 times, the
+/// last ten with a shrinking radius); it stays as it was if none works.
+fn jitter(polys: &mut [Polygon], r_max: f64, geom: &GridGeom, rng: &mut StdRng) {
+    for p in polys {
+        for ring in &mut p.rings {
+            let orig = ring.clone();
+            for attempt in 0..50 {
+                let r = if attempt < 40 {
+                    r_max
+                } else {
+                    r_max * 0.5f64.powi(attempt - 39)
+                };
+                let cand: Vec<(f64, f64)> = orig
+                    .iter()
+                    .map(|&(x, y)| {
+                        let th = std::f64::consts::TAU * rng.random::<f64>();
+                        let rr = r * rng.random::<f64>().sqrt();
+                        (
+                            (x + rr * th.cos()).clamp(geom.x_min, geom.x_max()),
+                            (y + rr * th.sin()).clamp(geom.y_min, geom.y_max()),
+                        )
+                    })
+                    .collect();
+                let area = Polygon {
+                    rings: vec![cand.clone()],
+                }
+                .area();
+                if area > 0.0 && ring_crossing(&cand).is_none() {
+                    *ring = cand;
+                    break;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::terrain::rasterize;
+
+    /// Masks from a small linear congruential generator: blobs, holes, diagonal contacts.
+    fn masks() -> Vec<(GridGeom, Vec<bool>)> {
+        let mut out = Vec::new();
+        let mut s: u64 = 12345;
+        for k in 0..60 {
+            let (nc, nr) = (3 + k % 9, 2 + (k * 7) % 11);
+            let g = GridGeom::new(nc, nr, 1000.0 + k as f64, -50.0, 2.5);
+            let m = (0..nc * nr)
+                .map(|_| {
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    (s >> 33) % 100 < 45 + (k as u64 % 3) * 10
+                })
+                .collect();
+            out.push((g, m));
+        }
+        // A ring with a hole, closed only diagonally at one corner, and an island in a hole.
+        let g = GridGeom::new(5, 5, 0.0, 0.0, 1.0);
+        #[rustfmt::skip]
+        let m = [
+            1, 1, 1, 1, 0,
+            1, 0, 0, 1, 0,
+            1, 0, 1, 0, 1,
+            1, 0, 0, 1, 0,
+            1, 1, 1, 1, 0,
+        ];
+        out.push((g, m.iter().map(|v| *v == 1).collect()));
+        let g = GridGeom::new(2, 2, 0.0, 0.0, 1.0);
+        out.push((g, vec![true, false, false, true]));
+        out
+    }
+
+    #[test]
+    fn traced_outline_rasterises_back_to_the_mask() {
+        for (g, m) in masks() {
+            let polys = trace_mask(&g, &m);
+            assert_eq!(rasterize(&g, &polys), m, "{g:?}");
+            for p in &polys {
+                for r in &p.rings {
+                    assert!(ring_crossing(r).is_none(), "{r:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn square_with_hole() {
+        let g = GridGeom::new(3, 3, 0.0, 0.0, 1.0);
+        let mut m = vec![true; 9];
+        m[4] = false;
+        let p = trace_mask(&g, &m);
+        assert_eq!(p.len(), 1);
+        assert_eq!(p[0].rings.len(), 2);
+        assert_eq!(p[0].rings[0].len(), 4);
+        assert!((p[0].area() - 8.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn relative_paths() {
+        let d = tempfile::tempdir().unwrap();
+        let a = d.path().join("observations/x");
+        std::fs::create_dir_all(&a).unwrap();
+        std::fs::create_dir_all(d.path().join("configs")).unwrap();
+        let s = d.path().join("configs/s.toml");
+        std::fs::write(&s, "").unwrap();
+        assert_eq!(relative_to(&a, &s), "../../configs/s.toml");
+    }
+}
