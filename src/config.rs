@@ -337,7 +337,47 @@ impl SceneFile {
     /// Reads the files the scene names and builds the arrays the solver runs on.
     pub fn resolve(&self, path: &Path) -> Result<Scene, ConfigError> {
         self.check_physics(path)?;
-        let rho = self.material.density_kg_m3;
+        self.check_output(path)?;
+        let (dem, default_thalweg) = self.terrain_raster(path)?;
+        let polys = self.release_polygons(path, &dem)?;
+        let (release_depth, outline) = burn_release(path, &dem, &polys)?;
+        let inflow = match &self.release.inflow {
+            None => None,
+            Some(c) => Some(self.inflow(path, &dem, c)?),
+        };
+        if polys.is_empty() && inflow.is_none() {
+            return Err(FileError::invalid(
+                path,
+                "release: nothing is released; give `areas`, `polygon` or `inflow`",
+            )
+            .into());
+        }
+        let erodible_depth = self.erodible(path, &dem)?;
+        let thalweg = self.thalweg(path, &dem, default_thalweg)?;
+        let o = &self.output;
+        let thalweg_s = thalweg
+            .as_ref()
+            .map(|l| thalweg_coordinates(&dem, l, o.corridor_half_width_m));
+        Ok(Scene {
+            dem,
+            release_depth,
+            release_outline: outline,
+            inflow,
+            erodible_depth,
+            friction: self.friction.clone(),
+            numerics: self.numerics.clone(),
+            density_kg_m3: self.material.density_kg_m3,
+            thalweg,
+            thalweg_s,
+            front_depth_m: o.front_depth_m,
+            snow: self.snow.clone(),
+            erosion: self.erosion.clone(),
+            deposition: self.deposition.clone(),
+        })
+    }
+
+    /// Checks the output section's thresholds and snapshot times.
+    fn check_output(&self, path: &Path) -> Result<(), ConfigError> {
         let o = &self.output;
         for (k, v) in [
             ("output.pressure_threshold_kpa", o.pressure_threshold_kpa),
@@ -357,14 +397,17 @@ impl SceneFile {
             )
             .into());
         }
-        let (dem, default_thalweg) = self.terrain_raster(path)?;
-        let geom = dem.geom.clone();
-        let n = geom.len();
+        Ok(())
+    }
 
-        // Release polygons.
+    /// The release polygons (from a file or inline), each with its thickness and a name for
+    /// error messages.
+    fn release_polygons(
+        &self,
+        path: &Path,
+        dem: &Raster<f64>,
+    ) -> Result<Vec<(Polygon, f64, String)>, ConfigError> {
         let r = &self.release;
-        let mut release_depth = vec![0.0; n];
-        let mut outline = Vec::new();
         let mut polys: Vec<(Polygon, f64, String)> = Vec::new();
         if r.areas.is_some() && r.polygon.is_some() {
             return Err(FileError::invalid(
@@ -387,7 +430,7 @@ impl SceneFile {
                 .into());
             }
             let layer = io::read_polygons(areas, attr)?;
-            check_crs(path, &dem, areas, layer.crs_wkt.as_deref())?;
+            check_crs(path, dem, areas, layer.crs_wkt.as_deref())?;
             for (k, p) in layer.polygons.into_iter().enumerate() {
                 let th = match r.thickness_m {
                     Some(t) => t,
@@ -412,68 +455,18 @@ impl SceneFile {
                 "release.polygon".into(),
             ));
         }
-        for (p, th, what) in &polys {
-            if !(th.is_finite() && *th >= 0.0) {
-                return Err(FileError::invalid(
-                    path,
-                    format!(
-                        "release thickness of {what} is {th} m; it must be ≥ 0 (slope-normal, m)"
-                    ),
-                )
-                .into());
-            }
-            let mask = rasterize(&geom, std::slice::from_ref(p));
-            let mut cells = 0usize;
-            let mut nodata = 0usize;
-            for (c, inside) in mask.iter().enumerate() {
-                if *inside {
-                    if dem.data[c].is_finite() {
-                        cells += 1;
-                        release_depth[c] = *th;
-                    } else {
-                        nodata += 1;
-                    }
-                }
-            }
-            if nodata > 0 {
-                return Err(FileError::invalid(
-                    path,
-                    format!(
-                        "release {what} covers {nodata} NODATA cells of the DEM; move it onto the terrain or fill the DEM"
-                    ),
-                ).into());
-            }
-            if cells == 0 {
-                let (x0, y0, x1, y1) = p.bbox().unwrap_or_default();
-                return Err(FileError::invalid(
-                    path,
-                    format!(
-                        "release {what} (x {x0:.1}..{x1:.1}, y {y0:.1}..{y1:.1}) covers no cell of the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check its coordinates and CRS",
-                        geom.x_min,
-                        geom.x_max(),
-                        geom.y_min,
-                        geom.y_max()
-                    ),
-                ).into());
-            }
-            outline.push(p.clone());
-        }
+        Ok(polys)
+    }
 
-        // Inflow hydrograph.
-        let inflow = match &r.inflow {
-            None => None,
-            Some(c) => Some(self.inflow(path, &dem, c)?),
-        };
-        if polys.is_empty() && inflow.is_none() {
-            return Err(FileError::invalid(
-                path,
-                "release: nothing is released; give `areas`, `polygon` or `inflow`",
-            )
-            .into());
-        }
-
-        let erodible_depth = self.erodible(path, &dem)?;
-
+    /// The profile line: from `output.thalweg` (a file), `output.thalweg_line`, or the
+    /// terrain's own; at least two distinct points.
+    fn thalweg(
+        &self,
+        path: &Path,
+        dem: &Raster<f64>,
+        default_thalweg: Option<Polyline>,
+    ) -> Result<Option<Polyline>, ConfigError> {
+        let o = &self.output;
         let thalweg = match (&o.thalweg, &o.thalweg_line) {
             (Some(_), Some(_)) => {
                 return Err(FileError::invalid(
@@ -484,7 +477,7 @@ impl SceneFile {
             }
             (Some(f), None) => {
                 let (lines, crs) = io::read_lines(f)?;
-                check_crs(path, &dem, f, crs.as_deref())?;
+                check_crs(path, dem, f, crs.as_deref())?;
                 let l = lines.into_iter().next().ok_or_else(|| {
                     FileError::invalid(
                         path,
@@ -507,25 +500,7 @@ impl SceneFile {
             )
             .into());
         }
-        let thalweg_s = thalweg
-            .as_ref()
-            .map(|l| thalweg_coordinates(&dem, l, o.corridor_half_width_m));
-        Ok(Scene {
-            dem,
-            release_depth,
-            release_outline: outline,
-            inflow,
-            erodible_depth,
-            friction: self.friction.clone(),
-            numerics: self.numerics.clone(),
-            density_kg_m3: rho,
-            thalweg,
-            thalweg_s,
-            front_depth_m: o.front_depth_m,
-            snow: self.snow.clone(),
-            erosion: self.erosion.clone(),
-            deposition: self.deposition.clone(),
-        })
+        Ok(thalweg)
     }
 
     fn terrain_raster(&self, path: &Path) -> Result<(Raster<f64>, Option<Polyline>), ConfigError> {
@@ -731,6 +706,62 @@ impl SceneFile {
         }
         Ok(out)
     }
+}
+/// Rasterises the release polygons in order into the release depth and outline, refusing a
+/// negative thickness, a polygon on NODATA cells and one that covers no cell.
+fn burn_release(
+    path: &Path,
+    dem: &Raster<f64>,
+    polys: &[(Polygon, f64, String)],
+) -> Result<(Vec<f64>, Vec<Polygon>), ConfigError> {
+    let geom = &dem.geom;
+    let mut release_depth = vec![0.0; geom.len()];
+    let mut outline = Vec::new();
+    for (p, th, what) in polys {
+        if !(th.is_finite() && *th >= 0.0) {
+            return Err(FileError::invalid(
+                path,
+                format!("release thickness of {what} is {th} m; it must be ≥ 0 (slope-normal, m)"),
+            )
+            .into());
+        }
+        let mask = rasterize(geom, std::slice::from_ref(p));
+        let mut cells = 0usize;
+        let mut nodata = 0usize;
+        for (c, inside) in mask.iter().enumerate() {
+            if *inside {
+                if dem.data[c].is_finite() {
+                    cells += 1;
+                    release_depth[c] = *th;
+                } else {
+                    nodata += 1;
+                }
+            }
+        }
+        if nodata > 0 {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "release {what} covers {nodata} NODATA cells of the DEM; move it onto the terrain or fill the DEM"
+                ),
+            ).into());
+        }
+        if cells == 0 {
+            let (x0, y0, x1, y1) = p.bbox().unwrap_or_default();
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "release {what} (x {x0:.1}..{x1:.1}, y {y0:.1}..{y1:.1}) covers no cell of the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check its coordinates and CRS",
+                    geom.x_min,
+                    geom.x_max(),
+                    geom.y_min,
+                    geom.y_max()
+                ),
+            ).into());
+        }
+        outline.push(p.clone());
+    }
+    Ok((release_depth, outline))
 }
 
 fn check_crs(

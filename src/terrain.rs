@@ -194,15 +194,6 @@ pub struct SyntheticError(pub String);
 impl Synthetic {
     /// Sample the terrain on its own grid (origin at 0, 0; y centred on 0).
     pub fn build(&self) -> Result<Raster<f64>, SyntheticError> {
-        let pos = |name: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(SyntheticError(format!(
-                    "`{name}` must be a positive number of metres, got {v}"
-                )))
-            }
-        };
         match *self {
             Synthetic::InclinedPlane {
                 slope_deg,
@@ -211,43 +202,14 @@ impl Synthetic {
                 width_m,
                 cell_m,
                 transition_radius_m,
-            } => {
-                if !(slope_deg > 0.0 && slope_deg < 80.0) {
-                    return Err(SyntheticError(format!(
-                        "`slope_deg` must be in (0, 80), got {slope_deg}"
-                    )));
-                }
-                pos("length_m", length_m)?;
-                pos("width_m", width_m)?;
-                pos("cell_m", cell_m)?;
-                if !(runout_m >= 0.0) || !(transition_radius_m >= 0.0) {
-                    return Err(SyntheticError(
-                        "`runout_m` and `transition_radius_m` must be ≥ 0".into(),
-                    ));
-                }
-                let t = slope_deg.to_radians().tan();
-                let th = slope_deg.to_radians();
-                // Horizontal extent of the slope; the circular fillet is tangent to both lines.
-                let lx = length_m * th.cos();
-                let r = transition_radius_m;
-                let half = r * (th / 2.0).tan(); // tangent length of the fillet
-                let drop = lx * t;
-                let geom = grid(lx + runout_m, width_m, cell_m, false);
-                Ok(sample(geom, |x, _y| {
-                    // Piecewise: plane z = drop − t·x until the fillet, flat 0 after.
-                    let xa = lx - half * th.cos();
-                    let xb = lx + half;
-                    if r > 0.0 && x > xa && x < xb {
-                        // Circle centre at (xb, r); z = r − sqrt(r² − (x − xb)²).
-                        let dx = x - xb;
-                        r - (r * r - dx * dx).max(0.0).sqrt()
-                    } else if x <= lx {
-                        drop - t * x
-                    } else {
-                        0.0
-                    }
-                }))
-            }
+            } => inclined_plane(
+                slope_deg,
+                length_m,
+                runout_m,
+                width_m,
+                cell_m,
+                transition_radius_m,
+            ),
             Synthetic::ParabolicChannel {
                 drop_m,
                 length_m,
@@ -256,44 +218,21 @@ impl Synthetic {
                 channel_width_m,
                 channel_depth_m,
                 cell_m,
-            } => {
-                pos("drop_m", drop_m)?;
-                pos("length_m", length_m)?;
-                pos("width_m", width_m)?;
-                pos("cell_m", cell_m)?;
-                pos("channel_width_m", channel_width_m)?;
-                if !(channel_depth_m >= 0.0) || !(runout_m >= 0.0) {
-                    return Err(SyntheticError(
-                        "`channel_depth_m` and `runout_m` must be ≥ 0".into(),
-                    ));
-                }
-                let geom = grid(length_m + runout_m, width_m, cell_m, false);
-                let half_w = channel_width_m / 2.0;
-                Ok(sample(geom, |x, y| {
-                    let s = (1.0 - x / length_m).max(0.0);
-                    let along = drop_m * s * s;
-                    let q = (y / half_w).clamp(-1.0, 1.0);
-                    // The channel fades out on the runout so the deposit can spread.
-                    let fade = s.max(0.0).sqrt();
-                    along + channel_depth_m * fade * (q * q - 1.0)
-                }))
-            }
+            } => parabolic_channel(
+                drop_m,
+                length_m,
+                runout_m,
+                width_m,
+                channel_width_m,
+                channel_depth_m,
+                cell_m,
+            ),
             Synthetic::Bowl {
                 radius_m,
                 depth_m,
                 size_m,
                 cell_m,
-            } => {
-                pos("radius_m", radius_m)?;
-                pos("depth_m", depth_m)?;
-                pos("size_m", size_m)?;
-                pos("cell_m", cell_m)?;
-                let geom = grid(size_m, size_m, cell_m, true);
-                Ok(sample(geom, |x, y| {
-                    let r = (x * x + y * y).sqrt().min(radius_m) / radius_m;
-                    depth_m * r * r
-                }))
-            }
+            } => bowl(radius_m, depth_m, size_m, cell_m),
             Synthetic::Profile {
                 top_elevation_m,
                 ref segments,
@@ -302,60 +241,194 @@ impl Synthetic {
                 channel_width_m,
                 channel_depth_m,
                 cell_m,
-            } => {
-                pos("width_m", width_m)?;
-                pos("cell_m", cell_m)?;
-                pos("channel_width_m", channel_width_m)?;
-                if !(channel_depth_m >= 0.0 && transition_m >= 0.0 && top_elevation_m.is_finite()) {
-                    return Err(SyntheticError(
-                        "`channel_depth_m` and `transition_m` must be ≥ 0".into(),
-                    ));
-                }
-                if segments.is_empty() {
-                    return Err(SyntheticError(
-                        "`segments` must list at least one reach".into(),
-                    ));
-                }
-                // Break points (horizontal x, z) of the long profile.
-                let mut pts = vec![(0.0, top_elevation_m)];
-                for (k, sg) in segments.iter().enumerate() {
-                    if !(sg.length_m > 0.0 && sg.slope_deg >= 0.0 && sg.slope_deg < 80.0) {
-                        return Err(SyntheticError(format!(
-                            "segment {k}: length_m must be > 0 and slope_deg in [0, 80), got {} m at {}°",
-                            sg.length_m, sg.slope_deg
-                        )));
-                    }
-                    let th = sg.slope_deg.to_radians();
-                    let (x0, z0) = pts[pts.len() - 1];
-                    pts.push((x0 + sg.length_m * th.cos(), z0 - sg.length_m * th.sin()));
-                }
-                let lx = pts[pts.len() - 1].0;
-                let geom = grid(lx, width_m, cell_m, false);
-                let half_w = channel_width_m / 2.0;
-                let zline = |x: f64| -> f64 {
-                    let k = pts.partition_point(|p| p.0 <= x).clamp(1, pts.len() - 1);
-                    let ((xa, za), (xb, zb)) = (pts[k - 1], pts[k]);
-                    za + (zb - za) * ((x - xa) / (xb - xa)).clamp(0.0, 1.0)
-                };
-                // Smooth the kinks by averaging the polyline over a window of `transition_m`:
-                // a parabolic fillet between reaches, exact slopes away from them.
-                let w = transition_m;
-                let n_avg = 16;
-                Ok(sample(geom, |x, y| {
-                    let along = if w > 0.0 {
-                        (0..n_avg)
-                            .map(|m| zline(x + w * ((m as f64 + 0.5) / n_avg as f64 - 0.5)))
-                            .sum::<f64>()
-                            / n_avg as f64
-                    } else {
-                        zline(x)
-                    };
-                    let q = (y / half_w).clamp(-1.0, 1.0);
-                    along + channel_depth_m * (q * q - 1.0)
-                }))
-            }
+            } => profile(
+                top_elevation_m,
+                segments,
+                transition_m,
+                width_m,
+                channel_width_m,
+                channel_depth_m,
+                cell_m,
+            ),
         }
     }
+}
+
+/// Refuses a length that is not a positive number of metres.
+fn positive_m(name: &str, v: f64) -> Result<(), SyntheticError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(SyntheticError(format!(
+            "`{name}` must be a positive number of metres, got {v}"
+        )))
+    }
+}
+
+/// [`Synthetic::InclinedPlane`].
+fn inclined_plane(
+    slope_deg: f64,
+    length_m: f64,
+    runout_m: f64,
+    width_m: f64,
+    cell_m: f64,
+    transition_radius_m: f64,
+) -> Result<Raster<f64>, SyntheticError> {
+    if !(slope_deg > 0.0 && slope_deg < 80.0) {
+        return Err(SyntheticError(format!(
+            "`slope_deg` must be in (0, 80), got {slope_deg}"
+        )));
+    }
+    positive_m("length_m", length_m)?;
+    positive_m("width_m", width_m)?;
+    positive_m("cell_m", cell_m)?;
+    if !(runout_m >= 0.0) || !(transition_radius_m >= 0.0) {
+        return Err(SyntheticError(
+            "`runout_m` and `transition_radius_m` must be ≥ 0".into(),
+        ));
+    }
+    let t = slope_deg.to_radians().tan();
+    let th = slope_deg.to_radians();
+    // Horizontal extent of the slope; the circular fillet is tangent to both lines.
+    let lx = length_m * th.cos();
+    let r = transition_radius_m;
+    let half = r * (th / 2.0).tan(); // tangent length of the fillet
+    let drop = lx * t;
+    let geom = grid(lx + runout_m, width_m, cell_m, false);
+    Ok(sample(geom, |x, _y| {
+        // Piecewise: plane z = drop − t·x until the fillet, flat 0 after.
+        let xa = lx - half * th.cos();
+        let xb = lx + half;
+        if r > 0.0 && x > xa && x < xb {
+            // Circle centre at (xb, r); z = r − sqrt(r² − (x − xb)²).
+            let dx = x - xb;
+            r - (r * r - dx * dx).max(0.0).sqrt()
+        } else if x <= lx {
+            drop - t * x
+        } else {
+            0.0
+        }
+    }))
+}
+
+/// [`Synthetic::ParabolicChannel`].
+fn parabolic_channel(
+    drop_m: f64,
+    length_m: f64,
+    runout_m: f64,
+    width_m: f64,
+    channel_width_m: f64,
+    channel_depth_m: f64,
+    cell_m: f64,
+) -> Result<Raster<f64>, SyntheticError> {
+    positive_m("drop_m", drop_m)?;
+    positive_m("length_m", length_m)?;
+    positive_m("width_m", width_m)?;
+    positive_m("cell_m", cell_m)?;
+    positive_m("channel_width_m", channel_width_m)?;
+    if !(channel_depth_m >= 0.0) || !(runout_m >= 0.0) {
+        return Err(SyntheticError(
+            "`channel_depth_m` and `runout_m` must be ≥ 0".into(),
+        ));
+    }
+    let geom = grid(length_m + runout_m, width_m, cell_m, false);
+    let half_w = channel_width_m / 2.0;
+    Ok(sample(geom, |x, y| {
+        let s = (1.0 - x / length_m).max(0.0);
+        let along = drop_m * s * s;
+        let q = (y / half_w).clamp(-1.0, 1.0);
+        // The channel fades out on the runout so the deposit can spread.
+        let fade = s.max(0.0).sqrt();
+        along + channel_depth_m * fade * (q * q - 1.0)
+    }))
+}
+
+/// [`Synthetic::Bowl`].
+fn bowl(
+    radius_m: f64,
+    depth_m: f64,
+    size_m: f64,
+    cell_m: f64,
+) -> Result<Raster<f64>, SyntheticError> {
+    positive_m("radius_m", radius_m)?;
+    positive_m("depth_m", depth_m)?;
+    positive_m("size_m", size_m)?;
+    positive_m("cell_m", cell_m)?;
+    let geom = grid(size_m, size_m, cell_m, true);
+    Ok(sample(geom, |x, y| {
+        let r = (x * x + y * y).sqrt().min(radius_m) / radius_m;
+        depth_m * r * r
+    }))
+}
+
+/// [`Synthetic::Profile`].
+fn profile(
+    top_elevation_m: f64,
+    segments: &[ProfileSegment],
+    transition_m: f64,
+    width_m: f64,
+    channel_width_m: f64,
+    channel_depth_m: f64,
+    cell_m: f64,
+) -> Result<Raster<f64>, SyntheticError> {
+    positive_m("width_m", width_m)?;
+    positive_m("cell_m", cell_m)?;
+    positive_m("channel_width_m", channel_width_m)?;
+    if !(channel_depth_m >= 0.0 && transition_m >= 0.0 && top_elevation_m.is_finite()) {
+        return Err(SyntheticError(
+            "`channel_depth_m` and `transition_m` must be ≥ 0".into(),
+        ));
+    }
+    if segments.is_empty() {
+        return Err(SyntheticError(
+            "`segments` must list at least one reach".into(),
+        ));
+    }
+    let pts = profile_breaks(top_elevation_m, segments)?;
+    let lx = pts[pts.len() - 1].0;
+    let geom = grid(lx, width_m, cell_m, false);
+    let half_w = channel_width_m / 2.0;
+    let zline = |x: f64| -> f64 {
+        let k = pts.partition_point(|p| p.0 <= x).clamp(1, pts.len() - 1);
+        let ((xa, za), (xb, zb)) = (pts[k - 1], pts[k]);
+        za + (zb - za) * ((x - xa) / (xb - xa)).clamp(0.0, 1.0)
+    };
+    // Smooth the kinks by averaging the polyline over a window of `transition_m`:
+    // a parabolic fillet between reaches, exact slopes away from them.
+    let w = transition_m;
+    let n_avg = 16;
+    Ok(sample(geom, |x, y| {
+        let along = if w > 0.0 {
+            (0..n_avg)
+                .map(|m| zline(x + w * ((m as f64 + 0.5) / n_avg as f64 - 0.5)))
+                .sum::<f64>()
+                / n_avg as f64
+        } else {
+            zline(x)
+        };
+        let q = (y / half_w).clamp(-1.0, 1.0);
+        along + channel_depth_m * (q * q - 1.0)
+    }))
+}
+
+/// Break points (horizontal x, z) of a profile's long profile, checking each segment.
+fn profile_breaks(
+    top_elevation_m: f64,
+    segments: &[ProfileSegment],
+) -> Result<Vec<(f64, f64)>, SyntheticError> {
+    let mut pts = vec![(0.0, top_elevation_m)];
+    for (k, sg) in segments.iter().enumerate() {
+        if !(sg.length_m > 0.0 && sg.slope_deg >= 0.0 && sg.slope_deg < 80.0) {
+            return Err(SyntheticError(format!(
+                "segment {k}: length_m must be > 0 and slope_deg in [0, 80), got {} m at {}°",
+                sg.length_m, sg.slope_deg
+            )));
+        }
+        let th = sg.slope_deg.to_radians();
+        let (x0, z0) = pts[pts.len() - 1];
+        pts.push((x0 + sg.length_m * th.cos(), z0 - sg.length_m * th.sin()));
+    }
+    Ok(pts)
 }
 
 fn grid(len_x: f64, len_y: f64, cell: f64, centre_x: bool) -> GridGeom {

@@ -25,26 +25,70 @@ struct Entry<'a> {
     line: usize,
 }
 
-/// Parses the text of an ESRI ASCII grid; `path` is only used in error messages.
-pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
-    let head_err = |line: usize, msg: String| IoError::AsciiHeader {
+/// The header keys, lower-case; an entry's slot in [`Header::entries`] is its index here.
+const KNOWN: [&str; 11] = [
+    "ncols",
+    "nrows",
+    "xllcorner",
+    "xllcenter",
+    "yllcorner",
+    "yllcenter",
+    "cellsize",
+    "dx",
+    "dy",
+    "nodata_value",
+    "nodata",
+];
+
+fn head_err(path: &Path, line: usize, msg: String) -> IoError {
+    IoError::AsciiHeader {
         path: path.to_path_buf(),
         line,
         msg,
-    };
-    const KNOWN: [&str; 11] = [
-        "ncols",
-        "nrows",
-        "xllcorner",
-        "xllcenter",
-        "yllcorner",
-        "yllcenter",
-        "cellsize",
-        "dx",
-        "dy",
-        "nodata_value",
-        "nodata",
-    ];
+    }
+}
+
+fn data_err(path: &Path, msg: String) -> IoError {
+    IoError::AsciiData {
+        path: path.to_path_buf(),
+        msg,
+    }
+}
+
+/// The header lines as read, before their values are checked.
+struct Header<'a> {
+    path: &'a Path,
+    entries: [Option<Entry<'a>>; 11],
+    /// Line number of the first data line (where a missing key is reported).
+    data_line: usize,
+    /// Byte offset of the first data line.
+    data_offset: usize,
+}
+
+/// The checked header: grid size, origin, cell size and the NODATA value.
+struct GridHeader {
+    ncols: usize,
+    nrows: usize,
+    x_min: f64,
+    y_min: f64,
+    cell: f64,
+    nodata: f64,
+}
+
+/// Parses the text of an ESRI ASCII grid; `path` is only used in error messages.
+pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
+    let header = scan_header(text, path)?;
+    let h = header.check()?;
+    let data = read_data(text, header.data_offset, &h, path)?;
+    Ok(Raster {
+        geom: GridGeom::new(h.ncols, h.nrows, h.x_min, h.y_min, h.cell),
+        data,
+    })
+}
+
+/// Reads the `key value` lines up to the first line that starts with a number, refusing unknown,
+/// valueless, over-long and repeated keys.
+fn scan_header<'a>(text: &'a str, path: &'a Path) -> Result<Header<'a>, IoError> {
     let mut entries: [Option<Entry>; 11] = Default::default();
     let mut offset = 0;
     let mut line_no = 0;
@@ -65,18 +109,21 @@ pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
         let lower = key.to_ascii_lowercase();
         let Some(slot) = KNOWN.iter().position(|k| *k == lower) else {
             return Err(head_err(
+                path,
                 line_no,
                 format!("unknown key `{key}`; {KEYS_HELP}"),
             ));
         };
         let Some(val) = toks.next() else {
             return Err(head_err(
+                path,
                 line_no,
                 format!("`{key}` has no value; write `{key} <number>`"),
             ));
         };
         if let Some(extra) = toks.next() {
             return Err(head_err(
+                path,
                 line_no,
                 format!(
                     "unexpected `{extra}` after `{key} {val}`; write one key and one value per line"
@@ -85,6 +132,7 @@ pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
         }
         if let Some(prev) = &entries[slot] {
             return Err(head_err(
+                path,
                 line_no,
                 format!(
                     "`{key}` given twice (first on line {}); keep one",
@@ -99,36 +147,70 @@ pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
         });
         offset += line_len;
     }
-    let data_line = line_no + 1;
-    let get = |name: &str| {
+    Ok(Header {
+        path,
+        entries,
+        data_line: line_no + 1,
+        data_offset: offset,
+    })
+}
+
+impl Header<'_> {
+    /// Checks the values in the order ncols, nrows, cell size, x origin, y origin, NODATA, so
+    /// the first error reported does not depend on the order of the lines.
+    fn check(&self) -> Result<GridHeader, IoError> {
+        let ncols = self.count("ncols")?;
+        let nrows = self.count("nrows")?;
+        let cell = self.cell_size()?;
+        let x_min = self.origin("xllcorner", "xllcenter", cell)?;
+        let y_min = self.origin("yllcorner", "yllcenter", cell)?;
+        let nodata = self.nodata()?;
+        Ok(GridHeader {
+            ncols,
+            nrows,
+            x_min,
+            y_min,
+            cell,
+            nodata,
+        })
+    }
+
+    fn err(&self, line: usize, msg: String) -> IoError {
+        head_err(self.path, line, msg)
+    }
+
+    fn get(&self, name: &str) -> Option<&Entry<'_>> {
         KNOWN
             .iter()
             .position(|k| *k == name)
-            .and_then(|i| entries[i].as_ref())
-    };
-    let num = |e: &Entry| -> Result<f64, IoError> {
+            .and_then(|i| self.entries[i].as_ref())
+    }
+
+    fn num(&self, e: &Entry) -> Result<f64, IoError> {
         e.val.parse::<f64>().map_err(|_| {
-            head_err(
+            self.err(
                 e.line,
                 format!("`{}` value `{}` is not a number", e.key, e.val),
             )
         })
-    };
-    let required = |name: &str| {
-        get(name).ok_or_else(|| {
-            head_err(
-                data_line,
+    }
+
+    fn required(&self, name: &str) -> Result<&Entry<'_>, IoError> {
+        self.get(name).ok_or_else(|| {
+            self.err(
+                self.data_line,
                 format!("the header has no `{name}` before the data start; {KEYS_HELP}"),
             )
         })
-    };
-    let count = |name: &str| -> Result<usize, IoError> {
-        let e = required(name)?;
-        let v = num(e)?;
+    }
+
+    fn count(&self, name: &str) -> Result<usize, IoError> {
+        let e = self.required(name)?;
+        let v = self.num(e)?;
         if v.is_finite() && v >= 1.0 && v.fract() == 0.0 && v <= 1e9 {
             Ok(v as usize)
         } else {
-            Err(head_err(
+            Err(self.err(
                 e.line,
                 format!(
                     "`{}` must be a positive whole number, got `{}`",
@@ -136,16 +218,14 @@ pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
                 ),
             ))
         }
-    };
-    let ncols = count("ncols")?;
-    let nrows = count("nrows")?;
+    }
 
-    let positive = |e: &Entry| -> Result<f64, IoError> {
-        let v = num(e)?;
+    fn positive(&self, e: &Entry) -> Result<f64, IoError> {
+        let v = self.num(e)?;
         if v.is_finite() && v > 0.0 {
             Ok(v)
         } else {
-            Err(head_err(
+            Err(self.err(
                 e.line,
                 format!(
                     "`{}` must be a positive number of metres, got `{}`",
@@ -153,109 +233,106 @@ pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
                 ),
             ))
         }
-    };
-    let cell = match (get("cellsize"), get("dx"), get("dy")) {
-        (Some(c), None, None) => positive(c)?,
-        (c, Some(dx), Some(dy)) => {
-            let (vx, vy) = (positive(dx)?, positive(dy)?);
-            if (vx - vy).abs() > 1e-9 * vx.max(vy) {
-                return Err(head_err(
-                    dy.line,
-                    format!(
-                        "non-square cells (dx {vx} ≠ dy {vy}) are not supported; resample the DEM to square cells (e.g. `gdalwarp -tr {vx} {vx}`)"
-                    ),
-                ));
-            }
-            if let Some(c) = c {
-                let vc = positive(c)?;
-                if (vc - vx).abs() > 1e-9 * vx {
-                    return Err(head_err(
-                        c.line,
+    }
+
+    /// `cellsize`, or equal `dx` and `dy` (with a `cellsize` that agrees, if given).
+    fn cell_size(&self) -> Result<f64, IoError> {
+        match (self.get("cellsize"), self.get("dx"), self.get("dy")) {
+            (Some(c), None, None) => self.positive(c),
+            (c, Some(dx), Some(dy)) => {
+                let (vx, vy) = (self.positive(dx)?, self.positive(dy)?);
+                if (vx - vy).abs() > 1e-9 * vx.max(vy) {
+                    return Err(self.err(
+                        dy.line,
                         format!(
-                            "`cellsize` {vc} disagrees with `dx`/`dy` {vx}; keep only one of them"
+                            "non-square cells (dx {vx} ≠ dy {vy}) are not supported; resample the DEM to square cells (e.g. `gdalwarp -tr {vx} {vx}`)"
                         ),
                     ));
                 }
+                if let Some(c) = c {
+                    let vc = self.positive(c)?;
+                    if (vc - vx).abs() > 1e-9 * vx {
+                        return Err(self.err(
+                            c.line,
+                            format!(
+                                "`cellsize` {vc} disagrees with `dx`/`dy` {vx}; keep only one of them"
+                            ),
+                        ));
+                    }
+                }
+                Ok(vx)
             }
-            vx
-        }
-        (_, Some(d), None) | (_, None, Some(d)) => {
-            return Err(head_err(
+            (_, Some(d), None) | (_, None, Some(d)) => Err(self.err(
                 d.line,
                 format!(
                     "`{}` is given without its partner; give both `dx` and `dy` (equal), or `cellsize`",
                     d.key
                 ),
-            ));
-        }
-        (None, None, None) => {
-            return Err(head_err(
-                data_line,
+            )),
+            (None, None, None) => Err(self.err(
+                self.data_line,
                 format!("the header has no `cellsize`; {KEYS_HELP}"),
-            ));
+            )),
         }
-    };
+    }
 
-    let origin = |corner: &str, center: &str| -> Result<f64, IoError> {
+    /// The lower-left corner coordinate, from the `corner` key or half a cell below `center`.
+    fn origin(&self, corner: &str, center: &str, cell: f64) -> Result<f64, IoError> {
         let finite = |e: &Entry| -> Result<f64, IoError> {
-            let v = num(e)?;
+            let v = self.num(e)?;
             if v.is_finite() {
                 Ok(v)
             } else {
-                Err(head_err(
+                Err(self.err(
                     e.line,
                     format!("`{}` must be a finite coordinate, got `{}`", e.key, e.val),
                 ))
             }
         };
-        match (get(corner), get(center)) {
+        match (self.get(corner), self.get(center)) {
             (Some(e), None) => finite(e),
             (None, Some(e)) => Ok(finite(e)? - 0.5 * cell),
-            (Some(_), Some(e)) => Err(head_err(
+            (Some(_), Some(e)) => Err(self.err(
                 e.line,
                 format!("both `{corner}` and `{center}` given; keep one"),
             )),
-            (None, None) => Err(head_err(
-                data_line,
+            (None, None) => Err(self.err(
+                self.data_line,
                 format!("the header has neither `{corner}` nor `{center}`; {KEYS_HELP}"),
             )),
         }
-    };
-    let x_min = origin("xllcorner", "xllcenter")?;
-    let y_min = origin("yllcorner", "yllcenter")?;
+    }
 
-    let nodata = match (get("nodata_value"), get("nodata")) {
-        (Some(_), Some(e)) => {
-            return Err(head_err(
+    /// `NODATA_value` or `nodata`; [`NODATA_OUT`] when neither is given.
+    fn nodata(&self) -> Result<f64, IoError> {
+        match (self.get("nodata_value"), self.get("nodata")) {
+            (Some(_), Some(e)) => Err(self.err(
                 e.line,
                 "both `NODATA_value` and `nodata` given; keep one".into(),
-            ));
+            )),
+            (Some(e), None) | (None, Some(e)) => self.num(e),
+            (None, None) => Ok(NODATA_OUT),
         }
-        (Some(e), None) | (None, Some(e)) => num(e)?,
-        (None, None) => NODATA_OUT,
-    };
-    let nodata_is_nan = nodata.is_nan();
-    let nodata_tol = 1e-7 * nodata.abs().max(1.0);
+    }
+}
 
-    let data_text = &text[offset..];
+/// Reads the `ncols × nrows` values after the header into a south-up array, NODATA as NaN.
+fn read_data(
+    text: &str,
+    data_offset: usize,
+    h: &GridHeader,
+    path: &Path,
+) -> Result<Vec<f64>, IoError> {
+    let (ncols, nrows, nodata) = (h.ncols, h.nrows, h.nodata);
+    let data_text = &text[data_offset..];
     let n = ncols.checked_mul(nrows).ok_or_else(|| {
         head_err(
+            path,
             1,
             format!("`ncols` × `nrows` = {ncols} × {nrows} is too large"),
         )
     })?;
-    let data_err = |msg: String| IoError::AsciiData {
-        path: path.to_path_buf(),
-        msg,
-    };
-    let line_of = |tok: &str| {
-        let at = (tok.as_ptr() as usize).saturating_sub(text.as_ptr() as usize);
-        text.as_bytes()[..at.min(text.len())]
-            .iter()
-            .filter(|&&b| b == b'\n')
-            .count()
-            + 1
-    };
+    let line_of = |tok: &str| line_of(text, tok);
     let count_msg = |found: usize| {
         format!(
             "expected ncols × nrows = {ncols} × {nrows} = {n} values, found {found}; fix the header or the data"
@@ -265,7 +342,7 @@ pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
     // that is refused before allocating for it.
     if n > data_text.len() / 2 + 1 {
         let found = data_text.split_ascii_whitespace().count();
-        return Err(data_err(count_msg(found)));
+        return Err(data_err(path, count_msg(found)));
     }
 
     let mut data = vec![f64::NAN; n];
@@ -278,30 +355,7 @@ pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
             k += 1;
             continue;
         }
-        let v = tok.parse::<f64>().map_err(|_| {
-            data_err(format!(
-                "value `{tok}` at row {}, column {} (line {}) is not a number; replace it with a height or the NODATA value",
-                row + 1,
-                col + 1,
-                line_of(tok)
-            ))
-        })?;
-        let z = if v.is_finite() {
-            if (v - nodata).abs() <= nodata_tol {
-                f64::NAN
-            } else {
-                v
-            }
-        } else if v.is_nan() && nodata_is_nan {
-            f64::NAN
-        } else {
-            return Err(data_err(format!(
-                "value `{tok}` at row {}, column {} (line {}) is not finite; write missing cells as the NODATA value ({nodata})",
-                row + 1,
-                col + 1,
-                line_of(tok)
-            )));
-        };
+        let z = parse_value(text, tok, (row, col), nodata, path)?;
         data[(nrows - 1 - row) * ncols + col] = z;
         k += 1;
         col += 1;
@@ -311,24 +365,83 @@ pub fn parse_ascii(text: &str, path: &Path) -> Result<Raster<f64>, IoError> {
         }
     }
     if k < n {
-        return Err(data_err(format!(
-            "{}; the data end after row {}, column {}",
-            count_msg(k),
-            if col == 0 { row } else { row + 1 },
-            if col == 0 { ncols } else { col }
-        )));
+        return Err(data_err(
+            path,
+            format!(
+                "{}; the data end after row {}, column {}",
+                count_msg(k),
+                if col == 0 { row } else { row + 1 },
+                if col == 0 { ncols } else { col }
+            ),
+        ));
     }
     if let Some(tok) = first_extra {
-        return Err(data_err(format!(
-            "{}; the extra values start at line {}",
-            count_msg(k),
-            line_of(tok)
-        )));
+        return Err(data_err(
+            path,
+            format!(
+                "{}; the extra values start at line {}",
+                count_msg(k),
+                line_of(tok)
+            ),
+        ));
     }
-    Ok(Raster {
-        geom: GridGeom::new(ncols, nrows, x_min, y_min, cell),
-        data,
+    Ok(data)
+}
+
+/// The value `tok` at file row and column `at` (0-based) as a height, NaN for NODATA.
+fn parse_value(
+    text: &str,
+    tok: &str,
+    at: (usize, usize),
+    nodata: f64,
+    path: &Path,
+) -> Result<f64, IoError> {
+    let bad = |what: &str| {
+        data_err(
+            path,
+            format!(
+                "value `{tok}` at row {}, column {} (line {}) is {what}",
+                at.0 + 1,
+                at.1 + 1,
+                line_of(text, tok)
+            ),
+        )
+    };
+    let v = tok
+        .parse::<f64>()
+        .map_err(|_| bad("not a number; replace it with a height or the NODATA value"))?;
+    cell_value(v, nodata).ok_or_else(|| {
+        bad(&format!(
+            "not finite; write missing cells as the NODATA value ({nodata})"
+        ))
     })
+}
+
+/// A file value as a height: NaN where it matches the NODATA value (within a relative 1e-7, or
+/// both NaN); `None` for a non-finite value that is not the NODATA value.
+fn cell_value(v: f64, nodata: f64) -> Option<f64> {
+    if v.is_finite() {
+        let tol = 1e-7 * nodata.abs().max(1.0);
+        Some(if (v - nodata).abs() <= tol {
+            f64::NAN
+        } else {
+            v
+        })
+    } else if v.is_nan() && nodata.is_nan() {
+        Some(f64::NAN)
+    } else {
+        None
+    }
+}
+
+/// The 1-based line of `tok`, a slice of `text`.
+fn line_of(text: &str, tok: &str) -> usize {
+    let at = (tok.as_ptr() as usize).saturating_sub(text.as_ptr() as usize);
+    text.as_bytes()[..at.min(text.len())]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
 }
 
 /// Writes an ESRI ASCII grid (NaN as -9999, values in shortest round-trip form), and the CRS to

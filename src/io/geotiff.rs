@@ -43,41 +43,78 @@ fn tiff_err(path: &Path, what: &str, e: impl std::fmt::Display) -> IoError {
 /// Reads a single-band GeoTIFF (u8/i8/u16/i16/u32/i32/u64/i64/f16/f32/f64, strips or tiles)
 /// into a south-up raster; GDAL_NODATA cells and non-finite values become NaN.
 pub fn read_geotiff(path: &Path) -> Result<Raster<f64>, IoError> {
+    let (mut dec, (w, h)) = open_dem(path)?;
+    let tags = read_tags(&mut dec, path)?;
+    let geokey = |id: u16| geokey(&tags.keys, id);
+    let (sx, sy, x0, y_top) = origin_and_cell(path, &tags, &geokey)?;
+    let (ncols, nrows) = (w as usize, h as usize);
+    let north_up = decode_samples(&mut dec, path, ncols, nrows)?;
+    let data = south_up_heights(&north_up, ncols, nrows, tags.nodata);
+    let crs_wkt = read_crs(path, &geokey, &tags.ascii_params)?;
+    let mut geom = GridGeom::new(ncols, nrows, x0, y_top - nrows as f64 * sy, sx);
+    geom.crs_wkt = crs_wkt;
+    Ok(Raster { geom, data })
+}
+
+type Dec = Decoder<BufReader<File>>;
+
+fn geo_err(path: &Path, msg: String) -> IoError {
+    IoError::Tiff {
+        path: path.to_path_buf(),
+        msg,
+    }
+}
+
+/// Opens the TIFF, reads its size and refuses anything but a single band.
+fn open_dem(path: &Path) -> Result<(Dec, (u32, u32)), IoError> {
     let file = File::open(path).map_err(|e| IoError::from_io(path, "open the file", e))?;
     let mut limits = Limits::default();
     limits.decoding_buffer_size = 1 << 34; // DEMs may be large; memory is the real limit
     let mut dec = Decoder::new(BufReader::new(file))
         .map_err(|e| tiff_err(path, "not a readable TIFF", e))?
         .with_limits(limits);
-    let (w, h) = dec
+    let size = dec
         .dimensions()
         .map_err(|e| tiff_err(path, "cannot read the image size", e))?;
     match dec.colortype() {
         Ok(ColorType::Gray(_)) => {}
         Ok(other) => {
-            return Err(IoError::Tiff {
-                path: path.to_path_buf(),
-                msg: format!(
+            return Err(geo_err(
+                path,
+                format!(
                     "the image has pixel layout {other:?}, but a DEM must have a single band; extract one with `gdal_translate -b 1`"
                 ),
-            });
+            ));
         }
         Err(e) => return Err(tiff_err(path, "unsupported pixel layout", e)),
     }
-    let tag_f64 =
-        |dec: &mut Decoder<BufReader<File>>, tag: Tag| -> Result<Option<Vec<f64>>, IoError> {
-            match dec.find_tag(tag) {
-                Ok(Some(v)) => v
-                    .into_f64_vec()
-                    .map(Some)
-                    .map_err(|e| tiff_err(path, &format!("bad {tag:?}"), e)),
-                Ok(None) => Ok(None),
-                Err(e) => Err(tiff_err(path, &format!("cannot read {tag:?}"), e)),
-            }
-        };
-    let scale = tag_f64(&mut dec, Tag::ModelPixelScaleTag)?;
-    let tie = tag_f64(&mut dec, Tag::ModelTiepointTag)?;
-    let transform = tag_f64(&mut dec, Tag::ModelTransformationTag)?;
+    Ok((dec, size))
+}
+
+/// The georeferencing, GeoKey and NODATA tags, as found.
+struct GeoTags {
+    scale: Option<Vec<f64>>,
+    tie: Option<Vec<f64>>,
+    transform: Option<Vec<f64>>,
+    keys: Vec<u16>,
+    ascii_params: String,
+    nodata: Option<f64>,
+}
+
+fn read_tags(dec: &mut Dec, path: &Path) -> Result<GeoTags, IoError> {
+    let tag_f64 = |dec: &mut Dec, tag: Tag| -> Result<Option<Vec<f64>>, IoError> {
+        match dec.find_tag(tag) {
+            Ok(Some(v)) => v
+                .into_f64_vec()
+                .map(Some)
+                .map_err(|e| tiff_err(path, &format!("bad {tag:?}"), e)),
+            Ok(None) => Ok(None),
+            Err(e) => Err(tiff_err(path, &format!("cannot read {tag:?}"), e)),
+        }
+    };
+    let scale = tag_f64(dec, Tag::ModelPixelScaleTag)?;
+    let tie = tag_f64(dec, Tag::ModelTiepointTag)?;
+    let transform = tag_f64(dec, Tag::ModelTransformationTag)?;
     // A tag that cannot be read from the file is an error; one of an unexpected type is
     // treated as absent (no CRS, no NODATA), since the grid itself is still usable.
     let mut find = |tag: Tag| {
@@ -100,18 +137,40 @@ pub fn read_geotiff(path: &Path) -> Result<Raster<f64>, IoError> {
         }),
         None => None,
     };
+    Ok(GeoTags {
+        scale,
+        tie,
+        transform,
+        keys,
+        ascii_params,
+        nodata,
+    })
+}
 
-    let geo_err = |msg: String| IoError::Tiff {
-        path: path.to_path_buf(),
-        msg,
-    };
-    let (sx, sy, x0, y_top) = match (scale, tie, transform) {
+/// The GeoKey `id` of a GeoKeyDirectory as (location, count, value or offset).
+fn geokey(keys: &[u16], id: u16) -> Option<(u16, u16, u16)> {
+    keys.get(4..)
+        .unwrap_or(&[])
+        .chunks_exact(4)
+        .find(|k| k[0] == id)
+        .map(|k| (k[1], k[2], k[3]))
+}
+
+/// Pixel width and height, west edge and north edge from the tie point and scale (or the transformation),
+/// refusing rotated, flipped and non-square rasters.
+fn origin_and_cell(
+    path: &Path,
+    tags: &GeoTags,
+    geokey: &dyn Fn(u16) -> Option<(u16, u16, u16)>,
+) -> Result<(f64, f64, f64, f64), IoError> {
+    let (sx, sy, x0, y_top) = match (&tags.scale, &tags.tie, &tags.transform) {
         (Some(s), Some(t), _) if s.len() >= 2 && t.len() >= 6 => {
             (s[0], s[1], t[3] - t[0] * s[0], t[4] + t[1] * s[1])
         }
         (_, _, Some(m)) if m.len() >= 16 => {
             if m[1] != 0.0 || m[4] != 0.0 {
                 return Err(geo_err(
+                    path,
                     "the raster is rotated (ModelTransformation has shear terms); warp it north-up with `gdalwarp`".into(),
                 ));
             }
@@ -119,54 +178,75 @@ pub fn read_geotiff(path: &Path) -> Result<Raster<f64>, IoError> {
         }
         _ => {
             return Err(geo_err(
+                path,
                 "no georeferencing (ModelPixelScale + ModelTiepoint or ModelTransformation tags); assign it, e.g. `gdal_translate -a_ullr <xmin> <ymax> <xmax> <ymin> -a_srs <crs>`".into(),
             ));
         }
     };
     if !(sx.is_finite() && sx > 0.0 && sy.is_finite() && sy > 0.0) {
-        return Err(geo_err(format!(
-            "pixel size {sx} × {sy} is not positive (the raster must be north-up); warp it with `gdalwarp`"
-        )));
+        return Err(geo_err(
+            path,
+            format!(
+                "pixel size {sx} × {sy} is not positive (the raster must be north-up); warp it with `gdalwarp`"
+            ),
+        ));
     }
     if (sx - sy).abs() > 1e-6 * sx.max(sy) {
-        return Err(geo_err(format!(
-            "non-square pixels ({sx} × {sy}) are not supported; resample with `gdalwarp -tr {sx} {sx}`"
-        )));
+        return Err(geo_err(
+            path,
+            format!(
+                "non-square pixels ({sx} × {sy}) are not supported; resample with `gdalwarp -tr {sx} {sx}`"
+            ),
+        ));
     }
     if !(x0.is_finite() && y_top.is_finite()) {
-        return Err(geo_err("the tie point is not finite".into()));
+        return Err(geo_err(path, "the tie point is not finite".into()));
     }
-    let geokey = |id: u16| {
-        keys.get(4..)
-            .unwrap_or(&[])
-            .chunks_exact(4)
-            .find(|k| k[0] == id)
-            .map(|k| (k[1], k[2], k[3]))
-    };
     // PixelIsPoint: the tie point is a pixel centre (GDAL shifts it by half a pixel likewise).
     let (x0, y_top) = match geokey(GT_RASTER_TYPE) {
         Some((0, _, 2)) => (x0 - 0.5 * sx, y_top + 0.5 * sy),
         _ => (x0, y_top),
     };
+    Ok((sx, sy, x0, y_top))
+}
 
+/// Decodes the pixels (north-up) as f64, checking there is one sample per pixel.
+fn decode_samples(
+    dec: &mut Dec,
+    path: &Path,
+    ncols: usize,
+    nrows: usize,
+) -> Result<Vec<f64>, IoError> {
     let img = dec
         .read_image()
         .map_err(|e| tiff_err(path, "cannot decode the pixels", e))?;
-    let (ncols, nrows) = (w as usize, h as usize);
     if ncols == 0 || nrows == 0 {
-        return Err(geo_err(format!(
-            "the image is empty ({ncols} × {nrows} pixels)"
-        )));
+        return Err(geo_err(
+            path,
+            format!("the image is empty ({ncols} × {nrows} pixels)"),
+        ));
     }
     let north_up = to_f64(img).ok_or_else(|| {
-        geo_err("unsupported sample type; convert with `gdal_translate -ot Float32`".into())
+        geo_err(
+            path,
+            "unsupported sample type; convert with `gdal_translate -ot Float32`".into(),
+        )
     })?;
     if north_up.len() != ncols * nrows {
-        return Err(geo_err(format!(
-            "{} samples for {ncols} × {nrows} pixels; a DEM must have exactly one band",
-            north_up.len()
-        )));
+        return Err(geo_err(
+            path,
+            format!(
+                "{} samples for {ncols} × {nrows} pixels; a DEM must have exactly one band",
+                north_up.len()
+            ),
+        ));
     }
+    Ok(north_up)
+}
+
+/// Flips north-up samples to south-up rows; the NODATA value (within a relative 1e-7) and
+/// non-finite samples become NaN.
+fn south_up_heights(north_up: &[f64], ncols: usize, nrows: usize, nodata: Option<f64>) -> Vec<f64> {
     let tol = nodata.map(|nd| 1e-7 * nd.abs().max(1.0));
     let mut data = vec![f64::NAN; ncols * nrows];
     for (r, row) in north_up.chunks_exact(ncols).enumerate() {
@@ -179,11 +259,7 @@ pub fn read_geotiff(path: &Path) -> Result<Raster<f64>, IoError> {
             *dst = if is_nd || !v.is_finite() { f64::NAN } else { v };
         }
     }
-
-    let crs_wkt = read_crs(path, &geokey, &ascii_params)?;
-    let mut geom = GridGeom::new(ncols, nrows, x0, y_top - nrows as f64 * sy, sx);
-    geom.crs_wkt = crs_wkt;
-    Ok(Raster { geom, data })
+    data
 }
 
 /// CRS, by preference: PAM sidecar WKT, a sidecar `.prj`, the EPSG code in the GeoKeys, an ESRI

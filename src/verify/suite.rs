@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
 
-use super::{DamBreak, SavageHutterCap, SlidingBlock, UniformFlow, errors, lake_scene};
+use super::{Comparison, DamBreak, SavageHutterCap, SlidingBlock, UniformFlow, errors, lake_scene};
 use crate::io::{self, IoError};
 use crate::numfmt::sci_or_empty;
 use crate::plot::{self, Curve, PlotError};
@@ -164,7 +164,36 @@ fn timed(c: &Config, sc: &Scene, opts: &RunOptions) -> Result<(Outcome, f64), Su
 
 /// Runs one configuration and compares it with its closed form.
 pub fn run_config(c: &Config) -> Result<SuiteRow, SuiteError> {
-    let mut row = SuiteRow {
+    let mut row = empty_row(c);
+    let cmp = match c.case {
+        Case::DamBreak => Some(run_dam_break(c, &mut row)?),
+        Case::Cap1d | Case::Cap2d => Some(run_cap(c, &mut row)?),
+        Case::SlidingBlock => {
+            run_sliding_block(c, &mut row)?;
+            None
+        }
+        Case::LakeAtRest => {
+            run_lake_at_rest(c, &mut row)?;
+            None
+        }
+        Case::UniformFlow => {
+            run_uniform_flow(c, &mut row)?;
+            None
+        }
+    };
+    if let Some(cmp) = cmp {
+        set_h(&mut row, cmp.h);
+        row.hu_rel_l1 = Some(cmp.hu.rel_l1);
+        row.hu_rel_l2 = Some(cmp.hu.rel_l2);
+        row.hu_rel_linf = Some(cmp.hu.rel_linf);
+        row.front_error_m = Some(cmp.front_error_m);
+    }
+    Ok(row)
+}
+
+/// The row of `c` before it has run: no errors, no cost.
+fn empty_row(c: &Config) -> SuiteRow {
+    SuiteRow {
         case: c.case.name(),
         resolution_m: c.dx,
         order: order_name(c.order),
@@ -182,101 +211,100 @@ pub fn run_config(c: &Config) -> Result<SuiteRow, SuiteError> {
         mass_error: 0.0,
         speed_rel_error: None,
         max_speed_m_s: 0.0,
-    };
-    let none = RunOptions::default();
-    let cmp = match c.case {
-        Case::DamBreak => {
-            let db = DamBreak::standard();
-            let t = 5.0;
-            let (sc, xis) = db.scene(c.dx, 4, c.order, t);
-            let (out, wall) = timed(c, &sc, &none)?;
-            let nx = sc.dem.geom.ncols;
-            // Row 1 (the scene is uniform across).
-            let r = nx..2 * nx;
-            let cmp = db.compare(
-                &xis,
-                &out.final_depth[r.clone()],
-                &out.final_speed[r],
-                t,
-                FRONT_DEPTH_M,
-            );
-            fill_run(&mut row, &sc, &out, wall);
-            Some(cmp)
-        }
-        Case::Cap1d | Case::Cap2d => {
-            let radial = c.case == Case::Cap2d;
-            let cap = SavageHutterCap {
-                slope_deg: 35.0,
-                delta_deg: if radial { 0.0 } else { 25.0 },
-                h0: 1.0,
-                l0: if radial { 10.0 } else { 20.0 },
-                xi0: 0.0,
-                radial,
-            };
-            let t = 4.0;
-            let (sc, xis, ys) = cap.scene_until(c.dx, c.order, t);
-            let (out, wall) = timed(c, &sc, &none)?;
-            fill_run(&mut row, &sc, &out, wall);
-            Some(cap.compare(
-                &xis,
-                &ys,
-                &out.final_depth,
-                &out.final_speed,
-                t,
-                FRONT_DEPTH_M,
-            ))
-        }
-        Case::SlidingBlock => {
-            let b = SlidingBlock::standard();
-            let sc = b.scene(c.dx, c.order).map_err(|e| SuiteError::Case {
-                case: c.label(),
-                msg: e.0,
-            })?;
-            let opts = RunOptions {
-                snapshot_times_s: vec![b.t_plug],
-                ..RunOptions::default()
-            };
-            let (out, wall) = timed(c, &sc, &opts)?;
-            fill_run(&mut row, &sc, &out, wall);
-            let r = b.evaluate(&sc, &out).ok_or_else(|| SuiteError::Case {
-                case: c.label(),
-                msg: "no snapshot at the plug time".into(),
-            })?;
-            row.front_error_m = Some(r.travel - r.reach);
-            row.speed_rel_error = Some((r.speed - r.speed_exact) / r.speed_exact);
-            None
-        }
-        Case::LakeAtRest => {
-            let (nx, ny) = (
-                (60.0 / c.dx).round() as usize,
-                (34.0 / c.dx).round() as usize,
-            );
-            let sc = lake_scene(nx, ny, c.dx, 0.2, c.order, true);
-            let (out, wall) = timed(c, &sc, &none)?;
-            fill_run(&mut row, &sc, &out, wall);
-            let e = errors(&out.final_depth, &sc.release_depth);
-            set_h(&mut row, e);
-            None
-        }
-        Case::UniformFlow => {
-            let uf = UniformFlow::standard();
-            let (sc, xis) = uf.scene(c.dx, c.order);
-            let (out, wall) = timed(c, &sc, &none)?;
-            fill_run(&mut row, &sc, &out, wall);
-            let (_, u) = uf.at_probe(&out.final_depth, &out.final_speed, xis.len());
-            let ue = uf.exact_speed();
-            row.speed_rel_error = Some((u - ue) / ue);
-            None
-        }
-    };
-    if let Some(cmp) = cmp {
-        set_h(&mut row, cmp.h);
-        row.hu_rel_l1 = Some(cmp.hu.rel_l1);
-        row.hu_rel_l2 = Some(cmp.hu.rel_l2);
-        row.hu_rel_linf = Some(cmp.hu.rel_linf);
-        row.front_error_m = Some(cmp.front_error_m);
     }
-    Ok(row)
+}
+
+/// [`Case::DamBreak`]: h and hu along one row at t = 5 s.
+fn run_dam_break(c: &Config, row: &mut SuiteRow) -> Result<Comparison, SuiteError> {
+    let db = DamBreak::standard();
+    let t = 5.0;
+    let (sc, xis) = db.scene(c.dx, 4, c.order, t);
+    let (out, wall) = timed(c, &sc, &RunOptions::default())?;
+    let nx = sc.dem.geom.ncols;
+    // Row 1 (the scene is uniform across).
+    let r = nx..2 * nx;
+    let cmp = db.compare(
+        &xis,
+        &out.final_depth[r.clone()],
+        &out.final_speed[r],
+        t,
+        FRONT_DEPTH_M,
+    );
+    fill_run(row, &sc, &out, wall);
+    Ok(cmp)
+}
+
+/// [`Case::Cap1d`] and [`Case::Cap2d`]: h and hu over the grid at t = 4 s.
+fn run_cap(c: &Config, row: &mut SuiteRow) -> Result<Comparison, SuiteError> {
+    let radial = c.case == Case::Cap2d;
+    let cap = SavageHutterCap {
+        slope_deg: 35.0,
+        delta_deg: if radial { 0.0 } else { 25.0 },
+        h0: 1.0,
+        l0: if radial { 10.0 } else { 20.0 },
+        xi0: 0.0,
+        radial,
+    };
+    let t = 4.0;
+    let (sc, xis, ys) = cap.scene_until(c.dx, c.order, t);
+    let (out, wall) = timed(c, &sc, &RunOptions::default())?;
+    fill_run(row, &sc, &out, wall);
+    Ok(cap.compare(
+        &xis,
+        &ys,
+        &out.final_depth,
+        &out.final_speed,
+        t,
+        FRONT_DEPTH_M,
+    ))
+}
+
+/// [`Case::SlidingBlock`]: plug speed and runout.
+fn run_sliding_block(c: &Config, row: &mut SuiteRow) -> Result<(), SuiteError> {
+    let b = SlidingBlock::standard();
+    let sc = b.scene(c.dx, c.order).map_err(|e| SuiteError::Case {
+        case: c.label(),
+        msg: e.0,
+    })?;
+    let opts = RunOptions {
+        snapshot_times_s: vec![b.t_plug],
+        ..RunOptions::default()
+    };
+    let (out, wall) = timed(c, &sc, &opts)?;
+    fill_run(row, &sc, &out, wall);
+    let r = b.evaluate(&sc, &out).ok_or_else(|| SuiteError::Case {
+        case: c.label(),
+        msg: "no snapshot at the plug time".into(),
+    })?;
+    row.front_error_m = Some(r.travel - r.reach);
+    row.speed_rel_error = Some((r.speed - r.speed_exact) / r.speed_exact);
+    Ok(())
+}
+
+/// [`Case::LakeAtRest`]: final against initial depth.
+fn run_lake_at_rest(c: &Config, row: &mut SuiteRow) -> Result<(), SuiteError> {
+    let (nx, ny) = (
+        (60.0 / c.dx).round() as usize,
+        (34.0 / c.dx).round() as usize,
+    );
+    let sc = lake_scene(nx, ny, c.dx, 0.2, c.order, true);
+    let (out, wall) = timed(c, &sc, &RunOptions::default())?;
+    fill_run(row, &sc, &out, wall);
+    let e = errors(&out.final_depth, &sc.release_depth);
+    set_h(row, e);
+    Ok(())
+}
+
+/// [`Case::UniformFlow`]: speed at the probe against the uniform speed.
+fn run_uniform_flow(c: &Config, row: &mut SuiteRow) -> Result<(), SuiteError> {
+    let uf = UniformFlow::standard();
+    let (sc, xis) = uf.scene(c.dx, c.order);
+    let (out, wall) = timed(c, &sc, &RunOptions::default())?;
+    fill_run(row, &sc, &out, wall);
+    let (_, u) = uf.at_probe(&out.final_depth, &out.final_speed, xis.len());
+    let ue = uf.exact_speed();
+    row.speed_rel_error = Some((u - ue) / ue);
+    Ok(())
 }
 
 fn set_h(row: &mut SuiteRow, e: super::Errors) {
@@ -487,9 +515,20 @@ fn write_chart(rows: &[SuiteRow], path: &Path) -> Result<(), SuiteError> {
     Ok(())
 }
 
+/// `verify.md`: the targets, the best error per case, what each column means, all runs.
 fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
     let mut s = String::new();
-    // Writing to a String cannot fail, hence `let _ =` on each line below.
+    summary_head(&mut s, rows, res, quick);
+    best_per_case(&mut s, rows);
+    column_docs(&mut s);
+    all_runs(&mut s, rows);
+    s
+}
+
+// Writing to a String cannot fail, hence `let _ =` on each line of the sections below.
+
+/// Title, suite size and solver time, the targets.
+fn summary_head(s: &mut String, rows: &[SuiteRow], res: &[TargetResult], quick: bool) {
     let total: f64 = rows.iter().map(|r| r.wall_time_s).sum();
     let _ = writeln!(s, "# granava verify\n");
     let _ = writeln!(
@@ -510,6 +549,10 @@ fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
             "\n(Quick suite: coarse resolutions only; run `granava verify` without `--quick` to check the targets.)"
         );
     }
+}
+
+/// The best and the cheapest run of each case by its error measure.
+fn best_per_case(s: &mut String, rows: &[SuiteRow]) {
     let _ = writeln!(s, "\n## Best error per case\n");
     let _ = writeln!(
         s,
@@ -547,44 +590,26 @@ fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
             );
         }
     }
+}
+
+/// What the columns mean, in general and per case.
+fn column_docs(s: &mut String) {
     let _ = writeln!(s, "\n## What each case's columns mean\n");
     let _ = writeln!(
         s,
         "Every row: `resolution_m` is the cell size (along the slope on the inclines, horizontal on the DEM cases), `wall_time_s` the solver run alone (scene building and comparison excluded), `mass_error` the relative residual of the volume budget, `max_speed_m_s` the largest speed of the run. Empty cells: the case has no such quantity. Errors are relative: ‖num − exact‖ / ‖exact‖ in L1, L2 and L∞ over the cells compared; hu is slope-normal depth × slope-parallel speed.\n"
     );
-    let docs = [
-        (
-            Case::DamBreak,
-            "Mangeney et al. (2000): 35° incline, Coulomb δ = 25°, h0 = 1 m, 4 rows, t = 5 s. h and hu against the exact solution (u = m t behind the rarefaction, (2/3)(ξ/t + c0 + m t) in the fan) over the disturbed window [rarefaction tail − 5 m, front + 5 m]. `front_error_m`: numerical − exact position of the 5 cm contour (negative: the front lags).",
-        ),
-        (
-            Case::Cap1d,
-            "Savage–Hutter parabolic cap, uniform across (3 rows): 35°, δ = 25°, h0 = 1 m, L0 = 20 m, t = 4 s. h and hu (u = u_c + ξ̂ L′) over the whole grid; `front_error_m` as for the dam break, at the leading edge.",
-        ),
-        (
-            Case::Cap2d,
-            "Radial cap: 35°, δ = 0 (the only friction with a 2-D similarity solution), h0 = 1 m, L0 = 10 m, t = 4 s; hu against h·|u|, u = u_c e_ξ + r⃗ L′/L; front along the centre row.",
-        ),
-        (
-            Case::SlidingBlock,
-            "A 1-D cap (1 m × 20 m) on a 30° plane running out onto flat ground over a 30 m-radius transition, Coulomb μ = tan 20°, until at rest. No exact depth or velocity field: `speed_rel_error` is the mass-weighted mean speed at t = 4 s (whole mass on the plane) against the plug's a·t, a = g(sinθ − μ cosθ); `front_error_m` is the runout error: horizontal travel of the centre of mass minus the energy line's Δz/μ (negative: short; the mass's spreading and dissipation in the transition make it a model property, not a discretisation error, ≈ −11.5 m).",
-        ),
-        (
-            Case::LakeAtRest,
-            "Frictionless lake at rest, 60 m × 34 m, on the separable bed z = f(x) + g(y) with dry islands, 20 s: the scheme's discrete equilibrium. h errors: final against initial depth (exact: unchanged); `max_speed_m_s` is the error measure (exact: 0); no hu error (the exact hu is 0) and no front. Not charted (round-off).",
-        ),
-        (
-            Case::UniformFlow,
-            "Uniform dry granular flow (docs/MODEL.md §6 defaults, flocculation, erosion and deposition off): a 2000 m strip of 2.5 m on a 30° plane, from rest, one row, t = 80 s. `speed_rel_error` is the speed at 60 % of the strip's mass counted from the rear (still uniform there) against `GranularLaw::uniform_speed` (30.5 m/s); the transient from rest has decayed to about 5e-6 by then, the floor of this column. No h, hu or front columns. Not charted (its error is not an error of h).",
-        ),
-    ];
-    for (c, d) in docs {
+    for (c, d) in CASE_DOCS {
         let _ = writeln!(s, "- `{}`: {d}", c.name());
     }
     let _ = writeln!(
         s,
         "\nChart: relative L2 error of h against wall time, log–log, one curve per case and order (dam break and caps); the \"Pareto-optimal (per case)\" marks sit on each case's configurations that no other configuration of the same case beats in both wall time and error.\n"
     );
+}
+
+/// The table of every run.
+fn all_runs(s: &mut String, rows: &[SuiteRow]) {
     let _ = writeln!(s, "## All runs\n");
     let _ = writeln!(
         s,
@@ -617,5 +642,32 @@ fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
             r.max_speed_m_s
         );
     }
-    s
 }
+
+/// Each case's set-up and the meaning of its columns, for `verify.md`.
+const CASE_DOCS: [(Case, &str); 6] = [
+    (
+        Case::DamBreak,
+        "Mangeney et al. (2000): 35° incline, Coulomb δ = 25°, h0 = 1 m, 4 rows, t = 5 s. h and hu against the exact solution (u = m t behind the rarefaction, (2/3)(ξ/t + c0 + m t) in the fan) over the disturbed window [rarefaction tail − 5 m, front + 5 m]. `front_error_m`: numerical − exact position of the 5 cm contour (negative: the front lags).",
+    ),
+    (
+        Case::Cap1d,
+        "Savage–Hutter parabolic cap, uniform across (3 rows): 35°, δ = 25°, h0 = 1 m, L0 = 20 m, t = 4 s. h and hu (u = u_c + ξ̂ L′) over the whole grid; `front_error_m` as for the dam break, at the leading edge.",
+    ),
+    (
+        Case::Cap2d,
+        "Radial cap: 35°, δ = 0 (the only friction with a 2-D similarity solution), h0 = 1 m, L0 = 10 m, t = 4 s; hu against h·|u|, u = u_c e_ξ + r⃗ L′/L; front along the centre row.",
+    ),
+    (
+        Case::SlidingBlock,
+        "A 1-D cap (1 m × 20 m) on a 30° plane running out onto flat ground over a 30 m-radius transition, Coulomb μ = tan 20°, until at rest. No exact depth or velocity field: `speed_rel_error` is the mass-weighted mean speed at t = 4 s (whole mass on the plane) against the plug's a·t, a = g(sinθ − μ cosθ); `front_error_m` is the runout error: horizontal travel of the centre of mass minus the energy line's Δz/μ (negative: short; the mass's spreading and dissipation in the transition make it a model property, not a discretisation error, ≈ −11.5 m).",
+    ),
+    (
+        Case::LakeAtRest,
+        "Frictionless lake at rest, 60 m × 34 m, on the separable bed z = f(x) + g(y) with dry islands, 20 s: the scheme's discrete equilibrium. h errors: final against initial depth (exact: unchanged); `max_speed_m_s` is the error measure (exact: 0); no hu error (the exact hu is 0) and no front. Not charted (round-off).",
+    ),
+    (
+        Case::UniformFlow,
+        "Uniform dry granular flow (docs/MODEL.md §6 defaults, flocculation, erosion and deposition off): a 2000 m strip of 2.5 m on a 30° plane, from rest, one row, t = 80 s. `speed_rel_error` is the speed at 60 % of the strip's mass counted from the rear (still uniform there) against `GranularLaw::uniform_speed` (30.5 m/s); the transient from rest has decayed to about 5e-6 by then, the floor of this column. No h, hu or front columns. Not charted (its error is not an error of h).",
+    ),
+];
