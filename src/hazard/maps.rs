@@ -1,35 +1,26 @@
 //! The outputs of an ensemble, from its accumulators: probability, standard-error and
 //! percentile rasters, their PNG maps, `members.csv`, the runout exceedance curve,
-//! `ensemble.resolved.toml` and `report.md`. The rasters are functions of the integer counts
-//! only (p = count / n_ok), so they are bit-identical however the members were run.
+//! `ensemble.resolved.toml` and `report.md` (its text is [`super::report`]'s). The rasters are
+//! functions of the integer counts only (p = count / n_ok), so they are bit-identical however
+//! the members were run.
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use super::accum::{Accum, MemberRow};
+use super::report::{self, SeLine};
 use super::{Ensemble, Field, HazardError};
 use crate::io;
 use crate::numfmt::shortest;
 use crate::plot::{self, MapLayer, Overlay};
+use crate::scene::Scene;
 use crate::terrain::{Polyline, Raster};
+
+pub use super::report::RunInfo;
 
 /// Contour levels of the probability maps (%).
 pub const PROB_CONTOURS: [f64; 4] = [1.0, 10.0, 50.0, 90.0];
 /// Confidence level of the runout band (Dvoretzky–Kiefer–Wolfowitz, simultaneous).
 pub const BAND_ALPHA: f64 = 0.05;
-
-/// How the members were run (for the report; never used by the maps).
-#[derive(Clone, Debug, Default)]
-pub struct RunInfo {
-    /// Wall time of this command (s) and members it ran, if it ran members.
-    pub wall_s: Option<f64>,
-    pub ran: usize,
-    pub resumed: usize,
-    pub threads: usize,
-    /// Parts merged (0: one unsharded run).
-    pub parts: usize,
-    pub peak_rss_mib: Option<f64>,
-}
 
 fn herr(e: impl std::fmt::Display) -> HazardError {
     HazardError::Other(e.to_string())
@@ -150,7 +141,9 @@ pub struct Written {
     pub report: PathBuf,
 }
 
-/// Writes every output of an ensemble into `dir`.
+/// Writes every output of an ensemble into `dir`, in this order: `ensemble.resolved.toml`,
+/// `members.csv`, per threshold its probability and standard-error rasters and map, per
+/// percentile its raster and map, the runout exceedance curve, `report.md`.
 pub fn write_outputs(
     ens: &Ensemble,
     acc: &Accum,
@@ -164,33 +157,73 @@ pub fn write_outputs(
     )
     .map_err(herr)?;
     write_members_csv(&dir.join("members.csv"), ens, acc)?;
-    let n_ok = acc.n_ok();
-    let n_failed = acc.n_failed();
-    let fmt = ens.file.output.format;
-    let ext = fmt.extension();
     let scene = &ens.base.scene;
-    let g = &scene.dem.geom;
-    let inside: Vec<bool> = scene.dem.data.iter().map(|z| z.is_finite()).collect();
-    let mut maps = Vec::new();
-    let mut rasters = Vec::new();
     let name = ens
         .base
         .file
         .name
         .clone()
         .unwrap_or_else(|| "ensemble".into());
-    let (release, observed) = ens.outlines();
-    let inflow: Vec<Polyline> = scene
+    let inflow = inflow_lines(scene);
+    let thalweg: Vec<Polyline> = scene.thalweg.iter().cloned().collect();
+    let overlays = overlays(ens, &inflow, &thalweg);
+    let mut cx = MapContext {
+        dir,
+        fmt: ens.file.output.format,
+        name: &name,
+        dem: &scene.dem,
+        inside: scene.dem.data.iter().map(|z| z.is_finite()).collect(),
+        overlays: &overlays,
+        n_ok: acc.n_ok(),
+        rasters: Vec::new(),
+        maps: Vec::new(),
+    };
+    let mut se_lines = Vec::new();
+    if cx.n_ok > 0 {
+        se_lines = write_probability_maps(&mut cx, acc)?;
+        write_percentile_maps(&mut cx, ens, acc)?;
+    }
+    let runout_note = write_runout_curve(&mut cx, scene, acc)?;
+    let text = report::text(
+        ens,
+        acc,
+        info,
+        &name,
+        &se_lines,
+        cx.rasters.iter().chain(&cx.maps),
+        &runout_note,
+    );
+    let report = dir.join("report.md");
+    io::write_bytes_atomic(&report, text.as_bytes()).map_err(herr)?;
+    Ok(Written {
+        maps: cx.maps,
+        rasters: cx.rasters,
+        report,
+    })
+}
+
+/// The scene's inflow segments as lines to draw.
+fn inflow_lines(scene: &Scene) -> Vec<Polyline> {
+    scene
         .inflow
         .iter()
         .map(|i| Polyline {
             points: i.segment.to_vec(),
         })
-        .collect();
-    let thalweg: Vec<Polyline> = scene.thalweg.iter().cloned().collect();
+        .collect()
+}
+
+/// What every map shows over the terrain: the release (outline and inflow lines), the observed
+/// outline and the thalweg where there are any.
+fn overlays<'a>(
+    ens: &'a Ensemble,
+    inflow: &'a [Polyline],
+    thalweg: &'a [Polyline],
+) -> Vec<Overlay<'a>> {
+    let (release, observed) = ens.outlines();
     let mut overlays = vec![Overlay {
         polygons: release,
-        lines: &inflow,
+        lines: inflow,
         points: &[],
         color: (20, 20, 160),
         label: "release",
@@ -207,307 +240,231 @@ pub fn write_outputs(
     if !thalweg.is_empty() {
         overlays.push(Overlay {
             polygons: &[],
-            lines: &thalweg,
+            lines: thalweg,
             points: &[],
             color: (60, 60, 60),
             label: "thalweg",
         });
     }
-    let raster = |data: Vec<f64>| Raster {
-        geom: g.clone(),
-        data,
-    };
+    overlays
+}
 
-    // Exceedance probabilities and their standard errors.
-    struct SeLine {
-        what: String,
-        cells_any: usize,
-        max_se: f64,
-        max_pq: f64,
+/// What the rasters and maps of one ensemble share, and the files written so far.
+struct MapContext<'a> {
+    dir: &'a Path,
+    fmt: io::RasterFormat,
+    /// The scene's name, for titles.
+    name: &'a str,
+    dem: &'a Raster<f64>,
+    /// Cells inside the DEM (finite elevation); NaN elsewhere in every raster.
+    inside: Vec<bool>,
+    overlays: &'a [Overlay<'a>],
+    n_ok: u64,
+    rasters: Vec<PathBuf>,
+    maps: Vec<PathBuf>,
+}
+
+impl MapContext<'_> {
+    fn raster(&self, data: Vec<f64>) -> Raster<f64> {
+        Raster {
+            geom: self.dem.geom.clone(),
+            data,
+        }
     }
+
+    /// Writes `<stem>.<ext>` and returns the raster (for its map).
+    fn write_raster(&mut self, stem: &str, data: Vec<f64>) -> Result<Raster<f64>, HazardError> {
+        let path = self.dir.join(format!("{stem}.{}", self.fmt.extension()));
+        let r = self.raster(data);
+        io::write_raster(&path, &r, self.fmt).map_err(herr)?;
+        self.rasters.push(path);
+        Ok(r)
+    }
+
+    /// Writes the map `<stem>.png` of `layer` over the terrain and the overlays.
+    fn write_map(
+        &mut self,
+        stem: &str,
+        title: &str,
+        layer: MapLayer,
+        contours: &[f64],
+        range: Option<(f64, f64)>,
+    ) -> Result<(), HazardError> {
+        let png = self.dir.join(format!("{stem}.png"));
+        let spec = plot::MapSpec {
+            title,
+            dem: self.dem,
+            layer,
+            overlays: self.overlays,
+            contours,
+            range,
+        };
+        plot::map_png(&png, &spec).map_err(herr)?;
+        self.maps.push(png);
+        Ok(())
+    }
+}
+
+/// Per threshold, in file order: the probability raster, its standard-error raster and the
+/// probability map (%). Returns the report's standard-error lines.
+fn write_probability_maps(cx: &mut MapContext, acc: &Accum) -> Result<Vec<SeLine>, HazardError> {
+    let n = cx.n_ok as f64;
     let mut se_lines = Vec::new();
-    if n_ok > 0 {
-        let n = n_ok as f64;
-        for (t, &(f, thr)) in acc.layout.thresholds.iter().enumerate() {
-            let stem = prob_stem(f, thr);
-            let p: Vec<f64> = acc.exceed[t]
-                .iter()
-                .zip(&inside)
-                .map(|(c, ins)| if *ins { *c as f64 / n } else { f64::NAN })
+    for (t, &(f, thr)) in acc.layout.thresholds.iter().enumerate() {
+        let stem = prob_stem(f, thr);
+        let p: Vec<f64> = acc.exceed[t]
+            .iter()
+            .zip(&cx.inside)
+            .map(|(c, ins)| if *ins { *c as f64 / n } else { f64::NAN })
+            .collect();
+        let se: Vec<f64> = p.iter().map(|p| (p * (1.0 - p) / n).sqrt()).collect();
+        let max_pq = p
+            .iter()
+            .filter(|v| v.is_finite())
+            .map(|p| p * (1.0 - p))
+            .fold(0.0, f64::max);
+        se_lines.push(SeLine {
+            what: format!("P({} > {} {})", f.name(), shortest(thr), f.label().1),
+            cells_any: acc.exceed[t].iter().filter(|c| **c > 0).count(),
+            max_se: (max_pq / n).sqrt(),
+            max_pq,
+        });
+        cx.write_raster(&stem, p.clone())?;
+        cx.write_raster(&format!("se_{stem}"), se)?;
+        let pct = cx.raster(p.iter().map(|v| v * 100.0).collect());
+        let (words, unit) = f.label();
+        let title = format!(
+            "{}: P({words} > {} {unit}), {} members",
+            cx.name,
+            shortest(thr),
+            cx.n_ok
+        );
+        let layer = MapLayer {
+            field: &pct,
+            label: "probability (%)",
+            log_scale: false,
+            min_visible: 0.0,
+        };
+        cx.write_map(&stem, &title, layer, &PROB_CONTOURS, Some((0.0, 100.0)))?;
+    }
+    Ok(se_lines)
+}
+
+/// Per histogram field, per percentile asked for: its raster (from the fixed log histograms;
+/// 0 below their floor) and its map.
+fn write_percentile_maps(
+    cx: &mut MapContext,
+    ens: &Ensemble,
+    acc: &Accum,
+) -> Result<(), HazardError> {
+    for (h, &(f, bins)) in acc.layout.hists.iter().enumerate() {
+        let qs = ens
+            .percentiles
+            .iter()
+            .find(|(g, _)| *g == f)
+            .map(|(_, q)| q.clone())
+            .unwrap_or_default();
+        for q in qs {
+            let stem = pct_stem(f, q);
+            let v: Vec<f64> = (0..cx.dem.geom.len())
+                .map(|c| {
+                    if !cx.inside[c] {
+                        f64::NAN
+                    } else {
+                        acc.cell_hist(h, c)
+                            .map_or(0.0, |cnt| bins.percentile(cnt, cx.n_ok, q / 100.0))
+                    }
+                })
                 .collect();
-            let se: Vec<f64> = p.iter().map(|p| (p * (1.0 - p) / n).sqrt()).collect();
-            let max_pq = p
-                .iter()
-                .filter(|v| v.is_finite())
-                .map(|p| p * (1.0 - p))
-                .fold(0.0, f64::max);
-            se_lines.push(SeLine {
-                what: format!("P({} > {} {})", f.name(), shortest(thr), f.label().1),
-                cells_any: acc.exceed[t].iter().filter(|c| **c > 0).count(),
-                max_se: (max_pq / n).sqrt(),
-                max_pq,
-            });
-            let pp = dir.join(format!("{stem}.{ext}"));
-            io::write_raster(&pp, &raster(p.clone()), fmt).map_err(herr)?;
-            rasters.push(pp);
-            let sp = dir.join(format!("se_{stem}.{ext}"));
-            io::write_raster(&sp, &raster(se), fmt).map_err(herr)?;
-            rasters.push(sp);
-            let pct = raster(p.iter().map(|v| v * 100.0).collect());
-            let png = dir.join(format!("{stem}.png"));
+            let r = cx.write_raster(&stem, v)?;
             let (words, unit) = f.label();
-            let spec = plot::MapSpec {
-                title: &format!(
-                    "{name}: P({words} > {} {unit}), {n_ok} members",
-                    shortest(thr)
-                ),
-                dem: &scene.dem,
-                layer: MapLayer {
-                    field: &pct,
-                    label: "probability (%)",
-                    log_scale: false,
-                    min_visible: 0.0,
-                },
-                overlays: &overlays,
-                contours: &PROB_CONTOURS,
-                range: Some((0.0, 100.0)),
+            let title = format!(
+                "{}: {}th percentile of {words}, {} members",
+                cx.name,
+                shortest(q),
+                cx.n_ok
+            );
+            let layer = MapLayer {
+                field: &r,
+                label: &format!("{words} ({unit})"),
+                log_scale: true,
+                min_visible: bins.floor,
             };
-            plot::map_png(&png, &spec).map_err(herr)?;
-            maps.push(png);
-        }
-        // Percentile maps.
-        for (h, &(f, bins)) in acc.layout.hists.iter().enumerate() {
-            let qs = ens
-                .percentiles
-                .iter()
-                .find(|(g, _)| *g == f)
-                .map(|(_, q)| q.clone())
-                .unwrap_or_default();
-            for q in qs {
-                let stem = pct_stem(f, q);
-                let v: Vec<f64> = (0..g.len())
-                    .map(|c| {
-                        if !inside[c] {
-                            f64::NAN
-                        } else {
-                            acc.cell_hist(h, c)
-                                .map_or(0.0, |cnt| bins.percentile(cnt, n_ok, q / 100.0))
-                        }
-                    })
-                    .collect();
-                let rp = dir.join(format!("{stem}.{ext}"));
-                let r = raster(v);
-                io::write_raster(&rp, &r, fmt).map_err(herr)?;
-                rasters.push(rp);
-                let png = dir.join(format!("{stem}.png"));
-                let (words, unit) = f.label();
-                let spec = plot::MapSpec {
-                    title: &format!(
-                        "{name}: {}th percentile of {words}, {n_ok} members",
-                        shortest(q)
-                    ),
-                    dem: &scene.dem,
-                    layer: MapLayer {
-                        field: &r,
-                        label: &format!("{words} ({unit})"),
-                        log_scale: true,
-                        min_visible: bins.floor,
-                    },
-                    overlays: &overlays,
-                    contours: &[],
-                    range: None,
-                };
-                plot::map_png(&png, &spec).map_err(herr)?;
-                maps.push(png);
-            }
+            cx.write_map(&stem, &title, layer, &[], None)?;
         }
     }
+    Ok(())
+}
 
-    // Runout exceedance curve.
+/// Writes `runout_exceedance.csv` and `.png` when there is a curve; returns the report's line
+/// on it (what was written, or why nothing was).
+fn write_runout_curve(
+    cx: &mut MapContext,
+    scene: &Scene,
+    acc: &Accum,
+) -> Result<String, HazardError> {
+    if scene.thalweg.is_none() {
+        return Ok("no thalweg in the scene: no runout exceedance curve".to_string());
+    }
     let rows: Vec<&MemberRow> = acc.rows.values().collect();
-    let runout_note;
-    let curve = if scene.thalweg.is_none() {
-        runout_note = "no thalweg in the scene: no runout exceedance curve".to_string();
-        None
-    } else {
-        match runout_curve(&rows) {
-            None => {
-                runout_note = "no member has a runout (nothing above the pressure threshold along the thalweg)".to_string();
-                None
-            }
-            Some((pts, eps)) => {
-                runout_note = format!(
-                    "runout_exceedance.csv/.png: P(runout > s) over {n_ok} members with a {:.0} % DKW band (±{eps:.3})",
-                    100.0 * (1.0 - BAND_ALPHA)
-                );
-                Some((pts, eps))
-            }
-        }
+    let Some((pts, eps)) = runout_curve(&rows) else {
+        return Ok(
+            "no member has a runout (nothing above the pressure threshold along the thalweg)"
+                .to_string(),
+        );
     };
-    if let Some((pts, eps)) = &curve {
-        let eps = *eps;
-        io::write_with_atomic(&dir.join("runout_exceedance.csv"), |w| {
-            writeln!(w, "runout_m,p_exceed,p_lower,p_upper")?;
-            for p in pts {
-                writeln!(w, "{},{},{},{}", p.runout_m, p.p, p.lower, p.upper)?;
-            }
-            Ok(())
-        })
-        .map_err(herr)?;
-        // Step curves: from P(R ≥ s) down to P(R > s) at each distinct runout.
-        let steps = |shift: f64| {
-            let mut x = Vec::new();
-            let mut y = Vec::new();
-            for p in pts {
-                x.push(p.runout_m);
-                y.push((p.p_ge + shift).clamp(0.0, 1.0));
-                x.push(p.runout_m);
-                y.push((p.p + shift).clamp(0.0, 1.0));
-            }
-            (x, y)
-        };
-        let (x, y) = steps(0.0);
-        let (xl, yl) = steps(-eps);
-        let (xu, yu) = steps(eps);
-        let spec = plot::XySpec {
-            title: &format!("{name}: runout exceedance, {n_ok} members"),
-            x_label: "runout along the thalweg s (m)",
-            y_label: "P(runout > s)",
-            log_x: false,
-            log_y: false,
-            curves: &[
-                plot::Curve {
-                    label: "P(runout > s)",
-                    x: &x,
-                    y: &y,
-                },
-                plot::Curve {
-                    label: "95 % band (DKW), lower",
-                    x: &xl,
-                    y: &yl,
-                },
-                plot::Curve {
-                    label: "95 % band (DKW), upper",
-                    x: &xu,
-                    y: &yu,
-                },
-            ],
-        };
-        plot::xy_png(&dir.join("runout_exceedance.png"), &spec).map_err(herr)?;
-        maps.push(dir.join("runout_exceedance.png"));
-    }
-
-    // Report.
-    let f = &ens.file;
-    let mut r = String::new();
-    // Writing to a String cannot fail, hence `let _ =` on each line below.
-    let _ = writeln!(r, "# Hazard ensemble: {name}\n");
-    let _ = writeln!(r, "- {}", crate::VERSION_LINE);
-    let _ = writeln!(
-        r,
-        "- ensemble: `{}` (config hash `{:016x}`)",
-        ens.path.display(),
-        ens.hash
-    );
-    let _ = writeln!(r, "- scene: `{}`", ens.base.path.display());
-    let _ = writeln!(
-        r,
-        "- members: {} requested, {} done: **{n_ok} ok, {n_failed} failed** (failed members are left out: every probability is a count over the {n_ok} successful members)",
-        f.members,
-        acc.rows.len()
-    );
-    let _ = writeln!(r, "- design: {:?}, seed {}", f.design, f.seed);
-    for inp in &f.inputs {
-        let _ = writeln!(r, "- input `{}`: {:?}", inp.name, inp.dist);
-    }
-    if let Some(p) = &ens.posterior {
-        let _ = writeln!(
-            r,
-            "- posterior: `{}` ({} draws; columns {})",
-            p.path.display(),
-            p.rows.len(),
-            p.names.join(", ")
-        );
-    }
-    if info.parts > 0 {
-        let _ = writeln!(r, "- merged from {} parts", info.parts);
-    }
-    let total_wall: f64 = acc.rows.values().map(|r| r.wall_s).sum();
-    if let Some(w) = info.wall_s {
-        let _ = writeln!(
-            r,
-            "- this run: {} members in {w:.1} s on {} threads ({:.0} members/hour){}",
-            info.ran,
-            info.threads,
-            info.ran as f64 / w.max(1e-9) * 3600.0,
-            if info.resumed > 0 {
-                format!("; {} members resumed from a checkpoint", info.resumed)
-            } else {
-                String::new()
-            }
-        );
-    }
-    let _ = writeln!(
-        r,
-        "- sum of member wall times: {total_wall:.1} s ({:.0} members per core-hour)",
-        acc.rows.len() as f64 / total_wall.max(1e-9) * 3600.0
-    );
-    if let Some(m) = info.peak_rss_mib {
-        let _ = writeln!(
-            r,
-            "- peak memory (VmHWM): {m:.0} MiB; counters {:.1} MiB",
-            acc.counter_bytes() as f64 / 1048576.0
-        );
-    }
-    if n_failed > 0 {
-        let _ = writeln!(r, "\n## Failed members\n");
-        for row in acc.rows.values().filter(|r| !r.ok()).take(20) {
-            let _ = writeln!(r, "- member {}: {}", row.member, row.reason);
+    let n_ok = cx.n_ok;
+    io::write_with_atomic(&cx.dir.join("runout_exceedance.csv"), |w| {
+        writeln!(w, "runout_m,p_exceed,p_lower,p_upper")?;
+        for p in &pts {
+            writeln!(w, "{},{},{},{}", p.runout_m, p.p, p.lower, p.upper)?;
         }
-        if n_failed > 20 {
-            let _ = writeln!(r, "- … ({} more in members.csv)", n_failed - 20);
-        }
-    }
-    let eps = f.output.precision;
-    let _ = writeln!(r, "\n## Monte Carlo error\n");
-    let _ = writeln!(
-        r,
-        "Standard error of a probability p from n = {n_ok} members: √(p(1−p)/n) (`se_*` rasters). Members needed for a standard error of {eps} everywhere: p(1−p)/ε², **{} at p = 0.5** (the worst case); at the largest p(1−p) of each map:\n",
-        (0.25 / (eps * eps)).ceil()
-    );
-    let _ = writeln!(
-        r,
-        "| map | cells with p > 0 | max standard error | max p(1−p) | members needed |"
-    );
-    let _ = writeln!(r, "|---|---|---|---|---|");
-    for l in &se_lines {
-        let _ = writeln!(
-            r,
-            "| {} | {} | {:.4} | {:.4} | {} |",
-            l.what,
-            l.cells_any,
-            l.max_se,
-            l.max_pq,
-            (l.max_pq / (eps * eps)).ceil()
-        );
-    }
-    let _ = writeln!(r, "\n## Outputs\n");
-    for p in rasters.iter().chain(&maps) {
-        if let Some(n) = p.file_name() {
-            let _ = writeln!(r, "- `{}`", n.to_string_lossy());
-        }
-    }
-    let _ = writeln!(r, "- `members.csv`, `ensemble.resolved.toml`");
-    let _ = writeln!(r, "\n{runout_note}");
-    let _ = writeln!(
-        r,
-        "\nPercentile maps come from fixed log histograms (20 bins per decade, from 0.01 m, 0.1 m/s or 0.01 kPa); 0 where the percentile lies below that floor."
-    );
-    let report = dir.join("report.md");
-    io::write_bytes_atomic(&report, r.as_bytes()).map_err(herr)?;
-    Ok(Written {
-        maps,
-        rasters,
-        report,
+        Ok(())
     })
+    .map_err(herr)?;
+    // Step curves: from P(R ≥ s) down to P(R > s) at each distinct runout.
+    let steps = |shift: f64| {
+        let mut x = Vec::new();
+        let mut y = Vec::new();
+        for p in &pts {
+            x.push(p.runout_m);
+            y.push((p.p_ge + shift).clamp(0.0, 1.0));
+            x.push(p.runout_m);
+            y.push((p.p + shift).clamp(0.0, 1.0));
+        }
+        (x, y)
+    };
+    let (x, y) = steps(0.0);
+    let (xl, yl) = steps(-eps);
+    let (xu, yu) = steps(eps);
+    let spec = plot::XySpec {
+        title: &format!("{}: runout exceedance, {n_ok} members", cx.name),
+        x_label: "runout along the thalweg s (m)",
+        y_label: "P(runout > s)",
+        log_x: false,
+        log_y: false,
+        curves: &[
+            plot::Curve {
+                label: "P(runout > s)",
+                x: &x,
+                y: &y,
+            },
+            plot::Curve {
+                label: "95 % band (DKW), lower",
+                x: &xl,
+                y: &yl,
+            },
+            plot::Curve {
+                label: "95 % band (DKW), upper",
+                x: &xu,
+                y: &yu,
+            },
+        ],
+    };
+    plot::xy_png(&cx.dir.join("runout_exceedance.png"), &spec).map_err(herr)?;
+    cx.maps.push(cx.dir.join("runout_exceedance.png"));
+    Ok(format!(
+        "runout_exceedance.csv/.png: P(runout > s) over {n_ok} members with a {:.0} % DKW band (±{eps:.3})",
+        100.0 * (1.0 - BAND_ALPHA)
+    ))
 }

@@ -55,6 +55,7 @@
 pub mod accum;
 pub mod maps;
 pub mod merge;
+pub mod report;
 pub mod run;
 
 use std::path::{Path, PathBuf};
@@ -317,196 +318,258 @@ fn check_name(path: &Path, what: &str, name: &str) -> Result<(), HazardError> {
     Ok(())
 }
 
-impl Ensemble {
-    /// Reads and checks an ensemble file; `members` overrides its `members`.
-    pub fn load(path: &Path, members: Option<usize>) -> Result<Ensemble, HazardError> {
-        let mut file = read_file(path)?;
-        let path = std::path::absolute(path).unwrap_or(path.to_path_buf());
-        let path = path.as_path();
-        if let Some(m) = members {
-            file.members = m;
+/// Applies the `--members` override and checks the count (1 to 2³² − 1: member indices are
+/// stored as u32).
+fn set_members(
+    path: &Path,
+    file: &mut EnsembleFile,
+    members: Option<usize>,
+) -> Result<(), HazardError> {
+    if let Some(m) = members {
+        file.members = m;
+    }
+    if file.members == 0 {
+        return Err(FileError::invalid(path, "`members` must be at least 1").into());
+    }
+    if file.members > u32::MAX as usize {
+        return Err(FileError::invalid(path, "`members` must be below 2^32").into());
+    }
+    Ok(())
+}
+
+/// Makes the file's paths (scene, site, posterior) absolute, relative to the file `path`.
+fn make_paths_absolute(path: &Path, file: &mut EnsembleFile) {
+    let base = path.parent().unwrap_or(Path::new("."));
+    file.scene = abs(base, &file.scene);
+    if let Some(s) = &mut file.site {
+        *s = abs(base, s);
+    }
+    if let Some(p) = &mut file.posterior {
+        p.csv = abs(base, &p.csv);
+        if let Some(c) = &mut p.calibration {
+            *c = abs(base, c);
         }
-        if file.members == 0 {
-            return Err(FileError::invalid(path, "`members` must be at least 1").into());
-        }
-        if file.members > u32::MAX as usize {
-            return Err(FileError::invalid(path, "`members` must be below 2^32").into());
-        }
-        let base = path.parent().unwrap_or(Path::new("."));
-        file.scene = abs(base, &file.scene);
-        if let Some(s) = &mut file.site {
-            *s = abs(base, s);
-        }
-        if let Some(p) = &mut file.posterior {
-            p.csv = abs(base, &p.csv);
-            if let Some(c) = &mut p.calibration {
-                *c = abs(base, c);
-            }
-        }
-        let o = &file.output;
-        if o.checkpoint_every == 0 {
+    }
+}
+
+/// Checks `[output]`: a checkpoint interval ≥ 1 and a precision in (0, 0.5).
+fn check_output(path: &Path, o: &HazardOutputCfg) -> Result<(), HazardError> {
+    if o.checkpoint_every == 0 {
+        return Err(
+            FileError::invalid(path, "`output.checkpoint_every` must be at least 1").into(),
+        );
+    }
+    if !(o.precision > 0.0 && o.precision < 0.5) {
+        return Err(FileError::invalid(
+            path,
+            format!(
+                "`output.precision` is a standard error of a probability, in (0, 0.5); got {}",
+                o.precision
+            ),
+        )
+        .into());
+    }
+    Ok(())
+}
+
+/// (field, threshold) pairs and percentile fields, each field once.
+type MapsAsked = (Vec<(Field, f64)>, Vec<(Field, Vec<f64>)>);
+
+/// Checks that there is something to map, then `[[threshold]]` and `[[percentile]]`.
+fn check_maps(path: &Path, file: &EnsembleFile) -> Result<MapsAsked, HazardError> {
+    if file.thresholds.is_empty() && file.percentiles.is_empty() {
+        return Err(FileError::invalid(
+            path,
+            "nothing to map: add a [[threshold]] (field, values) or a [[percentile]]",
+        )
+        .into());
+    }
+    Ok((
+        check_thresholds(path, &file.thresholds)?,
+        check_percentiles(path, &file.percentiles)?,
+    ))
+}
+
+/// Known fields, finite values ≥ 0, no (field, value) twice; in file order.
+fn check_thresholds(path: &Path, cfg: &[ThresholdCfg]) -> Result<Vec<(Field, f64)>, HazardError> {
+    let mut thresholds = Vec::new();
+    for (k, t) in cfg.iter().enumerate() {
+        let f = Field::parse(&t.field)
+            .map_err(|m| FileError::invalid(path, format!("threshold[{k}]: {m}")))?;
+        if t.values.is_empty() {
             return Err(
-                FileError::invalid(path, "`output.checkpoint_every` must be at least 1").into(),
+                FileError::invalid(path, format!("threshold[{k}]: `values` is empty")).into(),
             );
         }
-        if !(o.precision > 0.0 && o.precision < 0.5) {
+        for &v in &t.values {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(FileError::invalid(
+                    path,
+                    format!(
+                        "threshold[{k}] ({}): {v} is not a finite value ≥ 0",
+                        t.field
+                    ),
+                )
+                .into());
+            }
+            if thresholds.contains(&(f, v)) {
+                return Err(FileError::invalid(
+                    path,
+                    format!("threshold {} > {v} is given twice", t.field),
+                )
+                .into());
+            }
+            thresholds.push((f, v));
+        }
+    }
+    Ok(thresholds)
+}
+
+/// Known fields, percentiles in (0, 100); a field given twice gets the union of its values.
+fn check_percentiles(
+    path: &Path,
+    cfg: &[PercentileCfg],
+) -> Result<Vec<(Field, Vec<f64>)>, HazardError> {
+    let mut percentiles: Vec<(Field, Vec<f64>)> = Vec::new();
+    for (k, p) in cfg.iter().enumerate() {
+        let f = Field::parse(&p.field)
+            .map_err(|m| FileError::invalid(path, format!("percentile[{k}]: {m}")))?;
+        if p.values.is_empty() {
+            return Err(
+                FileError::invalid(path, format!("percentile[{k}]: `values` is empty")).into(),
+            );
+        }
+        if let Some(q) = p.values.iter().find(|q| !(**q > 0.0 && **q < 100.0)) {
+            return Err(FileError::invalid(
+                path,
+                format!("percentile[{k}] ({}): {q} is not in (0, 100)", p.field),
+            )
+            .into());
+        }
+        match percentiles.iter_mut().find(|(g, _)| *g == f) {
+            Some((_, qs)) => {
+                for q in &p.values {
+                    if !qs.contains(q) {
+                        qs.push(*q);
+                    }
+                }
+            }
+            None => percentiles.push((f, p.values.clone())),
+        }
+    }
+    Ok(percentiles)
+}
+
+/// Checks the inputs (valid distributions, each name once, names the scene takes without
+/// changing its grid) and returns their names.
+fn check_inputs(
+    path: &Path,
+    inputs: &[InputCfg],
+    base: &SceneBase,
+) -> Result<Vec<String>, HazardError> {
+    let mut names: Vec<String> = Vec::new();
+    for (k, inp) in inputs.iter().enumerate() {
+        let what = format!("input[{k}] `{}`", inp.name);
+        check_name(path, &what, &inp.name)?;
+        inp.dist
+            .validate()
+            .map_err(|m| FileError::invalid(path, format!("{what}: distribution: {m}")))?;
+        if names.contains(&inp.name) {
+            return Err(FileError::invalid(path, format!("{what} is given twice")).into());
+        }
+        let median = inp.dist.quantile(0.5);
+        check_param(path, &what, &base.path, &base.scene, &inp.name, median)?;
+        names.push(inp.name.clone());
+    }
+    Ok(names)
+}
+
+/// Reads the posterior CSV and checks its columns as scene values (at the first draw), none of
+/// them an input; appends them to `names`.
+fn load_posterior(
+    path: &Path,
+    csv: &Path,
+    base: &SceneBase,
+    names: &mut Vec<String>,
+) -> Result<Posterior, HazardError> {
+    let post = read_posterior(path, csv)?;
+    for (c, n) in post.names.iter().enumerate() {
+        let what = format!("posterior column `{n}`");
+        check_name(path, &what, n)?;
+        if names.contains(n) {
             return Err(FileError::invalid(
                 path,
                 format!(
-                    "`output.precision` is a standard error of a probability, in (0, 0.5); got {}",
-                    o.precision
+                    "`{n}` is both an [[input]] and a column of the posterior {}; drop one",
+                    post.path.display()
                 ),
             )
             .into());
         }
+        check_param(path, &what, &base.path, &base.scene, n, post.rows[0][c])?;
+        names.push(n.clone());
+    }
+    Ok(post)
+}
+
+/// Checks that the design can take the inputs (one more dimension for a posterior: its row).
+fn check_design(path: &Path, file: &EnsembleFile, posterior: bool) -> Result<(), HazardError> {
+    let dims = file.inputs.len() + posterior as usize;
+    if file.design == Design::Sobol && dims > SOBOL_MAX_DIMS {
+        return Err(FileError::invalid(
+            path,
+            format!("a Sobol design takes at most {SOBOL_MAX_DIMS} inputs, got {dims}"),
+        )
+        .into());
+    }
+    if file.design == Design::Sobol && file.members > u32::MAX as usize {
+        return Err(FileError::invalid(path, "too many members for a Sobol design").into());
+    }
+    Ok(())
+}
+
+/// Loads the site file `s`, whose scene must be on the ensemble scene's grid.
+fn load_site(path: &Path, s: &Path, scene: &Scene) -> Result<Site, HazardError> {
+    let site = Site::load(s)
+        .map_err(|e| FileError::invalid(path, format!("`site` = {}: {e}", s.display())))?;
+    if !site.geom.same_grid(&scene.dem.geom) {
+        return Err(FileError::invalid(
+            path,
+            format!(
+                "`site` = {}: its scene's grid differs from the ensemble's scene grid",
+                s.display()
+            ),
+        )
+        .into());
+    }
+    Ok(site)
+}
+
+impl Ensemble {
+    /// Reads and checks an ensemble file; `members` overrides its `members`. The checks run in
+    /// the file's order (members, output, scene, maps, inputs, posterior, design, site) and the
+    /// first that fails is the error.
+    pub fn load(path: &Path, members: Option<usize>) -> Result<Ensemble, HazardError> {
+        let mut file = read_file(path)?;
+        let path = std::path::absolute(path).unwrap_or(path.to_path_buf());
+        let path = path.as_path();
+        set_members(path, &mut file, members)?;
+        make_paths_absolute(path, &mut file);
+        check_output(path, &file.output)?;
         let base = SceneBase::load(&file.scene).map_err(|e| {
             FileError::invalid(path, format!("`scene` = {}: {e}", file.scene.display()))
         })?;
-        let (scene_path, scene) = (&base.path, &base.scene);
-
-        // Thresholds and percentiles.
-        if file.thresholds.is_empty() && file.percentiles.is_empty() {
-            return Err(FileError::invalid(
-                path,
-                "nothing to map: add a [[threshold]] (field, values) or a [[percentile]]",
-            )
-            .into());
-        }
-        let mut thresholds = Vec::new();
-        for (k, t) in file.thresholds.iter().enumerate() {
-            let f = Field::parse(&t.field)
-                .map_err(|m| FileError::invalid(path, format!("threshold[{k}]: {m}")))?;
-            if t.values.is_empty() {
-                return Err(
-                    FileError::invalid(path, format!("threshold[{k}]: `values` is empty")).into(),
-                );
-            }
-            for &v in &t.values {
-                if !(v.is_finite() && v >= 0.0) {
-                    return Err(FileError::invalid(
-                        path,
-                        format!(
-                            "threshold[{k}] ({}): {v} is not a finite value ≥ 0",
-                            t.field
-                        ),
-                    )
-                    .into());
-                }
-                if thresholds.contains(&(f, v)) {
-                    return Err(FileError::invalid(
-                        path,
-                        format!("threshold {} > {v} is given twice", t.field),
-                    )
-                    .into());
-                }
-                thresholds.push((f, v));
-            }
-        }
-        let mut percentiles: Vec<(Field, Vec<f64>)> = Vec::new();
-        for (k, p) in file.percentiles.iter().enumerate() {
-            let f = Field::parse(&p.field)
-                .map_err(|m| FileError::invalid(path, format!("percentile[{k}]: {m}")))?;
-            if p.values.is_empty() {
-                return Err(FileError::invalid(
-                    path,
-                    format!("percentile[{k}]: `values` is empty"),
-                )
-                .into());
-            }
-            if let Some(q) = p.values.iter().find(|q| !(**q > 0.0 && **q < 100.0)) {
-                return Err(FileError::invalid(
-                    path,
-                    format!("percentile[{k}] ({}): {q} is not in (0, 100)", p.field),
-                )
-                .into());
-            }
-            match percentiles.iter_mut().find(|(g, _)| *g == f) {
-                Some((_, qs)) => {
-                    for q in &p.values {
-                        if !qs.contains(q) {
-                            qs.push(*q);
-                        }
-                    }
-                }
-                None => percentiles.push((f, p.values.clone())),
-            }
-        }
-
-        // Inputs: valid distributions, names the scene takes, the grid unchanged.
-        let mut names: Vec<String> = Vec::new();
-        for (k, inp) in file.inputs.iter().enumerate() {
-            let what = format!("input[{k}] `{}`", inp.name);
-            check_name(path, &what, &inp.name)?;
-            inp.dist
-                .validate()
-                .map_err(|m| FileError::invalid(path, format!("{what}: distribution: {m}")))?;
-            if names.contains(&inp.name) {
-                return Err(FileError::invalid(path, format!("{what} is given twice")).into());
-            }
-            check_param(
-                path,
-                &what,
-                scene_path,
-                scene,
-                &inp.name,
-                inp.dist.quantile(0.5),
-            )?;
-            names.push(inp.name.clone());
-        }
+        let (thresholds, percentiles) = check_maps(path, &file)?;
+        let mut names = check_inputs(path, &file.inputs, &base)?;
         let posterior = match &file.posterior {
             None => None,
-            Some(p) => {
-                let post = read_posterior(path, &p.csv)?;
-                for (c, n) in post.names.iter().enumerate() {
-                    let what = format!("posterior column `{n}`");
-                    check_name(path, &what, n)?;
-                    if names.contains(n) {
-                        return Err(FileError::invalid(
-                            path,
-                            format!(
-                                "`{n}` is both an [[input]] and a column of the posterior {}; drop one",
-                                post.path.display()
-                            ),
-                        ).into());
-                    }
-                    check_param(path, &what, scene_path, scene, n, post.rows[0][c])?;
-                    names.push(n.clone());
-                }
-                Some(post)
-            }
+            Some(p) => Some(load_posterior(path, &p.csv, &base, &mut names)?),
         };
-        let dims = file.inputs.len() + posterior.is_some() as usize;
-        if file.design == Design::Sobol && dims > SOBOL_MAX_DIMS {
-            return Err(FileError::invalid(
-                path,
-                format!("a Sobol design takes at most {SOBOL_MAX_DIMS} inputs, got {dims}"),
-            )
-            .into());
-        }
-        if file.design == Design::Sobol && file.members > u32::MAX as usize {
-            return Err(FileError::invalid(path, "too many members for a Sobol design").into());
-        }
-
+        check_design(path, &file, posterior.is_some())?;
         let site = match &file.site {
             None => None,
-            Some(s) => {
-                let site = Site::load(s).map_err(|e| {
-                    FileError::invalid(path, format!("`site` = {}: {e}", s.display()))
-                })?;
-                if !site.geom.same_grid(&scene.dem.geom) {
-                    return Err(FileError::invalid(
-                        path,
-                        format!(
-                            "`site` = {}: its scene's grid differs from the ensemble's scene grid",
-                            s.display()
-                        ),
-                    )
-                    .into());
-                }
-                Some(site)
-            }
+            Some(s) => Some(load_site(path, s, &base.scene)?),
         };
-
         let mut ens = Ensemble {
             path: path.to_path_buf(),
             file,

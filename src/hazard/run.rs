@@ -210,40 +210,13 @@ pub fn run(
             req.out.display()
         ))
     })?;
-    let ckpt = req.out.join(checkpoint_name(req.shard));
-    let mut acc = Accum::new(layout(ens));
-    if req.resume {
-        let from = if ckpt.is_file() {
-            Some(ckpt.clone())
-        } else {
-            req.shard
-                .map(|(k, n)| req.out.join(part_name(k, n)))
-                .filter(|p| p.is_file())
-        };
-        if let Some(p) = from {
-            let part = accum::read_part(&p)?;
-            let h = &part.header;
-            let want = format!("{:016x}", ens.hash);
-            if h.config_hash != want {
-                return Err(HazardError::Other(format!(
-                    "{}: written for a different ensemble configuration (config hash {}, now {want}); run without --resume to start again, or restore the ensemble it was made with",
-                    p.display(),
-                    h.config_hash
-                )));
-            }
-            if h.range != [range.start, range.end] || part.accum.layout != acc.layout {
-                return Err(HazardError::Other(format!(
-                    "{}: covers members {}..{}, this run {}..{}; resume with the same --shard",
-                    p.display(),
-                    h.range[0],
-                    h.range[1],
-                    range.start,
-                    range.end
-                )));
-            }
-            acc = part.accum;
-        }
-    }
+    let ckpt = Checkpoint {
+        ens,
+        range: range.clone(),
+        shard: req.shard,
+        path: req.out.join(checkpoint_name(req.shard)),
+    };
+    let acc = resumed_accum(req, &ckpt)?;
     let resumed = acc.rows.len();
     let pending: Vec<usize> = range
         .clone()
@@ -255,16 +228,96 @@ pub fn run(
             .and_then(|s| s.trim().parse().ok())
     });
     on_start(pending.len());
+    let t0 = Instant::now();
+    let (acc, stopped) = run_pending(&ckpt, acc, &pending, stop_after, on_done)?;
+    let wall_s = t0.elapsed().as_secs_f64();
+    if stopped {
+        ckpt.write(&acc)?;
+    }
+    Ok(RunResult {
+        ran: acc.rows.len() - resumed,
+        accum: acc,
+        range,
+        resumed,
+        wall_s,
+        stopped,
+        checkpoint: ckpt.path,
+    })
+}
+
+/// Where and for what the checkpoint of a run is written.
+struct Checkpoint<'a> {
+    ens: &'a Ensemble,
+    range: std::ops::Range<usize>,
+    shard: Option<(usize, usize)>,
+    path: PathBuf,
+}
+
+impl Checkpoint<'_> {
+    /// Writes `acc` as an incomplete part, atomically (a kill leaves the previous checkpoint).
+    fn write(&self, acc: &Accum) -> Result<(), HazardError> {
+        let bytes = accum::encode(header(self.ens, self.range.clone(), self.shard, false), acc);
+        crate::io::write_bytes_atomic(&self.path, &bytes)
+            .map_err(|e| HazardError::Other(format!("writing the checkpoint: {e}")))
+    }
+}
+
+/// The accumulators to start from: empty, or with `--resume` those of the checkpoint (or, for
+/// a shard whose checkpoint is gone, of its finished part), which must be of this
+/// configuration and of these members.
+fn resumed_accum(req: &Request, ckpt: &Checkpoint) -> Result<Accum, HazardError> {
+    let acc = Accum::new(layout(req.ens));
+    if !req.resume {
+        return Ok(acc);
+    }
+    let from = if ckpt.path.is_file() {
+        Some(ckpt.path.clone())
+    } else {
+        req.shard
+            .map(|(k, n)| req.out.join(part_name(k, n)))
+            .filter(|p| p.is_file())
+    };
+    let Some(p) = from else { return Ok(acc) };
+    let part = accum::read_part(&p)?;
+    let h = &part.header;
+    let want = format!("{:016x}", req.ens.hash);
+    if h.config_hash != want {
+        return Err(HazardError::Other(format!(
+            "{}: written for a different ensemble configuration (config hash {}, now {want}); run without --resume to start again, or restore the ensemble it was made with",
+            p.display(),
+            h.config_hash
+        )));
+    }
+    let range = &ckpt.range;
+    if h.range != [range.start, range.end] || part.accum.layout != acc.layout {
+        return Err(HazardError::Other(format!(
+            "{}: covers members {}..{}, this run {}..{}; resume with the same --shard",
+            p.display(),
+            h.range[0],
+            h.range[1],
+            range.start,
+            range.end
+        )));
+    }
+    Ok(part.accum)
+}
+
+/// Runs the `pending` members into `acc`, writing a checkpoint every `output.checkpoint_every`
+/// members; with `stop_after`, starts only that many (a simulated kill). Returns the
+/// accumulators and whether members were left unstarted, or the first checkpoint error.
+fn run_pending(
+    ckpt: &Checkpoint,
+    acc: Accum,
+    pending: &[usize],
+    stop_after: Option<usize>,
+    on_done: &(dyn Fn(&MemberRow) + Sync),
+) -> Result<(Accum, bool), HazardError> {
+    let ens = ckpt.ens;
     let every = ens.file.output.checkpoint_every;
+    // The accumulators, members added since the last checkpoint, the first checkpoint error.
     let state = Mutex::new((acc, 0usize, None::<HazardError>));
     let started = AtomicUsize::new(0);
     let skipped = AtomicUsize::new(0);
-    let t0 = Instant::now();
-    let write_ckpt = |acc: &Accum| -> Result<(), HazardError> {
-        let bytes = accum::encode(header(ens, range.clone(), req.shard, false), acc);
-        crate::io::write_bytes_atomic(&ckpt, &bytes)
-            .map_err(|e| HazardError::Other(format!("writing the checkpoint: {e}")))
-    };
     // Members are the parallel work: `threads` workers (the rayon pool's size) take member
     // indices in turn, each running its members' solver on a private one-thread rayon pool (the
     // solver then takes its sequential path; results do not depend on it). Nested fork-join
@@ -296,7 +349,7 @@ pub fn run(
             st.1 += 1;
             if st.1 >= every {
                 st.1 = 0;
-                if let Err(e) = write_ckpt(&st.0) {
+                if let Err(e) = ckpt.write(&st.0) {
                     st.2.get_or_insert(e);
                 }
             }
@@ -312,22 +365,9 @@ pub fn run(
             });
         }
     });
-    let wall_s = t0.elapsed().as_secs_f64();
     let (acc, _, err) = state.into_inner().unwrap_or_else(|p| p.into_inner());
-    if let Some(e) = err {
-        return Err(e);
+    match err {
+        Some(e) => Err(e),
+        None => Ok((acc, skipped.load(Ordering::SeqCst) > 0)),
     }
-    let stopped = skipped.load(Ordering::SeqCst) > 0;
-    if stopped {
-        write_ckpt(&acc)?;
-    }
-    Ok(RunResult {
-        ran: acc.rows.len() - resumed,
-        accum: acc,
-        range,
-        resumed,
-        wall_s,
-        stopped,
-        checkpoint: ckpt,
-    })
 }
