@@ -7,6 +7,7 @@ use super::file::{CalibFile, Method, ParameterCfg};
 use super::problem::{Calibration, Parameter, Prior};
 use super::{CalibError, invalid};
 use crate::config;
+use crate::io;
 use crate::metrics::{self, Objective, SoftThreshold, VolumeRange};
 use crate::scene::Scene;
 use crate::site::{Site, Volume};
@@ -63,16 +64,8 @@ impl Calibration {
 /// The parsed file, and whether it has an `[optimiser]` section (the parsed one always has
 /// its defaults, so only the text can tell).
 fn read_file(path: &Path) -> Result<(CalibFile, bool), CalibError> {
-    let text = std::fs::read_to_string(path).map_err(|e| {
-        invalid(
-            path,
-            format!("cannot read the calibration file: {e}; check the path"),
-        )
-    })?;
-    let file: CalibFile = toml::from_str(&text).map_err(|e| CalibError::Toml {
-        path: path.to_path_buf(),
-        source: Box::new(e),
-    })?;
+    let text = io::read_toml_text(path, "calibration file")?;
+    let file: CalibFile = io::parse_toml(path, &text)?;
     let has_optimiser = text
         .parse::<toml::Table>()
         .is_ok_and(|t| t.contains_key("optimiser"));

@@ -73,7 +73,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::config::ConfigError;
-use crate::io::IoError;
+use crate::io::{FileError, IoError};
 use crate::metrics::MetricError;
 use crate::plot::PlotError;
 use crate::site::SiteError;
@@ -91,20 +91,14 @@ pub use write::{
 /// An error of a calibration file or of a calibration; messages name the file and the key.
 #[derive(Debug, thiserror::Error)]
 pub enum CalibError {
-    #[error("{path}: {msg}")]
-    Invalid { path: PathBuf, msg: String },
-    #[error("{path}: {source}")]
-    Toml {
-        path: PathBuf,
-        source: Box<toml::de::Error>,
-    },
+    /// The calibration file is unreadable, not valid TOML, or holds a wrong value.
+    #[error(transparent)]
+    File(#[from] FileError),
     #[error("{path}: `site`: {source}")]
     Site {
         path: PathBuf,
         source: Box<SiteError>,
     },
-    #[error(transparent)]
-    Io(#[from] IoError),
     #[error(transparent)]
     Plot(#[from] PlotError),
     #[error("optimiser: {0}")]
@@ -144,11 +138,14 @@ impl From<SolverError> for CalibError {
     }
 }
 
-fn invalid(path: &Path, msg: impl Into<String>) -> CalibError {
-    CalibError::Invalid {
-        path: path.to_path_buf(),
-        msg: msg.into(),
+impl From<IoError> for CalibError {
+    fn from(e: IoError) -> Self {
+        CalibError::File(e.into())
     }
+}
+
+fn invalid(path: &Path, msg: impl Into<String>) -> CalibError {
+    FileError::invalid(path, msg).into()
 }
 
 /// Called after every simulation with it and the best objective so far.
