@@ -313,16 +313,16 @@ impl SceneFile {
             .map_err(|m| FileError::invalid(path, m.to_string()))?;
         self.friction
             .validate()
-            .map_err(|m| FileError::invalid(path, m))?;
+            .map_err(|m| FileError::invalid(path, m.to_string()))?;
         self.snow
             .validate()
-            .map_err(|m| FileError::invalid(path, m))?;
+            .map_err(|m| FileError::invalid(path, m.to_string()))?;
         self.erosion
             .validate()
-            .map_err(|m| FileError::invalid(path, m))?;
+            .map_err(|m| FileError::invalid(path, m.to_string()))?;
         self.deposition
             .validate()
-            .map_err(|m| FileError::invalid(path, m))?;
+            .map_err(|m| FileError::invalid(path, m.to_string()))?;
         let rho = self.material.density_kg_m3;
         if !(rho > 0.0 && rho < 2000.0) {
             return Err(FileError::invalid(

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::basal::{BasalState, FrictionLaw};
 use super::coulomb::Coulomb;
 pub use super::granular::Granular;
+use super::param::ParamError;
 use super::voellmy::Voellmy;
 
 /// The friction laws a scene can name.
@@ -23,15 +24,15 @@ pub enum Friction {
 
 impl Friction {
     /// Checks the parameters, naming the offending key.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         match *self {
             Friction::Coulomb { mu } => check_mu(mu),
             Friction::Voellmy { mu, xi } => {
                 check_mu(mu)?;
                 if !(xi.is_finite() && xi > 0.0) {
-                    return Err(format!(
+                    return Err(ParamError(format!(
                         "friction.xi must be a positive turbulence coefficient in m/s² (typ. 400–4000), got {xi}"
-                    ));
+                    )));
                 }
                 Ok(())
             }
@@ -49,13 +50,13 @@ impl Friction {
     }
 }
 
-fn check_mu(mu: f64) -> Result<(), String> {
+fn check_mu(mu: f64) -> Result<(), ParamError> {
     if (0.0..10.0).contains(&mu) {
         Ok(())
     } else {
-        Err(format!(
+        Err(ParamError(format!(
             "friction.mu must be a friction coefficient in [0, 10) (tan of the friction angle), got {mu}"
-        ))
+        )))
     }
 }
 
@@ -203,12 +204,14 @@ mod tests {
             Friction::Voellmy { mu: 0.2, xi: -1.0 }
                 .validate()
                 .unwrap_err()
+                .0
                 .contains("friction.xi")
         );
         assert!(
             Friction::Coulomb { mu: f64::NAN }
                 .validate()
                 .unwrap_err()
+                .0
                 .contains("friction.mu")
         );
     }

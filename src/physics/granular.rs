@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::basal::{BasalState, FrictionLaw, G};
+use super::param::ParamError;
 
 /// 4√15 / (75√π): the collisional prefactor of K1 and K2 (dense-limit kinetic theory).
 const A_COLL: f64 = 0.116_556_821_017_362_77;
@@ -147,9 +148,10 @@ pub struct GranularLaw {
 
 impl GranularParams {
     /// Checks physical ranges, naming the key (under `friction.`).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         let p = self;
-        let bad = |k: &str, why: &str, v: f64| Err(format!("friction.{k} {why}, got {v}"));
+        let bad =
+            |k: &str, why: &str, v: f64| Err(ParamError(format!("friction.{k} {why}, got {v}")));
         if !(p.phi_prime > 0.0 && p.phi_prime <= 1.0) {
             return bad(
                 "phi_prime",
@@ -200,15 +202,15 @@ impl GranularParams {
         }
         let l = self.law();
         if !(l.alpha > 0.0 && l.alpha < 1.0) {
-            return Err(format!(
+            return Err(ParamError(format!(
                 "friction: α = ((cs0 − cs_min)/(c_star − cs_min))^m = {} must lie in (0, 1); adjust cs0, cs_min or c_star",
                 l.alpha
-            ));
+            )));
         }
         if l.b <= l.a {
-            return Err(
+            return Err(ParamError(
                 "friction: the plug limit tan(plug_below_deg) must exceed α tan(delta_deg)".into(),
-            );
+            ));
         }
         Ok(())
     }
@@ -598,12 +600,12 @@ mod tests {
             phi_prime: 0.0,
             ..Default::default()
         };
-        assert!(p.validate().unwrap_err().contains("friction.phi_prime"));
+        assert!(p.validate().unwrap_err().0.contains("friction.phi_prime"));
         let p = GranularParams {
             cs_min: 0.6,
             ..Default::default()
         };
-        assert!(p.validate().unwrap_err().contains("cs_min"));
+        assert!(p.validate().unwrap_err().0.contains("cs_min"));
         assert!(GranularParams::default().validate().is_ok());
     }
 }

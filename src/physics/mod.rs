@@ -7,8 +7,10 @@ pub mod basal;
 pub mod coulomb;
 pub mod friction;
 pub mod granular;
+pub mod param;
 pub mod processes;
 pub mod voellmy;
 
 pub use basal::{BasalState, FrictionLaw, G};
 pub use friction::Friction;
+pub use param::ParamError;

@@ -5,6 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::granular::FlocculationVolume;
+use super::param::ParamError;
 
 /// Snow properties: temperature and the flocculation law (Eqs. 17–18).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -77,57 +78,57 @@ impl Default for Deposition {
 }
 
 impl Snow {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if !(self.temperature_c.is_finite()
             && self.temperature_c <= 0.0
             && self.temperature_c > -60.0)
         {
-            return Err(format!(
+            return Err(ParamError(format!(
                 "snow.temperature_c must be in (−60, 0] °C, got {}",
                 self.temperature_c
-            ));
+            )));
         }
         if !(self.a_c > 0.0 && self.a_c.is_finite()) {
-            return Err(format!(
+            return Err(ParamError(format!(
                 "snow.a_c (flocculation temperature constant) must be positive, got {}",
                 self.a_c
-            ));
+            )));
         }
         Ok(())
     }
 }
 
 impl Erosion {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if !(self.head_length_m > 0.0 && self.head_length_m.is_finite()) {
-            return Err(format!(
+            return Err(ParamError(format!(
                 "erosion.head_length_m (L_h) must be positive, got {}",
                 self.head_length_m
-            ));
+            )));
         }
         if !(self.u_min_m_s >= 0.0) {
-            return Err(format!(
+            return Err(ParamError(format!(
                 "erosion.u_min_m_s must be ≥ 0, got {}",
                 self.u_min_m_s
-            ));
+            )));
         }
         Ok(())
     }
 }
 
 impl Deposition {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if !(self.relax_time_s > 0.0 && self.relax_time_s.is_finite()) {
-            return Err(format!(
+            return Err(ParamError(format!(
                 "deposition.relax_time_s (ΔT) must be positive, got {}",
                 self.relax_time_s
-            ));
+            )));
         }
         if !(self.u_min_m_s >= 0.0) {
-            return Err(format!(
+            return Err(ParamError(format!(
                 "deposition.u_min_m_s must be ≥ 0, got {}",
                 self.u_min_m_s
-            ));
+            )));
         }
         Ok(())
     }
@@ -174,6 +175,7 @@ mod tests {
             }
             .validate()
             .unwrap_err()
+            .0
             .contains("snow.temperature_c")
         );
         assert!(
@@ -183,6 +185,7 @@ mod tests {
             }
             .validate()
             .unwrap_err()
+            .0
             .contains("erosion.head_length_m")
         );
         assert!(
@@ -192,6 +195,7 @@ mod tests {
             }
             .validate()
             .unwrap_err()
+            .0
             .contains("relax_time_s")
         );
     }
