@@ -9,6 +9,11 @@ use serde::{Deserialize, Serialize};
 use crate::metrics::{Objective, SoftScale};
 use crate::sampling::Dist;
 
+/// A value of a calibration file out of its range; the message names the key and the fix.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct ValueError(pub String);
+
 /// A calibration file (see the documentation of [`crate::calibrate`]).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -155,41 +160,41 @@ impl BayesCfg {
     }
 
     /// Checks the settings for `n` free parameters; the message names the key.
-    pub fn validate(&self, n: usize) -> Result<(), String> {
+    pub fn validate(&self, n: usize) -> Result<(), ValueError> {
         let least = (n + 2).max(4);
         if self.design < least {
-            return Err(format!(
+            return Err(ValueError(format!(
                 "`bayes.design` = {} is too small: the emulator needs at least {least} design simulations for {n} parameters (about 10 per parameter is a good start)",
                 self.design
-            ));
+            )));
         }
         if self.active > 0 && self.batch == 0 {
-            return Err("`bayes.batch` must be at least 1".into());
+            return Err(ValueError("`bayes.batch` must be at least 1".into()));
         }
         if self.chains < 2 {
-            return Err(format!(
+            return Err(ValueError(format!(
                 "`bayes.chains` must be at least 2 (R-hat compares chains), got {}",
                 self.chains
-            ));
+            )));
         }
         if self.steps < 100 {
-            return Err(format!(
+            return Err(ValueError(format!(
                 "`bayes.steps` must be at least 100, got {}",
                 self.steps
-            ));
+            )));
         }
         let b = self.burn_in();
         if b >= self.steps || self.steps - b < 20 {
-            return Err(format!(
+            return Err(ValueError(format!(
                 "`bayes.burn_in` = {b} must leave at least 20 of the {} steps after it",
                 self.steps
-            ));
+            )));
         }
         if self.sobol_samples < 64 {
-            return Err(format!(
+            return Err(ValueError(format!(
                 "`bayes.sobol_samples` must be at least 64, got {}",
                 self.sobol_samples
-            ));
+            )));
         }
         Ok(())
     }
@@ -219,14 +224,14 @@ impl Default for LikelihoodCfg {
 
 impl LikelihoodCfg {
     /// Checks that every σ is a positive finite number; the message names the key.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ValueError> {
         let pos = |k: &str, v: f64| {
             if v > 0.0 && v.is_finite() {
                 Ok(())
             } else {
-                Err(format!(
+                Err(ValueError(format!(
                     "`likelihood.{k}` must be a positive finite number, got {v}"
-                ))
+                )))
             }
         };
         pos("area_sigma", self.area_sigma)?;

@@ -31,8 +31,8 @@ impl Calibration {
             drop_unobserved_terms(&mut file.objective, &obs);
         }
         if let Some(b) = &file.bayes {
-            b.validate(params.len()).map_err(|e| invalid(path, e))?;
-            file.likelihood.validate().map_err(|e| invalid(path, e))?;
+            b.validate(params.len()).map_err(|e| invalid(path, e.0))?;
+            file.likelihood.validate().map_err(|e| invalid(path, e.0))?;
         }
         check_objective_terms(path, &file.objective, &obs)?;
         let soft = SoftThreshold {

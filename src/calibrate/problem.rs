@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::CalibError;
-use super::file::CalibFile;
+use super::file::{CalibFile, ValueError};
 use crate::config;
 use crate::io::IoError;
 use crate::metrics::{self, MetricReport, SoftThreshold, VolumeRange, soft_confusion};
@@ -75,16 +75,16 @@ pub struct Prior {
 
 impl Prior {
     /// `dist` (default uniform on [min, max]) truncated to [min, max]; it must have mass there.
-    pub fn new(dist: Option<Dist>, min: f64, max: f64) -> Result<Prior, String> {
+    pub fn new(dist: Option<Dist>, min: f64, max: f64) -> Result<Prior, ValueError> {
         let dist = dist.unwrap_or(Dist::Uniform { min, max });
-        dist.validate().map_err(|e| e.to_string())?;
+        dist.validate().map_err(|e| ValueError(e.to_string()))?;
         let cdf_lo = dist.cdf(min);
         let mass = dist.cdf(max) - cdf_lo;
         if !(mass > 1e-6) {
             let (a, b) = dist.support();
-            return Err(format!(
+            return Err(ValueError(format!(
                 "{dist:?} has no probability within the bounds [min, max] = [{min}, {max}] (its mass there is {mass:.2e}; its support is [{a}, {b}]): put the prior inside the bounds"
-            ));
+            )));
         }
         Ok(Prior {
             dist,

@@ -39,7 +39,7 @@ impl Emulator {
                 }
                 Gp::fit(&x, &y).map_err(|msg| CalibError::Emulator {
                     term: t.name.clone(),
-                    msg,
+                    msg: msg.to_string(),
                 })
             })
             .collect();

@@ -29,6 +29,11 @@ pub const LN_LEN: (f64, f64) = (-3.5, 3.0);
 pub const LN_SF2: (f64, f64) = (-4.6, 4.6);
 pub const LN_NUGGET: (f64, f64) = (-13.8, -0.7);
 
+/// The emulator cannot be fitted to its training data (the message says why).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct GpError(pub String);
+
 /// Hyperparameters of the kernel (natural logs).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Hyper {
@@ -155,12 +160,12 @@ impl CostFunction for Nlml<'_> {
 impl Gp {
     /// Fits the emulator: standardises `y`, chooses the hyperparameters by maximum marginal
     /// likelihood. `x` in the unit cube, one row per training point.
-    pub fn fit(x: &[Vec<f64>], y: &[f64]) -> Result<Gp, String> {
+    pub fn fit(x: &[Vec<f64>], y: &[f64]) -> Result<Gp, GpError> {
         let n = x.len();
         if n < 2 {
-            return Err(format!(
+            return Err(GpError(format!(
                 "an emulator needs at least 2 training points, got {n}"
-            ));
+            )));
         }
         let d = x[0].len();
         let mean = y.iter().sum::<f64>() / n as f64;
@@ -208,7 +213,8 @@ impl Gp {
                 }
             }
         }
-        let (_, h) = best.ok_or("the emulator's hyperparameter search failed")?;
+        let (_, h) =
+            best.ok_or_else(|| GpError("the emulator's hyperparameter search failed".into()))?;
         Self::with_hyper(x, y, mean, scale, &h)
     }
 
@@ -219,11 +225,12 @@ impl Gp {
         y_mean: f64,
         y_scale: f64,
         h: &Hyper,
-    ) -> Result<Gp, String> {
+    ) -> Result<Gp, GpError> {
         let n = x.len();
         let ys = DVector::from_iterator(n, y.iter().map(|v| (v - y_mean) / y_scale));
-        let (l, inv_len2, sf2) =
-            factor(x, h).ok_or("the emulator's covariance matrix is not positive definite")?;
+        let (l, inv_len2, sf2) = factor(x, h).ok_or_else(|| {
+            GpError("the emulator's covariance matrix is not positive definite".into())
+        })?;
         let (lml, alpha) = lml_of(&l, &ys);
         Ok(Gp {
             x: x.to_vec(),
