@@ -44,9 +44,9 @@ pub fn table(v: f64) -> String {
     }
 }
 
-/// An optional value with `decimals` fixed decimals and a unit, or `n/a`.
-pub fn fixed_or_na(v: Option<f64>, decimals: usize, unit: &str) -> String {
-    v.map_or("n/a".into(), |v| format!("{v:.decimals$}{unit}"))
+/// An optional value with `decimals` fixed decimals, or `n/a`.
+pub fn fixed_or_na(v: Option<f64>, decimals: usize) -> String {
+    v.map_or("n/a".into(), |v| format!("{v:.decimals$}"))
 }
 
 /// An optional value in scientific notation with `digits` decimals, or an empty CSV cell.
@@ -71,8 +71,8 @@ mod tests {
         assert_eq!(table(0.0), "0.0000");
         assert_eq!(table(12.345678), "12.3457");
         assert_eq!(table(2.0e5), "2.000e5");
-        assert_eq!(fixed_or_na(Some(1.0), 4, " m"), "1.0000 m");
-        assert_eq!(fixed_or_na(None, 4, " m"), "n/a");
+        assert_eq!(fixed_or_na(Some(1.0), 4), "1.0000");
+        assert_eq!(fixed_or_na(None, 4), "n/a");
         assert_eq!(sci_or_empty(Some(0.0125), 3), "1.250e-2");
         assert_eq!(sci_or_empty(None, 3), "");
     }

@@ -218,18 +218,18 @@ fn report_md(cal: &Calibration, res: &Outcome, version: &str) -> String {
                 s.push_str(&format!(
                     "\n## Metrics of the best run\n\n| metric | value |\n|---|---|\n| objective J | {:.6} |\n| soft CSI | {} |\n| CSI | {:.4} |\n| TPR | {:.4} |\n| FPR | {:.4} |\n| HSS | {:.4} |\n| D2PC | {:.4} |\n| FoC | {} |\n| simulated runout (m) | {} |\n| observed runout (m) | {} |\n| runout difference (m) | {} |\n| simulated volume (m³) | {} |\n| volume log distance | {} |\n",
                     b.objective,
-                    numfmt::fixed_or_na(r.soft_csi, 4, ""),
+                    numfmt::fixed_or_na(r.soft_csi, 4),
                     r.csi,
                     r.tpr,
                     r.fpr,
                     r.hss,
                     r.d2pc,
-                    numfmt::fixed_or_na(r.foc, 4, ""),
-                    numfmt::fixed_or_na(r.sim_runout_m, 4, ""),
-                    numfmt::fixed_or_na(r.obs_runout_m, 4, ""),
-                    numfmt::fixed_or_na(r.runout_difference_m, 4, ""),
-                    numfmt::fixed_or_na(r.sim_volume_m3, 4, ""),
-                    numfmt::fixed_or_na(r.volume_log_distance, 4, ""),
+                    numfmt::fixed_or_na(r.foc, 4),
+                    numfmt::fixed_or_na(r.sim_runout_m, 4),
+                    numfmt::fixed_or_na(r.obs_runout_m, 4),
+                    numfmt::fixed_or_na(r.runout_difference_m, 4),
+                    numfmt::fixed_or_na(r.sim_volume_m3, 4),
+                    numfmt::fixed_or_na(r.volume_log_distance, 4),
                 ));
             }
             s.push_str(&format!(
