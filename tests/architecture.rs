@@ -423,8 +423,15 @@ fn the_scanner_reads_grouped_imports_and_ignores_comments_and_strings() {
 
 /// The layers that compute, as ARCHITECTURE.md says, never touch the disk: no `std::fs`, no
 /// `File`, no `io::` of granava's file layer.
-const PURE_LAYERS: [&str; 7] = [
-    "terrain", "physics", "scene", "solver", "metrics", "sampling", "measure",
+const PURE_LAYERS: [&str; 8] = [
+    "terrain",
+    "physics",
+    "scene",
+    "solver",
+    "metrics",
+    "sampling",
+    "diagnostics",
+    "measure",
 ];
 
 #[test]

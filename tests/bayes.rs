@@ -114,12 +114,12 @@ fn mcmc_recovers_a_gaussian_and_is_deterministic() {
         let all: Vec<f64> = c.iter().flatten().copied().collect();
         let m = all.iter().sum::<f64>() / all.len() as f64;
         let v = all.iter().map(|x| (x - m).powi(2)).sum::<f64>() / all.len() as f64;
-        let ess = mcmc::ess(&c);
+        let ess = diagnostics::ess(&c);
         // Monte Carlo error of the mean: sd/√ESS; allow 4 of them.
         assert!(ess > 400.0, "ESS {ess}");
         assert!((m - mu).abs() < 4.0 * sd / ess.sqrt(), "mean {m} vs {mu}");
         assert!((v.sqrt() / sd - 1.0).abs() < 0.1, "sd {} vs {sd}", v.sqrt());
-        let rhat = mcmc::rank_rhat(&c);
+        let rhat = diagnostics::rank_rhat(&c);
         assert!(rhat < 1.01, "R-hat {rhat}");
     }
     for a in &ch.acceptance {
@@ -141,15 +141,15 @@ fn rhat_flags_chains_stuck_in_different_modes() {
             (0..1000).map(|_| off + n.sample(&mut rng)).collect()
         })
         .collect();
-    assert!(mcmc::rank_rhat(&chains) > 1.1);
-    assert!(mcmc::split_rhat(&chains) > 1.1);
+    assert!(diagnostics::rank_rhat(&chains) > 1.1);
+    assert!(diagnostics::split_rhat(&chains) > 1.1);
     // And the same draws well mixed pass.
     let mixed: Vec<Vec<f64>> = (0..4)
         .map(|_| (0..1000).map(|_| n.sample(&mut rng)).collect())
         .collect();
-    assert!(mcmc::rank_rhat(&mixed) < 1.01);
+    assert!(diagnostics::rank_rhat(&mixed) < 1.01);
     // Independent draws: ESS close to the number of draws.
-    let e = mcmc::ess(&mixed);
+    let e = diagnostics::ess(&mixed);
     assert!(e > 3000.0 && e < 5500.0, "ESS {e}");
 }
 

@@ -154,13 +154,14 @@ fn print_calibration(
     for p in r.bayes.iter().flat_map(|b| &b.summary) {
         let _ = writeln!(
             so,
-            "posterior {}: median {:.5}, 90 % interval [{:.5}, {:.5}], R-hat {:.3}, ESS {:.0}{}",
+            "posterior {}: median {:.5}, 90 % interval [{:.5}, {:.5}], R-hat {:.3}, ESS bulk {:.0} / tail {:.0}{}",
             p.name,
             p.median,
             p.q05,
             p.q95,
             p.rhat,
-            p.ess,
+            p.ess_bulk,
+            p.ess_tail,
             if p.constrained {
                 ""
             } else {

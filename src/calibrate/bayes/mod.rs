@@ -76,6 +76,7 @@ use rayon::prelude::*;
 use super::file::BayesCfg;
 use super::problem::{Calibration, Evaluation, Measured, Outcome, Parameter, Trace};
 use super::{CalibError, Progress};
+use crate::diagnostics;
 use crate::sampling::{Design, design_point};
 use crate::site::TRUTH_FILE;
 use emulator::{Emulator, dist2, from_z, sample_posterior, unit};
@@ -123,7 +124,10 @@ pub struct ParamSummary {
     /// Largest total index over the emulated observed quantities.
     pub st_max_quantity: f64,
     pub rhat: f64,
-    pub ess: f64,
+    /// Bulk ESS (rank-normalised): what the median and sd are worth.
+    pub ess_bulk: f64,
+    /// Tail ESS (5 % and 95 % quantile indicators): what the 90 % interval is worth.
+    pub ess_tail: f64,
     pub constrained: bool,
     pub truth: Option<f64>,
 }
@@ -558,8 +562,9 @@ fn summarise(
                 s1_loglik: sobol_loglik.first[k],
                 st_loglik: sobol_loglik.total[k],
                 st_max_quantity: st_max,
-                rhat: mcmc::rank_rhat(&per_chain),
-                ess: mcmc::ess(&per_chain),
+                rhat: diagnostics::rank_rhat(&per_chain),
+                ess_bulk: diagnostics::ess_bulk(&per_chain),
+                ess_tail: diagnostics::ess_tail(&per_chain),
                 constrained: ratio <= SD_RATIO_UNCONSTRAINED && st_max >= SOBOL_INERT,
                 truth: truth.as_ref().and_then(|t| t[k]),
             }

@@ -292,7 +292,7 @@ fn posterior_md(r: &BayesOutcome, b: &BayesCfg) -> String {
         acc.join(", "),
         r.draws.len()
     );
-    s.push_str("| parameter | prior | prior sd | posterior median | 90 % interval | posterior sd | sd ratio | R-hat | ESS | truth | verdict |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| parameter | prior | prior sd | posterior median | 90 % interval | posterior sd | sd ratio | R-hat | bulk ESS | tail ESS | truth | verdict |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for p in &r.summary {
         let verdict = if p.constrained {
             "constrained".to_string()
@@ -311,7 +311,7 @@ fn posterior_md(r: &BayesOutcome, b: &BayesCfg) -> String {
             )
         };
         s.push_str(&format!(
-            "| `{}` | {} | {} | {} | {} | {} | {:.2} | {:.3} | {:.0} | {} | {} |\n",
+            "| `{}` | {} | {} | {} | {} | {} | {:.2} | {:.3} | {:.0} | {:.0} | {} | {} |\n",
             p.name,
             p.prior,
             numfmt::table(p.prior_sd),
@@ -320,7 +320,8 @@ fn posterior_md(r: &BayesOutcome, b: &BayesCfg) -> String {
             numfmt::table(p.sd),
             p.sd_ratio,
             p.rhat,
-            p.ess,
+            p.ess_bulk,
+            p.ess_tail,
             p.truth.map_or("–".into(), numfmt::table),
             verdict
         ));
@@ -382,11 +383,14 @@ fn warnings_md(params: &[Parameter], summary: &[ParamSummary]) -> String {
                 p.name, p.rhat
             ));
         }
-        if p.ess < 400.0 {
-            s.push_str(&format!(
-                "\n**Warning:** ESS of `{}` is {:.0} < 400: the posterior summaries are noisy; run more steps.\n",
-                p.name, p.ess
-            ));
+        for (what, e) in [("bulk", p.ess_bulk), ("tail", p.ess_tail)] {
+            if !(e >= 400.0) {
+                s.push_str(&format!(
+                    "\n**Warning:** the {what} ESS of `{}` is {e:.0} < 400: the posterior's {} are noisy; run more steps.\n",
+                    p.name,
+                    if what == "bulk" { "median and sd" } else { "5–95 % interval ends" }
+                ));
+            }
         }
     }
     s
