@@ -10,6 +10,7 @@ use granava::calibrate::bayes::POSTERIOR_FILE;
 use granava::calibrate::bayes::gp::{Gp, Hyper};
 use granava::calibrate::bayes::mcmc::{self, McmcSettings};
 use granava::calibrate::bayes::sensitivity::sobol_indices;
+use granava::diagnostics;
 use granava::sampling::{Design, Dist, design_point};
 
 fn lhs(n: usize, d: usize, seed: u64) -> Vec<Vec<f64>> {
