@@ -4,6 +4,7 @@
 pub mod calibrate;
 pub mod cli;
 pub mod config;
+pub mod coverage;
 pub mod diagnostics;
 pub mod hazard;
 pub mod io;

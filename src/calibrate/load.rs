@@ -22,7 +22,17 @@ struct Observed {
 impl Calibration {
     /// Reads and checks a calibration file.
     pub fn load(path: &Path) -> Result<Self, CalibError> {
+        Self::load_with_site(path, None)
+    }
+
+    /// Reads and checks a calibration file with its `site` replaced by `site` when given
+    /// (relative to the working directory, not to the file): `granava coverage` calibrates
+    /// the same file against one synthetic twin per replicate.
+    pub fn load_with_site(path: &Path, site: Option<&Path>) -> Result<Self, CalibError> {
         let (mut file, has_optimiser) = read_file(path)?;
+        if let Some(s) = site {
+            file.site = std::path::absolute(s).unwrap_or_else(|_| s.to_path_buf());
+        }
         let (site, scene_file, scene) = load_site(path, &mut file)?;
         check_optimiser(path, &file)?;
         let params = check_parameters(path, &file, &site.scene_path, &scene)?;

@@ -34,6 +34,8 @@ pub enum Cmd {
     Observe(ObserveArgs),
     /// Calibrate scene parameters against a site's observations (Nelder–Mead or particle swarm).
     Calibrate(CalibrateArgs),
+    /// Check a Bayesian calibration by simulation-based calibration: coverage.csv, coverage.md, coverage.png.
+    Coverage(CoverageArgs),
     /// Run an ensemble over uncertain inputs: probability and percentile maps, members.csv.
     Hazard(HazardArgs),
     /// Merge the partial files of a sharded ensemble into its maps.
@@ -79,6 +81,19 @@ pub struct CalibrateArgs {
     /// Override the optimiser's evaluation budget (`optimiser.max_evaluations`).
     #[arg(long, value_name = "N")]
     pub max_evaluations: Option<usize>,
+}
+
+#[derive(Args, Debug)]
+pub struct CoverageArgs {
+    /// Coverage file (TOML): calibration, replicates, seed, rank_draws, bins, [twin].
+    pub coverage: PathBuf,
+    /// Output directory: coverage.csv, coverage.md, coverage.png, replicates/NNNN/.
+    /// Replicates already complete there are not run again.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Override the number of replicates (`replicates`).
+    #[arg(long, value_name = "N")]
+    pub replicates: Option<usize>,
 }
 
 #[derive(Args, Debug)]

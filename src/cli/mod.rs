@@ -10,18 +10,20 @@ use crate::solver::{Observer, SeriesRow};
 mod args;
 mod calibrate;
 mod commands;
+mod coverage;
 mod hazard;
 mod write;
 
 pub use crate::VERSION_LINE;
 pub use args::{
-    CalibrateArgs, Cli, Cmd, FormatArg, HazardArgs, MergeArgs, ObserveArgs, ResolutionArgs,
-    RunArgs, VerifyArgs, parse_shard,
+    CalibrateArgs, Cli, Cmd, CoverageArgs, FormatArg, HazardArgs, MergeArgs, ObserveArgs,
+    ResolutionArgs, RunArgs, VerifyArgs, parse_shard,
 };
 pub use write::{Summary, run_and_write};
 
 use calibrate::cmd_calibrate;
 use commands::{cmd_observe, cmd_resolution, cmd_run, cmd_verify};
+use coverage::cmd_coverage;
 use hazard::{cmd_hazard, cmd_merge};
 
 /// Runs the subcommand `cli` names.
@@ -41,6 +43,7 @@ pub fn main_with(cli: Cli) -> Result<()> {
         Cmd::Resolution(a) => cmd_resolution(a, cli.quiet),
         Cmd::Observe(a) => cmd_observe(a, cli.quiet),
         Cmd::Calibrate(a) => cmd_calibrate(a, cli.quiet),
+        Cmd::Coverage(a) => cmd_coverage(a, cli.quiet),
         Cmd::Hazard(a) => cmd_hazard(a, cli.quiet),
         Cmd::Merge(a) => cmd_merge(a),
     }

@@ -19,10 +19,12 @@ use plotters::style::{FontStyle, register_font};
 pub mod charts;
 pub mod corner;
 pub mod map;
+pub mod sbc;
 
 pub use charts::{Curve, Series, XySpec, timeseries_png, xy_png};
 pub use corner::{CornerParam, corner_png};
 pub use map::{MapLayer, MapSpec, Overlay, map_png};
+pub use sbc::{SbcCoverage, SbcRanks, sbc_png};
 
 /// Failure to produce a figure; every variant names the output path.
 #[derive(Debug, thiserror::Error)]

@@ -1,0 +1,360 @@
+//! The outputs of a coverage study, written once from the records: `coverage.csv` (one row
+//! per replicate and parameter), `coverage.md` (coverage per parameter and level against its
+//! binomial band, the verdicts, the rank histograms' χ² tests), `coverage.png` and
+//! `coverage.resolved.toml` (the resolved study, seed, version and how it ran).
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use super::stats::{self, Verdict};
+use super::{CoverageError, CoverageResult, Record, Status, Study};
+use crate::io::{self, IoError};
+use crate::numfmt::shortest;
+use crate::plot::{SbcCoverage, SbcRanks, sbc_png};
+
+pub const COVERAGE_CSV: &str = "coverage.csv";
+pub const COVERAGE_MD: &str = "coverage.md";
+pub const COVERAGE_PNG: &str = "coverage.png";
+pub const RESOLVED_FILE: &str = "coverage.resolved.toml";
+/// The levels of the table and of the verdicts, and those of the figure's curve.
+pub const LEVELS: [f64; 2] = [0.5, 0.9];
+const CURVE_LEVELS: [f64; 9] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
+/// The confidence of a rank-histogram bin's band (Talts et al. draw 99 %: with B bins a 95 %
+/// band would be left by some bin of a calibrated posterior every few studies).
+const BIN_CONF: f64 = 0.99;
+
+/// One parameter's results over the successful replicates.
+pub struct ParamCoverage {
+    pub name: String,
+    /// (rank, n_draws) per replicate.
+    pub ranks: Vec<(usize, usize)>,
+    /// Posterior CDF at the truth per replicate.
+    pub pits: Vec<f64>,
+}
+
+impl ParamCoverage {
+    /// Replicates whose central interval of `level` covers the truth.
+    pub fn covered(&self, level: f64) -> usize {
+        self.pits
+            .iter()
+            .filter(|p| stats::covered(**p, level))
+            .count()
+    }
+}
+
+/// Per parameter, its ranks and posterior CDF values over the successful replicates.
+pub fn per_param(study: &Study, records: &[Record]) -> Vec<ParamCoverage> {
+    study
+        .cal
+        .params
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let rows = records
+                .iter()
+                .filter(|r| r.status == Status::Ok)
+                .filter_map(|r| r.param.get(k));
+            let (ranks, pits) = rows.map(|q| ((q.rank, q.n_draws), q.pit)).unzip();
+            ParamCoverage {
+                name: p.name.clone(),
+                ranks,
+                pits,
+            }
+        })
+        .collect()
+}
+
+/// Writes every output; returns their names.
+pub fn write(
+    study: &Study,
+    out: &Path,
+    res: &CoverageResult,
+) -> Result<Vec<&'static str>, CoverageError> {
+    let cover = per_param(study, &res.records);
+    let n_ok = res
+        .records
+        .iter()
+        .filter(|r| r.status == Status::Ok)
+        .count();
+    let bins = stats::auto_bins(n_ok, study.file.rank_draws, study.file.bins);
+    write_csv(&out.join(COVERAGE_CSV), study, &res.records)?;
+    let mut files = vec![COVERAGE_CSV];
+    if n_ok > 0 {
+        write_png(&out.join(COVERAGE_PNG), &cover, n_ok, bins)?;
+        files.push(COVERAGE_PNG);
+    }
+    let md = markdown(study, res, &cover, n_ok, bins);
+    io::write_bytes_atomic(&out.join(COVERAGE_MD), md.as_bytes())?;
+    io::write_bytes_atomic(&out.join(RESOLVED_FILE), resolved(study, res).as_bytes())?;
+    files.extend([COVERAGE_MD, RESOLVED_FILE]);
+    Ok(files)
+}
+
+fn write_csv(path: &Path, study: &Study, records: &[Record]) -> Result<(), CoverageError> {
+    let csv_err = |source| CoverageError::Csv {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record([
+        "replicate",
+        "parameter",
+        "status",
+        "truth",
+        "rank",
+        "n_draws",
+        "pit",
+        "covered_50",
+        "covered_90",
+        "median",
+        "q05",
+        "q95",
+        "ess_bulk",
+        "rhat",
+    ])
+    .map_err(csv_err)?;
+    for r in records {
+        for (k, p) in study.cal.params.iter().enumerate() {
+            let truth = r.truth.get(k).map_or(String::new(), |v| shortest(*v));
+            let row: Vec<String> = match (r.status, r.param.get(k)) {
+                (Status::Ok, Some(q)) => vec![
+                    r.replicate.to_string(),
+                    p.name.clone(),
+                    "ok".into(),
+                    truth,
+                    q.rank.to_string(),
+                    q.n_draws.to_string(),
+                    shortest(q.pit),
+                    stats::covered(q.pit, 0.5).to_string(),
+                    stats::covered(q.pit, 0.9).to_string(),
+                    shortest(q.median),
+                    shortest(q.q05),
+                    shortest(q.q95),
+                    format!("{:.1}", q.ess_bulk),
+                    format!("{:.4}", q.rhat),
+                ],
+                _ => {
+                    let mut v = vec![r.replicate.to_string(), p.name.clone(), "failed".into()];
+                    v.push(truth);
+                    v.resize(14, String::new());
+                    v
+                }
+            };
+            w.write_record(&row).map_err(csv_err)?;
+        }
+    }
+    let bytes = w.into_inner().map_err(|e| IoError::Io {
+        path: path.to_path_buf(),
+        action: "write",
+        source: e.into_error(),
+    })?;
+    io::write_bytes_atomic(path, &bytes)?;
+    Ok(())
+}
+
+fn write_png(
+    path: &Path,
+    cover: &[ParamCoverage],
+    n_ok: usize,
+    bins: usize,
+) -> Result<(), CoverageError> {
+    let (lo, hi) = stats::binomial_band(n_ok, 1.0 / bins as f64, BIN_CONF);
+    let hists: Vec<Vec<usize>> = cover
+        .iter()
+        .map(|c| stats::histogram(&c.ranks, bins))
+        .collect();
+    let ranks: Vec<SbcRanks> = cover
+        .iter()
+        .zip(&hists)
+        .map(|(c, h)| SbcRanks {
+            name: &c.name,
+            counts: h,
+            band: (lo as f64, hi as f64),
+            expected: n_ok as f64 / bins as f64,
+        })
+        .collect();
+    let band: Vec<(f64, f64)> = CURVE_LEVELS
+        .iter()
+        .map(|&a| {
+            let (l, h) = stats::binomial_band(n_ok, a, 0.95);
+            (l as f64 / n_ok as f64, h as f64 / n_ok as f64)
+        })
+        .collect();
+    let curves: Vec<Vec<f64>> = cover
+        .iter()
+        .map(|c| {
+            CURVE_LEVELS
+                .iter()
+                .map(|&a| c.covered(a) as f64 / n_ok as f64)
+                .collect()
+        })
+        .collect();
+    let names: Vec<&str> = cover.iter().map(|c| c.name.as_str()).collect();
+    let cov = SbcCoverage {
+        levels: &CURVE_LEVELS,
+        band: &band,
+        names: &names,
+        coverage: &curves,
+    };
+    let title = format!("Simulation-based calibration: {n_ok} replicates");
+    sbc_png(path, &title, &ranks, &cov)?;
+    Ok(())
+}
+
+/// The text of `coverage.md`. Writing to a String cannot fail, hence `let _ =`.
+fn markdown(
+    study: &Study,
+    res: &CoverageResult,
+    cover: &[ParamCoverage],
+    n_ok: usize,
+    bins: usize,
+) -> String {
+    let mut s = String::new();
+    let f = &study.file;
+    let failed = res.records.len() - n_ok;
+    let _ = writeln!(s, "# Coverage: {}\n", study.path.display());
+    let _ = writeln!(s, "- {}", crate::VERSION_LINE);
+    let _ = writeln!(s, "- calibration: `{}`", f.calibration.display());
+    let _ = writeln!(s, "- scene: `{}`", study.cal.site.scene_path.display());
+    let _ = writeln!(
+        s,
+        "- replicates: {} ({n_ok} ok, **{failed} failed**, left out of every figure below); seed {}; fingerprint `{:08x}`",
+        res.records.len(),
+        f.seed,
+        study.fingerprint
+    );
+    let ov: Vec<String> = study
+        .overrides
+        .iter()
+        .map(|(k, v)| format!("`{k} = {v}`"))
+        .collect();
+    let _ = writeln!(
+        s,
+        "- twins: outline jitter {} m, volume error {}, overrides only in the twins: {}",
+        shortest(study.jitter_m),
+        shortest(f.twin.volume_error),
+        if ov.is_empty() {
+            "none".into()
+        } else {
+            ov.join(", ")
+        }
+    );
+    let _ = writeln!(
+        s,
+        "- this run: {} replicates run, {} resumed, {:.1} s on {} threads",
+        res.ran, res.resumed, res.wall_s, res.threads
+    );
+    write_coverage_table(&mut s, cover, n_ok);
+    write_rank_table(&mut s, study, res, cover, n_ok, bins);
+    write_failed(&mut s, &res.records);
+    s
+}
+
+fn write_coverage_table(s: &mut String, cover: &[ParamCoverage], n_ok: usize) {
+    let _ = writeln!(s, "\n## Coverage of the central credible intervals\n");
+    let _ = writeln!(
+        s,
+        "Covered: the truth lies in the posterior's central interval of that level (from all kept draws). Band: the counts a calibrated posterior gives with 95 % probability (Binomial(n, level), 2.5 % cut off each side); below it the intervals are too narrow (overconfident), above it too wide (underconfident). Wilson: the 95 % interval of the observed coverage.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| parameter | level | covered | coverage | 95 % band | Wilson 95 % | verdict |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    for c in cover {
+        for &a in &LEVELS {
+            let k = c.covered(a);
+            let (lo, hi) = stats::binomial_band(n_ok, a, 0.95);
+            let (wl, wh) = stats::wilson(k, n_ok);
+            let nf = n_ok.max(1) as f64;
+            let _ = writeln!(
+                s,
+                "| `{}` | {:.0} % | {k}/{n_ok} | {:.2} | [{:.2}, {:.2}] | [{wl:.2}, {wh:.2}] | {} |",
+                c.name,
+                a * 100.0,
+                k as f64 / nf,
+                lo as f64 / nf,
+                hi as f64 / nf,
+                Verdict::of(k, n_ok, a).text()
+            );
+        }
+    }
+}
+
+fn write_rank_table(
+    s: &mut String,
+    study: &Study,
+    res: &CoverageResult,
+    cover: &[ParamCoverage],
+    n_ok: usize,
+    bins: usize,
+) {
+    let l = study.file.rank_draws;
+    let _ = writeln!(s, "\n## Rank histograms\n");
+    let low_ess = res
+        .records
+        .iter()
+        .flat_map(|r| &r.param)
+        .filter(|p| p.ess_bulk < p.n_draws as f64)
+        .count();
+    let short = res
+        .records
+        .iter()
+        .flat_map(|r| &r.param)
+        .filter(|p| p.n_draws < l)
+        .count();
+    let _ = writeln!(
+        s,
+        "Rank of the truth among L = {l} posterior draws thinned evenly from the kept draws (draw ⌊(j + ½)·n/L⌋, j = 0..L, chains one after the other), so that the ranks are over about as many draws as are independent (Talts et al. 2018). Ranks over fewer draws (a posterior that kept fewer): {short}; parameter-replicates whose bulk ESS is below their L (their ranks may be correlated): {low_ess}. {bins} bins (χ²: at least 5 expected per bin); p < 0.05 says the ranks are not uniform.\n"
+    );
+    let _ = writeln!(s, "| parameter | counts per bin | χ² | p |");
+    let _ = writeln!(s, "|---|---|---|---|");
+    for c in cover {
+        let h = stats::histogram(&c.ranks, bins);
+        let (x2, p) = stats::chi2_uniform(&h);
+        let counts: Vec<String> = h.iter().map(|v| v.to_string()).collect();
+        let _ = writeln!(
+            s,
+            "| `{}` | {} | {x2:.2} | {p:.3} |",
+            c.name,
+            counts.join(" ")
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\n`coverage.png`: the histograms with the {:.0} % band of one bin's count under uniform ranks (Binomial({n_ok}, 1/{bins})), and coverage against the nominal level with its 95 % band.",
+        BIN_CONF * 100.0
+    );
+}
+
+fn write_failed(s: &mut String, records: &[Record]) {
+    let failed: Vec<&Record> = records
+        .iter()
+        .filter(|r| r.status == Status::Failed)
+        .collect();
+    if failed.is_empty() {
+        return;
+    }
+    let _ = writeln!(s, "\n## Failed replicates\n");
+    for r in failed {
+        let _ = writeln!(s, "- {:04}: {}", r.replicate, r.error);
+    }
+}
+
+/// `coverage.resolved.toml`: the study as resolved (paths absolute), seed, version, run info.
+fn resolved(study: &Study, res: &CoverageResult) -> String {
+    let mut f = study.file.clone();
+    f.replicates = res.records.len();
+    let body = toml::to_string(&f).unwrap_or_default();
+    format!(
+        "# {}\n# resolved coverage study {} (paths absolute); fingerprint {:08x}\n# this run: {} replicates run, {} resumed, {:.1} s on {} threads; outline jitter {} m\n{body}",
+        crate::VERSION_LINE,
+        study.path.display(),
+        study.fingerprint,
+        res.ran,
+        res.resumed,
+        res.wall_s,
+        res.threads,
+        shortest(study.jitter_m)
+    )
+}

@@ -1,0 +1,216 @@
+//! `granava coverage`: the quick study's coverage lies within its binomial band, its outputs
+//! agree with each other, a re-run resumes finished replicates, bad files name the key.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::{granava, read_csv, root};
+use granava::coverage::{self, Status, Study};
+
+fn quick() -> PathBuf {
+    root().join("configs/coverage-quick.toml")
+}
+
+/// P(X ≤ k) for X ~ Binomial(n, p), summed directly (independent of the crate's band).
+fn binom_cdf(k: usize, n: usize, p: f64) -> f64 {
+    let mut c = 1.0f64; // C(n, i)
+    let mut s = 0.0;
+    for i in 0..=k.min(n) {
+        if i > 0 {
+            c *= (n - i + 1) as f64 / i as f64;
+        }
+        s += c * p.powi(i as i32) * (1.0 - p).powi((n - i) as i32);
+    }
+    s
+}
+
+/// Whether `k` of `n` is inside the two-sided 95 % acceptance region of Binomial(n, p):
+/// neither tail beyond it holds more than 2.5 %.
+fn within_band(k: usize, n: usize, p: f64) -> bool {
+    let below = if k == 0 {
+        1.0
+    } else {
+        1.0 - binom_cdf(k - 1, n, p)
+    }; // P(X ≥ k)
+    let above = binom_cdf(k, n, p); // P(X ≤ k)
+    below > 0.025 && above > 0.025
+}
+
+fn csv_rows(out: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    read_csv(&out.join("coverage.csv"))
+}
+
+/// The quick study, run once: coverage within band, consistent outputs, then resume.
+#[test]
+fn quick_study_is_calibrated_consistent_and_resumes() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("cov");
+    let study = Study::load(&quick()).unwrap();
+    let n = study.file.replicates;
+    let res = coverage::run(&study, &out, None, &|_| {}).unwrap();
+    assert_eq!((res.ran, res.resumed), (n, 0));
+    let ok: Vec<_> = res
+        .records
+        .iter()
+        .filter(|r| r.status == Status::Ok)
+        .collect();
+    // A failed replicate is allowed but must be rare on this path: every θ in the prior box
+    // affects cells and stays on the DEM.
+    assert!(
+        ok.len() >= n - 1,
+        "{} of {n} replicates failed",
+        n - ok.len()
+    );
+
+    let (h, rows) = csv_rows(&out);
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    let (cp, cs, cr, cn, cpit, c50, c90) = (
+        col("parameter"),
+        col("status"),
+        col("rank"),
+        col("n_draws"),
+        col("pit"),
+        col("covered_50"),
+        col("covered_90"),
+    );
+    assert_eq!(rows.len(), n * study.cal.params.len());
+    let md = std::fs::read_to_string(out.join("coverage.md")).unwrap();
+    for p in &study.cal.params {
+        let mine: Vec<&Vec<String>> = rows
+            .iter()
+            .filter(|r| r[cp] == p.name && r[cs] == "ok")
+            .collect();
+        let m = mine.len();
+        let (mut k50, mut k90) = (0, 0);
+        for r in &mine {
+            let rank: usize = r[cr].parse().unwrap();
+            let l: usize = r[cn].parse().unwrap();
+            assert!(l >= 2 && rank <= l, "rank {rank} of {l}");
+            let pit: f64 = r[cpit].parse().unwrap();
+            assert!((0.0..=1.0).contains(&pit));
+            // The coverage flags are the central intervals of the posterior CDF value.
+            assert_eq!(r[c50] == "true", (pit - 0.5).abs() <= 0.25);
+            assert_eq!(r[c90] == "true", (pit - 0.5).abs() <= 0.45);
+            k50 += (r[c50] == "true") as usize;
+            k90 += (r[c90] == "true") as usize;
+        }
+        // The report's table states the same counts.
+        for (a, k) in [(50, k50), (90, k90)] {
+            let cell = format!("| `{}` | {a} % | {k}/{m} |", p.name);
+            assert!(md.contains(&cell), "{cell} not in coverage.md:\n{md}");
+        }
+        // The finding this test exists for: a calibrated posterior covers the truth in about
+        // a fraction `level` of the replicates; outside the 95 % band of Binomial(m, level)
+        // the posterior is over- or underconfident (each check fails by chance ≤ 5 %).
+        assert!(
+            within_band(k50, m, 0.5),
+            "{}: 50 % intervals cover {k50}/{m}\n{md}",
+            p.name
+        );
+        assert!(
+            within_band(k90, m, 0.9),
+            "{}: 90 % intervals cover {k90}/{m}\n{md}",
+            p.name
+        );
+    }
+    let png = std::fs::read(out.join("coverage.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG") && png.len() > 10_000);
+    let resolved = std::fs::read_to_string(out.join("coverage.resolved.toml")).unwrap();
+    assert!(resolved.contains("seed = 1") && resolved.contains("granava "));
+
+    resume(&study, &out, n);
+}
+
+/// A re-run redoes nothing; one replicate whose marker is gone is redone, alone, identically.
+fn resume(study: &Study, out: &Path, n: usize) {
+    let before = std::fs::read_to_string(out.join("coverage.csv")).unwrap();
+    let res = coverage::run(study, out, None, &|_| panic!("nothing should run")).unwrap();
+    assert_eq!((res.ran, res.resumed), (0, n));
+    assert_eq!(
+        std::fs::read_to_string(out.join("coverage.csv")).unwrap(),
+        before
+    );
+    let r = 3;
+    std::fs::remove_file(out.join(format!("replicates/{r:04}/complete"))).unwrap();
+    let redone = std::sync::Mutex::new(Vec::new());
+    let res = coverage::run(study, out, None, &|rec| {
+        redone.lock().unwrap().push(rec.replicate)
+    })
+    .unwrap();
+    assert_eq!((res.ran, res.resumed), (1, n - 1));
+    assert_eq!(*redone.lock().unwrap(), vec![r]);
+    // Replicate r depends only on (seed, r): redone, it gives the same rows.
+    assert_eq!(
+        std::fs::read_to_string(out.join("coverage.csv")).unwrap(),
+        before
+    );
+}
+
+/// The message of loading a coverage file `body` written beside the quick calibration.
+fn load_err(body: &str) -> String {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("cov.toml");
+    let cal = root().join("configs/calibrate-coverage-quick.toml");
+    std::fs::write(
+        &p,
+        format!("calibration = {:?}\n{body}", cal.to_string_lossy()),
+    )
+    .unwrap();
+    match Study::load(&p) {
+        Ok(_) => panic!("expected an error for:\n{body}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn bad_coverage_files_name_the_key() {
+    let e = load_err("replicats = 20\n");
+    assert!(e.contains("replicats"), "{e}");
+    let e = load_err("bins = 7\n");
+    assert!(e.contains("`bins`") && e.contains("100"), "{e}");
+    let e = load_err("[twin]\noutline_jitter_m = 2.0\n");
+    assert!(
+        e.contains("twin.outline_jitter_m") && e.contains("one cell"),
+        "{e}"
+    );
+    let e = load_err("[twin]\noutline_jitter_m = 20.0\noutline_jitter_cells = 2.0\n");
+    assert!(e.contains("not both"), "{e}");
+    let e = load_err("[twin]\nvolume_error = -0.1\n");
+    assert!(e.contains("twin.volume_error"), "{e}");
+    let e = load_err("[twin]\noverrides = { \"friction.mu\" = 0.3 }\n");
+    assert!(e.contains("friction.mu") && e.contains("calibrated"), "{e}");
+    let e = load_err("[twin]\noverrides = { \"friction.nope\" = 1.0 }\n");
+    assert!(e.contains("twin.overrides") && e.contains("nope"), "{e}");
+    // A calibration without [bayes] has no posterior to check.
+    let d = tempfile::tempdir().unwrap();
+    let cal = d.path().join("opt.toml");
+    let site = root().join("observations/coverage-plane-twin/site.toml");
+    std::fs::write(
+        &cal,
+        format!(
+            "site = {:?}\n[[parameter]]\nname = \"friction.mu\"\nmin = 0.2\nmax = 0.4\n",
+            site.to_string_lossy()
+        ),
+    )
+    .unwrap();
+    let p = d.path().join("cov.toml");
+    std::fs::write(&p, "calibration = \"opt.toml\"\n").unwrap();
+    let e = Study::load(&p).err().unwrap().to_string();
+    assert!(e.contains("[bayes]") && e.contains("calibration"), "{e}");
+}
+
+#[test]
+fn cli_reports_a_bad_file() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("cov.toml");
+    std::fs::write(&p, "calibration = \"missing.toml\"\n").unwrap();
+    let o = granava()
+        .args(["coverage", p.to_str().unwrap(), "--out"])
+        .arg(d.path().join("out"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("missing.toml"), "{err}");
+}
