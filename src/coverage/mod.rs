@@ -202,7 +202,7 @@ fn check(path: &Path, f: &CoverageFile, cal: &Calibration) -> Result<(), Coverag
             format!("`rank_draws` must be at least 2, got {}", f.rank_draws),
         ));
     }
-    if f.bins < 2 || (f.rank_draws + 1) % f.bins != 0 {
+    if f.bins < 2 || !(f.rank_draws + 1).is_multiple_of(f.bins) {
         return Err(invalid(
             path,
             format!(
