@@ -133,7 +133,10 @@ pub fn chi2_uniform(counts: &[usize]) -> (f64, f64) {
 /// at least 5 expected counts per bin (χ²'s rule of thumb), at least 2.
 pub fn auto_bins(n: usize, l: usize, max: usize) -> usize {
     let cap = (n / 5).min(max).max(2);
-    (2..=cap).rev().find(|b| (l + 1).is_multiple_of(*b)).unwrap_or(2)
+    (2..=cap)
+        .rev()
+        .find(|b| (l + 1).is_multiple_of(*b))
+        .unwrap_or(2)
 }
 
 #[cfg(test)]
