@@ -19,6 +19,7 @@ pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
         ensure_posterior(&calib, &csv, shard.is_some(), quiet)?;
     }
     let ens = Ensemble::load(&a.ensemble, a.members)?;
+    warn(&ens, ens.members());
     if let Some((_, n)) = shard
         && n > ens.members()
     {
@@ -148,6 +149,7 @@ fn write_whole(ens: &Ensemble, a: &HazardArgs, res: &run::RunResult) -> Result<(
 
 pub(super) fn cmd_merge(a: MergeArgs) -> Result<()> {
     let (ens, acc) = merge::merge_parts(&a.parts)?;
+    warn(&ens, acc.rows.len());
     let info = maps::RunInfo {
         parts: a.parts.len(),
         threads: rayon::current_num_threads(),
@@ -172,6 +174,14 @@ pub(super) fn cmd_merge(a: MergeArgs) -> Result<()> {
     );
     print_written(&mut so, &a.out, &w);
     Ok(())
+}
+
+/// The ensemble's warnings on stderr (they are in report.md too); shown even with --quiet.
+fn warn(ens: &Ensemble, members: usize) {
+    let mut se = std::io::stderr().lock();
+    for w in ens.warnings(members) {
+        let _ = writeln!(se, "warning: {w}");
+    }
 }
 
 fn print_written(so: &mut impl std::io::Write, out: &Path, w: &maps::Written) {

@@ -1,5 +1,5 @@
-//! The outputs of an ensemble, from its accumulators: probability, standard-error and
-//! percentile rasters, their PNG maps, `members.csv`, the runout exceedance curve,
+//! The outputs of an ensemble, from its accumulators: probability rasters with the ends of
+//! their per-cell Wilson intervals, percentile rasters, their PNG maps, `members.csv`, the runout exceedance curve,
 //! `ensemble.resolved.toml` and `report.md` (its text is [`super::report`]'s). The rasters are
 //! functions of the integer counts only (p = count / n_ok), so they are bit-identical however
 //! the members were run.
@@ -7,7 +7,8 @@
 use std::path::{Path, PathBuf};
 
 use super::accum::{Accum, MemberRow};
-use super::report::{self, SeLine};
+use super::report::{self, IntervalLine};
+use super::stats::{wilson, z_of_level};
 use super::{Ensemble, Field, HazardError};
 use crate::io;
 use crate::numfmt::shortest;
@@ -142,7 +143,7 @@ pub struct Written {
 }
 
 /// Writes every output of an ensemble into `dir`, in this order: `ensemble.resolved.toml`,
-/// `members.csv`, per threshold its probability and standard-error rasters and map, per
+/// `members.csv`, per threshold its probability and interval rasters and map, per
 /// percentile its raster and map, the runout exceedance curve, `report.md`.
 pub fn write_outputs(
     ens: &Ensemble,
@@ -175,12 +176,14 @@ pub fn write_outputs(
         inside: scene.dem.data.iter().map(|z| z.is_finite()).collect(),
         overlays: &overlays,
         n_ok: acc.n_ok(),
+        interval_n: ens.interval_n(acc.n_ok()),
+        z: z_of_level(ens.file.output.ci_level),
         rasters: Vec::new(),
         maps: Vec::new(),
     };
-    let mut se_lines = Vec::new();
+    let mut ci_lines = Vec::new();
     if cx.n_ok > 0 {
-        se_lines = write_probability_maps(&mut cx, acc)?;
+        ci_lines = write_probability_maps(&mut cx, acc)?;
         write_percentile_maps(&mut cx, ens, acc)?;
     }
     let runout_note = write_runout_curve(&mut cx, scene, acc)?;
@@ -189,7 +192,7 @@ pub fn write_outputs(
         acc,
         info,
         &name,
-        &se_lines,
+        &ci_lines,
         cx.rasters.iter().chain(&cx.maps),
         &runout_note,
     );
@@ -260,6 +263,10 @@ struct MapContext<'a> {
     inside: Vec<bool>,
     overlays: &'a [Overlay<'a>],
     n_ok: u64,
+    /// Trials of the Wilson intervals: n_ok, or the effective members with a posterior.
+    interval_n: f64,
+    /// Normal quantile of the intervals' level.
+    z: f64,
     rasters: Vec<PathBuf>,
     maps: Vec<PathBuf>,
 }
@@ -305,11 +312,14 @@ impl MapContext<'_> {
     }
 }
 
-/// Per threshold, in file order: the probability raster, its standard-error raster and the
-/// probability map (%). Returns the report's standard-error lines.
-fn write_probability_maps(cx: &mut MapContext, acc: &Accum) -> Result<Vec<SeLine>, HazardError> {
+/// Per threshold, in file order: the probability raster, the two ends of its Wilson interval
+/// (`ci_low_…`, `ci_high_…`) and the probability map (%). Returns the report's interval lines.
+fn write_probability_maps(
+    cx: &mut MapContext,
+    acc: &Accum,
+) -> Result<Vec<IntervalLine>, HazardError> {
     let n = cx.n_ok as f64;
-    let mut se_lines = Vec::new();
+    let mut lines = Vec::new();
     for (t, &(f, thr)) in acc.layout.thresholds.iter().enumerate() {
         let stem = prob_stem(f, thr);
         let p: Vec<f64> = acc.exceed[t]
@@ -317,20 +327,20 @@ fn write_probability_maps(cx: &mut MapContext, acc: &Accum) -> Result<Vec<SeLine
             .zip(&cx.inside)
             .map(|(c, ins)| if *ins { *c as f64 / n } else { f64::NAN })
             .collect();
-        let se: Vec<f64> = p.iter().map(|p| (p * (1.0 - p) / n).sqrt()).collect();
-        let max_pq = p
+        let ci: Vec<(f64, f64)> = p
             .iter()
-            .filter(|v| v.is_finite())
-            .map(|p| p * (1.0 - p))
-            .fold(0.0, f64::max);
-        se_lines.push(SeLine {
-            what: format!("P({} > {} {})", f.name(), shortest(thr), f.label().1),
-            cells_any: acc.exceed[t].iter().filter(|c| **c > 0).count(),
-            max_se: (max_pq / n).sqrt(),
-            max_pq,
-        });
+            .map(|p| {
+                if p.is_finite() {
+                    wilson(*p, cx.interval_n, cx.z)
+                } else {
+                    (f64::NAN, f64::NAN)
+                }
+            })
+            .collect();
+        lines.push(interval_line(cx, acc, t, &p, &ci));
         cx.write_raster(&stem, p.clone())?;
-        cx.write_raster(&format!("se_{stem}"), se)?;
+        cx.write_raster(&format!("ci_low_{stem}"), ci.iter().map(|c| c.0).collect())?;
+        cx.write_raster(&format!("ci_high_{stem}"), ci.iter().map(|c| c.1).collect())?;
         let pct = cx.raster(p.iter().map(|v| v * 100.0).collect());
         let (words, unit) = f.label();
         let title = format!(
@@ -347,7 +357,39 @@ fn write_probability_maps(cx: &mut MapContext, acc: &Accum) -> Result<Vec<SeLine
         };
         cx.write_map(&stem, &title, layer, &PROB_CONTOURS, Some((0.0, 100.0)))?;
     }
-    Ok(se_lines)
+    Ok(lines)
+}
+
+/// The report's line of threshold `t`: cells with p̂ > 0, the widest interval (first cell
+/// in row order among equals) and where it is, the largest p̂(1 − p̂).
+fn interval_line(
+    cx: &MapContext,
+    acc: &Accum,
+    t: usize,
+    p: &[f64],
+    ci: &[(f64, f64)],
+) -> IntervalLine {
+    let (f, thr) = acc.layout.thresholds[t];
+    let mut widest = 0;
+    for (c, (lo, hi)) in ci.iter().enumerate() {
+        let (l0, h0) = ci[widest];
+        if hi - lo > h0 - l0 || !(h0 - l0).is_finite() {
+            widest = c;
+        }
+    }
+    let g = &cx.dem.geom;
+    IntervalLine {
+        what: format!("P({} > {} {})", f.name(), shortest(thr), f.label().1),
+        cells_any: acc.exceed[t].iter().filter(|c| **c > 0).count(),
+        widest_p: p[widest],
+        widest: ci[widest],
+        widest_xy: g.center(widest % g.ncols, widest / g.ncols),
+        max_pq: p
+            .iter()
+            .filter(|v| v.is_finite())
+            .map(|p| p * (1.0 - p))
+            .fold(0.0, f64::max),
+    }
 }
 
 /// Per histogram field, per percentile asked for: its raster (from the fixed log histograms;

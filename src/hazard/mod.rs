@@ -31,6 +31,7 @@
 //! format = "geotiff"               # or "ascii"
 //! checkpoint_every = 50            # members between checkpoints (default 50)
 //! precision = 0.02                 # target standard error of a probability (default 0.02)
+//! ci_level = 0.95                  # level of the per-cell Wilson intervals (default 0.95)
 //! ```
 //!
 //! Unknown keys are rejected everywhere. Distributions are those of [`crate::sampling::Dist`]
@@ -41,7 +42,18 @@
 //! A posterior CSV has a header `draw,chain,<dotted names...>,log_posterior`; every column but
 //! `draw`, `chain` and `log_posterior` is a scene value. Member i takes row ⌊u_i · rows⌋ with
 //! u_i the last coordinate of its design point (so Latin hypercube and Sobol designs stratify
-//! over the rows too); a name may not be both an `[[input]]` and a posterior column.
+//! over the rows too); a name may not be both an `[[input]]` and a posterior column. The
+//! draws are grouped into chains by `chain` for their effective sample size, which bounds the
+//! effective number of members ([`posterior`]).
+//!
+//! # Honest error bars
+//!
+//! Each probability raster comes with its Wilson score interval per cell (`ci_low_…`,
+//! `ci_high_…`; [`stats::wilson`]), over the successful members, or, with a posterior, over
+//! the effective number of members n·E/(n + E) (E the posterior's smallest ESS): conservative
+//! where the map is driven by the inputs, right where it is driven by the parameters. The
+//! report tests whether failed members differ from the others in an input (Mann–Whitney) and
+//! warns when an `[[input]]` varies a value the posterior's calibration held fixed.
 //!
 //! # Reproducible, splittable, resumable
 //!
@@ -55,8 +67,10 @@
 pub mod accum;
 pub mod maps;
 pub mod merge;
+pub mod posterior;
 pub mod report;
 pub mod run;
+pub mod stats;
 
 use std::path::{Path, PathBuf};
 
@@ -173,6 +187,8 @@ pub struct HazardOutputCfg {
     pub checkpoint_every: usize,
     /// Target standard error of a probability, for the "members needed" line of the report.
     pub precision: f64,
+    /// Confidence level of the per-cell Wilson intervals (`ci_low_…`, `ci_high_…`), in (0, 1).
+    pub ci_level: f64,
 }
 
 impl Default for HazardOutputCfg {
@@ -181,6 +197,7 @@ impl Default for HazardOutputCfg {
             format: RasterFormat::GeoTiff,
             checkpoint_every: 50,
             precision: 0.02,
+            ci_level: 0.95,
         }
     }
 }
@@ -274,6 +291,8 @@ pub struct Posterior {
     pub path: PathBuf,
     pub names: Vec<String>,
     pub rows: Vec<Vec<f64>>,
+    /// The `chain` of each row (all 0 without a `chain` column).
+    pub chain: Vec<u64>,
     /// FNV-1a hash of the file's bytes.
     pub hash: u64,
 }
@@ -287,6 +306,10 @@ pub struct Ensemble {
     pub base: SceneBase,
     pub site: Option<Site>,
     pub posterior: Option<Posterior>,
+    /// The posterior's effective sample size per column.
+    pub posterior_ess: Option<posterior::PosteriorEss>,
+    /// What the posterior was conditioned on, and the inputs that contradict it.
+    pub conditioning: Option<posterior::Conditioning>,
     /// (field, threshold) pairs, in file order.
     pub thresholds: Vec<(Field, f64)>,
     /// Fields with percentile maps, and their percentiles.
@@ -365,6 +388,16 @@ fn check_output(path: &Path, o: &HazardOutputCfg) -> Result<(), HazardError> {
             format!(
                 "`output.precision` is a standard error of a probability, in (0, 0.5); got {}",
                 o.precision
+            ),
+        )
+        .into());
+    }
+    if !(o.ci_level > 0.0 && o.ci_level < 1.0) {
+        return Err(FileError::invalid(
+            path,
+            format!(
+                "`output.ci_level` is the confidence level of the map intervals, in (0, 1) (0.95 for 95 %); got {}",
+                o.ci_level
             ),
         )
         .into());
@@ -570,11 +603,14 @@ impl Ensemble {
             None => None,
             Some(s) => Some(load_site(path, s, &base.scene)?),
         };
+        let conditioning = posterior::conditioning(path, &file)?;
         let mut ens = Ensemble {
             path: path.to_path_buf(),
             file,
             base,
             site,
+            posterior_ess: posterior.as_ref().map(posterior::posterior_ess),
+            conditioning,
             posterior,
             thresholds,
             percentiles,
@@ -634,6 +670,39 @@ impl Ensemble {
     /// Number of members.
     pub fn members(&self) -> usize {
         self.file.members
+    }
+
+    /// The smallest ESS of the posterior's columns (see [`posterior::PosteriorEss::min`]).
+    pub fn posterior_ess_min(&self) -> Option<f64> {
+        self.posterior_ess.as_ref().and_then(|e| e.min())
+    }
+
+    /// The number of trials of the Wilson intervals for `n_ok` successful members: `n_ok`,
+    /// or with a posterior the effective number of members n·E/(n + E).
+    pub fn interval_n(&self, n_ok: u64) -> f64 {
+        match self.posterior_ess_min() {
+            Some(e) => posterior::effective_members(n_ok as f64, e),
+            None => n_ok as f64,
+        }
+    }
+
+    /// Warnings about the ensemble as configured, for stderr and the report: `[[input]]`s
+    /// that the posterior's calibration held fixed, and more members than the posterior's ESS.
+    pub fn warnings(&self, members: usize) -> Vec<String> {
+        let mut w = self
+            .conditioning
+            .as_ref()
+            .map(|c| c.warnings())
+            .unwrap_or_default();
+        if let Some(e) = self.posterior_ess_min()
+            && members as f64 > e
+        {
+            w.push(format!(
+                "{members} members but the posterior's draws are worth about {e:.0} independent ones (smallest bulk/tail ESS): members beyond that add no information about the parameters; the effective number of members for the parameter-driven part is {:.0} (n·E/(n + E)). Run the calibration's chains longer, or use fewer members unless the [[input]]s need them",
+                posterior::effective_members(members as f64, e)
+            ));
+        }
+        w
     }
 
     /// Member i's parameter values (inputs, then posterior columns) and its posterior row:
@@ -746,9 +815,23 @@ pub fn read_posterior(ens: &Path, csv_path: &Path) -> Result<Posterior, HazardEr
             "no parameter column (expected draw,chain,<dotted names...>,log_posterior)".into(),
         ));
     }
+    let chain_col = header.iter().position(|h| h == "chain");
     let mut rows = Vec::new();
+    let mut chain = Vec::new();
     for (r, rec) in rd.records().enumerate() {
         let rec = rec.map_err(|e| bad(format!("row {}: {e}", r + 1)))?;
+        if let Some(k) = chain_col {
+            let s = rec.get(k).unwrap_or("");
+            chain.push(s.parse::<u64>().map_err(|_| {
+                bad(format!(
+                    "row {} (line {}), column `chain`: {s:?} is not a chain number (0, 1, ...)",
+                    r + 1,
+                    r + 2
+                ))
+            })?);
+        } else {
+            chain.push(0);
+        }
         let mut row = Vec::with_capacity(cols.len());
         for (k, name) in &cols {
             let s = rec.get(*k).unwrap_or("");
@@ -776,6 +859,7 @@ pub fn read_posterior(ens: &Path, csv_path: &Path) -> Result<Posterior, HazardEr
         path: csv_path.to_path_buf(),
         names: cols.into_iter().map(|(_, n)| n).collect(),
         rows,
+        chain,
         hash: fnv1a64(&bytes),
     })
 }
