@@ -80,9 +80,9 @@ fn loo_closed_form_equals_refitting() {
             .map(|(_, (a, b))| (a.clone(), *b))
             .unzip();
         let g = Gp::with_hyper(&xi, &yi, mean, scale, &h).unwrap();
+        // The LOO variance is that of a noisy observation, latent variance + nugget: what
+        // `predict` gives (the likelihood's variance of a simulation).
         let (m, v) = g.predict(&x[i]);
-        // The LOO variance is that of a noisy observation: latent variance + nugget.
-        let v = v + h.ln_nugget.exp() * scale * scale + 1e-10 * scale * scale;
         assert!((m - loo[i].0).abs() < 1e-8, "{i}: {m} vs {}", loo[i].0);
         assert!((v - loo[i].1).abs() < 1e-8, "{i}: {v} vs {}", loo[i].1);
     }
@@ -273,7 +273,7 @@ fn bad_bayes_settings_are_named() {
 /// A twin of the inclined plane made with Voellmy μ = 0.3; the calibration frees μ and the
 /// flocculation constant snow.a_c, which the Voellmy law never reads. The posterior's 90 %
 /// interval of μ must contain 0.3 and be under 0.1 wide (a third of the prior's); a_c must be flagged as
-/// not constrained. ~25 simulations of ~0.05 s.
+/// not constrained. An exact twin: no discrepancy term. ~25 simulations of ~0.05 s.
 #[test]
 fn end_to_end_twin_posterior_contains_truth_and_flags_inert_parameter() {
     let d = tempfile::tempdir().unwrap();
@@ -295,8 +295,8 @@ fn end_to_end_twin_posterior_contains_truth_and_flags_inert_parameter() {
             "site = {:?}\n\
              [[parameter]]\nname = \"friction.mu\"\nmin = 0.15\nmax = 0.45\n\
              [[parameter]]\nname = \"snow.a_c\"\nmin = 0.4\nmax = 1.2\n\
-             [bayes]\ndesign = 12\nactive = 8\nbatch = 4\nchains = 4\nsteps = 6000\nrerun = 3\nsobol_samples = 1024\n\
-             [likelihood]\nrunout_sigma_m = 10.0\narea_sigma = 0.02\n",
+             [bayes]\ndesign = 12\nactive = 8\nbatch = 4\nchains = 4\nsteps = 6000\nrerun = 3\nppc = 2\nsobol_samples = 1024\n\
+             [likelihood]\nrunout_sigma_m = 10.0\narea_sigma = 0.02\ndiscrepancy = false\n",
             site.join("site.toml").to_string_lossy()
         ),
     )
@@ -311,7 +311,7 @@ fn end_to_end_twin_posterior_contains_truth_and_flags_inert_parameter() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(stdout.contains("23 simulations"), "{stdout}");
+    assert!(stdout.contains("25 simulations"), "{stdout}");
 
     // posterior.csv: draw, chain, the parameters by dotted name, log_posterior.
     let (h, rows) = read_csv(&out.join(POSTERIOR_FILE));
@@ -359,8 +359,13 @@ fn end_to_end_twin_posterior_contains_truth_and_flags_inert_parameter() {
     let ph = h.iter().position(|c| c == "phase").unwrap();
     let count = |p: &str| rows.iter().filter(|r| r[ph] == p).count();
     assert_eq!(
-        (count("design"), count("active"), count("rerun")),
-        (12, 8, 3)
+        (
+            count("design"),
+            count("active"),
+            count("rerun"),
+            count("ppc")
+        ),
+        (12, 8, 3, 2)
     );
     let ll = h.iter().position(|c| c == "log_likelihood").unwrap();
     assert!(rows.iter().all(|r| r[ll].parse::<f64>().is_ok()));

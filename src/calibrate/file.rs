@@ -134,6 +134,8 @@ pub struct BayesCfg {
     pub rerun: usize,
     pub sobol_samples: usize,
     pub inflate: bool,
+    /// Posterior draws re-run on the solver for the posterior predictive check (0: none).
+    pub ppc: usize,
 }
 
 impl Default for BayesCfg {
@@ -149,6 +151,7 @@ impl Default for BayesCfg {
             rerun: 5,
             sobol_samples: 4096,
             inflate: true,
+            ppc: 8,
         }
     }
 }
@@ -200,7 +203,10 @@ impl BayesCfg {
     }
 }
 
-/// The `[likelihood]` section: the noise model.
+/// The `[likelihood]` section: the noise model. σ: the stated sd of each observation;
+/// `*_discrepancy`: the scale τ_k of the half-normal prior of each term's model-discrepancy sd
+/// δ_k (of the order of the model error typical of that quantity), integrated out unless
+/// `discrepancy = false`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LikelihoodCfg {
@@ -209,6 +215,19 @@ pub struct LikelihoodCfg {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub volume_sigma: Option<f64>,
     pub flow_volume_sigma: f64,
+    /// Whether each term carries a model-discrepancy sd δ_k (false: the model is taken as
+    /// exact, for twins). Default true.
+    pub discrepancy: bool,
+    /// τ of the area term (soft-CSI deficit). Default 0.1.
+    pub area_discrepancy: f64,
+    /// τ of the runout term (m). Default 50.
+    pub runout_discrepancy_m: f64,
+    /// τ of the deposit-volume term (ln units). Default 0.2.
+    pub volume_discrepancy: f64,
+    /// τ of each flow-volume term (ln units). Default 0.2.
+    pub flow_volume_discrepancy: f64,
+    /// Positional sd of the observed outline (m): sets the area term's target. Default 0.
+    pub outline_sd_m: f64,
 }
 
 impl Default for LikelihoodCfg {
@@ -218,12 +237,19 @@ impl Default for LikelihoodCfg {
             runout_sigma_m: 25.0,
             volume_sigma: None,
             flow_volume_sigma: 0.1,
+            discrepancy: true,
+            area_discrepancy: 0.1,
+            runout_discrepancy_m: 50.0,
+            volume_discrepancy: 0.2,
+            flow_volume_discrepancy: 0.2,
+            outline_sd_m: 0.0,
         }
     }
 }
 
 impl LikelihoodCfg {
-    /// Checks that every σ is a positive finite number; the message names the key.
+    /// Checks that every σ and τ is a positive finite number and the outline sd a finite one
+    /// ≥ 0; the message names the key.
     pub fn validate(&self) -> Result<(), ValueError> {
         let pos = |k: &str, v: f64| {
             if v > 0.0 && v.is_finite() {
@@ -239,6 +265,16 @@ impl LikelihoodCfg {
         pos("flow_volume_sigma", self.flow_volume_sigma)?;
         if let Some(v) = self.volume_sigma {
             pos("volume_sigma", v)?;
+        }
+        pos("area_discrepancy", self.area_discrepancy)?;
+        pos("runout_discrepancy_m", self.runout_discrepancy_m)?;
+        pos("volume_discrepancy", self.volume_discrepancy)?;
+        pos("flow_volume_discrepancy", self.flow_volume_discrepancy)?;
+        if !(self.outline_sd_m >= 0.0 && self.outline_sd_m.is_finite()) {
+            return Err(ValueError(format!(
+                "`likelihood.outline_sd_m` must be a finite number ≥ 0 (m), got {}",
+                self.outline_sd_m
+            )));
         }
         Ok(())
     }

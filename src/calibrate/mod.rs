@@ -162,7 +162,13 @@ pub struct CalibResult {
 }
 
 /// Files a failed calibration must not leave behind looking current.
-const STALE_FILES: [&str; 4] = [BEST_FILE, REPORT_FILE, RESOLVED_FILE, bayes::POSTERIOR_FILE];
+const STALE_FILES: [&str; 5] = [
+    BEST_FILE,
+    REPORT_FILE,
+    RESOLVED_FILE,
+    bayes::POSTERIOR_FILE,
+    bayes::ppc::PPC_FILE,
+];
 
 impl Calibration {
     /// The simulations a calibration will run in all (for a progress bar), with
@@ -172,7 +178,11 @@ impl Calibration {
         match &self.file.bayes {
             None => opt_budget,
             Some(b) => {
-                (if self.has_optimiser { opt_budget } else { 0 }) + b.design + b.active + b.rerun
+                (if self.has_optimiser { opt_budget } else { 0 })
+                    + b.design
+                    + b.active
+                    + b.rerun
+                    + b.ppc
             }
         }
     }
@@ -223,8 +233,9 @@ const OPTIMISER_FILES: [&str; 5] = [
     "objective.png",
     "best_map.png",
 ];
-const BAYES_FILES: [&str; 4] = [
+const BAYES_FILES: [&str; 5] = [
     bayes::POSTERIOR_FILE,
+    bayes::ppc::PPC_FILE,
     bayes::SOBOL_FILE,
     bayes::EMULATOR_FILE,
     bayes::CORNER_FILE,

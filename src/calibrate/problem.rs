@@ -200,6 +200,7 @@ impl Calibration {
         let all_false = vec![false; sim.len()];
         let obs = self.obs_mask.as_deref().unwrap_or(&all_false);
         let mut rep = MetricReport::from_masks(&sim, obs, dom, scene.dem.geom.cell_area())?;
+        let mut own_soft_csi = None;
         if self.obs_mask.is_some() {
             let m: Vec<f64> = field
                 .iter()
@@ -207,6 +208,7 @@ impl Calibration {
                 .map(|(v, f)| if *f { self.soft.membership(*v) } else { 0.0 })
                 .collect();
             rep = rep.with_soft(&soft_confusion(&m, obs, dom));
+            own_soft_csi = Some(soft_confusion(&m, &sim, dom).csi());
         }
         if let Some(o) = self.obs_runout_m {
             let s = scene
@@ -243,6 +245,7 @@ impl Calibration {
             report: rep,
             classes,
             flow_volumes_m3,
+            own_soft_csi,
         })
     }
 }
@@ -256,6 +259,10 @@ pub struct Measured {
     pub classes: Vec<f64>,
     /// Simulated volume (flowing + deposited, m³) at each of the site's `flow_volumes` times.
     pub flow_volumes_m3: Vec<f64>,
+    /// Soft CSI of the simulated field against its own hard outline (field > threshold): what
+    /// this simulation would score if the observed outline were exactly its own, the reachable
+    /// top of its soft CSI (the likelihood's area term; `None` without an observed outline).
+    pub own_soft_csi: Option<f64>,
 }
 
 /// Volume of the avalanche (flowing + deposited) at `t_s`, linear between the recorded rows;
@@ -290,12 +297,14 @@ pub struct Evaluation {
     pub wall_s: f64,
     /// "ok" or "failed: <why>".
     pub status: String,
-    /// Which stage asked for it: "optimiser", "design", "active" or "rerun".
+    /// Which stage asked for it: "optimiser", "design", "active", "rerun" or "ppc".
     pub phase: &'static str,
     /// Simulated volumes at the site's `flow_volumes` times (empty when failed).
     pub flow_volumes_m3: Vec<f64>,
     /// Log-likelihood of the Bayesian calibration's noise model, when it is configured.
     pub log_likelihood: Option<f64>,
+    /// [`Measured::own_soft_csi`].
+    pub own_soft_csi: Option<f64>,
 }
 
 impl Evaluation {
@@ -319,6 +328,7 @@ impl Evaluation {
                 phase,
                 flow_volumes_m3: m.flow_volumes_m3.clone(),
                 log_likelihood: None,
+                own_soft_csi: m.own_soft_csi,
             },
             Err(e) => Evaluation {
                 index,
@@ -330,6 +340,7 @@ impl Evaluation {
                 phase,
                 flow_volumes_m3: Vec::new(),
                 log_likelihood: None,
+                own_soft_csi: None,
             },
         }
     }

@@ -1,11 +1,12 @@
 //! The emulated posterior: one GP ([`super::gp`]) per likelihood term, the emulated
-//! log-likelihood (with the emulator's variance, under `inflate`), and the log posterior in the
-//! logit coordinates the MCMC walks in.
+//! log-likelihood (with the emulator's predictive variance, nugget included, under `inflate`,
+//! and the model discrepancy integrated out), and the log posterior in the logit coordinates
+//! the MCMC walks in.
 
 use rayon::prelude::*;
 
 use super::gp::Gp;
-use super::likelihood::Term;
+use super::likelihood::{Term, term_log_lik};
 use super::mcmc::{self, Chains, McmcSettings};
 use crate::calibrate::CalibError;
 use crate::calibrate::problem::Evaluation;
@@ -50,31 +51,53 @@ impl Emulator {
         })
     }
 
-    /// Emulated log-likelihood at unit-cube point `u`, and its predictive variance.
-    pub fn log_lik(&self, u: &[f64]) -> (f64, f64) {
-        let (mut ll, mut var) = (0.0, 0.0);
+    /// Emulated log-likelihood at unit-cube point `u` (the MCMC's target) and two predictive
+    /// variances of it. With `inflate`, each term's likelihood has the GP's predictive
+    /// variance *of a simulation* (latent + nugget, [`Gp::predict`]) added to σ_k² (and the
+    /// discrepancy δ_k integrated out, [`term_log_lik`]): the simulator's own roughness is then
+    /// carried into the posterior instead of being trusted away.
+    pub fn log_lik(&self, u: &[f64]) -> EmulatedLogLik {
+        let mut out = EmulatedLogLik {
+            ll: 0.0,
+            var_latent: 0.0,
+            var_sim: 0.0,
+        };
         for (t, g) in self.terms.iter().zip(&self.gps) {
-            let (m, s2) = g.predict(u);
+            let (m, s2_lat) = g.predict_latent(u);
+            let s2 = s2_lat + g.nugget();
             let (r, dr) = t.residual(m);
-            let sig2 = t.sigma * t.sigma;
-            if self.inflate {
-                ll -= 0.5 * (r * r / (sig2 + s2) + (1.0 + s2 / sig2).ln());
-            } else {
-                ll -= 0.5 * r * r / sig2;
-            }
-            var += (r * r * dr * dr * s2 + 0.5 * s2 * s2 * dr * dr) / (sig2 * sig2);
+            let (l, d1, d2) = term_log_lik(t, r, if self.inflate { s2 } else { 0.0 });
+            out.ll += l;
+            // Delta method to second order: Var ℓ(m + e) ≈ ℓ'² v + ½ ℓ''² v², e ~ N(0, v).
+            let var = |v: f64| (d1 * dr).powi(2) * v + 0.5 * (d2 * dr * dr).powi(2) * v * v;
+            out.var_latent += var(s2_lat);
+            out.var_sim += var(s2);
         }
-        (ll, var)
+        out
     }
 
-    /// Emulated log-likelihood from the GP means only (no inflation).
+    /// Emulated log-likelihood from the GP means only (no emulator variance; the discrepancy
+    /// term as in the target).
     pub fn log_lik_mean(&self, u: &[f64]) -> f64 {
         self.terms
             .iter()
             .zip(&self.gps)
-            .map(|(t, g)| -0.5 * (t.residual(g.mean(u)).0 / t.sigma).powi(2))
+            .map(|(t, g)| term_log_lik(t, t.residual(g.mean(u)).0, 0.0).0)
             .sum()
     }
+}
+
+/// The emulated log-likelihood at a point, and its predictive variances.
+#[derive(Clone, Copy, Debug)]
+pub struct EmulatedLogLik {
+    /// The MCMC's log-likelihood.
+    pub ll: f64,
+    /// Variance of log L from the latent GP variance alone: what more simulations can reduce,
+    /// hence active learning's criterion.
+    pub var_latent: f64,
+    /// Variance of log L of a simulation at the point (latent + nugget): what a re-run's
+    /// simulated log L is compared against.
+    pub var_sim: f64,
 }
 
 /// Unit-cube coordinates of parameter values.
@@ -106,7 +129,7 @@ pub fn log_post_z(params: &[Parameter], em: &Emulator, z: &[f64]) -> f64 {
         let a = zi.abs();
         lp += l + (p.max - p.min).ln() - a - 2.0 * (-a).exp().ln_1p();
     }
-    let ll = em.log_lik(&u).0;
+    let ll = em.log_lik(&u).ll;
     if !ll.is_finite() {
         return f64::NEG_INFINITY;
     }

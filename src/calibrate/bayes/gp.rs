@@ -28,6 +28,8 @@ pub const MEAN_VAR: f64 = 1.0;
 pub const LN_LEN: (f64, f64) = (-3.5, 3.0);
 pub const LN_SF2: (f64, f64) = (-4.6, 4.6);
 pub const LN_NUGGET: (f64, f64) = (-13.8, -0.7);
+/// Added to the nugget on the training matrix's diagonal so that its Cholesky factor exists.
+const NUGGET_JITTER: f64 = 1e-10;
 
 /// The emulator cannot be fitted to its training data (the message says why).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -121,7 +123,7 @@ fn factor(x: &[Vec<f64>], h: &Hyper) -> Option<(DMatrix<f64>, Vec<f64>, f64)> {
     let n = x.len();
     let inv_len2: Vec<f64> = h.ln_len.iter().map(|l| (-2.0 * l).exp()).collect();
     let sf2 = h.ln_sf2.exp();
-    let nug = h.ln_nugget.exp() + 1e-10;
+    let nug = h.ln_nugget.exp() + NUGGET_JITTER;
     let k = DMatrix::from_fn(n, n, |i, j| {
         cov(&inv_len2, sf2, &x[i], &x[j]) + if i == j { nug } else { 0.0 }
     });
@@ -263,13 +265,31 @@ impl Gp {
         self.y_mean + self.y_scale * self.kstar(u).dot(&self.alpha)
     }
 
-    /// Predictive mean and variance of the latent function (without the nugget) at `u`.
+    /// Predictive mean and variance of a new *simulation* at `u`: the latent variance plus the
+    /// nugget σ_n². This is what the likelihood must carry (`Emulator::log_lik`): a re-run at
+    /// `u` lands anywhere within the simulator's own roughness (a runout that moves in whole
+    /// cells), however well the latent function is known.
     pub fn predict(&self, u: &[f64]) -> (f64, f64) {
+        let (m, var) = self.predict_latent(u);
+        (m, var + self.nugget())
+    }
+
+    /// Predictive mean and variance of the latent function (without the nugget) at `u`. Active
+    /// learning ranks candidates by it: more simulations shrink the latent variance, never
+    /// the nugget, so only the latent part says where a simulation teaches the emulator
+    /// something.
+    pub fn predict_latent(&self, u: &[f64]) -> (f64, f64) {
         let ks = self.kstar(u);
         let m = self.y_mean + self.y_scale * ks.dot(&self.alpha);
         let v = self.l.solve_lower_triangular(&ks).unwrap_or(ks);
         let var = (MEAN_VAR + self.sf2 - v.norm_squared()).max(0.0);
         (m, var * self.y_scale * self.y_scale)
+    }
+
+    /// The nugget σ_n² in the units of the output (squared), with the jitter the training
+    /// matrix adds to its diagonal (see `factor`).
+    pub fn nugget(&self) -> f64 {
+        (self.hyper.ln_nugget.exp() + NUGGET_JITTER) * self.y_scale * self.y_scale
     }
 
     /// Leave-one-out predictive means and variances (of the noisy output) of every training

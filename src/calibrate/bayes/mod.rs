@@ -20,13 +20,20 @@
 //! seed = 1
 //! rerun = 5          # best posterior candidates re-run on the solver
 //! sobol_samples = 4096
-//! inflate = true     # add the emulator's predictive variance to σ_k²
+//! inflate = true     # add the emulator's predictive variance (latent + nugget) to σ_k²
+//! ppc = 8            # posterior draws re-run for the posterior predictive check (0: none)
 //!
-//! [likelihood]       # Gaussian, independent terms, one σ per observed quantity
-//! area_sigma = 0.05        # on 1 − soft CSI (dimensionless)
+//! [likelihood]       # one σ (stated noise) and one discrepancy scale τ per observed quantity
+//! area_sigma = 0.05        # on the soft-CSI deficit (dimensionless)
 //! runout_sigma_m = 25.0    # on the runout along the thalweg (m)
 //! volume_sigma = 0.05      # on ln(deposit volume); default σ/value, or 0.05 (no σ), 0.1 (range)
 //! flow_volume_sigma = 0.1  # on ln(volume at a time) of each `flow_volumes` entry
+//! discrepancy = true       # δ_k ~ half-normal(τ_k) per term, integrated out; false for exact twins
+//! area_discrepancy = 0.1   # τ of the area term
+//! runout_discrepancy_m = 50.0
+//! volume_discrepancy = 0.2
+//! flow_volume_discrepancy = 0.2
+//! outline_sd_m = 0.0       # positional sd of the observed outline: sets the area target
 //! ```
 //!
 //! **Which stages run** is decided by [`crate::calibrate::run`]: with `[optimiser]` and
@@ -34,23 +41,31 @@
 //! simulations.
 //!
 //! **Noise model.** Every observation the site has gives one residual r_k(θ): the area term
-//! r = 1 − soft CSI (needs an outline), the runout r = s_sim − s_obs along the thalweg (needs a
-//! runout point; a run reaching no thalweg cell has s_sim = 0), the deposit volume
-//! r = ln V − ln V_obs (a value) or the distance of ln V outside [ln min, ln max] (a range: 0
-//! inside), and one r = ln V(t) − ln V_obs(t) per `flow_volumes` entry. They are independent
-//! and Gaussian:  log L(θ) = −½ Σ_k (r_k(θ)/σ_k)².
+//! r = (soft CSI of the run against its own outline − soft CSI against the observed one) − b,
+//! b the deficit the outline's positional sd leaves a perfect run ([`likelihood::area_target`];
+//! 0 for an exact outline, so the target is reachable), the runout r = s_sim − s_obs along the
+//! thalweg (needs a runout point; a run reaching no thalweg cell has s_sim = 0), the deposit
+//! volume r = ln V − ln V_obs (a value) or the distance of ln V outside [ln min, ln max] (a
+//! range: 0 inside), and one r = ln V(t) − ln V_obs(t) per `flow_volumes` entry. They are
+//! independent; each is Gaussian with the stated σ_k plus a model-discrepancy sd δ_k with a
+//! half-normal(τ_k) prior, integrated out by a fixed Gauss–Hermite quadrature
+//! ([`likelihood::term_log_lik`]): log L(θ) = Σ_k ln ∫ N(r_k; 0, σ_k² + δ²) p(δ) dδ. A model
+//! that cannot fit then widens its posterior instead of collapsing it onto a bound; the
+//! posterior predictive check ([`ppc`]) says that it cannot. `discrepancy = false`:
+//! log L(θ) = −½ Σ_k (r_k(θ)/σ_k)².
 //!
-//! **Emulator.** Each term's simulated quantity (1 − soft CSI, s_sim, ln V, ln V(t)) is
-//! emulated by its own GP ([`gp`], [`emulator`]) on the unit-cube coordinates of the parameters. With
-//! `inflate`, the emulated log-likelihood is −½ Σ_k [r_k(m_k)²/(σ_k² + s_k²) + ln(1 + s_k²/σ_k²)]
-//! (m_k, s_k² the GP's mean and variance): the marginal likelihood of the observation with the
-//! emulator's uncertainty integrated out, so the posterior does not trust the emulator where it
-//! has not seen the solver. Failed simulations are left out of the training and listed.
+//! **Emulator.** Each term's simulated quantity is emulated by its own GP ([`gp`],
+//! [`emulator`]) on the unit-cube coordinates of the parameters. With `inflate`, σ_k² is
+//! inflated by s_k², the GP's predictive variance of a simulation (latent + nugget): without
+//! discrepancy −½ Σ_k [r_k(m_k)²/(σ_k² + s_k²) + ln(1 + s_k²/σ_k²)] (m_k the GP's mean), the
+//! marginal likelihood with the emulator's uncertainty and the simulator's own roughness
+//! integrated out, so the posterior trusts neither where the solver has not confirmed it.
+//! Failed simulations are left out of the training and listed.
 //!
 //! **Active learning.** After the design: a short MCMC on the emulated posterior, then `batch`
-//! of its draws with the largest predictive variance of log L (a posterior draw is where the
-//! posterior mass is), at least 0.05 apart (unit cube) from each other and from the training
-//! points, are simulated; the emulators are refitted; until `active` simulations are done.
+//! of its draws with the largest *latent* predictive variance of log L (the nugget is not
+//! reducible by simulating; a posterior draw is where the posterior mass is), at least 0.05
+//! apart (unit cube) from each other and from the training points, are simulated; the emulators are refitted; until `active` simulations are done.
 //!
 //! **MCMC.** [`mcmc`]: adaptive Metropolis in logit coordinates z (x = min + (max − min)σ(z),
 //! with the log-Jacobian), one chain per `chains` from prior draws. R̂ and ESS per parameter;
@@ -66,6 +81,7 @@ pub mod emulator;
 pub mod gp;
 pub mod likelihood;
 pub mod mcmc;
+pub mod ppc;
 pub mod report;
 pub mod sensitivity;
 
@@ -77,7 +93,7 @@ use super::file::BayesCfg;
 use super::problem::{Calibration, Evaluation, Measured, Outcome, Parameter, Trace};
 use super::{CalibError, Progress};
 use crate::diagnostics;
-use crate::sampling::{Design, design_point};
+use crate::sampling::{Design, design_point, item_rng, open_unit};
 use crate::site::TRUTH_FILE;
 use emulator::{Emulator, dist2, from_z, sample_posterior, unit};
 use gp::LooSummary;
@@ -101,6 +117,8 @@ pub const MAX_POSTERIOR_ROWS: usize = 4000;
 /// Random streams of the MCMC's starting points: active-learning rounds, the final posterior.
 const STREAM_AL_START: u64 = 0xA11;
 const STREAM_FINAL_START: u64 = 0xF17;
+/// Random stream of the posterior predictive check's draws.
+const STREAM_PPC: u64 = 0x99C;
 
 // ------------------------------------------------------------------------------------------
 // The result
@@ -177,6 +195,9 @@ pub struct BayesOutcome {
     /// Per term: every training point's (unit-cube inputs, simulated, LOO mean, LOO sd).
     pub emulator_data: Vec<Vec<LooPoint>>,
     pub truth: Option<Vec<Option<f64>>>,
+    /// The posterior predictive check, per term, and how many draws it re-ran.
+    pub ppc: Vec<ppc::PpcTerm>,
+    pub ppc_runs: usize,
 }
 
 // ------------------------------------------------------------------------------------------
@@ -268,6 +289,10 @@ pub fn run(
     let post = posterior(params, &em, b);
     let mcmc_wall_s = tm.elapsed().as_secs_f64();
     let reruns = rerun_best(&mut sim, &em, &post.draws, b.rerun)?;
+    let ppc_runs = ppc_draws(&post.draws, b);
+    let first_ppc = sim.evals.len();
+    sim.run(&ppc_runs, "ppc")?;
+    let ppc = ppc::check(&terms, &sim.evals[first_ppc..]);
     let (sobol_loglik, sobol_terms) = sobol(params, &em, b);
     let truth = read_truth(cal);
     let summary = summarise(params, &post.xs_chains, &sobol_loglik, &sobol_terms, &truth);
@@ -277,9 +302,10 @@ pub fn run(
     let (best_index, best) = best_simulation(cal, &evals);
     let n_active = evals.iter().filter(|e| e.phase == "active").count();
     let stop = format!(
-        "{stop}{} design + {n_active} active + {} re-run simulations",
+        "{stop}{} design + {n_active} active + {} re-run + {} predictive-check simulations",
         b.design,
-        reruns.len()
+        reruns.len(),
+        ppc_runs.len()
     );
     let wall_s = t0.elapsed().as_secs_f64();
     let outcome = Outcome {
@@ -311,6 +337,8 @@ pub fn run(
         mcmc_wall_s,
         emulator_data,
         truth,
+        ppc,
+        ppc_runs: ppc_runs.len(),
     };
     Ok((outcome, bayes))
 }
@@ -377,7 +405,7 @@ fn active_points(
         .flat_map(|c| c.iter().step_by(5))
         .map(|z| {
             let (u, _) = from_z(params, z);
-            (em.log_lik(&u).1, u)
+            (em.log_lik(&u).var_latent, u)
         })
         .collect();
     cands.sort_by(|a, b| b.0.total_cmp(&a.0));
@@ -439,7 +467,7 @@ fn posterior(params: &[Parameter], em: &Emulator, b: &BayesCfg) -> Posterior {
         for (k, z) in chain.iter().enumerate() {
             let (u, x) = from_z(params, z);
             if k % thin == 0 {
-                let lp = log_prior(params, &x) + em.log_lik(&u).0;
+                let lp = log_prior(params, &x) + em.log_lik(&u).ll;
                 draws.push((c, x.clone(), lp));
             }
             xc.push(x);
@@ -484,16 +512,31 @@ fn rerun_best(
         .iter()
         .enumerate()
         .map(|(k, x)| {
-            let (ll, var) = em.log_lik(&unit(params, x));
+            let e = em.log_lik(&unit(params, x));
             Rerun {
                 index: first + k,
                 params: x.clone(),
-                emulated_log_lik: ll,
-                emulated_sd: var.sqrt(),
+                emulated_log_lik: e.ll,
+                emulated_sd: e.var_sim.sqrt(),
                 simulated_log_lik: sim.evals[first + k].log_likelihood,
             }
         })
         .collect())
+}
+
+/// The posterior predictive check's `ppc` draws: kept posterior draws picked at random, draw i
+/// from stream (`seed`, [`STREAM_PPC`], i).
+fn ppc_draws(draws: &[Draw], b: &BayesCfg) -> Vec<Vec<f64>> {
+    if draws.is_empty() {
+        return Vec::new();
+    }
+    (0..b.ppc)
+        .map(|i| {
+            let mut rng = item_rng(b.seed, STREAM_PPC, i as u64);
+            let k = ((open_unit(&mut rng) * draws.len() as f64) as usize).min(draws.len() - 1);
+            draws[k].1.clone()
+        })
+        .collect()
 }
 
 /// Sobol indices of the emulated log L and of each emulated quantity, over the prior.
@@ -582,7 +625,7 @@ fn term_fits(terms: &[Term], em: &Emulator) -> Vec<TermFit> {
             n: g.data().0.len(),
             loo: g.loo_summary(),
             length_scales: g.hyper.ln_len.iter().map(|l| l.exp()).collect(),
-            nugget: g.hyper.ln_nugget.exp() * g.y_scale * g.y_scale,
+            nugget: g.nugget(),
         })
         .collect()
 }

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use super::{
     BayesOutcome, CORNER_FILE, EMULATOR_FILE, POSTERIOR_FILE, ParamSummary, SD_RATIO_UNCONSTRAINED,
-    SOBOL_FILE, SOBOL_INERT,
+    SOBOL_FILE, SOBOL_INERT, ppc,
 };
 use crate::calibrate::CalibError;
 use crate::calibrate::file::BayesCfg;
@@ -19,11 +19,12 @@ use crate::plot;
 // posterior.csv, sobol.csv, emulator.csv, corner.png
 // ------------------------------------------------------------------------------------------
 
-/// Writes posterior.csv, sobol.csv, emulator.csv and corner.png into `out`.
+/// Writes posterior.csv, sobol.csv, emulator.csv, ppc.csv and corner.png into `out`.
 pub fn write_files(cal: &Calibration, r: &BayesOutcome, out: &Path) -> Result<(), CalibError> {
     write_csv(&out.join(POSTERIOR_FILE), &posterior_rows(&cal.params, r))?;
     write_csv(&out.join(SOBOL_FILE), &sobol_rows(&cal.params, r))?;
     write_csv(&out.join(EMULATOR_FILE), &emulator_rows(&cal.params, r))?;
+    write_csv(&out.join(ppc::PPC_FILE), &ppc::rows(&r.ppc))?;
     write_corner(cal, r, &out.join(CORNER_FILE))
 }
 
@@ -193,6 +194,7 @@ pub fn report_section(cal: &Calibration, ev: &[Evaluation], r: &BayesOutcome) ->
     s.push_str("\n## Bayesian calibration\n\n");
     s.push_str(&simulations_md(ev, r));
     s.push_str(&noise_model_md(r, b.inflate));
+    s.push_str(&ppc_warning_md(r));
     s.push_str(&emulators_md(r));
     s.push_str(&posterior_md(r, &b));
     s.push_str(&correlations_md(&cal.params, r));
@@ -202,13 +204,14 @@ pub fn report_section(cal: &Calibration, ev: &[Evaluation], r: &BayesOutcome) ->
     ));
     s.push_str(&sobol_md(&cal.params, r));
     s.push_str(&reruns_md(r));
+    s.push_str(&ppc::md(&r.ppc, r.ppc_runs));
     if let Some(i) = r.best_index {
         s.push_str(&format!(
             "\nBest simulation (highest simulated log posterior): evaluation {i} ({}).\n",
             ev[i].phase
         ));
     }
-    s.push_str("\n![posterior](corner.png)\n\n![objective](objective.png)\n\n![best run](best_map.png)\n\nFiles: `posterior.csv` (draw, chain, parameters, log posterior), `sobol.csv`, `emulator.csv` (training points and leave-one-out predictions), `corner.png`.\n");
+    s.push_str("\n![posterior](corner.png)\n\n![objective](objective.png)\n\n![best run](best_map.png)\n\nFiles: `posterior.csv` (draw, chain, parameters, log posterior), `sobol.csv`, `emulator.csv` (training points and leave-one-out predictions), `ppc.csv` (the posterior predictive check), `corner.png`.\n");
     s
 }
 
@@ -217,12 +220,13 @@ fn simulations_md(ev: &[Evaluation], r: &BayesOutcome) -> String {
     let count = |ph: &str| ev.iter().filter(|e| e.phase == ph).count();
     let failed: Vec<&Evaluation> = ev.iter().filter(|e| !e.ok()).collect();
     let mut s = format!(
-        "Simulations: {} in all: {} optimiser, {} design (Latin hypercube), {} active learning, {} re-run; {} failed. Wall time {:.1} s (MCMC {:.2} s).\n\n",
+        "Simulations: {} in all: {} optimiser, {} design (Latin hypercube), {} active learning, {} re-run, {} predictive check; {} failed. Wall time {:.1} s (MCMC {:.2} s).\n\n",
         ev.len(),
         count("optimiser"),
         count("design"),
         count("active"),
         count("rerun"),
+        count("ppc"),
         failed.len(),
         r.bayes_wall_s,
         r.mcmc_wall_s
@@ -236,23 +240,44 @@ fn simulations_md(ev: &[Evaluation], r: &BayesOutcome) -> String {
     s
 }
 
+/// A warning near the top of the section when the predictive check found a misfit.
+fn ppc_warning_md(r: &BayesOutcome) -> String {
+    let bad: Vec<&str> = r
+        .ppc
+        .iter()
+        .filter(|c| c.consistent == Some(false))
+        .map(|c| c.term.as_str())
+        .collect();
+    if bad.is_empty() {
+        return String::new();
+    }
+    format!(
+        "**WARNING: the model cannot fit {}** (posterior predictive check below).\n\n",
+        bad.join(", ")
+    )
+}
+
 fn noise_model_md(r: &BayesOutcome, inflate: bool) -> String {
-    let mut s = String::from(
-        "### Noise model\n\nIndependent Gaussian terms, log L(θ) = −½ Σ_k (r_k(θ)/σ_k)²:\n\n| term | emulated quantity | observed | σ_k |\n|---|---|---|---|\n",
-    );
+    let with_delta = r.terms.iter().any(|t| t.delta_scale.is_some());
+    let mut s = String::from(if with_delta {
+        "### Noise model\n\nIndependent terms, each Gaussian with the stated σ_k and a model-discrepancy sd δ_k ~ half-normal(τ_k) integrated out: log L(θ) = Σ_k ln ∫ N(r_k(θ); 0, σ_k² + δ²) p(δ) dδ (up to a constant):\n\n| term | emulated quantity | observed | σ_k | τ_k |\n|---|---|---|---|---|\n"
+    } else {
+        "### Noise model\n\nIndependent Gaussian terms (no discrepancy term: the model taken as exact), log L(θ) = −½ Σ_k (r_k(θ)/σ_k)²:\n\n| term | emulated quantity | observed | σ_k | τ_k |\n|---|---|---|---|---|\n"
+    });
     for t in &r.terms {
         s.push_str(&format!(
-            "| {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} |\n",
             t.name,
             t.quantity,
             t.observed(),
-            numfmt::table(t.sigma)
+            numfmt::table(t.sigma),
+            t.delta_scale.map_or("–".into(), numfmt::table)
         ));
     }
     s.push_str(&format!(
         "\nThe MCMC runs on the emulators{}.\n\n",
         if inflate {
-            ", each σ_k² inflated by the emulator's predictive variance (−½ Σ_k [r_k²/(σ_k² + s_k²) + ln(1 + s_k²/σ_k²)])"
+            ", each σ_k² inflated by the emulator's predictive variance of a simulation s_k² (latent + nugget: −½ Σ_k [r_k²/(σ_k² + s_k²) + ln(1 + s_k²/σ_k²)] without discrepancy)"
         } else {
             "' means"
         }

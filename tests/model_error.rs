@@ -1,0 +1,311 @@
+//! Model error in the Bayesian calibration: the nugget in the emulator's predictive variance,
+//! the model-discrepancy term, the reachable outline target, the posterior predictive check,
+//! and the prior that a flat likelihood must give back (the logit transform's Jacobian).
+
+mod common;
+
+use std::path::Path;
+
+use common::{granava, read_csv, root};
+use granava::calibrate::bayes::emulator::{Emulator, from_z, sample_posterior};
+use granava::calibrate::bayes::gp::Gp;
+use granava::calibrate::bayes::likelihood::{
+    Term, TermKind, half_normal_quadrature, term_log_lik, terms,
+};
+use granava::calibrate::bayes::mcmc::McmcSettings;
+use granava::calibrate::{Calibration, Evaluation, Parameter, Prior};
+use granava::diagnostics;
+use granava::sampling::{Dist, item_rng, open_unit};
+
+fn param(name: &str, min: f64, max: f64, dist: Option<Dist>) -> Parameter {
+    Parameter {
+        name: name.into(),
+        min,
+        max,
+        start: 0.5 * (min + max),
+        prior: Prior::new(dist, min, max).unwrap(),
+    }
+}
+
+/// Posterior draws (values) per chain, per parameter: [param][chain][draw].
+fn posterior_values(params: &[Parameter], em: &Emulator, steps: usize) -> Vec<Vec<Vec<f64>>> {
+    let s = McmcSettings {
+        steps,
+        burn_in: steps / 4,
+        seed: 7,
+        init_scale: 0.3,
+    };
+    let ch = sample_posterior(params, em, 4, &s, 1);
+    (0..params.len())
+        .map(|k| {
+            ch.draws
+                .iter()
+                .map(|c| c.iter().map(|z| from_z(params, z).1[k]).collect())
+                .collect()
+        })
+        .collect()
+}
+
+fn sorted(per_chain: &[Vec<f64>]) -> Vec<f64> {
+    let mut v: Vec<f64> = per_chain.iter().flatten().copied().collect();
+    v.sort_by(f64::total_cmp);
+    v
+}
+
+fn sd(v: &[f64]) -> f64 {
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+/// With no likelihood term (log L ≡ 0) the MCMC, walking in logit coordinates, must give back
+/// the truncated priors. A wrong log-Jacobian of x = min + (max − min)σ(z) shows as quantiles
+/// pulled towards the middle or the bounds. The sample p-quantile has sd √(p(1−p)/ESS)/f(x_p)
+/// (f the prior density); each is checked to 4.5 of those sd (10 quantiles in all, so a false
+/// failure has probability < 1e-4).
+#[test]
+fn flat_likelihood_gives_back_the_prior() {
+    let params = [
+        param(
+            "a",
+            0.0,
+            3.0,
+            Some(Dist::TruncNormal {
+                mean: 0.5,
+                sd: 1.0,
+                min: 0.0,
+                max: 3.0,
+            }),
+        ),
+        param(
+            "b",
+            0.05,
+            2.0,
+            Some(Dist::LogNormal {
+                mu: -1.0,
+                sigma: 0.6,
+            }),
+        ),
+    ];
+    let em = Emulator {
+        terms: Vec::new(),
+        gps: Vec::new(),
+        inflate: true,
+    };
+    let vals = posterior_values(&params, &em, 20_000);
+    for (p, per_chain) in params.iter().zip(&vals) {
+        let ess = diagnostics::ess_bulk(per_chain).min(diagnostics::ess_tail(per_chain));
+        assert!(ess > 1000.0, "{}: ESS {ess}", p.name);
+        let s = sorted(per_chain);
+        for q in [0.05, 0.25, 0.5, 0.75, 0.95] {
+            let got = s[((s.len() - 1) as f64 * q) as usize];
+            let want = p.prior.quantile(q);
+            let f = p.prior.ln_pdf(want).exp();
+            let tol = 4.5 * (q * (1.0 - q) / ess).sqrt() / f;
+            assert!(
+                (got - want).abs() < tol,
+                "{} q{q}: posterior {got}, prior {want}, tolerance {tol}",
+                p.name
+            );
+        }
+    }
+}
+
+/// A GP fitted to noisy data: its predictive variance (of a simulation) at a training point is
+/// at least the fitted nugget, and the latent variance is that minus the nugget.
+#[test]
+fn nugget_is_in_the_predictive_variance() {
+    let mut rng = item_rng(3, 0, 0);
+    let x: Vec<Vec<f64>> = (0..30).map(|i| vec![i as f64 / 29.0]).collect();
+    // A smooth trend plus uniform noise of sd 0.3/√3 ≈ 0.17: the nugget must be found.
+    let y: Vec<f64> = x
+        .iter()
+        .map(|u| (3.0 * u[0]).sin() + 0.3 * (2.0 * open_unit(&mut rng) - 1.0))
+        .collect();
+    let gp = Gp::fit(&x, &y).unwrap();
+    let nug = gp.nugget();
+    assert!(
+        nug > 0.005,
+        "nugget {nug}: the noise (variance 0.03) was not found"
+    );
+    for u in &x {
+        let (_, v) = gp.predict(u);
+        let (_, vl) = gp.predict_latent(u);
+        assert!(v >= nug, "predictive variance {v} < nugget {nug}");
+        assert!((v - vl - nug).abs() < 1e-12 * v.max(1.0));
+    }
+}
+
+/// The half-normal quadrature integrates 1 and t² (E t² = 1 for t ~ half-normal(1)) exactly.
+#[test]
+fn half_normal_quadrature_moments() {
+    let q = half_normal_quadrature();
+    let m0: f64 = q.iter().map(|(_, w)| w).sum();
+    let m2: f64 = q.iter().map(|(t, w)| w * t * t).sum();
+    let m4: f64 = q.iter().map(|(t, w)| w * t.powi(4)).sum();
+    assert!((m0 - 1.0).abs() < 1e-10 && (m2 - 1.0).abs() < 1e-10 && (m4 - 3.0).abs() < 1e-9);
+}
+
+/// An emulator of q(u) = 100 u on [0, 1] and an observation q = 150 it cannot reach. Without
+/// discrepancy the posterior collapses onto u = 1 (sd ≈ σ/100 = 0.05 at most); with δ ~
+/// half-normal(50) the misfit of ≥ 50 is explained by δ and the posterior must be clearly
+/// wider (> 2×).
+#[test]
+fn discrepancy_widens_the_posterior_of_a_model_that_cannot_fit() {
+    let x: Vec<Vec<f64>> = (0..12).map(|i| vec![i as f64 / 11.0]).collect();
+    let y: Vec<f64> = x.iter().map(|u| 100.0 * u[0]).collect();
+    let gp = Gp::fit(&x, &y).unwrap();
+    let params = [param("u", 0.0, 1.0, None)];
+    let term = |delta_scale| Term {
+        name: "runout".into(),
+        quantity: "q".into(),
+        kind: TermKind::Runout { obs_m: 150.0 },
+        sigma: 5.0,
+        delta_scale,
+    };
+    let post_sd = |delta| {
+        let em = Emulator {
+            terms: vec![term(delta)],
+            gps: vec![gp.clone()],
+            inflate: true,
+        };
+        sd(&sorted(&posterior_values(&params, &em, 8000)[0]))
+    };
+    let (without, with) = (post_sd(None), post_sd(Some(50.0)));
+    assert!(without < 0.05, "without discrepancy: sd {without}");
+    assert!(with > 2.0 * without, "sd {with} with, {without} without");
+    // And the term itself: at r = 0 both are near 0, at r = 50 the mixture is far less severe.
+    let (l0, _, _) = term_log_lik(&term(None), 50.0, 0.0);
+    let (l1, _, _) = term_log_lik(&term(Some(50.0)), 50.0, 0.0);
+    assert!((l0 + 50.0).abs() < 1e-9 && l1 > -5.0, "{l0} {l1}");
+}
+
+/// Runs `granava` with `args`, asserting success.
+fn run_ok(args: &[&str]) {
+    let o = granava().args(args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// An exact twin (Voellmy μ = 0.3 on the inclined plane, no outline jitter): the area term's
+/// residual at the truth must be ≈ 0 — the soft-CSI deficit against the observed outline equals
+/// the truth's own (the outline, traced and rasterised back, gives the same mask up to the odd
+/// edge cell: each moves the soft CSI by about 1/(outline cells) ≈ 0.003).
+#[test]
+fn area_residual_at_the_truth_of_an_exact_twin_is_zero() {
+    let d = tempfile::tempdir().unwrap();
+    let site = d.path().join("site");
+    let scene = root().join("configs/inclined-plane.toml");
+    run_ok(&[
+        "-q",
+        "observe",
+        s(&scene),
+        "--out",
+        s(&site),
+        "--set",
+        "friction.mu=0.3",
+    ]);
+    let cfg = d.path().join("calib.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "site = {:?}\n[[parameter]]\nname = \"friction.mu\"\nmin = 0.15\nmax = 0.45\n[bayes]\n",
+            s(&site.join("site.toml"))
+        ),
+    )
+    .unwrap();
+    let cal = Calibration::load(&cfg).unwrap();
+    let m = cal.evaluate(&[0.3]);
+    let e = Evaluation::new(0, vec![0.3], &m, 0.0, "design");
+    let ts = terms(&cal);
+    let area = ts.iter().find(|t| t.name == "area").unwrap();
+    let (r, _) = area.residual(area.quantity_of(&e).unwrap());
+    assert!(r.abs() < 0.005, "area residual at the truth {r}");
+}
+
+/// Observations made with the granular law on the Gongen analog (20 m cells), calibrated with
+/// Voellmy μ, ξ: the posterior predictive check must report that the outline is out of the
+/// model's reach (in ppc.csv and in the report), while the runout and volume, which Voellmy
+/// can match, are consistent. ~34 simulations of ~0.2 s.
+#[test]
+fn misspecified_twin_is_reported_by_the_predictive_check() {
+    let d = tempfile::tempdir().unwrap();
+    let gongen = std::fs::read_to_string(root().join("configs/gongen-dry.toml")).unwrap();
+    let gran = gongen.replace("cell_m = 10.0", "cell_m = 20.0");
+    let (i, j) = (
+        gran.find("[friction]").unwrap(),
+        gran.find("[snow]").unwrap(),
+    );
+    let voel = format!(
+        "{}[friction]\nlaw = \"voellmy\"\nmu = 0.2\nxi = 1000.0\n\n{}",
+        &gran[..i],
+        &gran[j..]
+    );
+    let (gp, vp) = (d.path().join("gran.toml"), d.path().join("voel.toml"));
+    std::fs::write(&gp, &gran).unwrap();
+    std::fs::write(&vp, &voel).unwrap();
+    let site = d.path().join("site");
+    run_ok(&["-q", "observe", s(&gp), "--out", s(&site)]);
+    // The site now claims the Voellmy scene: the calibration runs the wrong rheology.
+    let sp = site.join("site.toml");
+    let text = std::fs::read_to_string(&sp).unwrap();
+    let text: String = text
+        .lines()
+        .map(|l| {
+            if l.starts_with("scene = ") {
+                format!("scene = {:?}", s(&vp))
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    std::fs::write(&sp, text).unwrap();
+    let cfg = d.path().join("calib.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "site = {:?}\n\
+             [[parameter]]\nname = \"friction.mu\"\nmin = 0.1\nmax = 0.5\n\
+             [[parameter]]\nname = \"friction.xi\"\nmin = 200.0\nmax = 4000.0\n\
+             [bayes]\ndesign = 16\nactive = 8\nbatch = 4\nchains = 4\nsteps = 4000\nrerun = 2\nppc = 8\nsobol_samples = 256\n\
+             [likelihood]\narea_sigma = 0.01\nrunout_sigma_m = 20.0\nvolume_sigma = 0.05\n",
+            s(&sp)
+        ),
+    )
+    .unwrap();
+    let out = d.path().join("out");
+    run_ok(&["-q", "calibrate", s(&cfg), "--out", s(&out)]);
+    let (h, rows) = read_csv(&out.join("ppc.csv"));
+    let col = |n: &str| h.iter().position(|c| c == n).unwrap();
+    let verdict = |t: &str| {
+        rows.iter()
+            .find(|r| r[0] == t)
+            .map(|r| r[col("verdict")].clone())
+            .unwrap()
+    };
+    assert_eq!(verdict("area"), "outside", "{rows:?}");
+    assert_eq!(verdict("runout"), "consistent", "{rows:?}");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("WARNING: the model cannot reproduce area"),
+        "{report}"
+    );
+    let (h, trace) = read_csv(&out.join("trace.csv"));
+    let ph = h.iter().position(|c| c == "phase").unwrap();
+    assert_eq!(trace.iter().filter(|r| r[ph] == "ppc").count(), 8);
+    // posterior.csv holds scene values only: no discrepancy columns for the hazard runner.
+    let (h, _) = read_csv(&out.join("posterior.csv"));
+    assert_eq!(
+        h,
+        [
+            "draw",
+            "chain",
+            "friction.mu",
+            "friction.xi",
+            "log_posterior"
+        ]
+    );
+}
