@@ -336,15 +336,47 @@ pub enum Design {
     /// Latin hypercube: in each dimension one point per stratum of width 1/n.
     #[default]
     LatinHypercube,
-    /// Owen-scrambled Sobol sequence (sobol_burley); up to 256 dimensions.
+    /// Owen-scrambled Sobol sequence (sobol_burley): at most [`SOBOL_MAX_POINTS`] points in
+    /// at most [`SOBOL_MAX_DIMS`] dimensions ([`check_sobol`]).
     Sobol,
 }
 
-/// Most dimensions a Sobol design takes.
+/// Most dimensions a Sobol design takes (sobol_burley's `NUM_DIMENSIONS`; beyond it, it panics).
 pub const SOBOL_MAX_DIMS: usize = 256;
+
+/// Most points a Sobol design takes: sobol_burley supports sample indices below 2¹⁶ only
+/// (in release builds it returns unspecified values beyond, without an error).
+pub const SOBOL_MAX_POINTS: usize = 1 << 16;
+
+/// A Sobol design larger than the generator supports.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum DesignError {
+    #[error(
+        "a Sobol design takes at most {SOBOL_MAX_POINTS} points (2^16, the limit of its generator), got {points}"
+    )]
+    SobolPoints { points: usize },
+    #[error("a Sobol design takes at most {SOBOL_MAX_DIMS} dimensions, got {dims}")]
+    SobolDims { dims: usize },
+}
+
+/// Checks that an `points`-point Sobol design in `dims` dimensions is within the generator's
+/// limits; callers check this where a file asks for the design, and name the key.
+pub fn check_sobol(points: usize, dims: usize) -> Result<(), DesignError> {
+    if points > SOBOL_MAX_POINTS {
+        return Err(DesignError::SobolPoints { points });
+    }
+    if dims > SOBOL_MAX_DIMS {
+        return Err(DesignError::SobolDims { dims });
+    }
+    Ok(())
+}
 
 /// Point `i` (0-based) of an `n`-point design in `dims` dimensions, in (0, 1)^dims; it
 /// depends only on (design, seed, n, i). For Monte Carlo and Sobol `n` is not used.
+///
+/// Precondition for Sobol: `i < SOBOL_MAX_POINTS` and `dims <= SOBOL_MAX_DIMS` (the entry
+/// points check the design with [`check_sobol`]); this panics rather than return the
+/// generator's unspecified values beyond them.
 pub fn design_point(design: Design, seed: u64, n: usize, i: usize, dims: usize) -> Vec<f64> {
     const STREAM_POINT: u64 = 1;
     const STREAM_PERM: u64 = 2;
@@ -367,6 +399,12 @@ pub fn design_point(design: Design, seed: u64, n: usize, i: usize, dims: usize) 
                 .collect()
         }
         Design::Sobol => {
+            // One comparison per point: cheap next to any use of it, and it turns silent
+            // garbage (release builds of sobol_burley) into a loud bug.
+            assert!(
+                i < SOBOL_MAX_POINTS && dims <= SOBOL_MAX_DIMS,
+                "Sobol point {i} in {dims} dimensions is beyond the generator (check_sobol)"
+            );
             let s = (splitmix64(seed) & 0xFFFF_FFFF) as u32;
             (0..dims)
                 .map(|d| {

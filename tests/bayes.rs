@@ -184,6 +184,46 @@ fn sobol_indices_of_ishigami() {
     assert!((s.variance / v - 1.0).abs() < 0.03, "{} vs {v}", s.variance);
 }
 
+/// The bootstrap intervals of the Ishigami indices (true values as above) cover the truth and
+/// narrow as 1/√N. Over 10 seeds × 6 indices at N = 1024 at least 54 of the 60 intervals must
+/// cover: nominal 95 % gives 57 ± 1.7, and the bootstrap, treating the scrambled-Sobol rows as
+/// independent, is if anything too wide. Width ratio N = 1024 → 4096: 2 for 1/√N; each
+/// width's percentile ends from 200 replicates scatter by ~10 %, so the mean over 60 widths
+/// lies within [1.7, 2.4].
+#[test]
+fn sobol_intervals_cover_ishigami_and_shrink() {
+    let pi = std::f64::consts::PI;
+    let f = |u: &[f64]| -> Vec<f64> {
+        let x: Vec<f64> = u.iter().map(|v| -pi + 2.0 * pi * v).collect();
+        vec![x[0].sin() + 7.0 * x[1].sin().powi(2) + 0.1 * x[2].powi(4) * x[0].sin()]
+    };
+    let s1 = [0.3139, 0.4424, 0.0];
+    let st = [0.5576, 0.4424, 0.2437];
+    let (mut covered, mut all) = (0, 0);
+    let mut width = [0.0; 2];
+    for seed in 1..=10 {
+        for (w, n) in [1024, 4096].into_iter().enumerate() {
+            let s = sobol_indices(&f, 3, 1, n, seed).remove(0);
+            for k in 0..3 {
+                for (ci, truth, est) in [
+                    (s.first_ci[k], s1[k], s.first[k]),
+                    (s.total_ci[k], st[k], s.total[k]),
+                ] {
+                    assert!(ci.0 <= est && est <= ci.1, "{ci:?} around {est}");
+                    width[w] += ci.1 - ci.0;
+                    if w == 0 {
+                        all += 1;
+                        covered += (ci.0 <= truth && truth <= ci.1) as usize;
+                    }
+                }
+            }
+        }
+    }
+    assert!(covered >= 54, "{covered} of {all} intervals cover");
+    let ratio = width[0] / width[1];
+    assert!((1.7..=2.4).contains(&ratio), "width ratio {ratio}");
+}
+
 #[test]
 fn truncated_prior() {
     let p = Prior::new(Some(Dist::Normal { mean: 0.0, sd: 1.0 }), 0.0, 3.0).unwrap();
@@ -247,6 +287,9 @@ fn bad_bayes_settings_are_named() {
         ("steps = 1000\nburn_in = 1000", "`bayes.burn_in`"),
         ("batch = 0", "`bayes.batch`"),
         ("sobol_samples = 3", "`bayes.sobol_samples`"),
+        // Beyond sobol_burley's 2^16 points: refused at load, not garbage.
+        ("sobol_samples = 65537", "`bayes.sobol_samples` = 65537"),
+        ("sobol_samples = 65537", "at most 65536"),
     ] {
         let e = load_err(&format!("{DELTA}[bayes]\n{body}\n"));
         assert!(e.contains(want), "{want}: {e}");

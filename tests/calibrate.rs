@@ -184,3 +184,47 @@ fn trace_has_one_row_per_evaluation() {
     let scene = root().join("configs/gongen-dry.toml");
     granava::config::load_scene(&scene, &sets).unwrap();
 }
+
+/// The particle swarm's trace does not depend on the thread count, even when the budget ends
+/// inside a batch: 3 particles and 7 simulations are the initial batch, one iteration and one
+/// of the next batch's points. Compared byte for byte except `wall_s` (timing).
+#[test]
+fn swarm_trace_does_not_depend_on_threads() {
+    let d = tempfile::tempdir().unwrap();
+    let p = calib(
+        d.path(),
+        &format!(
+            "{PHI}min = 0.03\nmax = 0.08\n[[parameter]]\nname = \"friction.delta_deg\"\nmin = 2.0\nmax = 4.0\n[optimiser]\nmethod = \"particle_swarm\"\nparticles = 3\nmax_evaluations = 7\nseed = 11\n"
+        ),
+    );
+    let trace = |threads: &str| {
+        let out = d.path().join(format!("out{threads}"));
+        let o = granava()
+            .args(["-q", "--threads", threads, "calibrate"])
+            .arg(&p)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let (h, rows) = read_csv(&out.join("trace.csv"));
+        let wall = h.iter().position(|c| c == "wall_s").unwrap();
+        let strip = |r: &[String]| -> Vec<String> {
+            r.iter()
+                .enumerate()
+                .filter(|(i, _)| *i != wall)
+                .map(|(_, v)| v.clone())
+                .collect()
+        };
+        let mut lines = vec![strip(&h).join(",")];
+        lines.extend(rows.iter().map(|r| strip(r).join(",")));
+        lines
+    };
+    let (one, two) = (trace("1"), trace("2"));
+    assert_eq!(one.len(), 8, "{one:#?}");
+    // In index order, as recorded.
+    for (k, line) in one[1..].iter().enumerate() {
+        assert!(line.starts_with(&format!("{k},")), "{line}");
+    }
+    assert_eq!(one, two);
+}

@@ -634,6 +634,13 @@ fn bad_ensembles_are_refused_with_a_clear_message() {
             &["unknown field `sd`"],
         ),
         ("members = 4\nseed = 1\n".into(), &["nothing to map"]),
+        // sobol_burley gives unspecified values beyond 2^16 points: refused at load.
+        (
+            format!(
+                "members = 65537\nseed = 1\ndesign = \"sobol\"\n[[input]]\nname = \"friction.mu\"\ndist = {{ dist = \"uniform\", min = 0.2, max = 0.3 }}\n{thr}"
+            ),
+            &["`members` = 65537", "at most 65536", "latin_hypercube"],
+        ),
         (
             format!(
                 "members = 4\nseed = 1\n[[percentile]]\nfield = \"peak_depth_m\"\nvalues = [100]\n{thr}"

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::{Objective, SoftScale};
-use crate::sampling::Dist;
+use crate::sampling::{DesignError, Dist, SOBOL_MAX_DIMS, SOBOL_MAX_POINTS, check_sobol};
 
 /// A value of a calibration file out of its range; the message names the key and the fix.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -193,6 +193,22 @@ impl BayesCfg {
         if self.sobol_samples < 64 {
             return Err(ValueError(format!(
                 "`bayes.sobol_samples` must be at least 64, got {}",
+                self.sobol_samples
+            )));
+        }
+        // The Sobol indices' base samples are one Sobol design of N points in 2n dimensions.
+        if let Err(e) = check_sobol(self.sobol_samples, 2 * n) {
+            let fix = match e {
+                DesignError::SobolPoints { .. } => {
+                    format!("set `bayes.sobol_samples` to at most {SOBOL_MAX_POINTS}")
+                }
+                DesignError::SobolDims { .. } => format!(
+                    "the base samples take 2 dimensions per parameter: calibrate at most {} parameters at once",
+                    SOBOL_MAX_DIMS / 2
+                ),
+            };
+            return Err(ValueError(format!(
+                "`bayes.sobol_samples` = {} for {n} parameters: {e}; {fix}",
                 self.sobol_samples
             )));
         }

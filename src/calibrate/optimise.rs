@@ -70,20 +70,22 @@ impl Cost<'_, '_> {
     }
 }
 
-impl CostFunction for Cost<'_, '_> {
-    type Param = Vec<f64>;
-    type Output = f64;
+impl Cost<'_, '_> {
+    /// Reserves up to `want` evaluation indices from the budget: the first index and how many
+    /// were granted (fewer than `want` once the budget runs out; then it is marked exhausted).
+    fn reserve(&self, want: usize) -> Result<(usize, usize), argmin::core::Error> {
+        let mut s = self.shared.lock().map_err(|_| anyhow::anyhow!("lock"))?;
+        let first = s.next;
+        let granted = want.min(self.budget.saturating_sub(first));
+        if granted < want {
+            s.exhausted = true;
+        }
+        s.next += granted;
+        Ok((first, granted))
+    }
 
-    fn cost(&self, c: &Vec<f64>) -> Result<f64, argmin::core::Error> {
-        let index = {
-            let mut s = self.shared.lock().map_err(|_| anyhow::anyhow!("lock"))?;
-            if s.next >= self.budget {
-                s.exhausted = true;
-                return Err(anyhow::anyhow!(BUDGET_MSG));
-            }
-            s.next += 1;
-            s.next - 1
-        };
+    /// Simulates the point `c` as evaluation `index`, touching nothing shared.
+    fn simulate(&self, index: usize, c: &[f64]) -> (Evaluation, Result<Measured, CalibError>) {
         let x = self.values(c);
         let t0 = Instant::now();
         let res = self.cal.evaluate(&x);
@@ -92,6 +94,17 @@ impl CostFunction for Cost<'_, '_> {
         if let Some(terms) = self.likelihood {
             ev.log_likelihood = likelihood::log_likelihood(terms, &ev);
         }
+        (ev, res)
+    }
+
+    /// Writes an evaluation to the trace, updates the best and reports progress; returns its
+    /// objective. Called in index order, so the trace and the best (first of equal objectives)
+    /// do not depend on which simulation finished first.
+    fn record(
+        &self,
+        ev: Evaluation,
+        res: Result<Measured, CalibError>,
+    ) -> Result<f64, argmin::core::Error> {
         let objective = ev.objective;
         let best = {
             let mut s = self.shared.lock().map_err(|_| anyhow::anyhow!("lock"))?;
@@ -105,13 +118,54 @@ impl CostFunction for Cost<'_, '_> {
                     .as_ref()
                     .is_none_or(|(_, b)| m.objective < b.objective)
             {
-                s.best = Some((index, m));
+                s.best = Some((ev.index, m));
             }
             s.evals.push(ev.clone());
             s.best.as_ref().map_or(FAILED_PENALTY, |(_, b)| b.objective)
         };
         (self.progress)(&ev, best);
         Ok(objective)
+    }
+}
+
+impl CostFunction for Cost<'_, '_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+
+    fn cost(&self, c: &Vec<f64>) -> Result<f64, argmin::core::Error> {
+        let (index, granted) = self.reserve(1)?;
+        if granted == 0 {
+            return Err(anyhow::anyhow!(BUDGET_MSG));
+        }
+        let (ev, res) = self.simulate(index, c);
+        self.record(ev, res)
+    }
+
+    /// A batch (the swarm's particles): the indices are the batch's order, the budget is cut
+    /// at a fixed place in it (the first `granted` points), the simulations run in parallel
+    /// and are recorded in index order. So which points are simulated, and the trace, do not
+    /// depend on the thread count or on timing.
+    fn bulk_cost<P>(&self, params: &[P]) -> Result<Vec<f64>, argmin::core::Error>
+    where
+        P: std::borrow::Borrow<Vec<f64>> + argmin::core::SyncAlias,
+        f64: argmin::core::SendAlias,
+        Self: argmin::core::SyncAlias,
+    {
+        use rayon::prelude::*;
+        let (first, granted) = self.reserve(params.len())?;
+        let done: Vec<_> = params[..granted]
+            .par_iter()
+            .enumerate()
+            .map(|(k, c)| self.simulate(first + k, c.borrow()))
+            .collect();
+        let costs = done
+            .into_iter()
+            .map(|(ev, res)| self.record(ev, res))
+            .collect::<Result<Vec<f64>, _>>()?;
+        if granted < params.len() {
+            return Err(anyhow::anyhow!(BUDGET_MSG));
+        }
+        Ok(costs)
     }
 }
 

@@ -64,7 +64,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{self, ConfigError, SceneBase, abs};
 use crate::io::{self, FileError, RasterFormat};
-use crate::sampling::{Design, Dist, SOBOL_MAX_DIMS, design_point};
+use crate::sampling::{
+    Design, DesignError, Dist, SOBOL_MAX_DIMS, SOBOL_MAX_POINTS, check_sobol, design_point,
+};
 use crate::scene::Scene;
 use crate::site::Site;
 use crate::terrain::Polygon;
@@ -512,20 +514,24 @@ fn load_posterior(
     Ok(post)
 }
 
-/// Checks that the design can take the inputs (one more dimension for a posterior: its row).
+/// Checks that the design can take the inputs (one more dimension for a posterior: its row)
+/// and the members: a Sobol design is bounded by its generator ([`check_sobol`]).
 fn check_design(path: &Path, file: &EnsembleFile, posterior: bool) -> Result<(), HazardError> {
     let dims = file.inputs.len() + posterior as usize;
-    if file.design == Design::Sobol && dims > SOBOL_MAX_DIMS {
-        return Err(FileError::invalid(
-            path,
-            format!("a Sobol design takes at most {SOBOL_MAX_DIMS} inputs, got {dims}"),
-        )
-        .into());
+    if file.design != Design::Sobol {
+        return Ok(());
     }
-    if file.design == Design::Sobol && file.members > u32::MAX as usize {
-        return Err(FileError::invalid(path, "too many members for a Sobol design").into());
-    }
-    Ok(())
+    check_sobol(file.members, dims).map_err(|e| {
+        let fix = match e {
+            DesignError::SobolPoints { .. } => format!(
+                "set `members` to at most {SOBOL_MAX_POINTS}, or use `design = \"latin_hypercube\"` (or \"monte_carlo\"), which take any number"
+            ),
+            DesignError::SobolDims { .. } => format!(
+                "use at most {SOBOL_MAX_DIMS} inputs (a posterior counts one), or another design"
+            ),
+        };
+        FileError::invalid(path, format!("`design` = \"sobol\" with `members` = {}: {e}; {fix}", file.members)).into()
+    })
 }
 
 /// Loads the site file `s`, whose scene must be on the ensemble scene's grid.

@@ -57,10 +57,11 @@
 //! the report warns when R̂ > 1.01 or ESS < 400.
 //!
 //! **Constrained or not.** A parameter is reported *not constrained by these observations*
-//! when its posterior sd is more than 0.7 of its prior sd, or when its total Sobol index is
-//! below 0.05 for every emulated observed quantity (it moves none of them); otherwise
-//! constrained. Sobol indices ([`sensitivity`]) are computed from the emulators' means over
-//! the prior, for log L and for each quantity.
+//! when its posterior sd is more than 0.7 of its prior sd, or when no emulated observed
+//! quantity is shown to move with it: for every quantity the lower end of the 95 % bootstrap
+//! interval of its total Sobol index is below 0.05; otherwise constrained. Sobol indices
+//! ([`sensitivity`]) are computed from the emulators' means over the prior, for log L and for
+//! each quantity, with bootstrap intervals from the same evaluations.
 
 pub mod emulator;
 pub mod gp;
@@ -123,6 +124,9 @@ pub struct ParamSummary {
     pub st_loglik: f64,
     /// Largest total index over the emulated observed quantities.
     pub st_max_quantity: f64,
+    /// Largest lower end of the total index's bootstrap interval over those quantities: the
+    /// "moves some quantity" half of the rule needs it at least [`SOBOL_INERT`].
+    pub st_max_quantity_low: f64,
     pub rhat: f64,
     /// Bulk ESS (rank-normalised): what the median and sd are worth.
     pub ess_bulk: f64,
@@ -547,6 +551,10 @@ fn summarise(
                 .iter()
                 .map(|s| s.total[k])
                 .fold(f64::NEG_INFINITY, f64::max);
+            let st_max_low = sobol_terms
+                .iter()
+                .map(|s| s.total_ci[k].0)
+                .fold(f64::NEG_INFINITY, f64::max);
             let ratio = sd / psd;
             ParamSummary {
                 name: p.name.clone(),
@@ -562,10 +570,13 @@ fn summarise(
                 s1_loglik: sobol_loglik.first[k],
                 st_loglik: sobol_loglik.total[k],
                 st_max_quantity: st_max,
+                st_max_quantity_low: st_max_low,
                 rhat: diagnostics::rank_rhat(&per_chain),
                 ess_bulk: diagnostics::ess_bulk(&per_chain),
                 ess_tail: diagnostics::ess_tail(&per_chain),
-                constrained: ratio <= SD_RATIO_UNCONSTRAINED && st_max >= SOBOL_INERT,
+                // Constrained only when some quantity is shown to move with it: a point
+                // estimate above the threshold with an interval reaching below is not enough.
+                constrained: ratio <= SD_RATIO_UNCONSTRAINED && st_max_low >= SOBOL_INERT,
                 truth: truth.as_ref().and_then(|t| t[k]),
             }
         })

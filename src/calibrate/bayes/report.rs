@@ -61,14 +61,24 @@ fn posterior_rows(params: &[Parameter], r: &BayesOutcome) -> Vec<Vec<String>> {
     rows
 }
 
-/// sobol.csv: output,parameter,first_order,total.
+/// sobol.csv: output,parameter,first_order,total, then the bootstrap intervals' ends
+/// (first_order_low, first_order_high, total_low, total_high; 95 %) after them, so that the
+/// first four columns keep their places.
 fn sobol_rows(params: &[Parameter], r: &BayesOutcome) -> Vec<Vec<String>> {
-    let mut rows = vec![vec![
-        "output".to_string(),
-        "parameter".into(),
-        "first_order".into(),
-        "total".into(),
-    ]];
+    let mut rows = vec![
+        [
+            "output",
+            "parameter",
+            "first_order",
+            "total",
+            "first_order_low",
+            "first_order_high",
+            "total_low",
+            "total_high",
+        ]
+        .map(String::from)
+        .to_vec(),
+    ];
     let outs = std::iter::once(("log_likelihood".to_string(), &r.sobol_loglik)).chain(
         r.terms
             .iter()
@@ -82,6 +92,10 @@ fn sobol_rows(params: &[Parameter], r: &BayesOutcome) -> Vec<Vec<String>> {
                 p.name.clone(),
                 format!("{:.5}", s.first[k]),
                 format!("{:.5}", s.total[k]),
+                format!("{:.5}", s.first_ci[k].0),
+                format!("{:.5}", s.first_ci[k].1),
+                format!("{:.5}", s.total_ci[k].0),
+                format!("{:.5}", s.total_ci[k].1),
             ]);
         }
     }
@@ -396,8 +410,14 @@ fn warnings_md(params: &[Parameter], summary: &[ParamSummary]) -> String {
     s
 }
 
+/// The Sobol table: each index with its 95 % bootstrap interval, and how the rule uses it.
 fn sobol_md(params: &[Parameter], r: &BayesOutcome) -> String {
-    let mut s = String::from("### Sobol indices (emulator means over the prior)\n\n| output | ");
+    use super::sensitivity::{BOOTSTRAP_REPLICATES, CI_LEVEL};
+    let mut s = format!(
+        "### Sobol indices (emulator means over the prior)\n\nEach index with its {:.0} % bootstrap interval over the {} base rows ({BOOTSTRAP_REPLICATES} replicates, no new evaluations). A parameter counts as moving a quantity only when the lower end of its ST interval is at least {SOBOL_INERT}.\n\n| output | ",
+        100.0 * CI_LEVEL,
+        r.sobol_loglik.samples
+    );
     s.push_str(
         &params
             .iter()
@@ -417,7 +437,11 @@ fn sobol_md(params: &[Parameter], r: &BayesOutcome) -> String {
     for (name, x) in outs {
         s.push_str(&format!("| {name} |"));
         for k in 0..params.len() {
-            s.push_str(&format!(" {:.3} | {:.3} |", x.first[k], x.total[k]));
+            let (f, t) = (x.first_ci[k], x.total_ci[k]);
+            s.push_str(&format!(
+                " {:.3} [{:.3}, {:.3}] | {:.3} [{:.3}, {:.3}] |",
+                x.first[k], f.0, f.1, x.total[k], t.0, t.1
+            ));
         }
         s.push('\n');
     }
