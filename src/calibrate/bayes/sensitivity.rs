@@ -148,14 +148,21 @@ pub fn sobol_indices(
         .enumerate()
         .map(|(o, ro)| {
             let (variance, first, total) = ro.estimate(&all);
-            let ci = |pick: &dyn Fn(&(Vec<f64>, Vec<f64>)) -> &Vec<f64>| -> Vec<(f64, f64)> {
+            // `of_total`: the replicates' T (else S).
+            let ci = |of_total: bool| -> Vec<(f64, f64)> {
                 (0..dims)
-                    .map(|i| percentile_interval(reps.iter().map(|r| pick(&r[o])[i]).collect()))
+                    .map(|i| {
+                        let v = reps.iter().map(|r| {
+                            let (s, t) = &r[o];
+                            if of_total { t[i] } else { s[i] }
+                        });
+                        percentile_interval(v.collect())
+                    })
                     .collect()
             };
             SobolIndices {
-                first_ci: ci(&|r| &r.0),
-                total_ci: ci(&|r| &r.1),
+                first_ci: ci(false),
+                total_ci: ci(true),
                 first,
                 total,
                 variance,
