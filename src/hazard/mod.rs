@@ -7,7 +7,7 @@
 //! scene = "avakot.toml"            # the base scene, relative to this file
 //! members = 1000                   # number of members (`--members M` overrides it)
 //! seed = 2026                      # seed of every draw
-//! design = "latin_hypercube"       # monte_carlo | latin_hypercube (default) | sobol
+//! design = "latin_hypercube"       # monte_carlo | latin_hypercube (default) | sobol (≤ 65536 members)
 //! site = "../observations/avakot-twin/site.toml"  # optional: its observed outline is drawn
 //!
 //! [[input]]                        # any number; any numeric scene value by its dotted name
@@ -524,7 +524,7 @@ fn check_design(path: &Path, file: &EnsembleFile, posterior: bool) -> Result<(),
     check_sobol(file.members, dims).map_err(|e| {
         let fix = match e {
             DesignError::SobolPoints { .. } => format!(
-                "set `members` to at most {SOBOL_MAX_POINTS}, or use `design = \"latin_hypercube\"` (or \"monte_carlo\"), which take any number"
+                "set `members` (or `--members`) to at most {SOBOL_MAX_POINTS}, or use `design = \"latin_hypercube\"` (or \"monte_carlo\"), which take any number"
             ),
             DesignError::SobolDims { .. } => format!(
                 "use at most {SOBOL_MAX_DIMS} inputs (a posterior counts one), or another design"
