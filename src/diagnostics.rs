@@ -4,7 +4,8 @@
 //! a posterior median or sd is worth) and the tail ESS (the smaller ESS of the indicators of
 //! the 5 % and 95 % quantiles: what a 90 % interval is worth). Pure functions of the draws,
 //! `[chain][draw]`; shared by `calibrate` (its report) and `hazard` (the effective number of
-//! members drawn from a posterior).
+//! members drawn from a posterior); and the Wilson score interval of a proportion estimated from
+//! counts (a hazard map's per-cell probability, a coverage study's coverage).
 
 use crate::sampling::normal_quantile;
 
@@ -181,6 +182,31 @@ pub fn ess_tail(chains: &[Vec<f64>]) -> f64 {
         .unwrap_or(f64::NAN)
 }
 
+/// The two-sided standard normal quantile of a confidence level: z with P(|Z| ≤ z) = level.
+pub fn z_of_level(level: f64) -> f64 {
+    normal_quantile(0.5 + 0.5 * level)
+}
+
+/// Wilson score interval of a proportion p̂ observed over `n` trials (n may be an effective,
+/// non-integer count), at the two-sided normal quantile `z`:
+/// (p̂ + z²/2n ± z √(p̂(1−p̂)/n + z²/4n²)) / (1 + z²/n). Unlike p̂ ± z√(p̂(1−p̂)/n) it has a
+/// nonzero width at p̂ = 0 and p̂ = 1 (at p̂ = 0 the upper end is z²/(n + z²)) and stays in
+/// [0, 1]. `n` ≤ 0 gives the uninformative [0, 1].
+pub fn wilson(p: f64, n: f64, z: f64) -> (f64, f64) {
+    if !(n > 0.0) {
+        return (0.0, 1.0);
+    }
+    let z2 = z * z;
+    let d = 1.0 + z2 / n;
+    let centre = (p + z2 / (2.0 * n)) / d;
+    let half = z / d * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).max(0.0).sqrt();
+    // At p̂ = 0 (1) the lower (upper) end is 0 (1) exactly; clamp the rounding.
+    (
+        (centre - half).clamp(0.0, 1.0),
+        (centre + half).clamp(0.0, 1.0),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -230,6 +256,33 @@ mod tests {
         for e in [ess_bulk(&iid), ess_tail(&iid)] {
             assert!((e / (m * n) as f64 - 1.0).abs() < 0.2, "iid {e}");
         }
+    }
+
+    // Reference values computed independently (python3, statistics.NormalDist and the closed
+    // form): n = 10, k = 0: [0, 0.277533]; k = 5: [0.236593, 0.763407]; n = 100, k = 50:
+    // [0.403832, 0.596168]; n = 10, k = 1: [0.017876, 0.404150].
+    #[test]
+    fn wilson_matches_reference_values() {
+        let z = z_of_level(0.95);
+        assert!((z - 1.959_964).abs() < 1e-6, "{z}");
+        for (k, n, lo, hi) in [
+            (0.0, 10.0, 0.0, 0.277_533),
+            (5.0, 10.0, 0.236_593, 0.763_407),
+            (50.0, 100.0, 0.403_832, 0.596_168),
+            (1.0, 10.0, 0.017_876, 0.404_150),
+            (10.0, 10.0, 0.722_467, 1.0),
+        ] {
+            let (l, h) = wilson(k / n, n, z);
+            assert!(
+                (l - lo).abs() < 1e-6 && (h - hi).abs() < 1e-6,
+                "k={k} n={n}: [{l}, {h}]"
+            );
+        }
+        // p̂ = 0: the upper end is z²/(n + z²), nonzero; fewer trials, a wider interval.
+        let (_, h10) = wilson(0.0, 10.0, z);
+        assert!((h10 - z * z / (10.0 + z * z)).abs() < 1e-12);
+        assert!(wilson(0.0, 5.0, z).1 > h10);
+        assert_eq!(wilson(0.3, 0.0, z), (0.0, 1.0));
     }
 
     #[test]

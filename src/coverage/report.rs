@@ -8,6 +8,7 @@ use std::path::Path;
 
 use super::stats::{self, Verdict};
 use super::{CoverageError, CoverageResult, Record, Status, Study};
+use crate::diagnostics;
 use crate::io::{self, IoError};
 use crate::numfmt::shortest;
 use crate::plot::{SbcCoverage, SbcRanks, sbc_png};
@@ -265,7 +266,11 @@ fn write_coverage_table(s: &mut String, cover: &[ParamCoverage], n_ok: usize) {
         for &a in &LEVELS {
             let k = c.covered(a);
             let (lo, hi) = stats::binomial_band(n_ok, a, 0.95);
-            let (wl, wh) = stats::wilson(k, n_ok);
+            let (wl, wh) = diagnostics::wilson(
+                k as f64 / n_ok.max(1) as f64,
+                n_ok as f64,
+                diagnostics::z_of_level(0.95),
+            );
             let nf = n_ok.max(1) as f64;
             let _ = writeln!(
                 s,

@@ -58,19 +58,6 @@ pub fn binomial_band(n: usize, p: f64, conf: f64) -> (usize, usize) {
     (lo, hi.max(lo))
 }
 
-/// The Wilson score interval of k successes in n at 95 % (z = 1.96).
-pub fn wilson(k: usize, n: usize) -> (f64, f64) {
-    if n == 0 {
-        return (0.0, 1.0);
-    }
-    let z = 1.959_963_984_540_054_f64;
-    let (nf, p) = (n as f64, k as f64 / n as f64);
-    let d = 1.0 + z * z / nf;
-    let c = (p + z * z / (2.0 * nf)) / d;
-    let h = z * ((p * (1.0 - p) + z * z / (4.0 * nf)) / nf).sqrt() / d;
-    ((c - h).max(0.0), (c + h).min(1.0))
-}
-
 /// What a coverage says about the posterior's widths.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Verdict {

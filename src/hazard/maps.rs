@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 
 use super::accum::{Accum, MemberRow};
 use super::report::{self, IntervalLine};
-use super::stats::{wilson, z_of_level};
 use super::{Ensemble, Field, HazardError};
+use crate::diagnostics::{wilson, z_of_level};
 use crate::io;
 use crate::numfmt::shortest;
 use crate::plot::{self, MapLayer, Overlay};

@@ -49,7 +49,7 @@
 //! # Honest error bars
 //!
 //! Each probability raster comes with its Wilson score interval per cell (`ci_low_…`,
-//! `ci_high_…`; [`stats::wilson`]), over the successful members, or, with a posterior, over
+//! `ci_high_…`; [`crate::diagnostics::wilson`]), over the successful members, or, with a posterior, over
 //! the effective number of members n·E/(n + E) (E the posterior's smallest ESS): conservative
 //! where the map is driven by the inputs, right where it is driven by the parameters. The
 //! report tests whether failed members differ from the others in an input (Mann–Whitney) and

@@ -281,34 +281,36 @@ mod tests {
     }
 
     #[test]
-    fn the_bundled_avakot_ensemble_varies_a_value_its_calibration_fixed() {
+    fn the_bundled_avakot_ensemble_varies_only_what_its_calibration_freed() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
         let path = root.join("configs/hazard-avakot.toml");
         let mut file: EnsembleFile = io::read_toml(&path, "ensemble file").unwrap();
         super::super::make_paths_absolute(&path, &mut file);
         let c = conditioning(&path, &file).unwrap().unwrap();
+        // μ, ξ and the release thickness are the calibration's: nothing to warn about.
+        assert!(c.warnings().is_empty(), "{:?}", c.warnings());
+        // An input on a value the calibration held fixed (configs/avakot.toml:
+        // material.density_kg_m3 = 200.0) is named, with that value and the calibration.
+        file.inputs.push(super::super::InputCfg {
+            name: "material.density_kg_m3".into(),
+            dist: crate::sampling::Dist::Uniform {
+                min: 150.0,
+                max: 300.0,
+            },
+        });
+        let c = conditioning(&path, &file).unwrap().unwrap();
         let Conditioning::Known { mismatches, .. } = &c else {
             panic!("{c:?}")
         };
-        // configs/avakot.toml: release.thickness_m = 1.0; μ and ξ are the calibration's.
         assert_eq!(
             mismatches,
             &[Mismatch {
-                input: "release.thickness_m".into(),
-                value: Some("1.0".into())
+                input: "material.density_kg_m3".into(),
+                value: Some("200.0".into())
             }]
         );
         let w = c.warnings();
-        assert!(w[0].contains("release.thickness_m = 1.0"), "{}", w[0]);
+        assert!(w[0].contains("material.density_kg_m3 = 200.0"), "{}", w[0]);
         assert!(w[0].contains("calibrate-avakot-twin.toml"), "{}", w[0]);
-        // Without the input there is nothing to warn about.
-        file.inputs.clear();
-        assert!(
-            conditioning(&path, &file)
-                .unwrap()
-                .unwrap()
-                .warnings()
-                .is_empty()
-        );
     }
 }

@@ -343,7 +343,7 @@ fn write_mc_error(r: &mut String, ens: &Ensemble, n_ok: u64, lines: &[IntervalLi
         r,
         "Each probability p̂ = k/n comes with its {} % Wilson score interval per cell (`ci_low_*`, `ci_high_*` rasters; level `output.ci_level`), over {trials}: (p̂ + z²/2n ± z√(p̂(1−p̂)/n + z²/4n²))/(1 + z²/n). Unlike √(p̂(1−p̂)/n), which is 0 where p̂ is 0 or 1, it is nonzero there: at p̂ = 0 its upper end is z²/(n + z²) = {:.4}. Members needed for a standard error of {eps} everywhere: p(1−p)/ε², **{} at p = 0.5** (the worst case); at the largest p(1−p) of each map:\n",
         shortest(100.0 * level),
-        super::stats::wilson(0.0, n_w, super::stats::z_of_level(level)).1,
+        crate::diagnostics::wilson(0.0, n_w, crate::diagnostics::z_of_level(level)).1,
         (0.25 / (eps * eps)).ceil()
     );
     let _ = writeln!(

@@ -1,34 +1,6 @@
-//! The small statistics of the hazard report, written out because each is a few lines: the
-//! Wilson score interval of a binomial proportion (the per-cell interval of a probability map)
-//! and the Mann–Whitney U test (do failed members differ from the successful ones in an input?).
-//! Pure functions; no I/O.
-
-use crate::sampling::normal_quantile;
-
-/// The two-sided standard normal quantile of a confidence level: z with P(|Z| ≤ z) = level.
-pub fn z_of_level(level: f64) -> f64 {
-    normal_quantile(0.5 + 0.5 * level)
-}
-
-/// Wilson score interval of a proportion p̂ observed over `n` trials (n may be an effective,
-/// non-integer count), at the two-sided normal quantile `z`:
-/// (p̂ + z²/2n ± z √(p̂(1−p̂)/n + z²/4n²)) / (1 + z²/n). Unlike p̂ ± z√(p̂(1−p̂)/n) it has a
-/// nonzero width at p̂ = 0 and p̂ = 1 (at p̂ = 0 the upper end is z²/(n + z²)) and stays in
-/// [0, 1]. `n` ≤ 0 gives the uninformative [0, 1].
-pub fn wilson(p: f64, n: f64, z: f64) -> (f64, f64) {
-    if !(n > 0.0) {
-        return (0.0, 1.0);
-    }
-    let z2 = z * z;
-    let d = 1.0 + z2 / n;
-    let centre = (p + z2 / (2.0 * n)) / d;
-    let half = z / d * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).max(0.0).sqrt();
-    // At p̂ = 0 (1) the lower (upper) end is 0 (1) exactly; clamp the rounding.
-    (
-        (centre - half).clamp(0.0, 1.0),
-        (centre + half).clamp(0.0, 1.0),
-    )
-}
+//! The Mann–Whitney U test of the hazard report (do failed members differ from the successful
+//! ones in an input?), written out because it is a few lines; the per-cell interval of a
+//! probability map is `diagnostics::wilson`. Pure functions; no I/O.
 
 /// A Mann–Whitney U test of two samples.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -165,33 +137,6 @@ mod tests {
     use super::*;
     use crate::sampling::item_rng;
     use rand::Rng;
-
-    // Reference values computed independently (python3, statistics.NormalDist and the closed
-    // form): n = 10, k = 0: [0, 0.277533]; k = 5: [0.236593, 0.763407]; n = 100, k = 50:
-    // [0.403832, 0.596168]; n = 10, k = 1: [0.017876, 0.404150].
-    #[test]
-    fn wilson_matches_reference_values() {
-        let z = z_of_level(0.95);
-        assert!((z - 1.959_964).abs() < 1e-6, "{z}");
-        for (k, n, lo, hi) in [
-            (0.0, 10.0, 0.0, 0.277_533),
-            (5.0, 10.0, 0.236_593, 0.763_407),
-            (50.0, 100.0, 0.403_832, 0.596_168),
-            (1.0, 10.0, 0.017_876, 0.404_150),
-            (10.0, 10.0, 0.722_467, 1.0),
-        ] {
-            let (l, h) = wilson(k / n, n, z);
-            assert!(
-                (l - lo).abs() < 1e-6 && (h - hi).abs() < 1e-6,
-                "k={k} n={n}: [{l}, {h}]"
-            );
-        }
-        // p̂ = 0: the upper end is z²/(n + z²), nonzero; fewer trials, a wider interval.
-        let (_, h10) = wilson(0.0, 10.0, z);
-        assert!((h10 - z * z / (10.0 + z * z)).abs() < 1e-12);
-        assert!(wilson(0.0, 5.0, z).1 > h10);
-        assert_eq!(wilson(0.3, 0.0, z), (0.0, 1.0));
-    }
 
     #[test]
     fn exact_mann_whitney_matches_enumeration() {

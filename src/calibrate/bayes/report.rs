@@ -214,7 +214,7 @@ pub fn report_section(cal: &Calibration, ev: &[Evaluation], r: &BayesOutcome) ->
     s.push_str(&correlations_md(&cal.params, r));
     s.push_str(&warnings_md(&cal.params, &r.summary));
     s.push_str(&format!(
-        "\nRule: *not constrained* when the posterior sd exceeds {SD_RATIO_UNCONSTRAINED} of the prior sd, or the parameter's total Sobol index is below {SOBOL_INERT} for every emulated quantity; the values in parentheses are then the prior's, reshaped a little, not a result.\n\n"
+        "\nRule: *not constrained* when the posterior sd exceeds {SD_RATIO_UNCONSTRAINED} of the prior sd, or the lower end of the 95 % bootstrap interval of the parameter's total Sobol index is below {SOBOL_INERT} for every emulated quantity (the data cannot show it moves any); the values in parentheses are then the prior's, reshaped a little, not a result.\n\n"
     ));
     s.push_str(&sobol_md(&cal.params, r));
     s.push_str(&reruns_md(r));

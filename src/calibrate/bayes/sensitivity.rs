@@ -5,7 +5,7 @@
 //!
 //! ```text
 //! V   = Var f over A ∪ B
-//! S_i = (1/N) Σ_j f(B)_j (f(A_B^(i))_j − f(A)_j) / V
+//! S_i = (1/N) Σ_j (f(B)_j − f̄) (f(A_B^(i))_j − f(A)_j) / V    (f̄ the mean over A ∪ B)
 //! T_i = (1/2N) Σ_j (f(A)_j − f(A_B^(i))_j)² / V
 //! ```
 //!
@@ -63,9 +63,11 @@ impl Rows {
             / (2.0 * n);
         let (mut first, mut total) = (Vec::new(), Vec::new());
         for fab in &self.fab {
+            // f(B) centred: the estimator's expectation does not change, but without it its
+            // variance grows with mean² (ln V ≈ 12 moving by 0.01 gave S1 intervals of ±5).
             let vi = rows
                 .iter()
-                .map(|&j| self.fb[j] * (fab[j] - self.fa[j]))
+                .map(|&j| (self.fb[j] - mean) * (fab[j] - self.fa[j]))
                 .sum::<f64>()
                 / n;
             let ti = rows
