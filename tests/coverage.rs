@@ -25,16 +25,16 @@ fn binom_cdf(k: usize, n: usize, p: f64) -> f64 {
     s
 }
 
-/// Whether `k` of `n` is inside the two-sided 95 % acceptance region of Binomial(n, p):
-/// neither tail beyond it holds more than 2.5 %.
-fn within_band(k: usize, n: usize, p: f64) -> bool {
+/// Whether `k` of `n` is inside the two-sided acceptance region of Binomial(n, p) that cuts
+/// off at most `tail` on each side.
+fn within_band(k: usize, n: usize, p: f64, tail: f64) -> bool {
     let below = if k == 0 {
         1.0
     } else {
         1.0 - binom_cdf(k - 1, n, p)
     }; // P(X ≥ k)
     let above = binom_cdf(k, n, p); // P(X ≤ k)
-    below > 0.025 && above > 0.025
+    below > tail && above > tail
 }
 
 fn csv_rows(out: &Path) -> (Vec<String>, Vec<Vec<String>>) {
@@ -101,15 +101,17 @@ fn quick_study_is_calibrated_consistent_and_resumes() {
             assert!(md.contains(&cell), "{cell} not in coverage.md:\n{md}");
         }
         // The finding this test exists for: a calibrated posterior covers the truth in about
-        // a fraction `level` of the replicates; outside the 95 % band of Binomial(m, level)
-        // the posterior is over- or underconfident (each check fails by chance ≤ 5 %).
+        // a fraction `level` of the replicates; outside the band of Binomial(m, level) the
+        // posterior is over- or underconfident. Four checks (two parameters, two levels):
+        // each band cuts 0.025/4 per side, so the test as a whole fails by chance ≤ 5 %.
+        let tail = 0.025 / 4.0;
         assert!(
-            within_band(k50, m, 0.5),
+            within_band(k50, m, 0.5, tail),
             "{}: 50 % intervals cover {k50}/{m}\n{md}",
             p.name
         );
         assert!(
-            within_band(k90, m, 0.9),
+            within_band(k90, m, 0.9, tail),
             "{}: 90 % intervals cover {k90}/{m}\n{md}",
             p.name
         );
