@@ -59,9 +59,6 @@ pub enum CoverageError {
     },
     #[error(transparent)]
     Plot(#[from] PlotError),
-    /// An output CSV could not be written.
-    #[error("{path}: cannot write: {source}")]
-    Csv { path: PathBuf, source: csv::Error },
 }
 
 impl From<IoError> for CoverageError {

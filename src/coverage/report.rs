@@ -9,7 +9,7 @@ use std::path::Path;
 use super::stats::{self, Verdict};
 use super::{CoverageError, CoverageResult, Record, Status, Study};
 use crate::diagnostics;
-use crate::io::{self, IoError};
+use crate::io;
 use crate::numfmt::shortest;
 use crate::plot::{SbcCoverage, SbcRanks, sbc_png};
 
@@ -92,28 +92,26 @@ pub fn write(
 }
 
 fn write_csv(path: &Path, study: &Study, records: &[Record]) -> Result<(), CoverageError> {
-    let csv_err = |source| CoverageError::Csv {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut w = csv::Writer::from_writer(Vec::new());
-    w.write_record([
-        "replicate",
-        "parameter",
-        "status",
-        "truth",
-        "rank",
-        "n_draws",
-        "pit",
-        "covered_50",
-        "covered_90",
-        "median",
-        "q05",
-        "q95",
-        "ess_bulk",
-        "rhat",
-    ])
-    .map_err(csv_err)?;
+    let mut rows: Vec<Vec<String>> = vec![
+        [
+            "replicate",
+            "parameter",
+            "status",
+            "truth",
+            "rank",
+            "n_draws",
+            "pit",
+            "covered_50",
+            "covered_90",
+            "median",
+            "q05",
+            "q95",
+            "ess_bulk",
+            "rhat",
+        ]
+        .map(String::from)
+        .to_vec(),
+    ];
     for r in records {
         for (k, p) in study.cal.params.iter().enumerate() {
             let truth = r.truth.get(k).map_or(String::new(), |v| shortest(*v));
@@ -141,16 +139,10 @@ fn write_csv(path: &Path, study: &Study, records: &[Record]) -> Result<(), Cover
                     v
                 }
             };
-            w.write_record(&row).map_err(csv_err)?;
+            rows.push(row);
         }
     }
-    let bytes = w.into_inner().map_err(|e| IoError::Io {
-        path: path.to_path_buf(),
-        action: "write",
-        source: e.into_error(),
-    })?;
-    io::write_bytes_atomic(path, &bytes)?;
-    Ok(())
+    Ok(io::write_csv_atomic(path, &rows)?)
 }
 
 fn write_png(

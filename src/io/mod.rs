@@ -242,6 +242,17 @@ pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
     write_with_atomic(path, |w| w.write_all(bytes))
 }
 
+/// Writes a CSV table (the header is the first row) to `path` atomically.
+pub fn write_csv_atomic(path: &Path, rows: &[Vec<String>]) -> Result<(), IoError> {
+    write_with_atomic(path, |w| {
+        let mut wr = csv::Writer::from_writer(w);
+        for r in rows {
+            wr.write_record(r)?;
+        }
+        wr.flush()
+    })
+}
+
 /// Writes through `f` into `<name>.tmp` in the same directory, then renames it over `path`, so
 /// an interrupted run never leaves a truncated output. Creates missing parent directories.
 pub fn write_with_atomic(

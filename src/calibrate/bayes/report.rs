@@ -11,7 +11,7 @@ use super::{
 use crate::calibrate::CalibError;
 use crate::calibrate::file::BayesCfg;
 use crate::calibrate::problem::{Calibration, Evaluation, Parameter};
-use crate::io::{self, IoError};
+use crate::io;
 use crate::numfmt;
 use crate::plot;
 
@@ -29,21 +29,7 @@ pub fn write_files(cal: &Calibration, r: &BayesOutcome, out: &Path) -> Result<()
 }
 
 fn write_csv(path: &Path, rows: &[Vec<String>]) -> Result<(), CalibError> {
-    let csv_err = |source| CalibError::Csv {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut w = csv::Writer::from_writer(Vec::new());
-    for r in rows {
-        w.write_record(r).map_err(csv_err)?;
-    }
-    let bytes = w.into_inner().map_err(|e| IoError::Io {
-        path: path.to_path_buf(),
-        action: "write",
-        source: e.into_error(),
-    })?;
-    io::write_bytes_atomic(path, &bytes)?;
-    Ok(())
+    Ok(io::write_csv_atomic(path, rows)?)
 }
 
 /// posterior.csv: draw,chain,<parameters>,log_posterior.
