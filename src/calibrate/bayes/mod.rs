@@ -711,6 +711,7 @@ fn scene_value(cal: &Calibration, name: &str) -> Option<f64> {
     v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
 }
 
+/// Linear-interpolation quantile of sorted values; NaN when empty.
 fn quantile_sorted(s: &[f64], q: f64) -> f64 {
     if s.is_empty() {
         return f64::NAN;

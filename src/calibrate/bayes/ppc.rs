@@ -8,6 +8,7 @@
 //! the posterior widen where the model cannot fit, and the check must still say that it cannot.
 
 use super::likelihood::Term;
+use super::quantile_sorted;
 use crate::calibrate::problem::Evaluation;
 use crate::numfmt;
 
@@ -44,7 +45,11 @@ pub fn check(terms: &[Term], evals: &[Evaluation]) -> Vec<PpcTerm> {
             let mut q: Vec<f64> = evals.iter().filter_map(|e| t.quantity_of(e)).collect();
             q.sort_by(f64::total_cmp);
             let (lo, hi) = t.observed_interval();
-            let (q05, q50, q95) = (quantile(&q, 0.05), quantile(&q, 0.5), quantile(&q, 0.95));
+            let (q05, q50, q95) = (
+                quantile_sorted(&q, 0.05),
+                quantile_sorted(&q, 0.5),
+                quantile_sorted(&q, 0.95),
+            );
             let gap = (q05 - hi).max(lo - q95).max(0.0);
             let distance_sigma = gap / t.sigma;
             PpcTerm {
@@ -62,20 +67,6 @@ pub fn check(terms: &[Term], evals: &[Evaluation]) -> Vec<PpcTerm> {
             }
         })
         .collect()
-}
-
-/// Linear-interpolation quantile of sorted values; NaN when empty.
-fn quantile(s: &[f64], p: f64) -> f64 {
-    if s.is_empty() {
-        return f64::NAN;
-    }
-    let pos = p * (s.len() - 1) as f64;
-    let (i, f) = (pos.floor() as usize, pos.fract());
-    if i + 1 < s.len() {
-        s[i] * (1.0 - f) + s[i + 1] * f
-    } else {
-        s[i]
-    }
 }
 
 /// The verdict word of ppc.csv.
