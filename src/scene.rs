@@ -19,6 +19,16 @@ pub enum Order {
     Second,
 }
 
+impl Order {
+    /// Stages per time step (Euler: 1; SSP-RK2: 2).
+    pub fn stages(self) -> usize {
+        match self {
+            Order::First => 1,
+            Order::Second => 2,
+        }
+    }
+}
+
 /// When a run ends (besides `t_end_s`, which always ends it).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]

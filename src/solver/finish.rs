@@ -18,7 +18,10 @@ pub(super) struct Stats {
     pub(super) max_speed: f64,
     pub(super) max_depth: f64,
     pub(super) front: f64,
+    /// First and last column holding material.
     pub(super) wet: Option<(usize, usize)>,
+    /// First and last live column (flowing, or with momentum: `region.rs`).
+    pub(super) live: Option<(usize, usize)>,
     pub(super) bad: Option<(usize, bool, f64)>,
 }
 
@@ -32,6 +35,7 @@ impl Stats {
             max_depth: 0.0,
             front: f64::NAN,
             wet: None,
+            live: None,
             bad: None,
         }
     }
@@ -141,7 +145,40 @@ fn speeds_row(
     }
 }
 
-/// Peaks, arrival, finiteness and divergence checks of cells `lo..hi` of row j.
+/// Grows an inclusive column extent by column i.
+#[inline(always)]
+fn extend(e: &mut Option<(usize, usize)>, i: usize) {
+    *e = Some(match *e {
+        None => (i, i),
+        Some((lo, hi)) => (lo.min(i), hi.max(i)),
+    });
+}
+
+/// What a wet cell outside the region adds to its row's statistics: it is at rest with a depth
+/// below the flow threshold (`region.rs`), so its volume, its depth and, where its depth passes
+/// the front threshold, its place along the thalweg; speed, energy and peaks are unchanged.
+#[inline(always)]
+fn resting_cell(cx: &RowCtx, s: &mut Stats, c: usize, i: usize, h: f64) {
+    if h <= 0.0 {
+        return;
+    }
+    extend(&mut s.wet, i);
+    let depth = h * cx.m.cos[c];
+    s.volume += h * cx.area;
+    s.at_rest_volume += h * cx.area;
+    s.max_depth = s.max_depth.max(depth);
+    if depth > cx.front_h
+        && let Some(ts) = cx.thal
+    {
+        let sv = ts[c];
+        if sv.is_finite() && (s.front.is_nan() || sv > s.front) {
+            s.front = sv;
+        }
+    }
+}
+
+/// Peaks, arrival, finiteness and divergence checks of cells `lo..hi` of row j, and the
+/// resting wet cells of `wet` (the row's wet extent) outside them, in column order.
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 #[inline]
 pub(super) fn stats_row(
@@ -150,6 +187,7 @@ pub(super) fn stats_row(
     j: usize,
     lo: usize,
     hi: usize,
+    wet: (usize, usize),
     hr: &[f64],
     qxr: &[f64],
     qyr: &[f64],
@@ -170,9 +208,16 @@ pub(super) fn stats_row(
     };
     let area = cx.area;
     let mut s = Stats::empty();
+    let (wlo, whi) = wet;
     if lo >= hi {
+        for i in wlo..whi {
+            resting_cell(cx, &mut s, row0 + i, i, hr[i]);
+        }
         *out = s;
         return;
+    }
+    for i in wlo..whi.min(lo) {
+        resting_cell(cx, &mut s, row0 + i, i, hr[i]);
     }
     // Speeds first, branch-free over contiguous slices so that the square roots and divisions
     // vectorise: the same arithmetic as `v2.sqrt() * m.speed_ratio(c, qx, qy) / h` where the
@@ -198,14 +243,15 @@ pub(super) fn stats_row(
         if h <= 0.0 {
             continue;
         }
-        s.wet = Some(match s.wet {
-            None => (i, i),
-            Some((lo, hi)) => (lo.min(i), hi.max(i)),
-        });
+        extend(&mut s.wet, i);
+        let moving = qx != 0.0 || qy != 0.0;
+        if moving || h >= cx.thr[c] {
+            extend(&mut s.live, i);
+        }
         let depth = h * m.cos[c];
         let speed = sp[i];
         s.volume += h * area;
-        let resting = cx.steps > 0 && qx == 0.0 && qy == 0.0;
+        let resting = cx.steps > 0 && !moving;
         if resting {
             s.at_rest_volume += h * area;
         }
@@ -229,6 +275,9 @@ pub(super) fn stats_row(
                 }
             }
         }
+    }
+    for i in wlo.max(hi)..whi {
+        resting_cell(cx, &mut s, row0 + i, i, hr[i]);
     }
     *out = s;
 }
@@ -296,7 +345,7 @@ impl Sim<'_> {
             Sp::new(&mut self.a.qx),
             Sp::new(&mut self.a.qy),
         );
-        for_rows(reg.j0, reg.j1, reg.cells, |j| {
+        for_rows(reg.sj0, reg.sj1, reg.cells, |j| {
             let (lo, hi) = (reg.lo[j], reg.hi[j]);
             // SAFETY: row j is this task's (rows.rs contract).
             let (hr, qxr, qyr) = unsafe {
@@ -310,7 +359,17 @@ impl Sim<'_> {
                 friction_row(&ctx, dt, j * nx, lo, hi, hr, qxr, qyr);
             }
             if stats {
-                stats_row(&ctx, &stp, j, lo, hi, hr, qxr, qyr);
+                stats_row(
+                    &ctx,
+                    &stp,
+                    j,
+                    lo,
+                    hi,
+                    (reg.wlo[j], reg.whi[j]),
+                    hr,
+                    qxr,
+                    qyr,
+                );
             }
         });
     }
@@ -328,7 +387,7 @@ impl Sim<'_> {
     /// The sum (volumes, energy) and the max (speed, depth, front) of the row statistics, and
     /// the first bad cell, in row order: the same bits whatever the thread count.
     fn sum_rows(&self) -> Stats {
-        let (j0, j1) = (self.reg.j0, self.reg.j1);
+        let (j0, j1) = (self.reg.sj0, self.reg.sj1);
         let mut tot = Stats::empty();
         for j in j0..j1 {
             let r = &self.srow[j];

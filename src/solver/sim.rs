@@ -153,7 +153,7 @@ impl<'a> Sim<'a> {
             sy: SlopeSet::zeros(n),
             fy: vec![Flux::default(); nx * (ny + 1)],
             fx: vec![Flux::default(); (nx + 1) * ny],
-            reg: Region::empty(nx, ny),
+            reg: Region::empty(nx, ny, sc.numerics.order.stages()),
             xrow: vec![RowOut::default(); ny],
             yrow: vec![RowOut::default(); ny + 1],
             srow: (0..ny).map(|_| Stats::empty()).collect(),

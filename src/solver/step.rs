@@ -202,6 +202,9 @@ impl Sim<'_> {
         if !fused {
             self.end_of_step(dt);
         }
+        if !second {
+            self.sync_scratch();
+        }
         self.t += dt;
         self.steps += 1;
         self.timed(|p| &mut p.region_s, Self::reduce_stats)
@@ -486,8 +489,15 @@ impl Sim<'_> {
             Sp::new(&mut dst.qx),
             Sp::new(&mut dst.qy),
         );
-        for_rows(reg.j0, reg.j1, reg.cells, |j| {
+        // With the statistics fused in, every row with material is visited (`region.rs`).
+        let (ja, jb) = if ctx.is_some() {
+            (reg.sj0, reg.sj1)
+        } else {
+            (reg.j0, reg.j1)
+        };
+        for_rows(ja, jb, reg.cells, |j| {
             let (lo, hi) = (reg.lo[j], reg.hi[j]);
+            let wet = (reg.wlo[j], reg.whi[j]);
             // SAFETY: row j (cells, x-faces, row outputs) is this task's (rows.rs contract).
             let (frow, ro, hr, qxr, qyr) = unsafe {
                 (
@@ -501,7 +511,7 @@ impl Sim<'_> {
             if lo >= hi {
                 *ro = RowOut::default();
                 if let Some(cx) = &ctx {
-                    stats_row(cx, &stp, j, lo, hi, hr, qxr, qyr);
+                    stats_row(cx, &stp, j, lo, hi, wet, hr, qxr, qyr);
                 }
                 return;
             }
@@ -510,11 +520,32 @@ impl Sim<'_> {
             cells.row(j, lo, hi, frow, hr, qxr, qyr);
             if let Some(cx) = &ctx {
                 friction_row(cx, dt, j * nx, lo, hi, hr, qxr, qyr);
-                stats_row(cx, &stp, j, lo, hi, hr, qxr, qyr);
+                stats_row(cx, &stp, j, lo, hi, wet, hr, qxr, qyr);
             }
         });
         self.cell_updates += reg.cells as u64;
-        reduce_rows(&self.xrow[reg.j0..reg.j1], self.m.dx)
+        reduce_rows(&self.xrow[ja..jb], self.m.dx)
+    }
+
+    /// First order: after the swap, the stage buffer `b` holds the state of the step before
+    /// over the region; copying the region of `a` into it keeps `b == a` outside every later
+    /// region, so the next swap brings back no older values (a cell that left the region keeps
+    /// its state: the wet, resting cells of `region.rs`).
+    fn sync_scratch(&mut self) {
+        let nx = self.m.nx;
+        let reg = &self.reg;
+        for j in reg.j0..reg.j1 {
+            let r = j * nx + reg.lo[j]..j * nx + reg.hi[j];
+            if r.is_empty() {
+                continue;
+            }
+            self.b.h[r.clone()].copy_from_slice(&self.a.h[r.clone()]);
+            self.b.qx[r.clone()].copy_from_slice(&self.a.qx[r.clone()]);
+            self.b.qy[r.clone()].copy_from_slice(&self.a.qy[r.clone()]);
+            if self.snow.n_on {
+                self.snow.nb[r.clone()].copy_from_slice(&self.snow.na[r]);
+            }
+        }
     }
 
     /// The inflow hydrograph over the step: fresh material with its momentum into the inflow cells.
