@@ -4,7 +4,7 @@
 //! reduction in row order and the checks.
 
 use super::metric::Metric;
-use super::rows::{Sp, for_rows};
+use super::rows::Sp;
 use super::{Sim, SolverError};
 use crate::physics::granular::c1_of_nu;
 use crate::physics::{BasalState, Friction, FrictionLaw, G};
@@ -345,7 +345,7 @@ impl Sim<'_> {
             Sp::new(&mut self.a.qx),
             Sp::new(&mut self.a.qy),
         );
-        for_rows(reg.sj0, reg.sj1, reg.cells, |j| {
+        self.team.rows(reg.sj0, reg.sj1, &reg.cum, reg.cells, |j| {
             let (lo, hi) = (reg.lo[j], reg.hi[j]);
             // SAFETY: row j is this task's (rows.rs contract).
             let (hr, qxr, qyr) = unsafe {

@@ -288,4 +288,6 @@ struct Sim<'a> {
     snow: snow::SnowState,
     /// Timings, with `RunOptions::profile`.
     prof: Option<Profile>,
+    /// The threads of the row passes (`rows.rs`), for the whole run.
+    team: rows::Team,
 }

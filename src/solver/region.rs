@@ -44,6 +44,9 @@ pub(super) struct Region {
     pub(super) sj1: usize,
     /// Cells around the live ones: the stages of a time step (1 or 2).
     margin: usize,
+    /// Active cells in the rows before row j (`ny + 2` entries: the y-face rows run to
+    /// `ny + 1`): how `Team::rows` splits the work of a pass.
+    pub(super) cum: Vec<usize>,
 }
 
 impl Region {
@@ -66,6 +69,7 @@ impl Region {
             sj0: 0,
             sj1: 0,
             margin: stages,
+            cum: vec![0; ny + 2],
         }
     }
 
@@ -129,9 +133,14 @@ impl Region {
             (false, true) => (wj0, wj1),
             (false, false) => (0, 0),
         };
-        self.cells = (j0..j1)
-            .map(|j| self.hi[j].saturating_sub(self.lo[j]))
-            .sum();
+        let mut acc = 0;
+        for j in 0..ny {
+            self.cum[j] = acc;
+            acc += self.hi[j].saturating_sub(self.lo[j]);
+        }
+        self.cum[ny] = acc;
+        self.cum[ny + 1] = acc;
+        self.cells = acc;
         // Halo for the slopes.
         self.hlo.iter_mut().for_each(|v| *v = nx);
         self.hhi.iter_mut().for_each(|v| *v = 0);

@@ -170,6 +170,7 @@ impl<'a> Sim<'a> {
             cell_updates: 0,
             snow: snow::SnowState::new(sc, &a.h),
             prof: opts.profile.then(Profile::default),
+            team: super::rows::Team::new(rayon::current_num_threads()),
             m,
             a,
         };

@@ -6,7 +6,7 @@
 use super::finish::{Stats, friction_row, row_ctx, stats_row};
 use super::kernel::{self, Dir, Fields, Flux, SlopeSet, Slopes, View};
 use super::metric::Metric;
-use super::rows::{Sp, for_rows};
+use super::rows::Sp;
 use super::{Profile, Sim, SolverError};
 use crate::scene::Order;
 
@@ -309,7 +309,7 @@ impl Sim<'_> {
             Sp::new(&mut self.prim.qy),
         );
         let (plo, phi) = (&self.prim_lo, &self.prim_hi);
-        for_rows(ja, jb, reg.cells, |j| {
+        self.team.rows(ja, jb, &reg.cum, reg.cells, |j| {
             let r0 = j * nx;
             // SAFETY: row j is this task's (rows.rs contract).
             let (hw, uu, vv) = unsafe { (ph.slice(r0, nx), pu.slice(r0, nx), pv.slice(r0, nx)) };
@@ -382,7 +382,7 @@ impl Sim<'_> {
             Sp::new(&mut self.sy.u),
             Sp::new(&mut self.sy.t),
         );
-        for_rows(reg.hj0, reg.hj1, reg.cells, |j| {
+        self.team.rows(reg.hj0, reg.hj1, &reg.cum, reg.cells, |j| {
             let (lo, hi) = (reg.hlo[j], reg.hhi[j]);
             if lo >= hi {
                 return;
@@ -433,7 +433,7 @@ impl Sim<'_> {
         let fj1 = if reg.j0 < reg.j1 { reg.j1 + 1 } else { reg.j0 };
         let fyp = Sp::new(&mut self.fy);
         let yr = Sp::new(&mut self.yrow);
-        for_rows(reg.j0, fj1, reg.cells, |fj| {
+        self.team.rows(reg.j0, fj1, &reg.cum, reg.cells, |fj| {
             let (lo, hi) = (reg.ylo[fj], reg.yhi[fj]);
             // SAFETY: face row fj is this task's (rows.rs contract).
             let (row, ro) = unsafe { (fyp.slice(fj * nx, nx), &mut yr.slice(fj, 1)[0]) };
@@ -495,7 +495,7 @@ impl Sim<'_> {
         } else {
             (reg.j0, reg.j1)
         };
-        for_rows(ja, jb, reg.cells, |j| {
+        self.team.rows(ja, jb, &reg.cum, reg.cells, |j| {
             let (lo, hi) = (reg.lo[j], reg.hi[j]);
             let wet = (reg.wlo[j], reg.whi[j]);
             // SAFETY: row j (cells, x-faces, row outputs) is this task's (rows.rs contract).
