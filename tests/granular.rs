@@ -7,7 +7,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use granava::physics::granular::{
-    GranularLaw, GranularParams, ResistanceForm, c1_of_nu, temperature_factor,
+    FlocculationVolume, GranularLaw, GranularParams, ResistanceForm, c1_of_nu, temperature_factor,
 };
 use granava::physics::{BasalState, Friction, G};
 use granava::scene::{Order, Scene, StopRule};
@@ -244,6 +244,167 @@ fn uniform_flow_converges_to_the_law() {
     }
 }
 
+/// dU/dt = g sinθ − g cosθ μ_b(U) of a uniform layer of slope-normal depth h from rest, by RK4
+/// on 1 ms steps (error ~1e-12 of U_eq on these smooth laws; the regularised kink at the onset
+/// of shear costs one step's O(Δt²)); returns (U, X) at each of `times`.
+fn uniform_ode(law: &GranularLaw, th: f64, h: f64, times: &[f64]) -> Vec<(f64, f64)> {
+    let acc = |u: f64| G * th.sin() - G * th.cos() * law.mu(&state(h, u, th, 0.0));
+    let ds: f64 = 1e-3;
+    let (mut t, mut u, mut x) = (0.0, 0.0, 0.0);
+    let mut out = Vec::new();
+    for &te in times {
+        while t < te - 1e-12 {
+            let d = ds.min(te - t);
+            let k1 = acc(u);
+            let k2 = acc(u + 0.5 * d * k1);
+            let k3 = acc(u + 0.5 * d * k2);
+            let k4 = acc(u + d * k3);
+            x += d * (u + d * (k1 + k2 + k3) / 6.0);
+            u += d * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0;
+            t += d;
+        }
+        out.push((u, x));
+    }
+    out
+}
+
+/// The sheared regime (40° and 45°, above α tanφ_s = tan 38°), both forms, dry law, 2.5 m,
+/// released at rest, processes off; the window and domain-of-dependence argument of
+/// `uniform_flow_converges_to_the_law` (with a wider precursor margin, below). Both forms share the uniform speed of Eqs. 9–14
+/// (docs/MODEL.md §6: 106.8 m/s at 45°) but not the way there: the paper form is
+/// μ_b = tanθ (U/U_eq)², so U(t) = U_eq tanh(g sinθ t/U_eq) exactly (checked against the ODE
+/// integrator first); the regularised form is a plug up to U = √(g h cosθ)(b − a)/B and shears
+/// beyond, integrated by RK4. The run lasts until the ODE is within 0.5 % of U_eq (paper form),
+/// or 60 s (regularised, which relaxes 5–7× slower; its ODE is checked to reach U_eq).
+///
+/// Tolerances: as there, the split backward-Euler friction has the exact fixed point and
+/// relaxes at λ(1 − O(λΔt)), λ = g cosθ ∂μ_b/∂U; with Δt ≤ 0.45 Δx/(U + c), λΔt ≤ 0.01 here
+/// (asserted), so the transient error is ≲ ½ λΔt U_eq ≤ 0.5 %: checked at 1 % at every
+/// snapshot, and at 1 % of U_ode(t_end) at the end.
+#[test]
+fn uniform_flow_in_the_sheared_regime_converges_to_the_law() {
+    let h0 = 2.5;
+    let dx = 5.0;
+    for form in [ResistanceForm::Paper, ResistanceForm::Regularised] {
+        for deg in [40.0f64, 45.0] {
+            let p = GranularParams {
+                form,
+                ..dry_params()
+            };
+            let law = p.law();
+            let th = deg.to_radians();
+            assert!(th.tan() > law.b, "{deg}° not sheared");
+            let u_eq = law.uniform_speed(th, h0, 0.0);
+            if deg == 45.0 {
+                assert!((u_eq - 106.8).abs() < 0.051, "U_eq {u_eq}");
+            }
+            // Run length: the ODE within 0.5 % of U_eq, on a 1 s grid, but at most 60 s (the
+            // regularised form relaxes at λ ≈ 0.02/s: it would need ~240 s and 18 km); its
+            // ODE must still reach U_eq, checked over 2,000 s.
+            let mut t_end = 1.0;
+            loop {
+                let (u, _) = uniform_ode(&law, th, h0, &[t_end])[0];
+                if u > 0.995 * u_eq || t_end >= 60.0 {
+                    break;
+                }
+                t_end += 1.0;
+            }
+            let (u_inf, _) = uniform_ode(&law, th, h0, &[2000.0])[0];
+            assert!(
+                (u_inf / u_eq - 1.0).abs() < 1e-6,
+                "ODE tends to {u_inf}, not {u_eq}"
+            );
+            let times: Vec<f64> = (1..=t_end as usize).map(|k| k as f64).collect();
+            let ode = uniform_ode(&law, th, h0, &times);
+            if form == ResistanceForm::Paper {
+                for (t, (u, _)) in times.iter().zip(&ode) {
+                    let exact = u_eq * (G * th.sin() * t / u_eq).tanh();
+                    assert!((u - exact).abs() < 1e-9 * u_eq, "ODE {u} vs tanh {exact}");
+                }
+            }
+            let eps = 1e-4 * u_eq;
+            let lam = G
+                * th.cos()
+                * (law.mu(&state(h0, u_eq, th, 0.0)) - law.mu(&state(h0, u_eq - eps, th, 0.0)))
+                / eps;
+            let c = (G * h0 * th.cos()).sqrt();
+            assert!(
+                lam * 0.45 * dx / (u_eq + c) < 0.01,
+                "λΔt {}",
+                lam * 0.45 * dx / u_eq
+            );
+            let x_end = ode.last().unwrap().1;
+            // HLL's numerical diffusion D ≈ (U + c)Δx/2 spreads the head of the top
+            // rarefaction over √(2Dt) ahead of X + ct (measured: 400 m at 40°, 590 m at 45°);
+            // seven such widths put the precursor below 1e-9 of h (Gaussian tail).
+            let margin = |t: f64| 7.0 * ((u_eq + c) * dx * t).sqrt();
+            let xi_max = ((x_end + c * t_end + margin(t_end) + 300.0) / 100.0).ceil() * 100.0;
+            let (sc, xis) = uniform_strip(deg, xi_max, dx, h0, p.clone(), t_end);
+            let out = checked(
+                &sc,
+                &RunOptions {
+                    snapshot_times_s: times.clone(),
+                    ..RunOptions::default()
+                },
+            );
+            assert_eq!(out.snapshots.len(), times.len());
+            let nx = sc.dem.geom.ncols;
+            let (mut worst_tr, mut worst_h, mut cells) = (0.0f64, 0.0f64, 0usize);
+            let mut final_err = 0.0;
+            let mut worst_at = (0.0, 0.0);
+            for (s, (u_ode, x_disp)) in out.snapshots.iter().zip(&ode) {
+                let (lo, hi) = (x_disp + c * s.t_s + margin(s.t_s), xi_max - 100.0);
+                assert!(lo < hi - 100.0, "no undisturbed window at t = {}", s.t_s);
+                final_err = 0.0f64;
+                for (i, xi) in xis.iter().enumerate() {
+                    if *xi < lo || *xi > hi {
+                        continue;
+                    }
+                    let (h, u) = (s.depth[nx + i], s.speed[nx + i]);
+                    if (h - h0).abs() / h0 > worst_h {
+                        worst_at = (*xi, s.t_s);
+                    }
+                    worst_h = worst_h.max((h - h0).abs() / h0);
+                    worst_tr = worst_tr.max((u - u_ode).abs() / u_eq);
+                    final_err = final_err.max((u - u_ode).abs() / u_ode);
+                    cells += 1;
+                }
+            }
+            // Diagnosis: the undisturbed stretch at the end, from the lower end up.
+            let s_end = out.snapshots.last().unwrap();
+            let undisturbed_from = xis
+                .iter()
+                .enumerate()
+                .rev()
+                .filter(|(_, xi)| **xi < xi_max - 100.0)
+                .take_while(|(i, _)| (s_end.depth[nx + i] - h0).abs() < 1e-9 * h0)
+                .last()
+                .map_or(f64::NAN, |(_, xi)| *xi);
+            println!(
+                "  end: undisturbed from ξ = {undisturbed_from} m, X + c t = {:.0} m",
+                ode.last().unwrap().1 + c * t_end
+            );
+            println!(
+                "sheared uniform flow, {form:?}, {deg}°: U_eq {u_eq:.2} m/s, λ {lam:.4} 1/s, \
+                 t_end {t_end} s on {xi_max} m; worst |U − U_ode| {worst_tr:.2e} of U_eq, final \
+                 |U/U_eq − 1| {final_err:.2e}, worst depth error {worst_h:.1e} ({cells} samples)"
+            );
+            assert!(
+                worst_h < 1e-9,
+                "{form:?} {deg}°: depth not uniform {worst_h:e} at (ξ, t) = {worst_at:?}"
+            );
+            assert!(
+                worst_tr < 0.01,
+                "{form:?} {deg}°: transient error {worst_tr:e}"
+            );
+            assert!(
+                final_err < 0.01,
+                "{form:?} {deg}°: final error {final_err:e}"
+            );
+        }
+    }
+}
+
 // ------------------------------------------------------------------------------------------
 // 2. Flat ground and a gentle slope below α tanδ
 // ------------------------------------------------------------------------------------------
@@ -428,14 +589,14 @@ fn flat_ground_comes_to_rest() {
     comes_to_rest(ResistanceForm::Regularised);
 }
 
-/// The same in the paper-literal form (Eq. 10 with U_s1 floored where tanθ < α tanδ; no yield
-/// at rest). Regression, the same defect before the fix: from t ≈ 200 s to 900 s the cell at x = 377.5 m (tanθ
+/// The same in the paper form (Eq. 10 as printed, handed over to the plug law below the slope
+/// where U_s1 = 0.5, i.e. 2.2° dry: the 1° reach and the flat ground are plug law). Regression, the same defect before the fix: from t ≈ 200 s to 900 s the cell at x = 377.5 m (tanθ
 /// 0.173) keeps h 0.2389 m and U 0.884 m/s, 18.19 m³ of 6385.1 m³ never deposits. (With a
 /// 2 m × 100 m block instead: cells at x = 367.5 m, h 0.6758 m, U 1.606 m/s, and 382.5 m,
 /// 0.1666 m, 0.736 m/s, 64.8 m³ of 3192.5 m³, constant from 200 s to 900 s.)
 #[test]
-fn flat_ground_paper_literal_comes_to_rest() {
-    comes_to_rest(ResistanceForm::PaperLiteral);
+fn flat_ground_paper_form_comes_to_rest() {
+    comes_to_rest(ResistanceForm::Paper);
 }
 
 /// Regression: when every cell had deposited (the flowing layer gone into the deposit layer),
@@ -830,6 +991,8 @@ fn snowball_ode_in_a_uniform_flow() {
     let (mut sc, xis) = uniform_strip(deg, xi_max, dx, h0, p, t_end);
     sc.snow.flocculation = true;
     sc.snow.temperature_c = -5.0;
+    // The exponential law (V = c̄_m), whose ODE is linear in ln ν.
+    sc.snow.volume = FlocculationVolume::BulkFraction;
     assert!(sc.flocculates() && !sc.erodes() && !sc.deposits());
     let e_t = temperature_factor(sc.snow.temperature_c, sc.snow.a_c);
     let n_t = (t_end / ds).round() as usize;
@@ -898,4 +1061,122 @@ fn snowball_ode_in_a_uniform_flow() {
     );
     assert!(int_gamma > 0.0 && ln_nu < -0.05, "too little shear to test");
     assert!(rel < 0.02, "ν: solver {nu_solver} vs ODE {}", ln_nu.exp());
+}
+
+// ------------------------------------------------------------------------------------------
+// 9. The paper's avalanches, paper form, against the paper's figures (docs/MODEL.md §9)
+// ------------------------------------------------------------------------------------------
+
+/// A paper config as shipped (10 m cells, analog terrain fixed before comparing) with
+/// `friction.form = "paper"`, run once per test binary.
+fn paper_case(name: &'static str) -> &'static (Scene, Outcome) {
+    static DRY: OnceLock<(Scene, Outcome)> = OnceLock::new();
+    static WET: OnceLock<(Scene, Outcome)> = OnceLock::new();
+    let cell = if name == "gongen-dry.toml" {
+        &DRY
+    } else {
+        &WET
+    };
+    cell.get_or_init(|| {
+        let sc = load(name, &["friction.form=\"paper\""]);
+        assert_eq!(law_of(&sc).form, ResistanceForm::Paper);
+        let out = checked(&sc, &RunOptions::default());
+        println!(
+            "{name}, paper form: peak speed {:.1} m/s, final volume {:.3e} m³, max c1 {:.3} (cell) \
+             / {:.3} (mass-weighted), runout {:.0} m, lowest affected bed {:.0} m a.s.l.",
+            out.max_speed_m_s,
+            out.budget.flowing_m3 + out.budget.deposited_m3,
+            out.max_c1,
+            out.max_mean_c1,
+            runout(&sc, &out),
+            lowest_affected(&sc, &out)
+        );
+        (sc, out)
+    })
+}
+
+/// Bed elevation (m a.s.l.) of the lowest cell the flow affected (peak pressure > 1 kPa): where
+/// the front stopped.
+fn lowest_affected(sc: &Scene, out: &Outcome) -> f64 {
+    let mask = granava::measure::affected_mask(out, 1.0);
+    mask.iter()
+        .zip(&sc.dem.data)
+        .filter(|(m, _)| **m)
+        .map(|(_, z)| *z)
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// The final volume (flowing + deposited, m³): the paper's "avalanche volume".
+fn final_volume(out: &Outcome) -> f64 {
+    out.budget.flowing_m3 + out.budget.deposited_m3
+}
+
+/// Dry: "flow velocity became about 60 m/s immediately before it came to the flatter slope".
+#[test]
+#[ignore = "known difference: the paper form peaks at 73.7 m/s on the 45°, 707 m analog reach \
+            (+23 %); the paper's real reach is only 'average 45°', its length and profile unknown"]
+fn paper_dry_peak_speed_within_20_percent() {
+    let (_, out) = paper_case("gongen-dry.toml");
+    assert!(
+        (out.max_speed_m_s / 60.0 - 1.0).abs() <= 0.2,
+        "{}",
+        out.max_speed_m_s
+    );
+}
+
+/// Dry: the survey's (1–3)e5 m³.
+#[test]
+#[ignore = "known difference: 3.16e5 m³, the analog's 160 m channel lets the flow erode a wider \
+            path than the paper's 100 m on the flatter reaches"]
+fn paper_dry_volume_within_the_survey() {
+    let (_, out) = paper_case("gongen-dry.toml");
+    let v = final_volume(out);
+    assert!((1.0e5..=3.0e5).contains(&v), "{v:e}");
+}
+
+/// Dry: "the maximum volume fraction c1 was about 10 %" (the largest of any cell).
+#[test]
+fn paper_dry_max_c1_within_0_05() {
+    let (_, out) = paper_case("gongen-dry.toml");
+    assert!((out.max_c1 - 0.10).abs() <= 0.05, "{}", out.max_c1);
+}
+
+/// Wet: "the avalanche accelerated up to about 40 m/s".
+#[test]
+fn paper_wet_peak_speed_within_20_percent() {
+    let (_, out) = paper_case("shirouma-wet.toml");
+    assert!(
+        (out.max_speed_m_s / 40.0 - 1.0).abs() <= 0.2,
+        "{}",
+        out.max_speed_m_s
+    );
+}
+
+/// Wet: the survey's 3.9e5 m³, with the 20 % the site file assumes (the paper states none).
+#[test]
+fn paper_wet_volume_within_the_survey() {
+    let (_, out) = paper_case("shirouma-wet.toml");
+    let v = final_volume(out);
+    assert!((v / 3.9e5 - 1.0).abs() <= 0.2, "{v:e}");
+}
+
+/// Wet: "snowballs are produced in early stage up to the volume fraction becomes about 45 %".
+#[test]
+#[ignore = "known difference: 0.52 in the most sheared cells (0.38 mass-weighted): Eq. 17 \
+            limits c1 only by using up the free particles, and the paper's 0.45 is of an \
+            unstated quantity"]
+fn paper_wet_max_c1_within_0_05() {
+    let (_, out) = paper_case("shirouma-wet.toml");
+    assert!((out.max_c1 - 0.45).abs() <= 0.05, "{}", out.max_c1);
+}
+
+/// Wet: "the front part reached to an altitude of 1500 m": the front stops within the last
+/// 200 m of drop above 1,500 m a.s.l.
+#[test]
+#[ignore = "known difference: the front runs the 25° and 12° reaches onto the flat ground at \
+            ≈ 1,340 m a.s.l.; the analog cannot stop it on 25° (tan 25° > α tan δ = 0.073)"]
+fn paper_wet_front_stops_above_1500_m() {
+    let (sc, out) = paper_case("shirouma-wet.toml");
+    let z = lowest_affected(sc, out);
+    assert!((1500.0..=1700.0).contains(&z), "front at {z} m a.s.l.");
 }

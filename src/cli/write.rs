@@ -37,9 +37,12 @@ pub struct Summary {
     pub mass_balance_rel_error: f64,
     /// Residual of the number-density budget (Eq. 25), relative; 0 without snowballs.
     pub number_balance_rel_error: f64,
-    /// Largest snowball fraction c1, and when (s).
+    /// Largest snowball fraction c1 of any cell, and when (s).
     pub max_c1: f64,
     pub max_c1_time_s: f64,
+    /// Largest mass-weighted mean c1 of the moving snow, and when (s).
+    pub max_mean_c1: f64,
+    pub max_mean_c1_time_s: f64,
     pub stop_reason: StopReason,
     pub runout_m: Option<f64>,
     pub runout_angle_deg: Option<f64>,
@@ -186,6 +189,8 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         number_balance_rel_error: outcome.number_budget.rel_error(),
         max_c1: outcome.max_c1,
         max_c1_time_s: outcome.max_c1_time_s,
+        max_mean_c1: outcome.max_mean_c1,
+        max_mean_c1_time_s: outcome.max_mean_c1_time_s,
         stop_reason: outcome.stop_reason,
         runout_m: runout,
         runout_angle_deg: runout.and_then(|r| measure::runout_angle_deg(scene, &mask, r)),

@@ -147,17 +147,18 @@ mod tests {
                 ..Default::default()
             },
             GranularParams {
-                form: ResistanceForm::PaperLiteral,
+                form: ResistanceForm::Paper,
                 ..Default::default()
             },
         ] {
             let f = Friction::Granular(Box::new(p.into()));
-            for c1 in [0.0, 0.3] {
+            // tanθ 1.0: shear; 0.5: plug; 0.035: the paper form's hand-over band; 0: flat.
+            for (c1, tan) in [(0.0, 1.0), (0.3, 1.0), (0.0, 0.5), (0.0, 0.035), (0.0, 0.0)] {
                 let s = BasalState {
                     h: 2.0,
                     speed: 0.0,
-                    cos_theta: 0.7,
-                    tan_theta: 1.0,
+                    cos_theta: 1.0 / (1.0 + tan * tan).sqrt(),
+                    tan_theta: tan,
                     c1,
                 };
                 for m_star in [0.01, 1.0, 10.0, 60.0, 300.0] {

@@ -21,19 +21,26 @@ pub enum ResistanceForm {
     /// μ_b(U, h, c1), defined on any slope; equal to Eq. 10 at uniform equilibrium.
     #[default]
     Regularised,
-    /// Eq. 10 as printed, τ_b = ρ f U², with U_s1 floored at `us1_floor` where the printed slip
-    /// law turns negative (tanθ < α tanδ). Kept to chart the difference.
-    PaperLiteral,
+    /// Eqs. 9–14 as printed, τ_b = ρ_m f U² with f = (0.4√K + U_s1)⁻² fixed by the local slope,
+    /// depth and c1; shear (K > 0) where tanθ > α tanφ_s. Where the printed slip law fails
+    /// (U_s1 → 0 as tanθ → α tanδ, negative below) it hands over linearly in tanθ to the plug
+    /// law a + BX between tanθ = α tanδ and the slope where U_s1 = `us1_floor`
+    /// (`GranularLaw::paper`). `paper_literal` is the former name.
+    #[serde(alias = "paper_literal")]
+    Paper,
 }
 
 /// The solid volume V in the flocculation rate (Eq. 17), docs/MODEL.md §4.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum FlocculationVolume {
-    /// V = c̄_m = c̃_s0: coagulation conserves solid volume; exponential decay of n∞.
-    #[default]
+    /// V = c̄_m = c̃_s0: every solid counts as a collision partner, n∞ decays exponentially and
+    /// c1 reaches the cap c̃_s0 in finite time (no limit but the cap).
     BulkFraction,
-    /// V = π d_ps³ n∞ / 6 ≈ c̃_s: saturating kinetics.
+    /// V = π d_ps³ n∞ / 6 ≈ c̃_s, Eq. 17 as printed with the colliding particles the free snow
+    /// particles of Eq. 19's two sizes (d_m = d_ps): the rate falls as flocculation uses them
+    /// up, ν/(1 + kν), so c1 → c̃_s0 only as 1/t. The paper's own limit; the default.
+    #[default]
     ParticleVolume,
 }
 
@@ -66,7 +73,8 @@ pub struct GranularParams {
     pub plug_below_deg: f64,
     /// Which resistance form. Default regularised.
     pub form: ResistanceForm,
-    /// Floor of U_s1 in the paper-literal form (dimensionless). Default 0.5.
+    /// Paper form: the printed slip velocity U_s1 (dimensionless) below which the law hands over
+    /// to the plug law (gentle slopes; dry 1.7°–2.2°, wet 4.2°–6.7° at the default). Default 0.5.
     pub us1_floor: f64,
 }
 
@@ -141,6 +149,9 @@ pub struct GranularLaw {
     tan_phi_s: f64,
     pub form: ResistanceForm,
     us1_floor: f64,
+    /// Paper form: tanθ at which the printed U_s1 equals `us1_floor`; from here up the law is
+    /// Eq. 10 as printed, below it hands over to the plug law (reaching it at tanθ = a).
+    pub tan_handover: f64,
     /// √(c̃_s0/ΣK) at c1 = 0 (the factor of A′ without snowballs), cached: `k_sum` costs two
     /// cube roots and the friction step asks for it in every sheared cell.
     sqrt_cs0_ksum0: f64,
@@ -212,6 +223,14 @@ impl GranularParams {
                 "friction: the plug limit tan(plug_below_deg) must exceed α tan(delta_deg)".into(),
             ));
         }
+        if l.form == ResistanceForm::Paper && l.tan_handover >= l.b {
+            return Err(ParamError(format!(
+                "friction.us1_floor = {} puts the paper form's hand-over to the plug law at {:.1}°, \
+                 above the onset of shear at plug_below_deg; lower it (default 0.5)",
+                p.us1_floor,
+                l.tan_handover.atan().to_degrees()
+            )));
+        }
         Ok(())
     }
 
@@ -240,6 +259,7 @@ impl GranularParams {
             tan_phi_s,
             form: p.form,
             us1_floor: p.us1_floor,
+            tan_handover: 0.0,
             sqrt_cs0_ksum0: 0.0,
         }
         .with_cache()
@@ -250,6 +270,9 @@ impl GranularLaw {
     /// Fills the cached constants from the others.
     fn with_cache(mut self) -> Self {
         self.sqrt_cs0_ksum0 = (self.cs0 / self.k_sum(0.0)).sqrt();
+        // U_s1 = (t − a)/(B√t) = F is a quadratic in √t with one positive root.
+        let fb = self.us1_floor * self.big_b;
+        self.tan_handover = (0.5 * (fb + (fb * fb + 4.0 * self.a).sqrt())).powi(2);
         self
     }
 
@@ -323,12 +346,36 @@ impl GranularLaw {
             * (1.0 - self.alpha * self.tan_phi_s / tan_theta.max(1e-12)).max(0.0)
     }
 
-    /// Eq. 10 as printed: μ_b = f U² / (g h cosθ), f = (0.4√K + U_s1)⁻², U_s1 floored.
-    pub fn paper_literal(&self, s: &BasalState) -> f64 {
+    /// Weight of Eq. 10 in the paper form at slope tanθ: 0 at and below α tanδ (plug law only),
+    /// 1 from `tan_handover` up (Eq. 10 only), linear in tanθ between.
+    #[inline]
+    pub fn paper_weight(&self, tan_theta: f64) -> f64 {
+        ((tan_theta - self.a) / (self.tan_handover - self.a)).clamp(0.0, 1.0)
+    }
+
+    /// Coefficient c of Eq. 10 written as μ_b = c U²: c = f/(g h cosθ), f = (0.4√K + U_s1)⁻²,
+    /// U_s1 floored at `us1_floor` (only ever used where `paper_weight` < 1).
+    #[inline]
+    fn eq10_coefficient(&self, s: &BasalState) -> f64 {
         let us1 = self.us1_printed(s.tan_theta).max(self.us1_floor);
         let k = self.k_uniform(s.h, s.tan_theta, s.c1);
-        let f = 1.0 / (0.4 * k.sqrt() + us1).powi(2);
-        f * s.speed * s.speed / (G * s.h.max(1e-9) * s.cos_theta)
+        1.0 / ((0.4 * k.sqrt() + us1).powi(2) * G * s.h.max(1e-9) * s.cos_theta)
+    }
+
+    /// The paper form: μ_b = (1 − w)(a + B U/√(g h cosθ)) + w f U²/(g h cosθ), w = `paper_weight`.
+    /// For tanθ ≥ `tan_handover` this is Eq. 9–10 exactly, i.e. μ_b = tanθ (U/U_eq)² with U_eq
+    /// the uniform speed of Eqs. 9–14; continuous in θ and U, non-decreasing in U.
+    pub fn paper(&self, s: &BasalState) -> f64 {
+        let w = self.paper_weight(s.tan_theta);
+        let mut mu = 0.0;
+        if w > 0.0 {
+            mu += w * self.eq10_coefficient(s) * s.speed * s.speed;
+        }
+        if w < 1.0 {
+            let vg = (G * s.h.max(1e-9) * s.cos_theta).sqrt();
+            mu += (1.0 - w) * (self.a + self.big_b * s.speed.abs() / vg);
+        }
+        mu
     }
 
     /// Effective friction coefficient in the configured form.
@@ -336,15 +383,16 @@ impl GranularLaw {
     pub fn mu(&self, s: &BasalState) -> f64 {
         match self.form {
             ResistanceForm::Regularised => self.regularised(s).0,
-            ResistanceForm::PaperLiteral => self.paper_literal(s),
+            ResistanceForm::Paper => self.paper(s),
         }
     }
 
-    /// Yield coefficient at rest: α tan δ (regularised), 0 for the printed law.
-    pub fn mu_static(&self) -> f64 {
+    /// Yield coefficient at rest: α tan δ (regularised); in the paper form the plug law's share
+    /// (1 − w) α tan δ (Eq. 10 has none: τ_b → 0 as U → 0).
+    pub fn mu_static_at(&self, tan_theta: f64) -> f64 {
         match self.form {
             ResistanceForm::Regularised => self.a,
-            ResistanceForm::PaperLiteral => 0.0,
+            ResistanceForm::Paper => (1.0 - self.paper_weight(tan_theta)) * self.a,
         }
     }
 
@@ -352,11 +400,17 @@ impl GranularLaw {
     pub fn mean_shear_rate(&self, s: &BasalState) -> f64 {
         match self.form {
             ResistanceForm::Regularised => 5.0 / 3.0 * self.regularised(s).1 / s.h.max(1e-9),
-            ResistanceForm::PaperLiteral => {
-                // Uniform-flow profile: γ̄ = (2/3) u* √K / h.
-                let sin = s.tan_theta * s.cos_theta;
-                let ustar = (G * s.h * sin.max(0.0)).sqrt();
-                2.0 / 3.0 * ustar * self.k_uniform(s.h, s.tan_theta, s.c1).sqrt() / s.h.max(1e-9)
+            ResistanceForm::Paper => {
+                // Eq. 5 is Bagnold's (stress ∝ (∂u/∂z)²), which is why Eq. 9 is ∝ U²: at given
+                // θ, h, c1 the profile is the uniform one scaled by U/U_eq, so the shear part of
+                // U is its uniform-flow share 0.4√K/(U_s1 + 0.4√K).
+                let k = self.k_uniform(s.h, s.tan_theta, s.c1);
+                if k <= 0.0 {
+                    return 0.0;
+                }
+                let sk = 0.4 * k.sqrt();
+                let us1 = self.us1_printed(s.tan_theta).max(self.us1_floor);
+                5.0 / 3.0 * s.speed.abs() * sk / (us1 + sk) / s.h.max(1e-9)
             }
         }
     }
@@ -382,25 +436,40 @@ impl FrictionLaw for GranularLaw {
     }
 
     #[inline]
-    fn mu_static(&self, _s: &BasalState) -> f64 {
-        GranularLaw::mu_static(self)
+    fn mu_static(&self, s: &BasalState) -> f64 {
+        self.mu_static_at(s.tan_theta)
     }
 
     #[inline]
     fn implicit_momentum(&self, m_star: f64, a: f64, w: f64, s: &BasalState) -> f64 {
         match self.form {
             ResistanceForm::Regularised => self.regularised_implicit(m_star, a, w, s),
-            ResistanceForm::PaperLiteral => {
-                // μ_b = c u² (printed Eq. 10): m + a c w² m² = m*.
-                let c = self.paper_literal(&BasalState { speed: 1.0, ..*s });
-                let b = a * c * w * w;
-                2.0 * m_star / (1.0 + (1.0 + 4.0 * b * m_star).sqrt())
-            }
+            ResistanceForm::Paper => self.paper_implicit(m_star, a, w, s),
         }
     }
 }
 
 impl GranularLaw {
+    /// Closed-form backward-Euler step for the paper form: μ_b = μ0 + p·m + q·m² in the momentum
+    /// m (speed m·w), so m + imp·μ_b = m* is a quadratic with one positive root.
+    fn paper_implicit(&self, m_star: f64, imp: f64, w: f64, s: &BasalState) -> f64 {
+        let wt = self.paper_weight(s.tan_theta);
+        let mu0 = (1.0 - wt) * self.a;
+        let r = m_star - imp * mu0;
+        if r <= 0.0 {
+            return 0.0;
+        }
+        let (mut p, mut q) = (0.0, 0.0);
+        if wt < 1.0 {
+            p = (1.0 - wt) * self.big_b * w / (G * s.h.max(1e-9) * s.cos_theta).sqrt();
+        }
+        if wt > 0.0 {
+            q = wt * self.eq10_coefficient(s) * w * w;
+        }
+        let lin = 1.0 + imp * p;
+        2.0 * r / (lin + (lin * lin + 4.0 * imp * q * r).sqrt())
+    }
+
     /// Closed-form backward-Euler step for the regularised law. With x = m·w/V_g the law is
     /// linear in x in the plug regime (μ = a + Bx) and, in the shear regime, x is a quadratic in
     /// the shear variable s (Bx = s² + A′B s + b − a, μ = b + s²); both give a quadratic.
@@ -571,7 +640,99 @@ mod tests {
         let lam = law.big_b * (G / 2.0).sqrt();
         assert!((G * mu - (G * law.a + lam * 10.0)).abs() < 1e-12);
         assert!(law.us1_printed(0.0).is_finite() && law.us1_printed(0.0) < 0.0);
-        assert!(law.paper_literal(&s).is_finite());
+        assert!(law.paper(&s).is_finite());
+    }
+
+    fn paper(l: GranularLaw) -> GranularLaw {
+        GranularLaw {
+            form: ResistanceForm::Paper,
+            ..l
+        }
+    }
+
+    /// From the hand-over slope up the paper form is Eq. 9–10 as printed: μ_b = f U²/(g h cosθ)
+    /// with f = (0.4√K + U_s1)⁻², i.e. tanθ·(U/U_eq)² (so μ_b = tanθ exactly at uniform flow).
+    #[test]
+    fn paper_form_is_eq10_as_printed() {
+        for law in [paper(dry()), paper(wet())] {
+            for th in [10.0f64, 30.0, 38.0, 40.0, 45.0, 50.0] {
+                assert!(th.to_radians().tan() > law.tan_handover);
+                for c1 in [0.0, 0.1, 0.45] {
+                    let t = th.to_radians();
+                    let u_eq = law.uniform_speed(t, 2.5, c1);
+                    for u in [0.0, 5.0, u_eq, 80.0] {
+                        let k = law.k_uniform(2.5, t.tan(), c1);
+                        let f = 1.0 / (0.4 * k.sqrt() + law.us1_printed(t.tan())).powi(2);
+                        let want = f * u * u / (G * 2.5 * t.cos());
+                        let mu = law.mu(&state(2.5, u, th, c1));
+                        assert!((mu - want).abs() <= 1e-12 * want.max(1.0), "{th}° {u}");
+                        let scaled = t.tan() * (u / u_eq).powi(2);
+                        assert!((mu - scaled).abs() <= 1e-9 * scaled.max(1.0));
+                    }
+                }
+            }
+        }
+    }
+
+    /// Shear is decided by slope alone in the paper form (the paper's tanθ > α tanφ_s), at any
+    /// speed; the regularised form needs U > √(g h cosθ)(b − a)/B (≈ 38 m/s dry at 45°, 2.5 m).
+    #[test]
+    fn paper_form_shears_above_the_plug_slope_at_any_speed() {
+        let (p, r) = (paper(dry()), dry());
+        let b_deg = p.b.atan().to_degrees();
+        for u in [1.0, 10.0, 30.0] {
+            assert!(p.mean_shear_rate(&state(2.5, u, 45.0, 0.0)) > 0.0);
+            assert_eq!(r.mean_shear_rate(&state(2.5, u, 45.0, 0.0)), 0.0);
+            assert_eq!(p.mean_shear_rate(&state(2.5, u, b_deg - 0.01, 0.0)), 0.0);
+        }
+        assert_eq!(p.mean_shear_rate(&state(2.5, 0.0, 45.0, 0.0)), 0.0);
+    }
+
+    /// The continuation: pure plug law a + BX at and below tanθ = α tanδ (where the printed U_s1
+    /// is ≤ 0), pure Eq. 10 from the hand-over slope up, continuous in θ across both ends and in
+    /// U, non-decreasing in U everywhere; the yield at rest goes from a to 0 continuously.
+    #[test]
+    fn paper_form_continuation_is_continuous_and_monotone() {
+        for law in [paper(dry()), paper(wet())] {
+            assert!((law.us1_printed(law.tan_handover) - 0.5).abs() < 1e-12);
+            let at = |t: f64, u: f64| {
+                let th = t.atan().to_degrees();
+                law.mu(&state(2.0, u, th, 0.0))
+            };
+            for u in [0.0, 0.5, 3.0, 20.0] {
+                for t0 in [law.a, law.tan_handover] {
+                    let (lo, hi) = (at(t0 * (1.0 - 1e-9), u), at(t0 * (1.0 + 1e-9), u));
+                    assert!(
+                        (lo - hi).abs() < 1e-6 * lo.max(1.0),
+                        "t {t0} u {u}: {lo} {hi}"
+                    );
+                }
+                let vg = (G * 2.0 * law.a.atan().cos()).sqrt();
+                assert!((at(law.a, u) - (law.a + law.big_b * u / vg)).abs() < 1e-12);
+                assert!((at(0.0, u) - (law.a + law.big_b * u / (2.0 * G).sqrt())).abs() < 1e-12);
+            }
+            for t in [
+                0.0,
+                law.a,
+                0.5 * (law.a + law.tan_handover),
+                law.tan_handover,
+                1.0,
+            ] {
+                let mut prev = -1.0;
+                for k in 0..400 {
+                    let mu = at(t, k as f64 * 0.25);
+                    assert!(
+                        mu >= prev,
+                        "not monotone at tanθ {t}, U {}",
+                        k as f64 * 0.25
+                    );
+                    prev = mu;
+                }
+                let rest =
+                    FrictionLaw::mu_static(&law, &state(2.0, 0.0, t.atan().to_degrees(), 0.0));
+                assert!((rest - at(t, 0.0)).abs() < 1e-15);
+            }
+        }
     }
 
     #[test]

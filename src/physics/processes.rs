@@ -17,7 +17,7 @@ pub struct Snow {
     pub a_c: f64,
     /// Transport n∞ and form snowballs (acts with the granular law only). Default true.
     pub flocculation: bool,
-    /// The solid volume V of Eq. 17. Default bulk_fraction.
+    /// The solid volume V of Eq. 17. Default particle_volume (as printed).
     pub volume: FlocculationVolume,
 }
 
@@ -27,7 +27,7 @@ impl Default for Snow {
             temperature_c: -6.0,
             a_c: 0.8,
             flocculation: true,
-            volume: FlocculationVolume::BulkFraction,
+            volume: FlocculationVolume::ParticleVolume,
         }
     }
 }

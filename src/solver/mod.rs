@@ -162,6 +162,10 @@ pub struct Outcome {
     pub max_c1: f64,
     /// When the largest c1 occurred (s).
     pub max_c1_time_s: f64,
+    /// Largest over the run of the mass-weighted mean c1 of the moving snow (the paper's Figs.
+    /// 6 and 8 plot one c1 per time), and when (s).
+    pub max_mean_c1: f64,
+    pub max_mean_c1_time_s: f64,
     /// Number-density budget (fresh-snow-equivalent volumes).
     pub number_budget: NumberBudget,
     /// Where the time went, when `RunOptions::profile` asked for it.

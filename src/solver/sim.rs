@@ -337,6 +337,8 @@ impl<'a> Sim<'a> {
             eroded_depth: self.snow.eroded_depth_field(&self.m.cos),
             max_c1: self.snow.max_c1,
             max_c1_time_s: self.snow.max_c1_t,
+            max_mean_c1: self.snow.max_mean_c1,
+            max_mean_c1_time_s: self.snow.max_mean_c1_t,
             number_budget,
             profile,
         }

@@ -36,6 +36,9 @@ pub(super) struct SnowState {
     pub peak_c1: Vec<f64>,
     pub max_c1: f64,
     pub max_c1_t: f64,
+    /// Largest mass-weighted mean c1 of the moving snow over the run, and when.
+    pub max_mean_c1: f64,
+    pub max_mean_c1_t: f64,
     /// Largest and mass-weighted mean c1 of the moving material at the last step.
     pub cur_max_c1: f64,
     pub cur_mean_c1: f64,
@@ -90,6 +93,8 @@ impl SnowState {
             peak_c1: vec![0.0; n],
             max_c1: 0.0,
             max_c1_t: 0.0,
+            max_mean_c1: 0.0,
+            max_mean_c1_t: 0.0,
             cur_max_c1: 0.0,
             cur_mean_c1: 0.0,
             eroded_total: 0.0,
@@ -311,6 +316,10 @@ impl Sim<'_> {
         }
         sn.cur_max_c1 = cur_max;
         sn.cur_mean_c1 = if hsum > 0.0 { c1h / hsum } else { 0.0 };
+        if sn.cur_mean_c1 > sn.max_mean_c1 {
+            sn.max_mean_c1 = sn.cur_mean_c1;
+            sn.max_mean_c1_t = t_after;
+        }
         if cur_max > sn.max_c1 {
             sn.max_c1 = cur_max;
             sn.max_c1_t = t_after;
