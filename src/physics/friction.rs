@@ -153,7 +153,13 @@ mod tests {
         ] {
             let f = Friction::Granular(Box::new(p.into()));
             // tanθ 1.0: shear; 0.5: plug; 0.035: the paper form's hand-over band; 0: flat.
-            for (c1, tan) in [(0.0, 1.0f64), (0.3, 1.0), (0.0, 0.5), (0.0, 0.035), (0.0, 0.0)] {
+            for (c1, tan) in [
+                (0.0, 1.0f64),
+                (0.3, 1.0),
+                (0.0, 0.5),
+                (0.0, 0.035),
+                (0.0, 0.0),
+            ] {
                 let s = BasalState {
                     h: 2.0,
                     speed: 0.0,
