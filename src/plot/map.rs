@@ -129,10 +129,48 @@ type Seg = [(f64, f64); 2];
 
 /// Iso-line segments of `r` at `level` by marching squares over cell centres (NaN corners skip).
 fn iso_segments(r: &Raster<f64>, level: f64) -> Vec<Seg> {
-    let g = &r.geom;
     let mut out = Vec::new();
-    if g.ncols < 2 || g.nrows < 2 || !level.is_finite() {
+    if !level.is_finite() {
         return out;
+    }
+    for_squares(r, |v, corner| square_segments(&v, &corner, level, &mut out));
+    out
+}
+
+/// Iso-line segments of `r` at the levels `k · step` for k in `ks`, one list per level: the
+/// same segments as `iso_segments` level by level, in one pass over the grid (each square
+/// visits only the levels between its corners), which is what makes elevation contours cheap.
+fn iso_segments_levels(
+    r: &Raster<f64>,
+    step: f64,
+    ks: std::ops::RangeInclusive<i64>,
+) -> Vec<Vec<Seg>> {
+    let (k0, k1) = (*ks.start(), *ks.end());
+    let mut out: Vec<Vec<Seg>> = (k0..=k1).map(|_| Vec::new()).collect();
+    if !(step > 0.0) || k0 > k1 {
+        return out;
+    }
+    for_squares(r, |v, corner| {
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        // Levels with lo < level ≤ hi cross the square (`square_segments` skips the others).
+        let mut k = ((lo / step).floor() as i64).max(k0);
+        while k <= k1 && (k as f64) * step <= hi {
+            let level = k as f64 * step;
+            if level > lo {
+                square_segments(&v, &corner, level, &mut out[(k - k0) as usize]);
+            }
+            k += 1;
+        }
+    });
+    out
+}
+
+/// Calls `f(values, corners)` for every square of four finite cell centres, row by row.
+fn for_squares(r: &Raster<f64>, mut f: impl FnMut([f64; 4], [(f64, f64); 4])) {
+    let g = &r.geom;
+    if g.ncols < 2 || g.nrows < 2 {
+        return;
     }
     for j in 0..g.nrows - 1 {
         for i in 0..g.ncols - 1 {
@@ -145,41 +183,49 @@ fn iso_segments(r: &Raster<f64>, level: f64) -> Vec<Seg> {
             if v.iter().any(|x| !x.is_finite()) {
                 continue;
             }
-            let above = v.map(|x| x >= level);
-            if above.iter().all(|&a| a) || above.iter().all(|&a| !a) {
-                continue;
-            }
             let (x0, y0) = g.center(i, j);
             let c = g.cell;
-            let corner = [(x0, y0), (x0 + c, y0), (x0 + c, y0 + c), (x0, y0 + c)];
-            // Edges: 0 bottom (0-1), 1 right (1-2), 2 top (3-2), 3 left (0-3).
-            let ends = [(0, 1), (1, 2), (3, 2), (0, 3)];
-            let cross = |e: usize| {
-                let (a, b) = ends[e];
-                let t = ((level - v[a]) / (v[b] - v[a])).clamp(0.0, 1.0);
-                (
-                    corner[a].0 + t * (corner[b].0 - corner[a].0),
-                    corner[a].1 + t * (corner[b].1 - corner[a].1),
-                )
-            };
-            let edges: Vec<usize> = (0..4)
-                .filter(|&e| above[ends[e].0] != above[ends[e].1])
-                .collect();
-            if edges.len() == 2 {
-                out.push([cross(edges[0]), cross(edges[1])]);
-            } else if edges.len() == 4 {
-                let centre_above = (v.iter().sum::<f64>() / 4.0) >= level;
-                if above[0] == centre_above {
-                    out.push([cross(0), cross(1)]);
-                    out.push([cross(2), cross(3)]);
-                } else {
-                    out.push([cross(0), cross(3)]);
-                    out.push([cross(1), cross(2)]);
-                }
-            }
+            f(v, [(x0, y0), (x0 + c, y0), (x0 + c, y0 + c), (x0, y0 + c)]);
         }
     }
-    out
+}
+
+/// The marching-squares segments of one square at `level`.
+fn square_segments(v: &[f64; 4], corner: &[(f64, f64); 4], level: f64, out: &mut Vec<Seg>) {
+    let above = v.map(|x| x >= level);
+    if above.iter().all(|&a| a) || above.iter().all(|&a| !a) {
+        return;
+    }
+    // Edges: 0 bottom (0-1), 1 right (1-2), 2 top (3-2), 3 left (0-3).
+    let ends = [(0, 1), (1, 2), (3, 2), (0, 3)];
+    let cross = |e: usize| {
+        let (a, b) = ends[e];
+        let t = ((level - v[a]) / (v[b] - v[a])).clamp(0.0, 1.0);
+        (
+            corner[a].0 + t * (corner[b].0 - corner[a].0),
+            corner[a].1 + t * (corner[b].1 - corner[a].1),
+        )
+    };
+    let mut edges = [0usize; 4];
+    let mut n = 0;
+    for e in 0..4 {
+        if above[ends[e].0] != above[ends[e].1] {
+            edges[n] = e;
+            n += 1;
+        }
+    }
+    if n == 2 {
+        out.push([cross(edges[0]), cross(edges[1])]);
+    } else if n == 4 {
+        let centre_above = (v.iter().sum::<f64>() / 4.0) >= level;
+        if above[0] == centre_above {
+            out.push([cross(0), cross(1)]);
+            out.push([cross(2), cross(3)]);
+        } else {
+            out.push([cross(0), cross(3)]);
+            out.push([cross(1), cross(2)]);
+        }
+    }
 }
 
 /// Anti-aliased (Wu) line into an RGB buffer; coordinates in pixels, pixel centres at integers.
@@ -576,13 +622,16 @@ fn elevation_contours(
                 (ext.3 - y) / (ext.3 - ext.1) * h as f64 - 0.5,
             )
         };
-        let mut k = (zmin / step).ceil() as i64;
-        while k as f64 * step <= zmax {
+        let k0 = (zmin / step).ceil() as i64;
+        let mut k1 = k0 - 1;
+        while (k1 + 1) as f64 * step <= zmax {
+            k1 += 1;
+        }
+        for (k, segs) in (k0..=k1).zip(iso_segments_levels(dem, step, k0..=k1)) {
             let alpha = if k % 5 == 0 { 0.75 } else { 0.4 };
-            for [a, b] in iso_segments(dem, k as f64 * step) {
+            for [a, b] in segs {
                 aa_line(buf, (w, h), to_px(a), to_px(b), [50, 40, 30], alpha);
             }
-            k += 1;
         }
     }
     step
@@ -960,6 +1009,39 @@ mod tests {
     fn contour_labels() {
         assert_eq!(level_text("peak pressure (kPa)", 30.0), "30 kPa");
         assert_eq!(level_text("depth", 1.5), "depth = 1.5");
+    }
+
+    /// One pass over all levels gives, level by level, the segments of one pass per level:
+    /// on a rough surface with NaN holes and corners exactly on levels.
+    #[test]
+    fn all_levels_in_one_pass_match_one_level_at_a_time() {
+        let g = GridGeom::new(37, 23, 0.0, 0.0, 2.0);
+        let mut r = Raster::filled(g.clone(), 0.0);
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        for j in 0..23 {
+            for i in 0..37 {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                let z = (seed >> 11) as f64 / (1u64 << 53) as f64 * 100.0 + i as f64 * 3.0;
+                // Every 11th cell NODATA, every 5th exactly on a 10 m level.
+                let z = match (i + 37 * j) % 11 {
+                    0 => f64::NAN,
+                    5 => (z / 10.0).round() * 10.0,
+                    _ => z,
+                };
+                r.set(i, j, z);
+            }
+        }
+        let step = 10.0;
+        let all = iso_segments_levels(&r, step, -1..=22);
+        assert_eq!(all.len(), 24);
+        let mut total = 0;
+        for (k, segs) in (-1..=22).zip(&all) {
+            assert_eq!(segs, &iso_segments(&r, k as f64 * step), "level {k}");
+            total += segs.len();
+        }
+        assert!(total > 500, "the surface has contours to compare ({total})");
     }
 
     #[test]
