@@ -1,8 +1,9 @@
 //! The flow solver: one simulation as a pure function from a `Scene` to an `Outcome`. No I/O.
 //!
-//! Work is done only in the active region: per grid row, the interval of wet cells dilated by
-//! three cells in both directions (mass moves at most one cell per stage), plus the inflow cells
-//! while the inflow lasts. Each stage of SSP-RK2 (or the single stage of first order) is:
+//! Work is done only in the active region: per grid row, the interval of live cells (flowing or
+//! moving) dilated by one cell per stage in both directions (mass moves at most one cell per
+//! stage), plus the inflow cells while the inflow lasts; resting wet cells outside it still
+//! count in the statistics (`region`). Each stage of SSP-RK2 (or the single stage of first order) is:
 //! 1. primitive variables over the region (zeros outside it);
 //! 2. the limited slopes of every cell, once per direction, into arrays;
 //! 3. the y-face fluxes (`kernel`);
@@ -12,14 +13,15 @@
 //! Then, once per step, the inflow hydrograph and the implicit friction (which can stop a flow
 //! but never reverse it), and the statistics (peaks, finiteness, positivity and divergence
 //! checks, the next region); without inflow, snow processes or `--profile` these are fused into
-//! the last update pass. Passes run in parallel by rows when there is enough work; every
-//! reduction is done in row order, so the results do not depend on the number of threads.
+//! the last update pass. Passes run in parallel by rows, on the run's thread team, when there is
+//! enough work; every reduction is done in row order, so the results do not depend on the
+//! number of threads.
 //!
 //! Files, and what may import what: `mod.rs` (this: the public types, `run`, the state `Sim`);
 //! `sim` (set-up and the time loop) calls `step` (one step) and `finish` (friction and
 //! statistics per row, their reduction); `step` calls `kernel` (faces, slopes, primitives),
-//! `finish`, `snow` and `region`; `metric` is computed once per run; `rows` (row-parallel passes
-//! and their one `unsafe` helper) imports nothing of the solver, `kernel` only `metric`.
+//! `finish`, `snow` and `region`; `metric` is computed once per run; `rows` (the thread team of
+//! the row passes and `Sp`, with their `unsafe` and its contract) imports nothing of the solver, `kernel` only `metric`.
 
 mod finish;
 pub mod kernel;
