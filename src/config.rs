@@ -791,26 +791,12 @@ fn check_crs(
 pub fn thalweg_coordinates(dem: &Raster<f64>, line: &Polyline, half_width: f64) -> Vec<f64> {
     let g = &dem.geom;
     let mut s = vec![f64::NAN; g.len()];
-    // Cells farther than the half width from the line's bounding box cannot be within it of
-    // the line: skip their projection (the cost of this function was the grid times the
-    // line's vertices).
-    let (mut x0, mut y0, mut x1, mut y1) = (
-        f64::INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::NEG_INFINITY,
-    );
-    for &(x, y) in &line.points {
-        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-    }
     for j in 0..g.nrows {
         for i in 0..g.ncols {
             let (x, y) = g.center(i, j);
-            let (ex, ey) = ((x0 - x).max(x - x1).max(0.0), (y0 - y).max(y - y1).max(0.0));
-            if ex > half_width || ey > half_width {
+            let Some((sv, d)) = line.project_within(x, y, half_width) else {
                 continue;
-            }
-            let (sv, d) = line.project(x, y);
+            };
             if d <= half_width && dem.get(i, j).is_finite() {
                 s[g.idx(i, j)] = sv;
             }

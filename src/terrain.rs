@@ -546,6 +546,42 @@ impl Polyline {
             .sum()
     }
     /// Projects a point onto the line: (distance along the line from its start, distance off it).
+    /// `project(x, y)` where the point lies within `max_d` of the line, else `None`; the same
+    /// (s, d) bit for bit, faster: a segment whose bounding box is farther than the nearest
+    /// distance found so far (or than `max_d`) cannot be the nearest and is not projected on.
+    pub fn project_within(&self, x: f64, y: f64, max_d: f64) -> Option<(f64, f64)> {
+        let mut best = (0.0, f64::INFINITY);
+        let mut s0 = 0.0;
+        for w in self.points.windows(2) {
+            let (ax, ay) = w[0];
+            let (bx, by) = w[1];
+            let (dx, dy) = (bx - ax, by - ay);
+            let l2 = dx * dx + dy * dy;
+            let l = l2.sqrt();
+            // Distance to the segment's box, a lower bound of the distance to the segment; the
+            // relative margin covers the rounding of both.
+            let ex = (ax.min(bx) - x).max(x - ax.max(bx)).max(0.0);
+            let ey = (ay.min(by) - y).max(y - ay.max(by)).max(0.0);
+            let bound = best.1.min(max_d) * (1.0 + 1e-9);
+            if ex * ex + ey * ey > bound * bound {
+                s0 += l;
+                continue;
+            }
+            let t = if l2 > 0.0 {
+                (((x - ax) * dx + (y - ay) * dy) / l2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let (px, py) = (ax + t * dx, ay + t * dy);
+            let d = ((x - px).powi(2) + (y - py).powi(2)).sqrt();
+            if d < best.1 {
+                best = (s0 + t * l, d);
+            }
+            s0 += l;
+        }
+        (best.1 <= max_d).then_some(best)
+    }
+
     pub fn project(&self, x: f64, y: f64) -> (f64, f64) {
         let mut best = (0.0, f64::INFINITY);
         let mut s0 = 0.0;
@@ -652,6 +688,44 @@ mod tests {
         let (s, d) = l.project(10.5, 5.0);
         assert!((s - 15.0).abs() < 1e-12 && (d - 0.5).abs() < 1e-12);
         assert!((l.length() - 20.0).abs() < 1e-12);
+    }
+
+    /// The pruned projection is the full one, bit for bit, wherever it answers, and answers
+    /// exactly where the point is within the distance: a zigzag line with a repeated vertex,
+    /// axis-parallel and diagonal segments, points on and around it.
+    #[test]
+    fn projection_within_a_distance_is_the_projection() {
+        let l = Polyline {
+            points: vec![
+                (0.0, 0.0),
+                (40.0, 0.0),
+                (40.0, 0.0),
+                (55.0, 30.0),
+                (20.0, 45.0),
+                (20.0, 80.0),
+                (90.0, 81.5),
+            ],
+        };
+        let mut seen = (0, 0);
+        for a in 0..120 {
+            for b in 0..110 {
+                let (x, y) = (-10.0 + a as f64 * 0.9, -12.0 + b as f64 * 0.95);
+                let full = l.project(x, y);
+                for max_d in [0.0, 3.0, 12.5] {
+                    match l.project_within(x, y, max_d) {
+                        Some(p) => {
+                            assert_eq!(p, full, "({x}, {y}) within {max_d}");
+                            seen.0 += 1;
+                        }
+                        None => {
+                            assert!(full.1 > max_d, "({x}, {y}): {full:?} within {max_d}");
+                            seen.1 += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(seen.0 > 1000 && seen.1 > 1000, "{seen:?}");
     }
 }
 
