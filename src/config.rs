@@ -283,7 +283,102 @@ pub(crate) fn abs(base: &Path, p: &Path) -> PathBuf {
     out
 }
 
+/// An input file and the BLAKE3 of its contents (with its sidecars: [`io::input_digest`]):
+/// what makes a changed file, under the same name, a different configuration.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct InputDigest {
+    /// The key that names the file (`terrain.dem`, `release.areas`, `posterior.csv`, ...).
+    pub key: String,
+    pub path: PathBuf,
+    pub blake3: String,
+}
+
+impl InputDigest {
+    /// Digests the file at `path`, named by `key`.
+    pub fn of(key: &str, path: &Path) -> Result<Self, IoError> {
+        Ok(Self {
+            key: key.to_string(),
+            path: path.to_path_buf(),
+            blake3: io::input_digest(path)?,
+        })
+    }
+}
+
+/// The digests as comment lines of a `*.resolved.toml` (`# input <key> blake3 <hex> <path>`).
+pub fn digest_lines(inputs: &[InputDigest]) -> String {
+    inputs
+        .iter()
+        .map(|d| {
+            format!(
+                "# input {} blake3 {} {}\n",
+                d.key,
+                d.blake3,
+                d.path.display()
+            )
+        })
+        .collect()
+}
+
+/// The first input of `now` whose contents differ from those in `then` (same key and path),
+/// or that `then` does not have: a message naming the file, for a refused merge or resume.
+pub fn changed_input(then: &[InputDigest], now: &[InputDigest]) -> Option<String> {
+    for d in now {
+        match then.iter().find(|t| t.key == d.key && t.path == d.path) {
+            Some(t) if t.blake3 != d.blake3 => {
+                return Some(format!(
+                    "the contents of {} (`{}`) have changed (BLAKE3 {}… then, {}… now)",
+                    d.path.display(),
+                    d.key,
+                    &t.blake3[..t.blake3.len().min(12)],
+                    &d.blake3[..d.blake3.len().min(12)]
+                ));
+            }
+            Some(_) => {}
+            None => {
+                return Some(format!(
+                    "`{}` = {} was not an input then",
+                    d.key,
+                    d.path.display()
+                ));
+            }
+        }
+    }
+    then.iter()
+        .find(|t| !now.iter().any(|d| d.key == t.key && d.path == t.path))
+        .map(|t| format!("`{}` = {} is no longer an input", t.key, t.path.display()))
+}
+
+/// Largest release or erodible thickness accepted (m, slope-normal): ten times the deepest
+/// release of record; more is a unit or attribute error.
+pub const MAX_THICKNESS_M: f64 = 100.0;
+
 impl SceneFile {
+    /// The files the scene reads, by the key that names them.
+    pub fn input_files(&self) -> Vec<(&'static str, &Path)> {
+        let mut v: Vec<(&'static str, &Path)> = Vec::new();
+        if let Some(p) = &self.terrain.dem {
+            v.push(("terrain.dem", p));
+        }
+        if let Some(p) = &self.release.areas {
+            v.push(("release.areas", p));
+        }
+        if let Some(p) = self.erodible.as_ref().and_then(|e| e.areas.as_ref()) {
+            v.push(("erodible.areas", p));
+        }
+        if let Some(p) = &self.output.thalweg {
+            v.push(("output.thalweg", p));
+        }
+        v
+    }
+
+    /// The content digests of [`SceneFile::input_files`].
+    pub fn input_digests(&self) -> Result<Vec<InputDigest>, ConfigError> {
+        self.input_files()
+            .into_iter()
+            .map(|(k, p)| InputDigest::of(k, p).map_err(ConfigError::from))
+            .collect()
+    }
+
     fn absolutize(mut self, base: &Path) -> Self {
         let fix = |p: &mut Option<PathBuf>| {
             if let Some(q) = p {
@@ -336,10 +431,18 @@ impl SceneFile {
 
     /// Reads the files the scene names and builds the arrays the solver runs on.
     pub fn resolve(&self, path: &Path) -> Result<Scene, ConfigError> {
+        self.resolve_with_warnings(path).map(|(s, _)| s)
+    }
+
+    /// [`SceneFile::resolve`], with the warnings about inputs that are accepted but probably
+    /// not meant (a self-intersecting release polygon, a zero thickness), for the command to
+    /// show.
+    pub fn resolve_with_warnings(&self, path: &Path) -> Result<(Scene, Vec<String>), ConfigError> {
         self.check_physics(path)?;
         self.check_output(path)?;
         let (dem, default_thalweg) = self.terrain_raster(path)?;
         let polys = self.release_polygons(path, &dem)?;
+        let warnings = release_warnings(path, &polys);
         let (release_depth, outline) = burn_release(path, &dem, &polys)?;
         let inflow = match &self.release.inflow {
             None => None,
@@ -358,7 +461,7 @@ impl SceneFile {
         let thalweg_s = thalweg
             .as_ref()
             .map(|l| thalweg_coordinates(&dem, l, o.corridor_half_width_m));
-        Ok(Scene {
+        let scene = Scene {
             dem,
             release_depth,
             release_outline: outline,
@@ -373,7 +476,8 @@ impl SceneFile {
             snow: self.snow.clone(),
             erosion: self.erosion.clone(),
             deposition: self.deposition.clone(),
-        })
+        };
+        Ok((scene, warnings))
     }
 
     /// Checks the output section's thresholds and snapshot times.
@@ -507,9 +611,27 @@ impl SceneFile {
         match (&self.terrain.dem, &self.terrain.synthetic) {
             (Some(f), None) => {
                 let dem = io::read_dem(f)?;
+                let g = &dem.geom;
                 match self.terrain.resample_m {
-                    None => Ok((dem, None)),
+                    None => {
+                        self.check_grid(
+                            path,
+                            g.ncols,
+                            g.nrows,
+                            "crop the DEM or set terrain.resample_m to a coarser cell size",
+                        )?;
+                        Ok((dem, None))
+                    }
                     Some(c) if c.is_finite() && c > 0.0 && c <= 1000.0 => {
+                        let (w, h) = (g.ncols as f64 * g.cell, g.nrows as f64 * g.cell);
+                        let (nc, nr) = ((w / c).ceil(), (h / c).ceil());
+                        // Beyond usize the grid is refused anyway: saturate.
+                        self.check_grid(
+                            path,
+                            nc as usize,
+                            nr as usize,
+                            &format!("set terrain.resample_m to a coarser cell size than {c} m"),
+                        )?;
                         Ok((crate::terrain::resample(&dem, c), None))
                     }
                     Some(c) => Err(FileError::invalid(
@@ -525,6 +647,9 @@ impl SceneFile {
             )
             .into()),
             (None, Some(s)) => {
+                if let Some((nc, nr)) = s.dims() {
+                    self.check_grid(path, nc, nr, "set terrain.synthetic.cell_m to a larger cell size, or make the terrain smaller")?;
+                }
                 let r = s
                     .build()
                     .map_err(|e| FileError::invalid(path, format!("terrain.synthetic: {}", e.0)))?;
@@ -544,6 +669,21 @@ impl SceneFile {
             )
             .into()),
         }
+    }
+
+    /// Refuses a grid of `ncols × nrows` cells (with this scene's snapshots) above the memory
+    /// budget; `fix` names the key to change.
+    fn check_grid(
+        &self,
+        path: &Path,
+        ncols: usize,
+        nrows: usize,
+        fix: &str,
+    ) -> Result<(), ConfigError> {
+        // Each snapshot keeps a depth and a speed field.
+        let extra = 16u64.saturating_mul(self.output.snapshots.len() as u64);
+        io::budget::check_grid(ncols, nrows, extra, fix)
+            .map_err(|e| FileError::invalid(path, e.to_string()).into())
     }
 
     fn inflow(&self, path: &Path, dem: &Raster<f64>, c: &InflowCfg) -> Result<Inflow, ConfigError> {
@@ -651,11 +791,23 @@ impl SceneFile {
         bands.sort_by(|a, b| b.above_m.total_cmp(&a.above_m));
         let base_depth = e.depth_m;
         if let Some(d) = base_depth
-            && !(d.is_finite() && d >= 0.0)
+            && !(d.is_finite() && (0.0..=MAX_THICKNESS_M).contains(&d))
         {
-            return Err(
-                FileError::invalid(path, format!("erodible.depth_m must be ≥ 0, got {d}")).into(),
-            );
+            return Err(FileError::invalid(
+                path,
+                format!("erodible.depth_m must be in [0, {MAX_THICKNESS_M}] m, got {d}"),
+            )
+            .into());
+        }
+        if let Some(b) = bands.iter().find(|b| b.depth_m > MAX_THICKNESS_M) {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "erodible.bands: band above {} m has depth {} m; more than {MAX_THICKNESS_M} m is not physical",
+                    b.above_m, b.depth_m
+                ),
+            )
+            .into());
         }
         let by_band = |z: f64| bands.iter().find(|b| z >= b.above_m).map(|b| b.depth_m);
         let mut out = vec![0.0; n];
@@ -672,6 +824,18 @@ impl SceneFile {
                 let mut d = vec![None; n];
                 for (k, p) in layer.polygons.iter().enumerate() {
                     let v = base_depth.or(layer.values.get(k).copied().flatten());
+                    if let Some(d) = v
+                        && !(d.is_finite() && (0.0..=MAX_THICKNESS_M).contains(&d))
+                    {
+                        return Err(FileError::invalid(
+                            path,
+                            format!(
+                                "erodible depth of polygon {k} of {} is {d} m; it must be in [0, {MAX_THICKNESS_M}] m (slope-normal)",
+                                f.display()
+                            ),
+                        )
+                        .into());
+                    }
                     let mask = rasterize(&dem.geom, std::slice::from_ref(p));
                     for (c, m) in mask.iter().enumerate() {
                         if *m {
@@ -718,10 +882,12 @@ fn burn_release(
     let mut release_depth = vec![0.0; geom.len()];
     let mut outline = Vec::new();
     for (p, th, what) in polys {
-        if !(th.is_finite() && *th >= 0.0) {
+        if !(th.is_finite() && (0.0..=MAX_THICKNESS_M).contains(th)) {
             return Err(FileError::invalid(
                 path,
-                format!("release thickness of {what} is {th} m; it must be ≥ 0 (slope-normal, m)"),
+                format!(
+                    "release thickness of {what} is {th} m; it must be in [0, {MAX_THICKNESS_M}] m (slope-normal); check the unit and the attribute"
+                ),
             )
             .into());
         }
@@ -748,10 +914,21 @@ fn burn_release(
         }
         if cells == 0 {
             let (x0, y0, x1, y1) = p.bbox().unwrap_or_default();
+            let overlaps =
+                x1 >= geom.x_min && x0 <= geom.x_max() && y1 >= geom.y_min && y0 <= geom.y_max();
+            let why = if overlaps {
+                // Inside the extent but between cell centres: the grid is too coarse for it.
+                format!(
+                    "lies inside the DEM but contains no cell centre of its {} m cells; use smaller cells (terrain.resample_m or terrain.synthetic.cell_m) or a larger release",
+                    geom.cell
+                )
+            } else {
+                "lies outside the DEM; check its coordinates and CRS".to_string()
+            };
             return Err(FileError::invalid(
                 path,
                 format!(
-                    "release {what} (x {x0:.1}..{x1:.1}, y {y0:.1}..{y1:.1}) covers no cell of the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check its coordinates and CRS",
+                    "release {what} (x {x0:.1}..{x1:.1}, y {y0:.1}..{y1:.1}) covers no cell of the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}): it {why}",
                     geom.x_min,
                     geom.x_max(),
                     geom.y_min,
@@ -762,6 +939,28 @@ fn burn_release(
         outline.push(p.clone());
     }
     Ok((release_depth, outline))
+}
+
+/// Warnings about release polygons that are accepted but probably not meant: a ring that
+/// crosses itself (its inside is then the even–odd rule's, not what was drawn) and a zero
+/// thickness (nothing is released there).
+fn release_warnings(path: &Path, polys: &[(Polygon, f64, String)]) -> Vec<String> {
+    let mut w = Vec::new();
+    for (p, th, what) in polys {
+        if let Some((x, y)) = p.self_intersection() {
+            w.push(format!(
+                "{}: release {what} crosses itself near ({x:.1}, {y:.1}); only the parts inside by the even–odd rule are released. Redraw it as a simple polygon (QGIS: Vector › Geometry Tools › Check Validity)",
+                path.display()
+            ));
+        }
+        if *th == 0.0 {
+            w.push(format!(
+                "{}: release {what} has thickness 0 m, so it releases nothing",
+                path.display()
+            ));
+        }
+    }
+    w
 }
 
 fn check_crs(
@@ -822,16 +1021,33 @@ pub struct SceneBase {
     pub path: PathBuf,
     pub file: SceneFile,
     pub scene: Scene,
+    /// The contents of the files the scene reads.
+    pub inputs: Vec<InputDigest>,
+    /// What [`SceneFile::resolve_with_warnings`] warned about.
+    pub warnings: Vec<String>,
 }
 
 impl SceneBase {
     /// Reads and resolves the scene at `path` with no overrides.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let (file, scene) = load_scene(path, &[])?;
+        let file = read_scene_file(path, &[])?;
+        let (scene, warnings) = file.resolve_with_warnings(path)?;
+        Self::new(path, file, scene, warnings)
+    }
+
+    /// A base from a scene already resolved from `file` (digesting its input files).
+    pub fn new(
+        path: &Path,
+        file: SceneFile,
+        scene: Scene,
+        warnings: Vec<String>,
+    ) -> Result<Self, ConfigError> {
         Ok(Self {
             path: path.to_path_buf(),
+            inputs: file.input_digests()?,
             file,
             scene,
+            warnings,
         })
     }
 

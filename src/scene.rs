@@ -52,6 +52,9 @@ pub struct Numerics {
     pub series_interval_s: f64,
     /// A speed above this (m/s) is reported as a diverging run. Default 300.
     pub max_speed_m_s: f64,
+    /// Steps after which the run ends (stop reason `max_steps`), whatever the stop rule: a
+    /// budget against a `t_end_s` that would run for days. Default 10,000,000.
+    pub max_steps: u64,
 }
 
 impl Default for Numerics {
@@ -65,6 +68,7 @@ impl Default for Numerics {
             stop_fraction: 0.01,
             series_interval_s: 1.0,
             max_speed_m_s: 300.0,
+            max_steps: 10_000_000,
         }
     }
 }
@@ -114,6 +118,9 @@ impl Numerics {
         }
         if !(self.max_speed_m_s > 0.0) {
             return bad("max_speed_m_s", "must be positive", self.max_speed_m_s);
+        }
+        if self.max_steps == 0 {
+            return bad("max_steps", "must be at least 1", 0.0);
         }
         Ok(())
     }

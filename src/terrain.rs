@@ -192,6 +192,56 @@ pub struct ProfileSegment {
 pub struct SyntheticError(pub String);
 
 impl Synthetic {
+    /// The grid size (ncols, nrows) [`Synthetic::build`] will allocate, computed without
+    /// allocating, so that a caller can refuse a grid too large for memory first; None when
+    /// the values are invalid (`build` then says which).
+    pub fn dims(&self) -> Option<(usize, usize)> {
+        let (len_x, len_y, cell) = match *self {
+            Synthetic::InclinedPlane {
+                slope_deg,
+                length_m,
+                runout_m,
+                width_m,
+                cell_m,
+                ..
+            } => (
+                length_m * slope_deg.to_radians().cos() + runout_m,
+                width_m,
+                cell_m,
+            ),
+            Synthetic::ParabolicChannel {
+                length_m,
+                runout_m,
+                width_m,
+                cell_m,
+                ..
+            } => (length_m + runout_m, width_m, cell_m),
+            Synthetic::Bowl { size_m, cell_m, .. } => (size_m, size_m, cell_m),
+            Synthetic::Profile {
+                ref segments,
+                width_m,
+                cell_m,
+                ..
+            } => (
+                segments
+                    .iter()
+                    .map(|s| s.length_m * s.slope_deg.to_radians().cos())
+                    .sum(),
+                width_m,
+                cell_m,
+            ),
+        };
+        let n = |len: f64| {
+            let v = (len / cell).round().max(1.0);
+            // `as` saturates: a grid beyond usize is reported as usize::MAX cells.
+            v.is_finite().then_some(v as usize)
+        };
+        if !(cell.is_finite() && cell > 0.0) {
+            return None;
+        }
+        Some((n(len_x)?, n(len_y)?))
+    }
+
     /// Sample the terrain on its own grid (origin at 0, 0; y centred on 0).
     pub fn build(&self) -> Result<Raster<f64>, SyntheticError> {
         match *self {
@@ -460,7 +510,38 @@ pub struct Polygon {
     pub rings: Vec<Vec<(f64, f64)>>,
 }
 
+/// Rings longer than this are not checked for self-intersection (the test is quadratic).
+pub const MAX_CHECKED_RING: usize = 4000;
+
 impl Polygon {
+    /// A point where a ring crosses itself (two non-adjacent edges intersect), if any; rings
+    /// longer than [`MAX_CHECKED_RING`] vertices are not checked.
+    pub fn self_intersection(&self) -> Option<(f64, f64)> {
+        for ring in &self.rings {
+            let mut r: &[(f64, f64)] = ring;
+            if r.len() > 1 && r[0] == r[r.len() - 1] {
+                r = &r[..r.len() - 1];
+            }
+            let n = r.len();
+            if !(4..=MAX_CHECKED_RING).contains(&n) {
+                continue;
+            }
+            for a in 0..n {
+                let (p, q) = (r[a], r[(a + 1) % n]);
+                for b in a + 2..n {
+                    if a == 0 && b == n - 1 {
+                        continue; // the closing edge shares vertex 0 with edge 0
+                    }
+                    let (u, v) = (r[b], r[(b + 1) % n]);
+                    if let Some(x) = segment_crossing(p, q, u, v) {
+                        return Some(x);
+                    }
+                }
+            }
+        }
+        None
+    }
+
     /// Even–odd point-in-polygon test over all rings (holes subtract).
     pub fn contains(&self, x: f64, y: f64) -> bool {
         let mut inside = false;
@@ -612,9 +693,42 @@ pub fn gradient(dem: &Raster<f64>, i: usize, j: usize) -> (f64, f64) {
     (d(xm, c, xp), d(ym, c, yp))
 }
 
+/// The point where segments p–q and u–v cross (strictly inside both), if they do.
+fn segment_crossing(
+    p: (f64, f64),
+    q: (f64, f64),
+    u: (f64, f64),
+    v: (f64, f64),
+) -> Option<(f64, f64)> {
+    let (rx, ry) = (q.0 - p.0, q.1 - p.1);
+    let (sx, sy) = (v.0 - u.0, v.1 - u.1);
+    let den = rx * sy - ry * sx;
+    if den == 0.0 {
+        return None; // parallel (touching collinear edges are not counted)
+    }
+    let (wx, wy) = (u.0 - p.0, u.1 - p.1);
+    let t = (wx * sy - wy * sx) / den;
+    let s = (wx * ry - wy * rx) / den;
+    let inside = |x: f64| x > 1e-12 && x < 1.0 - 1e-12;
+    (inside(t) && inside(s)).then(|| (p.0 + t * rx, p.1 + t * ry))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_bow_tie_crosses_itself_and_a_square_does_not() {
+        let poly = |pts: &[(f64, f64)]| Polygon {
+            rings: vec![pts.to_vec()],
+        };
+        let square = poly(&[(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)]);
+        assert_eq!(square.self_intersection(), None);
+        // A lopsided bow tie: its edges cross at (1, 0.5).
+        let tie = poly(&[(0.0, 0.0), (3.0, 1.0), (3.0, 0.0), (0.0, 1.0)]);
+        let (x, y) = tie.self_intersection().expect("crossing");
+        assert!((x - 1.5).abs() < 1e-9 && (y - 0.5).abs() < 1e-9, "{x} {y}");
+    }
 
     #[test]
     fn inclined_plane_has_its_slope() {

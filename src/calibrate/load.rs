@@ -44,6 +44,7 @@ impl Calibration {
             b.validate(params.len()).map_err(|e| invalid(path, e.0))?;
             file.likelihood.validate().map_err(|e| invalid(path, e.0))?;
         }
+        check_memory(path, &file, params.len(), has_optimiser)?;
         check_objective_terms(path, &file.objective, &obs)?;
         let soft = SoftThreshold {
             threshold: site.affected_by.threshold,
@@ -52,6 +53,8 @@ impl Calibration {
         };
         soft.validate()
             .map_err(|e| invalid(path, format!("`soft`: {e}")))?;
+        let base = config::SceneBase::new(&site.scene_path, scene_file, scene, Vec::new())?;
+        let inputs = site_inputs(&site, &base)?;
         Ok(Self {
             path: path.to_path_buf(),
             file,
@@ -61,14 +64,84 @@ impl Calibration {
             obs_runout_m: obs.runout_m,
             obs_volume: obs.volume,
             has_optimiser,
-            base: config::SceneBase {
-                path: site.scene_path.clone(),
-                file: scene_file,
-                scene,
-            },
+            base,
+            inputs,
             site,
         })
     }
+}
+
+/// The scene's input files, then the site file and the observation layers it names.
+fn site_inputs(
+    site: &Site,
+    base: &config::SceneBase,
+) -> Result<Vec<config::InputDigest>, CalibError> {
+    let mut v = base.inputs.clone();
+    let dir = site.path.parent().unwrap_or(Path::new("."));
+    let mut files = vec![("site", site.path.clone())];
+    for (k, f) in [
+        ("site.affected", &site.file.affected),
+        ("site.deposit", &site.file.deposit),
+        ("site.domain", &site.file.domain),
+    ] {
+        if let Some(f) = f {
+            files.push((k, config::abs(dir, f)));
+        }
+    }
+    for (k, f) in files {
+        v.push(config::InputDigest::of(k, &f)?);
+    }
+    Ok(v)
+}
+
+/// Refuses settings whose simulations' records, emulators, chains or Sobol samples would
+/// exceed the memory budget, naming the key that sizes each.
+fn check_memory(
+    path: &Path,
+    file: &CalibFile,
+    n: usize,
+    has_optimiser: bool,
+) -> Result<(), CalibError> {
+    use crate::io::budget::{check, product};
+    let n = n as u64;
+    // An evaluation's record: its values, metrics, phase and reason.
+    let per_eval = 8 * n + 512;
+    let opt = if has_optimiser || file.bayes.is_none() {
+        file.optimiser.max_evaluations as u64
+    } else {
+        0
+    };
+    let fail = |e: crate::io::BudgetError| invalid(path, e.to_string());
+    check(
+        format!("{opt} optimiser evaluations"),
+        product(&[opt, per_eval]),
+        "lower `optimiser.max_evaluations` (or --max-evaluations)",
+    )
+    .map_err(fail)?;
+    let Some(b) = &file.bayes else { return Ok(()) };
+    // Each likelihood term's Gaussian process holds a few n × n matrices of its design.
+    let design = (b.design as u64)
+        .saturating_add(b.active as u64)
+        .saturating_add(opt);
+    check(
+        format!("emulators on {design} design simulations"),
+        product(&[design, design, 8 * 3 * 4]),
+        "lower `bayes.design` and `bayes.active` (a few hundred simulations are plenty for an emulator)",
+    )
+    .map_err(fail)?;
+    check(
+        format!("{} chains of {} MCMC steps", b.chains, b.steps),
+        product(&[b.chains as u64, b.steps as u64, 8 * (n + 2)]),
+        "lower `bayes.chains` or `bayes.steps`",
+    )
+    .map_err(fail)?;
+    check(
+        format!("{} Sobol base samples", b.sobol_samples),
+        product(&[b.sobol_samples as u64, 2 * n + 2, 8 * n.max(1)]),
+        "lower `bayes.sobol_samples`",
+    )
+    .map_err(fail)?;
+    Ok(())
 }
 
 /// The parsed file, and whether it has an `[optimiser]` section (the parsed one always has

@@ -73,7 +73,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::config::ConfigError;
-use crate::io::{FileError, IoError};
+use crate::io::{FileError, IoError, outdir};
 use crate::metrics::MetricError;
 use crate::plot::PlotError;
 use crate::site::SiteError;
@@ -118,6 +118,11 @@ pub enum CalibError {
     /// An evaluation's solver run failed.
     #[error(transparent)]
     Solver(Box<SolverError>),
+    /// An evaluation's run ended at `numerics.max_steps`, unfinished.
+    #[error(
+        "the run stopped at numerics.max_steps = {steps} before its stop rule, so its outcome is unfinished; raise numerics.max_steps or lower numerics.t_end_s"
+    )]
+    Unfinished { steps: u64 },
     /// An evaluation's metrics could not be computed.
     #[error(transparent)]
     Metric(#[from] MetricError),
@@ -161,15 +166,6 @@ pub struct CalibResult {
     pub files: Vec<&'static str>,
 }
 
-/// Files a failed calibration must not leave behind looking current.
-const STALE_FILES: [&str; 5] = [
-    BEST_FILE,
-    REPORT_FILE,
-    RESOLVED_FILE,
-    bayes::POSTERIOR_FILE,
-    bayes::ppc::PPC_FILE,
-];
-
 impl Calibration {
     /// The simulations a calibration will run in all (for a progress bar), with
     /// `max_evaluations` replacing the optimiser's budget.
@@ -199,30 +195,26 @@ pub fn run(
     version: &str,
     progress: &Progress,
 ) -> Result<CalibResult, CalibError> {
-    prepare_out(out)?;
-    let res = run_stages(cal, out, max_evaluations, progress)?;
-    write_outputs(cal, &res, out, version)?;
-    Ok(res)
+    run_with(cal, out, max_evaluations, version, progress, false)
 }
 
-/// Creates `out` and removes the results of an earlier calibration there.
-fn prepare_out(out: &Path) -> Result<(), CalibError> {
-    std::fs::create_dir_all(out).map_err(|e| IoError::Io {
-        path: out.to_path_buf(),
-        action: "create the output directory",
-        source: e,
-    })?;
-    for stale in STALE_FILES {
-        let p = out.join(stale);
-        if p.exists() {
-            std::fs::remove_file(&p).map_err(|e| IoError::Io {
-                path: p.clone(),
-                action: "remove the old result",
-                source: e,
-            })?;
-        }
-    }
-    Ok(())
+/// [`run`], taking over with `force` a folder that holds files granava cannot tell are an
+/// earlier calibration's ([`crate::io::outdir::prepare`]). Every file of an earlier
+/// calibration is removed before the first simulation, and `manifest.json`, listing every
+/// file, is written last.
+pub fn run_with(
+    cal: &Calibration,
+    out: &Path,
+    max_evaluations: Option<usize>,
+    version: &str,
+    progress: &Progress,
+    force: bool,
+) -> Result<CalibResult, CalibError> {
+    let prep = outdir::prepare(out, outdir::CALIBRATE, force, &[])?;
+    let res = run_stages(cal, out, max_evaluations, progress)?;
+    write_outputs(cal, &res, out, version)?;
+    prep.write_manifest(version)?;
+    Ok(res)
 }
 
 /// Files every calibration writes, and those the Bayesian stage adds.

@@ -159,6 +159,8 @@ pub struct Calibration {
     pub has_optimiser: bool,
     /// The site's scene, read once: each evaluation is a variant of it.
     pub base: config::SceneBase,
+    /// The contents of every input file: the scene's, the site file and its observations.
+    pub inputs: Vec<config::InputDigest>,
 }
 
 /// The dotted overrides that make the scene variant of parameter values `x`.
@@ -185,6 +187,11 @@ impl Calibration {
             return Err(CalibError::GridChanged);
         }
         let out = solver::run(&scene, &RunOptions::default(), &mut ())?;
+        if out.stop_reason == solver::StopReason::MaxSteps {
+            return Err(CalibError::Unfinished {
+                steps: scene.numerics.max_steps,
+            });
+        }
         let field = match self.site.affected_by.field {
             AffectedField::PeakPressureKpa => &out.peak_pressure_kpa,
             AffectedField::PeakDepthM => &out.peak_depth,

@@ -24,8 +24,11 @@ pub const RESOLVED_FILE: &str = "calibration.resolved.toml";
 /// identifies a calibration: `granava hazard` reuses a posterior only when the resolved
 /// calibration beside it is this text.
 pub fn resolved_toml(cal: &Calibration, version: &str) -> String {
+    // The input files' contents are part of the identity: a posterior made on another DEM or
+    // other observations under the same names is stale.
     format!(
-        "# {version}\n# resolved calibration: every default filled in, paths absolute\n{}",
+        "# {version}\n# resolved calibration: every default filled in, paths absolute\n{}{}",
+        config::digest_lines(&cal.inputs),
         cal.to_toml()
     )
 }

@@ -12,12 +12,17 @@ use clap::{Args, Parser, Subcommand};
     about = "Granular dense-snow avalanche simulation, calibration and hazard maps"
 )]
 pub struct Cli {
-    /// Worker threads (default: all cores). Results do not depend on it.
+    /// Worker threads (default: all cores; at most 4 per core). Results do not depend on it.
     #[arg(long, global = true)]
     pub threads: Option<usize>,
     /// No progress bar.
     #[arg(long, short, global = true)]
     pub quiet: bool,
+    /// Replace files in --out that granava cannot tell are its own: another command's
+    /// results, or files with the names this command writes but no earlier result of it.
+    /// Without it such a folder is refused; files with other names are never touched.
+    #[arg(long, global = true)]
+    pub force: bool,
     #[command(subcommand)]
     pub cmd: Cmd,
 }

@@ -18,6 +18,7 @@ pub(super) fn ensure_posterior(
     csv: &Path,
     is_shard: bool,
     quiet: bool,
+    force: bool,
 ) -> Result<()> {
     use crate::calibrate::{self, Calibration};
     let cal = Calibration::load(calib)?;
@@ -78,6 +79,7 @@ pub(super) fn ensure_posterior(
             max_evaluations: None,
         },
         quiet,
+        force,
     )?;
     if !csv.is_file() {
         bail!(
@@ -89,9 +91,10 @@ pub(super) fn ensure_posterior(
     Ok(())
 }
 
-pub(super) fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
+pub(super) fn cmd_calibrate(a: CalibrateArgs, quiet: bool, force: bool) -> Result<()> {
     use crate::calibrate::{self, Calibration, Evaluation};
     let cal = Calibration::load(&a.calib)?;
+    super::warn_all(&cal.base.warnings);
     let pb = if quiet {
         ProgressBar::hidden()
     } else {
@@ -108,7 +111,14 @@ pub(super) fn cmd_calibrate(a: CalibrateArgs, quiet: bool) -> Result<()> {
             e.phase, e.objective
         ));
     };
-    let res = calibrate::run(&cal, &a.out, a.max_evaluations, VERSION_LINE, &progress);
+    let res = calibrate::run_with(
+        &cal,
+        &a.out,
+        a.max_evaluations,
+        VERSION_LINE,
+        &progress,
+        force,
+    );
     pb.finish_and_clear();
     print_calibration(&a, &cal, &res?);
     Ok(())

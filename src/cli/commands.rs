@@ -6,16 +6,18 @@ use std::io::Write as _;
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::write::run_and_write;
-use super::{FormatArg, ObserveArgs, ResolutionArgs, RunArgs, VerifyArgs, progress};
+use super::write::{WriteOptions, run_and_write};
+use super::{FormatArg, ObserveArgs, ResolutionArgs, RunArgs, VerifyArgs, progress, warn_all};
+use crate::VERSION_LINE;
 use crate::config;
+use crate::io::outdir;
 use crate::io::{self, RasterFormat};
 use crate::plot;
 use crate::resolution;
 use crate::site;
 use crate::verify::suite;
 
-pub(super) fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
+pub(super) fn cmd_run(a: RunArgs, quiet: bool, force: bool) -> Result<()> {
     let overrides = a
         .set
         .iter()
@@ -28,11 +30,20 @@ pub(super) fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
             FormatArg::Ascii => RasterFormat::Ascii,
         };
     }
-    let scene = sf.resolve(&a.scene)?;
+    let (scene, warnings) = sf.resolve_with_warnings(&a.scene)?;
+    warn_all(&warnings);
+    let inputs = sf.input_digests()?;
+    let opts = WriteOptions {
+        profile: a.profile,
+        quiet,
+        force,
+        inputs: &inputs,
+        warnings: &warnings,
+    };
     // On a worker of the pool, so that the solver's parallel passes split their rows between
     // this thread and the others (from outside the pool each pass would be injected and this
     // thread would sleep until it completes).
-    let summary = rayon::scope(|_| run_and_write(&sf, &scene, &a.out, a.profile, quiet))?;
+    let summary = rayon::scope(|_| run_and_write(&sf, &scene, &a.out, &opts))?;
     // Printing must not panic when the reader has gone (e.g. `| head`).
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
@@ -54,9 +65,8 @@ pub(super) fn cmd_run(a: RunArgs, quiet: bool) -> Result<()> {
     Ok(())
 }
 
-pub(super) fn cmd_verify(a: VerifyArgs, quiet: bool) -> Result<()> {
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("creating the output directory {}", a.out.display()))?;
+pub(super) fn cmd_verify(a: VerifyArgs, quiet: bool, force: bool) -> Result<()> {
+    let out = outdir::prepare(&a.out, outdir::VERIFY, force, &[])?;
     let pb = if quiet {
         ProgressBar::hidden()
     } else {
@@ -73,6 +83,7 @@ pub(super) fn cmd_verify(a: VerifyArgs, quiet: bool) -> Result<()> {
     pb.finish_and_clear();
     let rows = rows.context("running the verification suite")?;
     let res = suite::write_outputs(&rows, &a.out, a.quick)?;
+    out.write_manifest(VERSION_LINE)?;
     let mut so = std::io::stdout().lock();
     for r in &res {
         let _ = writeln!(so, "{}", r.line());
@@ -92,14 +103,13 @@ pub(super) fn cmd_verify(a: VerifyArgs, quiet: bool) -> Result<()> {
     Ok(())
 }
 
-pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool) -> Result<()> {
+pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool, force: bool) -> Result<()> {
     let overrides = a
         .set
         .iter()
         .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
         .collect::<Result<Vec<_>>>()?;
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("creating the output directory {}", a.out.display()))?;
+    let out = outdir::prepare(&a.out, outdir::RESOLUTION, force, &[])?;
     let pb = if quiet {
         ProgressBar::hidden()
     } else {
@@ -145,6 +155,7 @@ pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool) -> Result<()> {
         curves: &curves,
     };
     plot::xy_png(&a.out.join("resolution.png"), &spec)?;
+    out.write_manifest(VERSION_LINE)?;
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
         so,
@@ -169,12 +180,13 @@ pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool) -> Result<()> {
     Ok(())
 }
 
-pub(super) fn cmd_observe(a: ObserveArgs, quiet: bool) -> Result<()> {
+pub(super) fn cmd_observe(a: ObserveArgs, quiet: bool, force: bool) -> Result<()> {
     let overrides = a
         .set
         .iter()
         .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
         .collect::<Result<Vec<_>>>()?;
+    let out = outdir::prepare(&a.out, outdir::OBSERVE, force, &[])?;
     let req = site::TwinRequest {
         scene: &a.scene,
         out: &a.out,
@@ -189,6 +201,7 @@ pub(super) fn cmd_observe(a: ObserveArgs, quiet: bool) -> Result<()> {
         pb.finish_and_clear();
     }
     let r = result?;
+    out.write_manifest(VERSION_LINE)?;
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
         so,

@@ -8,9 +8,12 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use super::CoverageArgs;
 use crate::coverage::{self, Status, Study};
+use crate::io::outdir;
 
-pub(super) fn cmd_coverage(a: CoverageArgs, quiet: bool) -> Result<()> {
+pub(super) fn cmd_coverage(a: CoverageArgs, quiet: bool, force: bool) -> Result<()> {
     let study = Study::load(&a.coverage)?;
+    // The replicates/ folder is what resumes: only the top-level results are cleared.
+    let out = outdir::prepare(&a.out, outdir::COVERAGE, force, &[])?;
     let n = study.replicates(a.replicates);
     let pb = if quiet {
         ProgressBar::hidden()
@@ -33,6 +36,7 @@ pub(super) fn cmd_coverage(a: CoverageArgs, quiet: bool) -> Result<()> {
     });
     pb.finish_and_clear();
     let res = res?;
+    out.write_manifest(crate::VERSION_LINE)?;
     let ok = res
         .records
         .iter()

@@ -9,16 +9,17 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::calibrate::ensure_posterior;
-use super::{HazardArgs, MergeArgs, parse_shard};
+use super::{HazardArgs, MergeArgs, parse_shard, warn_all};
 use crate::hazard::{Ensemble, accum, maps, merge, run};
-use crate::io;
+use crate::io::{self, outdir};
 
-pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
+pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool, force: bool) -> Result<()> {
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
     if let Some((calib, csv)) = crate::hazard::posterior_source(&a.ensemble)? {
-        ensure_posterior(&calib, &csv, shard.is_some(), quiet)?;
+        ensure_posterior(&calib, &csv, shard.is_some(), quiet, force)?;
     }
     let ens = Ensemble::load(&a.ensemble, a.members)?;
+    warn_all(&ens.base.warnings);
     warn(&ens, ens.members());
     if let Some((_, n)) = shard
         && n > ens.members()
@@ -28,6 +29,7 @@ pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
             ens.members()
         );
     }
+    let prep = prepare_out(&a, shard, force)?;
     let res = run_members(&ens, &a, shard, quiet)?;
     if res.stopped {
         bail!(
@@ -38,10 +40,49 @@ pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool) -> Result<()> {
             res.checkpoint.display()
         );
     }
-    match shard {
-        Some((k, n)) => write_shard(&ens, &a, &res, (k, n)),
-        None => write_whole(&ens, &a, &res),
+    match (shard, prep) {
+        (Some((k, n)), _) => write_shard(&ens, &a, &res, (k, n)),
+        (None, Some(prep)) => write_whole(&ens, &a, &res, &prep),
+        (None, None) => unreachable!("a whole ensemble always prepares its folder"),
     }
+}
+
+/// Clears the output folder before the members run. A whole ensemble takes the folder over
+/// ([`outdir::prepare`]; `--resume` keeps its checkpoint). A shard shares the folder with the
+/// other shards, so it removes only its own part and checkpoint (keeping them with
+/// `--resume`), and returns None. With `--resume` and nothing to resume from, says so.
+fn prepare_out(
+    a: &HazardArgs,
+    shard: Option<(usize, usize)>,
+    force: bool,
+) -> Result<Option<outdir::Prepared>> {
+    let ckpt = run::checkpoint_name(shard);
+    if a.resume {
+        let part = shard.map(|(k, n)| run::part_name(k, n));
+        let found = a.out.join(&ckpt).is_file() || part.is_some_and(|p| a.out.join(p).is_file());
+        if !found {
+            warn_all(&[format!(
+                "--resume: there is no checkpoint {} in {} to resume from; running every member from the start",
+                ckpt,
+                a.out.display()
+            )]);
+        }
+    }
+    let Some((k, n)) = shard else {
+        let keep = if a.resume { vec![ckpt] } else { vec![] };
+        return Ok(Some(outdir::prepare(&a.out, outdir::HAZARD, force, &keep)?));
+    };
+    if !a.resume {
+        for name in [run::part_name(k, n), ckpt] {
+            let p = a.out.join(name);
+            match std::fs::remove_file(&p) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(e).with_context(|| format!("removing {}", p.display())),
+            }
+        }
+    }
+    Ok(None)
 }
 
 /// Runs the members of `shard` (all without one) with a progress bar that counts failures.
@@ -112,8 +153,13 @@ fn write_shard(
     Ok(())
 }
 
-/// The whole ensemble: the maps, members.csv and the report.
-fn write_whole(ens: &Ensemble, a: &HazardArgs, res: &run::RunResult) -> Result<()> {
+/// The whole ensemble: the maps, members.csv and the report, then `manifest.json`.
+fn write_whole(
+    ens: &Ensemble,
+    a: &HazardArgs,
+    res: &run::RunResult,
+    prep: &outdir::Prepared,
+) -> Result<()> {
     let acc = &res.accum;
     let (n_ok, n_failed) = (acc.n_ok(), acc.n_failed());
     let info = maps::RunInfo {
@@ -133,6 +179,7 @@ fn write_whole(ens: &Ensemble, a: &HazardArgs, res: &run::RunResult) -> Result<(
     }
     let w = maps::write_outputs(ens, acc, &a.out, &info)?;
     remove_checkpoint(&res.checkpoint)?;
+    prep.write_manifest(crate::VERSION_LINE)?;
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
         so,
@@ -147,9 +194,22 @@ fn write_whole(ens: &Ensemble, a: &HazardArgs, res: &run::RunResult) -> Result<(
     Ok(())
 }
 
-pub(super) fn cmd_merge(a: MergeArgs) -> Result<()> {
+pub(super) fn cmd_merge(a: MergeArgs, force: bool) -> Result<()> {
     let (ens, acc) = merge::merge_parts(&a.parts)?;
     warn(&ens, acc.rows.len());
+    // The parts may lie in the output folder: they are the input and stay.
+    let out_abs = std::path::absolute(&a.out).unwrap_or(a.out.clone());
+    let keep: Vec<String> = a
+        .parts
+        .iter()
+        .filter(|p| {
+            p.parent()
+                .and_then(|d| std::path::absolute(d).ok())
+                .is_some_and(|d| d == out_abs)
+        })
+        .filter_map(|p| p.file_name().and_then(|n| n.to_str()).map(str::to_string))
+        .collect();
+    let prep = outdir::prepare(&a.out, outdir::HAZARD, force, &keep)?;
     let info = maps::RunInfo {
         parts: a.parts.len(),
         threads: rayon::current_num_threads(),
@@ -163,6 +223,7 @@ pub(super) fn cmd_merge(a: MergeArgs) -> Result<()> {
         );
     }
     let w = maps::write_outputs(&ens, &acc, &a.out, &info)?;
+    prep.write_manifest(crate::VERSION_LINE)?;
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
         so,

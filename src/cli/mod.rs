@@ -2,6 +2,8 @@
 //! subcommands (`commands`, `hazard`, `calibrate`), and the writers of a run's results
 //! (`write`). Errors are anyhow here only.
 
+use std::io::Write as _;
+
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -19,12 +21,16 @@ pub use args::{
     CalibrateArgs, Cli, Cmd, CoverageArgs, FormatArg, HazardArgs, MergeArgs, ObserveArgs,
     ResolutionArgs, RunArgs, VerifyArgs, parse_shard,
 };
-pub use write::{Summary, run_and_write};
+pub use write::{Summary, WriteOptions, run_and_write};
 
 use calibrate::cmd_calibrate;
 use commands::{cmd_observe, cmd_resolution, cmd_run, cmd_verify};
 use coverage::cmd_coverage;
 use hazard::{cmd_hazard, cmd_merge};
+
+/// The most worker threads `--threads` may ask for, per core: more only adds contention,
+/// and a huge count exhausts the system creating them.
+pub const MAX_THREADS_PER_CORE: usize = 4;
 
 /// Runs the subcommand `cli` names.
 pub fn main_with(cli: Cli) -> Result<()> {
@@ -32,20 +38,36 @@ pub fn main_with(cli: Cli) -> Result<()> {
         if n == 0 {
             bail!("--threads must be at least 1");
         }
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        let max = MAX_THREADS_PER_CORE * cores;
+        if n > max {
+            bail!(
+                "--threads {n}: at most {MAX_THREADS_PER_CORE} per core, {max} on this machine's {cores} cores; leave it out to use one per core"
+            );
+        }
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build_global()
             .context("setting up the thread pool")?;
     }
+    let (q, f) = (cli.quiet, cli.force);
     match cli.cmd {
-        Cmd::Run(a) => cmd_run(a, cli.quiet),
-        Cmd::Verify(a) => cmd_verify(a, cli.quiet),
-        Cmd::Resolution(a) => cmd_resolution(a, cli.quiet),
-        Cmd::Observe(a) => cmd_observe(a, cli.quiet),
-        Cmd::Calibrate(a) => cmd_calibrate(a, cli.quiet),
-        Cmd::Coverage(a) => cmd_coverage(a, cli.quiet),
-        Cmd::Hazard(a) => cmd_hazard(a, cli.quiet),
-        Cmd::Merge(a) => cmd_merge(a),
+        Cmd::Run(a) => cmd_run(a, q, f),
+        Cmd::Verify(a) => cmd_verify(a, q, f),
+        Cmd::Resolution(a) => cmd_resolution(a, q, f),
+        Cmd::Observe(a) => cmd_observe(a, q, f),
+        Cmd::Calibrate(a) => cmd_calibrate(a, q, f),
+        Cmd::Coverage(a) => cmd_coverage(a, q, f),
+        Cmd::Hazard(a) => cmd_hazard(a, q, f),
+        Cmd::Merge(a) => cmd_merge(a, f),
+    }
+}
+
+/// Warnings on stderr, shown even with --quiet.
+fn warn_all(warnings: &[String]) {
+    let mut se = std::io::stderr().lock();
+    for w in warnings {
+        let _ = writeln!(se, "warning: {w}");
     }
 }
 

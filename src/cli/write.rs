@@ -9,8 +9,8 @@ use serde::Serialize;
 
 use super::progress;
 use crate::VERSION_LINE;
-use crate::config::SceneFile;
-use crate::io;
+use crate::config::{self, InputDigest, SceneFile};
+use crate::io::{self, FileEntry, Prepared, outdir};
 use crate::measure;
 use crate::plot::{self, MapLayer, MapSpec, Overlay, Series};
 use crate::scene::Scene;
@@ -49,6 +49,23 @@ pub struct Summary {
     /// With `--profile`: seconds per part of the solver's loop.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub profile: Option<solver::Profile>,
+    /// What the scene was accepted with but probably not meant (also shown on stderr).
+    pub warnings: Vec<String>,
+    /// Every other file of the run in the folder, with its size and BLAKE3: `summary.json`
+    /// is written last, so its presence means these are complete.
+    pub files: Vec<FileEntry>,
+}
+
+/// How [`run_and_write`] runs and writes.
+pub struct WriteOptions<'a> {
+    /// Time each part of the solver's loop (`--profile`).
+    pub profile: bool,
+    pub quiet: bool,
+    /// Take over a folder granava cannot tell is a run's (`--force`).
+    pub force: bool,
+    /// The contents of the scene's input files, for `scene.resolved.toml`.
+    pub inputs: &'a [InputDigest],
+    pub warnings: &'a [String],
 }
 
 impl Summary {
@@ -59,25 +76,28 @@ impl Summary {
             StopReason::Deposited => "stopped (everything at rest)",
             StopReason::TEnd => "reached t_end",
             StopReason::LeftDomain => "all material left the domain",
+            StopReason::MaxSteps => {
+                "STOPPED EARLY at numerics.max_steps (the results are those of an unfinished run)"
+            }
         }
     }
 }
 
-/// Runs a resolved scene and writes every result into `out`. `summary.json` is written last,
-/// so its presence means the directory is complete.
+/// Runs a resolved scene and writes every result into `out`, after removing an earlier run's
+/// files there ([`outdir::prepare`]). `summary.json` is written last and lists every other
+/// file, so its presence means the directory is complete.
 pub fn run_and_write(
     sf: &SceneFile,
     scene: &Scene,
     out: &Path,
-    profile: bool,
-    quiet: bool,
+    w: &WriteOptions,
 ) -> Result<Summary> {
-    let summary_path = prepare_out(sf, out)?;
+    let (prep, summary_path) = prepare_out(sf, out, w)?;
     let opts = RunOptions {
         snapshot_times_s: sf.output.snapshots.clone(),
-        profile,
+        profile: w.profile,
     };
-    let mut prog = progress(quiet);
+    let mut prog = progress(w.quiet);
     let t0 = Instant::now();
     let result = solver::run(scene, &opts, &mut prog);
     let wall = t0.elapsed().as_secs_f64();
@@ -88,7 +108,8 @@ pub fn run_and_write(
         .with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
     write_rasters(sf, scene, &outcome, out)?;
     write_series(&out.join("timeseries.csv"), &outcome.series)?;
-    let summary = summarise(sf, scene, &outcome, wall);
+    let mut summary = summarise(sf, scene, &outcome, wall);
+    summary.warnings = w.warnings.to_vec();
     write_pictures(
         scene,
         &outcome,
@@ -96,28 +117,25 @@ pub fn run_and_write(
         summary.pressure_threshold_kpa,
         sf.name.as_deref().unwrap_or("granava run"),
     )?;
+    summary.files = prep.produced()?;
     let json = serde_json::to_string_pretty(&summary).context("serialising the summary")?;
     io::write_bytes_atomic(&summary_path, json.as_bytes())?;
     Ok(summary)
 }
 
-/// Creates `out`, removes an old `summary.json` (the mark of a complete directory) and writes
-/// `scene.resolved.toml`; returns the path of `summary.json`.
-fn prepare_out(sf: &SceneFile, out: &Path) -> Result<PathBuf> {
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("creating the output directory {}", out.display()))?;
-    let summary_path = out.join("summary.json");
-    if summary_path.exists() {
-        std::fs::remove_file(&summary_path)
-            .with_context(|| format!("removing the old {}", summary_path.display()))?;
-    }
+/// Takes over `out` for a run (removing an earlier run's files: snapshots and rasters of
+/// another format too) and writes `scene.resolved.toml` with the digests of the input files;
+/// returns the prepared folder and the path of `summary.json`.
+fn prepare_out(sf: &SceneFile, out: &Path, w: &WriteOptions) -> Result<(Prepared, PathBuf)> {
+    let prep = outdir::prepare(out, outdir::RUN, w.force, &[])?;
     let resolved = format!(
-        "# {VERSION_LINE}\n# resolved scene: every default filled in; re-run with `granava run {} --out DIR`\n{}",
+        "# {VERSION_LINE}\n# resolved scene: every default filled in; re-run with `granava run {} --out DIR`\n{}{}",
         out.join("scene.resolved.toml").display(),
+        config::digest_lines(w.inputs),
         sf.to_toml()
     );
     io::write_bytes_atomic(&out.join("scene.resolved.toml"), resolved.as_bytes())?;
-    Ok(summary_path)
+    Ok((prep, out.join(outdir::RUN.marker)))
 }
 
 /// The peak, final and arrival rasters and the snapshots, NaN outside the DEM.
@@ -193,6 +211,8 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         pressure_threshold_kpa: thr,
         threads: rayon::current_num_threads(),
         profile: outcome.profile.clone(),
+        warnings: Vec::new(),
+        files: Vec::new(),
     }
 }
 

@@ -143,6 +143,10 @@ impl GridHeader {
     pub fn cells(&self) -> usize {
         self.ncols * self.nrows
     }
+    /// [`GridHeader::cells`], None when it overflows (a corrupt header).
+    pub fn cells_checked(&self) -> Option<usize> {
+        self.ncols.checked_mul(self.nrows)
+    }
 }
 
 /// What the accumulators are laid out for.
@@ -292,6 +296,10 @@ pub struct PartHeader {
     pub n_failed: u64,
     pub param_names: Vec<String>,
     pub rows: Vec<MemberRow>,
+    /// The contents of the ensemble's input files when the part was written (to name the
+    /// file that changed when the configuration hash differs).
+    #[serde(default)]
+    pub inputs: Vec<crate::config::InputDigest>,
 }
 
 /// A partial file read back.
@@ -390,6 +398,26 @@ pub enum PartError {
     MemberTwice(usize),
     #[error("member counts disagree with the member rows (corrupt file)")]
     CountsDisagree,
+    #[error(
+        "its layout ({cells} cells, {maps} exceedance maps) needs {need} payload bytes, but the payload has {have} (corrupt file)"
+    )]
+    LayoutTooLarge {
+        cells: usize,
+        maps: usize,
+        need: u128,
+        have: usize,
+    },
+    #[error("{0}")]
+    Budget(String),
+    #[error(
+        "{what} count {count} at cell {cell} is above the part's {n_ok} successful members (corrupt or hand-edited file); rerun its shard"
+    )]
+    CountAboveMembers {
+        what: String,
+        cell: usize,
+        count: u64,
+        n_ok: u64,
+    },
 }
 
 /// Reads and checks a partial file: magic, version, lengths (truncation), checksum, layout.
@@ -461,6 +489,39 @@ pub fn decode(bytes: &[u8]) -> Result<Part, PartError> {
         return Err(PartError::TileSize(header.tile));
     }
     let layout = header.layout.clone();
+    // The header's layout sizes the accumulators: its exceedance counts alone must fit the
+    // payload, or a few bytes of header could ask for any amount of memory.
+    let cells = layout.grid.cells_checked();
+    let need = cells.map(|c| c as u128 * layout.thresholds.len() as u128 * 4);
+    if cells.is_none_or(|c| c == 0)
+        || need.is_none_or(|n| n > payload.len() as u128)
+        || layout
+            .hists
+            .iter()
+            .any(|(_, b)| b.bins == 0 || b.bins > 10_000)
+    {
+        return Err(PartError::LayoutTooLarge {
+            cells: cells.unwrap_or(usize::MAX),
+            maps: layout.thresholds.len(),
+            need: need.unwrap_or(u128::MAX),
+            have: payload.len(),
+        });
+    }
+    // Histogram tiles are indexed per 16 × 16 cells even where none is stored.
+    let index_bytes = crate::io::budget::product(&[
+        cells.unwrap_or(0) as u64 / (TILE * TILE) as u64 + 1,
+        layout.hists.len() as u64,
+        std::mem::size_of::<Option<Vec<u32>>>() as u64,
+    ]);
+    crate::io::budget::check(
+        format!(
+            "the histogram index of a partial file's {} cells",
+            cells.unwrap_or(0)
+        ),
+        index_bytes,
+        "this is a corrupt file unless its grid really is that large",
+    )
+    .map_err(|e| PartError::Budget(e.to_string()))?;
     let mut acc = Accum::new(layout.clone());
     let mut p = Cursor { b: payload, at: 0 };
     for e in acc.exceed.iter_mut() {
@@ -504,7 +565,42 @@ pub fn decode(bytes: &[u8]) -> Result<Part, PartError> {
     if acc.n_ok() != header.n_ok || acc.n_failed() != header.n_failed {
         return Err(PartError::CountsDisagree);
     }
+    check_counts(&acc)?;
     Ok(Part { header, accum: acc })
+}
+
+/// Checks that no cell counts more members than succeeded: an exceedance count, or the sum
+/// of a cell's histogram bins, above `n_ok` would make a probability above 1.
+fn check_counts(acc: &Accum) -> Result<(), PartError> {
+    let n_ok = acc.n_ok();
+    for (t, e) in acc.exceed.iter().enumerate() {
+        if let Some((cell, &c)) = e.iter().enumerate().find(|(_, c)| **c as u64 > n_ok) {
+            let (f, v) = acc.layout.thresholds[t];
+            return Err(PartError::CountAboveMembers {
+                what: format!("exceedance ({} > {v})", f.name()),
+                cell,
+                count: c as u64,
+                n_ok,
+            });
+        }
+    }
+    let g = acc.layout.grid;
+    for (h, (f, _)) in acc.layout.hists.iter().enumerate() {
+        for c in 0..g.cells() {
+            if let Some(bins) = acc.cell_hist(h, c) {
+                let sum: u64 = bins.iter().map(|b| *b as u64).sum();
+                if sum > n_ok {
+                    return Err(PartError::CountAboveMembers {
+                        what: format!("histogram ({})", f.name()),
+                        cell: c,
+                        count: sum,
+                        n_ok,
+                    });
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Writes index sets as ranges: "3, 7–9, 12".
@@ -546,6 +642,23 @@ mod tests {
         }
     }
 
+    fn row(member: usize) -> MemberRow {
+        MemberRow {
+            member,
+            status: "ok".into(),
+            reason: String::new(),
+            params: vec![],
+            posterior_row: None,
+            runout_m: None,
+            released_m3: None,
+            final_volume_m3: None,
+            deposited_m3: None,
+            max_speed_m_s: None,
+            max_depth_m: None,
+            wall_s: 0.0,
+        }
+    }
+
     #[test]
     fn bins_cover_the_range_and_percentiles_stay_in_their_bin() {
         let b = Field::PeakDepthM.bins();
@@ -567,11 +680,11 @@ mod tests {
     #[test]
     fn encode_decode_round_trip_and_detect_damage() {
         let mut a = Accum::new(layout());
-        a.exceed[0][5] = 7;
-        a.hist[0][3] = Some(vec![
-            2;
-            TILE * TILE * Field::PeakDepthM.bins().bins as usize
-        ]);
+        a.rows.insert(0, row(0));
+        a.exceed[0][5] = 1;
+        let mut tile = vec![0; TILE * TILE * Field::PeakDepthM.bins().bins as usize];
+        tile[0] = 1;
+        a.hist[0][3] = Some(tile);
         let h = PartHeader {
             granava_version: "x".into(),
             config_hash: "0".into(),
@@ -586,6 +699,7 @@ mod tests {
             n_failed: 0,
             param_names: vec![],
             rows: vec![],
+            inputs: vec![],
         };
         let bytes = encode(h, &a);
         let p = decode(&bytes).unwrap();
@@ -600,6 +714,12 @@ mod tests {
         let mut bad = bytes.clone();
         bad[40] ^= 1;
         assert!(decode(&bad).is_err());
+        // A count above the members (with a valid checksum) is refused: a probability > 1.
+        let mut over = a.clone();
+        over.exceed[0][5] = 2;
+        let h = decode(&bytes).unwrap().header;
+        let e = decode(&encode(h, &over)).unwrap_err().to_string();
+        assert!(e.contains("above the part's 1 successful members"), "{e}");
         assert_eq!(ranges_text(&[1, 2, 3, 7, 9, 10]), "1–3, 7, 9–10");
     }
 

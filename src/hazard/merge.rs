@@ -76,6 +76,15 @@ fn check_together(p0: &Path, h0: &PartHeader, p: &Path, h: &PartHeader) -> Resul
             grid_text(&h.layout.grid),
         ));
     }
+    if h.config_hash != h0.config_hash
+        && let Some(c) = crate::config::changed_input(&h0.inputs, &h.inputs)
+    {
+        return Err(err(format!(
+            "{} and {} do not belong together: between them {c}; rerun the shards on the same files",
+            p.display(),
+            p0.display()
+        )));
+    }
     if h.config_hash != h0.config_hash || h.members != h0.members {
         let config = |h: &PartHeader| {
             format!(
@@ -157,6 +166,14 @@ fn load_ensemble(p0: &Path, h0: &PartHeader) -> Result<Ensemble, HazardError> {
         ))
     })?;
     let want = format!("{:016x}", ens.hash);
+    if want != h0.config_hash
+        && let Some(c) = crate::config::changed_input(&h0.inputs, &ens.inputs)
+    {
+        return Err(err(format!(
+            "{}: since the parts were written, {c}; restore the file or rerun the shards",
+            p0.display()
+        )));
+    }
     if want != h0.config_hash {
         return Err(err(format!(
             "{}: the ensemble file {} has changed since the parts were written (config hash {} in the parts, {want} now); restore it or rerun the shards",

@@ -76,7 +76,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{self, ConfigError, SceneBase, abs};
+use crate::config::{self, ConfigError, InputDigest, SceneBase, abs};
 use crate::io::{self, FileError, RasterFormat};
 use crate::sampling::{
     Design, DesignError, Dist, SOBOL_MAX_DIMS, SOBOL_MAX_POINTS, check_sobol, design_point,
@@ -295,8 +295,8 @@ pub struct Posterior {
     pub rows: Vec<Vec<f64>>,
     /// The `chain` of each row (all 0 without a `chain` column).
     pub chain: Vec<u64>,
-    /// FNV-1a hash of the file's bytes.
-    pub hash: u64,
+    /// BLAKE3 of the file's bytes, hex.
+    pub blake3: String,
 }
 
 /// A checked ensemble: the file with absolute paths, the base scene resolved, every name checked.
@@ -320,6 +320,8 @@ pub struct Ensemble {
     pub param_names: Vec<String>,
     /// Hash of everything that determines the members' counts (see [`Ensemble::canonical`]).
     pub hash: u64,
+    /// The contents of every input file: the scene's, then the posterior.
+    pub inputs: Vec<InputDigest>,
 }
 
 /// FNV-1a, 64 bits: a stable hash of bytes (identity of configurations, not security).
@@ -567,6 +569,47 @@ fn check_design(path: &Path, file: &EnsembleFile, posterior: bool) -> Result<(),
     })
 }
 
+/// Estimated bytes a member keeps until the end (its row: status, reason, values, results).
+const MEMBER_ROW_BYTES: u64 = 256;
+
+/// Refuses an ensemble whose member rows, accumulators and concurrent simulations exceed the
+/// memory budget, before any of them is allocated.
+fn check_memory(
+    path: &Path,
+    file: &EnsembleFile,
+    base: &SceneBase,
+    posterior: bool,
+) -> Result<(), HazardError> {
+    use crate::io::budget::{SOLVER_BYTES_PER_CELL, check, product};
+    let g = &base.scene.dem.geom;
+    let cells = g.len() as u64;
+    let dims = (file.inputs.len() + posterior as usize) as u64;
+    let rows = product(&[file.members as u64, MEMBER_ROW_BYTES + 8 * dims]);
+    let thresholds: u64 = file.thresholds.iter().map(|t| t.values.len() as u64).sum();
+    let bins: u64 = file
+        .percentiles
+        .iter()
+        .filter_map(|p| Field::parse(&p.field).ok())
+        .map(|f| f.bins().bins as u64)
+        .sum();
+    // Histograms fill only where the flow went, but may fill everywhere.
+    let counters = product(&[cells, 4 * (thresholds + bins)]);
+    let threads = rayon::current_num_threads() as u64;
+    let sims = product(&[cells, SOLVER_BYTES_PER_CELL, threads]);
+    let total = [rows, counters, sims]
+        .into_iter()
+        .try_fold(0u64, |a, b| b.and_then(|b| a.checked_add(b)));
+    check(
+        format!(
+            "an ensemble of {} members on {} × {} cells ({threads} simulations at a time, {} maps)",
+            file.members, g.ncols, g.nrows, thresholds + bins
+        ),
+        total,
+        "lower `members` (or --members), run it in shards (--shard K/N), use fewer --threads, or coarsen the scene's grid",
+    )
+    .map_err(|e| FileError::invalid(path, e.to_string()).into())
+}
+
 /// Loads the site file `s`, whose scene must be on the ensemble scene's grid.
 fn load_site(path: &Path, s: &Path, scene: &Scene) -> Result<Site, HazardError> {
     let site = Site::load(s)
@@ -610,6 +653,15 @@ impl Ensemble {
             Some(s) => Some(load_site(path, s, &base.scene)?),
         };
         let conditioning = posterior::conditioning(path, &file)?;
+        check_memory(path, &file, &base, posterior.is_some())?;
+        let mut inputs = base.inputs.clone();
+        if let Some(p) = &posterior {
+            inputs.push(InputDigest {
+                key: "posterior.csv".into(),
+                path: p.path.clone(),
+                blake3: p.blake3.clone(),
+            });
+        }
         let mut ens = Ensemble {
             path: path.to_path_buf(),
             file,
@@ -622,6 +674,7 @@ impl Ensemble {
             percentiles,
             param_names: names,
             hash: 0,
+            inputs,
         };
         ens.hash = fnv1a64(ens.canonical().as_bytes());
         Ok(ens)
@@ -644,13 +697,11 @@ impl Ensemble {
             s += &format!("input {} = {:?}\n", i.name, i.dist);
         }
         if let Some(p) = &self.posterior {
-            s += &format!(
-                "posterior {} {:016x} {}\n",
-                p.path.display(),
-                p.hash,
-                p.names.join(",")
-            );
+            s += &format!("posterior {} {}\n", p.path.display(), p.names.join(","));
         }
+        // The contents of the DEM, polygons, lines and posterior: the same names with other
+        // bytes are another ensemble.
+        s += &config::digest_lines(&self.inputs);
         for (fl, v) in &self.thresholds {
             s += &format!("threshold {} > {v:?}\n", fl.name());
         }
@@ -667,9 +718,10 @@ impl Ensemble {
         let body = toml::to_string_pretty(&self.file)
             .unwrap_or_else(|e| format!("# could not serialise the ensemble: {e}\n"));
         format!(
-            "# {}\n# resolved ensemble (paths absolute); config hash {:016x}\n{body}",
+            "# {}\n# resolved ensemble (paths absolute); config hash {:016x}\n{}{body}",
             crate::VERSION_LINE,
-            self.hash
+            self.hash,
+            config::digest_lines(&self.inputs)
         )
     }
 
@@ -821,6 +873,15 @@ pub fn read_posterior(ens: &Path, csv_path: &Path) -> Result<Posterior, HazardEr
             "no parameter column (expected draw,chain,<dotted names...>,log_posterior)".into(),
         ));
     }
+    for (k, (c, n)) in cols.iter().enumerate() {
+        if let Some((c0, _)) = cols[..k].iter().find(|(_, m)| m == n) {
+            return Err(bad(format!(
+                "column `{n}` appears twice in the header (columns {} and {}); a posterior has one column per parameter: remove the copy",
+                c0 + 1,
+                c + 1
+            )));
+        }
+    }
     let chain_col = header.iter().position(|h| h == "chain");
     let mut rows = Vec::new();
     let mut chain = Vec::new();
@@ -866,6 +927,6 @@ pub fn read_posterior(ens: &Path, csv_path: &Path) -> Result<Posterior, HazardEr
         names: cols.into_iter().map(|(_, n)| n).collect(),
         rows,
         chain,
-        hash: fnv1a64(&bytes),
+        blake3: blake3::hash(&bytes).to_hex().to_string(),
     })
 }

@@ -73,6 +73,7 @@ pub fn header(
         n_failed: 0,
         param_names: ens.param_names.clone(),
         rows: Vec::new(),
+        inputs: ens.inputs.clone(),
     }
 }
 
@@ -90,6 +91,11 @@ pub enum MemberError {
     GridChanged,
     #[error(transparent)]
     Solver(#[from] SolverError),
+    /// The run ended at `numerics.max_steps`: its fields are of an unfinished avalanche.
+    #[error(
+        "stopped at numerics.max_steps = {0} before its stop rule (unfinished); raise numerics.max_steps or lower numerics.t_end_s"
+    )]
+    Unfinished(u64),
 }
 
 /// Builds member i's scene: the base scene with the member's values (`SceneBase::variant`:
@@ -116,6 +122,9 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
         || -> Result<(Outcome, Option<f64>), MemberError> {
             let (scene, thr) = member_scene(ens, &params)?;
             let o = solver::run(&scene, &RunOptions::default(), &mut ())?;
+            if o.stop_reason == solver::StopReason::MaxSteps {
+                return Err(MemberError::Unfinished(scene.numerics.max_steps));
+            }
             let mask = measure::affected_mask(&o, thr);
             let runout = measure::runout_m(&scene, &mask);
             Ok((o, runout))
@@ -190,6 +199,9 @@ pub struct RunResult {
     /// True when the run stopped early (the checkpoint holds what was done).
     pub stopped: bool,
     pub checkpoint: PathBuf,
+    /// With `--resume`: true when there was no checkpoint (nor finished part) to resume
+    /// from, so every member ran.
+    pub nothing_to_resume: bool,
 }
 
 /// Runs the members of the request not done yet. `on_start(pending)` is called once,
@@ -216,7 +228,7 @@ pub fn run(
         shard: req.shard,
         path: req.out.join(checkpoint_name(req.shard)),
     };
-    let acc = resumed_accum(req, &ckpt)?;
+    let (acc, found) = resumed_accum(req, &ckpt)?;
     let resumed = acc.rows.len();
     let pending: Vec<usize> = range
         .clone()
@@ -242,6 +254,7 @@ pub fn run(
         wall_s,
         stopped,
         checkpoint: ckpt.path,
+        nothing_to_resume: req.resume && !found,
     })
 }
 
@@ -264,11 +277,11 @@ impl Checkpoint<'_> {
 
 /// The accumulators to start from: empty, or with `--resume` those of the checkpoint (or, for
 /// a shard whose checkpoint is gone, of its finished part), which must be of this
-/// configuration and of these members.
-fn resumed_accum(req: &Request, ckpt: &Checkpoint) -> Result<Accum, HazardError> {
+/// configuration and of these members; and whether there was one.
+fn resumed_accum(req: &Request, ckpt: &Checkpoint) -> Result<(Accum, bool), HazardError> {
     let acc = Accum::new(layout(req.ens));
     if !req.resume {
-        return Ok(acc);
+        return Ok((acc, false));
     }
     let from = if ckpt.path.is_file() {
         Some(ckpt.path.clone())
@@ -277,13 +290,19 @@ fn resumed_accum(req: &Request, ckpt: &Checkpoint) -> Result<Accum, HazardError>
             .map(|(k, n)| req.out.join(part_name(k, n)))
             .filter(|p| p.is_file())
     };
-    let Some(p) = from else { return Ok(acc) };
+    let Some(p) = from else {
+        return Ok((acc, false));
+    };
     let part = accum::read_part(&p)?;
     let h = &part.header;
     let want = format!("{:016x}", req.ens.hash);
     if h.config_hash != want {
+        // Name the input file that changed when that is the difference.
+        let why = crate::config::changed_input(&h.inputs, &req.ens.inputs)
+            .map(|c| format!(": {c}"))
+            .unwrap_or_default();
         return Err(HazardError::Other(format!(
-            "{}: written for a different ensemble configuration (config hash {}, now {want}); run without --resume to start again, or restore the ensemble it was made with",
+            "{}: written for a different ensemble configuration (config hash {}, now {want}){why}; run without --resume to start again, or restore the files it was made with",
             p.display(),
             h.config_hash
         )));
@@ -299,7 +318,7 @@ fn resumed_accum(req: &Request, ckpt: &Checkpoint) -> Result<Accum, HazardError>
             range.end
         )));
     }
-    Ok(part.accum)
+    Ok((part.accum, true))
 }
 
 /// Runs the `pending` members into `acc`, writing a checkpoint every `output.checkpoint_every`

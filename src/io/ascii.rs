@@ -345,6 +345,15 @@ fn read_data(
         return Err(data_err(path, count_msg(found)));
     }
 
+    super::budget::check(
+        format!("an ESRI ASCII grid of {ncols} × {nrows} cells"),
+        (n as u64).checked_mul(8),
+        "crop or resample the DEM",
+    )
+    .map_err(|source| IoError::TooLarge {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let mut data = vec![f64::NAN; n];
     let mut k = 0usize;
     let (mut row, mut col) = (0usize, 0usize); // file order: row 0 = north

@@ -31,7 +31,16 @@ pub fn pam_path(path: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
-fn tiff_err(path: &Path, what: &str, e: impl std::fmt::Display) -> IoError {
+fn tiff_err(path: &Path, what: &str, e: tiff::TiffError) -> IoError {
+    // A read past the end is a truncated file, whatever the decoder was reading then.
+    if let tiff::TiffError::IoError(io) = &e
+        && io.kind() == std::io::ErrorKind::UnexpectedEof
+    {
+        return IoError::Truncated {
+            path: path.to_path_buf(),
+            msg: format!("{what}: the file ends before the data its header points to"),
+        };
+    }
     IoError::Tiff {
         path: path.to_path_buf(),
         msg: format!(
@@ -44,10 +53,11 @@ fn tiff_err(path: &Path, what: &str, e: impl std::fmt::Display) -> IoError {
 /// into a south-up raster; GDAL_NODATA cells and non-finite values become NaN.
 pub fn read_geotiff(path: &Path) -> Result<Raster<f64>, IoError> {
     let (mut dec, (w, h)) = open_dem(path)?;
+    let (ncols, nrows) = (w as usize, h as usize);
+    check_size(path, &mut dec, ncols, nrows)?;
     let tags = read_tags(&mut dec, path)?;
     let geokey = |id: u16| geokey(&tags.keys, id);
     let (sx, sy, x0, y_top) = origin_and_cell(path, &tags, &geokey)?;
-    let (ncols, nrows) = (w as usize, h as usize);
     let north_up = decode_samples(&mut dec, path, ncols, nrows)?;
     let data = south_up_heights(&north_up, ncols, nrows, tags.nodata);
     let crs_wkt = read_crs(path, &geokey, &tags.ascii_params)?;
@@ -57,6 +67,25 @@ pub fn read_geotiff(path: &Path) -> Result<Raster<f64>, IoError> {
 }
 
 type Dec = Decoder<BufReader<File>>;
+
+/// Refuses, before decoding, an image whose pixels (as decoded, and as f64 twice: north-up
+/// and south-up) exceed the memory budget.
+fn check_size(path: &Path, dec: &mut Dec, ncols: usize, nrows: usize) -> Result<(), IoError> {
+    let sample = match dec.colortype() {
+        Ok(ColorType::Gray(bits)) => (bits as u64).div_ceil(8).max(1),
+        _ => 8,
+    };
+    let bytes = super::budget::product(&[ncols as u64, nrows as u64, 16 + sample]);
+    super::budget::check(
+        format!("a GeoTIFF of {ncols} × {nrows} pixels"),
+        bytes,
+        "crop or resample the DEM (e.g. `gdal_translate -srcwin` or `gdalwarp -tr`)",
+    )
+    .map_err(|source| IoError::TooLarge {
+        path: path.to_path_buf(),
+        source,
+    })
+}
 
 fn geo_err(path: &Path, msg: String) -> IoError {
     IoError::Tiff {
@@ -68,8 +97,14 @@ fn geo_err(path: &Path, msg: String) -> IoError {
 /// Opens the TIFF, reads its size and refuses anything but a single band.
 fn open_dem(path: &Path) -> Result<(Dec, (u32, u32)), IoError> {
     let file = File::open(path).map_err(|e| IoError::from_io(path, "open the file", e))?;
+    // The decoder's own limits are the memory budget, so that no header can make it allocate
+    // beyond what `check_size` would allow.
+    let (budget, _) = super::budget::budget();
+    let budget = usize::try_from(budget).unwrap_or(usize::MAX);
     let mut limits = Limits::default();
-    limits.decoding_buffer_size = 1 << 34; // DEMs may be large; memory is the real limit
+    limits.decoding_buffer_size = budget;
+    limits.intermediate_buffer_size = budget;
+    limits.ifd_value_size = budget.min(1 << 30);
     let mut dec = Decoder::new(BufReader::new(file))
         .map_err(|e| tiff_err(path, "not a readable TIFF", e))?
         .with_limits(limits);

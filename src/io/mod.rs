@@ -8,13 +8,17 @@
 //! Rasters in memory are south-up (see [`crate::terrain`]); the readers and writers flip rows.
 
 pub mod ascii;
+pub mod budget;
 pub mod crs;
 pub mod file;
 pub mod geotiff;
+pub mod outdir;
 pub mod vector;
 
+pub use budget::BudgetError;
 pub use crs::{crs_equivalent, epsg_of};
 pub use file::{FileError, parse_toml, read_toml, read_toml_text};
+pub use outdir::{FileEntry, Prepared, input_digest};
 pub use vector::{VectorLayer, read_lines, read_polygons, write_polygons_geojson};
 
 use crate::terrain::Raster;
@@ -104,6 +108,22 @@ pub enum IoError {
     },
     #[error("{}: cannot write raster: {msg}", .path.display())]
     BadRaster { path: PathBuf, msg: String },
+    /// An output folder that cannot be taken over (see [`outdir::prepare`]).
+    #[error("output folder {}: {msg}", .path.display())]
+    OutDir { path: PathBuf, msg: String },
+    /// The file ends before what its own header promises.
+    #[error("{}: truncated file: {msg}; was it copied or exported completely? Copy or export it again", .path.display())]
+    Truncated { path: PathBuf, msg: String },
+    /// A value outside what can be physical, at a place in the file.
+    #[error("{}: {msg}", .path.display())]
+    NotPhysical { path: PathBuf, msg: String },
+    /// The file asks for more memory than the budget ([`budget`]).
+    #[error("{}: {source}", .path.display())]
+    TooLarge {
+        path: PathBuf,
+        #[source]
+        source: BudgetError,
+    },
 }
 
 impl IoError {
@@ -121,7 +141,11 @@ impl IoError {
             | IoError::Json { path, .. }
             | IoError::Geometry { path, .. }
             | IoError::MissingAttribute { path, .. }
-            | IoError::BadRaster { path, .. } => path,
+            | IoError::BadRaster { path, .. }
+            | IoError::OutDir { path, .. }
+            | IoError::Truncated { path, .. }
+            | IoError::NotPhysical { path, .. }
+            | IoError::TooLarge { path, .. } => path,
         }
     }
 
@@ -175,13 +199,36 @@ pub(crate) fn read_sidecar(path: &Path) -> Result<Option<String>, IoError> {
     Ok((!s.is_empty()).then(|| s.to_string()))
 }
 
+/// Largest elevation magnitude a DEM may hold (m): above Everest and below the deepest trench
+/// by a margin, so only a wrong unit, a missing NODATA value or a damaged file exceed it.
+pub const MAX_ABS_ELEVATION_M: f64 = 9000.0;
+
 /// Reads a DEM: `.asc` (ESRI ASCII grid, CRS from a sidecar `.prj`) or `.tif`/`.tiff` (GeoTIFF).
-/// NODATA cells become NaN; a grid that is all NODATA is refused since it cannot be terrain.
+/// NODATA cells become NaN; a grid that is all NODATA is refused since it cannot be terrain,
+/// and so is an elevation beyond ±[`MAX_ABS_ELEVATION_M`] (named by its row and column).
 pub fn read_dem(path: &Path) -> Result<Raster<f64>, IoError> {
     let r = read_raster(path)?;
     if !r.data.iter().any(|v| v.is_finite()) {
         return Err(IoError::AllNoData {
             path: path.to_path_buf(),
+        });
+    }
+    if let Some(c) = r
+        .data
+        .iter()
+        .position(|z| z.is_finite() && z.abs() > MAX_ABS_ELEVATION_M)
+    {
+        let g = &r.geom;
+        let (i, j) = (c % g.ncols, c / g.ncols);
+        // Rows as the file counts them: 1 at the top (north).
+        return Err(IoError::NotPhysical {
+            path: path.to_path_buf(),
+            msg: format!(
+                "elevation {} m at row {}, column {} (counting from 1 at the top left) is not physical (|z| > {MAX_ABS_ELEVATION_M} m); is it a missing NODATA value, or in the wrong unit?",
+                r.data[c],
+                g.nrows - j,
+                i + 1
+            ),
         });
     }
     Ok(r)

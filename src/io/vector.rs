@@ -38,6 +38,13 @@ fn geom_err(path: &Path, msg: String) -> IoError {
 
 fn shp_err(path: &Path, e: shapefile::Error) -> IoError {
     match e {
+        // The reader asks for the bytes its headers promise: a short read is a truncated file.
+        shapefile::Error::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            IoError::Truncated {
+                path: path.to_path_buf(),
+                msg: "the shapefile ends inside a record its header announces".into(),
+            }
+        }
         shapefile::Error::IoError(io) => IoError::from_io(path, "read the shapefile", io),
         e => IoError::Shapefile {
             path: path.to_path_buf(),

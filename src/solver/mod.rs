@@ -47,6 +47,8 @@ pub enum StopReason {
     TEnd,
     /// All material left the domain.
     LeftDomain,
+    /// `numerics.max_steps` steps were taken before any other stop.
+    MaxSteps,
 }
 
 /// A run that could not be completed.

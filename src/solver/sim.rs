@@ -247,6 +247,9 @@ impl<'a> Sim<'a> {
         if self.t >= num.t_end_s - 1e-12 {
             return Some(StopReason::TEnd);
         }
+        if self.steps as u64 >= num.max_steps {
+            return Some(StopReason::MaxSteps);
+        }
         if st.wet.is_none() && !inflow_left {
             return Some(self.empty_reason(area));
         }
