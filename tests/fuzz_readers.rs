@@ -11,24 +11,32 @@
 //! fuzz_readers` for a long one.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::PathBuf;
 use std::sync::Once;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use proptest::prelude::*;
 
 /// The memory budget stated for the readers in this binary.
 const BUDGET_MIB: usize = 256;
 
-/// The system allocator, recording the largest single request.
+/// The system allocator, recording the largest single request of each thread (proptest runs
+/// a test's cases on its thread; the tests of this binary run on several).
 struct Counting;
 
-static LARGEST: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    static LARGEST: Cell<usize> = const { Cell::new(0) };
+}
+
+fn record(size: usize) {
+    // `try_with`: a thread being torn down has no slot any more; nothing to record then.
+    let _ = LARGEST.try_with(|c| c.set(c.get().max(size)));
+}
 
 // SAFETY: every call is forwarded unchanged to `System`; only a counter is updated.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        LARGEST.fetch_max(l.size(), Ordering::Relaxed);
+        record(l.size());
         // SAFETY: the caller's contract for `alloc` is passed on as is.
         unsafe { System.alloc(l) }
     }
@@ -37,12 +45,12 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        LARGEST.fetch_max(l.size(), Ordering::Relaxed);
+        record(l.size());
         // SAFETY: as for `alloc`.
         unsafe { System.alloc_zeroed(l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
-        LARGEST.fetch_max(new, Ordering::Relaxed);
+        record(new);
         // SAFETY: as for `alloc`; `p` and `l` come from this allocator.
         unsafe { System.realloc(p, l, new) }
     }
@@ -56,6 +64,7 @@ static BUDGET: Once = Once::new();
 /// States the budget before any reader runs (every test calls it first, so the environment
 /// is written once, before any thread reads it).
 fn stated_budget() {
+    LARGEST.with(|c| c.set(0));
     BUDGET.call_once(|| {
         // SAFETY: called once, inside `Once`, before any test thread reads the environment
         // (each test waits here before reading a file).
@@ -64,7 +73,7 @@ fn stated_budget() {
 }
 
 fn assert_within_budget() {
-    let largest = LARGEST.load(Ordering::Relaxed);
+    let largest = LARGEST.with(|c| c.replace(0));
     assert!(
         largest <= BUDGET_MIB << 20,
         "an allocation of {largest} bytes exceeds the budget of {BUDGET_MIB} MiB"

@@ -213,7 +213,94 @@ fn shape_name(s: &Shape) -> String {
     format!("{}", s.shapetype())
 }
 
+/// Checks the record structure of a `.shp` (and the length its `.shx` declares) against the
+/// files' sizes before the shapefile reader trusts any count in them: a damaged count would
+/// otherwise make it reserve gigabytes for points the file does not hold.
+fn check_shp_structure(path: &Path) -> Result<(), IoError> {
+    let trunc = |msg: String| IoError::Truncated {
+        path: path.to_path_buf(),
+        msg,
+    };
+    let bytes = std::fs::read(path).map_err(|e| IoError::from_io(path, "read the shapefile", e))?;
+    let be = |at: usize| i32::from_be_bytes(bytes[at..at + 4].try_into().expect("4 bytes")) as i64;
+    let le = |at: usize| i32::from_le_bytes(bytes[at..at + 4].try_into().expect("4 bytes")) as i64;
+    if bytes.len() < 100 {
+        return Err(trunc(format!(
+            "{} bytes, shorter than the 100-byte header",
+            bytes.len()
+        )));
+    }
+    let declared = be(24) * 2;
+    if declared > bytes.len() as i64 {
+        return Err(trunc(format!(
+            "its header declares {declared} bytes, the file has {}",
+            bytes.len()
+        )));
+    }
+    let mut at = 100usize;
+    let mut k = 0usize;
+    while at < bytes.len() {
+        if at + 12 > bytes.len() {
+            return Err(trunc(format!(
+                "record {k} (counting from 0) is cut off in its header"
+            )));
+        }
+        let content = be(at + 4) * 2;
+        let end = at as i64 + 8 + content;
+        if content < 4 || end > bytes.len() as i64 {
+            return Err(trunc(format!(
+                "record {k} (counting from 0) declares {content} bytes, beyond the end of the file"
+            )));
+        }
+        let body = at + 8;
+        // Bytes the record's counts need: polylines and polygons (also M, Z) list parts and
+        // points after a 44-byte head; multipoints their points after a 40-byte head.
+        let need = match le(body) {
+            3 | 5 | 13 | 15 | 23 | 25 if content >= 44 => {
+                let (parts, points) = (le(body + 36), le(body + 40));
+                (parts >= 0 && points >= 0).then(|| 44 + 4 * parts + 16 * points)
+            }
+            8 | 18 | 28 if content >= 40 => {
+                let points = le(body + 36);
+                (points >= 0).then(|| 40 + 16 * points)
+            }
+            _ => Some(0),
+        };
+        if need.is_none_or(|n| n > content) {
+            return Err(IoError::Shapefile {
+                path: path.to_path_buf(),
+                msg: format!(
+                    "record {k} (counting from 0) declares more parts or points than its {content} bytes hold; the file is damaged, re-export it from the GIS"
+                ),
+            });
+        }
+        at = end as usize;
+        k += 1;
+    }
+    let shx = path.with_extension("shx");
+    if let Ok(ix) = std::fs::read(&shx) {
+        let declared = if ix.len() >= 28 {
+            i32::from_be_bytes(ix[24..28].try_into().expect("4 bytes")) as i64 * 2
+        } else {
+            i64::MAX
+        };
+        if declared > ix.len() as i64 || declared < 100 {
+            return Err(IoError::Truncated {
+                path: shx,
+                msg: format!(
+                    "the index declares {} bytes, the file has {}",
+                    if declared == i64::MAX { 0 } else { declared },
+                    ix.len()
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
 fn read_shapes(path: &Path) -> Result<Vec<Shape>, IoError> {
+    check_exists(path)?;
+    check_shp_structure(path)?;
     let reader = ShapeReader::from_path(path).map_err(|e| shp_err(path, e))?;
     reader.read().map_err(|e| shp_err(path, e))
 }
