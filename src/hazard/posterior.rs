@@ -254,7 +254,7 @@ mod tests {
             names: vec!["friction.mu".into()],
             rows,
             chain,
-            hash: 0,
+            blake3: String::new(),
         }
     }
 
