@@ -710,7 +710,7 @@ fn segment_crossing(
     let t = (wx * sy - wy * sx) / den;
     let s = (wx * ry - wy * rx) / den;
     let inside = |x: f64| x > 1e-12 && x < 1.0 - 1e-12;
-    (inside(t) && inside(s)).then(|| (p.0 + t * rx, p.1 + t * ry))
+    (inside(t) && inside(s)).then_some((p.0 + t * rx, p.1 + t * ry))
 }
 
 #[cfg(test)]

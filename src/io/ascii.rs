@@ -352,7 +352,7 @@ fn read_data(
     )
     .map_err(|source| IoError::TooLarge {
         path: path.to_path_buf(),
-        source,
+        source: Box::new(source),
     })?;
     let mut data = vec![f64::NAN; n];
     let mut k = 0usize;

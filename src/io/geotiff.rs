@@ -83,7 +83,7 @@ fn check_size(path: &Path, dec: &mut Dec, ncols: usize, nrows: usize) -> Result<
     )
     .map_err(|source| IoError::TooLarge {
         path: path.to_path_buf(),
-        source,
+        source: Box::new(source),
     })
 }
 

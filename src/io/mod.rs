@@ -121,8 +121,9 @@ pub enum IoError {
     #[error("{}: {source}", .path.display())]
     TooLarge {
         path: PathBuf,
+        /// Boxed: the estimate's texts would make every `IoError` large.
         #[source]
-        source: BudgetError,
+        source: Box<BudgetError>,
     },
 }
 
