@@ -62,6 +62,16 @@ pub struct Numerics {
     pub series_interval_s: f64,
     /// A speed above this (m/s) is reported as a diverging run. Default 300.
     pub max_speed_m_s: f64,
+    /// The centrifugal term of the bed curvature along the flow in the basal normal stress:
+    /// g cosθ → g cosθ + κu², clipped at 0 (`solver/curvature.rs`). Default false.
+    pub curvature: bool,
+    /// Recompute the slope metric (cos θ, tan θ, pressure coefficients, bed stretch, curvature)
+    /// where erosion or deposition has moved the bed by more than `metric_refresh_fraction` of
+    /// the cell's relief (`solver/live.rs`). Default false: the metric of the initial DEM.
+    pub live_metric: bool,
+    /// Fraction of a cell's relief (Δx tanθ, at least Δx tan 1°) that its bed may move before
+    /// the live metric is refreshed around it, in (0, 1]. Default 0.1.
+    pub metric_refresh_fraction: f64,
 }
 
 impl Default for Numerics {
@@ -75,6 +85,9 @@ impl Default for Numerics {
             stop_fraction: 0.01,
             series_interval_s: 1.0,
             max_speed_m_s: 300.0,
+            curvature: false,
+            live_metric: false,
+            metric_refresh_fraction: 0.1,
         }
     }
 }
@@ -124,6 +137,13 @@ impl Numerics {
         }
         if !(self.max_speed_m_s > 0.0) {
             return bad("max_speed_m_s", "must be positive", self.max_speed_m_s);
+        }
+        if !(self.metric_refresh_fraction > 0.0 && self.metric_refresh_fraction <= 1.0) {
+            return bad(
+                "metric_refresh_fraction",
+                "must be a fraction of a cell's relief in (0, 1]",
+                self.metric_refresh_fraction,
+            );
         }
         Ok(())
     }

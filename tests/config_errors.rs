@@ -113,6 +113,25 @@ fn bad_friction_and_numerics_values() {
         &format!("{}\n[numerics]\ncfl = 0.9\n", plane_scene(REL, FRIC)),
     );
     assert!(m.contains("numerics.cfl"), "{m}");
+    let m = err_of(
+        d.path(),
+        &format!(
+            "{}\n[numerics]\nlive_metric = true\nmetric_refresh_fraction = 0.0\n",
+            plane_scene(REL, FRIC)
+        ),
+    );
+    assert!(
+        m.contains("numerics.metric_refresh_fraction") && m.contains("(0, 1]"),
+        "{m}"
+    );
+    let m = err_of(
+        d.path(),
+        &format!(
+            "{}\n[numerics]\ncurvatures = true\n",
+            plane_scene(REL, FRIC)
+        ),
+    );
+    assert!(m.contains("curvatures"), "{m}");
 }
 
 #[test]

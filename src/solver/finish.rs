@@ -3,6 +3,7 @@
 //! wet extent), either fused into the last update pass or as a pass of their own; then their
 //! reduction in row order and the checks.
 
+use super::curvature::Curvature;
 use super::metric::Metric;
 use super::rows::Sp;
 use super::{Sim, SolverError};
@@ -58,6 +59,8 @@ pub(super) struct RowCtx<'a> {
     n: Option<&'a [f64]>,
     cs0: f64,
     d_ratio: f64,
+    /// The bed's curvature, with `numerics.curvature`.
+    curv: Option<&'a Curvature>,
 }
 
 /// Output arrays of the statistics pass.
@@ -72,11 +75,33 @@ pub(super) struct StatPtrs {
 }
 
 /// Backward-Euler friction on the momentum magnitude of cells `lo..hi` of a row, direction
-/// kept. Friction per unit horizontal area on the horizontal momentum is g H cosθ μ_b · v/|u_s|.
+/// kept. Friction per unit horizontal area on the horizontal momentum is g H cosθ μ_b · v/|u_s|;
+/// with `numerics.curvature`, g cosθ is the normal acceleration g_n of `curvature.rs` (chosen
+/// once per row, so that a scene without it runs the loop it always ran).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub(super) fn friction_row(
     cx: &RowCtx,
+    dt: f64,
+    row0: usize,
+    lo: usize,
+    hi: usize,
+    hr: &[f64],
+    qxr: &mut [f64],
+    qyr: &mut [f64],
+) {
+    match cx.curv {
+        None => friction_cells::<false>(cx, None, dt, row0, lo, hi, hr, qxr, qyr),
+        Some(k) => friction_cells::<true>(cx, Some(k), dt, row0, lo, hi, hr, qxr, qyr),
+    }
+}
+
+/// `friction_row`'s loop; `CURV` (with `curv` given) adds the centrifugal term.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn friction_cells<const CURV: bool>(
+    cx: &RowCtx,
+    curv: Option<&Curvature>,
     dt: f64,
     row0: usize,
     lo: usize,
@@ -102,16 +127,25 @@ pub(super) fn friction_row(
         }
         let rr = m.speed_ratio(c, qx, qy);
         let cos = m.cos[c];
+        // g_n / g: the normal stress's cos θ, or with curvature cosθ (1 + vᵀ∇∇z v / g) ≥ 0.
+        let cos_n = match curv {
+            Some(k) if CURV => k.normal_cos(c, qx, qy, h, cos),
+            _ => cos,
+        };
+        if CURV && cos_n <= 0.0 {
+            // Lift-off: no contact with the bed, no basal friction over this step.
+            continue;
+        }
         let state = BasalState {
             h: h * cos,
             speed: ms * rr / h,
-            cos_theta: cos,
+            cos_theta: cos_n,
             tan_theta: m.tan[c],
             c1: cx.n.map_or(0.0, |n| c1_of_nu(n[c] / h, cx.cs0, cx.d_ratio)),
         };
         let mm = cx
             .law
-            .implicit_momentum(ms, dt * G * h * cos / rr, rr / h, &state);
+            .implicit_momentum(ms, dt * G * h * cos_n / rr, rr / h, &state);
         let f = mm / ms;
         qxr[i] = qx * f;
         qyr[i] = qy * f;
@@ -289,6 +323,7 @@ pub(super) fn row_ctx<'b>(
     t: f64,
     steps: usize,
     n: Option<&'b [f64]>,
+    curv: Option<&'b Curvature>,
 ) -> RowCtx<'b> {
     let (cs0, d_ratio) = match &sc.friction {
         Friction::Granular(g) => (g.law.cs0(), g.law.d_ratio()),
@@ -296,6 +331,7 @@ pub(super) fn row_ctx<'b>(
     };
     RowCtx {
         n,
+        curv,
         cs0,
         d_ratio,
         m,
@@ -338,7 +374,7 @@ impl Sim<'_> {
         } else {
             None
         };
-        let ctx = row_ctx(&self.m, self.sc, &self.thr, t, steps, n);
+        let ctx = row_ctx(&self.m, self.sc, &self.thr, t, steps, n, self.curv.as_ref());
         let reg = &self.reg;
         let (ah, aqx, aqy) = (
             Sp::new(&mut self.a.h),
@@ -437,6 +473,70 @@ impl Sim<'_> {
                 y,
                 t,
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::Order;
+    use crate::solver::RunOptions;
+    use crate::terrain::{GridGeom, Raster};
+    use crate::verify::scene_on;
+
+    /// One Coulomb friction step (μ = 0.3, dt = 0.01 s) of H = 2 m moving at 20 m/s along x at
+    /// the apex of a parabolic bed z = ±(x − x₀)²/(2R): the momentum loses dt μ H g_n with
+    /// g_n = g + κu² (κ = ±1/R, θ = 0 at the apex; exact on a quadratic), g without
+    /// `numerics.curvature`, and nothing where u²/R > g would lift the flow off the crest.
+    #[test]
+    fn friction_feels_the_bed_curvature() {
+        let (h, u, dt, mu) = (2.0, 20.0, 0.01, 0.3);
+        for (sign, r, curvature) in [
+            (1.0, 50.0, true),
+            (-1.0, 50.0, true),
+            (-1.0, 50.0, false),
+            (-1.0, 10.0, true),
+        ] {
+            let geom = GridGeom::new(21, 5, 0.0, 0.0, 5.0);
+            let mut dem = Raster {
+                geom: geom.clone(),
+                data: vec![0.0; 105],
+            };
+            for j in 0..5 {
+                for i in 0..21 {
+                    let x = geom.center(i, j).0 - 52.5;
+                    dem.data[j * 21 + i] = sign * x * x / (2.0 * r);
+                }
+            }
+            let mut sc = scene_on(
+                dem,
+                vec![0.0; 105],
+                Friction::Coulomb { mu },
+                Order::Second,
+                1.0,
+            );
+            sc.numerics.curvature = curvature;
+            let opts = RunOptions::default();
+            let sim = Sim::new(&sc, &opts).unwrap();
+            let ctx = row_ctx(&sim.m, &sc, &sim.thr, 0.0, 0, None, sim.curv.as_ref());
+            let (row0, i) = (2 * 21, 10);
+            assert_eq!(sim.m.tan[row0 + i], 0.0, "the apex is flat");
+            let hr = vec![h; 21];
+            let (mut qx, mut qy) = (vec![h * u; 21], vec![0.0; 21]);
+            friction_row(&ctx, dt, row0, i, i + 1, &hr, &mut qx, &mut qy);
+            let gn = if curvature {
+                (G + sign * u * u / r).max(0.0)
+            } else {
+                G
+            };
+            let want = h * u - dt * mu * h * gn;
+            assert!(
+                (qx[i] - want).abs() <= 1e-12 * h * u,
+                "sign {sign}, R {r}, curvature {curvature}: {} vs {want}",
+                qx[i]
+            );
+            assert_eq!(qy[i], 0.0);
         }
     }
 }

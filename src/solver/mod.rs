@@ -18,11 +18,16 @@
 //! Files, and what may import what: `mod.rs` (this: the public types, `run`, the state `Sim`);
 //! `sim` (set-up and the time loop) calls `step` (one step) and `finish` (friction and
 //! statistics per row, their reduction); `step` calls `kernel` (faces, slopes, primitives),
-//! `finish`, `snow` and `region`; `metric` is computed once per run; `rows` (row-parallel passes
-//! and their one `unsafe` helper) imports nothing of the solver, `kernel` only `metric`.
+//! `finish`, `snow`, `live` and `region`; `metric` is computed at the start and, with
+//! `numerics.live_metric`, refreshed by `live` where erosion or deposition moved the bed;
+//! `curvature` (the centrifugal term of `numerics.curvature`, used by `finish`'s friction)
+//! imports nothing of the solver; `rows` (row-parallel passes and their one `unsafe` helper)
+//! imports nothing of the solver, `kernel` only `metric`.
 
+mod curvature;
 mod finish;
 pub mod kernel;
+mod live;
 pub mod metric;
 mod region;
 mod rows;
@@ -255,7 +260,12 @@ struct Sim<'a> {
     sc: &'a Scene,
     opts: &'a RunOptions,
     m: Metric,
+    /// The bed, moved by erosion and deposition (`snow.rs`).
     bed: Vec<f64>,
+    /// The bed's curvature, with `numerics.curvature` (`curvature.rs`).
+    curv: Option<curvature::Curvature>,
+    /// The metric's bed and the cells due a refresh, with `numerics.live_metric` (`live.rs`).
+    live: Option<live::LiveBed>,
     thr: Vec<f64>,
     /// √g·μ_rest·Δx for the static-face rule of `kernel::face_flux`.
     static_limit: f64,

@@ -236,7 +236,7 @@ fn helper(sh: &Shared) {
             return;
         }
         let st = sh.state.load(Acquire);
-        if st % 2 == 0 && st / 2 != done_pass {
+        if st.is_multiple_of(2) && st / 2 != done_pass {
             sh.inside.fetch_add(1, SeqCst);
             let st2 = sh.state.load(SeqCst);
             if st2 == st {

@@ -1,8 +1,10 @@
 //! Setting up a run (`Sim::new`) and its time loop (`Sim::run`): samples and snapshots, the stop
 //! rule, the step size, the step (`step.rs`), and the outcome.
 
+use super::curvature::Curvature;
 use super::finish::Stats;
 use super::kernel::{Bbox, Fields, Flux, SlopeSet};
+use super::live::LiveBed;
 use super::metric::Metric;
 use super::region::Region;
 use super::step::RowOut;
@@ -137,10 +139,17 @@ impl<'a> Sim<'a> {
         let thr: Vec<f64> = m.cos.iter().map(|c| sc.numerics.h_min_m / c).collect();
         let a = released_state(sc, &m)?;
         let (nx, ny) = (g.ncols, g.nrows);
+        let num = &sc.numerics;
+        let curv = num.curvature.then(|| Curvature::new(&sc.dem));
+        // Only a bed that can move needs the live metric's state.
+        let live = (num.live_metric && (sc.erodes() || sc.deposits()))
+            .then(|| LiveBed::new(&sc.dem, &m, num.metric_refresh_fraction));
         let mut s = Self {
             sc,
             opts,
             bed,
+            curv,
+            live,
             thr,
             still: vec![true; n],
             static_limit: static_limit(sc, m.dx),

@@ -275,6 +275,9 @@ impl Sim<'_> {
                     sn.eroded_h[c] += dh;
                     sn.eroded_total += dh;
                     self.bed[c] -= dh;
+                    if let Some(lb) = self.live.as_mut() {
+                        lb.moved(c, self.bed[c]);
+                    }
                     h += dh;
                     if sn.n_on {
                         sn.na[c] += dh;
@@ -288,6 +291,9 @@ impl Sim<'_> {
                     sn.deposit_h[c] += dh;
                     sn.deposit_total += dh;
                     self.bed[c] += dh;
+                    if let Some(lb) = self.live.as_mut() {
+                        lb.moved(c, self.bed[c]);
+                    }
                     h -= dh;
                     if keep == 0.0 {
                         h = 0.0;

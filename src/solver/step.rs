@@ -263,7 +263,13 @@ impl Sim<'_> {
                 |s| s.finish_pass_with(Some(dt), false, t_after, steps_after),
             );
             if procs {
-                self.timed(|p| &mut p.processes_s, |s| s.processes(dt));
+                self.timed(
+                    |p| &mut p.processes_s,
+                    |s| {
+                        s.processes(dt);
+                        s.refresh_metric();
+                    },
+                );
             }
             self.timed(
                 |p| &mut p.statistics_s,
@@ -456,7 +462,8 @@ impl Sim<'_> {
         let nx = self.m.nx;
         let sc = self.sc;
         let stp = self.stat_ptrs();
-        let ctx = finish.map(|(t, steps)| row_ctx(&self.m, sc, &self.thr, t, steps, None));
+        let ctx = finish
+            .map(|(t, steps)| row_ctx(&self.m, sc, &self.thr, t, steps, None, self.curv.as_ref()));
         let (m, reg) = (&self.m, &self.reg);
         let (src, dst) = if stage2 {
             (&self.b, &mut self.a)
