@@ -641,18 +641,18 @@ fn stop_reason_when_everything_deposited() {
 
 /// A 2.5 m block on 45° with the full granular model (flocculation, erosion of a 0.5 m cover
 /// below the block, deposition by default) and a small h_min (1e-4 and 1e-6 m): the thin front
-/// must stay finite and non-negative, and no speed may exceed what the flow could reach without
-/// friction or entrainment. Two bounds, both exact for the frictionless equations (friction and
-/// entrainment of snow at rest only slow the flow; HLL only dissipates):
-/// - in time, the frictionless dam-break front speed 2c₀ + g sinθ t (Mangeney et al. 2000),
-///   c₀ = √(g cosθ h₀), on every sample of the time series;
-/// - in space, √(2 g Δz) + 2c₀ on every cell's peak speed, Δz the drop from the top of the block.
+/// must stay finite and non-negative (`checked`), and the outcome must not depend on h_min.
+/// Layers thinner than h_min = 1e-4 m hold at most h_min × (wetted length, ≤ 1,420 m) per metre
+/// of width, 0.14 m² against the block's 250 m² and the cover's ≤ 650 m²: under 1e-3 of the
+/// mass. Lowering h_min to 1e-6 may therefore move the eroded volume and the centre of mass
+/// of the deposit by no more than a few times that: 1 % of the eroded volume, 1 % of the
+/// centre's travel. (The frictionless speed limits this test used to check were never within
+/// a factor of two of the run.)
 #[test]
-fn thin_front_on_45_degrees_is_bounded() {
+fn thin_front_on_45_degrees_does_not_depend_on_h_min() {
     let deg = 45.0f64;
-    let th = deg.to_radians();
     let h0 = 2.5;
-    let c0 = (G * th.cos() * h0).sqrt();
+    let mut res = Vec::new();
     for h_min in [1e-4, 1e-6] {
         let (mut sc, xis) = incline_scene(
             InclineGrid {
@@ -678,54 +678,32 @@ fn thin_front_on_45_degrees_is_bounded() {
             }
         }
         assert!(sc.erodes() && sc.flocculates());
-        let times: Vec<f64> = (1..=24).map(|k| 0.5 * k as f64).collect();
-        let out = checked(
-            &sc,
-            &RunOptions {
-                snapshot_times_s: times,
-                ..RunOptions::default()
-            },
-        );
-        let mut worst_t = f64::NEG_INFINITY;
-        for r in &out.series {
-            let bound = 2.0 * c0 + G * th.sin() * r.t_s;
-            worst_t = worst_t.max(r.max_speed_m_s / bound);
-            assert!(
-                r.max_speed_m_s <= bound,
-                "h_min {h_min}: speed {} > {bound} at t = {}",
-                r.max_speed_m_s,
-                r.t_s
-            );
+        let out = checked(&sc, &RunOptions::default());
+        // Centre of mass along the slope of the middle row's material at the end.
+        let (mut m, mut mx) = (0.0, 0.0);
+        for (i, xi) in xis.iter().enumerate() {
+            let d = out.final_depth[nx + i];
+            m += d;
+            mx += d * xi;
         }
-        let z_top = sc.dem.data[0..nx]
-            .iter()
-            .zip(&xis)
-            .filter(|(_, xi)| **xi >= 0.0)
-            .map(|(z, _)| *z)
-            .fold(f64::NEG_INFINITY, f64::max)
-            + h0 * th.cos();
-        let mut worst_x: f64 = 0.0;
-        for (c, s) in out.peak_speed.iter().enumerate() {
-            let dz = (z_top - sc.dem.data[c]).max(0.0);
-            let bound = (2.0 * G * dz).sqrt() + 2.0 * c0;
-            worst_x = worst_x.max(s / bound);
-            assert!(
-                *s <= bound,
-                "h_min {h_min}: peak speed {s} > {bound} in cell {c}"
-            );
-        }
-        let front = (0..nx)
-            .filter(|i| out.final_depth[nx + i] > 1e-3)
-            .map(|i| xis[i])
-            .fold(f64::NEG_INFINITY, f64::max);
+        let centre = mx / m;
         println!(
-            "thin front 45°, h_min {h_min:e}: {} steps, max speed {:.1} m/s, worst speed / \
-             (2c₀ + g sinθ t) = {worst_t:.3}, worst peak speed / (√(2gΔz) + 2c₀) = {worst_x:.3}, \
-             front (1 mm) at ξ = {front:.0} m, eroded {:.0} m³, max c1 {:.4}",
+            "thin front 45°, h_min {h_min:e}: {} steps, max speed {:.1} m/s, eroded {:.1} m³, \
+             centre of mass at ξ = {centre:.1} m, max c1 {:.4}",
             out.steps, out.max_speed_m_s, out.budget.eroded_m3, out.max_c1
         );
-        assert!(out.budget.eroded_m3 > 0.0);
+        res.push((out.budget.eroded_m3, centre));
     }
+    let ((e4, c4), (e6, c6)) = (res[0], res[1]);
+    assert!(
+        e4 > 0.0 && (e6 - e4).abs() <= 0.01 * e4,
+        "eroded {e4} vs {e6}"
+    );
+    // The block's centre starts at ξ = 50 m.
+    assert!(
+        (c6 - c4).abs() <= 0.01 * (c4 - 50.0),
+        "centre of mass {c4} vs {c6}"
+    );
 }
 
 // ------------------------------------------------------------------------------------------
@@ -816,7 +794,9 @@ fn deposit_at_rest_stays_at_rest() {
 // ------------------------------------------------------------------------------------------
 
 /// Both paper configs as shipped: mass and number budgets to 1e-12, eroded depth within the
-/// cover in every cell, c1 within [0, c̃_s0] (all in `checked`); and the processes acted.
+/// cover in every cell, c1 within [0, c̃_s0] (all in `checked`); the eroded volume within half
+/// of the configs' design budget either way, and the flocculated volume of the number budget
+/// positive and within what the largest c1 allows (a loose bound, but on two separate books).
 #[test]
 fn paper_cases_close_their_budgets() {
     let wet_sc = load("shirouma-wet.toml", &[]);
@@ -845,8 +825,32 @@ fn paper_cases_close_their_budgets() {
             out.max_c1,
             out.max_c1_time_s
         );
-        assert!(out.budget.eroded_m3 > 0.0 && out.max_c1 > 0.0);
-        assert!(out.number_budget.flocculated_m3 > 0.0);
+        // The configs were sized to erode their stated budget (2e5 m³ dry, 4e5 m³ wet) from
+        // round figures (channel width, reach lengths); the flow spreading wider than the
+        // stated channel on the flatter reaches may add up to half of it.
+        let design = if name == "gongen-dry" { 2.0e5 } else { 4.0e5 };
+        let e = out.budget.eroded_m3;
+        assert!(
+            (0.5 * design..=1.5 * design).contains(&e),
+            "{name}: eroded {e:e} m³ against the design's {design:e}"
+        );
+        // c1 (from ν per cell) and the number budget are two books of one quantity: all snow
+        // enters as fresh (ν = 1), so the flocculated volume is ∫(1 − ν) dV over the material,
+        // at most V (1 − ν(max c1)), ν(c1) = 1 − c1 (1 − d³)/c̃_s0 from Eq. 19, and positive.
+        let Friction::Granular(g) = &sc.friction else {
+            panic!("{name}: granular")
+        };
+        let (cs0, dr) = (g.law.cs0(), g.law.d_ratio());
+        let nu_min = 1.0 - out.max_c1 * (1.0 - dr.powi(3)) / cs0;
+        assert!((c1_of_nu(nu_min, cs0, dr) - out.max_c1).abs() <= 1e-12);
+        let v = out.budget.flowing_m3 + out.budget.deposited_m3 + out.budget.outflow_m3;
+        let f = out.number_budget.flocculated_m3;
+        assert!(
+            f > 0.0 && f <= v * (1.0 - nu_min) * (1.0 + 1e-12),
+            "{name}: flocculated {f:e} m³, at most {:e} by max c1 {}",
+            v * (1.0 - nu_min),
+            out.max_c1
+        );
         assert!((0.0..=0.56).contains(&peak));
         assert!((peak - out.max_c1).abs() <= 1e-15);
     }

@@ -15,13 +15,19 @@
 //! taken as 0. g_n replaces g cosθ wherever the friction law uses the normal stress (the
 //! Coulomb part of every law: μ of Coulomb and Voellmy, the yield and the plug law of the
 //! granular law; the collisional τ = ρ f U² of Eq. 9 does not depend on it). g_n is clipped at
-//! 0: where the flow would lift off (convex crest, κu² < −g cosθ) it has lost contact with the
-//! bed and feels no basal friction in that step. v is the velocity before the friction step
+//! `LIFT_OFF` g cosθ (10⁻⁶, i.e. 0 to the friction's Coulomb part): where the flow would lift
+//! off (convex crest, κu² < −g cosθ) the Coulomb part vanishes, while the parts that do not
+//! depend on the normal stress (Voellmy's u²/ξ, Eq. 9's ρ f U²) stay, so that the friction is
+//! continuous across lift-off (a positive floor, not 0, keeps the laws' μ_b = τ/(ρ g_n h)
+//! finite). v is the velocity before the friction step
 //! (the term is explicit). The pressure gradient keeps g cosθ (the term enters the normal
 //! stress of the friction only).
 
 use crate::physics::G;
 use crate::terrain::Raster;
+
+/// The floor of g_n / (g cosθ): lift-off.
+pub(super) const LIFT_OFF: f64 = 1e-6;
 
 /// The bed's second derivatives per cell (1/m), refreshed with the metric (`live.rs`).
 pub(super) struct Curvature {
@@ -94,12 +100,13 @@ impl Curvature {
     }
 
     /// g_n / g, the normal acceleration of the bed in units of g, for horizontal momentum
-    /// (qx, qy) of H (m) in cell c of cos θ `cos`: cosθ (1 + vᵀ∇∇z v / g), clipped at 0.
+    /// (qx, qy) of H (m) in cell c of cos θ `cos`: cosθ (1 + vᵀ∇∇z v / g), at least
+    /// `LIFT_OFF` cosθ.
     #[inline(always)]
     pub(super) fn normal_cos(&self, c: usize, qx: f64, qy: f64, h: f64, cos: f64) -> f64 {
         let w =
             (self.zxx[c] * qx * qx + 2.0 * self.zxy[c] * qx * qy + self.zyy[c] * qy * qy) / (h * h);
-        cos * (1.0 + w / G).max(0.0)
+        cos * (1.0 + w / G).max(LIFT_OFF)
     }
 }
 
@@ -176,12 +183,13 @@ mod tests {
     }
 
     /// Over a sharp crest (R = 10 m) at 20 m/s, u²/R = 40 m/s² > g: the flow would lift off, g_n
-    /// is 0, never negative.
+    /// is the floor, never negative; at 5 m/s (2.5 m/s² < g) it is g − u²/R.
     #[test]
-    fn lift_off_clips_the_normal_stress_at_zero() {
+    fn lift_off_clips_the_normal_stress_at_the_floor() {
         let dem = raster(11, 3, 2.0, |x, _| -(x - 11.0).powi(2) / 20.0);
         let k = Curvature::new(&dem);
-        assert_eq!(k.normal_cos(11 + 5, 2.0 * 20.0, 0.0, 2.0, 1.0), 0.0);
-        assert!(k.normal_cos(11 + 5, 2.0 * 5.0, 0.0, 2.0, 1.0) > 0.0);
+        assert_eq!(k.normal_cos(11 + 5, 2.0 * 20.0, 0.0, 2.0, 1.0), LIFT_OFF);
+        let gn = G * k.normal_cos(11 + 5, 2.0 * 5.0, 0.0, 2.0, 1.0);
+        assert!((gn - (G - 2.5)).abs() <= 1e-12 * G, "{gn}");
     }
 }

@@ -127,15 +127,11 @@ fn friction_cells<const CURV: bool>(
         }
         let rr = m.speed_ratio(c, qx, qy);
         let cos = m.cos[c];
-        // g_n / g: the normal stress's cos θ, or with curvature cosθ (1 + vᵀ∇∇z v / g) ≥ 0.
+        // g_n / g: the normal stress's cos θ, or with curvature cosθ (1 + vᵀ∇∇z v / g), floored.
         let cos_n = match curv {
             Some(k) if CURV => k.normal_cos(c, qx, qy, h, cos),
             _ => cos,
         };
-        if CURV && cos_n <= 0.0 {
-            // Lift-off: no contact with the bed, no basal friction over this step.
-            continue;
-        }
         let state = BasalState {
             h: h * cos,
             speed: ms * rr / h,
@@ -488,7 +484,8 @@ mod tests {
     /// One Coulomb friction step (μ = 0.3, dt = 0.01 s) of H = 2 m moving at 20 m/s along x at
     /// the apex of a parabolic bed z = ±(x − x₀)²/(2R): the momentum loses dt μ H g_n with
     /// g_n = g + κu² (κ = ±1/R, θ = 0 at the apex; exact on a quadratic), g without
-    /// `numerics.curvature`, and nothing where u²/R > g would lift the flow off the crest.
+    /// `numerics.curvature`, and (almost) nothing where u²/R > g would lift the flow off the
+    /// crest (g_n at its floor).
     #[test]
     fn friction_feels_the_bed_curvature() {
         let (h, u, dt, mu) = (2.0, 20.0, 0.01, 0.3);
@@ -526,7 +523,7 @@ mod tests {
             let (mut qx, mut qy) = (vec![h * u; 21], vec![0.0; 21]);
             friction_row(&ctx, dt, row0, i, i + 1, &hr, &mut qx, &mut qy);
             let gn = if curvature {
-                (G + sign * u * u / r).max(0.0)
+                (G + sign * u * u / r).max(crate::solver::curvature::LIFT_OFF * G)
             } else {
                 G
             };
