@@ -144,3 +144,65 @@ fn granular_run_with_processes_is_the_same_on_any_thread_count_and_when_profiled
     assert!(out.budget.eroded_m3 > 0.0, "the case must erode");
     assert!(out.max_c1 > 0.0, "the case must form snowballs");
 }
+
+/// Two avalanches far apart on a plane that varies only along x: the active region then has
+/// empty rows between its two parts, its halo rows too. Each must run as it runs alone, bit
+/// for bit (the terrain is the same along y, and neither reaches a side edge or the other, so
+/// the pair is one avalanche and its translate), and the pair the same on any thread count.
+#[test]
+fn two_avalanches_far_apart_run_as_each_alone() {
+    use granava::physics::Friction;
+    use granava::scene::{Order, StopRule};
+    use granava::terrain::{GridGeom, Raster};
+    use granava::verify::scene_on;
+    let (nx, ny, dx) = (80, 160, 5.0);
+    let (rows, south, north) = (8, 40, 112);
+    let build = |piles: &[usize]| {
+        let geom = GridGeom::new(nx, ny, 0.0, 0.0, dx);
+        let mut dem = Raster::filled(geom.clone(), 0.0);
+        let mut release = vec![0.0; nx * ny];
+        for j in 0..ny {
+            for i in 0..nx {
+                dem.set(i, j, 1000.0 - 0.6 * (i as f64 + 0.5) * dx);
+                if (5..15).contains(&i) && piles.iter().any(|j0| (*j0..j0 + rows).contains(&j)) {
+                    release[geom.idx(i, j)] = 2.0;
+                }
+            }
+        }
+        let mut sc = scene_on(
+            dem,
+            release,
+            Friction::Coulomb { mu: 0.45 },
+            Order::Second,
+            40.0,
+        );
+        sc.numerics.stop = StopRule::TEnd;
+        sc
+    };
+    let alone = run_on(&build(&[south]), 1, false);
+    let reached = |j: usize| (0..nx).any(|i| alone.peak_depth[j * nx + i] > 0.0);
+    assert!(
+        !reached(0) && !reached(ny / 2),
+        "the avalanche alone stays clear of the side edge and of the other's half"
+    );
+    let (pair, _) = check(&build(&[south, north]), "two avalanches");
+    assert_eq!(alone.steps, pair.steps);
+    let half = nx * (ny / 2);
+    let bits = |v: &[f64]| v[..half].iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for (name, a, b) in [
+        ("peak depth", &alone.peak_depth, &pair.peak_depth),
+        ("final depth", &alone.final_depth, &pair.final_depth),
+        ("arrival", &alone.arrival_s, &pair.arrival_s),
+    ] {
+        assert!(
+            bits(a) == bits(b),
+            "{name} of the southern avalanche differs"
+        );
+    }
+    // The flow has left its rows' neighbourhood of the start: the run moved material.
+    let moved = alone.final_depth[..half]
+        .iter()
+        .enumerate()
+        .any(|(c, h)| *h > 0.0 && c % nx > 30);
+    assert!(moved, "the avalanche ran down the plane");
+}

@@ -232,6 +232,10 @@ impl Sim<'_> {
         let nx = self.m.nx;
         let reg = &self.reg;
         for j in reg.hj0..reg.hj1 {
+            // A halo row between two parts of the region may have no cells (lo = nx, hi = 0).
+            if reg.hlo[j] >= reg.hhi[j] {
+                continue;
+            }
             let r = j * nx + reg.hlo[j]..j * nx + reg.hhi[j];
             for ((st, qx), qy) in self.still[r.clone()]
                 .iter_mut()
