@@ -187,8 +187,15 @@ impl Team {
         // Keep helpers off the job while it is rewritten: odd state, then wait until none is
         // inside (a helper enters, then checks the state: SeqCst on both sides).
         sh.state.store(2 * pass - 1, SeqCst);
+        let mut spins = 0u32;
         while sh.inside.load(SeqCst) != 0 {
-            std::hint::spin_loop();
+            // A helper inside copies one small struct; yield if the scheduler has paused it.
+            spins = spins.saturating_add(1);
+            if spins < SPINS {
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
         }
         let fr: &(dyn Fn(usize) + Sync) = &f;
         // SAFETY: the state is odd and no helper is inside, so nothing reads `job`.
@@ -212,7 +219,7 @@ impl Team {
         // SAFETY: as above; the calling thread reads its own write.
         let job = unsafe { *sh.job.get() };
         while sh.take(&job, pass) {}
-        let mut spins = 0u32;
+        spins = 0;
         while sh.finished.load(Acquire) < blocks {
             spins = spins.saturating_add(1);
             if spins < SPINS {
