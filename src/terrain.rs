@@ -663,28 +663,11 @@ impl Polyline {
         (best.1 <= max_d).then_some(best)
     }
 
+    /// Position along the line (m from its start) of the nearest point to (x, y), and the
+    /// distance to it.
     pub fn project(&self, x: f64, y: f64) -> (f64, f64) {
-        let mut best = (0.0, f64::INFINITY);
-        let mut s0 = 0.0;
-        for w in self.points.windows(2) {
-            let (ax, ay) = w[0];
-            let (bx, by) = w[1];
-            let (dx, dy) = (bx - ax, by - ay);
-            let l2 = dx * dx + dy * dy;
-            let l = l2.sqrt();
-            let t = if l2 > 0.0 {
-                (((x - ax) * dx + (y - ay) * dy) / l2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let (px, py) = (ax + t * dx, ay + t * dy);
-            let d = ((x - px).powi(2) + (y - py).powi(2)).sqrt();
-            if d < best.1 {
-                best = (s0 + t * l, d);
-            }
-            s0 += l;
-        }
-        best
+        self.project_within(x, y, f64::INFINITY)
+            .unwrap_or((0.0, f64::INFINITY))
     }
 }
 
@@ -804,6 +787,31 @@ mod tests {
         assert!((l.length() - 20.0).abs() < 1e-12);
     }
 
+    /// The reference: every segment projected on, as before the pruning.
+    fn brute_project(l: &Polyline, x: f64, y: f64) -> (f64, f64) {
+        let mut best = (0.0, f64::INFINITY);
+        let mut s0 = 0.0;
+        for w in l.points.windows(2) {
+            let (ax, ay) = w[0];
+            let (bx, by) = w[1];
+            let (dx, dy) = (bx - ax, by - ay);
+            let l2 = dx * dx + dy * dy;
+            let l = l2.sqrt();
+            let t = if l2 > 0.0 {
+                (((x - ax) * dx + (y - ay) * dy) / l2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let (px, py) = (ax + t * dx, ay + t * dy);
+            let d = ((x - px).powi(2) + (y - py).powi(2)).sqrt();
+            if d < best.1 {
+                best = (s0 + t * l, d);
+            }
+            s0 += l;
+        }
+        best
+    }
+
     /// The pruned projection is the full one, bit for bit, wherever it answers, and answers
     /// exactly where the point is within the distance: a zigzag line with a repeated vertex,
     /// axis-parallel and diagonal segments, points on and around it.
@@ -824,7 +832,8 @@ mod tests {
         for a in 0..120 {
             for b in 0..110 {
                 let (x, y) = (-10.0 + a as f64 * 0.9, -12.0 + b as f64 * 0.95);
-                let full = l.project(x, y);
+                let full = brute_project(&l, x, y);
+                assert_eq!(l.project(x, y), full, "({x}, {y})");
                 for max_d in [0.0, 3.0, 12.5] {
                     match l.project_within(x, y, max_d) {
                         Some(p) => {
