@@ -309,6 +309,35 @@ fn bad_bayes_settings_are_named() {
     assert!(e.contains("area_sgima"), "{e}");
 }
 
+/// `likelihood.terms` keeps the named terms of those the site observes (the Gongen twin: the
+/// outline, the runout and the volume) and refuses a name the site lacks or an empty list.
+#[test]
+fn likelihood_terms_choose_the_observations() {
+    use granava::calibrate::bayes::likelihood;
+    let names = |t: Vec<likelihood::Term>| t.into_iter().map(|t| t.name).collect::<Vec<_>>();
+    let d = tempfile::tempdir().unwrap();
+    let p = common::calib(
+        d.path(),
+        &format!("{DELTA}[bayes]\n[likelihood]\nterms = [\"runout\", \"area\"]\n"),
+    );
+    let cal = granava::calibrate::Calibration::load(&p).unwrap();
+    assert_eq!(
+        names(likelihood::site_terms(&cal)),
+        ["area", "runout", "volume"]
+    );
+    assert_eq!(names(likelihood::terms(&cal)), ["area", "runout"]);
+    let e = load_err(&format!(
+        "{DELTA}[bayes]\n[likelihood]\nterms = [\"volum\"]\n"
+    ));
+    assert!(
+        e.contains("`likelihood.terms` names \"volum\"")
+            && e.contains("it has: area, runout, volume"),
+        "{e}"
+    );
+    let e = load_err(&format!("{DELTA}[bayes]\n[likelihood]\nterms = []\n"));
+    assert!(e.contains("`likelihood.terms` is empty"), "{e}");
+}
+
 // ------------------------------------------------------------------------------------------
 // End to end
 // ------------------------------------------------------------------------------------------

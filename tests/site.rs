@@ -392,7 +392,12 @@ fn observe_refuses_bad_arguments() {
 
 #[test]
 fn shipped_sites_load() {
-    for name in ["avakot-twin", "gongen-dry-twin", "gongen-dry-paper"] {
+    for name in [
+        "avakot-twin",
+        "avakot-granular-twin",
+        "gongen-dry-twin",
+        "gongen-dry-paper",
+    ] {
         let p = root().join("observations").join(name).join("site.toml");
         let s = Site::load(&p).unwrap_or_else(|e| panic!("{e}"));
         assert!(!s.name.is_empty());
@@ -429,6 +434,51 @@ fn gongen_twin_is_reproduced_from_its_truth() {
     let (_, sc) = load_scene(&site.scene_path, &ov).unwrap();
     let outcome = solver::run(&sc, &RunOptions::default(), &mut ()).unwrap();
     assert_eq!(site.affected_mask().unwrap(), affected_mask(&outcome, 1.0));
+}
+
+/// The twin of the README's main job (observations/avakot-granular-twin) still follows from its
+/// truth: the scene with the truth's overrides gives the affected cells and the deposit volume
+/// it records, so a change of the physics that moves them cannot leave the main job
+/// calibrating against a stale twin. Its outline is jittered, so the cells are compared as
+/// counts; the volume to the solver's rounding. One granular run at 10 m cells, about 1 s.
+#[test]
+fn avakot_granular_twin_is_reproduced_from_its_truth() {
+    let dir = root().join("observations/avakot-granular-twin");
+    let site = Site::load(&dir.join("site.toml")).unwrap();
+    let truth: toml::Table =
+        toml::from_str(&std::fs::read_to_string(dir.join("truth.toml")).unwrap()).unwrap();
+    let ov: Vec<(String, toml::Value)> = truth["overrides"]
+        .as_table()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    let names: Vec<&str> = ov.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "erosion.head_length_m",
+            "friction.delta_deg",
+            "friction.phi_prime",
+            "snow.a_c"
+        ],
+        "the truth differs from the scene in all four calibrated parameters"
+    );
+    let (_, sc) = load_scene(&site.scene_path, &ov).unwrap();
+    let out = solver::run(&sc, &RunOptions::default(), &mut ()).unwrap();
+    let cells = affected_mask(&out, 1.0).iter().filter(|&&a| a).count();
+    let oc = truth["outcome"].as_table().unwrap();
+    assert_eq!(cells as i64, oc["affected_cells"].as_integer().unwrap());
+    let v = out.budget.deposited_m3 + out.budget.flowing_m3;
+    let v_truth = oc["deposit_volume_m3"].as_float().unwrap();
+    assert!((v - v_truth).abs() <= 1e-9 * v_truth, "{v} vs {v_truth}");
+    // The observed volume carries the stated 10 % error: drawn, not the simulated value.
+    let Some(Volume::Value { value_m3, sigma_m3 }) = site.deposit_volume else {
+        panic!("{:?}", site.deposit_volume)
+    };
+    assert_eq!(value_m3, oc["observed_volume_m3"].as_float().unwrap());
+    assert!((sigma_m3 - 0.1 * v_truth).abs() < 1e-6 * v_truth);
+    assert!((value_m3 - v_truth).abs() > 1e-3 * v_truth);
 }
 
 #[test]

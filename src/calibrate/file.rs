@@ -244,6 +244,11 @@ pub struct LikelihoodCfg {
     pub flow_volume_discrepancy: f64,
     /// Positional sd of the observed outline (m): sets the area term's target. Default 0.
     pub outline_sd_m: f64,
+    /// The terms to use, by name ("area", "runout", "volume", "flow_volume_60s", ...):
+    /// leaves the others out, e.g. to see what one observation adds. Default: every term the
+    /// site observes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub terms: Option<Vec<String>>,
 }
 
 impl Default for LikelihoodCfg {
@@ -259,6 +264,7 @@ impl Default for LikelihoodCfg {
             volume_discrepancy: 0.2,
             flow_volume_discrepancy: 0.2,
             outline_sd_m: 0.0,
+            terms: None,
         }
     }
 }
@@ -291,6 +297,11 @@ impl LikelihoodCfg {
                 "`likelihood.outline_sd_m` must be a finite number ≥ 0 (m), got {}",
                 self.outline_sd_m
             )));
+        }
+        if self.terms.as_ref().is_some_and(|t| t.is_empty()) {
+            return Err(ValueError(
+                "`likelihood.terms` is empty: name at least one term, or leave the key out to use every observation".into(),
+            ));
         }
         Ok(())
     }

@@ -55,7 +55,7 @@ impl Calibration {
             .map_err(|e| invalid(path, format!("`soft`: {e}")))?;
         let base = config::SceneBase::new(&site.scene_path, scene_file, scene, Vec::new())?;
         let inputs = site_inputs(&site, &base)?;
-        Ok(Self {
+        let cal = Self {
             path: path.to_path_buf(),
             file,
             params,
@@ -67,7 +67,31 @@ impl Calibration {
             base,
             inputs,
             site,
-        })
+        };
+        check_terms(&cal)?;
+        Ok(cal)
+    }
+}
+
+/// Every name in `likelihood.terms` is a term the site observes.
+fn check_terms(cal: &Calibration) -> Result<(), CalibError> {
+    let Some(keep) = &cal.file.likelihood.terms else {
+        return Ok(());
+    };
+    let have: Vec<String> = super::bayes::likelihood::site_terms(cal)
+        .into_iter()
+        .map(|t| t.name)
+        .collect();
+    match keep.iter().find(|k| !have.contains(k)) {
+        Some(k) => Err(invalid(
+            &cal.path,
+            format!(
+                "`likelihood.terms` names \"{k}\", which the site {} does not observe; it has: {}",
+                cal.site.path.display(),
+                have.join(", ")
+            ),
+        )),
+        None => Ok(()),
     }
 }
 

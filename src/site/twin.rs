@@ -103,7 +103,9 @@ pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport
     );
     let body = toml::to_string(&site)
         .map_err(|e| SiteError::Request(format!("cannot write {}: {e}", site_path.display())))?;
-    let truth = truth_text(req, &scene_rel, friction, &observed, &outcome, value, geom)?;
+    let truth = truth_text(
+        req, &sf, &scene_rel, friction, &observed, &outcome, value, geom,
+    )?;
     io::write_bytes_atomic(&req.out.join(TRUTH_FILE), truth.as_bytes())?;
     io::write_bytes_atomic(&site_path, format!("{head}{body}").as_bytes())?;
 
@@ -398,10 +400,13 @@ fn twin_site_file(
     }
 }
 
-/// `truth.toml`: what produced the twin (scene, seed, noise, overrides, resolved friction) and
-/// what the run gave, for tests of calibration.
+/// `truth.toml`: what produced the twin (scene, seed, noise, overrides, resolved friction, the
+/// release and, for the granular law, the snow, erosion and deposition settings) and what the
+/// run gave, for tests of calibration.
+#[allow(clippy::too_many_arguments)]
 fn truth_text(
     req: &TwinRequest,
+    sf: &SceneFile,
     scene_rel: &str,
     friction: toml::Value,
     observed: &Observed,
@@ -428,7 +433,30 @@ fn truth_text(
         ov.insert(k.clone(), v.clone());
     }
     truth.insert("overrides".into(), toml::Value::Table(ov));
+    let granular = friction.get("law").and_then(|l| l.as_str()) == Some("granular");
     truth.insert("friction".into(), friction);
+    let table = |what: &str, v: Result<toml::Value, toml::ser::Error>| {
+        v.map_err(|e| SiteError::Request(format!("cannot write the {what} settings: {e}")))
+    };
+    if let Some(t) = sf.release.thickness_m {
+        let mut release = toml::Table::new();
+        release.insert("thickness_m".into(), t.into());
+        truth.insert("release".into(), toml::Value::Table(release));
+    }
+    if granular {
+        truth.insert(
+            "snow".into(),
+            table("snow", toml::Value::try_from(&sf.snow))?,
+        );
+        truth.insert(
+            "erosion".into(),
+            table("erosion", toml::Value::try_from(&sf.erosion))?,
+        );
+        truth.insert(
+            "deposition".into(),
+            table("deposition", toml::Value::try_from(&sf.deposition))?,
+        );
+    }
     let mut oc = toml::Table::new();
     oc.insert("deposit_volume_m3".into(), observed.deposited_m3.into());
     oc.insert("deposited_m3".into(), outcome.budget.deposited_m3.into());

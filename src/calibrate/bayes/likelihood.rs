@@ -93,8 +93,17 @@ impl Term {
     }
 }
 
-/// The likelihood's terms for a calibration's site.
+/// The likelihood's terms for a calibration's site: those `likelihood.terms` names, or all.
 pub fn terms(cal: &Calibration) -> Vec<Term> {
+    let mut t = site_terms(cal);
+    if let Some(keep) = &cal.file.likelihood.terms {
+        t.retain(|term| keep.contains(&term.name));
+    }
+    t
+}
+
+/// Every term the site observes, whatever `likelihood.terms` keeps.
+pub fn site_terms(cal: &Calibration) -> Vec<Term> {
     let lk = &cal.file.likelihood;
     let delta = |tau: f64| lk.discrepancy.then_some(tau);
     let mut t = Vec::new();

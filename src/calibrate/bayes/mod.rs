@@ -34,6 +34,7 @@
 //! volume_discrepancy = 0.2
 //! flow_volume_discrepancy = 0.2
 //! outline_sd_m = 0.0       # positional sd of the observed outline: sets the area target
+//! terms = ["area", "runout"]   # optional: only these of the site's terms (default: all)
 //! ```
 //!
 //! **Which stages run** is decided by [`crate::calibrate::run`]: with `[optimiser]` and
@@ -184,6 +185,8 @@ pub type Draw = (usize, Vec<f64>, f64);
 /// What the Bayesian stage found; its simulations are in the calibration's [`Outcome`].
 pub struct BayesOutcome {
     pub terms: Vec<Term>,
+    /// Terms the site observes that `likelihood.terms` left out.
+    pub left_out: Vec<String>,
     pub fits: Vec<TermFit>,
     pub summary: Vec<ParamSummary>,
     /// Kept, thinned draws.
@@ -327,8 +330,14 @@ pub fn run(
             "Bayesian (GP emulators, active learning, adaptive Metropolis)".into()
         },
     };
+    let left_out = likelihood::site_terms(cal)
+        .into_iter()
+        .map(|t| t.name)
+        .filter(|n| !terms.iter().any(|t| &t.name == n))
+        .collect();
     let bayes = BayesOutcome {
         terms,
+        left_out,
         fits,
         summary,
         draws: post.draws,

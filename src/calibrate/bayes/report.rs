@@ -274,6 +274,12 @@ fn noise_model_md(r: &BayesOutcome, inflate: bool) -> String {
             t.delta_scale.map_or("–".into(), numfmt::table)
         ));
     }
+    if !r.left_out.is_empty() {
+        s.push_str(&format!(
+            "\nLeft out by `likelihood.terms` (observed by the site, not used): {}.\n",
+            r.left_out.join(", ")
+        ));
+    }
     s.push_str(&format!(
         "\nThe MCMC runs on the emulators{}.\n\n",
         if inflate {
