@@ -7,6 +7,7 @@ pub mod config;
 pub mod coverage;
 pub mod diagnostics;
 pub mod hazard;
+pub mod import;
 pub mod io;
 pub mod measure;
 pub mod metrics;

@@ -45,6 +45,26 @@ pub enum Cmd {
     Hazard(HazardArgs),
     /// Merge the partial files of a sharded ensemble into its maps.
     Merge(MergeArgs),
+    /// Write granava scenes from another tool's input folder.
+    #[command(subcommand)]
+    Import(ImportCmd),
+}
+
+/// What `granava import` reads.
+#[derive(Subcommand, Debug)]
+pub enum ImportCmd {
+    /// An AvaFrame avalanche directory (AVADIR/Inputs: DEM, REL/, ENT/, RES/, DAM/, LINES/):
+    /// one scene per release file.
+    Avaframe(ImportAvaframeArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ImportAvaframeArgs {
+    /// The avalanche directory (the folder holding Inputs/).
+    pub dir: PathBuf,
+    /// Scene file to write; with several release files, OUT_<release>.toml beside it, one each.
+    #[arg(long, short)]
+    pub out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -120,6 +140,31 @@ pub struct ObserveArgs {
     /// Override a scene value by its dotted name, e.g. --set friction.mu=0.2 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+    /// Make the site from this raster (.asc or GeoTIFF, any grid in the DEM's CRS) instead of
+    /// running the scene: affected where it exceeds --threshold (another model's peak pressure,
+    /// or a mapped event rasterised as 1/0). Writes site.toml and affected.geojson.
+    #[arg(long, value_name = "RASTER", requires = "threshold", conflicts_with_all = ["seed", "outline_jitter_m", "volume_error", "set"])]
+    pub from_raster: Option<PathBuf>,
+    /// Threshold of --from-raster, in the raster's unit (e.g. 1.0 for a peak pressure in kPa).
+    #[arg(long, value_name = "T", requires = "from_raster")]
+    pub threshold: Option<f64>,
+    /// With --from-raster: the simulated field a calibration compares with the outline.
+    #[arg(long, value_enum, default_value_t = AffectedFieldArg::PeakPressureKpa, requires = "from_raster")]
+    pub field: AffectedFieldArg,
+}
+
+/// The peak field that defines "affected".
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AffectedFieldArg {
+    /// Peak pressure (kPa).
+    #[value(name = "peak_pressure_kpa")]
+    PeakPressureKpa,
+    /// Peak flow depth (m).
+    #[value(name = "peak_depth_m")]
+    PeakDepthM,
+    /// Peak speed (m/s).
+    #[value(name = "peak_speed_m_s")]
+    PeakSpeedMS,
 }
 
 #[derive(Args, Debug)]

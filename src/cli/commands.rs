@@ -7,7 +7,10 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::write::{WriteOptions, run_and_write};
-use super::{FormatArg, ObserveArgs, ResolutionArgs, RunArgs, VerifyArgs, progress, warn_all};
+use super::{
+    AffectedFieldArg, FormatArg, ObserveArgs, ResolutionArgs, RunArgs, VerifyArgs, progress,
+    warn_all,
+};
 use crate::VERSION_LINE;
 use crate::config;
 use crate::io::outdir;
@@ -187,6 +190,33 @@ pub(super) fn cmd_observe(a: ObserveArgs, quiet: bool, force: bool) -> Result<()
         .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
         .collect::<Result<Vec<_>>>()?;
     let out = outdir::prepare(&a.out, outdir::OBSERVE, force, &[])?;
+    if let (Some(raster), Some(threshold)) = (&a.from_raster, a.threshold) {
+        let field = match a.field {
+            AffectedFieldArg::PeakPressureKpa => site::AffectedField::PeakPressureKpa,
+            AffectedFieldArg::PeakDepthM => site::AffectedField::PeakDepthM,
+            AffectedFieldArg::PeakSpeedMS => site::AffectedField::PeakSpeedMS,
+        };
+        let r = site::site_from_raster(&site::RasterSiteRequest {
+            scene: &a.scene,
+            out: &a.out,
+            raster,
+            threshold,
+            field,
+        })?;
+        out.write_manifest(VERSION_LINE)?;
+        let mut so = std::io::stdout().lock();
+        let _ = writeln!(
+            so,
+            "{}: affected {} cells ({:.0} m²) where it exceeds {threshold}; runout {}",
+            raster.display(),
+            r.affected_cells,
+            r.affected_area_m2,
+            r.runout_m
+                .map_or("n/a (no thalweg)".to_string(), |v| format!("{v:.0} m"))
+        );
+        let _ = writeln!(so, "site written: {}", r.site_path.display());
+        return Ok(());
+    }
     let req = site::TwinRequest {
         scene: &a.scene,
         out: &a.out,

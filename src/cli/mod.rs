@@ -18,8 +18,9 @@ mod write;
 
 pub use crate::VERSION_LINE;
 pub use args::{
-    CalibrateArgs, Cli, Cmd, CoverageArgs, FormatArg, HazardArgs, MergeArgs, ObserveArgs,
-    ResolutionArgs, RunArgs, VerifyArgs, parse_shard,
+    AffectedFieldArg, CalibrateArgs, Cli, Cmd, CoverageArgs, FormatArg, HazardArgs,
+    ImportAvaframeArgs, ImportCmd, MergeArgs, ObserveArgs, ResolutionArgs, RunArgs, VerifyArgs,
+    parse_shard,
 };
 pub use write::{Summary, WriteOptions, run_and_write};
 
@@ -60,7 +61,30 @@ pub fn main_with(cli: Cli) -> Result<()> {
         Cmd::Coverage(a) => cmd_coverage(a, q, f),
         Cmd::Hazard(a) => cmd_hazard(a, q, f),
         Cmd::Merge(a) => cmd_merge(a, f),
+        Cmd::Import(ImportCmd::Avaframe(a)) => cmd_import_avaframe(a, f),
     }
+}
+
+/// `granava import avaframe`: one scene per release file; an existing file is kept unless `--force`.
+fn cmd_import_avaframe(a: ImportAvaframeArgs, force: bool) -> Result<()> {
+    let scenes = crate::import::import_avaframe(&a.dir, &a.out, force)?;
+    let mut so = std::io::stdout().lock();
+    for s in &scenes {
+        let _ = writeln!(
+            so,
+            "scene written: {} (release {})",
+            s.path.display(),
+            s.release.display()
+        );
+    }
+    let _ = writeln!(
+        so,
+        "run it: granava run {} --out DIR",
+        scenes
+            .first()
+            .map_or(String::new(), |s| s.path.display().to_string())
+    );
+    Ok(())
 }
 
 /// Warnings on stderr, shown even with --quiet.

@@ -110,6 +110,7 @@ pub fn run_and_write(
     let outcome = result
         .with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
     write_rasters(sf, scene, &outcome, out)?;
+    write_outline(scene, &outcome, out, sf.output.pressure_threshold_kpa)?;
     write_series(&out.join("timeseries.csv"), &outcome.series)?;
     let mut summary = summarise(sf, scene, &outcome, wall);
     summary.warnings = w.warnings.to_vec();
@@ -182,6 +183,20 @@ fn write_rasters(sf: &SceneFile, scene: &Scene, outcome: &Outcome, out: &Path) -
     }
     Ok(())
 }
+
+/// `affected.geojson`: the outline of the cells whose peak pressure exceeds `thr` (kPa), the
+/// affected area and runout of `summary.json`, as cell-edge polygons in the DEM's CRS (QGIS
+/// opens it over the rasters; a site can take it as an observed outline).
+fn write_outline(scene: &Scene, outcome: &Outcome, out: &Path, thr: f64) -> Result<()> {
+    let mask = measure::affected_mask(outcome, thr);
+    let g = &scene.dem.geom;
+    let polys = crate::terrain::trace_mask(g, &mask);
+    io::write_polygons_geojson(&out.join(AFFECTED_OUTLINE), &polys, g.crs_wkt.as_deref())?;
+    Ok(())
+}
+
+/// The run's affected outline (peak pressure above `output.pressure_threshold_kpa`).
+pub const AFFECTED_OUTLINE: &str = "affected.geojson";
 
 /// The summary of a run that took `wall` seconds.
 fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Summary {

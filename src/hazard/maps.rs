@@ -288,6 +288,40 @@ impl MapContext<'_> {
         Ok(r)
     }
 
+    /// Writes `<stem>_contours.geojson`: per level of [`PROB_CONTOURS`], the outline of the
+    /// cells with p ≥ level as polygons with the property `level_pct`, in the DEM's CRS (the
+    /// hazard zones a planner draws from the map; cell edges, so each polygon holds exactly
+    /// the cells of the raster at or above its level). Levels no cell reaches are left out.
+    fn write_contours(&mut self, stem: &str, p: &[f64]) -> Result<(), HazardError> {
+        let g = &self.dem.geom;
+        let mut polys = Vec::new();
+        for level in PROB_CONTOURS {
+            // p = k/n; `level / 100` written as k/n compares exactly (10 % of 250 is 25).
+            let mask: Vec<bool> = p.iter().map(|v| *v * 100.0 >= level - 1e-9).collect();
+            for poly in crate::terrain::trace_mask(g, &mask) {
+                polys.push((poly, level));
+            }
+        }
+        let features: Vec<_> = polys
+            .iter()
+            .map(|(poly, level)| (poly, vec![("level_pct", *level)]))
+            .collect();
+        let path = self.dir.join(format!("{stem}_contours.geojson"));
+        io::write_features_geojson(&path, &features, g.crs_wkt.as_deref()).map_err(herr)?;
+        self.rasters.push(path);
+        Ok(())
+    }
+
+    /// Writes `<stem>.qml` beside the raster: QGIS opens `<stem>.tif` (or `.asc`) styled with
+    /// the colour ramp of `<stem>.png`, probability 0–1 shown as 0–100 %, p = 0 transparent.
+    fn write_qml(&mut self, stem: &str) -> Result<(), HazardError> {
+        let text = plot::qml_colour_ramp(0.0, 1.0, &|v| format!("{} %", shortest(v * 100.0)));
+        let path = self.dir.join(format!("{stem}.qml"));
+        io::write_bytes_atomic(&path, text.as_bytes()).map_err(herr)?;
+        self.rasters.push(path);
+        Ok(())
+    }
+
     /// Writes the map `<stem>.png` of `layer` over the terrain and the overlays.
     fn write_map(
         &mut self,
@@ -339,6 +373,8 @@ fn write_probability_maps(
             .collect();
         lines.push(interval_line(cx, acc, t, &p, &ci));
         cx.write_raster(&stem, p.clone())?;
+        cx.write_contours(&stem, &p)?;
+        cx.write_qml(&stem)?;
         cx.write_raster(&format!("ci_low_{stem}"), ci.iter().map(|c| c.0).collect())?;
         cx.write_raster(&format!("ci_high_{stem}"), ci.iter().map(|c| c.1).collect())?;
         let pct = cx.raster(p.iter().map(|v| v * 100.0).collect());

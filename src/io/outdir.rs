@@ -51,6 +51,7 @@ pub const RUN: Kind = Kind {
         "final_c1.*",
         "eroded_depth_m.*",
         "snapshot_t*",
+        "affected.geojson",
     ],
 };
 

@@ -779,8 +779,19 @@ pub fn write_polygons_geojson(
     polys: &[Polygon],
     crs_wkt: Option<&str>,
 ) -> Result<(), IoError> {
-    let mut features = Vec::with_capacity(polys.len());
-    for (k, p) in polys.iter().enumerate() {
+    let features: Vec<(&Polygon, Vec<(&str, f64)>)> = polys.iter().map(|p| (p, vec![])).collect();
+    write_features_geojson(path, &features, crs_wkt)
+}
+
+/// [`write_polygons_geojson`] with numeric properties per polygon (e.g. the probability level
+/// of a contour), so that QGIS can style or filter the features by them.
+pub fn write_features_geojson(
+    path: &Path,
+    features_in: &[(&Polygon, Vec<(&str, f64)>)],
+    crs_wkt: Option<&str>,
+) -> Result<(), IoError> {
+    let mut features = Vec::with_capacity(features_in.len());
+    for (k, (p, props)) in features_in.iter().enumerate() {
         if p.rings
             .iter()
             .flatten()
@@ -804,9 +815,19 @@ pub fn write_polygons_geojson(
                 Value::Array(pts)
             })
             .collect();
+        let mut properties = Map::new();
+        for (name, v) in props {
+            if !v.is_finite() {
+                return Err(geom_err(
+                    path,
+                    format!("cannot write polygon {k}: property `{name}` is {v}"),
+                ));
+            }
+            properties.insert((*name).to_string(), json!(v));
+        }
         features.push(json!({
             "type": "Feature",
-            "properties": {},
+            "properties": properties,
             "geometry": { "type": "Polygon", "coordinates": rings },
         }));
     }

@@ -212,6 +212,46 @@ fn cmap(t: f64) -> [u8; 3] {
     std::array::from_fn(|c| (a[c] as f64 + f * (b[c] as f64 - a[c] as f64)).round() as u8)
 }
 
+/// A QGIS layer style (`.qml`) for a single-band raster that colours `lo..hi` with the colour
+/// map of the PNG maps (linear stops, interpolated), values at or below `lo` transparent as on
+/// the maps, so that QGIS opens the raster styled like its picture. `label` writes a stop's
+/// value for the legend (e.g. a probability as a percentage).
+pub fn qml_colour_ramp(lo: f64, hi: f64, label: &dyn Fn(f64) -> String) -> String {
+    let mut items = String::new();
+    for (k, c) in CMAP.iter().enumerate() {
+        let v = lo + (hi - lo) * k as f64 / (CMAP.len() - 1) as f64;
+        items.push_str(&format!(
+            "          <item alpha=\"255\" value=\"{v}\" label=\"{}\" color=\"#{:02x}{:02x}{:02x}\"/>\n",
+            label(v),
+            c[0],
+            c[1],
+            c[2]
+        ));
+    }
+    format!(
+        "<!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>\n\
+<qgis version=\"3.28.0\" styleCategories=\"AllStyleCategories\">\n\
+  <pipe>\n\
+    <rasterrenderer type=\"singlebandpseudocolor\" band=\"1\" opacity=\"0.8\" alphaBand=\"-1\" classificationMin=\"{lo}\" classificationMax=\"{hi}\">\n\
+      <rasterTransparency>\n\
+        <singleValuePixelList>\n\
+          <pixelListEntry min=\"{lo}\" max=\"{lo}\" percentTransparent=\"100\"/>\n\
+        </singleValuePixelList>\n\
+      </rasterTransparency>\n\
+      <rastershader>\n\
+        <colorrampshader colorRampType=\"INTERPOLATED\" classificationMode=\"2\" clip=\"0\">\n\
+{items}\
+        </colorrampshader>\n\
+      </rastershader>\n\
+    </rasterrenderer>\n\
+    <brightnesscontrast brightness=\"0\" contrast=\"0\"/>\n\
+    <rasterresampler maxOversampling=\"2\"/>\n\
+  </pipe>\n\
+  <blendMode>0</blendMode>\n\
+</qgis>\n"
+    )
+}
+
 /// Distinct colours for curves (Tableau 10).
 const PALETTE: [(u8, u8, u8); 10] = [
     (31, 119, 180),

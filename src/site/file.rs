@@ -10,7 +10,7 @@ use crate::config::{self, SceneFile, abs};
 use crate::io::{self, FileError};
 use crate::scene::Scene;
 use crate::solver::Outcome;
-use crate::terrain::{GridGeom, Polygon, rasterize};
+use crate::terrain::{GridGeom, Polygon, rasterize, trace_mask};
 
 /// A site file as written (paths as given).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -23,6 +23,14 @@ pub struct SiteFile {
     /// Affected-area polygons (shapefile or GeoJSON).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub affected: Option<PathBuf>,
+    /// Or the affected area as a raster (ESRI ASCII or GeoTIFF, any grid in the DEM's CRS):
+    /// affected where its value exceeds `affected_threshold` (e.g. another model's peak
+    /// pressure in kPa, or a mapped event rasterised as 1/0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub affected_raster: Option<PathBuf>,
+    /// Threshold of `affected_raster`, in the raster's unit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub affected_threshold: Option<f64>,
     /// Deposit polygons (shapefile or GeoJSON).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub deposit: Option<PathBuf>,
@@ -199,7 +207,10 @@ impl Site {
                 .map(|f| read_checked(path, key, f, &geom))
                 .transpose()
         };
-        let affected = layer("affected", &file.affected)?;
+        let affected = match affected_from_raster(path, &file, &geom)? {
+            Some(p) => Some(p),
+            None => layer("affected", &file.affected)?,
+        };
         let deposit = layer("deposit", &file.deposit)?;
         let domain_polygons = layer("domain", &file.domain)?;
         let deposit_volume = file
@@ -253,9 +264,14 @@ fn read_site_file(path: &Path) -> Result<SiteFile, SiteError> {
     }
     let base = path.parent().unwrap_or(Path::new("."));
     file.scene = abs(base, &file.scene);
-    for p in [&mut file.affected, &mut file.deposit, &mut file.domain]
-        .into_iter()
-        .flatten()
+    for p in [
+        &mut file.affected,
+        &mut file.affected_raster,
+        &mut file.deposit,
+        &mut file.domain,
+    ]
+    .into_iter()
+    .flatten()
     {
         *p = abs(base, p);
     }
@@ -329,6 +345,87 @@ fn check_flow_volumes(path: &Path, volumes: &[FlowVolume]) -> Result<(), SiteErr
     Ok(())
 }
 
+/// The affected outline from `affected_raster`: the DEM cells whose centre lies in a raster
+/// cell above `affected_threshold` (nearest cell: a footprint is categorical, so it is not
+/// interpolated), traced into cell-edge polygons, so the rest of the site sees an outline as
+/// if it had been drawn. None without `affected_raster`.
+fn affected_from_raster(
+    path: &Path,
+    file: &SiteFile,
+    geom: &GridGeom,
+) -> Result<Option<Vec<Polygon>>, SiteError> {
+    let bad = |msg: String| -> SiteError { FileError::invalid(path, msg).into() };
+    let (raster_path, thr) = match (&file.affected_raster, file.affected_threshold) {
+        (None, None) => return Ok(None),
+        (None, Some(_)) => {
+            return Err(bad(
+                "`affected_threshold` is given without `affected_raster`; add the raster or remove the threshold".into(),
+            ));
+        }
+        (Some(_), None) => {
+            return Err(bad(
+                "`affected_raster` needs `affected_threshold`: affected where the raster exceeds it (in the raster's unit, e.g. 1.0 for a peak pressure in kPa)".into(),
+            ));
+        }
+        (Some(r), Some(t)) => (r, t),
+    };
+    if file.affected.is_some() {
+        return Err(bad(
+            "give the affected area as `affected` (polygons) or `affected_raster`, not both".into(),
+        ));
+    }
+    if !thr.is_finite() {
+        return Err(bad(format!(
+            "`affected_threshold` must be a finite number, got {thr}"
+        )));
+    }
+    let mask = raster_mask(path, raster_path, thr, geom)?;
+    Ok(Some(trace_mask(geom, &mask)))
+}
+
+/// The DEM cells whose centre lies in a cell of the raster at `raster_path` above `thr`
+/// (nearest cell), the raster's CRS checked against the DEM's; errors name `site` and the key
+/// `affected_raster`. An empty mask is an error.
+pub(super) fn raster_mask(
+    path: &Path,
+    raster_path: &Path,
+    thr: f64,
+    geom: &GridGeom,
+) -> Result<Vec<bool>, SiteError> {
+    let bad = |msg: String| -> SiteError { FileError::invalid(path, msg).into() };
+    let r = io::read_raster(raster_path).map_err(|e| SiteError::Layer {
+        path: path.to_path_buf(),
+        key: "affected_raster",
+        source: e,
+    })?;
+    let rd = raster_path.display();
+    if let (Some(a), Some(b)) = (geom.crs_wkt.as_deref(), r.geom.crs_wkt.as_deref())
+        && !io::crs_equivalent(a, b)
+    {
+        let name = |w: &str| w.split('"').nth(1).unwrap_or("?").to_string();
+        return Err(bad(format!(
+            "`affected_raster`: {rd} is in CRS \"{}\" but the scene's DEM is in \"{}\"; reproject it (e.g. in QGIS) to the DEM's CRS",
+            name(b),
+            name(a)
+        )));
+    }
+    let mask: Vec<bool> = (0..geom.len())
+        .map(|c| {
+            let (x, y) = geom.center(c % geom.ncols, c / geom.ncols);
+            r.geom
+                .cell_of(x, y)
+                .map(|(i, j)| r.data[j * r.geom.ncols + i])
+                .is_some_and(|v| v.is_finite() && v > thr)
+        })
+        .collect();
+    if !mask.iter().any(|m| *m) {
+        return Err(bad(format!(
+            "`affected_raster`: no cell of {rd} inside the DEM exceeds `affected_threshold` = {thr}; check the threshold, the raster's unit and that it covers the scene's DEM"
+        )));
+    }
+    Ok(mask)
+}
+
 /// The `affected_by` threshold is finite and positive.
 fn check_threshold(path: &Path, thr: f64) -> Result<(), SiteError> {
     if !(thr.is_finite() && thr > 0.0) {
@@ -344,6 +441,7 @@ fn check_threshold(path: &Path, thr: f64) -> Result<(), SiteError> {
 /// The site names at least one observation (a layer named here has been read already).
 fn check_holds_observation(path: &Path, file: &SiteFile) -> Result<(), SiteError> {
     if file.affected.is_none()
+        && file.affected_raster.is_none()
         && file.deposit.is_none()
         && file.deposit_volume.is_none()
         && file.runout_points.is_empty()
@@ -352,7 +450,7 @@ fn check_holds_observation(path: &Path, file: &SiteFile) -> Result<(), SiteError
     {
         return Err(FileError::invalid(
             path,
-            "the site holds no observation; give at least one of `affected`, `deposit`, `deposit_volume`, `runout_points`, `front_positions`, `flow_volumes`",
+            "the site holds no observation; give at least one of `affected`, `affected_raster`, `deposit`, `deposit_volume`, `runout_points`, `front_positions`, `flow_volumes`",
         ).into());
     }
     Ok(())

@@ -45,7 +45,7 @@ pub use file::{
     AffectedBy, AffectedField, FlowVolume, FrontPosition, Site, SiteFile, Volume, VolumeCfg,
     ring_crossing,
 };
-pub use twin::{TwinReport, TwinRequest, make_twin, trace_mask};
+pub use twin::{RasterSiteRequest, TwinReport, TwinRequest, make_twin, site_from_raster};
 
 /// File name of a site inside its folder.
 pub const SITE_FILE: &str = "site.toml";

@@ -15,7 +15,7 @@ use crate::io::{self, IoError};
 use crate::measure;
 use crate::scene::Scene;
 use crate::solver::{self, Observer, Outcome, RunOptions};
-use crate::terrain::{GridGeom, Polygon};
+use crate::terrain::{GridGeom, Polygon, trace_mask};
 
 /// What `granava observe` asks for.
 #[derive(Clone, Debug)]
@@ -68,6 +68,109 @@ struct Observed {
     deposited_m3: f64,
     runout_m: Option<f64>,
     runout_point: Option<(f64, f64)>,
+}
+
+/// What `granava observe --from-raster` asks for: a site from a footprint raster (another
+/// model's peak field, or a mapped event rasterised), without running the scene.
+#[derive(Clone, Debug)]
+pub struct RasterSiteRequest<'a> {
+    /// The scene the site belongs to (its DEM, thalweg).
+    pub scene: &'a Path,
+    /// The site folder to write.
+    pub out: &'a Path,
+    /// The raster (ESRI ASCII or GeoTIFF, any grid in the DEM's CRS).
+    pub raster: &'a Path,
+    /// Affected where the raster exceeds it (in the raster's unit).
+    pub threshold: f64,
+    /// The simulated field a calibration compares with the outline, at the same threshold.
+    pub field: AffectedField,
+}
+
+/// Writes a site into `req.out` from a raster: `affected.geojson` (the DEM cells whose centre
+/// lies in a raster cell above the threshold, traced), the runout point (the affected cell
+/// furthest along the scene's thalweg, if it has one) and `site.toml` with
+/// `[affected_by]` = the field and threshold, so that a calibration against it compares
+/// like with like. The site is loaded back before returning.
+pub fn site_from_raster(req: &RasterSiteRequest) -> Result<TwinReport, SiteError> {
+    let (sf, scene) = config::load_scene(req.scene, &[]).map_err(|e| SiteError::Scene {
+        path: req.scene.to_path_buf(),
+        source: Box::new(e),
+    })?;
+    if !(req.threshold.is_finite() && req.threshold > 0.0) {
+        return Err(SiteError::Request(format!(
+            "--threshold must be a positive number (in the raster's unit), got {}",
+            req.threshold
+        )));
+    }
+    let geom = &scene.dem.geom;
+    let mask = super::file::raster_mask(req.raster, req.raster, req.threshold, geom)?;
+    let affected_cells = mask.iter().filter(|m| **m).count();
+    let runout_m = measure::runout_m(&scene, &mask);
+    let runout_point = furthest_along_thalweg(&scene, &mask, runout_m);
+    let polys = trace_mask(geom, &mask);
+    io::write_polygons_geojson(
+        &req.out.join("affected.geojson"),
+        &polys,
+        geom.crs_wkt.as_deref(),
+    )?;
+    let scene_rel = relative_to(req.out, req.scene);
+    let raster_abs = std::path::absolute(req.raster).unwrap_or_else(|_| req.raster.to_path_buf());
+    let site = SiteFile {
+        name: format!(
+            "{} (from {})",
+            sf.name.clone().unwrap_or_else(|| "scene".into()),
+            req.raster
+                .file_name()
+                .map_or("a raster".into(), |n| n.to_string_lossy().into_owned())
+        ),
+        scene: PathBuf::from(&scene_rel),
+        affected: Some(PathBuf::from("affected.geojson")),
+        runout_points: runout_point.iter().map(|&(x, y)| [x, y]).collect(),
+        notes: Some(format!(
+            "granava observe --from-raster {} --threshold {}: affected where the raster exceeds the threshold",
+            raster_abs.display(),
+            req.threshold
+        )),
+        affected_by: AffectedBy {
+            field: req.field,
+            threshold: req.threshold,
+        },
+        ..SiteFile::default()
+    };
+    let body = toml::to_string(&site)
+        .map_err(|e| SiteError::Request(format!("cannot write the site file: {e}")))?;
+    let head = format!(
+        "# Site made by {} from a raster:\n#   granava observe {scene_rel} --from-raster {} --threshold {} --out SITE\n\n",
+        crate::VERSION_LINE,
+        raster_abs.display(),
+        req.threshold
+    );
+    let site_path = req.out.join(SITE_FILE);
+    io::write_bytes_atomic(&site_path, format!("{head}{body}").as_bytes())?;
+    Site::load(&site_path)?;
+    Ok(TwinReport {
+        site_path,
+        affected_cells,
+        affected_area_m2: affected_cells as f64 * geom.cell_area(),
+        deposit_cells: 0,
+        deposited_m3: 0.0,
+        observed_volume_m3: 0.0,
+        runout_m,
+        runout_point,
+    })
+}
+
+/// Centre of the masked cell furthest along the thalweg (at `runout`), if any.
+fn furthest_along_thalweg(scene: &Scene, mask: &[bool], runout: Option<f64>) -> Option<(f64, f64)> {
+    let g = &scene.dem.geom;
+    match (&scene.thalweg_s, runout) {
+        (Some(s), Some(r)) => s
+            .iter()
+            .zip(mask)
+            .position(|(sv, m)| *m && *sv == r)
+            .map(|c| g.center(c % g.ncols, c / g.ncols)),
+        _ => None,
+    }
 }
 
 /// Runs the scene and writes a synthetic twin site into `req.out`: `affected.geojson`,
@@ -172,7 +275,6 @@ fn observe(
     scene: &Scene,
     outcome: &Outcome,
 ) -> Result<Observed, SiteError> {
-    let geom = &scene.dem.geom;
     let thr = sf.output.pressure_threshold_kpa;
     let affected_by = AffectedBy {
         field: AffectedField::PeakPressureKpa,
@@ -205,14 +307,7 @@ fn observe(
     // small part of it).
     let deposited_m3 = outcome.budget.deposited_m3 + outcome.budget.flowing_m3;
     let runout_m = measure::runout_m(scene, &affected);
-    let runout_point = match (&scene.thalweg_s, runout_m) {
-        (Some(s), Some(r)) => s
-            .iter()
-            .zip(&affected)
-            .position(|(sv, m)| *m && *sv == r)
-            .map(|c| geom.center(c % geom.ncols, c / geom.ncols)),
-        _ => None,
-    };
+    let runout_point = furthest_along_thalweg(scene, &affected, runout_m);
     Ok(Observed {
         affected_by,
         affected,
@@ -379,6 +474,8 @@ fn twin_site_file(
         name: format!("{scene_name} (synthetic twin)"),
         scene: PathBuf::from(scene_rel),
         affected: Some(PathBuf::from("affected.geojson")),
+        affected_raster: None,
+        affected_threshold: None,
         deposit: has_deposit.then(|| PathBuf::from("deposit.geojson")),
         domain: None,
         runout_points: observed.runout_point.iter().map(|&(x, y)| [x, y]).collect(),
@@ -522,205 +619,6 @@ fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, String)>) {
         }
         other => out.push((prefix.to_string(), other.to_string())),
     }
-}
-
-// ---------------------------------------------------------------------------------------------
-// Outlines of a mask
-
-/// Traces the cell-boundary outline of a mask into polygons (outer rings counter-clockwise,
-/// holes clockwise, in map coordinates, vertices only at corners). Cells that meet only at a
-/// corner belong to different rings (4-connectivity), so `rasterize(geom, &trace_mask(..))`
-/// gives back the mask exactly.
-pub fn trace_mask(geom: &GridGeom, mask: &[bool]) -> Vec<Polygon> {
-    if mask.len() != geom.len() || geom.is_empty() {
-        return Vec::new();
-    }
-    let corners = Corners {
-        geom,
-        nv: geom.ncols + 1,
-    };
-    let (edges, n_edges) = boundary_edges(&corners, mask);
-    let mut used = vec![0u8; edges.len()];
-    let mut rings = Vec::new();
-    for v0 in 0..edges.len() {
-        for d0 in 0..4u8 {
-            if edges[v0] & (1 << d0) == 0 || used[v0] & (1 << d0) != 0 {
-                continue;
-            }
-            let pts = walk_ring(&corners, &edges, &mut used, (v0, d0), n_edges);
-            if pts.len() >= 4 {
-                rings.push(TracedRing {
-                    area: signed_area(&pts),
-                    pts,
-                    inside: corners.left_cell(v0, d0),
-                });
-            }
-        }
-    }
-    nest_holes(rings)
-}
-
-/// The corner lattice of a grid: vertex `v = j·(ncols + 1) + i` is the lower-left corner of
-/// cell (i, j); direction `d` is 0 E, 1 N, 2 W, 3 S.
-struct Corners<'a> {
-    geom: &'a GridGeom,
-    /// Vertices per row (ncols + 1).
-    nv: usize,
-}
-
-impl Corners<'_> {
-    fn id(&self, i: usize, j: usize) -> usize {
-        j * self.nv + i
-    }
-
-    /// The vertex one step from `v` in direction `d`.
-    fn step(&self, v: usize, d: u8) -> usize {
-        match d {
-            0 => v + 1,
-            1 => v + self.nv,
-            2 => v - 1,
-            _ => v - self.nv,
-        }
-    }
-
-    /// Map coordinates of vertex `v`.
-    fn xy(&self, v: usize) -> (f64, f64) {
-        let g = self.geom;
-        (
-            g.x_min + (v % self.nv) as f64 * g.cell,
-            g.y_min + (v / self.nv) as f64 * g.cell,
-        )
-    }
-
-    /// The centre of the cell on the left of edge (v, d).
-    fn left_cell(&self, v: usize, d: u8) -> (f64, f64) {
-        let g = self.geom;
-        let (vi, vj) = ((v % self.nv) as f64, (v / self.nv) as f64);
-        let (ci, cj) = match d {
-            0 => (vi, vj),
-            1 => (vi - 1.0, vj),
-            2 => (vi - 1.0, vj - 1.0),
-            _ => (vi, vj - 1.0),
-        };
-        (g.x_min + (ci + 0.5) * g.cell, g.y_min + (cj + 0.5) * g.cell)
-    }
-}
-
-/// Outgoing boundary edges per vertex (bit d for direction d), each with the inside cell on its
-/// left, and how many there are.
-fn boundary_edges(corners: &Corners, mask: &[bool]) -> (Vec<u8>, usize) {
-    let (nc, nr) = (corners.geom.ncols, corners.geom.nrows);
-    let inside = |i: isize, j: isize| {
-        i >= 0
-            && j >= 0
-            && (i as usize) < nc
-            && (j as usize) < nr
-            && mask[j as usize * nc + i as usize]
-    };
-    let mut edges = vec![0u8; corners.nv * (nr + 1)];
-    let mut n_edges = 0usize;
-    for j in 0..nr {
-        for i in 0..nc {
-            if !mask[j * nc + i] {
-                continue;
-            }
-            let (ii, jj) = (i as isize, j as isize);
-            for (nb, v, d) in [
-                (inside(ii, jj - 1), corners.id(i, j), 0u8),
-                (inside(ii + 1, jj), corners.id(i + 1, j), 1),
-                (inside(ii, jj + 1), corners.id(i + 1, j + 1), 2),
-                (inside(ii - 1, jj), corners.id(i, j + 1), 3),
-            ] {
-                if !nb {
-                    edges[v] |= 1 << d;
-                    n_edges += 1;
-                }
-            }
-        }
-    }
-    (edges, n_edges)
-}
-
-/// Follows the boundary from edge `start` until it closes, marking the edges walked in `used`,
-/// and returns the ring's corners (where it turns). At most `n_edges` + 1 steps, so a broken
-/// boundary cannot loop for ever.
-fn walk_ring(
-    corners: &Corners,
-    edges: &[u8],
-    used: &mut [u8],
-    start: (usize, u8),
-    n_edges: usize,
-) -> Vec<(f64, f64)> {
-    let mut pts = Vec::new();
-    let (mut v, mut d) = start;
-    for _ in 0..=n_edges {
-        used[v] |= 1 << d;
-        let w = corners.step(v, d);
-        // Prefer the left turn at a corner shared by two diagonal cells.
-        let Some(nd) = [(d + 1) % 4, d, (d + 3) % 4]
-            .into_iter()
-            .find(|c| edges[w] & (1 << c) != 0)
-        else {
-            break;
-        };
-        if nd != d {
-            pts.push(corners.xy(w));
-        }
-        (v, d) = (w, nd);
-        if (v, d) == start {
-            break;
-        }
-    }
-    pts
-}
-
-/// Signed area of a ring (shoelace): positive counter-clockwise.
-fn signed_area(pts: &[(f64, f64)]) -> f64 {
-    let n = pts.len();
-    let a2: f64 = (0..n)
-        .map(|k| {
-            let ((x0, y0), (x1, y1)) = (pts[k], pts[(k + 1) % n]);
-            x0 * y1 - x1 * y0
-        })
-        .sum();
-    a2 / 2.0
-}
-
-/// A traced ring with its signed area and a point inside the mask next to it.
-struct TracedRing {
-    pts: Vec<(f64, f64)>,
-    area: f64,
-    inside: (f64, f64),
-}
-
-/// Polygons from traced rings: each counter-clockwise ring is an outer ring, each clockwise one
-/// a hole of the smallest outer ring around a mask point next to it.
-fn nest_holes(rings: Vec<TracedRing>) -> Vec<Polygon> {
-    let mut polys: Vec<Polygon> = Vec::new();
-    let mut areas = Vec::new();
-    let mut holes = Vec::new();
-    for r in rings {
-        if r.area > 0.0 {
-            polys.push(Polygon { rings: vec![r.pts] });
-            areas.push(r.area);
-        } else {
-            holes.push((r.pts, r.inside));
-        }
-    }
-    for (h, (x, y)) in holes {
-        let parent = (0..polys.len())
-            .filter(|&k| {
-                Polygon {
-                    rings: vec![polys[k].rings[0].clone()],
-                }
-                .contains(x, y)
-            })
-            .min_by(|&a, &b| areas[a].total_cmp(&areas[b]));
-        if let Some(k) = parent {
-            polys[k].rings.push(h);
-        }
-    }
-    polys
 }
 
 /// Moves every vertex by a random offset of up to `r_max` m (uniform over the disc), kept in

@@ -1,0 +1,263 @@
+//! `granava import avaframe AVADIR --out SCENE.toml`: an AvaFrame avalanche directory
+//! (`AVADIR/Inputs/`: one DEM, `REL/`, and optionally `ENT/`, `RES/`, `DAM/`, `SECREL/`,
+//! `LINES/`) turned into granava scene files, one per release file (AvaFrame runs every file in
+//! `REL/` as its own scenario). What has no granava equivalent is named in the scene's comments
+//! rather than guessed. Each scene written is resolved once before the command reports success.
+
+use std::path::{Path, PathBuf};
+
+use crate::config;
+use crate::io::{self, FileError};
+
+/// An AvaFrame directory's inputs, found by AvaFrame's folder conventions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AvaFrameInputs {
+    /// The directory given (the one holding `Inputs/`).
+    pub dir: PathBuf,
+    /// The DEM: the only `.asc` / `.tif` directly in `Inputs/`.
+    pub dem: PathBuf,
+    /// `Inputs/REL/*.shp`, sorted: one scenario each.
+    pub releases: Vec<PathBuf>,
+    /// `Inputs/ENT/*.shp` (the first, sorted), entrainment areas.
+    pub entrainment: Option<PathBuf>,
+    /// `Inputs/RES/*.shp`, resistance (forest) areas.
+    pub resistance: Option<PathBuf>,
+    /// `Inputs/DAM/*.shp`, dam lines.
+    pub dam: Option<PathBuf>,
+    /// `Inputs/SECREL/*.shp`, secondary release areas.
+    pub secondary_release: Option<PathBuf>,
+    /// `Inputs/LINES/path_aimec*.shp` (else the first line file), the thalweg.
+    pub thalweg: Option<PathBuf>,
+}
+
+/// The shapefiles (`.shp`) and rasters of a folder, sorted by name; empty when it is missing.
+fn files_with(dir: &Path, exts: &[&str]) -> Vec<PathBuf> {
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| exts.contains(&e.to_ascii_lowercase().as_str()))
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+impl AvaFrameInputs {
+    /// Finds the inputs of the AvaFrame directory `dir`; errors name what is missing and where
+    /// AvaFrame expects it.
+    pub fn find(dir: &Path) -> Result<Self, FileError> {
+        let inputs = dir.join("Inputs");
+        if !inputs.is_dir() {
+            return Err(FileError::invalid(
+                dir,
+                "is not an AvaFrame avalanche directory: it has no `Inputs/` folder (AvaFrame keeps the DEM in Inputs/ and the release areas in Inputs/REL/)",
+            ));
+        }
+        let dems = files_with(&inputs, &["asc", "tif", "tiff"]);
+        let dem = match dems.as_slice() {
+            [d] => d.clone(),
+            [] => {
+                return Err(FileError::invalid(
+                    &inputs,
+                    "holds no DEM: put the DEM (.asc with its .prj, or GeoTIFF) directly in Inputs/, as AvaFrame does",
+                ));
+            }
+            many => {
+                let names: Vec<String> = many
+                    .iter()
+                    .map(|p| {
+                        p.file_name()
+                            .unwrap_or_default()
+                            .to_string_lossy()
+                            .into_owned()
+                    })
+                    .collect();
+                return Err(FileError::invalid(
+                    &inputs,
+                    format!(
+                        "holds {} rasters ({}); AvaFrame expects exactly one DEM there: move the others away",
+                        many.len(),
+                        names.join(", ")
+                    ),
+                ));
+            }
+        };
+        let releases = files_with(&inputs.join("REL"), &["shp"]);
+        if releases.is_empty() {
+            return Err(FileError::invalid(
+                &inputs,
+                "has no release area: put the release polygons as shapefiles in Inputs/REL/",
+            ));
+        }
+        let first = |sub: &str| files_with(&inputs.join(sub), &["shp"]).into_iter().next();
+        let lines = files_with(&inputs.join("LINES"), &["shp"]);
+        let thalweg = lines
+            .iter()
+            .find(|p| {
+                p.file_stem()
+                    .is_some_and(|s| s.to_string_lossy().starts_with("path_aimec"))
+            })
+            .or(lines.first())
+            .cloned();
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            dem,
+            releases,
+            entrainment: first("ENT"),
+            resistance: first("RES"),
+            dam: first("DAM"),
+            secondary_release: first("SECREL"),
+            thalweg,
+        })
+    }
+}
+
+/// Whether the polygons at `path` carry a numeric `thickness` attribute on every feature
+/// (AvaFrame's convention for release and entrainment thickness).
+fn has_thickness(path: &Path) -> bool {
+    io::read_polygons(path, Some("thickness"))
+        .map(|l| !l.values.is_empty() && l.values.iter().all(|v| v.is_some()))
+        .unwrap_or(false)
+}
+
+/// `p` relative to `dir` when it lies below it (scenes name their inputs relative to
+/// themselves), else absolute.
+fn rel(dir: &Path, p: &Path) -> String {
+    let full = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    let (d, t) = (full(dir), full(p));
+    let dc: Vec<_> = d.components().collect();
+    let tc: Vec<_> = t.components().collect();
+    let common = dc.iter().zip(&tc).take_while(|(a, b)| a == b).count();
+    if common == 0 {
+        return t.to_string_lossy().into_owned();
+    }
+    let mut parts: Vec<String> = vec!["..".into(); dc.len() - common];
+    parts.extend(
+        tc[common..]
+            .iter()
+            .map(|c| c.as_os_str().to_string_lossy().into_owned()),
+    );
+    parts.join("/")
+}
+
+/// The scene text for one release file of `inp`, paths relative to `scene_dir`.
+pub fn scene_text(inp: &AvaFrameInputs, release: &Path, scene_dir: &Path) -> String {
+    let r = |p: &Path| rel(scene_dir, p);
+    let stem = release
+        .file_stem()
+        .map_or("release".into(), |s| s.to_string_lossy().into_owned());
+    let ava = inp
+        .dir
+        .file_name()
+        .map_or("AvaFrame".into(), |s| s.to_string_lossy().into_owned());
+    let mut t = format!(
+        "# Imported from the AvaFrame avalanche directory {} by {}:\n#   granava import avaframe {} --out SCENE.toml\n# Release scenario: {}.\n",
+        inp.dir.display(),
+        crate::VERSION_LINE,
+        inp.dir.display(),
+        release.display()
+    );
+    t.push_str(&format!(
+        "name = \"{ava} ({stem})\"\n\n[terrain]\ndem = \"{}\"\n\n",
+        r(&inp.dem)
+    ));
+    t.push_str(&format!("[release]\nareas = \"{}\"\n", r(release)));
+    if has_thickness(release) {
+        t.push_str("thickness_attribute = \"thickness\"   # AvaFrame's slope-normal release thickness (m)\n\n");
+    } else {
+        t.push_str("thickness_m = 1.0   # AvaFrame's default relTh; the file has no `thickness` attribute\n\n");
+    }
+    if let Some(e) = &inp.entrainment {
+        t.push_str(&format!("[erodible]\nareas = \"{}\"\n", r(e)));
+        if has_thickness(e) {
+            t.push_str(
+                "depth_attribute = \"thickness\"   # AvaFrame's entrainment thickness (m)\n\n",
+            );
+        } else {
+            t.push_str("depth_m = 0.3   # AvaFrame's default entTh; the file has no `thickness` attribute\n\n");
+        }
+    }
+    t.push_str(
+        "# AvaFrame's default friction model, samosAT, has no equivalent in granava: Voellmy with\n\
+         # the parameters of the bundled avaKot scene stands in. Calibrate them (granava calibrate),\n\
+         # or choose law = \"coulomb\" or \"granular\" (README, \"A scene\").\n\
+         [friction]\nlaw = \"voellmy\"\nmu = 0.155\nxi = 1000.0   # m/s²\n\n",
+    );
+    t.push_str("[material]\ndensity_kg_m3 = 200.0   # AvaFrame's default rho\n\n");
+    for (what, p) in [
+        ("resistance (forest) areas, RES", &inp.resistance),
+        ("dams, DAM", &inp.dam),
+        ("secondary release areas, SECREL", &inp.secondary_release),
+    ] {
+        if let Some(p) = p {
+            t.push_str(&format!(
+                "# Not imported: AvaFrame's {what}: {} (granava does not read this layer yet).\n",
+                p.display()
+            ));
+        }
+    }
+    t.push_str("\n[output]\n");
+    if let Some(l) = &inp.thalweg {
+        t.push_str(&format!(
+            "thalweg = \"{}\"   # AvaFrame's AIMEC path\n",
+            r(l)
+        ));
+    }
+    t
+}
+
+/// One scene written by [`import_avaframe`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImportedScene {
+    pub path: PathBuf,
+    pub release: PathBuf,
+}
+
+/// Writes one scene per release file of `dir`: `out` itself with one release file, else
+/// `<out stem>_<release stem>.toml` beside it. An existing scene file is refused unless
+/// `force`. Each is resolved (DEM, polygons and all) before it is reported, so an import that
+/// returns Ok gives scenes `granava run` takes.
+pub fn import_avaframe(
+    dir: &Path,
+    out: &Path,
+    force: bool,
+) -> Result<Vec<ImportedScene>, config::ConfigError> {
+    let inp = AvaFrameInputs::find(dir)?;
+    let scene_dir = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let out_stem = out
+        .file_stem()
+        .map_or("scene".into(), |s| s.to_string_lossy().into_owned());
+    let mut written = Vec::new();
+    for release in &inp.releases {
+        let path = if inp.releases.len() == 1 {
+            out.to_path_buf()
+        } else {
+            let stem = release.file_stem().unwrap_or_default().to_string_lossy();
+            scene_dir.join(format!("{out_stem}_{stem}.toml"))
+        };
+        if !force && path.exists() {
+            return Err(FileError::invalid(
+                &path,
+                "exists; choose another --out, or pass --force to replace it",
+            )
+            .into());
+        }
+        let text = scene_text(&inp, release, scene_dir);
+        io::write_bytes_atomic(&path, text.as_bytes()).map_err(FileError::from)?;
+        config::load_scene(&path, &[])?;
+        written.push(ImportedScene {
+            path,
+            release: release.clone(),
+        });
+    }
+    Ok(written)
+}

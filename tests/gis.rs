@@ -1,0 +1,332 @@
+//! What practitioners exchange with GIS: a run's affected outline, an ensemble's probability
+//! contours and QGIS styles, sites from a footprint raster (`affected_raster`, `granava
+//! observe --from-raster`) and AvaFrame avalanche directories (`granava import avaframe`).
+
+mod common;
+use common::{granava, root};
+
+use std::path::Path;
+
+use granava::io::{read_polygons, read_raster};
+use granava::site::Site;
+use granava::terrain::{Raster, rasterize};
+
+fn run_ok(args: &[&std::ffi::OsStr]) -> String {
+    let o = granava().args(args).output().unwrap();
+    assert!(
+        o.status.success(),
+        "{:?}: {}",
+        args,
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn os(s: &str) -> &std::ffi::OsStr {
+    s.as_ref()
+}
+
+/// The cells of `r` above `thr` (NaN is not above).
+fn above(r: &Raster<f64>, thr: f64) -> Vec<bool> {
+    r.data.iter().map(|v| *v > thr).collect()
+}
+
+/// A run of the inclined plane (10 m cells, a few hundred steps) into `dir`.
+fn plane_run(dir: &Path) {
+    run_ok(&[
+        os("-q"),
+        os("run"),
+        root().join("configs/inclined-plane.toml").as_os_str(),
+        os("--out"),
+        dir.as_os_str(),
+    ]);
+}
+
+#[test]
+fn a_run_writes_its_affected_outline_cell_for_cell() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("run");
+    plane_run(&out);
+    let ppr = read_raster(&out.join("peak_pressure_kpa.tif")).unwrap();
+    let layer = read_polygons(&out.join("affected.geojson"), None).unwrap();
+    assert!(!layer.polygons.is_empty());
+    // The outline is traced on cell edges: rasterised back, it is the 1 kPa mask exactly.
+    assert_eq!(rasterize(&ppr.geom, &layer.polygons), above(&ppr, 1.0));
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    assert!(
+        summary.contains("\"affected.geojson\""),
+        "listed in summary.json"
+    );
+}
+
+#[test]
+fn an_ensemble_writes_probability_contours_and_qgis_styles() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("hz");
+    run_ok(&[
+        os("-q"),
+        os("hazard"),
+        root().join("configs/hazard-test.toml").as_os_str(),
+        os("--out"),
+        out.as_os_str(),
+    ]);
+    let stem = "prob_peak_pressure_kpa_gt_1";
+    let p = read_raster(&out.join(format!("{stem}.tif"))).unwrap();
+    let text = std::fs::read_to_string(out.join(format!("{stem}_contours.geojson"))).unwrap();
+    let fc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let features = fc["features"].as_array().unwrap();
+    let mut seen = Vec::new();
+    for level in [1.0, 10.0, 50.0, 90.0] {
+        // Each level's polygons, rasterised, are exactly the cells with p ≥ level.
+        let polys: Vec<_> = features
+            .iter()
+            .filter(|f| f["properties"]["level_pct"].as_f64() == Some(level))
+            .map(|f| {
+                let rings = f["geometry"]["coordinates"].as_array().unwrap();
+                granava::terrain::Polygon {
+                    rings: rings
+                        .iter()
+                        .map(|r| {
+                            r.as_array()
+                                .unwrap()
+                                .iter()
+                                .map(|pt| (pt[0].as_f64().unwrap(), pt[1].as_f64().unwrap()))
+                                .collect()
+                        })
+                        .collect(),
+                }
+            })
+            .collect();
+        let want: Vec<bool> = p.data.iter().map(|v| *v * 100.0 >= level - 1e-9).collect();
+        assert_eq!(rasterize(&p.geom, &polys), want, "level {level} %");
+        if want.iter().any(|w| *w) {
+            seen.push(level);
+        }
+    }
+    assert!(seen.len() >= 2, "levels reached: {seen:?}");
+    let qml = std::fs::read_to_string(out.join(format!("{stem}.qml"))).unwrap();
+    assert!(
+        qml.contains("singlebandpseudocolor") && qml.contains("colorRampType=\"INTERPOLATED\"")
+    );
+    // The PNG's nine colour stops, from p = 0 (transparent) to p = 1.
+    assert_eq!(qml.matches("<item ").count(), 9, "{qml}");
+    assert!(
+        qml.contains("value=\"0\"") && qml.contains("value=\"1\""),
+        "{qml}"
+    );
+    assert!(qml.contains("<pixelListEntry min=\"0\" max=\"0\" percentTransparent=\"100\"/>"));
+}
+
+/// A site whose affected area is another run's peak-pressure raster, at 1 kPa, sees the same
+/// affected cells as that run; `observe --from-raster` writes such a site as an outline.
+#[test]
+fn a_site_takes_its_affected_area_from_a_raster() {
+    let d = tempfile::tempdir().unwrap();
+    let run = d.path().join("run");
+    plane_run(&run);
+    let ppr_path = run.join("peak_pressure_kpa.tif");
+    let ppr = read_raster(&ppr_path).unwrap();
+    let scene = root().join("configs/inclined-plane.toml");
+    let site_path = d.path().join("site.toml");
+    let write = |body: &str| {
+        std::fs::write(
+            &site_path,
+            format!(
+                "name = \"raster\"\nscene = {:?}\n{body}",
+                scene.to_str().unwrap()
+            ),
+        )
+        .unwrap();
+    };
+    write(&format!(
+        "affected_raster = {:?}\naffected_threshold = 1.0\n",
+        ppr_path.to_str().unwrap()
+    ));
+    let site = Site::load(&site_path).unwrap();
+    assert_eq!(site.affected_mask().unwrap(), above(&ppr, 1.0));
+
+    // The same through `granava observe --from-raster`, with the runout point of the mask.
+    let obs = d.path().join("obs");
+    run_ok(&[
+        os("-q"),
+        os("observe"),
+        scene.as_os_str(),
+        os("--from-raster"),
+        ppr_path.as_os_str(),
+        os("--threshold"),
+        os("1.0"),
+        os("--out"),
+        obs.as_os_str(),
+    ]);
+    let s2 = Site::load(&obs.join("site.toml")).unwrap();
+    assert_eq!(s2.affected_mask().unwrap(), above(&ppr, 1.0));
+    assert_eq!(s2.runout_points.len(), 1);
+    assert_eq!(s2.affected_by.threshold, 1.0);
+
+    // Bad input, each named.
+    let ppr_s = ppr_path.to_str().unwrap();
+    for (body, want) in [
+        (
+            "affected_threshold = 1.0\n".to_string(),
+            "without `affected_raster`",
+        ),
+        (
+            format!("affected_raster = {ppr_s:?}\n"),
+            "needs `affected_threshold`",
+        ),
+        (
+            format!("affected_raster = {ppr_s:?}\naffected_threshold = 1e9\n"),
+            "no cell of",
+        ),
+        (
+            format!(
+                "affected = {:?}\naffected_raster = {ppr_s:?}\naffected_threshold = 1.0\n",
+                obs.join("affected.geojson").to_str().unwrap()
+            ),
+            "not both",
+        ),
+    ] {
+        write(&body);
+        let e = match Site::load(&site_path) {
+            Ok(_) => panic!("{want}: accepted"),
+            Err(e) => e.to_string(),
+        };
+        assert!(e.contains("site.toml") && e.contains(want), "{want}: {e}");
+    }
+}
+
+/// Lays `data/avaKot` out as AvaFrame keeps an avalanche directory, with `releases` release
+/// files (copies of relKot), and returns the directory.
+fn avaframe_dir(root_dir: &Path, releases: &[&str]) -> std::path::PathBuf {
+    let ava = root_dir.join("avaKot");
+    let inputs = ava.join("Inputs");
+    let data = root().join("data/avaKot");
+    for sub in ["REL", "ENT", "RES", "LINES"] {
+        std::fs::create_dir_all(inputs.join(sub)).unwrap();
+    }
+    for f in ["avaKot.asc", "avaKot.prj"] {
+        std::fs::copy(data.join(f), inputs.join(f)).unwrap();
+    }
+    for ext in ["shp", "shx", "dbf", "prj", "cpg"] {
+        for name in releases {
+            std::fs::copy(
+                data.join(format!("REL/relKot.{ext}")),
+                inputs.join(format!("REL/{name}.{ext}")),
+            )
+            .unwrap();
+        }
+        std::fs::copy(
+            data.join(format!("ENT/entKot.{ext}")),
+            inputs.join(format!("ENT/entKot.{ext}")),
+        )
+        .unwrap();
+        std::fs::copy(
+            data.join(format!("RES/resistance.{ext}")),
+            inputs.join(format!("RES/resistance.{ext}")),
+        )
+        .unwrap();
+        for l in ["path_aimec", "pathAB"] {
+            std::fs::copy(
+                data.join(format!("LINES/{l}.{ext}")),
+                inputs.join(format!("LINES/{l}.{ext}")),
+            )
+            .unwrap();
+        }
+    }
+    ava
+}
+
+#[test]
+fn an_avaframe_directory_becomes_scenes_granava_resolves() {
+    let d = tempfile::tempdir().unwrap();
+    let ava = avaframe_dir(d.path(), &["relKot"]);
+    let out = d.path().join("scenes/avakot.toml");
+    std::fs::create_dir_all(out.parent().unwrap()).unwrap();
+    let stdout = run_ok(&[
+        os("import"),
+        os("avaframe"),
+        ava.as_os_str(),
+        os("--out"),
+        out.as_os_str(),
+    ]);
+    assert!(stdout.contains("scene written"), "{stdout}");
+    let text = std::fs::read_to_string(&out).unwrap();
+    // Paths relative to the scene; AvaFrame's thickness attributes; its AIMEC path as thalweg.
+    assert!(
+        text.contains("dem = \"../avaKot/Inputs/avaKot.asc\""),
+        "{text}"
+    );
+    assert!(
+        text.contains("thickness_attribute = \"thickness\""),
+        "{text}"
+    );
+    assert!(text.contains("depth_attribute = \"thickness\""), "{text}");
+    assert!(text.contains("path_aimec.shp"), "{text}");
+    assert!(
+        text.contains("samosAT"),
+        "the untranslated friction is named: {text}"
+    );
+    let (sf, sc) = granava::config::load_scene(&out, &[]).unwrap();
+    assert!(sc.thalweg.is_some());
+    // The same release volume as the bundled scene (1 m on relKot).
+    let (_, bundled) =
+        granava::config::load_scene(&root().join("configs/avakot.toml"), &[]).unwrap();
+    let vol = |s: &granava::scene::Scene| s.release_depth.iter().sum::<f64>();
+    assert!((vol(&sc) - vol(&bundled)).abs() < 1e-9 * vol(&bundled));
+    assert!(sf.erodible.is_some());
+    // A second import does not overwrite without --force.
+    let o = granava()
+        .args([
+            os("import"),
+            os("avaframe"),
+            ava.as_os_str(),
+            os("--out"),
+            out.as_os_str(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+
+    // Two release files: one scene each, named after them.
+    let d2 = tempfile::tempdir().unwrap();
+    let ava2 = avaframe_dir(d2.path(), &["relA", "relB"]);
+    let out2 = d2.path().join("kot.toml");
+    run_ok(&[
+        os("import"),
+        os("avaframe"),
+        ava2.as_os_str(),
+        os("--out"),
+        out2.as_os_str(),
+    ]);
+    for s in ["kot_relA.toml", "kot_relB.toml"] {
+        granava::config::load_scene(&d2.path().join(s), &[]).unwrap();
+    }
+
+    // Not an AvaFrame directory, or one without a DEM: named.
+    let e = granava()
+        .args([
+            os("import"),
+            os("avaframe"),
+            d2.path().as_os_str(),
+            os("--out"),
+            out2.as_os_str(),
+        ])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&e.stderr).contains("no `Inputs/` folder"));
+    std::fs::remove_file(ava2.join("Inputs/avaKot.asc")).unwrap();
+    let e = granava()
+        .args([
+            os("import"),
+            os("avaframe"),
+            ava2.as_os_str(),
+            os("--out"),
+            out2.as_os_str(),
+            os("--force"),
+        ])
+        .output()
+        .unwrap();
+    let msg = String::from_utf8_lossy(&e.stderr);
+    assert!(msg.contains("holds no DEM"), "{msg}");
+}
