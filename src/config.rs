@@ -14,6 +14,9 @@ use crate::physics::processes::{Deposition, Erosion, Snow};
 use crate::scene::{Inflow, Numerics, Scene};
 use crate::terrain::{Polygon, Polyline, Raster, Synthetic, rasterize};
 
+mod obstacles;
+pub use obstacles::{DamCfg, MAX_DAM_HEIGHT_M, ResistanceCfg};
+
 /// A configuration error; the message names the file and the key, and says how to fix it.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -55,6 +58,12 @@ pub struct SceneFile {
     pub deposition: Deposition,
     #[serde(default)]
     pub output: OutputCfg,
+    /// Resistance areas (forest): `[[resistance]]` tables.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub resistance: Vec<ResistanceCfg>,
+    /// Dams: `[[dam]]` tables, burnt into the DEM.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub dam: Vec<DamCfg>,
 }
 
 /// Exactly one of `dem` (ESRI ASCII `.asc` or GeoTIFF) or `synthetic`.
@@ -368,6 +377,12 @@ impl SceneFile {
         if let Some(p) = &self.output.thalweg {
             v.push(("output.thalweg", p));
         }
+        for r in &self.resistance {
+            v.push(("resistance.areas", &r.areas));
+        }
+        for d in &self.dam {
+            v.push(("dam.lines", &d.lines));
+        }
         v
     }
 
@@ -391,6 +406,12 @@ impl SceneFile {
             fix(&mut e.areas);
         }
         fix(&mut self.output.thalweg);
+        for r in &mut self.resistance {
+            r.areas = abs(base, &r.areas);
+        }
+        for d in &mut self.dam {
+            d.lines = abs(base, &d.lines);
+        }
         self
     }
 
@@ -440,7 +461,10 @@ impl SceneFile {
     pub fn resolve_with_warnings(&self, path: &Path) -> Result<(Scene, Vec<String>), ConfigError> {
         self.check_physics(path)?;
         self.check_output(path)?;
-        let (dem, default_thalweg) = self.terrain_raster(path)?;
+        let (mut dem, default_thalweg) = self.terrain_raster(path)?;
+        // Dams are part of the bed: everything after (release, erodible bands, metric) sees them.
+        let dams = obstacles::dams(path, &mut dem, &self.dam)?;
+        let resistance = obstacles::resistance(path, &dem, &self.resistance)?;
         let polys = self.release_polygons(path, &dem)?;
         let warnings = release_warnings(path, &polys);
         let (release_depth, outline) = burn_release(path, &dem, &polys)?;
@@ -476,6 +500,8 @@ impl SceneFile {
             snow: self.snow.clone(),
             erosion: self.erosion.clone(),
             deposition: self.deposition.clone(),
+            resistance,
+            dams,
         };
         Ok((scene, warnings))
     }
@@ -1054,7 +1080,8 @@ impl SceneBase {
     }
 
     /// The scene with `overrides`, as `load_scene` would give it. When the overrides leave
-    /// every section that builds arrays as it is (terrain, release, erodible, output), the
+    /// every section that builds arrays as it is (terrain, release, erodible, output,
+    /// resistance, dam), the
     /// base's arrays are reused and only the physics sections (friction, numerics, material,
     /// snow, erosion, deposition) are taken from the overridden file, after the same checks
     /// `resolve` makes; otherwise the variant is resolved from its files.
@@ -1067,7 +1094,9 @@ impl SceneBase {
         let arrays_same = section(&sf.terrain) == section(&base.terrain)
             && section(&sf.release) == section(&base.release)
             && section(&sf.erodible) == section(&base.erodible)
-            && section(&sf.output) == section(&base.output);
+            && section(&sf.output) == section(&base.output)
+            && sf.resistance == base.resistance
+            && sf.dam == base.dam;
         if !arrays_same {
             let sc = sf.resolve(&self.path)?;
             return Ok((sf, sc));

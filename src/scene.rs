@@ -208,6 +208,37 @@ pub struct Scene {
     pub erosion: Erosion,
     /// Deposition of slow plugs.
     pub deposition: Deposition,
+    /// Forest (resistance areas): a velocity-squared drag in the implicit friction step;
+    /// `None` when the scene has no `[[resistance]]`, so the solver does no work for it.
+    pub resistance: Option<Resistance>,
+    /// The dams burnt into `dem` (already part of the bed), for maps and the summary.
+    pub dams: Vec<Dam>,
+}
+
+/// Resistance areas (forest), after AvaFrame com1DFA's default `ResistanceModel`: a drag
+/// τ_res = ρ c_res |u|² per unit bed area, against the slope-parallel velocity
+/// (`avaframe/com1DFA/DFAfunctionsCython.pyx`, `computeResForce`; `cResH` = 0.01 in
+/// `com1DFACfg.ini`).
+#[derive(Clone, Debug)]
+pub struct Resistance {
+    /// c_res per cell (dimensionless); 0 outside the areas.
+    pub coefficient: Vec<f64>,
+    /// Slope-normal depth (m) above which the forest of a cell is destroyed and stops acting,
+    /// for the rest of the run (AvaFrame's `forestThMax`); infinite: never.
+    pub destroy_depth_m: f64,
+    /// Slope-parallel speed (m/s) above which the forest is destroyed (AvaFrame's
+    /// `forestVMax`); infinite: never.
+    pub destroy_speed_m_s: f64,
+    /// The area outlines, for maps.
+    pub outline: Vec<Polygon>,
+}
+
+/// A dam (a wall along a line) as burnt into the DEM.
+#[derive(Clone, Debug)]
+pub struct Dam {
+    pub line: Polyline,
+    /// Volume added to the DEM (m³): Σ (raised − ground) over the cells, times the cell area.
+    pub volume_m3: f64,
 }
 
 impl Scene {

@@ -671,6 +671,124 @@ impl Polyline {
     }
 }
 
+/// The crest of a dam along its line.
+#[derive(Clone, Copy, Debug)]
+pub enum Crest<'a> {
+    /// Crest elevation (m a.s.l.) at each vertex of the line, linear in between (a 3-D line).
+    Elevation(&'a [f64]),
+    /// Crest height (m) above the ground under the line.
+    Height(f64),
+}
+
+/// The nearest point of a polyline to (x, y): segment index, parameter t in [0, 1] on it, and
+/// the distance.
+fn nearest_on_line(line: &Polyline, x: f64, y: f64) -> (usize, f64, f64) {
+    let mut best = (0, 0.0, f64::INFINITY);
+    for (k, w) in line.points.windows(2).enumerate() {
+        let ((ax, ay), (bx, by)) = (w[0], w[1]);
+        let (dx, dy) = (bx - ax, by - ay);
+        let l2 = dx * dx + dy * dy;
+        let t = if l2 > 0.0 {
+            (((x - ax) * dx + (y - ay) * dy) / l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let d = ((x - ax - t * dx).powi(2) + (y - ay - t * dy).powi(2)).sqrt();
+        if d < best.2 {
+            best = (k, t, d);
+        }
+    }
+    best
+}
+
+/// Bilinear elevation at (x, y) between cell centres (clamped at the edges); NaN next to NODATA.
+pub fn bilinear(dem: &Raster<f64>, x: f64, y: f64) -> f64 {
+    let g = &dem.geom;
+    let fx = ((x - g.x_min) / g.cell - 0.5).clamp(0.0, (g.ncols - 1) as f64);
+    let fy = ((y - g.y_min) / g.cell - 0.5).clamp(0.0, (g.nrows - 1) as f64);
+    let (i0, j0) = (fx.floor() as usize, fy.floor() as usize);
+    let (i1, j1) = ((i0 + 1).min(g.ncols - 1), (j0 + 1).min(g.nrows - 1));
+    let (tx, ty) = (fx - i0 as f64, fy - j0 as f64);
+    (1.0 - ty) * ((1.0 - tx) * dem.get(i0, j0) + tx * dem.get(i1, j0))
+        + ty * ((1.0 - tx) * dem.get(i0, j1) + tx * dem.get(i1, j1))
+}
+
+/// Burns a dam into the DEM: a wall along `line` whose crest is `crest`, with flanks falling at
+/// `slope_deg` (the wall's inclination from the horizontal, in (0, 90)) on both sides down to
+/// the ground. A cell centre at distance d from the line is raised to crest − d·tan(slope)
+/// where that is above the ground (the section is a triangle on the line, cut by the ground:
+/// a trapezoid above it), and every cell the line crosses is raised to the crest, so that the
+/// rasterised crest is continuous (8-connected) and not lowered by the grid. The solver needs
+/// no change: a raised bed is as well-balanced as any other. Returns the volume added (m³).
+pub fn burn_dam(dem: &mut Raster<f64>, line: &Polyline, crest: Crest, slope_deg: f64) -> f64 {
+    let g = dem.geom.clone();
+    let ground = dem.clone();
+    let tan = slope_deg.to_radians().tan();
+    let crest_at = |k: usize, t: f64| -> f64 {
+        match crest {
+            Crest::Elevation(z) => z[k] + t * (z[(k + 1).min(z.len() - 1)] - z[k]),
+            Crest::Height(h) => {
+                let ((ax, ay), (bx, by)) = (line.points[k], line.points[k + 1]);
+                bilinear(&ground, ax + t * (bx - ax), ay + t * (by - ay)) + h
+            }
+        }
+    };
+    // The flanks reach the ground within (highest crest − lowest ground)/tan of the line.
+    let top = match crest {
+        Crest::Elevation(z) => z.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        Crest::Height(h) => ground.max_finite().unwrap_or(0.0) + h,
+    };
+    let reach = ((top - ground.min_finite().unwrap_or(top)) / tan).max(0.0) + g.cell;
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+    for &(x, y) in &line.points {
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    }
+    let col = |x: f64| (((x - g.x_min) / g.cell).floor().max(0.0) as usize).min(g.ncols);
+    let row = |y: f64| (((y - g.y_min) / g.cell).floor().max(0.0) as usize).min(g.nrows);
+    let (i0, i1) = (col(x0 - reach), (col(x1 + reach) + 1).min(g.ncols));
+    let (j0, j1) = (row(y0 - reach), (row(y1 + reach) + 1).min(g.nrows));
+    for j in j0..j1 {
+        for i in i0..i1 {
+            let z = ground.get(i, j);
+            if !z.is_finite() {
+                continue;
+            }
+            let (x, y) = g.center(i, j);
+            let (k, t, d) = nearest_on_line(line, x, y);
+            let wall = crest_at(k, t) - d * tan;
+            if wall > z {
+                dem.set(i, j, wall);
+            }
+        }
+    }
+    // The cells the line crosses, sampled at a quarter cell, take the crest.
+    for (k, w) in line.points.windows(2).enumerate() {
+        let ((ax, ay), (bx, by)) = (w[0], w[1]);
+        let len = ((bx - ax).powi(2) + (by - ay).powi(2)).sqrt();
+        let n = ((4.0 * len / g.cell).ceil() as usize).max(1);
+        for s in 0..=n {
+            let t = s as f64 / n as f64;
+            let Some((i, j)) = g.cell_of(ax + t * (bx - ax), ay + t * (by - ay)) else {
+                continue;
+            };
+            let zc = crest_at(k, t);
+            if dem.get(i, j).is_finite() && zc > dem.get(i, j) {
+                dem.set(i, j, zc);
+            }
+        }
+    }
+    let mut added = 0.0;
+    for j in j0..j1 {
+        for i in i0..i1 {
+            let (a, b) = (dem.get(i, j), ground.get(i, j));
+            if a.is_finite() && b.is_finite() {
+                added += a - b;
+            }
+        }
+    }
+    added * g.cell_area()
+}
+
 /// Hillshade in [0, 1] (sun azimuth 315°, altitude 45°), NaN-safe (NODATA shades as 1).
 pub fn hillshade(dem: &Raster<f64>) -> Vec<f64> {
     let g = &dem.geom;

@@ -48,6 +48,10 @@ pub struct Summary {
     pub runout_angle_deg: Option<f64>,
     pub affected_area_m2: f64,
     pub pressure_threshold_kpa: f64,
+    /// Volume the `[[dam]]` walls added to the DEM (m³); 0 without dams.
+    pub dam_volume_m3: f64,
+    /// Area of the `[[resistance]]` (forest) cells (m²); 0 without forest.
+    pub resistance_area_m2: f64,
     pub threads: usize,
     /// With `--profile`: seconds per part of the solver's loop.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -214,6 +218,10 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         runout_angle_deg: runout.and_then(|r| measure::runout_angle_deg(scene, &mask, r)),
         affected_area_m2: measure::affected_area_m2(scene, &mask),
         pressure_threshold_kpa: thr,
+        dam_volume_m3: scene.dams.iter().map(|d| d.volume_m3).sum(),
+        resistance_area_m2: scene.resistance.as_ref().map_or(0.0, |r| {
+            r.coefficient.iter().filter(|c| **c > 0.0).count() as f64 * scene.dem.geom.cell_area()
+        }),
         threads: rayon::current_num_threads(),
         profile: outcome.profile.clone(),
         warnings: Vec::new(),
@@ -263,7 +271,12 @@ fn write_maps(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -
             points: i.segment.to_vec(),
         })
         .collect();
-    let overlays = [
+    let dam_lines: Vec<_> = scene.dams.iter().map(|d| d.line.clone()).collect();
+    let forest = scene
+        .resistance
+        .as_ref()
+        .map_or(&[][..], |r| &r.outline[..]);
+    let mut overlays = vec![
         Overlay {
             polygons: &scene.release_outline,
             lines: &inflow,
@@ -279,6 +292,24 @@ fn write_maps(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -
             label: "thalweg",
         },
     ];
+    if !forest.is_empty() {
+        overlays.push(Overlay {
+            polygons: forest,
+            lines: &[],
+            points: &[],
+            color: (0, 120, 40),
+            label: "forest (resistance)",
+        });
+    }
+    if !dam_lines.is_empty() {
+        overlays.push(Overlay {
+            polygons: &[],
+            lines: &dam_lines,
+            points: &[],
+            color: (150, 60, 0),
+            label: "dam",
+        });
+    }
     let spec = MapSpec {
         title: &format!("{title}: peak pressure"),
         dem: &scene.dem,

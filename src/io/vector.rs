@@ -25,6 +25,22 @@ pub struct VectorLayer {
     pub crs_wkt: Option<String>,
 }
 
+/// Lines of a layer with the z of their vertices where the file has them, and per line the
+/// requested numeric attributes (dams: a 3-D line's z is the crest elevation).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LineLayer {
+    /// One per part of each feature.
+    pub lines: Vec<Polyline>,
+    /// Per line, the z (m) of each of its points, when the file stores z (shapefile
+    /// PolylineZ, GeoJSON positions [x, y, z] throughout the line).
+    pub z: Vec<Option<Vec<f64>>>,
+    /// Per line, one value per requested attribute (`None` where the feature's value is empty).
+    pub values: Vec<Vec<Option<f64>>>,
+    /// Per line, the index of its feature (counting from 0), for messages.
+    pub feature: Vec<usize>,
+    pub crs_wkt: Option<String>,
+}
+
 const POLY_EXT_HELP: &str =
     "give polygons as .shp (with its .shx, .dbf and .prj beside it) or .geojson";
 const LINE_EXT_HELP: &str = "give lines as .shp (with its .shx and .prj beside it) or .geojson";
@@ -93,6 +109,194 @@ pub fn read_lines(path: &Path) -> Result<(Vec<Polyline>, Option<String>), IoErro
 
 // ---------------------------------------------------------------------------------------------
 // Geometry checks shared by both formats
+
+/// Reads lines with their z and the numeric `attributes` of their features.
+pub fn read_lines_z(path: &Path, attributes: &[&str]) -> Result<LineLayer, IoError> {
+    check_exists(path)?;
+    match ext_lower(path).as_str() {
+        "shp" => read_shp_lines_z(path, attributes),
+        "geojson" | "json" => read_geojson_lines_z(path, attributes),
+        ext => Err(IoError::UnsupportedExtension {
+            path: path.to_path_buf(),
+            ext: ext.to_string(),
+            expected: LINE_EXT_HELP,
+        }),
+    }
+}
+
+/// A vertex with its z where the file has one.
+type Vertex = (f64, f64, Option<f64>);
+
+/// [`check_line`] for vertices with z: finite coordinates, repeated points dropped (keeping the
+/// first's z), at least two points; z is kept only when every vertex has one.
+fn check_line_z(
+    path: &Path,
+    feature: usize,
+    pts: Vec<Vertex>,
+) -> Result<(Polyline, Option<Vec<f64>>), IoError> {
+    if let Some(&(x, y, z)) = pts
+        .iter()
+        .find(|(x, y, z)| !(x.is_finite() && y.is_finite() && z.is_none_or(f64::is_finite)))
+    {
+        return Err(geom_err(
+            path,
+            format!(
+                "feature {feature} (counting from 0) has a non-finite coordinate ({x}, {y}, {}); fix its vertices",
+                z.map_or("-".into(), |z| z.to_string())
+            ),
+        ));
+    }
+    let mut v: Vec<Vertex> = Vec::with_capacity(pts.len());
+    for p in pts {
+        if v.last().is_none_or(|q| (q.0, q.1) != (p.0, p.1)) {
+            v.push(p);
+        }
+    }
+    if v.len() < 2 {
+        return Err(geom_err(
+            path,
+            format!(
+                "feature {feature} (counting from 0) is a line with fewer than 2 distinct points; delete it or redraw it"
+            ),
+        ));
+    }
+    let z = v.iter().map(|p| p.2).collect::<Option<Vec<f64>>>();
+    let line = Polyline {
+        points: v.iter().map(|p| (p.0, p.1)).collect(),
+    };
+    Ok((line, z))
+}
+
+fn read_shp_lines_z(path: &Path, attributes: &[&str]) -> Result<LineLayer, IoError> {
+    let shapes = read_shapes(path)?;
+    let mut per_feature: Vec<Vec<Vec<Vertex>>> = Vec::with_capacity(shapes.len());
+    for (k, s) in shapes.iter().enumerate() {
+        let xy_only = |p: &[(f64, f64)]| p.iter().map(|&(x, y)| (x, y, None)).collect();
+        per_feature.push(match s {
+            Shape::Polyline(l) => l.parts().iter().map(|p| xy_only(&xy(p))).collect(),
+            Shape::PolylineM(l) => l.parts().iter().map(|p| xy_only(&xy(p))).collect(),
+            Shape::PolylineZ(l) => l
+                .parts()
+                .iter()
+                .map(|p| p.iter().map(|q| (q.x, q.y, Some(q.z))).collect())
+                .collect(),
+            Shape::NullShape => {
+                return Err(geom_err(
+                    path,
+                    format!(
+                        "feature {k} (counting from 0) has no geometry (null shape); delete it or draw its line"
+                    ),
+                ));
+            }
+            other => return Err(wrong_type(path, k, &shape_name(other), "lines")),
+        });
+    }
+    if per_feature.is_empty() {
+        return Err(geom_err(
+            path,
+            "the layer has no features; draw at least one line".into(),
+        ));
+    }
+    let cols = attributes
+        .iter()
+        .map(|a| dbf_values(path, a, per_feature.len()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut layer = LineLayer {
+        crs_wkt: read_sidecar(&path.with_extension("prj"))?,
+        ..Default::default()
+    };
+    for (k, parts) in per_feature.into_iter().enumerate() {
+        for p in parts {
+            let (l, z) = check_line_z(path, k, p)?;
+            layer.lines.push(l);
+            layer.z.push(z);
+            layer.values.push(cols.iter().map(|c| c[k]).collect());
+            layer.feature.push(k);
+        }
+    }
+    Ok(layer)
+}
+
+fn read_geojson_lines_z(path: &Path, attributes: &[&str]) -> Result<LineLayer, IoError> {
+    let root = parse_json(path)?;
+    let feats = features(path, &root)?;
+    if feats.is_empty() {
+        return Err(geom_err(
+            path,
+            "the layer has no features; draw at least one line".into(),
+        ));
+    }
+    let mut layer = LineLayer {
+        crs_wkt: geojson_crs(&root),
+        ..Default::default()
+    };
+    for (k, (g, props)) in feats.into_iter().enumerate() {
+        let Some(g) = g else {
+            return Err(geom_err(
+                path,
+                format!(
+                    "feature {k} (counting from 0) has no geometry (null); delete it or draw its line"
+                ),
+            ));
+        };
+        let values = attributes
+            .iter()
+            .map(|a| property_value(path, k, props, a))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut parts = Vec::new();
+        geometry_lines_z(path, k, g, &mut parts)?;
+        for p in parts {
+            let (l, z) = check_line_z(path, k, p)?;
+            layer.lines.push(l);
+            layer.z.push(z);
+            layer.values.push(values.clone());
+            layer.feature.push(k);
+        }
+    }
+    Ok(layer)
+}
+
+/// The positions of a GeoJSON line with their third coordinate where given.
+fn positions_z(path: &Path, k: usize, v: &Value) -> Result<Vec<Vertex>, IoError> {
+    let Some(a) = v.as_array() else {
+        return Err(geom_err(
+            path,
+            format!("feature {k} (counting from 0): expected an array of positions, found {v}"),
+        ));
+    };
+    a.iter()
+        .map(|p| {
+            let (x, y) = position(path, k, p)?;
+            let z = p.as_array().and_then(|c| c.get(2)).and_then(Value::as_f64);
+            Ok((x, y, z))
+        })
+        .collect()
+}
+
+fn geometry_lines_z(
+    path: &Path,
+    k: usize,
+    g: &Value,
+    out: &mut Vec<Vec<Vertex>>,
+) -> Result<(), IoError> {
+    let ty = g.get("type").and_then(Value::as_str).unwrap_or("(none)");
+    let coords = g.get("coordinates");
+    match ty {
+        "LineString" => out.push(positions_z(path, k, coords.unwrap_or(&Value::Null))?),
+        "MultiLineString" => {
+            for l in array(path, k, coords, "MultiLineString")? {
+                out.push(positions_z(path, k, l)?);
+            }
+        }
+        "GeometryCollection" => {
+            for sub in array(path, k, g.get("geometries"), "GeometryCollection")? {
+                geometry_lines_z(path, k, sub, out)?;
+            }
+        }
+        other => return Err(wrong_type(path, k, other, "lines")),
+    }
+    Ok(())
+}
 
 /// Drops the closing duplicate point and checks coordinates are finite.
 fn clean_ring(

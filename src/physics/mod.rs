@@ -2,13 +2,14 @@
 //!
 //! Imports run one way: `basal` (the `FrictionLaw` trait, `BasalState`, `G`) imports nothing;
 //! each law (`coulomb`, `voellmy`, `granular`) imports only `basal`; `friction` (the law a scene
-//! names) imports the laws; `processes` imports `granular`.
+//! names) imports the laws; `processes` imports `granular`; `resistance` (the forest's drag) imports nothing.
 pub mod basal;
 pub mod coulomb;
 pub mod friction;
 pub mod granular;
 pub mod param;
 pub mod processes;
+pub mod resistance;
 pub mod voellmy;
 
 pub use basal::{BasalState, FrictionLaw, G};

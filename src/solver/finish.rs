@@ -8,6 +8,7 @@ use super::metric::Metric;
 use super::rows::Sp;
 use super::{Sim, SolverError};
 use crate::physics::granular::c1_of_nu;
+use crate::physics::resistance::drag_momentum;
 use crate::physics::{BasalState, Friction, FrictionLaw, G};
 use crate::scene::Scene;
 
@@ -61,6 +62,17 @@ pub(super) struct RowCtx<'a> {
     d_ratio: f64,
     /// The bed's curvature, with `numerics.curvature`.
     curv: Option<&'a Curvature>,
+    /// The forest, with `[[resistance]]`.
+    res: Option<ResCtx>,
+}
+
+/// The forest's drag coefficients (`Sim::res`: each row written only by its own task) and the
+/// depth and speed that destroy it.
+#[derive(Clone, Copy)]
+pub(super) struct ResCtx {
+    c: Sp<f64>,
+    depth_m: f64,
+    speed_m_s: f64,
 }
 
 /// Output arrays of the statistics pass.
@@ -93,6 +105,56 @@ pub(super) fn friction_row(
     match cx.curv {
         None => friction_cells::<false>(cx, None, dt, row0, lo, hi, hr, qxr, qyr),
         Some(k) => friction_cells::<true>(cx, Some(k), dt, row0, lo, hi, hr, qxr, qyr),
+    }
+    if let Some(r) = cx.res {
+        drag_cells(cx, r, dt, row0, lo, hi, hr, qxr, qyr);
+    }
+}
+
+/// The forest's drag after the basal friction, backward Euler like it (operator splitting
+/// within the one implicit step): τ_res = ρ c_res |u|² per unit bed area becomes, on the
+/// horizontal momentum m = |q|, dm/dt = −c_res rr m²/(cosθ H²) (rr = |u|/|v|, the same
+/// projection as the friction's), solved by `physics::resistance::drag_momentum`: direction
+/// kept, magnitude in [0, m*]. A cell whose depth or speed passes the destruction limits loses
+/// its forest for good (its coefficient set to 0) and feels no drag from then on.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn drag_cells(
+    cx: &RowCtx,
+    r: ResCtx,
+    dt: f64,
+    row0: usize,
+    lo: usize,
+    hi: usize,
+    hr: &[f64],
+    qxr: &mut [f64],
+    qyr: &mut [f64],
+) {
+    let m = cx.m;
+    // SAFETY: only the task of this row calls this for the row (rows.rs contract).
+    let cr = unsafe { r.c.slice(row0, m.nx) };
+    for i in lo..hi {
+        let cres = cr[i];
+        let h = hr[i];
+        if cres == 0.0 || h <= 0.0 {
+            continue;
+        }
+        let c = row0 + i;
+        let (qx, qy) = (qxr[i], qyr[i]);
+        let ms = (qx * qx + qy * qy).sqrt();
+        if ms == 0.0 {
+            continue;
+        }
+        let rr = m.speed_ratio(c, qx, qy);
+        let cos = m.cos[c];
+        if h * cos > r.depth_m || ms * rr / h > r.speed_m_s {
+            cr[i] = 0.0;
+            continue;
+        }
+        let mm = drag_momentum(ms, dt * cres * rr / (cos * h * h));
+        let f = mm / ms;
+        qxr[i] = qx * f;
+        qyr[i] = qy * f;
     }
 }
 
@@ -317,6 +379,7 @@ pub(super) fn stats_row(
     *out = s;
 }
 
+#[allow(clippy::too_many_arguments)]
 pub(super) fn row_ctx<'b>(
     m: &'b Metric,
     sc: &'b Scene,
@@ -325,6 +388,7 @@ pub(super) fn row_ctx<'b>(
     steps: usize,
     n: Option<&'b [f64]>,
     curv: Option<&'b Curvature>,
+    res: Option<ResCtx>,
 ) -> RowCtx<'b> {
     let (cs0, d_ratio) = match &sc.friction {
         Friction::Granular(g) => (g.law.cs0(), g.law.d_ratio()),
@@ -333,6 +397,7 @@ pub(super) fn row_ctx<'b>(
     RowCtx {
         n,
         curv,
+        res,
         cs0,
         d_ratio,
         m,
@@ -349,6 +414,16 @@ pub(super) fn row_ctx<'b>(
 }
 
 impl Sim<'_> {
+    /// Raw row access to the forest's coefficients, with `[[resistance]]`.
+    pub(super) fn res_ctx(&mut self) -> Option<ResCtx> {
+        let r = self.sc.resistance.as_ref()?;
+        Some(ResCtx {
+            c: Sp::new(self.res.as_mut()?),
+            depth_m: r.destroy_depth_m,
+            speed_m_s: r.destroy_speed_m_s,
+        })
+    }
+
     /// Raw row access to the arrays the statistics pass writes.
     pub(super) fn stat_ptrs(&mut self) -> StatPtrs {
         StatPtrs {
@@ -369,13 +444,23 @@ impl Sim<'_> {
     /// Friction (when `dt` is given) and, when `stats`, the statistics, as a separate pass.
     pub(super) fn finish_pass_with(&mut self, dt: Option<f64>, stats: bool, t: f64, steps: usize) {
         let stp = self.stat_ptrs();
+        let res = self.res_ctx();
         let nx = self.m.nx;
         let n = if self.snow.n_on {
             Some(&self.snow.na[..])
         } else {
             None
         };
-        let ctx = row_ctx(&self.m, self.sc, &self.thr, t, steps, n, self.curv.as_ref());
+        let ctx = row_ctx(
+            &self.m,
+            self.sc,
+            &self.thr,
+            t,
+            steps,
+            n,
+            self.curv.as_ref(),
+            res,
+        );
         let reg = &self.reg;
         let (ah, aqx, aqy) = (
             Sp::new(&mut self.a.h),
@@ -521,7 +606,7 @@ mod tests {
             sc.numerics.curvature = curvature;
             let opts = RunOptions::default();
             let sim = Sim::new(&sc, &opts).unwrap();
-            let ctx = row_ctx(&sim.m, &sc, &sim.thr, 0.0, 0, None, sim.curv.as_ref());
+            let ctx = row_ctx(&sim.m, &sc, &sim.thr, 0.0, 0, None, sim.curv.as_ref(), None);
             let (row0, i) = (2 * 21, 10);
             assert_eq!(sim.m.tan[row0 + i], 0.0, "the apex is flat");
             let hr = vec![h; 21];

@@ -271,6 +271,9 @@ struct Sim<'a> {
     /// The metric's bed and the cells due a refresh, with `numerics.live_metric` (`live.rs`).
     live: Option<live::LiveBed>,
     thr: Vec<f64>,
+    /// The forest's drag coefficient c_res per cell, with `[[resistance]]`: set to 0 where the
+    /// forest is destroyed (`finish.rs`), so it stays destroyed.
+    res: Option<Vec<f64>>,
     /// √g·μ_rest·Δx for the static-face rule of `kernel::face_flux`.
     static_limit: f64,
     /// Cells without momentum at the start of the step.

@@ -151,6 +151,7 @@ impl<'a> Sim<'a> {
             curv,
             live,
             thr,
+            res: sc.resistance.as_ref().map(|r| r.coefficient.clone()),
             still: vec![true; n],
             static_limit: static_limit(sc, m.dx),
             b: Fields::zeros(n),

@@ -462,8 +462,10 @@ impl Sim<'_> {
         let nx = self.m.nx;
         let sc = self.sc;
         let stp = self.stat_ptrs();
-        let ctx = finish
-            .map(|(t, steps)| row_ctx(&self.m, sc, &self.thr, t, steps, None, self.curv.as_ref()));
+        let res = self.res_ctx();
+        let ctx = finish.map(|(t, steps)| {
+            row_ctx(&self.m, sc, &self.thr, t, steps, None, self.curv.as_ref(), res)
+        });
         let (m, reg) = (&self.m, &self.reg);
         let (src, dst) = if stage2 {
             (&self.b, &mut self.a)

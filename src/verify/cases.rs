@@ -298,6 +298,8 @@ pub fn scene_on(
         snow: Default::default(),
         erosion: Default::default(),
         deposition: Default::default(),
+        resistance: None,
+        dams: vec![],
     }
 }
 
