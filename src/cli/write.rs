@@ -218,7 +218,7 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         runout_angle_deg: runout.and_then(|r| measure::runout_angle_deg(scene, &mask, r)),
         affected_area_m2: measure::affected_area_m2(scene, &mask),
         pressure_threshold_kpa: thr,
-        dam_volume_m3: scene.dams.iter().map(|d| d.volume_m3).sum(),
+        dam_volume_m3: scene.dams.iter().fold(0.0, |a, d| a + d.volume_m3),
         resistance_area_m2: scene.resistance.as_ref().map_or(0.0, |r| {
             r.coefficient.iter().filter(|c| **c > 0.0).count() as f64 * scene.dem.geom.cell_area()
         }),
