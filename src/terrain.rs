@@ -739,7 +739,12 @@ pub fn burn_dam(dem: &mut Raster<f64>, line: &Polyline, crest: Crest, slope_deg:
         Crest::Height(h) => ground.max_finite().unwrap_or(0.0) + h,
     };
     let reach = ((top - ground.min_finite().unwrap_or(top)) / tan).max(0.0) + g.cell;
-    let (mut x0, mut y0, mut x1, mut y1) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+    let (mut x0, mut y0, mut x1, mut y1) = (
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    );
     for &(x, y) in &line.points {
         (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
     }

@@ -110,7 +110,11 @@ fn a_dam_is_burnt_as_its_geometry_says() {
     for j in 0..21 {
         let d = (j as f64 - 10.0).abs();
         let want = 100.0 + (h - d * tan).max(0.0);
-        assert!((dem.get(20, j) - want).abs() < 1e-9, "row {j}: {} vs {want}", dem.get(20, j));
+        assert!(
+            (dem.get(20, j) - want).abs() < 1e-9,
+            "row {j}: {} vs {want}",
+            dem.get(20, j)
+        );
     }
     // The flanks fall at the wall slope.
     assert!(((dem.get(20, 11) - dem.get(20, 12)) - tan).abs() < 1e-9);
@@ -121,7 +125,11 @@ fn a_dam_is_burnt_as_its_geometry_says() {
     // A crest from z: 103 m to 105 m along the line, linear in between.
     let mut dem = Raster::filled(g, 100.0);
     burn_dam(&mut dem, &line, Crest::Elevation(&[103.0, 105.0]), 30.0);
-    assert!((dem.get(20, 10) - 104.0).abs() < 1e-9, "{}", dem.get(20, 10));
+    assert!(
+        (dem.get(20, 10) - 104.0).abs() < 1e-9,
+        "{}",
+        dem.get(20, 10)
+    );
     let t30 = f64::tan(30f64.to_radians());
     assert!((dem.get(20, 11) - (104.0 - t30)).abs() < 1e-9);
 }
@@ -133,18 +141,28 @@ fn a_high_dam_holds_the_flow_and_a_low_one_is_overtopped() {
     let out = run(&free);
     let x_dam = 300.0;
     let x_free = reach_x(&free, &out, 0.01);
-    assert!(x_free > x_dam + 30.0, "without a dam the flow must pass x = {x_dam}: {x_free}");
+    assert!(
+        x_free > x_dam + 30.0,
+        "without a dam the flow must pass x = {x_dam}: {x_free}"
+    );
     let f = write(d.path(), "dam.geojson", &line_across(x_dam, 40.0, None));
-    let dam = |h: f64| format!("[[dam]]\nlines = \"{f}\"\nheight_m = {h}\nslope_attribute = \"slope\"\n");
+    let dam =
+        |h: f64| format!("[[dam]]\nlines = \"{f}\"\nheight_m = {h}\nslope_attribute = \"slope\"\n");
     let high = load(d.path(), &dam(10.0));
     let out_high = run(&high);
     // Beyond the dam's far flank (10 m / tan 60° ≈ 5.8 m) nothing arrives.
     let x_high = reach_x(&high, &out_high, 0.01);
-    assert!(x_high < x_dam + 10.0, "a 10 m dam leaks: flow reached x = {x_high}");
+    assert!(
+        x_high < x_dam + 10.0,
+        "a 10 m dam leaks: flow reached x = {x_high}"
+    );
     let low = load(d.path(), &dam(0.3));
     let out_low = run(&low);
     let x_low = reach_x(&low, &out_low, 0.01);
-    assert!(x_low > x_dam + 20.0, "a 0.3 m dam holds the flow: it reached x = {x_low}");
+    assert!(
+        x_low > x_dam + 20.0,
+        "a 0.3 m dam holds the flow: it reached x = {x_low}"
+    );
 }
 
 #[test]
@@ -153,7 +171,10 @@ fn a_forest_shortens_the_runout_and_conserves_mass() {
     let free = load(d.path(), "");
     let forest_poly = r#"{"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {}, "geometry": {"type": "Polygon", "coordinates": [[[190, -40], [500, -40], [500, 40], [190, 40], [190, -40]]]}}]}"#;
     let f = write(d.path(), "forest.geojson", forest_poly);
-    let forest = load(d.path(), &format!("[[resistance]]\nareas = \"{f}\"\nc_res = 0.05\n"));
+    let forest = load(
+        d.path(),
+        &format!("[[resistance]]\nareas = \"{f}\"\nc_res = 0.05\n"),
+    );
     assert!(forest.resistance.is_some() && free.resistance.is_none());
     let (a, b) = (run(&free), run(&forest));
     let runout = |sc: &Scene, o: &Outcome| {
@@ -194,24 +215,52 @@ fn bad_forests_and_dams_are_refused_with_the_key() {
         r#"{"type": "Feature", "properties": {}, "geometry": {"type": "Polygon", "coordinates": [[[200, 0], [210, 0], [220, 0], [200, 0]]]}}"#,
     );
     let m = err_of(d.path(), &format!("[[resistance]]\nareas = \"{flat}\"\n"));
-    assert!(m.contains("resistance.areas") && m.contains("flat.geojson"), "{m}");
+    assert!(
+        m.contains("resistance.areas") && m.contains("flat.geojson"),
+        "{m}"
+    );
 
     let l2 = write(d.path(), "l2.geojson", &line_across(300.0, 20.0, None));
-    let m = err_of(d.path(), &format!("[[dam]]\nlines = \"{l2}\"\nslope_deg = 45.0\n"));
-    assert!(m.contains("2-D line") && m.contains("height_m") && m.contains("l2.geojson"), "{m}");
+    let m = err_of(
+        d.path(),
+        &format!("[[dam]]\nlines = \"{l2}\"\nslope_deg = 45.0\n"),
+    );
+    assert!(
+        m.contains("2-D line") && m.contains("height_m") && m.contains("l2.geojson"),
+        "{m}"
+    );
 
-    let m = err_of(d.path(), &format!("[[dam]]\nlines = \"{l2}\"\nheight_m = -2.0\nslope_deg = 45.0\n"));
+    let m = err_of(
+        d.path(),
+        &format!("[[dam]]\nlines = \"{l2}\"\nheight_m = -2.0\nslope_deg = 45.0\n"),
+    );
     assert!(m.contains("dam.height_m"), "{m}");
 
     for s in [0.0, 90.0, 120.0] {
-        let m = err_of(d.path(), &format!("[[dam]]\nlines = \"{l2}\"\nheight_m = 2.0\nslope_deg = {s}\n"));
+        let m = err_of(
+            d.path(),
+            &format!("[[dam]]\nlines = \"{l2}\"\nheight_m = 2.0\nslope_deg = {s}\n"),
+        );
         assert!(m.contains("dam.slope_deg") && m.contains("(0, 90)"), "{m}");
     }
 
-    let out = write(d.path(), "out.geojson", &line_across(5000.0, 20.0, Some(10.0)));
-    let m = err_of(d.path(), &format!("[[dam]]\nlines = \"{out}\"\nslope_deg = 45.0\n"));
-    assert!(m.contains("outside the DEM") && m.contains("out.geojson"), "{m}");
+    let out = write(
+        d.path(),
+        "out.geojson",
+        &line_across(5000.0, 20.0, Some(10.0)),
+    );
+    let m = err_of(
+        d.path(),
+        &format!("[[dam]]\nlines = \"{out}\"\nslope_deg = 45.0\n"),
+    );
+    assert!(
+        m.contains("outside the DEM") && m.contains("out.geojson"),
+        "{m}"
+    );
 
-    let m = err_of(d.path(), &format!("[[dam]]\nlines = \"{l2}\"\nheight_m = 2.0\nslope = 45.0\n"));
+    let m = err_of(
+        d.path(),
+        &format!("[[dam]]\nlines = \"{l2}\"\nheight_m = 2.0\nslope = 45.0\n"),
+    );
     assert!(m.contains("slope"), "{m}");
 }

@@ -96,8 +96,8 @@ pub(super) fn resistance(
                 t.c_res
             )));
         }
-        let layer = io::read_polygons(f, None)
-            .map_err(|e| bad(format!("resistance.areas: {e}")))?;
+        let layer =
+            io::read_polygons(f, None).map_err(|e| bad(format!("resistance.areas: {e}")))?;
         check_crs(path, dem, f, layer.crs_wkt.as_deref())?;
         for (k, p) in layer.polygons.iter().enumerate() {
             let area = p.area();
@@ -169,7 +169,11 @@ pub(super) fn dams(
                 )));
             }
         };
-        let attrs: Vec<&str> = height_attr.iter().chain(slope_attr.iter()).copied().collect();
+        let attrs: Vec<&str> = height_attr
+            .iter()
+            .chain(slope_attr.iter())
+            .copied()
+            .collect();
         let layer = io::read_lines_z(f, &attrs).map_err(|e| bad(format!("dam.lines: {e}")))?;
         check_crs(path, dem, f, layer.crs_wkt.as_deref())?;
         let g = dem.geom.clone();
@@ -205,15 +209,22 @@ pub(super) fn dams(
                             slope_attr.unwrap_or_default()
                         ))
                     })?;
-                    check_slope(path, &format!("{what}: attribute `{}`", slope_attr.unwrap_or_default()), s)?;
+                    check_slope(
+                        path,
+                        &format!("{what}: attribute `{}`", slope_attr.unwrap_or_default()),
+                        s,
+                    )?;
                     s
                 }
             };
             let height = match (t.height_m, height_attr) {
                 (Some(h), _) => Some(h),
                 (None, Some(a)) => {
-                    let h = vals[0]
-                        .ok_or_else(|| bad(format!("{what} has no value for the height attribute `{a}`")))?;
+                    let h = vals[0].ok_or_else(|| {
+                        bad(format!(
+                            "{what} has no value for the height attribute `{a}`"
+                        ))
+                    })?;
                     if !(h.is_finite() && h > 0.0 && h <= MAX_DAM_HEIGHT_M) {
                         return Err(bad(format!(
                             "{what}: attribute `{a}` is {h} m; a dam height must be in (0, {MAX_DAM_HEIGHT_M}] m above the ground"

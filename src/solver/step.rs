@@ -464,7 +464,16 @@ impl Sim<'_> {
         let stp = self.stat_ptrs();
         let res = self.res_ctx();
         let ctx = finish.map(|(t, steps)| {
-            row_ctx(&self.m, sc, &self.thr, t, steps, None, self.curv.as_ref(), res)
+            row_ctx(
+                &self.m,
+                sc,
+                &self.thr,
+                t,
+                steps,
+                None,
+                self.curv.as_ref(),
+                res,
+            )
         });
         let (m, reg) = (&self.m, &self.reg);
         let (src, dst) = if stage2 {
