@@ -101,7 +101,7 @@ pub(super) fn resistance(
         check_crs(path, dem, f, layer.crs_wkt.as_deref())?;
         for (k, p) in layer.polygons.iter().enumerate() {
             let area = p.area();
-            if !(area > 0.0) {
+            if !(area.is_finite() && area > 0.0) {
                 return Err(bad(format!(
                     "resistance.areas: polygon {k} of {} has no area; delete it or redraw it",
                     f.display()

@@ -22,7 +22,7 @@ pub const C_RES_DEFAULT: f64 = 0.01;
 /// 2 m*/(1 + √(1 + 4 a m*)) avoids the cancellation of (−1 + √(1 + 4 a m*))/(2a).
 #[inline]
 pub fn drag_momentum(m_star: f64, a: f64) -> f64 {
-    if !(m_star > 0.0) {
+    if m_star.is_nan() || m_star <= 0.0 {
         return 0.0;
     }
     2.0 * m_star / (1.0 + (1.0 + 4.0 * a * m_star).sqrt())
