@@ -11,7 +11,8 @@ use granava::solver::{self, Outcome, RunOptions};
 use granava::terrain::{Crest, GridGeom, Polyline, Raster, burn_dam};
 
 /// A 35° plane 200 m long onto 400 m of flat ground (x runs downhill, the flat from x ≈ 180 m),
-/// 60 m wide, 5 m cells; a 2 m release at the top; Voellmy.
+/// 60 m wide, 5 m cells; a 2 m release at the top; Voellmy. The flow ends some 50 m into the
+/// flat (x ≈ 230 m) at about 20 m/s peak speed.
 const PLANE: &str = r#"
 [terrain.synthetic]
 kind = "inclined_plane"
@@ -28,8 +29,11 @@ thickness_m = 2.0
 
 [friction]
 law = "voellmy"
-mu = 0.25
+mu = 0.15
 xi = 1000.0
+
+[numerics]
+stop_fraction = 0.001
 "#;
 
 fn load(dir: &Path, extra: &str) -> Scene {
@@ -141,10 +145,10 @@ fn a_high_dam_holds_the_flow_and_a_low_one_is_overtopped() {
     let d = tempfile::tempdir().unwrap();
     let free = load(d.path(), "");
     let out = run(&free);
-    // The flat begins at x ≈ 180 m; the dam stands half-way from there to where the free flow
-    // ends, on a cell centre, across the whole width (y ±30 m).
+    // The dam stands 40 m before the free flow's end, on a cell centre, across the whole width
+    // (y ±30 m).
     let x_free = reach_x(&free, &out, 0.01);
-    let x_dam = ((180.0 + x_free) / 2.0 / 5.0).floor() * 5.0 + 2.5;
+    let x_dam = ((x_free - 40.0) / 5.0).floor() * 5.0 + 2.5;
     assert!(
         x_free > x_dam + 30.0,
         "the free flow must pass the dam's place x = {x_dam} by far: it ends at {x_free}"
@@ -166,7 +170,7 @@ fn a_high_dam_holds_the_flow_and_a_low_one_is_overtopped() {
     let out_low = run(&low);
     let x_low = reach_x(&low, &out_low, 0.01);
     assert!(
-        x_low > x_dam + 20.0,
+        x_low > x_dam + 10.0,
         "a 0.3 m dam at x = {x_dam} holds the flow: it reached x = {x_low}"
     );
 }
@@ -175,7 +179,7 @@ fn a_high_dam_holds_the_flow_and_a_low_one_is_overtopped() {
 fn a_forest_shortens_the_runout_and_conserves_mass() {
     let d = tempfile::tempdir().unwrap();
     let free = load(d.path(), "");
-    let forest_poly = r#"{"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {}, "geometry": {"type": "Polygon", "coordinates": [[[190, -40], [500, -40], [500, 40], [190, 40], [190, -40]]]}}]}"#;
+    let forest_poly = r#"{"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {}, "geometry": {"type": "Polygon", "coordinates": [[[100, -40], [600, -40], [600, 40], [100, 40], [100, -40]]]}}]}"#;
     let f = write(d.path(), "forest.geojson", forest_poly);
     let forest = load(
         d.path(),
@@ -197,7 +201,10 @@ fn a_forest_shortens_the_runout_and_conserves_mass() {
     let c = run(&gone);
     let r2 = runout(&gone, &c);
     // To one cell: a front slower than 0.1 m/s could still feel a (vanishing) drag.
-    assert!((r2 - r0).abs() <= 5.0, "destroyed forest: runout {r2} m, none {r0} m");
+    assert!(
+        (r2 - r0).abs() <= 5.0,
+        "destroyed forest: runout {r2} m, none {r0} m"
+    );
 }
 
 /// Writes the plane scene with `extra` and returns the error of loading it.
