@@ -1,8 +1,9 @@
 //! `granava import avaframe AVADIR --out SCENE.toml`: an AvaFrame avalanche directory
 //! (`AVADIR/Inputs/`: one DEM, `REL/`, and optionally `ENT/`, `RES/`, `DAM/`, `SECREL/`,
 //! `LINES/`) turned into granava scene files, one per release file (AvaFrame runs every file in
-//! `REL/` as its own scenario). What has no granava equivalent is named in the scene's comments
-//! rather than guessed. Each scene written is resolved once before the command reports success.
+//! `REL/` as its own scenario). Forests (`RES/`) and dams (`DAM/`) keep AvaFrame's default
+//! coefficients; what has no granava equivalent is named in the scene's comments rather than
+//! guessed. Each scene written is resolved once before the command reports success.
 
 use std::path::{Path, PathBuf};
 
@@ -190,17 +191,36 @@ pub fn scene_text(inp: &AvaFrameInputs, release: &Path, scene_dir: &Path) -> Str
          [friction]\nlaw = \"voellmy\"\nmu = 0.155\nxi = 1000.0   # m/s²\n\n",
     );
     t.push_str("[material]\ndensity_kg_m3 = 200.0   # AvaFrame's default rho\n\n");
-    for (what, p) in [
-        ("resistance (forest) areas, RES", &inp.resistance),
-        ("dams, DAM", &inp.dam),
-        ("secondary release areas, SECREL", &inp.secondary_release),
-    ] {
-        if let Some(p) = p {
-            t.push_str(&format!(
-                "# Not imported: AvaFrame's {what}: {} (granava does not read this layer yet).\n",
-                p.display()
-            ));
+    if let Some(p) = &inp.resistance {
+        t.push_str(&format!(
+            "# AvaFrame's resistance (forest) areas, with its com1DFA defaults.\n[[resistance]]\nareas = \"{}\"\nc_res = 0.01                 # AvaFrame's cResH\ndestroy_depth_m = 10.0       # AvaFrame's forestThMax\ndestroy_speed_m_s = 40.0     # AvaFrame's forestVMax\n\n",
+            r(p)
+        ));
+    }
+    if let Some(p) = &inp.dam {
+        let has_slope = io::read_lines_z(p, &["slope"])
+            .map(|l| {
+                !l.values.is_empty()
+                    && l.values
+                        .iter()
+                        .all(|v| v.first().is_some_and(|s| s.is_some()))
+            })
+            .unwrap_or(false);
+        t.push_str(&format!(
+            "# AvaFrame's dam: the crest from the line's z.\n[[dam]]\nlines = \"{}\"\n",
+            r(p)
+        ));
+        if has_slope {
+            t.push_str("slope_attribute = \"slope\"    # AvaFrame's wall inclination (°)\n\n");
+        } else {
+            t.push_str("slope_deg = 60.0   # the file has no `slope` attribute: set the wall inclination (°)\n\n");
         }
+    }
+    if let Some(p) = &inp.secondary_release {
+        t.push_str(&format!(
+            "# Not imported: AvaFrame's secondary release areas, SECREL: {}.\n",
+            p.display()
+        ));
     }
     t.push_str("\n[output]\n");
     if let Some(l) = &inp.thalweg {

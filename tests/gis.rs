@@ -201,7 +201,7 @@ fn avaframe_dir(root_dir: &Path, releases: &[&str]) -> std::path::PathBuf {
     let ava = root_dir.join("avaKot");
     let inputs = ava.join("Inputs");
     let data = root().join("data/avaKot");
-    for sub in ["REL", "ENT", "RES", "LINES"] {
+    for sub in ["REL", "ENT", "RES", "DAM", "LINES"] {
         std::fs::create_dir_all(inputs.join(sub)).unwrap();
     }
     for f in ["avaKot.asc", "avaKot.prj"] {
@@ -223,6 +223,11 @@ fn avaframe_dir(root_dir: &Path, releases: &[&str]) -> std::path::PathBuf {
         std::fs::copy(
             data.join(format!("RES/resistance.{ext}")),
             inputs.join(format!("RES/resistance.{ext}")),
+        )
+        .unwrap();
+        std::fs::copy(
+            data.join(format!("DAM/dam.{ext}")),
+            inputs.join(format!("DAM/dam.{ext}")),
         )
         .unwrap();
         for l in ["path_aimec", "pathAB"] {
@@ -274,6 +279,7 @@ fn an_avaframe_directory_becomes_scenes_granava_resolves() {
     let vol = |s: &granava::scene::Scene| s.release_depth.iter().sum::<f64>();
     assert!((vol(&sc) - vol(&bundled)).abs() < 1e-9 * vol(&bundled));
     assert!(sf.erodible.is_some());
+    assert!(sc.resistance.is_some(), "the forest is in the scene");
     // A second import does not overwrite without --force.
     let o = granava()
         .args([
