@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use crate::io::{self, FileError, IoError, RasterFormat};
 use crate::physics::Friction;
 use crate::physics::processes::{Deposition, Erosion, Snow};
-use crate::scene::{Inflow, Numerics, Scene};
+use crate::scene::{Inflow, Numerics, Scene, SecondaryRelease};
 use crate::terrain::{Polygon, Polyline, Raster, Synthetic, rasterize};
 
 /// A configuration error; the message names the file and the key, and says how to fix it.
@@ -55,6 +55,9 @@ pub struct SceneFile {
     pub deposition: Deposition,
     #[serde(default)]
     pub output: OutputCfg,
+    /// Secondary release areas, released when the flow reaches them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub secondary_release: Option<SecondaryCfg>,
 }
 
 /// Exactly one of `dem` (ESRI ASCII `.asc` or GeoTIFF) or `synthetic`.
@@ -71,13 +74,50 @@ pub struct TerrainCfg {
     pub resample_m: Option<f64>,
 }
 
-/// Release: polygons with a slope-normal thickness, and/or an inflow hydrograph.
+/// One path, or a list of them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum PathList {
+    One(PathBuf),
+    Many(Vec<PathBuf>),
+}
+
+impl PathList {
+    pub fn paths(&self) -> &[PathBuf] {
+        match self {
+            PathList::One(p) => std::slice::from_ref(p),
+            PathList::Many(v) => v,
+        }
+    }
+    fn paths_mut(&mut self) -> &mut [PathBuf] {
+        match self {
+            PathList::One(p) => std::slice::from_mut(p),
+            PathList::Many(v) => v,
+        }
+    }
+}
+
+/// Release: polygons with a slope-normal thickness (or a thickness raster), and/or an inflow
+/// hydrograph.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ReleaseCfg {
-    /// Release polygons: shapefile or GeoJSON.
+    /// Release polygons: shapefile or GeoJSON; a list of files makes one release scenario per
+    /// file.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub areas: Option<PathBuf>,
+    pub areas: Option<PathList>,
+    /// Slope-normal release thickness (m) per cell, ESRI ASCII or GeoTIFF on any grid
+    /// (remapped onto the DEM's conservatively); NODATA = no release. Alone, or masked by
+    /// `areas`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thickness_raster: Option<PathBuf>,
+    /// Text attribute of the polygons of `areas` (one file) that splits them into release
+    /// scenarios, one per value.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenario_attribute: Option<String>,
+    /// The scenario to release, by name, when the scene has several.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenario: Option<String>,
     /// Inline release polygon, [[x, y], ...] in map coordinates (m).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub polygon: Option<Vec<[f64; 2]>>,
@@ -123,6 +163,25 @@ pub struct ErodibleCfg {
     /// Elevation bands: a cell takes the depth of the highest band whose `above_m` ≤ its elevation.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub bands: Vec<Band>,
+}
+
+/// Secondary release areas (AvaFrame's `secRelArea`): polygons whose snow is released when the
+/// flow first reaches them.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SecondaryCfg {
+    /// Polygons: shapefile or GeoJSON.
+    pub areas: PathBuf,
+    /// Slope-normal thickness (m) of every area (overrides the attribute).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thickness_m: Option<f64>,
+    /// Numeric attribute of the polygons holding their thickness (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thickness_attribute: Option<String>,
+    /// Slope-normal flow depth (m) in any cell of an area that releases it. Default:
+    /// `numerics.h_min_m`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trigger_depth_m: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -359,8 +418,16 @@ impl SceneFile {
         if let Some(p) = &self.terrain.dem {
             v.push(("terrain.dem", p));
         }
-        if let Some(p) = &self.release.areas {
-            v.push(("release.areas", p));
+        if let Some(l) = &self.release.areas {
+            for p in l.paths() {
+                v.push(("release.areas", p));
+            }
+        }
+        if let Some(p) = &self.release.thickness_raster {
+            v.push(("release.thickness_raster", p));
+        }
+        if let Some(s) = &self.secondary_release {
+            v.push(("secondary_release.areas", &s.areas));
         }
         if let Some(p) = self.erodible.as_ref().and_then(|e| e.areas.as_ref()) {
             v.push(("erodible.areas", p));
@@ -386,7 +453,15 @@ impl SceneFile {
             }
         };
         fix(&mut self.terrain.dem);
-        fix(&mut self.release.areas);
+        if let Some(l) = &mut self.release.areas {
+            for p in l.paths_mut() {
+                *p = abs(base, p);
+            }
+        }
+        fix(&mut self.release.thickness_raster);
+        if let Some(s) = &mut self.secondary_release {
+            s.areas = abs(base, &s.areas);
+        }
         if let Some(e) = &mut self.erodible {
             fix(&mut e.areas);
         }
@@ -441,14 +516,17 @@ impl SceneFile {
         self.check_physics(path)?;
         self.check_output(path)?;
         let (dem, default_thalweg) = self.terrain_raster(path)?;
-        let polys = self.release_polygons(path, &dem)?;
-        let warnings = release_warnings(path, &polys);
-        let (release_depth, outline) = burn_release(path, &dem, &polys)?;
+        let (release_depth, outline, warnings) = self.release(path, &dem)?;
         let inflow = match &self.release.inflow {
             None => None,
             Some(c) => Some(self.inflow(path, &dem, c)?),
         };
-        if polys.is_empty() && inflow.is_none() {
+        let secondary = self.secondary(path, &dem, &release_depth)?;
+        if release_depth.iter().all(|d| *d == 0.0)
+            && outline.is_empty()
+            && self.release.thickness_raster.is_none()
+            && inflow.is_none()
+        {
             return Err(FileError::invalid(
                 path,
                 "release: nothing is released; give `areas`, `polygon` or `inflow`",
@@ -465,6 +543,7 @@ impl SceneFile {
             dem,
             release_depth,
             release_outline: outline,
+            secondary,
             inflow,
             erodible_depth,
             friction: self.friction.clone(),
@@ -504,8 +583,206 @@ impl SceneFile {
         Ok(())
     }
 
-    /// The release polygons (from a file or inline), each with its thickness and a name for
-    /// error messages.
+    /// The release scenarios of the scene: one per file of `release.areas`, or with
+    /// `release.scenario_attribute` one per value of that attribute in its one file; a scene
+    /// without `areas` has one, unnamed. Names are checked to be distinct as folder names.
+    pub fn release_scenarios(&self, path: &Path) -> Result<Vec<Scenario>, ConfigError> {
+        let r = &self.release;
+        let Some(areas) = &r.areas else {
+            if r.scenario_attribute.is_some() || r.scenario.is_some() {
+                return Err(FileError::invalid(
+                    path,
+                    "release.scenario_attribute and release.scenario need release.areas (a polygon file)",
+                )
+                .into());
+            }
+            return Ok(vec![Scenario {
+                name: String::new(),
+                folder: String::new(),
+                file: 0,
+                value: None,
+            }]);
+        };
+        let files = areas.paths();
+        if files.is_empty() {
+            return Err(FileError::invalid(
+                path,
+                "release.areas is an empty list; name at least one polygon file",
+            )
+            .into());
+        }
+        let mut out: Vec<Scenario> = Vec::new();
+        match &r.scenario_attribute {
+            Some(attr) => {
+                if files.len() > 1 {
+                    return Err(FileError::invalid(
+                        path,
+                        "release.scenario_attribute splits one file into scenarios; with a list of files in release.areas each file is a scenario already: give one file, or drop the attribute",
+                    )
+                    .into());
+                }
+                let labels = io::read_polygon_labels(&files[0], attr)?;
+                for (k, l) in labels.into_iter().enumerate() {
+                    let Some(l) = l else {
+                        return Err(FileError::invalid(
+                            path,
+                            format!(
+                                "release.scenario_attribute: polygon {k} of {} has no value for `{attr}`; give every polygon a scenario name",
+                                files[0].display()
+                            ),
+                        )
+                        .into());
+                    };
+                    if !out.iter().any(|s| s.name == l) {
+                        out.push(Scenario {
+                            folder: folder_name(&l),
+                            name: l,
+                            file: 0,
+                            value: None,
+                        });
+                    }
+                }
+                for s in &mut out {
+                    s.value = Some(s.name.clone());
+                }
+            }
+            None => {
+                for (k, f) in files.iter().enumerate() {
+                    let name = f
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().to_string())
+                        .unwrap_or_default();
+                    if let Some(o) = out.iter().find(|s| s.name == name) {
+                        return Err(FileError::invalid(
+                            path,
+                            format!(
+                                "release.areas: {} and {} make two scenarios with the same name `{name}`; rename one file",
+                                files[o.file].display(),
+                                f.display()
+                            ),
+                        )
+                        .into());
+                    }
+                    out.push(Scenario {
+                        folder: folder_name(&name),
+                        name,
+                        file: k,
+                        value: None,
+                    });
+                }
+            }
+        }
+        for (k, s) in out.iter().enumerate() {
+            if s.folder.is_empty() {
+                return Err(FileError::invalid(
+                    path,
+                    format!(
+                        "release scenario {:?} has no name a folder can take; rename it",
+                        s.name
+                    ),
+                )
+                .into());
+            }
+            if let Some(o) = out[..k].iter().find(|o| o.folder == s.folder) {
+                return Err(FileError::invalid(
+                    path,
+                    format!(
+                        "release scenarios {:?} and {:?} have the same folder name `{}`; rename one",
+                        o.name, s.name, s.folder
+                    ),
+                )
+                .into());
+            }
+        }
+        Ok(out)
+    }
+
+    /// The scenario this scene releases: the one `release.scenario` names, or the only one.
+    fn chosen_scenario(&self, path: &Path) -> Result<Scenario, ConfigError> {
+        let mut all = self.release_scenarios(path)?;
+        let names = || {
+            all.iter()
+                .map(|s| s.folder.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        match &self.release.scenario {
+            Some(n) => match all.iter().position(|s| &s.name == n || &s.folder == n) {
+                Some(k) => Ok(all.swap_remove(k)),
+                None => Err(FileError::invalid(
+                    path,
+                    format!(
+                        "release.scenario = {n:?} is none of the scene's release scenarios ({}); name one of them",
+                        names()
+                    ),
+                )
+                .into()),
+            },
+            None if all.len() > 1 => Err(FileError::invalid(
+                path,
+                format!(
+                    "release: the scene has {} release scenarios ({}); `granava run` runs each into its own folder, but this needs one: set release.scenario = \"{}\" in the scene, or pass --set release.scenario={}",
+                    all.len(),
+                    names(),
+                    all[0].folder,
+                    all[0].folder
+                ),
+            )
+            .into()),
+            None => Ok(all.swap_remove(0)),
+        }
+    }
+
+    /// The release depth (slope-normal, m) per cell, the release outlines, and the warnings:
+    /// polygons with a thickness, a thickness raster alone, or a raster masked by polygons.
+    fn release(
+        &self,
+        path: &Path,
+        dem: &Raster<f64>,
+    ) -> Result<(Vec<f64>, Vec<Polygon>, Vec<String>), ConfigError> {
+        let r = &self.release;
+        let Some(raster) = &r.thickness_raster else {
+            let polys = self.release_polygons(path, dem)?;
+            let warnings = release_warnings(path, &polys);
+            let (depth, outline) = burn_release(path, dem, &polys)?;
+            return Ok((depth, outline, warnings));
+        };
+        if r.thickness_m.is_some() || r.thickness_attribute.is_some() {
+            return Err(FileError::invalid(
+                path,
+                "release: give the thickness once: `thickness_raster`, or `thickness_m`/`thickness_attribute`, not both",
+            )
+            .into());
+        }
+        let (mut depth, mut warnings) = thickness_raster(path, dem, raster)?;
+        let mut outline = Vec::new();
+        if r.areas.is_some() || r.polygon.is_some() {
+            // The polygons mask the raster: burn them with thickness 1 for their cells.
+            let polys = self.release_polygons(path, dem)?;
+            warnings.extend(release_warnings(path, &polys));
+            let (mask, o) = burn_release(path, dem, &polys)?;
+            for (d, m) in depth.iter_mut().zip(&mask) {
+                *d *= m;
+            }
+            outline = o;
+        }
+        if depth.iter().all(|d| *d == 0.0) {
+            warnings.push(format!(
+                "{}: release.thickness_raster {} releases nothing{}",
+                path.display(),
+                raster.display(),
+                if outline.is_empty() {
+                    ""
+                } else {
+                    " inside release.areas"
+                }
+            ));
+        }
+        Ok((depth, outline, warnings))
+    }
+
+    /// The release polygons of the chosen scenario (from a file or inline), each with its
+    /// thickness (1 with a thickness raster: a mask) and a name for error messages.
     fn release_polygons(
         &self,
         path: &Path,
@@ -520,37 +797,55 @@ impl SceneFile {
             )
             .into());
         }
-        if let Some(areas) = &r.areas {
-            let attr = if r.thickness_m.is_some() {
+        let masked = r.thickness_raster.is_some();
+        let scenario = self.chosen_scenario(path)?;
+        if let Some(list) = &r.areas {
+            let areas = &list.paths()[scenario.file];
+            let attr = if r.thickness_m.is_some() || masked {
                 None
             } else {
                 r.thickness_attribute.as_deref()
             };
-            if r.thickness_m.is_none() && attr.is_none() {
+            if r.thickness_m.is_none() && attr.is_none() && !masked {
                 return Err(FileError::invalid(
                     path,
-                    "release: set `thickness_m` or `thickness_attribute` for the release areas",
+                    "release: set `thickness_m`, `thickness_attribute` or `thickness_raster` for the release areas",
                 )
                 .into());
             }
             let layer = io::read_polygons(areas, attr)?;
             check_crs(path, dem, areas, layer.crs_wkt.as_deref())?;
+            let labels = match (&scenario.value, &r.scenario_attribute) {
+                (Some(_), Some(a)) => Some(io::read_polygon_labels(areas, a)?),
+                _ => None,
+            };
             for (k, p) in layer.polygons.into_iter().enumerate() {
-                let th = match r.thickness_m {
-                    Some(t) => t,
-                    None => layer.values.get(k).copied().flatten().ok_or_else(|| {
+                if let Some(l) = &labels
+                    && l.get(k).cloned().flatten() != scenario.value
+                {
+                    continue;
+                }
+                let th = match (r.thickness_m, masked) {
+                    (_, true) => 1.0,
+                    (Some(t), false) => t,
+                    (None, false) => layer.values.get(k).copied().flatten().ok_or_else(|| {
                         FileError::invalid(path, format!("release: polygon {k} of {} has no value for the thickness attribute", areas.display()))
                     })?,
                 };
                 polys.push((p, th, format!("polygon {k} of {}", areas.display())));
             }
         } else if let Some(ring) = &r.polygon {
-            let th = r.thickness_m.ok_or_else(|| {
-                FileError::invalid(
-                    path,
-                    "release.thickness_m is required with an inline release.polygon",
-                )
-            })?;
+            let th = match (r.thickness_m, masked) {
+                (_, true) => 1.0,
+                (Some(t), false) => t,
+                (None, false) => {
+                    return Err(FileError::invalid(
+                        path,
+                        "release.thickness_m (or thickness_raster) is required with an inline release.polygon",
+                    )
+                    .into());
+                }
+            };
             polys.push((
                 Polygon {
                     rings: vec![ring.iter().map(|p| (p[0], p[1])).collect()],
@@ -560,6 +855,113 @@ impl SceneFile {
             ));
         }
         Ok(polys)
+    }
+
+    /// The secondary release areas, refused where they overlap the primary release or each
+    /// other.
+    fn secondary(
+        &self,
+        path: &Path,
+        dem: &Raster<f64>,
+        primary: &[f64],
+    ) -> Result<Vec<SecondaryRelease>, ConfigError> {
+        let Some(s) = &self.secondary_release else {
+            return Ok(Vec::new());
+        };
+        let key = "secondary_release";
+        let attr = if s.thickness_m.is_some() {
+            None
+        } else {
+            s.thickness_attribute.as_deref()
+        };
+        if s.thickness_m.is_none() && attr.is_none() {
+            return Err(FileError::invalid(
+                path,
+                format!("{key}: set `thickness_m` or `thickness_attribute` for the areas"),
+            )
+            .into());
+        }
+        let trigger = s.trigger_depth_m.unwrap_or(self.numerics.h_min_m);
+        if !(trigger.is_finite() && trigger > 0.0 && trigger < MAX_THICKNESS_M) {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "{key}.trigger_depth_m must be a slope-normal depth in (0, {MAX_THICKNESS_M}) m, got {trigger}"
+                ),
+            )
+            .into());
+        }
+        let layer = io::read_polygons(&s.areas, attr)?;
+        check_crs(path, dem, &s.areas, layer.crs_wkt.as_deref())?;
+        let file = s.areas.display();
+        let mut owner: Vec<Option<usize>> = vec![None; dem.geom.len()];
+        let mut out = Vec::new();
+        for (k, p) in layer.polygons.into_iter().enumerate() {
+            let th = match s.thickness_m {
+                Some(t) => t,
+                None => layer.values.get(k).copied().flatten().ok_or_else(|| {
+                    FileError::invalid(
+                        path,
+                        format!(
+                            "{key}: polygon {k} of {file} has no value for the thickness attribute"
+                        ),
+                    )
+                })?,
+            };
+            let what = format!("{key} polygon {k} of {file}");
+            // burn_release checks the thickness, NODATA cells and cells covered.
+            let poly = [(p, th, what.clone())];
+            let (depth, _) = burn_release(path, dem, &poly)?;
+            let [(p, ..)] = poly;
+            let mut cells = Vec::new();
+            let mut overlap = 0usize;
+            for (c, inside) in rasterize(&dem.geom, std::slice::from_ref(&p))
+                .iter()
+                .enumerate()
+            {
+                if !*inside {
+                    continue;
+                }
+                if primary[c] > 0.0 {
+                    overlap += 1;
+                }
+                if let Some(o) = owner[c] {
+                    return Err(FileError::invalid(
+                        path,
+                        format!(
+                            "{key}: polygons {o} and {k} of {file} overlap; an area's snow can be released once: merge or separate them"
+                        ),
+                    )
+                    .into());
+                }
+                owner[c] = Some(k);
+                if depth[c] > 0.0 {
+                    cells.push((c, depth[c]));
+                }
+            }
+            if overlap > 0 {
+                return Err(FileError::invalid(
+                    path,
+                    format!(
+                        "{what} overlaps the primary release ({overlap} cells); snow already released cannot be released again: move the area outside the release or remove it from one of them"
+                    ),
+                )
+                .into());
+            }
+            out.push(SecondaryRelease {
+                name: format!(
+                    "polygon {k} of {}",
+                    s.areas
+                        .file_name()
+                        .map(|n| n.to_string_lossy().to_string())
+                        .unwrap_or_default()
+                ),
+                cells,
+                trigger_depth_m: trigger,
+                outline: p,
+            });
+        }
+        Ok(out)
     }
 
     /// The profile line: from `output.thalweg` (a file), `output.thalweg_line`, or the
@@ -871,6 +1273,113 @@ impl SceneFile {
         Ok(out)
     }
 }
+/// A release scenario of a scene (see [`SceneFile::release_scenarios`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Scenario {
+    /// The file stem or attribute value ("" for a scene without release files).
+    pub name: String,
+    /// `name` as a folder name: characters other than letters, digits, `-`, `_` and `.`
+    /// replaced by `_`.
+    pub folder: String,
+    /// Which file of `release.areas`.
+    pub file: usize,
+    /// The value of `release.scenario_attribute` its polygons have.
+    pub value: Option<String>,
+}
+
+/// `name` made a folder name: letters, digits, `-`, `_` and `.` kept, the rest `_`, no leading
+/// dot (a hidden folder, or `..`).
+pub fn folder_name(name: &str) -> String {
+    let s: String = name
+        .trim()
+        .chars()
+        .map(|c| {
+            if c.is_alphanumeric() || matches!(c, '-' | '_' | '.') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    s.trim_start_matches('.').to_string()
+}
+
+/// The slope-normal release thickness (m) of `file` on the DEM's cells (remapped
+/// conservatively: [`crate::terrain::regrid_conservative`]; NODATA is no release), with the
+/// warnings about snow that falls off the DEM; refuses negative or unphysical values, another
+/// CRS and a raster that misses the DEM.
+fn thickness_raster(
+    path: &Path,
+    dem: &Raster<f64>,
+    file: &Path,
+) -> Result<(Vec<f64>, Vec<String>), ConfigError> {
+    let key = "release.thickness_raster";
+    let r = io::read_raster(file)?;
+    check_crs(path, dem, file, r.geom.crs_wkt.as_deref())?;
+    let g = &r.geom;
+    if let Some(c) = r
+        .data
+        .iter()
+        .position(|v| v.is_finite() && !(0.0..=MAX_THICKNESS_M).contains(v))
+    {
+        let (i, j) = (c % g.ncols, c / g.ncols);
+        return Err(FileError::invalid(
+            path,
+            format!(
+                "{key}: {} has thickness {} m at row {}, column {} (counting from 1 at the top left); a release thickness is slope-normal metres in [0, {MAX_THICKNESS_M}] (NODATA where nothing is released): check the unit and the NODATA value",
+                file.display(),
+                r.data[c],
+                g.nrows - j,
+                i + 1
+            ),
+        )
+        .into());
+    }
+    let d = &dem.geom;
+    let overlaps =
+        g.x_max() > d.x_min && g.x_min < d.x_max() && g.y_max() > d.y_min && g.y_min < d.y_max();
+    if !overlaps {
+        return Err(FileError::invalid(
+            path,
+            format!(
+                "{key}: {} (x {:.1}..{:.1}, y {:.1}..{:.1}) does not overlap the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check its coordinates and CRS",
+                file.display(),
+                g.x_min,
+                g.x_max(),
+                g.y_min,
+                g.y_max(),
+                d.x_min,
+                d.x_max(),
+                d.y_min,
+                d.y_max()
+            ),
+        )
+        .into());
+    }
+    let mut depth = crate::terrain::regrid_conservative(&r, d);
+    let mut warnings = Vec::new();
+    let src_volume: f64 = r.data.iter().filter(|v| v.is_finite()).sum::<f64>() * g.cell_area();
+    let mut off_terrain = 0.0;
+    for (t, z) in depth.iter_mut().zip(&dem.data) {
+        if !z.is_finite() {
+            off_terrain += *t;
+            *t = 0.0;
+        }
+    }
+    let off_terrain = off_terrain * d.cell_area();
+    let on_dem: f64 = depth.iter().sum::<f64>() * d.cell_area();
+    let lost = src_volume - on_dem;
+    // The remap conserves volume to round-off: more missing is snow outside the DEM.
+    if lost > 1e-9 * src_volume.max(1e-300) {
+        warnings.push(format!(
+            "{}: {key} {} holds {src_volume:.1} m³ (slope-normal thickness × area), of which {lost:.1} m³ lie outside the DEM or on its NODATA cells ({off_terrain:.1} m³) and are not released",
+            path.display(),
+            file.display()
+        ));
+    }
+    Ok((depth, warnings))
+}
+
 /// Rasterises the release polygons in order into the release depth and outline, refusing a
 /// negative thickness, a polygon on NODATA cells and one that covers no cell.
 fn burn_release(
@@ -1067,6 +1576,7 @@ impl SceneBase {
         let arrays_same = section(&sf.terrain) == section(&base.terrain)
             && section(&sf.release) == section(&base.release)
             && section(&sf.erodible) == section(&base.erodible)
+            && section(&sf.secondary_release) == section(&base.secondary_release)
             && section(&sf.output) == section(&base.output);
         if !arrays_same {
             let sc = sf.resolve(&self.path)?;

@@ -180,6 +180,20 @@ impl Inflow {
     }
 }
 
+/// A secondary release area (AvaFrame's `secRelArea`): snow at rest that is released, added to
+/// the flow as fresh snow at rest, when the flow first reaches it.
+#[derive(Clone, Debug)]
+pub struct SecondaryRelease {
+    /// What names it in `summary.json` (its polygon and file).
+    pub name: String,
+    /// (cell index, slope-normal thickness released there in m), cells with thickness > 0.
+    pub cells: Vec<(usize, f64)>,
+    /// Slope-normal flow depth (m) in any of its cells that triggers it.
+    pub trigger_depth_m: f64,
+    /// Its outline, for maps.
+    pub outline: Polygon,
+}
+
 /// Everything one simulation needs.
 #[derive(Clone, Debug)]
 pub struct Scene {
@@ -189,6 +203,8 @@ pub struct Scene {
     pub release_depth: Vec<f64>,
     /// Release outlines, for maps.
     pub release_outline: Vec<Polygon>,
+    /// Secondary release areas, released when the flow reaches them; none by default.
+    pub secondary: Vec<SecondaryRelease>,
     pub inflow: Option<Inflow>,
     /// Erodible snow depth per cell (m, slope-normal); zero where none.
     pub erodible_depth: Vec<f64>,

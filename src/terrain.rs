@@ -732,6 +732,78 @@ fn segment_crossing(
     (inside(t) && inside(s)).then_some((p.0 + t * rx, p.1 + t * ry))
 }
 
+/// Overlaps of the cells of a target axis with those of a source axis: per target cell, the
+/// source cells it overlaps and the overlap length (m).
+fn axis_overlaps(
+    t0: f64,
+    tc: f64,
+    tn: usize,
+    s0: f64,
+    sc: f64,
+    sn: usize,
+) -> Vec<Vec<(usize, f64)>> {
+    (0..tn)
+        .map(|k| {
+            let (a, b) = (t0 + k as f64 * tc, t0 + (k + 1) as f64 * tc);
+            let first = ((a - s0) / sc).floor().max(0.0) as usize;
+            let last = (((b - s0) / sc).ceil().max(0.0) as usize).min(sn);
+            (first..last)
+                .filter_map(|m| {
+                    let (sa, sb) = (s0 + m as f64 * sc, s0 + (m + 1) as f64 * sc);
+                    let len = b.min(sb) - a.max(sa);
+                    (len > 0.0).then_some((m, len))
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// A field given per unit area (a thickness, m) on `src`, remapped onto the cells of `target`
+/// conservatively: each target cell takes the overlap-area-weighted mean of the source cells
+/// it covers, NaN counting as 0, so Σ value × cell area is the same on both grids over their
+/// overlap (to round-off) whether `target` is finer, coarser or offset, and no new extrema
+/// appear (a field ≥ 0 stays ≥ 0). Target cells outside `src` get 0; the same grid is copied.
+pub fn regrid_conservative(src: &Raster<f64>, target: &GridGeom) -> Vec<f64> {
+    let g = &src.geom;
+    let fin = |v: f64| if v.is_finite() { v } else { 0.0 };
+    if g.same_grid(target) {
+        return src.data.iter().map(|v| fin(*v)).collect();
+    }
+    let ox = axis_overlaps(
+        target.x_min,
+        target.cell,
+        target.ncols,
+        g.x_min,
+        g.cell,
+        g.ncols,
+    );
+    let oy = axis_overlaps(
+        target.y_min,
+        target.cell,
+        target.nrows,
+        g.y_min,
+        g.cell,
+        g.nrows,
+    );
+    let area = target.cell_area();
+    let mut out = vec![0.0; target.len()];
+    for (j, wy) in oy.iter().enumerate() {
+        if wy.is_empty() {
+            continue;
+        }
+        for (i, wx) in ox.iter().enumerate() {
+            let mut s = 0.0;
+            for &(sj, ly) in wy {
+                for &(si, lx) in wx {
+                    s += fin(src.get(si, sj)) * lx * ly;
+                }
+            }
+            out[target.idx(i, j)] = s / area;
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -30,6 +30,8 @@ pub struct Summary {
     pub max_depth_m: f64,
     pub final_volume_m3: f64,
     pub released_volume_m3: f64,
+    /// Released from `[secondary_release]` areas the flow reached (m³).
+    pub secondary_released_volume_m3: f64,
     pub inflow_volume_m3: f64,
     pub eroded_volume_m3: f64,
     pub deposited_volume_m3: f64,
@@ -49,6 +51,9 @@ pub struct Summary {
     pub affected_area_m2: f64,
     pub pressure_threshold_kpa: f64,
     pub threads: usize,
+    /// Each secondary release area: name, volume (m³), trigger time (s; null if never reached).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub secondary_releases: Vec<solver::SecondaryOutcome>,
     /// With `--profile`: seconds per part of the solver's loop.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub profile: Option<solver::Profile>,
@@ -199,6 +204,7 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         max_depth_m: outcome.max_depth_m,
         final_volume_m3: outcome.budget.flowing_m3 + outcome.budget.deposited_m3,
         released_volume_m3: outcome.budget.released_m3,
+        secondary_released_volume_m3: outcome.budget.secondary_released_m3,
         inflow_volume_m3: outcome.budget.inflow_m3,
         eroded_volume_m3: outcome.budget.eroded_m3,
         deposited_volume_m3: outcome.budget.deposited_m3,
@@ -215,6 +221,7 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         affected_area_m2: measure::affected_area_m2(scene, &mask),
         pressure_threshold_kpa: thr,
         threads: rayon::current_num_threads(),
+        secondary_releases: outcome.secondary.clone(),
         profile: outcome.profile.clone(),
         warnings: Vec::new(),
         files: Vec::new(),
@@ -263,7 +270,8 @@ fn write_maps(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -
             points: i.segment.to_vec(),
         })
         .collect();
-    let overlays = [
+    let secondary: Vec<_> = scene.secondary.iter().map(|s| s.outline.clone()).collect();
+    let mut overlays = vec![
         Overlay {
             polygons: &scene.release_outline,
             lines: &inflow,
@@ -279,6 +287,15 @@ fn write_maps(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -
             label: "thalweg",
         },
     ];
+    if !secondary.is_empty() {
+        overlays.push(Overlay {
+            polygons: &secondary,
+            lines: &[],
+            points: &[],
+            color: (20, 140, 160),
+            label: "secondary release",
+        });
+    }
     let spec = MapSpec {
         title: &format!("{title}: peak pressure"),
         dem: &scene.dem,

@@ -19,7 +19,9 @@ pub use budget::BudgetError;
 pub use crs::{crs_equivalent, epsg_of};
 pub use file::{FileError, parse_toml, read_toml, read_toml_text};
 pub use outdir::{FileEntry, Prepared, input_digest};
-pub use vector::{VectorLayer, read_lines, read_polygons, write_polygons_geojson};
+pub use vector::{
+    VectorLayer, read_lines, read_polygon_labels, read_polygons, write_polygons_geojson,
+};
 
 use crate::terrain::Raster;
 use std::fs;

@@ -430,6 +430,156 @@ fn dbf_values(path: &Path, attr: &str, n: usize) -> Result<Vec<Option<f64>>, IoE
         .collect()
 }
 
+/// The attribute `attribute` of each polygon of the layer as text (numbers as written by
+/// Rust's `{}`), in the order of [`read_polygons`] (each part of a multi-part feature takes its
+/// feature's value); `None` where the value is empty or null.
+pub fn read_polygon_labels(path: &Path, attribute: &str) -> Result<Vec<Option<String>>, IoError> {
+    check_exists(path)?;
+    let per_feature: Vec<(usize, Option<String>)> = match ext_lower(path).as_str() {
+        "shp" => {
+            let shapes = read_shapes(path)?;
+            let mut parts = Vec::with_capacity(shapes.len());
+            for (k, s) in shapes.iter().enumerate() {
+                let rings = match s {
+                    Shape::Polygon(p) => poly_rings(p),
+                    Shape::PolygonM(p) => poly_rings(p),
+                    Shape::PolygonZ(p) => poly_rings(p),
+                    other => return Err(wrong_type(path, k, &shape_name(other), "polygons")),
+                };
+                parts.push(assemble(path, k, rings)?.len());
+            }
+            let texts = dbf_texts(path, attribute, parts.len())?;
+            parts.into_iter().zip(texts).collect()
+        }
+        "geojson" | "json" => {
+            let root = parse_json(path)?;
+            let mut out = Vec::new();
+            for (k, (g, props)) in features(path, &root)?.into_iter().enumerate() {
+                let mut polys = Vec::new();
+                if let Some(g) = g {
+                    geometry_polygons(path, k, g, &mut polys)?;
+                }
+                let empty = Map::new();
+                let props = props.unwrap_or(&empty);
+                let v = props.get(attribute).or_else(|| {
+                    props
+                        .iter()
+                        .find(|(n, _)| n.eq_ignore_ascii_case(attribute))
+                        .map(|(_, v)| v)
+                });
+                let text = match v {
+                    None => {
+                        let names: Vec<String> = props.keys().cloned().collect();
+                        return Err(IoError::MissingAttribute {
+                            path: path.to_path_buf(),
+                            feature: k,
+                            attribute: attribute.to_string(),
+                            available: list(&names),
+                        });
+                    }
+                    Some(Value::Null) => None,
+                    Some(Value::String(s)) => Some(s.trim().to_string()),
+                    Some(Value::Number(n)) => Some(n.to_string()),
+                    Some(Value::Bool(b)) => Some(b.to_string()),
+                    Some(other) => {
+                        return Err(geom_err(
+                            path,
+                            format!(
+                                "attribute `{attribute}` of feature {k} (counting from 0) is {other}, not a text or number"
+                            ),
+                        ));
+                    }
+                };
+                out.push((polys.len(), text.filter(|t| !t.is_empty())));
+            }
+            out
+        }
+        ext => {
+            return Err(IoError::UnsupportedExtension {
+                path: path.to_path_buf(),
+                ext: ext.to_string(),
+                expected: POLY_EXT_HELP,
+            });
+        }
+    };
+    Ok(per_feature
+        .into_iter()
+        .flat_map(|(n, t)| std::iter::repeat_n(t, n))
+        .collect())
+}
+
+/// The field `attr` of every record of the `.dbf` beside `path`, as text.
+fn dbf_texts(path: &Path, attr: &str, n: usize) -> Result<Vec<Option<String>>, IoError> {
+    use shapefile::dbase::{self, FieldValue};
+    let dbf = path.with_extension("dbf");
+    if !dbf.exists() {
+        return Err(IoError::Shapefile {
+            path: path.to_path_buf(),
+            msg: format!(
+                "attribute `{attr}` is asked for but the attribute table {} is missing; copy the .dbf beside the .shp",
+                dbf.display()
+            ),
+        });
+    }
+    let dbf_err = |e: dbase::Error| IoError::Shapefile {
+        path: dbf.clone(),
+        msg: format!("cannot read the attribute table: {e}; re-export the layer"),
+    };
+    let mut reader = dbase::Reader::from_path(&dbf).map_err(dbf_err)?;
+    let names: Vec<String> = reader
+        .fields()
+        .iter()
+        .map(|f| f.name().to_string())
+        .collect();
+    let Some(field) = names
+        .iter()
+        .find(|n| *n == attr)
+        .or_else(|| names.iter().find(|n| n.eq_ignore_ascii_case(attr)))
+        .cloned()
+    else {
+        return Err(IoError::MissingAttribute {
+            path: path.to_path_buf(),
+            feature: 0,
+            attribute: attr.to_string(),
+            available: list(&names),
+        });
+    };
+    let records = reader.read().map_err(dbf_err)?;
+    if records.len() != n {
+        return Err(IoError::Shapefile {
+            path: dbf.clone(),
+            msg: format!(
+                "the attribute table has {} records for {n} shapes; the .shp and .dbf do not belong together, re-export the layer",
+                records.len()
+            ),
+        });
+    }
+    records
+        .iter()
+        .enumerate()
+        .map(|(k, rec)| {
+            let t = match rec.get(&field) {
+                None => None,
+                Some(FieldValue::Character(s)) => s.clone(),
+                Some(FieldValue::Memo(s)) => Some(s.clone()),
+                Some(FieldValue::Numeric(v)) => v.map(|v| v.to_string()),
+                Some(FieldValue::Float(v)) => v.map(|v| v.to_string()),
+                Some(FieldValue::Double(v)) | Some(FieldValue::Currency(v)) => Some(v.to_string()),
+                Some(FieldValue::Integer(v)) => Some(v.to_string()),
+                Some(other) => {
+                    return Err(geom_err(
+                        path,
+                        format!(
+                            "attribute `{field}` of feature {k} (counting from 0) is {other:?}, not a text or number"
+                        ),
+                    ));
+                }
+            };
+            Ok(t.map(|s| s.trim().to_string()).filter(|s| !s.is_empty()))
+        })
+        .collect()
+}
+
 fn list(names: &[String]) -> String {
     if names.is_empty() {
         "(none)".into()

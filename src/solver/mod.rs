@@ -33,6 +33,7 @@ mod live;
 pub mod metric;
 mod region;
 mod rows;
+mod secondary;
 mod sim;
 mod snow;
 mod step;
@@ -116,10 +117,13 @@ pub struct Snapshot {
     pub speed: Vec<f64>,
 }
 
-/// Volumes (m³) that must balance: flowing + deposited − eroded = released + inflow − outflow.
+/// Volumes (m³) that must balance: flowing + deposited − eroded = released + secondary
+/// released + inflow − outflow.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct Budget {
     pub released_m3: f64,
+    /// Released from secondary areas when the flow reached them.
+    pub secondary_released_m3: f64,
     pub inflow_m3: f64,
     pub eroded_m3: f64,
     pub flowing_m3: f64,
@@ -128,12 +132,14 @@ pub struct Budget {
 }
 
 impl Budget {
-    /// |flowing + deposited − eroded − released − inflow + outflow| / (released + inflow).
+    /// |flowing + deposited − eroded − released − secondary − inflow + outflow| / (released +
+    /// secondary + inflow).
     pub fn rel_error(&self) -> f64 {
-        let src = self.released_m3 + self.inflow_m3;
+        let src = self.released_m3 + self.secondary_released_m3 + self.inflow_m3;
         let r = self.flowing_m3 + self.deposited_m3
             - self.eroded_m3
             - self.released_m3
+            - self.secondary_released_m3
             - self.inflow_m3
             + self.outflow_m3;
         if src > 0.0 { r.abs() / src } else { r.abs() }
@@ -179,6 +185,18 @@ pub struct Outcome {
     pub number_budget: NumberBudget,
     /// Where the time went, when `RunOptions::profile` asked for it.
     pub profile: Option<Profile>,
+    /// Each secondary release area of the scene, in its order.
+    pub secondary: Vec<SecondaryOutcome>,
+}
+
+/// What became of a secondary release area.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SecondaryOutcome {
+    pub name: String,
+    /// Its volume (m³), released or not.
+    pub volume_m3: f64,
+    /// When the flow reached it and it was released (s); `None` if never.
+    pub trigger_time_s: Option<f64>,
 }
 
 /// The number-density budget of Eq. 25 in fresh-snow-equivalent volumes ∫ν dV (m³), ν = n∞/n_b:
@@ -186,6 +204,8 @@ pub struct Outcome {
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct NumberBudget {
     pub released_m3: f64,
+    /// Released from secondary areas (fresh snow).
+    pub secondary_released_m3: f64,
     pub inflow_m3: f64,
     pub eroded_m3: f64,
     pub flowing_m3: f64,
@@ -200,9 +220,10 @@ impl NumberBudget {
     pub fn rel_error(&self) -> f64 {
         let r = self.flowing_m3 + self.deposited_m3 - self.eroded_m3 + self.flocculated_m3
             - self.released_m3
+            - self.secondary_released_m3
             - self.inflow_m3
             + self.outflow_m3;
-        let src = self.released_m3 + self.inflow_m3 + self.eroded_m3;
+        let src = self.released_m3 + self.secondary_released_m3 + self.inflow_m3 + self.eroded_m3;
         if src > 0.0 { r.abs() / src } else { r.abs() }
     }
 }
@@ -308,4 +329,6 @@ struct Sim<'a> {
     prof: Option<Profile>,
     /// The threads of the row passes (`rows.rs`), for the whole run.
     team: rows::Team,
+    /// Secondary release areas (`secondary.rs`), when the scene has any.
+    sec: Option<secondary::SecState>,
 }

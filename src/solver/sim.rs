@@ -28,6 +28,24 @@ fn check_scene(sc: &Scene) -> Result<(), SolverError> {
             )));
         }
     }
+    for s in &sc.secondary {
+        let bad = s
+            .cells
+            .iter()
+            .find(|&&(c, h)| !(c < n && sc.dem.data[c].is_finite() && h.is_finite() && h >= 0.0));
+        if let Some((c, h)) = bad {
+            return Err(SolverError::BadScene(format!(
+                "secondary release {}: thickness {h} m in cell {c}, which is not a DEM cell with terrain",
+                s.name
+            )));
+        }
+        if !(s.trigger_depth_m.is_finite() && s.trigger_depth_m >= 0.0) {
+            return Err(SolverError::BadScene(format!(
+                "secondary release {}: trigger depth {} m",
+                s.name, s.trigger_depth_m
+            )));
+        }
+    }
     sc.numerics
         .validate()
         .map_err(|e| SolverError::BadScene(e.to_string()))
@@ -180,6 +198,7 @@ impl<'a> Sim<'a> {
             snow: snow::SnowState::new(sc, &a.h),
             prof: opts.profile.then(Profile::default),
             team: super::rows::Team::new(rayon::current_num_threads()),
+            sec: super::secondary::SecState::new(sc, &m.cos, m.dx * m.dx),
             m,
             a,
         };
@@ -202,6 +221,13 @@ impl<'a> Sim<'a> {
             }
             let dt = self.next_dt(&rec);
             st = self.step(dt)?;
+            if self.sec.is_some() && self.trigger_secondary() {
+                // New material at rest outside the region: a region around every wet cell
+                // (`region.rs`: the same results as the live one), and its statistics.
+                self.initial_region();
+                self.finish_pass(None, self.t, self.steps);
+                st = self.reduce_stats()?;
+            }
         };
         Ok(self.outcome(st, rec, released, stop_reason, t_run))
     }
@@ -303,8 +329,10 @@ impl<'a> Sim<'a> {
         let area = sc.dem.geom.cell_area();
         let mut depth = self.depth_field();
         let layer = self.snow.deposit_volume(area);
+        let sec = self.sec.take();
         let budget = Budget {
             released_m3: released,
+            secondary_released_m3: sec.as_ref().map_or(0.0, |s| s.released_m3),
             inflow_m3: sc.inflow.as_ref().map_or(0.0, |i| i.volume_until(self.t)),
             eroded_m3: self.snow.eroded_volume(area),
             flowing_m3: st.volume - st.at_rest_volume,
@@ -315,7 +343,25 @@ impl<'a> Sim<'a> {
         for (c, d) in depth.iter_mut().enumerate() {
             *d += self.snow.deposit_h.get(c).copied().unwrap_or(0.0) * self.m.cos[c];
         }
-        let number_budget = self.snow.number_budget(released, budget.inflow_m3, area);
+        let number_budget = self.snow.number_budget(
+            released,
+            budget.secondary_released_m3,
+            budget.inflow_m3,
+            area,
+        );
+        let secondary = match &sec {
+            None => Vec::new(),
+            Some(st) => sc
+                .secondary
+                .iter()
+                .enumerate()
+                .map(|(k, s)| super::SecondaryOutcome {
+                    name: s.name.clone(),
+                    volume_m3: st.volume_m3[k],
+                    trigger_time_s: st.trigger_s[k],
+                })
+                .collect(),
+        };
         let final_c1 = self.snow.c1_field(&self.a.h);
         let stages = self.steps.max(1) * if num.order == Order::Second { 2 } else { 1 };
         let profile = self.prof.take().map(|mut p| {
@@ -354,6 +400,7 @@ impl<'a> Sim<'a> {
             max_mean_c1_time_s: self.snow.max_mean_c1_t,
             number_budget,
             profile,
+            secondary,
         }
     }
 

@@ -143,12 +143,19 @@ impl SnowState {
             _ => vec![0.0; h.len()],
         }
     }
-    pub fn number_budget(&self, released: f64, inflow: f64, area: f64) -> super::NumberBudget {
+    pub fn number_budget(
+        &self,
+        released: f64,
+        secondary: f64,
+        inflow: f64,
+        area: f64,
+    ) -> super::NumberBudget {
         if !self.n_on {
             return super::NumberBudget::default();
         }
         super::NumberBudget {
             released_m3: released,
+            secondary_released_m3: secondary,
             inflow_m3: inflow,
             eroded_m3: self.eroded_total * area,
             flowing_m3: self.na.iter().sum::<f64>() * area,

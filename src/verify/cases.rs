@@ -280,6 +280,7 @@ pub fn scene_on(
         dem,
         release_depth,
         release_outline: vec![],
+        secondary: vec![],
         inflow: None,
         erodible_depth: vec![0.0; n],
         friction,
