@@ -30,6 +30,10 @@ pub(super) fn cmd_run(a: RunArgs, quiet: bool, force: bool) -> Result<()> {
             FormatArg::Ascii => RasterFormat::Ascii,
         };
     }
+    let scenarios = sf.release_scenarios(&a.scene)?;
+    if scenarios.len() > 1 && sf.release.scenario.is_none() {
+        return run_scenarios(&a, &sf, &scenarios, quiet, force);
+    }
     let (scene, warnings) = sf.resolve_with_warnings(&a.scene)?;
     warn_all(&warnings);
     let inputs = sf.input_digests()?;
@@ -63,6 +67,91 @@ pub(super) fn cmd_run(a: RunArgs, quiet: bool, force: bool) -> Result<()> {
     let _ = writeln!(so, "results in {}", a.out.display());
     let _ = writeln!(so, "  map: {}", a.out.join("map.png").display());
     Ok(())
+}
+
+/// Runs each release scenario of `sf` into `OUT/<scenario>/` and writes `OUT/scenarios.csv`
+/// (per scenario: released volume, runout, affected area, stop reason), as AvaFrame runs every
+/// file of `REL/`.
+fn run_scenarios(
+    a: &RunArgs,
+    sf: &config::SceneFile,
+    scenarios: &[config::Scenario],
+    quiet: bool,
+    force: bool,
+) -> Result<()> {
+    let out = outdir::prepare(&a.out, outdir::SCENARIOS, force, &[])?;
+    let mut rows = Vec::new();
+    let mut so = std::io::stdout().lock();
+    for sc in scenarios {
+        let mut sfi = sf.clone();
+        sfi.release.scenario = Some(sc.name.clone());
+        let (scene, warnings) = sfi
+            .resolve_with_warnings(&a.scene)
+            .with_context(|| format!("release scenario `{}`", sc.name))?;
+        warn_all(&warnings);
+        let inputs = sfi.input_digests()?;
+        let opts = WriteOptions {
+            profile: a.profile,
+            quiet,
+            force,
+            inputs: &inputs,
+            warnings: &warnings,
+        };
+        let dir = a.out.join(&sc.folder);
+        let s = rayon::scope(|_| run_and_write(&sfi, &scene, &dir, &opts))
+            .with_context(|| format!("release scenario `{}`", sc.name))?;
+        let _ = writeln!(
+            so,
+            "{}: {}: released {:.0} m³, {}; runout {}; results in {}",
+            a.scene.display(),
+            sc.name,
+            s.released_volume_m3,
+            s.stop_reason_text(),
+            s.runout_m
+                .map_or("n/a (no thalweg)".to_string(), |r| format!("{r:.0} m")),
+            dir.display()
+        );
+        rows.push(ScenarioRow {
+            scenario: sc.name.clone(),
+            folder: sc.folder.clone(),
+            released_volume_m3: s.released_volume_m3,
+            secondary_released_volume_m3: s.secondary_released_volume_m3,
+            runout_m: s.runout_m,
+            affected_area_m2: s.affected_area_m2,
+            max_speed_m_s: s.max_speed_m_s,
+            stop_reason: s.stop_reason,
+            mass_balance_rel_error: s.mass_balance_rel_error,
+        });
+    }
+    io::write_with_atomic(&a.out.join("scenarios.csv"), |w| {
+        let mut wr = csv::Writer::from_writer(w);
+        for r in &rows {
+            wr.serialize(r).map_err(std::io::Error::other)?;
+        }
+        wr.flush()
+    })?;
+    out.write_manifest(VERSION_LINE)?;
+    let _ = writeln!(
+        so,
+        "{} scenarios; index in {}",
+        rows.len(),
+        a.out.join("scenarios.csv").display()
+    );
+    Ok(())
+}
+
+/// A row of `scenarios.csv`.
+#[derive(serde::Serialize)]
+struct ScenarioRow {
+    scenario: String,
+    folder: String,
+    released_volume_m3: f64,
+    secondary_released_volume_m3: f64,
+    runout_m: Option<f64>,
+    affected_area_m2: f64,
+    max_speed_m_s: f64,
+    stop_reason: crate::solver::StopReason,
+    mass_balance_rel_error: f64,
 }
 
 pub(super) fn cmd_verify(a: VerifyArgs, quiet: bool, force: bool) -> Result<()> {

@@ -138,9 +138,18 @@ pub const COVERAGE: Kind = Kind {
     ],
 };
 
+/// `granava run` on a scene with several release scenarios: each runs into a folder of its
+/// own (a [`RUN`] folder) under this one, which holds their index.
+pub const SCENARIOS: Kind = Kind {
+    command: "run (scenarios)",
+    marker: MANIFEST_FILE,
+    signature: &["scenarios.csv"],
+    owns: &[MANIFEST_FILE, "scenarios.csv"],
+};
+
 /// Every kind, to recognise another command's results.
-pub const KINDS: [Kind; 7] = [
-    RUN, HAZARD, CALIBRATE, VERIFY, RESOLUTION, OBSERVE, COVERAGE,
+pub const KINDS: [Kind; 8] = [
+    RUN, HAZARD, CALIBRATE, VERIFY, RESOLUTION, OBSERVE, COVERAGE, SCENARIOS,
 ];
 
 /// `name` against a pattern: `*` matches any text (also none), `#` one ASCII digit.
