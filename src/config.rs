@@ -735,11 +735,7 @@ impl SceneFile {
 
     /// The release depth (slope-normal, m) per cell, the release outlines, and the warnings:
     /// polygons with a thickness, a thickness raster alone, or a raster masked by polygons.
-    fn release(
-        &self,
-        path: &Path,
-        dem: &Raster<f64>,
-    ) -> Result<(Vec<f64>, Vec<Polygon>, Vec<String>), ConfigError> {
+    fn release(&self, path: &Path, dem: &Raster<f64>) -> Result<ReleaseArrays, ConfigError> {
         let r = &self.release;
         let Some(raster) = &r.thickness_raster else {
             let polys = self.release_polygons(path, dem)?;
@@ -1273,6 +1269,9 @@ impl SceneFile {
         Ok(out)
     }
 }
+/// The release depth (slope-normal, m) per cell, the release outlines, and the warnings.
+type ReleaseArrays = (Vec<f64>, Vec<Polygon>, Vec<String>);
+
 /// A release scenario of a scene (see [`SceneFile::release_scenarios`]).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Scenario {

@@ -22,6 +22,8 @@
 //! statistics per row, their reduction); `step` calls `kernel` (faces, slopes, primitives),
 //! `finish`, `snow`, `live` and `region`; `metric` is computed at the start and, with
 //! `numerics.live_metric`, refreshed by `live` where erosion or deposition moved the bed;
+//! `secondary` releases the scene's secondary areas when the flow reaches them (`sim` checks
+//! it once per step, only while an area is pending);
 //! `curvature` (the centrifugal term of `numerics.curvature`, used by `finish`'s friction)
 //! imports nothing of the solver; `rows` (the thread team of the row passes and `Sp`, with
 //! their `unsafe` and its contract) imports nothing of the solver, `kernel` only `metric`.
