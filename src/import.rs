@@ -1,8 +1,8 @@
 //! `granava import avaframe AVADIR --out SCENE.toml`: an AvaFrame avalanche directory
 //! (`AVADIR/Inputs/`: one DEM, `REL/`, and optionally `ENT/`, `RES/`, `DAM/`, `SECREL/`,
 //! `LINES/`) turned into granava scene files, one per release file (AvaFrame runs every file in
-//! `REL/` as its own scenario). Forests (`RES/`) and dams (`DAM/`) keep AvaFrame's default
-//! coefficients; what has no granava equivalent is named in the scene's comments rather than
+//! `REL/` as its own scenario). Forests (`RES/`), dams (`DAM/`) and secondary releases
+//! (`SECREL/`) keep AvaFrame's defaults; what has no granava equivalent is named in the scene's comments rather than
 //! guessed. Each scene written is resolved once before the command reports success.
 
 use std::path::{Path, PathBuf};
@@ -218,9 +218,14 @@ pub fn scene_text(inp: &AvaFrameInputs, release: &Path, scene_dir: &Path) -> Str
     }
     if let Some(p) = &inp.secondary_release {
         t.push_str(&format!(
-            "# Not imported: AvaFrame's secondary release areas, SECREL: {}.\n",
-            p.display()
+            "# AvaFrame's secondary release areas: released when the flow reaches them.\n[secondary_release]\nareas = \"{}\"\n",
+            r(p)
         ));
+        if has_thickness(p) {
+            t.push_str("thickness_attribute = \"thickness\"   # slope-normal (m)\n\n");
+        } else {
+            t.push_str("thickness_m = 1.0   # AvaFrame's default secRelTh; the file has no `thickness` attribute\n\n");
+        }
     }
     t.push_str("\n[output]\n");
     if let Some(l) = &inp.thalweg {

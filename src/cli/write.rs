@@ -30,6 +30,8 @@ pub struct Summary {
     pub max_depth_m: f64,
     pub final_volume_m3: f64,
     pub released_volume_m3: f64,
+    /// Released from `[secondary_release]` areas the flow reached (m³).
+    pub secondary_released_volume_m3: f64,
     pub inflow_volume_m3: f64,
     pub eroded_volume_m3: f64,
     pub deposited_volume_m3: f64,
@@ -53,6 +55,9 @@ pub struct Summary {
     /// Area of the `[[resistance]]` (forest) cells (m²); 0 without forest.
     pub resistance_area_m2: f64,
     pub threads: usize,
+    /// Each secondary release area: name, volume (m³), trigger time (s; null if never reached).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub secondary_releases: Vec<solver::SecondaryOutcome>,
     /// With `--profile`: seconds per part of the solver's loop.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub profile: Option<solver::Profile>,
@@ -218,6 +223,7 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         max_depth_m: outcome.max_depth_m,
         final_volume_m3: outcome.budget.flowing_m3 + outcome.budget.deposited_m3,
         released_volume_m3: outcome.budget.released_m3,
+        secondary_released_volume_m3: outcome.budget.secondary_released_m3,
         inflow_volume_m3: outcome.budget.inflow_m3,
         eroded_volume_m3: outcome.budget.eroded_m3,
         deposited_volume_m3: outcome.budget.deposited_m3,
@@ -238,6 +244,7 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
             r.coefficient.iter().filter(|c| **c > 0.0).count() as f64 * scene.dem.geom.cell_area()
         }),
         threads: rayon::current_num_threads(),
+        secondary_releases: outcome.secondary.clone(),
         profile: outcome.profile.clone(),
         warnings: Vec::new(),
         files: Vec::new(),
@@ -291,6 +298,7 @@ fn write_maps(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -
         .resistance
         .as_ref()
         .map_or(&[][..], |r| &r.outline[..]);
+    let secondary: Vec<_> = scene.secondary.iter().map(|s| s.outline.clone()).collect();
     let mut overlays = vec![
         Overlay {
             polygons: &scene.release_outline,
@@ -323,6 +331,15 @@ fn write_maps(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -
             points: &[],
             color: (150, 60, 0),
             label: "dam",
+        });
+    }
+    if !secondary.is_empty() {
+        overlays.push(Overlay {
+            polygons: &secondary,
+            lines: &[],
+            points: &[],
+            color: (20, 140, 160),
+            label: "secondary release",
         });
     }
     let spec = MapSpec {

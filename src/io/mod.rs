@@ -20,8 +20,8 @@ pub use crs::{crs_equivalent, epsg_of};
 pub use file::{FileError, parse_toml, read_toml, read_toml_text};
 pub use outdir::{FileEntry, Prepared, input_digest};
 pub use vector::{
-    LineLayer, VectorLayer, read_lines, read_lines_z, read_polygons, write_features_geojson,
-    write_polygons_geojson,
+    LineLayer, VectorLayer, read_lines, read_lines_z, read_polygon_labels, read_polygons,
+    write_features_geojson, write_polygons_geojson,
 };
 
 use crate::terrain::Raster;
