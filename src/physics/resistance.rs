@@ -1,10 +1,7 @@
 //! The drag of resistance areas (forest), as AvaFrame com1DFA's default `ResistanceModel` has
 //! it (`avaframe/com1DFA/DFAfunctionsCython.pyx`, `computeResForce`, read at AvaFrame commit
-//! 21e4b94 of 2025-11-13): a force per unit bed area
-//!
-//!     τ_res = ρ c_res |u|²,  against the slope-parallel velocity u,
-//!
-//! with the dimensionless `cResH` = 0.01 (`com1DFACfg.ini`). AvaFrame's earlier form,
+//! 21e4b94 of 2025-11-13): a force per unit bed area τ_res = ρ c_res |u|² against the
+//! slope-parallel velocity u, with the dimensionless `cResH` = 0.01 (`com1DFACfg.ini`). AvaFrame's earlier form,
 //! F = ρ A c_res min(h, hRes) |u|² with c_res = ½ c_w d/s² (c_w = 0.5, d = 0.3 m stems at
 //! s = 5 m spacing: 0.003 1/m; hRes = 10 m), is a stand of cylinders; 0.01 is that stand for a
 //! flow about 3 m deep. The forest acts like a second Voellmy turbulence term with
