@@ -127,29 +127,9 @@ fn has_thickness(path: &Path) -> bool {
         .unwrap_or(false)
 }
 
-/// `p` relative to `dir` when it lies below it (scenes name their inputs relative to
-/// themselves), else absolute.
-fn rel(dir: &Path, p: &Path) -> String {
-    let full = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
-    let (d, t) = (full(dir), full(p));
-    let dc: Vec<_> = d.components().collect();
-    let tc: Vec<_> = t.components().collect();
-    let common = dc.iter().zip(&tc).take_while(|(a, b)| a == b).count();
-    if common == 0 {
-        return t.to_string_lossy().into_owned();
-    }
-    let mut parts: Vec<String> = vec!["..".into(); dc.len() - common];
-    parts.extend(
-        tc[common..]
-            .iter()
-            .map(|c| c.as_os_str().to_string_lossy().into_owned()),
-    );
-    parts.join("/")
-}
-
 /// The scene text for one release file of `inp`, paths relative to `scene_dir`.
 pub fn scene_text(inp: &AvaFrameInputs, release: &Path, scene_dir: &Path) -> String {
-    let r = |p: &Path| rel(scene_dir, p);
+    let r = |p: &Path| io::relative_path(scene_dir, p);
     let stem = release
         .file_stem()
         .map_or("release".into(), |s| s.to_string_lossy().into_owned());

@@ -366,6 +366,30 @@ fn discard_tmp(tmp: &Path, e: std::io::Error) -> std::io::Error {
     }
 }
 
+/// `to` relative to the directory `dir` (both made absolute; symlinks resolved where they
+/// exist), with `/` separators so the file reads the same everywhere.
+pub fn relative_path(dir: &Path, to: &Path) -> String {
+    let full = |p: &Path| {
+        p.canonicalize()
+            .or_else(|_| std::path::absolute(p))
+            .unwrap_or_else(|_| p.to_path_buf())
+    };
+    let (d, t) = (full(dir), full(to));
+    let dc: Vec<std::path::Component> = d.components().collect();
+    let tc: Vec<std::path::Component> = t.components().collect();
+    let common = dc.iter().zip(&tc).take_while(|(a, b)| a == b).count();
+    if common == 0 {
+        return t.to_string_lossy().into_owned();
+    }
+    let mut parts: Vec<String> = vec!["..".into(); dc.len() - common];
+    parts.extend(
+        tc[common..]
+            .iter()
+            .map(|c| c.as_os_str().to_string_lossy().into_owned()),
+    );
+    parts.join("/")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

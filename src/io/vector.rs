@@ -552,9 +552,15 @@ fn read_shp_polygons(path: &Path, attribute: Option<&str>) -> Result<VectorLayer
     Ok(layer)
 }
 
-/// The numeric field `attr` of every record of the `.dbf` beside `path`.
-fn dbf_values(path: &Path, attr: &str, n: usize) -> Result<Vec<Option<f64>>, IoError> {
-    use shapefile::dbase::{self, FieldValue};
+/// The records of the `.dbf` beside `path` (one per shape, `n` of them), the name of its field
+/// `attr` (matched exactly, else ignoring case) and every field's name; errors name the file
+/// and the fix.
+fn dbf_records(
+    path: &Path,
+    attr: &str,
+    n: usize,
+) -> Result<(Vec<shapefile::dbase::Record>, String, Vec<String>), IoError> {
+    use shapefile::dbase;
     let dbf = path.with_extension("dbf");
     if !dbf.exists() {
         return Err(IoError::Shapefile {
@@ -575,13 +581,12 @@ fn dbf_values(path: &Path, attr: &str, n: usize) -> Result<Vec<Option<f64>>, IoE
         .iter()
         .map(|f| f.name().to_string())
         .collect();
-    let field = names
+    let Some(field) = names
         .iter()
         .find(|n| *n == attr)
         .or_else(|| names.iter().find(|n| n.eq_ignore_ascii_case(attr)))
-        .cloned();
-    let records = reader.read().map_err(dbf_err)?;
-    let Some(field) = field else {
+        .cloned()
+    else {
         return Err(IoError::MissingAttribute {
             path: path.to_path_buf(),
             feature: 0,
@@ -589,6 +594,7 @@ fn dbf_values(path: &Path, attr: &str, n: usize) -> Result<Vec<Option<f64>>, IoE
             available: list(&names),
         });
     };
+    let records = reader.read().map_err(dbf_err)?;
     if records.len() != n {
         return Err(IoError::Shapefile {
             path: dbf.clone(),
@@ -598,6 +604,13 @@ fn dbf_values(path: &Path, attr: &str, n: usize) -> Result<Vec<Option<f64>>, IoE
             ),
         });
     }
+    Ok((records, field, names))
+}
+
+/// The numeric field `attr` of every record of the `.dbf` beside `path`.
+fn dbf_values(path: &Path, attr: &str, n: usize) -> Result<Vec<Option<f64>>, IoError> {
+    use shapefile::dbase::FieldValue;
+    let (records, field, names) = dbf_records(path, attr, n)?;
     records
         .iter()
         .enumerate()
@@ -714,50 +727,8 @@ pub fn read_polygon_labels(path: &Path, attribute: &str) -> Result<Vec<Option<St
 
 /// The field `attr` of every record of the `.dbf` beside `path`, as text.
 fn dbf_texts(path: &Path, attr: &str, n: usize) -> Result<Vec<Option<String>>, IoError> {
-    use shapefile::dbase::{self, FieldValue};
-    let dbf = path.with_extension("dbf");
-    if !dbf.exists() {
-        return Err(IoError::Shapefile {
-            path: path.to_path_buf(),
-            msg: format!(
-                "attribute `{attr}` is asked for but the attribute table {} is missing; copy the .dbf beside the .shp",
-                dbf.display()
-            ),
-        });
-    }
-    let dbf_err = |e: dbase::Error| IoError::Shapefile {
-        path: dbf.clone(),
-        msg: format!("cannot read the attribute table: {e}; re-export the layer"),
-    };
-    let mut reader = dbase::Reader::from_path(&dbf).map_err(dbf_err)?;
-    let names: Vec<String> = reader
-        .fields()
-        .iter()
-        .map(|f| f.name().to_string())
-        .collect();
-    let Some(field) = names
-        .iter()
-        .find(|n| *n == attr)
-        .or_else(|| names.iter().find(|n| n.eq_ignore_ascii_case(attr)))
-        .cloned()
-    else {
-        return Err(IoError::MissingAttribute {
-            path: path.to_path_buf(),
-            feature: 0,
-            attribute: attr.to_string(),
-            available: list(&names),
-        });
-    };
-    let records = reader.read().map_err(dbf_err)?;
-    if records.len() != n {
-        return Err(IoError::Shapefile {
-            path: dbf.clone(),
-            msg: format!(
-                "the attribute table has {} records for {n} shapes; the .shp and .dbf do not belong together, re-export the layer",
-                records.len()
-            ),
-        });
-    }
+    use shapefile::dbase::FieldValue;
+    let (records, field, _) = dbf_records(path, attr, n)?;
     records
         .iter()
         .enumerate()

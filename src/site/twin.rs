@@ -2,7 +2,7 @@
 //! "twin"), with the outline traced from the simulated cells, optional seeded jitter of its
 //! vertices and noise on the deposit volume, and a `truth.toml` of what produced it.
 
-use std::path::{Component, Path, PathBuf};
+use std::path::{Path, PathBuf};
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -113,7 +113,7 @@ pub fn site_from_raster(req: &RasterSiteRequest) -> Result<TwinReport, SiteError
         &polys,
         geom.crs_wkt.as_deref(),
     )?;
-    let scene_rel = relative_to(req.out, req.scene);
+    let scene_rel = io::relative_path(req.out, req.scene);
     let raster_abs = std::path::absolute(req.raster).unwrap_or_else(|_| req.raster.to_path_buf());
     let site = SiteFile {
         name: format!(
@@ -191,7 +191,7 @@ pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport
 
     let site_path = req.out.join(SITE_FILE);
     write_outlines(req.out, geom, &affected, &deposit)?;
-    let scene_rel = relative_to(req.out, req.scene);
+    let scene_rel = io::relative_path(req.out, req.scene);
     let friction = toml::Value::try_from(&sf.friction)
         .map_err(|e| SiteError::Request(format!("cannot write the friction parameters: {e}")))?;
     let head = site_header(req, &scene_rel, &friction, &observed);
@@ -585,30 +585,6 @@ fn truth_text(
     ))
 }
 
-/// `to` relative to the directory `dir` (both made absolute; symlinks resolved where they
-/// exist), with `/` separators so the file reads the same everywhere.
-fn relative_to(dir: &Path, to: &Path) -> String {
-    let full = |p: &Path| {
-        p.canonicalize()
-            .or_else(|_| std::path::absolute(p))
-            .unwrap_or_else(|_| p.to_path_buf())
-    };
-    let (d, t) = (full(dir), full(to));
-    let dc: Vec<Component> = d.components().collect();
-    let tc: Vec<Component> = t.components().collect();
-    let common = dc.iter().zip(&tc).take_while(|(a, b)| a == b).count();
-    if common == 0 {
-        return t.to_string_lossy().into_owned();
-    }
-    let mut parts: Vec<String> = vec!["..".into(); dc.len() - common];
-    parts.extend(
-        tc[common..]
-            .iter()
-            .map(|c| c.as_os_str().to_string_lossy().into_owned()),
-    );
-    parts.join("/")
-}
-
 /// Flattens a TOML value into `prefix.key = value` lines.
 fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, String)>) {
     match v {
@@ -729,6 +705,6 @@ mod tests {
         std::fs::create_dir_all(d.path().join("configs")).unwrap();
         let s = d.path().join("configs/s.toml");
         std::fs::write(&s, "").unwrap();
-        assert_eq!(relative_to(&a, &s), "../../configs/s.toml");
+        assert_eq!(io::relative_path(&a, &s), "../../configs/s.toml");
     }
 }
