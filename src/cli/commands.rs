@@ -37,20 +37,7 @@ pub(super) fn cmd_run(a: RunArgs, quiet: bool, force: bool) -> Result<()> {
     if scenarios.len() > 1 && sf.release.scenario.is_none() {
         return run_scenarios(&a, &sf, &scenarios, quiet, force);
     }
-    let (scene, warnings) = sf.resolve_with_warnings(&a.scene)?;
-    warn_all(&warnings);
-    let inputs = sf.input_digests()?;
-    let opts = WriteOptions {
-        profile: a.profile,
-        quiet,
-        force,
-        inputs: &inputs,
-        warnings: &warnings,
-    };
-    // On a worker of the pool, so that the solver's parallel passes split their rows between
-    // this thread and the others (from outside the pool each pass would be injected and this
-    // thread would sleep until it completes).
-    let summary = rayon::scope(|_| run_and_write(&sf, &scene, &a.out, &opts))?;
+    let summary = run_one(&a, &sf, &a.out, quiet, force)?;
     // Printing must not panic when the reader has gone (e.g. `| head`).
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
@@ -72,6 +59,30 @@ pub(super) fn cmd_run(a: RunArgs, quiet: bool, force: bool) -> Result<()> {
     Ok(())
 }
 
+/// Resolves `sf` (its warnings on stderr), runs it and writes its results into `out`.
+fn run_one(
+    a: &RunArgs,
+    sf: &config::SceneFile,
+    out: &std::path::Path,
+    quiet: bool,
+    force: bool,
+) -> Result<super::Summary> {
+    let (scene, warnings) = sf.resolve_with_warnings(&a.scene)?;
+    warn_all(&warnings);
+    let inputs = sf.input_digests()?;
+    let opts = WriteOptions {
+        profile: a.profile,
+        quiet,
+        force,
+        inputs: &inputs,
+        warnings: &warnings,
+    };
+    // On a worker of the pool, so that the solver's parallel passes split their rows between
+    // this thread and the others (from outside the pool each pass would be injected and this
+    // thread would sleep until it completes).
+    rayon::scope(|_| run_and_write(sf, &scene, out, &opts))
+}
+
 /// Runs each release scenario of `sf` into `OUT/<scenario>/` and writes `OUT/scenarios.csv`
 /// (per scenario: released volume, runout, affected area, stop reason), as AvaFrame runs every
 /// file of `REL/`.
@@ -88,20 +99,8 @@ fn run_scenarios(
     for sc in scenarios {
         let mut sfi = sf.clone();
         sfi.release.scenario = Some(sc.name.clone());
-        let (scene, warnings) = sfi
-            .resolve_with_warnings(&a.scene)
-            .with_context(|| format!("release scenario `{}`", sc.name))?;
-        warn_all(&warnings);
-        let inputs = sfi.input_digests()?;
-        let opts = WriteOptions {
-            profile: a.profile,
-            quiet,
-            force,
-            inputs: &inputs,
-            warnings: &warnings,
-        };
         let dir = a.out.join(&sc.folder);
-        let s = rayon::scope(|_| run_and_write(&sfi, &scene, &dir, &opts))
+        let s = run_one(a, &sfi, &dir, quiet, force)
             .with_context(|| format!("release scenario `{}`", sc.name))?;
         let _ = writeln!(
             so,
