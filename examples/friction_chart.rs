@@ -39,6 +39,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         cos_theta: t.cos(),
                         tan_theta: t.tan(),
                         c1: 0.0,
+                        k_sum: None,
                     })
                 })
                 .collect();

@@ -540,23 +540,7 @@ impl SceneFile {
         // Dams are part of the bed: everything after (release, erodible bands, metric) sees them.
         let dams = obstacles::dams(path, &mut dem, &self.dam)?;
         let resistance = obstacles::resistance(path, &dem, &self.resistance)?;
-        let (release_depth, outline, warnings) = self.release(path, &dem)?;
-        let inflow = match &self.release.inflow {
-            None => None,
-            Some(c) => Some(self.inflow(path, &dem, c)?),
-        };
-        let secondary = self.secondary(path, &dem, &release_depth)?;
-        if release_depth.iter().all(|d| *d == 0.0)
-            && outline.is_empty()
-            && self.release.thickness_raster.is_none()
-            && inflow.is_none()
-        {
-            return Err(FileError::invalid(
-                path,
-                "release: nothing is released; give `areas`, `polygon` or `inflow`",
-            )
-            .into());
-        }
+        let rel = self.released(path, &dem)?;
         let erodible_depth = self.erodible(path, &dem)?;
         let thalweg = self.thalweg(path, &dem, default_thalweg)?;
         let o = &self.output;
@@ -565,10 +549,10 @@ impl SceneFile {
             .map(|l| thalweg_coordinates(&dem, l, o.corridor_half_width_m));
         let scene = Scene {
             dem,
-            release_depth,
-            release_outline: outline,
-            secondary,
-            inflow,
+            release_depth: rel.depth,
+            release_outline: rel.outline,
+            secondary: rel.secondary,
+            inflow: rel.inflow,
             erodible_depth,
             friction: self.friction.clone(),
             numerics: self.numerics.clone(),
@@ -582,7 +566,37 @@ impl SceneFile {
             resistance,
             dams,
         };
-        Ok((scene, warnings))
+        Ok((scene, rel.warnings))
+    }
+
+    /// What the release and secondary-release sections build on the DEM (dams burnt in):
+    /// the release depth and outline, the inflow, the secondary areas; refused when nothing
+    /// is released.
+    fn released(&self, path: &Path, dem: &Raster<f64>) -> Result<Released, ConfigError> {
+        let (depth, outline, warnings) = self.release(path, dem)?;
+        let inflow = match &self.release.inflow {
+            None => None,
+            Some(c) => Some(self.inflow(path, dem, c)?),
+        };
+        let secondary = self.secondary(path, dem, &depth)?;
+        if depth.iter().all(|d| *d == 0.0)
+            && outline.is_empty()
+            && self.release.thickness_raster.is_none()
+            && inflow.is_none()
+        {
+            return Err(FileError::invalid(
+                path,
+                "release: nothing is released; give `areas`, `polygon` or `inflow`",
+            )
+            .into());
+        }
+        Ok(Released {
+            depth,
+            outline,
+            warnings,
+            inflow,
+            secondary,
+        })
     }
 
     /// Checks the output section's thresholds and snapshot times.
@@ -1298,6 +1312,15 @@ impl SceneFile {
 /// The release depth (slope-normal, m) per cell, the release outlines, and the warnings.
 type ReleaseArrays = (Vec<f64>, Vec<Polygon>, Vec<String>);
 
+/// The scene's parts that its release sections build (`SceneFile::released`).
+struct Released {
+    depth: Vec<f64>,
+    outline: Vec<Polygon>,
+    warnings: Vec<String>,
+    inflow: Option<Inflow>,
+    secondary: Vec<SecondaryRelease>,
+}
+
 /// A release scenario of a scene (see [`SceneFile::release_scenarios`]).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Scenario {
@@ -1592,26 +1615,36 @@ impl SceneBase {
     /// resistance, dam), the
     /// base's arrays are reused and only the physics sections (friction, numerics, material,
     /// snow, erosion, deposition) are taken from the overridden file, after the same checks
-    /// `resolve` makes; otherwise the variant is resolved from its files.
+    /// `resolve` makes. When they change only the release sections (a calibrated or sampled
+    /// release thickness), the release is built again on the base's DEM (dams burnt in) and
+    /// the DEM, its resampling, the erodible depth and the thalweg coordinates are reused.
+    /// Otherwise the variant is resolved from its files.
     pub fn variant(
         &self,
         overrides: &[(String, toml::Value)],
     ) -> Result<(SceneFile, Scene), ConfigError> {
         let sf = read_scene_file(&self.path, overrides)?;
         let base = &self.file;
-        let arrays_same = section(&sf.terrain) == section(&base.terrain)
-            && section(&sf.release) == section(&base.release)
+        let ground_same = section(&sf.terrain) == section(&base.terrain)
             && section(&sf.erodible) == section(&base.erodible)
-            && section(&sf.secondary_release) == section(&base.secondary_release)
             && section(&sf.output) == section(&base.output)
             && sf.resistance == base.resistance
             && sf.dam == base.dam;
-        if !arrays_same {
+        let release_same = section(&sf.release) == section(&base.release)
+            && section(&sf.secondary_release) == section(&base.secondary_release);
+        if !ground_same {
             let sc = sf.resolve(&self.path)?;
             return Ok((sf, sc));
         }
         sf.check_physics(&self.path)?;
         let mut sc = self.scene.clone();
+        if !release_same {
+            let rel = sf.released(&self.path, &sc.dem)?;
+            sc.release_depth = rel.depth;
+            sc.release_outline = rel.outline;
+            sc.secondary = rel.secondary;
+            sc.inflow = rel.inflow;
+        }
         sc.friction = sf.friction.clone();
         sc.numerics = sf.numerics.clone();
         sc.density_kg_m3 = sf.material.density_kg_m3;

@@ -109,6 +109,7 @@ fn state(h: f64, speed: f64, theta: f64, c1: f64) -> BasalState {
         cos_theta: theta.cos(),
         tan_theta: theta.tan(),
         c1,
+        k_sum: None,
     }
 }
 

@@ -151,17 +151,16 @@ impl CostFunction for Cost<'_, '_> {
         f64: argmin::core::SendAlias,
         Self: argmin::core::SyncAlias,
     {
-        use rayon::prelude::*;
         let (first, granted) = self.reserve(params.len())?;
-        let done: Vec<_> = params[..granted]
-            .par_iter()
-            .enumerate()
-            .map(|(k, c)| self.simulate(first + k, c.borrow()))
-            .collect();
-        let costs = done
-            .into_iter()
-            .map(|(ev, res)| self.record(ev, res))
-            .collect::<Result<Vec<f64>, _>>()?;
+        let mut costs = Vec::with_capacity(granted);
+        crate::solver::batch::run_ordered(
+            granted,
+            |k| self.simulate(first + k, params[k].borrow()),
+            |_, (ev, res)| {
+                costs.push(self.record(ev, res)?);
+                Ok::<(), argmin::core::Error>(())
+            },
+        )?;
         if granted < params.len() {
             return Err(anyhow::anyhow!(BUDGET_MSG));
         }

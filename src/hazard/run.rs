@@ -10,8 +10,6 @@
 
 use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use super::accum::{self, Accum, Layout, MemberRow, PartHeader};
@@ -333,60 +331,34 @@ fn run_pending(
 ) -> Result<(Accum, bool), HazardError> {
     let ens = ckpt.ens;
     let every = ens.file.output.checkpoint_every;
-    // The accumulators, members added since the last checkpoint, the first checkpoint error.
-    let state = Mutex::new((acc, 0usize, None::<HazardError>));
-    let started = AtomicUsize::new(0);
-    let skipped = AtomicUsize::new(0);
-    // Members are the parallel work: `threads` workers (the rayon pool's size) take member
-    // indices in turn, each running its members' solver on a private one-thread rayon pool (the
-    // solver then takes its sequential path; results do not depend on it). Nested fork-join
-    // inside members on one shared pool left workers idle; a private pool installed from a rayon
-    // worker would let that worker steal further members while it waits.
-    // With fewer members than threads, members run on the shared pool instead.
-    let threads = rayon::current_num_threads().max(1);
-    let private = pending.len() >= threads;
-    let threads = threads.min(pending.len()).max(1);
-    let next = AtomicUsize::new(0);
-    let work = |pool: Option<&rayon::ThreadPool>| {
-        loop {
-            let k = next.fetch_add(1, Ordering::SeqCst);
-            let Some(&i) = pending.get(k) else { break };
-            if let Some(k) = stop_after
-                && started.fetch_add(1, Ordering::SeqCst) >= k
-            {
-                skipped.fetch_add(1, Ordering::SeqCst);
-                continue;
-            }
-            let (row, outcome) = match pool {
-                Some(p) => p.install(|| run_member(ens, i)),
-                None => run_member(ens, i),
-            };
+    // Members are the parallel work, one per core (`solver::batch`: each on a private
+    // one-thread pool, so the solver takes its sequential path); with fewer members than
+    // threads a member runs here, with the pool's threads. The accumulators add members in
+    // index order on this thread (integer counts: the order would not change them anyway).
+    let n = stop_after.map_or(pending.len(), |k| k.min(pending.len()));
+    let (mut acc, mut since, mut err) = (acc, 0usize, None::<HazardError>);
+    let _ = crate::solver::batch::run_ordered(
+        n,
+        |k| {
+            let (row, outcome) = run_member(ens, pending[k]);
             on_done(&row);
-            let mut st = state.lock().unwrap_or_else(|p| p.into_inner());
-            st.0.add(row, outcome.as_ref());
+            (row, outcome)
+        },
+        |_, (row, outcome)| {
+            acc.add(row, outcome.as_ref());
             drop(outcome);
-            st.1 += 1;
-            if st.1 >= every {
-                st.1 = 0;
-                if let Err(e) = ckpt.write(&st.0) {
-                    st.2.get_or_insert(e);
+            since += 1;
+            if since >= every {
+                since = 0;
+                if let Err(e) = ckpt.write(&acc) {
+                    err.get_or_insert(e);
                 }
             }
-        }
-    };
-    std::thread::scope(|sc| {
-        for _ in 0..threads {
-            sc.spawn(|| {
-                let pool = private
-                    .then(|| rayon::ThreadPoolBuilder::new().num_threads(1).build().ok())
-                    .flatten();
-                work(pool.as_ref());
-            });
-        }
-    });
-    let (acc, _, err) = state.into_inner().unwrap_or_else(|p| p.into_inner());
+            Ok::<(), std::convert::Infallible>(())
+        },
+    );
     match err {
         Some(e) => Err(e),
-        None => Ok((acc, skipped.load(Ordering::SeqCst) > 0)),
+        None => Ok((acc, n < pending.len())),
     }
 }

@@ -27,6 +27,10 @@ pub struct BasalState {
     pub tan_theta: f64,
     /// Snowball volume fraction c1 (0 for laws that ignore it).
     pub c1: f64,
+    /// The granular law's ΣK at this `c1` (`GranularLaw::k_sum`, two cube roots) when the
+    /// caller already has it, e.g. from the same cell's friction step; `None`: computed from
+    /// `c1`. Other laws ignore it.
+    pub k_sum: Option<f64>,
 }
 
 /// A basal friction law.

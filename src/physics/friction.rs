@@ -101,6 +101,7 @@ mod tests {
             cos_theta: 0.8,
             tan_theta: 0.75,
             c1: 0.0,
+            k_sum: None,
         }
     }
 
@@ -166,6 +167,7 @@ mod tests {
                     cos_theta: 1.0 / (1.0 + tan * tan).sqrt(),
                     tan_theta: tan,
                     c1,
+                    k_sum: None,
                 };
                 for m_star in [0.01, 1.0, 10.0, 60.0, 300.0] {
                     let (a, w) = (0.05 * 9.81 * 2.0, 0.9 / 2.5);

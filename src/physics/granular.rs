@@ -152,9 +152,10 @@ pub struct GranularLaw {
     /// Paper form: tanθ at which the printed U_s1 equals `us1_floor`; from here up the law is
     /// Eq. 10 as printed, below it hands over to the plug law (reaching it at tanθ = a).
     pub tan_handover: f64,
-    /// √(c̃_s0/ΣK) at c1 = 0 (the factor of A′ without snowballs), cached: `k_sum` costs two
+    /// √(c̃_s0/ΣK) and ΣK at c1 = 0 (fresh snow, no snowballs), cached: `k_sum` costs two
     /// cube roots and the friction step asks for it in every sheared cell.
     sqrt_cs0_ksum0: f64,
+    k_sum0: f64,
 }
 
 impl GranularParams {
@@ -261,6 +262,7 @@ impl GranularParams {
             us1_floor: p.us1_floor,
             tan_handover: 0.0,
             sqrt_cs0_ksum0: 0.0,
+            k_sum0: 0.0,
         }
         .with_cache()
     }
@@ -269,21 +271,33 @@ impl GranularParams {
 impl GranularLaw {
     /// Fills the cached constants from the others.
     fn with_cache(mut self) -> Self {
-        self.sqrt_cs0_ksum0 = (self.cs0 / self.k_sum(0.0)).sqrt();
+        self.k_sum0 = self.k_sum(0.0);
+        self.sqrt_cs0_ksum0 = (self.cs0 / self.k_sum0).sqrt();
         // U_s1 = (t − a)/(B√t) = F is a quadratic in √t with one positive root.
         let fb = self.us1_floor * self.big_b;
         self.tan_handover = (0.5 * (fb + (fb * fb + 4.0 * self.a).sqrt())).powi(2);
         self
     }
 
-    /// √(c̃_s0/ΣK(c1)): the same value as computing it, from the cache when c1 ≤ 0 (`k_sum`
-    /// clamps c1 to [0, c̃_s0], so any c1 ≤ 0 is c1 = 0).
+    /// √(c̃_s0/ΣK(c1)) of state `s`: the same value as computing it, from the cache when
+    /// c1 ≤ 0 (`k_sum` clamps c1 to [0, c̃_s0], so any c1 ≤ 0 is c1 = 0).
     #[inline]
-    pub(crate) fn sqrt_cs0_over_ksum(&self, c1: f64) -> f64 {
-        if c1 <= 0.0 {
+    pub(crate) fn sqrt_cs0_over_ksum(&self, s: &BasalState) -> f64 {
+        if s.c1 <= 0.0 {
             self.sqrt_cs0_ksum0
         } else {
-            (self.cs0 / self.k_sum(c1)).sqrt()
+            (self.cs0 / self.k_sum_of(s)).sqrt()
+        }
+    }
+
+    /// ΣK of state `s`: the caller's `s.k_sum` when it has one, the cache at c1 ≤ 0, else
+    /// computed. Every one of them is `k_sum(s.c1)`, bit for bit.
+    #[inline]
+    pub fn k_sum_of(&self, s: &BasalState) -> f64 {
+        match s.k_sum {
+            Some(k) => k,
+            None if s.c1 <= 0.0 => self.k_sum0,
+            None => self.k_sum(s.c1),
         }
     }
 
@@ -313,8 +327,8 @@ impl GranularLaw {
 
     /// A′ = 0.4 (h/d_p1) √(ρ_m/(ρ_p1 ΣK)): shear speed per √(g h cosθ) per s (docs/MODEL.md §3).
     #[inline]
-    fn a_prime(&self, h: f64, c1: f64) -> f64 {
-        0.4 * (h / self.d_p1) * self.sqrt_cs0_over_ksum(c1)
+    fn a_prime(&self, h: f64, s: &BasalState) -> f64 {
+        0.4 * (h / self.d_p1) * self.sqrt_cs0_over_ksum(s)
     }
 
     /// Effective friction μ_b and the shear part of the speed U − u_s (m/s), regularised form.
@@ -325,7 +339,7 @@ impl GranularLaw {
         if x <= (b - a) / bb {
             return (a + bb * x, 0.0);
         }
-        let ap = self.a_prime(s.h.max(1e-9), s.c1);
+        let ap = self.a_prime(s.h.max(1e-9), s);
         let q = ap * bb;
         let sq = 0.5 * (-q + (q * q + 4.0 * (bb * x - b + a)).sqrt());
         (b + sq * sq, vg * ap * sq)
@@ -339,8 +353,14 @@ impl GranularLaw {
 
     /// K of Eq. 11 (uniform-flow reading).
     pub fn k_uniform(&self, h: f64, tan_theta: f64, c1: f64) -> f64 {
+        self.k_uniform_ks(h, tan_theta, self.k_sum(c1))
+    }
+
+    /// `k_uniform` with ΣK given.
+    #[inline]
+    fn k_uniform_ks(&self, h: f64, tan_theta: f64, k_sum: f64) -> f64 {
         let r = h / self.d_p1;
-        self.cs0 / self.k_sum(c1)
+        self.cs0 / k_sum
             * r
             * r
             * (1.0 - self.alpha * self.tan_phi_s / tan_theta.max(1e-12)).max(0.0)
@@ -358,7 +378,7 @@ impl GranularLaw {
     #[inline]
     fn eq10_coefficient(&self, s: &BasalState) -> f64 {
         let us1 = self.us1_printed(s.tan_theta).max(self.us1_floor);
-        let k = self.k_uniform(s.h, s.tan_theta, s.c1);
+        let k = self.k_uniform_ks(s.h, s.tan_theta, self.k_sum_of(s));
         1.0 / ((0.4 * k.sqrt() + us1).powi(2) * G * s.h.max(1e-9) * s.cos_theta)
     }
 
@@ -404,7 +424,7 @@ impl GranularLaw {
                 // Eq. 5 is Bagnold's (stress ∝ (∂u/∂z)²), which is why Eq. 9 is ∝ U²: at given
                 // θ, h, c1 the profile is the uniform one scaled by U/U_eq, so the shear part of
                 // U is its uniform-flow share 0.4√K/(U_s1 + 0.4√K).
-                let k = self.k_uniform(s.h, s.tan_theta, s.c1);
+                let k = self.k_uniform_ks(s.h, s.tan_theta, self.k_sum_of(s));
                 if k <= 0.0 {
                     return 0.0;
                 }
@@ -487,7 +507,7 @@ impl GranularLaw {
             return m;
         }
         // Shear: c (s² + q s + b − a) + imp (b + s²) = m*, c = V_g/(w B), q = A′B.
-        let q = 0.4 * (s.h.max(1e-9) / l.d_p1()) * l.sqrt_cs0_over_ksum(s.c1) * bb;
+        let q = 0.4 * (s.h.max(1e-9) / l.d_p1()) * l.sqrt_cs0_over_ksum(s) * bb;
         let c = vg / (w * bb);
         let qa = c + imp;
         let qb = c * q;
@@ -561,6 +581,7 @@ mod tests {
             cos_theta: t.cos(),
             tan_theta: t.tan(),
             c1,
+            k_sum: None,
         }
     }
 

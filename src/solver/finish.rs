@@ -7,7 +7,7 @@ use super::curvature::Curvature;
 use super::metric::Metric;
 use super::rows::Sp;
 use super::{Sim, SolverError};
-use crate::physics::granular::c1_of_nu;
+use crate::physics::granular::{GranularLaw, c1_of_nu};
 use crate::physics::resistance::drag_momentum;
 use crate::physics::{BasalState, Friction, FrictionLaw, G};
 use crate::scene::Scene;
@@ -64,6 +64,17 @@ pub(super) struct RowCtx<'a> {
     curv: Option<&'a Curvature>,
     /// The forest, with `[[resistance]]`.
     res: Option<ResCtx>,
+    /// ΣK per cell, with snowballs (`KsumMemo`).
+    memo: Option<MemoCtx<'a>>,
+}
+
+/// Row access to the cells' ΣK memo (`snow::KsumMemo`: each row written only by its own task)
+/// and the law it memoises.
+#[derive(Clone, Copy)]
+pub(super) struct MemoCtx<'a> {
+    pub(super) c1: Sp<f64>,
+    pub(super) ks: Sp<f64>,
+    pub(super) law: &'a GranularLaw,
 }
 
 /// The forest's drag coefficients (`Sim::res`: each row written only by its own task) and the
@@ -173,6 +184,11 @@ fn friction_cells<const CURV: bool>(
     qyr: &mut [f64],
 ) {
     let m = cx.m;
+    // SAFETY: only the task of this row calls this for the row (rows.rs contract).
+    let mut memo = cx
+        .memo
+        .as_ref()
+        .map(|mc| unsafe { (mc.c1.slice(row0, m.nx), mc.ks.slice(row0, m.nx), mc.law) });
     for i in lo..hi {
         let c = row0 + i;
         let h = hr[i];
@@ -194,12 +210,17 @@ fn friction_cells<const CURV: bool>(
             Some(k) if CURV => k.normal_cos(c, qx, qy, h, cos),
             _ => cos,
         };
+        let c1 = cx.n.map_or(0.0, |n| c1_of_nu(n[c] / h, cx.cs0, cx.d_ratio));
+        let k_sum = memo
+            .as_mut()
+            .map(|(mc1, mks, law)| super::snow::memo_k_sum(law, &mut mc1[i], &mut mks[i], c1));
         let state = BasalState {
             h: h * cos,
             speed: ms * rr / h,
             cos_theta: cos_n,
             tan_theta: m.tan[c],
-            c1: cx.n.map_or(0.0, |n| c1_of_nu(n[c] / h, cx.cs0, cx.d_ratio)),
+            c1,
+            k_sum,
         };
         let mm = cx
             .law
@@ -389,6 +410,7 @@ pub(super) fn row_ctx<'b>(
     n: Option<&'b [f64]>,
     curv: Option<&'b Curvature>,
     res: Option<ResCtx>,
+    memo: Option<MemoCtx<'b>>,
 ) -> RowCtx<'b> {
     let (cs0, d_ratio) = match &sc.friction {
         Friction::Granular(g) => (g.law.cs0(), g.law.d_ratio()),
@@ -398,6 +420,7 @@ pub(super) fn row_ctx<'b>(
         n,
         curv,
         res,
+        memo,
         cs0,
         d_ratio,
         m,
@@ -446,6 +469,14 @@ impl Sim<'_> {
         let stp = self.stat_ptrs();
         let res = self.res_ctx();
         let nx = self.m.nx;
+        let memo = match (&self.sc.friction, self.snow.memo_ptrs()) {
+            (Friction::Granular(g), Some((c1, ks))) => Some(MemoCtx {
+                c1,
+                ks,
+                law: &g.law,
+            }),
+            _ => None,
+        };
         let n = if self.snow.n_on {
             Some(&self.snow.na[..])
         } else {
@@ -460,6 +491,7 @@ impl Sim<'_> {
             n,
             self.curv.as_ref(),
             res,
+            memo,
         );
         let reg = &self.reg;
         let (ah, aqx, aqy) = (
@@ -606,7 +638,17 @@ mod tests {
             sc.numerics.curvature = curvature;
             let opts = RunOptions::default();
             let sim = Sim::new(&sc, &opts).unwrap();
-            let ctx = row_ctx(&sim.m, &sc, &sim.thr, 0.0, 0, None, sim.curv.as_ref(), None);
+            let ctx = row_ctx(
+                &sim.m,
+                &sc,
+                &sim.thr,
+                0.0,
+                0,
+                None,
+                sim.curv.as_ref(),
+                None,
+                None,
+            );
             let (row0, i) = (2 * 21, 10);
             assert_eq!(sim.m.tan[row0 + i], 0.0, "the apex is flat");
             let hr = vec![h; 21];

@@ -28,6 +28,7 @@
 //! imports nothing of the solver; `rows` (the thread team of the row passes and `Sp`, with
 //! their `unsafe` and its contract) imports nothing of the solver, `kernel` only `metric`.
 
+pub mod batch;
 mod curvature;
 mod finish;
 pub mod kernel;

@@ -104,6 +104,7 @@ fn static_limit(sc: &Scene, dx: f64) -> f64 {
         cos_theta: 1.0,
         tan_theta: 0.0,
         c1: 0.0,
+        k_sum: None,
     };
     G.sqrt() * sc.friction.mu_static(&rest) * dx
 }

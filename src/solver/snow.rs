@@ -9,7 +9,8 @@
 //! close to round-off. A scene without these processes allocates nothing here.
 
 use super::Sim;
-use super::metric::{INTERIOR, OUTSIDE};
+use super::metric::{INTERIOR, LEFT_INSIDE, OUTSIDE};
+use super::rows::Sp;
 use crate::physics::granular::{
     FlocculationVolume, GranularLaw, c1_of_nu, flocculate, temperature_factor,
 };
@@ -27,6 +28,16 @@ pub(super) struct SnowState {
     /// N = H·ν of the state `a` and of the stage buffer `b`.
     pub na: Vec<f64>,
     pub nb: Vec<f64>,
+    /// ν = N/H of the stage being transported, over the region's halo (scratch).
+    nu: Vec<f64>,
+    /// Fluxes of N through the faces of one row of x-faces and of every y-face (scratch).
+    nfx: Vec<f64>,
+    nfy: Vec<f64>,
+    /// ΣK(c1) per cell and the c1 it is for (NaN: none yet): a cell's friction and its
+    /// flocculation in one step ask for the same ΣK (friction changes neither H nor N), two
+    /// cube roots each time; see `memo_k_sum`.
+    memo_c1: Vec<f64>,
+    memo_ks: Vec<f64>,
     /// Erodible depth at the start and what is left (m, slope-normal).
     d_n: Vec<f64>,
     left: Vec<f64>,
@@ -61,6 +72,7 @@ pub(super) struct SnowState {
 impl SnowState {
     pub fn new(sc: &Scene, h0: &[f64]) -> Self {
         let n = h0.len();
+        let (nx, ny) = (sc.dem.geom.ncols, sc.dem.geom.nrows);
         let n_on = sc.flocculates();
         let erode_on = sc.erodes();
         let deposit_on = sc.deposits();
@@ -78,6 +90,15 @@ impl SnowState {
             // The release is fresh snow: ν = 1, so N = H.
             na: if n_on { h0.to_vec() } else { Vec::new() },
             nb: alloc(n_on, 0.0),
+            nu: alloc(n_on, 0.0),
+            nfx: if n_on { vec![0.0; nx + 1] } else { Vec::new() },
+            nfy: if n_on {
+                vec![0.0; nx * (ny + 1)]
+            } else {
+                Vec::new()
+            },
+            memo_c1: alloc(n_on && law.is_some(), f64::NAN),
+            memo_ks: alloc(n_on && law.is_some(), 0.0),
             d_n: if erode_on {
                 sc.erodible_depth.clone()
             } else {
@@ -166,6 +187,38 @@ impl SnowState {
     }
 }
 
+/// ΣK(c1) of a cell from its memo slots: the stored value when it is for this `c1` (bit for
+/// bit the value `law.k_sum(c1)` would give), else computed and stored. c1 ≤ 0 (fresh snow)
+/// comes from the law's own cache and leaves the slots alone.
+#[inline]
+pub(super) fn memo_k_sum(law: &GranularLaw, c1_slot: &mut f64, ks_slot: &mut f64, c1: f64) -> f64 {
+    if c1 <= 0.0 {
+        return law.k_sum_of(&BasalState {
+            h: 0.0,
+            speed: 0.0,
+            cos_theta: 1.0,
+            tan_theta: 0.0,
+            c1,
+            k_sum: None,
+        });
+    }
+    if c1.to_bits() != c1_slot.to_bits() {
+        *ks_slot = law.k_sum(c1);
+        *c1_slot = c1;
+    }
+    *ks_slot
+}
+
+impl SnowState {
+    /// Row access to the ΣK memo for the friction pass, with snowballs and the granular law.
+    pub(super) fn memo_ptrs(&mut self) -> Option<(Sp<f64>, Sp<f64>)> {
+        if self.memo_c1.is_empty() {
+            return None;
+        }
+        Some((Sp::new(&mut self.memo_c1), Sp::new(&mut self.memo_ks)))
+    }
+}
+
 impl Sim<'_> {
     /// Moves N with the mass fluxes of the stage just computed (in `fx`, `fy`).
     /// Stage 1: N_b = N_a + dt·L(N_a); stage 2: N_a = ½N_a + ½(N_b + dt·L(N_b)). `w` is the
@@ -174,41 +227,69 @@ impl Sim<'_> {
         let m = &self.m;
         let nx = m.nx;
         let r = dt / m.dx;
+        let sn = &mut self.snow;
         let (hs, ns, nd) = if stage2 {
-            (&self.b.h, &self.snow.nb, &mut self.snow.na)
+            (&self.b.h, &sn.nb, &mut sn.na)
         } else {
-            (&self.a.h, &self.snow.na, &mut self.snow.nb)
+            (&self.a.h, &sn.na, &mut sn.nb)
         };
-        let nu = |c: usize| if hs[c] > 0.0 { ns[c] / hs[c] } else { 0.0 };
-        // Upwind ν across a face with mass flux `mf` from `a` to `b` (either may be outside).
-        let up = |mf: f64, a: usize, b: usize, a_in: bool, b_in: bool| -> f64 {
+        let reg = &self.reg;
+        // ν once per cell of the halo (every cell a face of the region touches).
+        let nu = &mut sn.nu;
+        for j in reg.hj0..reg.hj1 {
+            for c in j * nx + reg.hlo[j]..j * nx + reg.hhi[j].max(reg.hlo[j]) {
+                nu[c] = if hs[c] > 0.0 { ns[c] / hs[c] } else { 0.0 };
+            }
+        }
+        let nu = &*nu;
+        // Flux of N through a face with mass flux `mf` from cell `a` to `b`: ν of the upwind
+        // cell, of the inside cell at a boundary face (a DEM edge or NODATA: only one side is
+        // a cell); once per face, as the mass fluxes are.
+        let flux = |mf: f64, kind: u8, a: usize, b: usize| -> f64 {
             if mf == 0.0 {
                 0.0
-            } else if (mf > 0.0 && a_in) || !b_in {
-                mf * nu(a)
+            } else if kind == INTERIOR {
+                mf * if mf > 0.0 { nu[a] } else { nu[b] }
+            } else if kind == LEFT_INSIDE {
+                mf * nu[a]
             } else {
-                mf * nu(b)
+                mf * nu[b]
             }
         };
+        let nfy = &mut sn.nfy;
+        for fj in reg.j0..(reg.j1 + 1).min(m.ny + 1).max(reg.j0) {
+            for i in reg.ylo[fj]..reg.yhi[fj].max(reg.ylo[fj]) {
+                let g = fj * nx + i;
+                let (a, b) = ((fj * nx + i).wrapping_sub(nx), fj * nx + i);
+                nfy[g] = flux(self.fy[g].m, m.fy.kind[g], a, b);
+            }
+        }
+        let nfy = &*nfy;
+        let nfx = &mut sn.nfx;
+        let open = |k: u8| k != INTERIOR && k != OUTSIDE;
         let mut out = 0.0;
-        let reg = &self.reg;
         for j in reg.j0..reg.j1 {
-            for i in reg.lo[j]..reg.hi[j] {
+            let (lo, hi) = (reg.lo[j], reg.hi[j]);
+            if lo >= hi {
+                continue;
+            }
+            let f0 = j * (nx + 1);
+            for (i, nf) in nfx.iter_mut().enumerate().take(hi + 1).skip(lo) {
+                let (a, b) = ((j * nx + i).wrapping_sub(1), j * nx + i);
+                *nf = flux(self.fx[f0 + i].m, m.fx.kind[f0 + i], a, b);
+            }
+            for i in lo..hi {
                 let c = j * nx + i;
                 if !m.valid[c] {
                     continue;
                 }
-                let fl = j * (nx + 1) + i;
-                let gl = j * nx + i;
+                let (fl, gl) = (f0 + i, j * nx + i);
                 let kx = (m.fx.kind[fl], m.fx.kind[fl + 1]);
                 let ky = (m.fy.kind[gl], m.fy.kind[gl + nx]);
                 // Flux of N through the four faces, positive along +x / +y.
-                let fxl = up(self.fx[fl].m, c.wrapping_sub(1), c, kx.0 == INTERIOR, true);
-                let fxr = up(self.fx[fl + 1].m, c, c + 1, true, kx.1 == INTERIOR);
-                let fyl = up(self.fy[gl].m, c.wrapping_sub(nx), c, ky.0 == INTERIOR, true);
-                let fyr = up(self.fy[gl + nx].m, c, c + nx, true, ky.1 == INTERIOR);
+                let (fxl, fxr) = (nfx[i], nfx[i + 1]);
+                let (fyl, fyr) = (nfy[gl], nfy[gl + nx]);
                 // Boundary faces touch one valid cell each: book what leaves through them here.
-                let open = |k: u8| k != INTERIOR && k != OUTSIDE;
                 if open(kx.0) {
                     out -= fxl;
                 }
@@ -225,7 +306,7 @@ impl Sim<'_> {
                 nd[c] = if stage2 { 0.5 * (nd[c] + n1) } else { n1 };
             }
         }
-        self.snow.n_outflow += w * out * m.dx / (m.dx * m.dx);
+        sn.n_outflow += w * out * m.dx / (m.dx * m.dx);
     }
 
     /// Flocculation, erosion and deposition of every active cell over dt (after friction).
@@ -259,12 +340,15 @@ impl Sim<'_> {
                     && let Some(law) = &sn.law
                 {
                     let nu = sn.na[c] / h;
+                    let c1 = c1_of_nu(nu, law.cs0(), law.d_ratio());
+                    let k_sum = memo_k_sum(law, &mut sn.memo_c1[c], &mut sn.memo_ks[c], c1);
                     let state = BasalState {
                         h: h * cos,
                         speed,
                         cos_theta: cos,
                         tan_theta: tan,
-                        c1: c1_of_nu(nu, law.cs0(), law.d_ratio()),
+                        c1,
+                        k_sum: Some(k_sum),
                     };
                     let gamma = law.mean_shear_rate(&state);
                     if gamma > 0.0 {

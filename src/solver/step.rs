@@ -473,6 +473,7 @@ impl Sim<'_> {
                 None,
                 self.curv.as_ref(),
                 res,
+                None,
             )
         });
         let (m, reg) = (&self.m, &self.reg);

@@ -19,6 +19,7 @@
 use argmin::core::{CostFunction, Executor};
 use argmin::solver::neldermead::NelderMead;
 use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
 
 /// Prior variance of the constant mean (standardised units).
 pub const MEAN_VAR: f64 = 1.0;
@@ -124,9 +125,15 @@ fn factor(x: &[Vec<f64>], h: &Hyper) -> Option<(DMatrix<f64>, Vec<f64>, f64)> {
     let inv_len2: Vec<f64> = h.ln_len.iter().map(|l| (-2.0 * l).exp()).collect();
     let sf2 = h.ln_sf2.exp();
     let nug = h.ln_nugget.exp() + NUGGET_JITTER;
-    let k = DMatrix::from_fn(n, n, |i, j| {
-        cov(&inv_len2, sf2, &x[i], &x[j]) + if i == j { nug } else { 0.0 }
-    });
+    // Only the lower triangle: the Cholesky factorisation reads nothing else, and the
+    // covariances are half the cost of a hyperparameter search's evaluation.
+    let mut k = DMatrix::zeros(n, n);
+    for j in 0..n {
+        k[(j, j)] = cov(&inv_len2, sf2, &x[j], &x[j]) + nug;
+        for i in j + 1..n {
+            k[(i, j)] = cov(&inv_len2, sf2, &x[i], &x[j]);
+        }
+    }
     let c = k.cholesky()?;
     Some((c.l(), inv_len2, sf2))
 }
@@ -178,41 +185,42 @@ impl Gp {
             1.0
         };
         let ys = DVector::from_iterator(n, y.iter().map(|v| (v - mean) / scale));
-        let mut best: Option<(f64, Hyper)> = None;
-        for (ln_l, ln_n) in [
+        // The three starts in parallel; the best is taken in start order, as if in sequence.
+        let starts = [
             (0.3f64.ln(), -6.9),
             (1.0f64.ln(), -4.6),
             (0.1f64.ln(), -9.2),
-        ] {
-            let h0 = Hyper {
-                ln_len: vec![ln_l; d],
-                ln_sf2: 0.0,
-                ln_nugget: ln_n,
-            };
-            let v0 = h0.to_vec();
-            let mut simplex = vec![v0.clone()];
-            for k in 0..v0.len() {
-                let mut v = v0.clone();
-                v[k] += if k < d { 0.7 } else { 1.5 };
-                simplex.push(v);
-            }
-            let cost = Nlml { x, y: &ys };
-            let Ok(solver) = NelderMead::new(simplex).with_sd_tolerance(1e-7) else {
-                continue;
-            };
-            let Ok(res) = Executor::new(cost, solver)
-                .configure(|s| s.max_iters(150 * (d as u64 + 2)))
-                .run()
-            else {
-                continue;
-            };
-            let st = res.state();
-            if let Some(p) = &st.best_param {
-                let h = Hyper::from_vec(p).clamped();
-                let c = st.best_cost;
-                if best.as_ref().is_none_or(|(b, _)| c < *b) {
-                    best = Some((c, h));
+        ];
+        let found: Vec<Option<(f64, Hyper)>> = starts
+            .par_iter()
+            .map(|&(ln_l, ln_n)| {
+                let h0 = Hyper {
+                    ln_len: vec![ln_l; d],
+                    ln_sf2: 0.0,
+                    ln_nugget: ln_n,
+                };
+                let v0 = h0.to_vec();
+                let mut simplex = vec![v0.clone()];
+                for k in 0..v0.len() {
+                    let mut v = v0.clone();
+                    v[k] += if k < d { 0.7 } else { 1.5 };
+                    simplex.push(v);
                 }
+                let cost = Nlml { x, y: &ys };
+                let solver = NelderMead::new(simplex).with_sd_tolerance(1e-7).ok()?;
+                let res = Executor::new(cost, solver)
+                    .configure(|s| s.max_iters(150 * (d as u64 + 2)))
+                    .run()
+                    .ok()?;
+                let st = res.state();
+                let p = st.best_param.as_ref()?;
+                Some((st.best_cost, Hyper::from_vec(p).clamped()))
+            })
+            .collect();
+        let mut best: Option<(f64, Hyper)> = None;
+        for (c, h) in found.into_iter().flatten() {
+            if best.as_ref().is_none_or(|(b, _)| c < *b) {
+                best = Some((c, h));
             }
         }
         let (_, h) =

@@ -89,8 +89,6 @@ pub mod sensitivity;
 
 use std::time::Instant;
 
-use rayon::prelude::*;
-
 use super::file::BayesCfg;
 use super::problem::{Calibration, Evaluation, Measured, Outcome, Parameter, Trace};
 use super::{CalibError, Progress};
@@ -222,37 +220,30 @@ struct Simulations<'a> {
 }
 
 impl Simulations<'_> {
-    /// Simulates `points` in parallel; records them in index order.
+    /// Simulates `points` side by side, one per core (`solver::batch`); records them in
+    /// index order as they complete.
     fn run(&mut self, points: &[Vec<f64>], phase: &'static str) -> Result<(), CalibError> {
-        let chunk = 2 * rayon::current_num_threads().max(1);
-        for part in points.chunks(chunk) {
-            self.run_part(part, phase)?;
-        }
-        Ok(())
-    }
-
-    fn run_part(&mut self, points: &[Vec<f64>], phase: &'static str) -> Result<(), CalibError> {
         let first = self.evals.len();
         let cal = self.cal;
-        let results: Vec<(Result<Measured, CalibError>, f64)> = points
-            .par_iter()
-            .map(|x| {
+        crate::solver::batch::run_ordered(
+            points.len(),
+            |k| {
                 let t0 = Instant::now();
-                let r = cal.evaluate(x);
+                let r = cal.evaluate(&points[k]);
                 (r, t0.elapsed().as_secs_f64())
-            })
-            .collect();
-        for (k, ((res, wall_s), x)) in results.into_iter().zip(points).enumerate() {
-            let mut ev = Evaluation::new(first + k, x.clone(), &res, wall_s, phase);
-            ev.log_likelihood = log_likelihood(self.terms, &ev);
-            self.trace.write(&ev).map_err(|e| self.trace.error(e))?;
-            if ev.ok() {
-                self.best_j = self.best_j.min(ev.objective);
-            }
-            (self.progress)(&ev, self.best_j);
-            self.evals.push(ev);
-        }
-        Ok(())
+            },
+            |k, (res, wall_s)| {
+                let mut ev = Evaluation::new(first + k, points[k].clone(), &res, wall_s, phase);
+                ev.log_likelihood = log_likelihood(self.terms, &ev);
+                self.trace.write(&ev).map_err(|e| self.trace.error(e))?;
+                if ev.ok() {
+                    self.best_j = self.best_j.min(ev.objective);
+                }
+                (self.progress)(&ev, self.best_j);
+                self.evals.push(ev);
+                Ok(())
+            },
+        )
     }
 }
 
