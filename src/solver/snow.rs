@@ -9,7 +9,8 @@
 //! close to round-off. A scene without these processes allocates nothing here.
 
 use super::Sim;
-use super::metric::{INTERIOR, LEFT_INSIDE, OUTSIDE};
+use super::kernel::Flux;
+use super::metric::{INTERIOR, LEFT_INSIDE, Metric, OUTSIDE};
 use super::rows::Sp;
 use crate::physics::granular::{
     FlocculationVolume, GranularLaw, c1_of_nu, flocculate, temperature_factor,
@@ -30,9 +31,6 @@ pub(super) struct SnowState {
     pub nb: Vec<f64>,
     /// ν = N/H of the stage being transported, over the region's halo (scratch).
     nu: Vec<f64>,
-    /// Fluxes of N through the faces of one row of x-faces and of every y-face (scratch).
-    nfx: Vec<f64>,
-    nfy: Vec<f64>,
     /// ΣK(c1) per cell and the c1 it is for (NaN: none yet): a cell's friction and its
     /// flocculation in one step ask for the same ΣK (friction changes neither H nor N), two
     /// cube roots each time; see `memo_k_sum`.
@@ -72,7 +70,6 @@ pub(super) struct SnowState {
 impl SnowState {
     pub fn new(sc: &Scene, h0: &[f64]) -> Self {
         let n = h0.len();
-        let (nx, ny) = (sc.dem.geom.ncols, sc.dem.geom.nrows);
         let n_on = sc.flocculates();
         let erode_on = sc.erodes();
         let deposit_on = sc.deposits();
@@ -91,12 +88,6 @@ impl SnowState {
             na: if n_on { h0.to_vec() } else { Vec::new() },
             nb: alloc(n_on, 0.0),
             nu: alloc(n_on, 0.0),
-            nfx: if n_on { vec![0.0; nx + 1] } else { Vec::new() },
-            nfy: if n_on {
-                vec![0.0; nx * (ny + 1)]
-            } else {
-                Vec::new()
-            },
             memo_c1: alloc(n_on && law.is_some(), f64::NAN),
             memo_ks: alloc(n_on && law.is_some(), 0.0),
             d_n: if erode_on {
@@ -209,7 +200,123 @@ pub(super) fn memo_k_sum(law: &GranularLaw, c1_slot: &mut f64, ks_slot: &mut f64
     *ks_slot
 }
 
+/// The number density's share of a stage's update, row by row inside the update pass (the
+/// mass fluxes of the row's faces are at hand there): N moves with the same face mass fluxes as
+/// H, upwinded, so a uniform ν stays uniform and N stays ≥ 0 under the CFL limit.
+pub(super) struct NumberRow<'b> {
+    m: &'b Metric,
+    nu: &'b [f64],
+    ns: &'b [f64],
+    nd: Sp<f64>,
+    fy: &'b [Flux],
+}
+
+impl NumberRow<'_> {
+    /// Flux of N through a face with mass flux `mf` from cell `a` to `b`: ν of the upwind
+    /// cell, of the inside cell at a boundary face (a DEM edge or NODATA: one side only is a
+    /// cell).
+    /// Without branches on the flux's sign (they are unpredictable along a row): the upwind
+    /// cell's index is selected, `c` (the row's cell, always valid) standing in where the face
+    /// has no cell to read (an outside face, whose mass flux is 0).
+    #[inline(always)]
+    fn flux(&self, mf: f64, kind: u8, a: usize, b: usize, c: usize) -> f64 {
+        let from_a = kind == LEFT_INSIDE || (kind == INTERIOR && mf > 0.0);
+        let up = if kind == OUTSIDE {
+            c
+        } else if from_a {
+            a
+        } else {
+            b
+        };
+        let f = mf * self.nu[up];
+        if mf == 0.0 { 0.0 } else { f }
+    }
+
+    /// Cells `lo..hi` of row j with the row's x-face fluxes `frow`: N_d = N_s + r·(flux
+    /// differences), or in stage 2 its mean with N_d; returns what leaves the domain through
+    /// the row's boundary faces (rate per metre of face).
+    pub(super) fn row(
+        &self,
+        j: usize,
+        lo: usize,
+        hi: usize,
+        frow: &[Flux],
+        r: f64,
+        stage2: bool,
+    ) -> f64 {
+        let m = self.m;
+        let nx = m.nx;
+        // SAFETY: row j is this task's (rows.rs contract).
+        let nd = unsafe { self.nd.slice(j * nx, nx) };
+        let open = |k: u8| k != INTERIOR && k != OUTSIDE;
+        let f0 = j * (nx + 1);
+        let mut out = 0.0;
+        for i in lo..hi {
+            let c = j * nx + i;
+            if !m.valid[c] {
+                continue;
+            }
+            let (fl, gl) = (f0 + i, c);
+            let kx = (m.fx.kind[fl], m.fx.kind[fl + 1]);
+            let ky = (m.fy.kind[gl], m.fy.kind[gl + nx]);
+            // Flux of N through the four faces, positive along +x / +y.
+            let fxl = self.flux(frow[i].m, kx.0, c.wrapping_sub(1), c, c);
+            let fxr = self.flux(frow[i + 1].m, kx.1, c, c + 1, c);
+            let fyl = self.flux(self.fy[gl].m, ky.0, c.wrapping_sub(nx), c, c);
+            let fyr = self.flux(self.fy[gl + nx].m, ky.1, c, c + nx, c);
+            // Boundary faces touch one valid cell each: book what leaves through them here.
+            if open(kx.0) {
+                out -= fxl;
+            }
+            if open(kx.1) {
+                out += fxr;
+            }
+            if open(ky.0) {
+                out -= fyl;
+            }
+            if open(ky.1) {
+                out += fyr;
+            }
+            let n1 = self.ns[c] - r * (fxr - fxl + fyr - fyl);
+            nd[i] = if stage2 { 0.5 * (nd[i] + n1) } else { n1 };
+        }
+        out
+    }
+}
+
 impl SnowState {
+    /// What the stage's update needs to move N along with H with the mass fluxes `fy` of the
+    /// y-faces (the x-faces' come row by row): ν of the halo (`number_nu`), the source N, row
+    /// access to the destination; `None` without snowballs.
+    pub(super) fn number_row<'b>(
+        &'b mut self,
+        stage2: bool,
+        m: &'b Metric,
+        fy: &'b [Flux],
+    ) -> Option<NumberRow<'b>> {
+        if !self.n_on {
+            return None;
+        }
+        let (ns, nd) = if stage2 {
+            (&self.nb, &mut self.na)
+        } else {
+            (&self.na, &mut self.nb)
+        };
+        Some(NumberRow {
+            m,
+            nu: &self.nu,
+            ns,
+            nd: Sp::new(nd),
+            fy,
+        })
+    }
+
+    /// Books what left the domain in a stage of weight `w` (s) in the step: `rate` is the
+    /// stage's sum over rows of `NumberRow::row` (per metre of face).
+    pub(super) fn book_number_outflow(&mut self, w: f64, rate: f64, dx: f64) {
+        self.n_outflow += w * rate * dx / (dx * dx);
+    }
+
     /// Row access to the ΣK memo for the friction pass, with snowballs and the granular law.
     pub(super) fn memo_ptrs(&mut self) -> Option<(Sp<f64>, Sp<f64>)> {
         if self.memo_c1.is_empty() {
@@ -220,93 +327,31 @@ impl SnowState {
 }
 
 impl Sim<'_> {
-    /// Moves N with the mass fluxes of the stage just computed (in `fx`, `fy`).
-    /// Stage 1: N_b = N_a + dt·L(N_a); stage 2: N_a = ½N_a + ½(N_b + dt·L(N_b)). `w` is the
-    /// stage's weight in the step, for the outflow booking.
-    pub(super) fn transport_number(&mut self, dt: f64, stage2: bool, w: f64) {
-        let m = &self.m;
-        let nx = m.nx;
-        let r = dt / m.dx;
+    /// ν = N/H of the stage's source (`a` in stage 1, `b` in stage 2) over the region's halo:
+    /// every cell a face of the region touches, once per cell, before the stage's update moves
+    /// N with its mass fluxes (`NumberRow`).
+    pub(super) fn number_nu(&mut self, stage2: bool) {
+        let nx = self.m.nx;
         let sn = &mut self.snow;
-        let (hs, ns, nd) = if stage2 {
-            (&self.b.h, &sn.nb, &mut sn.na)
+        let (hs, ns) = if stage2 {
+            (&self.b.h, &sn.nb)
         } else {
-            (&self.a.h, &sn.na, &mut sn.nb)
+            (&self.a.h, &sn.na)
         };
         let reg = &self.reg;
-        // ν once per cell of the halo (every cell a face of the region touches).
-        let nu = &mut sn.nu;
-        for j in reg.hj0..reg.hj1 {
-            for c in j * nx + reg.hlo[j]..j * nx + reg.hhi[j].max(reg.hlo[j]) {
-                nu[c] = if hs[c] > 0.0 { ns[c] / hs[c] } else { 0.0 };
-            }
-        }
-        let nu = &*nu;
-        // Flux of N through a face with mass flux `mf` from cell `a` to `b`: ν of the upwind
-        // cell, of the inside cell at a boundary face (a DEM edge or NODATA: only one side is
-        // a cell); once per face, as the mass fluxes are.
-        let flux = |mf: f64, kind: u8, a: usize, b: usize| -> f64 {
-            if mf == 0.0 {
-                0.0
-            } else if kind == INTERIOR {
-                mf * if mf > 0.0 { nu[a] } else { nu[b] }
-            } else if kind == LEFT_INSIDE {
-                mf * nu[a]
-            } else {
-                mf * nu[b]
-            }
-        };
-        let nfy = &mut sn.nfy;
-        for fj in reg.j0..(reg.j1 + 1).min(m.ny + 1).max(reg.j0) {
-            for i in reg.ylo[fj]..reg.yhi[fj].max(reg.ylo[fj]) {
-                let g = fj * nx + i;
-                let (a, b) = ((fj * nx + i).wrapping_sub(nx), fj * nx + i);
-                nfy[g] = flux(self.fy[g].m, m.fy.kind[g], a, b);
-            }
-        }
-        let nfy = &*nfy;
-        let nfx = &mut sn.nfx;
-        let open = |k: u8| k != INTERIOR && k != OUTSIDE;
-        let mut out = 0.0;
-        for j in reg.j0..reg.j1 {
-            let (lo, hi) = (reg.lo[j], reg.hi[j]);
+        let nu = Sp::new(&mut sn.nu);
+        self.team.rows(reg.hj0, reg.hj1, &reg.cum, reg.cells, |j| {
+            let (lo, hi) = (reg.hlo[j], reg.hhi[j]);
             if lo >= hi {
-                continue;
+                return;
             }
-            let f0 = j * (nx + 1);
-            for (i, nf) in nfx.iter_mut().enumerate().take(hi + 1).skip(lo) {
-                let (a, b) = ((j * nx + i).wrapping_sub(1), j * nx + i);
-                *nf = flux(self.fx[f0 + i].m, m.fx.kind[f0 + i], a, b);
-            }
+            // SAFETY: row j is this task's (rows.rs contract).
+            let nur = unsafe { nu.slice(j * nx, nx) };
+            let (h, n) = (&hs[j * nx..(j + 1) * nx], &ns[j * nx..(j + 1) * nx]);
             for i in lo..hi {
-                let c = j * nx + i;
-                if !m.valid[c] {
-                    continue;
-                }
-                let (fl, gl) = (f0 + i, j * nx + i);
-                let kx = (m.fx.kind[fl], m.fx.kind[fl + 1]);
-                let ky = (m.fy.kind[gl], m.fy.kind[gl + nx]);
-                // Flux of N through the four faces, positive along +x / +y.
-                let (fxl, fxr) = (nfx[i], nfx[i + 1]);
-                let (fyl, fyr) = (nfy[gl], nfy[gl + nx]);
-                // Boundary faces touch one valid cell each: book what leaves through them here.
-                if open(kx.0) {
-                    out -= fxl;
-                }
-                if open(kx.1) {
-                    out += fxr;
-                }
-                if open(ky.0) {
-                    out -= fyl;
-                }
-                if open(ky.1) {
-                    out += fyr;
-                }
-                let n1 = ns[c] - r * (fxr - fxl + fyr - fyl);
-                nd[c] = if stage2 { 0.5 * (nd[c] + n1) } else { n1 };
+                nur[i] = if h[i] > 0.0 { n[i] / h[i] } else { 0.0 };
             }
-        }
-        sn.n_outflow += w * out * m.dx / (m.dx * m.dx);
+        });
     }
 
     /// Flocculation, erosion and deposition of every active cell over dt (after friction).

@@ -15,18 +15,21 @@ use crate::scene::Order;
 pub(super) struct RowOut {
     smax: f64,
     out: f64,
+    /// What leaves through the row's boundary faces of the number density N (`NumberRow`).
+    n_out: f64,
 }
 
-/// The largest wave speed and the outflow rate (m³/s) of the face rows `rows`, reduced in row
-/// order.
-fn reduce_rows(rows: &[RowOut], dx: f64) -> (f64, f64) {
+/// The largest wave speed, the outflow rate (m³/s) and the number density's outflow (per metre
+/// of face) of the face rows `rows`, reduced in row order.
+fn reduce_rows(rows: &[RowOut], dx: f64) -> (f64, f64, f64) {
     let mut smax: f64 = 0.0;
-    let mut out = 0.0;
+    let (mut out, mut n_out) = (0.0, 0.0);
     for r in rows {
         smax = smax.max(r.smax);
         out += r.out;
+        n_out += r.n_out;
     }
-    (smax, out * dx)
+    (smax, out * dx, n_out)
 }
 
 /// The primitive state seen by the x-sweep and by the y-sweep (normal and tangential velocity
@@ -170,7 +173,11 @@ impl Sim<'_> {
         let dx = self.m.dx;
         self.timed(|p| &mut p.region_s, Self::mark_still);
         let (sy1, oy1) = self.timed(|p| &mut p.primitives_slopes_yfaces_s, |s| s.prepare(false));
-        let (dt, s1, out1) = self.timed(|p| &mut p.xfaces_update_s, |s| s.first_stage(dt, sy1));
+        if self.snow.n_on {
+            self.timed(|p| &mut p.processes_s, |s| s.number_nu(false));
+        }
+        let (dt, s1, out1, n_out1) =
+            self.timed(|p| &mut p.xfaces_update_s, |s| s.first_stage(dt, sy1));
         let out1 = out1 + oy1;
         let inflow_active = self
             .sc
@@ -178,12 +185,7 @@ impl Sim<'_> {
             .as_ref()
             .is_some_and(|inf| inf.duration_s.min(self.t + dt) - self.t > 0.0);
         let w1 = if second { 0.5 * dt } else { dt };
-        if self.snow.n_on {
-            self.timed(
-                |p| &mut p.processes_s,
-                |s| s.transport_number(dt, false, w1),
-            );
-        }
+        self.snow.book_number_outflow(w1, n_out1, self.m.dx);
         let (smax, fused) = if second {
             self.second_stage(dt, s1, out1, inflow_active)
         } else {
@@ -212,12 +214,12 @@ impl Sim<'_> {
 
     /// The first stage b = a + dt·L(a), retried with a smaller `dt` while the fastest wave
     /// breaks the positivity limit; returns the `dt` taken, the fastest wave, and the x-faces'
-    /// outflow rate.
-    fn first_stage(&mut self, mut dt: f64, sy1: f64) -> (f64, f64, f64) {
+    /// outflow rates of mass and number density.
+    fn first_stage(&mut self, mut dt: f64, sy1: f64) -> (f64, f64, f64, f64) {
         let cfl = self.sc.numerics.cfl;
         let dx = self.m.dx;
         loop {
-            let (sx1, ox1) = self.update(dt, false, None);
+            let (sx1, ox1, nx1) = self.update(dt, false, None);
             let s1 = sx1.max(sy1);
             // Positivity of the 2-D scheme needs s·dt/dx ≤ ½; accept up to that, aim at `cfl`.
             if s1 * dt > 0.5 * dx * (1.0 + 1e-9) {
@@ -227,7 +229,7 @@ impl Sim<'_> {
                 }
                 continue;
             }
-            break (dt, s1, ox1);
+            break (dt, s1, ox1, nx1);
         }
     }
 
@@ -237,15 +239,14 @@ impl Sim<'_> {
     fn second_stage(&mut self, dt: f64, s1: f64, out1: f64, inflow_active: bool) -> (f64, bool) {
         let procs = self.snow.active;
         let (sy2, oy2) = self.timed(|p| &mut p.primitives_slopes_yfaces_s, |s| s.prepare(true));
+        if self.snow.n_on {
+            self.timed(|p| &mut p.processes_s, |s| s.number_nu(true));
+        }
         let finish = (!inflow_active && !procs && self.prof.is_none())
             .then_some((self.t + dt, self.steps + 1));
-        let (sx2, ox2) = self.timed(|p| &mut p.xfaces_update_s, |s| s.update(dt, true, finish));
-        if self.snow.n_on {
-            self.timed(
-                |p| &mut p.processes_s,
-                |s| s.transport_number(dt, true, 0.5 * dt),
-            );
-        }
+        let (sx2, ox2, nx2) =
+            self.timed(|p| &mut p.xfaces_update_s, |s| s.update(dt, true, finish));
+        self.snow.book_number_outflow(0.5 * dt, nx2, self.m.dx);
         self.outflow += 0.5 * dt * (out1 + (ox2 + oy2));
         (s1.max(sx2.max(sy2)), finish.is_some())
     }
@@ -445,19 +446,25 @@ impl Sim<'_> {
             let (row, ro) = unsafe { (fyp.slice(fj * nx, nx), &mut yr.slice(fj, 1)[0]) };
             *ro = if lo < hi {
                 let (smax, out) = kernel::faces_row(m, &vy, &sly, kernel::Axis::Y, fj, lo..hi, row);
-                RowOut { smax, out }
+                RowOut {
+                    smax,
+                    out,
+                    n_out: 0.0,
+                }
             } else {
                 RowOut::default()
             };
         });
-        reduce_rows(&self.yrow[reg.j0..fj1], m.dx)
+        let (smax, out, _) = reduce_rows(&self.yrow[reg.j0..fj1], m.dx);
+        (smax, out)
     }
 
     /// x-faces and the cell update. `stage2 == false`: b = a + dt·L(a). `stage2 == true`:
     /// a = ½a + ½(b + dt·L(b)). With `finish`, friction and statistics follow on each row
-    /// (the caller guarantees no inflow comes between). Returns the x-faces' (max wave speed,
-    /// outflow rate m³/s).
-    fn update(&mut self, dt: f64, stage2: bool, finish: Option<(f64, usize)>) -> (f64, f64) {
+    /// (the caller guarantees no inflow comes between). The number density N moves with the
+    /// same fluxes, row by row (`NumberRow`, with snowballs). Returns the x-faces' (max wave
+    /// speed, outflow rate m³/s) and N's outflow through the boundary faces (`NumberRow::row`).
+    fn update(&mut self, dt: f64, stage2: bool, finish: Option<(f64, usize)>) -> (f64, f64, f64) {
         let second = self.sc.numerics.order == Order::Second;
         let nx = self.m.nx;
         let sc = self.sc;
@@ -476,6 +483,7 @@ impl Sim<'_> {
                 None,
             )
         });
+        let nrow = self.snow.number_row(stage2, &self.m, &self.fy);
         let (m, reg) = (&self.m, &self.reg);
         let (src, dst) = if stage2 {
             (&self.b, &mut self.a)
@@ -535,8 +543,11 @@ impl Sim<'_> {
                 return;
             }
             let (smax, out) = kernel::faces_row(m, &vx, &slx, kernel::Axis::X, j, lo..hi + 1, frow);
-            *ro = RowOut { smax, out };
             cells.row(j, lo, hi, frow, hr, qxr, qyr);
+            let n_out = nrow
+                .as_ref()
+                .map_or(0.0, |nr| nr.row(j, lo, hi, frow, cells.r, stage2));
+            *ro = RowOut { smax, out, n_out };
             if let Some(cx) = &ctx {
                 friction_row(cx, dt, j * nx, lo, hi, hr, qxr, qyr);
                 stats_row(cx, &stp, j, lo, hi, wet, hr, qxr, qyr);
@@ -615,7 +626,7 @@ mod tests {
                 }
                 let dt = 0.05;
                 let (sy, _) = sim.prepare(false);
-                let (sx, _) = sim.update(dt, false, None);
+                let (sx, _, _) = sim.update(dt, false, None);
                 assert!(sx.max(sy) > 0.0, "the lake has waves to speak of");
                 let hmax = sim.a.h.iter().fold(0.0f64, |a, b| a.max(*b));
                 let dry = sim.a.h.iter().filter(|h| **h == 0.0).count();
