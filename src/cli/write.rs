@@ -118,18 +118,28 @@ pub fn run_and_write(
     }
     let outcome = result
         .with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
-    write_rasters(sf, scene, &outcome, out)?;
-    write_outline(scene, &outcome, out, sf.output.pressure_threshold_kpa)?;
-    write_series(&out.join("timeseries.csv"), &outcome.series)?;
     let mut summary = summarise(sf, scene, &outcome, wall);
     summary.warnings = w.warnings.to_vec();
-    write_pictures(
-        scene,
-        &outcome,
-        out,
-        summary.pressure_threshold_kpa,
-        sf.name.as_deref().unwrap_or("granava run"),
-    )?;
+    // The rasters and tables, and the pictures (hillshade, contours, PNG encoding), are
+    // files of their own: written side by side on two cores.
+    let (tables, pictures) = rayon::join(
+        || -> Result<()> {
+            write_rasters(sf, scene, &outcome, out)?;
+            write_outline(scene, &outcome, out, sf.output.pressure_threshold_kpa)?;
+            write_series(&out.join("timeseries.csv"), &outcome.series)
+        },
+        || {
+            write_pictures(
+                scene,
+                &outcome,
+                out,
+                summary.pressure_threshold_kpa,
+                sf.name.as_deref().unwrap_or("granava run"),
+            )
+        },
+    );
+    tables?;
+    pictures?;
     summary.files = prep.produced()?;
     let json = serde_json::to_string_pretty(&summary).context("serialising the summary")?;
     io::write_bytes_atomic(&summary_path, json.as_bytes())?;

@@ -290,15 +290,21 @@ impl GranularLaw {
         }
     }
 
-    /// ΣK of state `s`: the caller's `s.k_sum` when it has one, the cache at c1 ≤ 0, else
-    /// computed. Every one of them is `k_sum(s.c1)`, bit for bit.
+    /// `k_sum(c1)`, from the cache at c1 ≤ 0 (fresh snow: `k_sum` clamps c1 to [0, c̃_s0]).
+    #[inline]
+    pub fn k_sum_at(&self, c1: f64) -> f64 {
+        if c1 <= 0.0 {
+            self.k_sum0
+        } else {
+            self.k_sum(c1)
+        }
+    }
+
+    /// ΣK of state `s`: the caller's `s.k_sum` when it has one (which must be `k_sum(s.c1)`),
+    /// else `k_sum_at(s.c1)`; the same bits either way.
     #[inline]
     pub fn k_sum_of(&self, s: &BasalState) -> f64 {
-        match s.k_sum {
-            Some(k) => k,
-            None if s.c1 <= 0.0 => self.k_sum0,
-            None => self.k_sum(s.c1),
-        }
+        s.k_sum.unwrap_or_else(|| self.k_sum_at(s.c1))
     }
 
     /// K1 + K2 + K3 (Eq. 5) at snowball fraction c1.

@@ -64,11 +64,11 @@ pub(super) struct RowCtx<'a> {
     curv: Option<&'a Curvature>,
     /// The forest, with `[[resistance]]`.
     res: Option<ResCtx>,
-    /// ΣK per cell, with snowballs (`KsumMemo`).
+    /// ΣK per cell, with snowballs (`snow::memo_k_sum`).
     memo: Option<MemoCtx<'a>>,
 }
 
-/// Row access to the cells' ΣK memo (`snow::KsumMemo`: each row written only by its own task)
+/// Row access to the cells' ΣK memo (`snow::memo_k_sum`: each row written only by its own task)
 /// and the law it memoises.
 #[derive(Clone, Copy)]
 pub(super) struct MemoCtx<'a> {

@@ -8,7 +8,8 @@
 //! 2. the limited slopes of every cell, once per direction, into arrays;
 //! 3. the y-face fluxes (`kernel`);
 //! 4. per row, the x-face fluxes and the cell update: flux differences plus the centred
-//!    well-balancing source.
+//!    well-balancing source; with snowballs the number density moves with the same mass
+//!    fluxes in the same pass (`snow::NumberRow`).
 //!
 //! Then, once per step, the inflow hydrograph and the implicit friction (which can stop a flow
 //! but never reverse it), and the statistics (peaks, finiteness, positivity and divergence
@@ -26,7 +27,8 @@
 //! it once per step, only while an area is pending);
 //! `curvature` (the centrifugal term of `numerics.curvature`, used by `finish`'s friction)
 //! imports nothing of the solver; `rows` (the thread team of the row passes and `Sp`, with
-//! their `unsafe` and its contract) imports nothing of the solver, `kernel` only `metric`.
+//! their `unsafe` and its contract) imports nothing of the solver, `kernel` only `metric`;
+//! `batch` (independent runs one per core, for calibrations and ensembles) nothing of it.
 
 pub mod batch;
 mod curvature;

@@ -184,14 +184,7 @@ impl SnowState {
 #[inline]
 pub(super) fn memo_k_sum(law: &GranularLaw, c1_slot: &mut f64, ks_slot: &mut f64, c1: f64) -> f64 {
     if c1 <= 0.0 {
-        return law.k_sum_of(&BasalState {
-            h: 0.0,
-            speed: 0.0,
-            cos_theta: 1.0,
-            tan_theta: 0.0,
-            c1,
-            k_sum: None,
-        });
+        return law.k_sum_at(c1);
     }
     if c1.to_bits() != c1_slot.to_bits() {
         *ks_slot = law.k_sum(c1);
@@ -466,5 +459,35 @@ impl Sim<'_> {
             sn.max_c1 = cur_max;
             sn.max_c1_t = t_after;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::physics::granular::GranularParams;
+
+    #[test]
+    fn the_k_sum_memo_gives_the_laws_value_bit_for_bit() {
+        let law = GranularParams::default().law();
+        let (mut c1_slot, mut ks_slot) = (f64::NAN, 0.0);
+        // Repeats (a hit), changes (a miss), fresh snow (the law's cache, slots untouched)
+        // and values a ulp apart (a miss: the memo is keyed on the bits).
+        let x = 0.123_456_789f64;
+        for c1 in [
+            x,
+            x,
+            0.2,
+            0.0,
+            -0.0,
+            0.2,
+            f64::from_bits(x.to_bits() + 1),
+            x,
+            0.35,
+        ] {
+            let k = memo_k_sum(&law, &mut c1_slot, &mut ks_slot, c1);
+            assert_eq!(k.to_bits(), law.k_sum(c1).to_bits(), "c1 = {c1:e}");
+        }
+        assert_eq!(c1_slot, 0.35);
     }
 }
