@@ -333,11 +333,12 @@ fn run_pending(
     let every = ens.file.output.checkpoint_every;
     // Members are the parallel work, one per core (`solver::batch`: each on a private
     // one-thread pool, so the solver takes its sequential path); with fewer members than
-    // threads a member runs here, with the pool's threads. The accumulators add members in
-    // index order on this thread (integer counts: the order would not change them anyway).
+    // threads a member runs here, with the pool's threads. The accumulators add each member
+    // on this thread as it is done (integer counts: the order does not change them), so no
+    // more than one member's grids per worker are held.
     let n = stop_after.map_or(pending.len(), |k| k.min(pending.len()));
     let (mut acc, mut since, mut err) = (acc, 0usize, None::<HazardError>);
-    let _ = crate::solver::batch::run_ordered(
+    let _ = crate::solver::batch::run_as_done(
         n,
         |k| {
             let (row, outcome) = run_member(ens, pending[k]);

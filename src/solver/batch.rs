@@ -5,8 +5,10 @@
 //! for rows their partners' descheduled threads hold.
 //!
 //! Workers take the next index as they come free (runs of a calibration differ in cost by 4×,
-//! so fixed chunks leave cores idle); results are handed over on the calling thread in index
-//! order, so whatever is recorded from them does not depend on the thread count or on timing.
+//! so fixed chunks leave cores idle). Results are handed over on the calling thread, in index
+//! order (`run_ordered`: what is recorded from them does not depend on the thread count or on
+//! timing) or as they are done (`run_as_done`: for large results whose use is
+//! order-independent, such as an ensemble member's grids added to integer counts).
 
 use std::cell::Cell;
 use std::collections::BTreeMap;
@@ -20,13 +22,40 @@ thread_local! {
 
 /// Runs `work(i)` for every i in `0..n` on as many worker threads as the current rayon pool
 /// has (at most `n`), and gives each result to `done(i, result)` on the calling thread in
-/// index order, as soon as every earlier one has been given. When `done` returns an error the
-/// workers take no new index; the error is returned once the running items have finished.
-/// With one thread, or inside a worker of another batch, the items run here in order.
+/// index order, as soon as every earlier one has been given (results that come early wait, so
+/// keep them small). When `done` returns an error the workers take no new index; the error is
+/// returned once the running items have finished. With one thread, or inside a worker of
+/// another batch, the items run here in order.
 pub fn run_ordered<R, E>(
     n: usize,
     work: impl Fn(usize) -> R + Sync,
+    done: impl FnMut(usize, R) -> Result<(), E>,
+) -> Result<(), E>
+where
+    R: Send,
+{
+    run(n, work, done, true)
+}
+
+/// `run_ordered`, but each result is given as soon as it is done, whatever its index: for
+/// results too large to hold back (a member's grids) whose use does not depend on the order
+/// (integer counts). Besides the one `done` is taking, at most one result per worker waits.
+pub fn run_as_done<R, E>(
+    n: usize,
+    work: impl Fn(usize) -> R + Sync,
+    done: impl FnMut(usize, R) -> Result<(), E>,
+) -> Result<(), E>
+where
+    R: Send,
+{
+    run(n, work, done, false)
+}
+
+fn run<R, E>(
+    n: usize,
+    work: impl Fn(usize) -> R + Sync,
     mut done: impl FnMut(usize, R) -> Result<(), E>,
+    ordered: bool,
 ) -> Result<(), E>
 where
     R: Send,
@@ -40,7 +69,9 @@ where
     }
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
-    let (tx, rx) = mpsc::channel::<(usize, R)>();
+    // Given as done, a worker waits for the calling thread to take its result before it
+    // starts another (`sync_channel(0)`): at most one result per worker waits.
+    let (tx, rx) = mpsc::sync_channel::<(usize, R)>(if ordered { n } else { 0 });
     std::thread::scope(|sc| {
         for _ in 0..threads {
             let tx = tx.clone();
@@ -73,6 +104,13 @@ where
         // Every worker's sender is dropped when it ends, so this ends when all have.
         for (i, r) in rx {
             if first_err.is_some() {
+                continue;
+            }
+            if !ordered {
+                if let Err(e) = done(i, r) {
+                    stop.store(true, Ordering::SeqCst);
+                    first_err = Some(e);
+                }
                 continue;
             }
             waiting.insert(i, r);
@@ -130,6 +168,41 @@ mod tests {
                 assert!(seen.iter().all(|(_, (_, t))| *t == 1), "{threads} threads");
             }
         }
+    }
+
+    #[test]
+    fn as_done_gives_every_item_once_and_holds_few_results() {
+        let alive = AtomicUsize::new(0);
+        let most = AtomicUsize::new(0);
+        let mut seen = Vec::new();
+        pool(2)
+            .install(|| {
+                run_as_done(
+                    40,
+                    |i| {
+                        let now = alive.fetch_add(1, Ordering::SeqCst) + 1;
+                        most.fetch_max(now, Ordering::SeqCst);
+                        std::thread::sleep(std::time::Duration::from_millis((i as u64 * 7) % 3));
+                        i
+                    },
+                    |i, r| {
+                        // The result is consumed here: it is no longer alive.
+                        alive.fetch_sub(1, Ordering::SeqCst);
+                        seen.push((i, r));
+                        Ok::<(), ()>(())
+                    },
+                )
+            })
+            .unwrap();
+        seen.sort();
+        assert_eq!(seen, (0..40).map(|i| (i, i)).collect::<Vec<_>>());
+        // Two workers, each with one item in hand (working on it or handing it over), and the
+        // one `done` is taking: never more, however many items there are.
+        assert!(
+            most.load(Ordering::SeqCst) <= 3,
+            "{}",
+            most.load(Ordering::SeqCst)
+        );
     }
 
     #[test]
