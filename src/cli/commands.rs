@@ -125,13 +125,7 @@ fn run_scenarios(
             mass_balance_rel_error: s.mass_balance_rel_error,
         });
     }
-    io::write_with_atomic(&a.out.join("scenarios.csv"), |w| {
-        let mut wr = csv::Writer::from_writer(w);
-        for r in &rows {
-            wr.serialize(r).map_err(std::io::Error::other)?;
-        }
-        wr.flush()
-    })?;
+    io::write_rows_csv_atomic(&a.out.join("scenarios.csv"), &rows)?;
     out.write_manifest(VERSION_LINE)?;
     let _ = writeln!(
         so,
@@ -216,13 +210,7 @@ pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool, force: bool) -> Res
     });
     pb.finish_and_clear();
     let rows = rows?;
-    io::write_with_atomic(&a.out.join("resolution.csv"), |w| {
-        let mut wr = csv::Writer::from_writer(w);
-        for r in &rows {
-            wr.serialize(r).map_err(std::io::Error::other)?;
-        }
-        wr.flush()
-    })?;
+    io::write_rows_csv_atomic(&a.out.join("resolution.csv"), &rows)?;
     let series = resolution::relative_to_finest(&rows);
     let curves: Vec<plot::Curve> = series
         .iter()

@@ -272,13 +272,7 @@ fn mask_outside(r: &mut Raster<f64>, dem: &Raster<f64>) {
 
 /// The sampled time series as CSV.
 fn write_series(path: &Path, rows: &[SeriesRow]) -> Result<()> {
-    io::write_with_atomic(path, |w| {
-        let mut wr = csv::Writer::from_writer(w);
-        for r in rows {
-            wr.serialize(r).map_err(std::io::Error::other)?;
-        }
-        wr.flush()
-    })?;
+    io::write_rows_csv_atomic(path, rows)?;
     Ok(())
 }
 

@@ -304,6 +304,18 @@ pub fn write_csv_atomic(path: &Path, rows: &[Vec<String>]) -> Result<(), IoError
     })
 }
 
+/// Writes `rows` (serde structs, one per line, their field names the header) as a CSV table,
+/// atomically.
+pub fn write_rows_csv_atomic<T: serde::Serialize>(path: &Path, rows: &[T]) -> Result<(), IoError> {
+    write_with_atomic(path, |w| {
+        let mut wr = csv::Writer::from_writer(w);
+        for r in rows {
+            wr.serialize(r).map_err(std::io::Error::other)?;
+        }
+        wr.flush()
+    })
+}
+
 /// Writes through `f` into `<name>.tmp` in the same directory, then renames it over `path`, so
 /// an interrupted run never leaves a truncated output. Creates missing parent directories.
 pub fn write_with_atomic(

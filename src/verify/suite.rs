@@ -448,13 +448,7 @@ pub fn write_outputs(
     dir: &Path,
     quick: bool,
 ) -> Result<Vec<TargetResult>, SuiteError> {
-    io::write_with_atomic(&dir.join("verify.csv"), |w| {
-        let mut wr = csv::Writer::from_writer(w);
-        for r in rows {
-            wr.serialize(r).map_err(std::io::Error::other)?;
-        }
-        wr.flush()
-    })?;
+    io::write_rows_csv_atomic(&dir.join("verify.csv"), rows)?;
     write_chart(rows, &dir.join("speed_accuracy.png"))?;
     let res = targets(rows);
     io::write_bytes_atomic(
