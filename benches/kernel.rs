@@ -3,11 +3,13 @@
 //! The reference is the textbook first-order scheme written for this bench only: structure of
 //! arrays, every cell wet, HLL fluxes with the hydrostatic reconstruction of Audusse et al.
 //! (2004) on x- and y-faces, the cell update and an implicit Coulomb friction step, all in
-//! f64 on one thread. It knows nothing of dry cells, boundaries, active regions, peaks,
-//! statistics or checks, so it is an upper bound of what a first-order kernel can do per core on
-//! this machine. Absolute times drift between machines by 2–3×; the figure to quote is the
-//! fraction granava reaches of the reference, printed first (best of 3 timed runs each), then
-//! the criterion groups run as usual.
+//! f64 on one thread, written so that the compiler vectorises it (branch-free faces over
+//! contiguous rows, one sweep over the rows with the y-faces of a row computed once, while in
+//! cache). It knows nothing of dry cells, boundaries, active regions, peaks, statistics or
+//! checks, so it is an upper bound of what a first-order kernel can do per core on this
+//! machine with the same compiler flags as granava. Absolute times drift between machines by
+//! 2–3×; the figure to quote is the fraction granava reaches of the reference, printed first
+//! (best of 3 timed runs each), then the criterion groups run as usual.
 //!
 //! Cases: a 2 m layer over a whole 30° plane (descending with x), 256² cells of 5 m, first
 //! order, 200 steps of the reference against a 10 s granava run (cell updates counted by the
@@ -47,35 +49,39 @@ struct Reference {
     /// Velocities, once per cell and step.
     u: Vec<f64>,
     v: Vec<f64>,
-    /// Face fluxes of one row of x-faces and of all y-faces: mass, momentum seen from the left
-    /// and right cell, tangential momentum.
-    fx: [Vec<f64>; 4],
-    fy: [Vec<f64>; 4],
+    /// Fluxes of one row of x-faces, and of the y-faces behind and ahead of the row being
+    /// updated (a rolling pair: each row of y-faces is computed once, while it is in cache).
+    fx: FaceRow,
+    fy_behind: FaceRow,
+    fy_ahead: FaceRow,
     dt: f64,
 }
 
-#[inline(always)]
-fn hll(hl: f64, ul: f64, hr: f64, ur: f64, k: f64) -> (f64, f64, f64) {
-    let (cl, cr) = ((k * hl).sqrt(), (k * hr).sqrt());
-    let sl = (ul - cl).min(ur - cr);
-    let sr = (ul + cl).max(ur + cr);
-    let (fl0, fl1) = (hl * ul, hl * ul * ul + 0.5 * k * hl * hl);
-    let (fr0, fr1) = (hr * ur, hr * ur * ur + 0.5 * k * hr * hr);
-    let inv = 1.0 / (sr - sl);
-    let m0 = (sr * fl0 - sl * fr0 + sl * sr * (hr - hl)) * inv;
-    let m1 = (sr * fl1 - sl * fr1 + sl * sr * (hr * ur - hl * ul)) * inv;
-    let (f0, f1) = if sl >= 0.0 {
-        (fl0, fl1)
-    } else if sr <= 0.0 {
-        (fr0, fr1)
-    } else {
-        (m0, m1)
-    };
-    (f0, f1, sl.abs().max(sr.abs()))
+/// Fluxes of a row of faces: mass, momentum seen from the left and from the right cell
+/// (they differ by the well-balancing correction), tangential momentum.
+struct FaceRow {
+    m: Vec<f64>,
+    ml: Vec<f64>,
+    mr: Vec<f64>,
+    t: Vec<f64>,
+}
+
+impl FaceRow {
+    fn new(n: usize) -> Self {
+        Self {
+            m: vec![0.0; n],
+            ml: vec![0.0; n],
+            mr: vec![0.0; n],
+            t: vec![0.0; n],
+        }
+    }
 }
 
 /// One face between cells l and r with normal velocity components (ul, ur) and tangential
 /// (tl, tr): the hydrostatic reconstruction, HLL, and the well-balancing corrections.
+/// Written without branches (HLL's three cases as the one formula with the wave speeds
+/// clamped at 0, which gives the upwind flux where both waves go one way) so that the
+/// compiler vectorises the face loops; returns the fluxes and the largest wave speed.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn face(
@@ -92,11 +98,63 @@ fn face(
     let zf = zl.max(zr);
     let hls = (hl + zl - zf).max(0.0);
     let hrs = (hr + zr - zf).max(0.0);
-    let (m, q, s) = hll(hls, ul, hrs, ur, k);
+    let (cl, cr) = ((k * hls).sqrt(), (k * hrs).sqrt());
+    let sl = (ul - cl).min(ur - cr).min(0.0);
+    let sr = (ul + cl).max(ur + cr).max(0.0);
+    let (fl0, fl1) = (hls * ul, hls * ul * ul + 0.5 * k * hls * hls);
+    let (fr0, fr1) = (hrs * ur, hrs * ur * ur + 0.5 * k * hrs * hrs);
+    let d = sr - sl;
+    let inv = 1.0 / if d > 0.0 { d } else { 1.0 };
+    let m = (sr * fl0 - sl * fr0 + sl * sr * (hrs - hls)) * inv;
+    let q = (sr * fl1 - sl * fr1 + sl * sr * (hrs * ur - hls * ul)) * inv;
     let ml = q + 0.5 * k * (hl * hl - hls * hls);
     let mr = q + 0.5 * k * (hr * hr - hrs * hrs);
     let t = m * if m > 0.0 { tl } else { tr };
-    (m, ml, mr, t, s)
+    (m, ml, mr, t, (-sl).max(sr))
+}
+
+/// Cells of one side of a run of faces: depth, bed, normal and tangential velocity.
+#[derive(Clone, Copy)]
+struct Side<'a> {
+    h: &'a [f64],
+    z: &'a [f64],
+    un: &'a [f64],
+    ut: &'a [f64],
+}
+
+impl<'a> Side<'a> {
+    fn sub(self, r: std::ops::Range<usize>) -> Side<'a> {
+        Side {
+            h: &self.h[r.clone()],
+            z: &self.z[r.clone()],
+            un: &self.un[r.clone()],
+            ut: &self.ut[r],
+        }
+    }
+}
+
+/// The faces between `l` and `r` cell by cell, into `o` from index `at`; returns the largest
+/// wave speed. The speeds are not negative, so their maximum is taken over their bits: LLVM
+/// vectorises an integer maximum, not a floating-point one.
+#[inline(always)]
+fn faces(k: f64, l: Side, r: Side, o: &mut FaceRow, at: usize) -> f64 {
+    let n = l.h.len();
+    let r = r.sub(0..n);
+    let (lz, lu, lt) = (&l.z[..n], &l.un[..n], &l.ut[..n]);
+    let (om, oml) = (&mut o.m[at..at + n], &mut o.ml[at..at + n]);
+    let (omr, ot) = (&mut o.mr[at..at + n], &mut o.t[at..at + n]);
+    let mut smax = 0u64;
+    for i in 0..n {
+        let (m, ml, mr, t, s) = face(
+            k, l.h[i], lz[i], lu[i], lt[i], r.h[i], r.z[i], r.un[i], r.ut[i],
+        );
+        om[i] = m;
+        oml[i] = ml;
+        omr[i] = mr;
+        ot[i] = t;
+        smax = smax.max(s.to_bits());
+    }
+    f64::from_bits(smax)
 }
 
 impl Reference {
@@ -122,65 +180,63 @@ impl Reference {
             hv: vec![0.0; n],
             u: vec![0.0; n],
             v: vec![0.0; n],
-            fx: std::array::from_fn(|_| vec![0.0; nx + 1]),
-            fy: std::array::from_fn(|_| vec![0.0; nx * (ny + 1)]),
+            fx: FaceRow::new(nx + 1),
+            fy_behind: FaceRow::new(nx),
+            fy_ahead: FaceRow::new(nx),
             dt: 0.45 * CELL_M / (2.0 * (k * 2.0).sqrt()),
         }
     }
 
     /// One first-order step; returns the cells updated. Boundaries are transmissive (the
-    /// ghost repeats the edge cell).
+    /// ghost repeats the edge cell). One sweep over the rows: the y-faces ahead of a row, its
+    /// x-faces, then its update and the implicit Coulomb step.
     fn step(&mut self) -> usize {
         let (nx, ny, k) = (self.nx, self.ny, self.k);
         let r = self.dt / self.dx;
-        let mut smax: f64 = 0.0;
         for c in 0..nx * ny {
             let inv = 1.0 / self.h[c];
             self.u[c] = self.hu[c] * inv;
             self.v[c] = self.hv[c] * inv;
         }
-        // y-faces: face row fj between cell rows fj−1 and fj.
-        for fj in 0..=ny {
-            let (jl, jr) = (fj.saturating_sub(1), fj.min(ny - 1));
-            for i in 0..nx {
-                let (l, rr) = (jl * nx + i, jr * nx + i);
-                let (hl, hr) = (self.h[l], self.h[rr]);
-                let (vl, vr) = (self.v[l], self.v[rr]);
-                let (ul, ur) = (self.u[l], self.u[rr]);
-                let (m, ml, mr, t, s) = face(k, hl, self.z[l], vl, ul, hr, self.z[rr], vr, ur);
-                let f = fj * nx + i;
-                self.fy[0][f] = m;
-                self.fy[1][f] = ml;
-                self.fy[2][f] = mr;
-                self.fy[3][f] = t;
-                smax = smax.max(s);
-            }
-        }
-        // Per row: x-faces, then the update and the implicit Coulomb step.
         let fric_dt = self.fric * self.dt;
+        let mut smax: f64 = 0.0;
         for j in 0..ny {
-            let row = j * nx;
-            for fi in 0..=nx {
-                let (l, rr) = (row + fi.saturating_sub(1), row + fi.min(nx - 1));
-                let (hl, hr) = (self.h[l], self.h[rr]);
-                let (ul, ur) = (self.u[l], self.u[rr]);
-                let (vl, vr) = (self.v[l], self.v[rr]);
-                let (m, ml, mr, t, s) = face(k, hl, self.z[l], ul, vl, hr, self.z[rr], ur, vr);
-                self.fx[0][fi] = m;
-                self.fx[1][fi] = ml;
-                self.fx[2][fi] = mr;
-                self.fx[3][fi] = t;
-                smax = smax.max(s);
+            let (h, z, u, v) = (&self.h, &self.z, &self.u, &self.v);
+            let row = |j: usize| j * nx..(j + 1) * nx;
+            // y-faces: normal velocity v, tangential u.
+            let ys = |j: usize| Side {
+                h: &h[row(j)],
+                z: &z[row(j)],
+                un: &v[row(j)],
+                ut: &u[row(j)],
+            };
+            if j == 0 {
+                smax = smax.max(faces(k, ys(0), ys(0), &mut self.fy_behind, 0));
             }
+            let ahead = ys((j + 1).min(ny - 1));
+            smax = smax.max(faces(k, ys(j), ahead, &mut self.fy_ahead, 0));
+            // x-faces of the row: the interior ones, then the two edges.
+            let xs = Side {
+                h: &h[row(j)],
+                z: &z[row(j)],
+                un: &u[row(j)],
+                ut: &v[row(j)],
+            };
+            let fx = &mut self.fx;
+            smax = smax.max(faces(k, xs.sub(0..nx - 1), xs.sub(1..nx), fx, 1));
+            smax = smax.max(faces(k, xs.sub(0..1), xs.sub(0..1), fx, 0));
+            let last = xs.sub(nx - 1..nx);
+            smax = smax.max(faces(k, last, last, fx, nx));
+            let (fyl, fyr) = (&self.fy_behind, &self.fy_ahead);
+            let (hc, qxc, qyc) = (
+                &mut self.h[row(j)],
+                &mut self.hu[row(j)],
+                &mut self.hv[row(j)],
+            );
             for i in 0..nx {
-                let c = row + i;
-                let (yl, yr) = (j * nx + i, (j + 1) * nx + i);
-                let h = self.h[c]
-                    - r * (self.fx[0][i + 1] - self.fx[0][i] + self.fy[0][yr] - self.fy[0][yl]);
-                let qx = self.hu[c]
-                    - r * (self.fx[1][i + 1] - self.fx[2][i] + self.fy[3][yr] - self.fy[3][yl]);
-                let qy = self.hv[c]
-                    - r * (self.fx[3][i + 1] - self.fx[3][i] + self.fy[1][yr] - self.fy[2][yl]);
+                let h = hc[i] - r * (fx.m[i + 1] - fx.m[i] + fyr.m[i] - fyl.m[i]);
+                let qx = qxc[i] - r * (fx.ml[i + 1] - fx.mr[i] + fyr.t[i] - fyl.t[i]);
+                let qy = qyc[i] - r * (fx.t[i + 1] - fx.t[i] + fyr.ml[i] - fyl.mr[i]);
                 // Backward Euler on |q|: friction stops, never reverses.
                 let ms = (qx * qx + qy * qy).sqrt();
                 let f = if ms > 0.0 {
@@ -188,10 +244,11 @@ impl Reference {
                 } else {
                     0.0
                 };
-                self.h[c] = h;
-                self.hu[c] = qx * f;
-                self.hv[c] = qy * f;
+                hc[i] = h;
+                qxc[i] = qx * f;
+                qyc[i] = qy * f;
             }
+            std::mem::swap(&mut self.fy_behind, &mut self.fy_ahead);
         }
         self.dt = 0.45 * self.dx / smax.max(1e-12);
         nx * ny

@@ -1547,10 +1547,22 @@ fn check_crs(
 pub fn thalweg_coordinates(dem: &Raster<f64>, line: &Polyline, half_width: f64) -> Vec<f64> {
     let g = &dem.geom;
     let mut s = vec![f64::NAN; g.len()];
+    let segs = line.segments();
+    let mut near = Vec::new();
     for j in 0..g.nrows {
-        for i in 0..g.ncols {
+        // The segments a row's cells may be within the corridor of (a cell's y is its row's),
+        // and the columns within the corridor of their boxes, with a cell to spare: a cell
+        // farther than that from every box is farther than the corridor from the line.
+        let (x0, x1) = segs.near_row(g.center(0, j).1, half_width, &mut near);
+        if near.is_empty() {
+            continue;
+        }
+        let col = |x: f64| (x - g.x_min) / g.cell;
+        let i0 = (col(x0 - half_width).floor() - 1.0).max(0.0) as usize;
+        let i1 = ((col(x1 + half_width).ceil() + 1.0).max(0.0) as usize).min(g.ncols);
+        for i in i0..i1 {
             let (x, y) = g.center(i, j);
-            let Some((sv, d)) = line.project_within(x, y, half_width) else {
+            let Some((sv, d)) = segs.project_within(&near, x, y, half_width) else {
                 continue;
             };
             if d <= half_width && dem.get(i, j).is_finite() {
@@ -1658,4 +1670,51 @@ impl SceneBase {
 /// A scene section in TOML form, for comparing sections.
 fn section<T: Serialize>(v: &T) -> Option<toml::Value> {
     toml::Value::try_from(v).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::terrain::GridGeom;
+
+    /// Row by row, the thalweg coordinates are the per-cell projections bit for bit: a zigzag
+    /// line crossing the grid diagonally and leaving it, with NODATA cells, for corridors from
+    /// under a cell to wider than the grid.
+    #[test]
+    fn thalweg_coordinates_are_the_per_cell_projections() {
+        let g = GridGeom::new(60, 45, 100.0, 200.0, 2.0);
+        let mut dem = Raster::filled(g.clone(), 1.0);
+        for c in (0..g.len()).step_by(7) {
+            dem.data[c] = f64::NAN;
+        }
+        let line = Polyline {
+            points: vec![
+                (90.0, 190.0),
+                (130.0, 230.0),
+                (125.0, 231.0),
+                (190.0, 260.0),
+                (250.0, 250.0),
+            ],
+        };
+        for half_width in [0.7, 7.0, 25.0, 500.0] {
+            let rows = thalweg_coordinates(&dem, &line, half_width);
+            let mut inside = 0;
+            for j in 0..g.nrows {
+                for i in 0..g.ncols {
+                    let (x, y) = g.center(i, j);
+                    let one = line
+                        .project_within(x, y, half_width)
+                        .filter(|(_, d)| *d <= half_width && dem.get(i, j).is_finite())
+                        .map_or(f64::NAN, |(s, _)| s);
+                    let c = g.idx(i, j);
+                    assert_eq!(rows[c].to_bits(), one.to_bits(), "cell ({i}, {j})");
+                    inside += usize::from(one.is_finite());
+                }
+            }
+            assert!(
+                inside > 0 && inside < g.len(),
+                "{half_width}: {inside} cells"
+            );
+        }
+    }
 }

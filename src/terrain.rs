@@ -634,33 +634,26 @@ impl Polyline {
         let mut best = (0.0, f64::INFINITY);
         let mut s0 = 0.0;
         for w in self.points.windows(2) {
-            let (ax, ay) = w[0];
-            let (bx, by) = w[1];
-            let (dx, dy) = (bx - ax, by - ay);
-            let l2 = dx * dx + dy * dy;
-            let l = l2.sqrt();
-            // Distance to the segment's box, a lower bound of the distance to the segment; the
-            // relative margin covers the rounding of both.
-            let ex = (ax.min(bx) - x).max(x - ax.max(bx)).max(0.0);
-            let ey = (ay.min(by) - y).max(y - ay.max(by)).max(0.0);
-            let bound = best.1.min(max_d) * (1.0 + 1e-9);
-            if ex * ex + ey * ey > bound * bound {
-                s0 += l;
-                continue;
-            }
-            let t = if l2 > 0.0 {
-                (((x - ax) * dx + (y - ay) * dy) / l2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let (px, py) = (ax + t * dx, ay + t * dy);
-            let d = ((x - px).powi(2) + (y - py).powi(2)).sqrt();
-            if d < best.1 {
-                best = (s0 + t * l, d);
-            }
-            s0 += l;
+            let seg = Segment::new(w[0], w[1], s0);
+            seg.offer(x, y, max_d, &mut best);
+            s0 += seg.l;
         }
         (best.1 <= max_d).then_some(best)
+    }
+
+    /// The line's segments, measured once, for projecting many points (`Segments`).
+    pub fn segments(&self) -> Segments {
+        let mut s0 = 0.0;
+        let segs = self
+            .points
+            .windows(2)
+            .map(|w| {
+                let seg = Segment::new(w[0], w[1], s0);
+                s0 += seg.l;
+                seg
+            })
+            .collect();
+        Segments { segs }
     }
 
     /// Position along the line (m from its start) of the nearest point to (x, y), and the
@@ -795,9 +788,17 @@ pub fn burn_dam(dem: &mut Raster<f64>, line: &Polyline, crest: Crest, slope_deg:
 }
 
 /// Hillshade in [0, 1] (sun azimuth 315°, altitude 45°), NaN-safe (NODATA shades as 1).
+///
+/// The usual sin(alt) cos(slope) + cos(alt) sin(slope) cos(az − π/2 − aspect), with slope =
+/// atan |∇z| and aspect = atan2(z_y, −z_x), in closed form: cos(slope) = 1/√(1 + |∇z|²), and
+/// sin(slope) cos(… − aspect) = (−z_x cos(az − π/2) + z_y sin(az − π/2))/√(1 + |∇z|²). One
+/// square root per cell instead of five trigonometric functions: this was most of the cost of
+/// a map's background.
 pub fn hillshade(dem: &Raster<f64>) -> Vec<f64> {
     let g = &dem.geom;
     let (az, alt) = (315f64.to_radians(), 45f64.to_radians());
+    let th = az - std::f64::consts::FRAC_PI_2;
+    let (sin_alt, cx, cy) = (alt.sin(), -alt.cos() * th.cos(), alt.cos() * th.sin());
     let mut out = vec![1.0; g.len()];
     for j in 0..g.nrows {
         for i in 0..g.ncols {
@@ -805,10 +806,7 @@ pub fn hillshade(dem: &Raster<f64>) -> Vec<f64> {
             if !(zx.is_finite() && zy.is_finite()) {
                 continue;
             }
-            let slope = (zx * zx + zy * zy).sqrt().atan();
-            let aspect = zy.atan2(-zx);
-            let v = alt.sin() * slope.cos()
-                + alt.cos() * slope.sin() * (az - std::f64::consts::FRAC_PI_2 - aspect).cos();
+            let v = (sin_alt + cx * zx + cy * zy) / (1.0 + zx * zx + zy * zy).sqrt();
             out[g.idx(i, j)] = v.clamp(0.0, 1.0);
         }
     }
@@ -833,6 +831,104 @@ pub fn gradient(dem: &Raster<f64>, i: usize, j: usize) -> (f64, f64) {
     let ym = (j > 0).then(|| z(i, j - 1));
     let yp = (j + 1 < g.nrows).then(|| z(i, j + 1));
     (d(xm, c, xp), d(ym, c, yp))
+}
+
+/// One segment a → b of a polyline, with what a projection on it needs: its vector, squared
+/// length, length, the length of the line before it (m) and its bounding box.
+#[derive(Clone, Copy, Debug)]
+struct Segment {
+    a: (f64, f64),
+    d: (f64, f64),
+    l2: f64,
+    l: f64,
+    s0: f64,
+    x: (f64, f64),
+    y: (f64, f64),
+}
+
+impl Segment {
+    fn new((ax, ay): (f64, f64), (bx, by): (f64, f64), s0: f64) -> Self {
+        let d = (bx - ax, by - ay);
+        let l2 = d.0 * d.0 + d.1 * d.1;
+        Self {
+            a: (ax, ay),
+            d,
+            l2,
+            l: l2.sqrt(),
+            s0,
+            x: (ax.min(bx), ax.max(bx)),
+            y: (ay.min(by), ay.max(by)),
+        }
+    }
+
+    /// The distance from y to the box's rows: a lower bound of any point's distance at y.
+    #[inline(always)]
+    fn gap_y(&self, y: f64) -> f64 {
+        (self.y.0 - y).max(y - self.y.1).max(0.0)
+    }
+
+    /// Replaces `best` (s, d) by the projection of (x, y) on the segment where it is nearer;
+    /// skips a segment whose box is farther than `best` or `max_d` (the relative margin covers
+    /// the rounding of both).
+    #[inline(always)]
+    fn offer(&self, x: f64, y: f64, max_d: f64, best: &mut (f64, f64)) {
+        let ((ax, ay), (dx, dy)) = (self.a, self.d);
+        let ex = (self.x.0 - x).max(x - self.x.1).max(0.0);
+        let ey = self.gap_y(y);
+        let bound = best.1.min(max_d) * (1.0 + 1e-9);
+        if ex * ex + ey * ey > bound * bound {
+            return;
+        }
+        let t = if self.l2 > 0.0 {
+            (((x - ax) * dx + (y - ay) * dy) / self.l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let (px, py) = (ax + t * dx, ay + t * dy);
+        let d = ((x - px).powi(2) + (y - py).powi(2)).sqrt();
+        if d < best.1 {
+            *best = (self.s0 + t * self.l, d);
+        }
+    }
+}
+
+/// A polyline's segments measured once ([`Polyline::segments`]), to project the cells of a
+/// grid row by row: the segments a row cannot come within `max_d` of are set aside for the
+/// whole row, the others are tried in their order along the line, so each projection is
+/// [`Polyline::project_within`]'s, bit for bit.
+#[derive(Clone, Debug)]
+pub struct Segments {
+    segs: Vec<Segment>,
+}
+
+impl Segments {
+    /// Into `near`: the indices, in order, of the segments that a point at ordinate y may be
+    /// within `max_d` of. Any other is skipped by `project_within` whatever the point's x and
+    /// the nearest found so far (its box's gap in y alone exceeds the bound). Returns the
+    /// range of x their boxes span (empty where `near` is).
+    pub fn near_row(&self, y: f64, max_d: f64, near: &mut Vec<usize>) -> (f64, f64) {
+        let b = max_d * (1.0 + 1e-9);
+        near.clear();
+        let mut span = (f64::INFINITY, f64::NEG_INFINITY);
+        for (k, s) in self.segs.iter().enumerate() {
+            let ey = s.gap_y(y);
+            if ey * ey <= b * b {
+                near.push(k);
+                span = (span.0.min(s.x.0), span.1.max(s.x.1));
+            }
+        }
+        span
+    }
+
+    /// [`Polyline::project_within`] of (x, y), trying only the segments `near` (`near_row` of
+    /// the point's y and the same `max_d`).
+    pub fn project_within(&self, near: &[usize], x: f64, y: f64, max_d: f64) -> Option<(f64, f64)> {
+        let mut best = (0.0, f64::INFINITY);
+        for &k in near {
+            self.segs[k].offer(x, y, max_d, &mut best);
+        }
+        (best.1 <= max_d).then_some(best)
+    }
 }
 
 /// The point where segments p–q and u–v cross (strictly inside both), if they do.
@@ -931,6 +1027,45 @@ pub fn regrid_conservative(src: &Raster<f64>, target: &GridGeom) -> Vec<f64> {
 mod tests {
     use super::*;
 
+    /// The closed-form hillshade is the trigonometric definition to a few roundings, on
+    /// slopes from flat to steep in every direction, next to a NODATA cell too.
+    #[test]
+    fn hillshade_is_the_trigonometric_definition() {
+        let (nx, ny) = (23, 19);
+        let mut dem = Raster::filled(GridGeom::new(nx, ny, 0.0, 0.0, 5.0), 0.0);
+        for j in 0..ny {
+            for i in 0..nx {
+                let (x, y) = (i as f64, j as f64);
+                dem.set(i, j, 3.0 * x * x - 2.0 * y * y + 40.0 * (0.7 * x).sin() * y);
+            }
+        }
+        dem.set(4, 7, f64::NAN);
+        let shade = hillshade(&dem);
+        let (az, alt) = (315f64.to_radians(), 45f64.to_radians());
+        let mut lit = 0;
+        for j in 0..ny {
+            for i in 0..nx {
+                let c = dem.geom.idx(i, j);
+                let (zx, zy) = gradient(&dem, i, j);
+                if !(zx.is_finite() && zy.is_finite()) {
+                    assert_eq!(shade[c], 1.0);
+                    continue;
+                }
+                let slope = (zx * zx + zy * zy).sqrt().atan();
+                let aspect = zy.atan2(-zx);
+                let v = alt.sin() * slope.cos()
+                    + alt.cos() * slope.sin() * (az - std::f64::consts::FRAC_PI_2 - aspect).cos();
+                assert!(
+                    (shade[c] - v.clamp(0.0, 1.0)).abs() <= 1e-14,
+                    "cell {c}: {} vs {v} ({zx}, {zy})",
+                    shade[c]
+                );
+                lit += usize::from(v > 0.0 && v < 1.0);
+            }
+        }
+        assert!(lit > nx * ny / 2, "{lit} cells between 0 and 1");
+    }
+
     #[test]
     fn a_bow_tie_crosses_itself_and_a_square_does_not() {
         let poly = |pts: &[(f64, f64)]| Polygon {
@@ -1024,12 +1159,20 @@ mod tests {
             ],
         };
         let mut seen = (0, 0);
+        let (segs, mut near, mut rows_pruned) = (l.segments(), Vec::new(), 0);
         for a in 0..120 {
             for b in 0..110 {
                 let (x, y) = (-10.0 + a as f64 * 0.9, -12.0 + b as f64 * 0.95);
                 let full = brute_project(&l, x, y);
                 assert_eq!(l.project(x, y), full, "({x}, {y})");
                 for max_d in [0.0, 3.0, 12.5] {
+                    segs.near_row(y, max_d, &mut near);
+                    assert_eq!(
+                        segs.project_within(&near, x, y, max_d),
+                        l.project_within(x, y, max_d),
+                        "({x}, {y}) within {max_d}: by rows"
+                    );
+                    rows_pruned += usize::from(near.len() < 6);
                     match l.project_within(x, y, max_d) {
                         Some(p) => {
                             assert_eq!(p, full, "({x}, {y}) within {max_d}");
@@ -1044,6 +1187,10 @@ mod tests {
             }
         }
         assert!(seen.0 > 1000 && seen.1 > 1000, "{seen:?}");
+        assert!(
+            rows_pruned > 1000,
+            "rows that set segments aside: {rows_pruned}"
+        );
     }
 }
 

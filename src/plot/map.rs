@@ -584,21 +584,28 @@ fn shaded_field(
     let fcolx = cells(&px_x, fg.ncols, fg.x_min, fg.cell);
     let frow = cells(&px_y, fg.nrows, fg.y_min, fg.cell);
     let mut buf = vec![255u8; w * h * 3];
-    for py in 0..h {
-        for px in 0..w {
-            let base = match (dcol[px], drow[py]) {
+    for (py, row) in buf.chunks_exact_mut(w * 3).enumerate() {
+        let (dj, fj) = (drow[py], frow[py]);
+        for (px, o) in row.chunks_exact_mut(3).enumerate() {
+            let grey = match (dcol[px], dj) {
                 (Some(i), Some(j)) => grey[g.idx(i, j)],
                 _ => 255,
-            } as f64;
-            let mut c = [base; 3];
-            if let (Some(i), Some(j)) = (fcolx[px], frow[py])
-                && let Some(fc) = fcol[fg.idx(i, j)]
-            {
-                c = std::array::from_fn(|k| ALPHA * fc[k] as f64 + (1.0 - ALPHA) * base);
-            }
-            let o = (py * w + px) * 3;
-            for k in 0..3 {
-                buf[o + k] = c[k].round() as u8;
+            };
+            let fc = match (fcolx[px], fj) {
+                (Some(i), Some(j)) => fcol[fg.idx(i, j)],
+                _ => None,
+            };
+            match fc {
+                // The field blended over the shade, rounded to the nearest level.
+                Some(fc) => {
+                    let base = grey as f64;
+                    for k in 0..3 {
+                        o[k] = (ALPHA * fc[k] as f64 + (1.0 - ALPHA) * base).round() as u8;
+                    }
+                }
+                // The shade alone is already a whole level: no rounding (a libm call per
+                // channel on the baseline x86-64 target) for most of the picture.
+                None => o.fill(grey),
             }
         }
     }

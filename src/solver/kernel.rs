@@ -29,12 +29,20 @@ impl Fields {
 
 /// Fluxes through one face: mass, normal momentum as seen by the left and by the right cell
 /// (they differ by the well-balancing correction), tangential momentum.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Zeroable)]
 pub struct Flux {
     pub m: f64,
     pub ml: f64,
     pub mr: f64,
     pub t: f64,
+}
+
+impl Flux {
+    /// `n` zero fluxes in zeroed memory: the pages of a large grid are then touched only where
+    /// the flow goes, not all of them when a run starts (as `vec![Flux::default(); n]` does).
+    pub fn zeros(n: usize) -> Vec<Flux> {
+        bytemuck::zeroed_vec(n)
+    }
 }
 
 /// Inclusive-exclusive cell box [i0, i1) × [j0, j1) where work is done.

@@ -61,41 +61,129 @@ impl Metric {
         let g = &dem.geom;
         let (nx, ny, dx) = (g.ncols, g.nrows, g.cell);
         let n = nx * ny;
+        // Zeroed allocations (untouched pages until written): the row passes below write
+        // every cell and face, invalid ones included, so each page is written once.
         let face_set = |len: usize| FaceSet {
-            kind: vec![OUTSIDE; len],
+            kind: vec![0; len],
             k: vec![0.0; len],
-            stretch: vec![1.0; len],
+            stretch: vec![0.0; len],
         };
         let mut m = Self {
             nx,
             ny,
             dx,
             valid: dem.data.iter().map(|z| z.is_finite()).collect(),
-            cos: vec![1.0; n],
+            cos: vec![0.0; n],
             zx: vec![0.0; n],
             zy: vec![0.0; n],
             tan: vec![0.0; n],
-            kx: vec![G; n],
-            ky: vec![G; n],
+            kx: vec![0.0; n],
+            ky: vec![0.0; n],
             fx: face_set((nx + 1) * ny),
             fy: face_set(nx * (ny + 1)),
         };
+        // Row by row over contiguous slices, the per-cell and per-face definitions below
+        // (`set_cell`, `face`) written as selects so that the loops vectorise: the same
+        // arithmetic, so the same bits (`tests::rows_give_the_per_cell_metric_bit_for_bit`). A
+        // run's set-up over a large grid around a small flow was mostly this.
         for j in 0..ny {
-            for i in 0..nx {
-                m.set_cell(dem, i, j);
-            }
+            m.cells_row(dem, j);
         }
         for j in 0..ny {
-            for i in 0..=nx {
-                m.set_x_face(dem, i, j);
-            }
+            m.x_faces_row(dem, j);
         }
         for j in 0..=ny {
-            for i in 0..nx {
-                m.set_y_face(dem, i, j);
+            if j == 0 || j == ny {
+                for i in 0..nx {
+                    m.set_y_face(dem, i, j);
+                }
+            } else {
+                m.y_faces_row(dem, j);
             }
         }
         m
+    }
+
+    /// `set_cell` for every cell of row j.
+    fn cells_row(&mut self, dem: &Raster<f64>, j: usize) {
+        let (nx, ny, dx) = (self.nx, self.ny, self.dx);
+        let r = j * nx..(j + 1) * nx;
+        let z = &dem.data[r.clone()];
+        let below = (j > 0).then(|| &dem.data[r.start - nx..r.start]);
+        let above = (j + 1 < ny).then(|| &dem.data[r.end..r.end + nx]);
+        let valid = &self.valid[r.clone()];
+        let cos = &mut self.cos[r.clone()];
+        let zx = &mut self.zx[r.clone()];
+        let zy = &mut self.zy[r.clone()];
+        let tan = &mut self.tan[r.clone()];
+        let kx = &mut self.kx[r.clone()];
+        let ky = &mut self.ky[r];
+        let none = f64::NAN;
+        for i in 0..nx {
+            let c = z[i];
+            let xm = if i > 0 { z[i - 1] } else { none };
+            let xp = if i + 1 < nx { z[i + 1] } else { none };
+            let ym = below.map_or(none, |b| b[i]);
+            let yp = above.map_or(none, |a| a[i]);
+            let (gx, gy) = (central(xm, c, xp, dx), central(ym, c, yp, dx));
+            let c2 = 1.0 / (1.0 + gx * gx + gy * gy);
+            // Outside the domain: a flat cell (what `set_cell` leaves there).
+            let v = valid[i];
+            cos[i] = if v { c2.sqrt() } else { 1.0 };
+            zx[i] = if v { gx } else { 0.0 };
+            zy[i] = if v { gy } else { 0.0 };
+            tan[i] = if v {
+                (gx.powi(2) + gy.powi(2)).sqrt()
+            } else {
+                0.0
+            };
+            kx[i] = if v { G * c2 / (1.0 + gx * gx) } else { G };
+            ky[i] = if v { G * c2 / (1.0 + gy * gy) } else { G };
+        }
+    }
+
+    /// `set_x_face` for every x-face of row j: the two edge faces one by one, the interior
+    /// ones over slices.
+    fn x_faces_row(&mut self, dem: &Raster<f64>, j: usize) {
+        let nx = self.nx;
+        self.set_x_face(dem, 0, j);
+        self.set_x_face(dem, nx, j);
+        if nx < 2 {
+            return;
+        }
+        let c = j * nx..(j + 1) * nx;
+        let f = j * (nx + 1) + 1..j * (nx + 1) + nx;
+        let (z, valid, cross) = (&dem.data[c.clone()], &self.valid[c.clone()], &self.zy[c]);
+        let fs = &mut self.fx;
+        let (kind, k, stretch) = (
+            &mut fs.kind[f.clone()],
+            &mut fs.k[f.clone()],
+            &mut fs.stretch[f],
+        );
+        interior_faces(
+            (&z[..nx - 1], &valid[..nx - 1], &cross[..nx - 1]),
+            (&z[1..], &valid[1..], &cross[1..]),
+            self.dx,
+            kind,
+            k,
+            stretch,
+        );
+    }
+
+    /// `set_y_face` for every y-face of face row j, 0 < j < ny.
+    fn y_faces_row(&mut self, dem: &Raster<f64>, j: usize) {
+        let nx = self.nx;
+        let (a, b) = ((j - 1) * nx..j * nx, j * nx..(j + 1) * nx);
+        let f = j * nx..(j + 1) * nx;
+        let (za, va, ca) = (&dem.data[a.clone()], &self.valid[a.clone()], &self.zx[a]);
+        let (zb, vb, cb) = (&dem.data[b.clone()], &self.valid[b.clone()], &self.zx[b]);
+        let fs = &mut self.fy;
+        let (kind, k, stretch) = (
+            &mut fs.kind[f.clone()],
+            &mut fs.k[f.clone()],
+            &mut fs.stretch[f],
+        );
+        interior_faces((za, va, ca), (zb, vb, cb), self.dx, kind, k, stretch);
     }
 
     /// Recomputes what depends on the elevation of cell (i, j) of `dem`: the cells of its 3×3
@@ -195,5 +283,145 @@ impl Metric {
         }
         let vz = vx * self.zx[c] + vy * self.zy[c];
         (1.0 + vz * vz / v2).sqrt()
+    }
+}
+
+/// The one-sided or central difference of `gradient` at a cell of elevation `c` between the
+/// neighbours `a` (behind) and `b` (ahead), NaN where a neighbour is off the grid or NODATA.
+#[inline(always)]
+fn central(a: f64, c: f64, b: f64, dx: f64) -> f64 {
+    let (ina, inb) = (a.is_finite(), b.is_finite());
+    let num = if ina && inb {
+        b - a
+    } else if inb {
+        b - c
+    } else {
+        c - a
+    };
+    let den = if ina && inb { 2.0 * dx } else { dx };
+    if ina || inb { num / den } else { 0.0 }
+}
+
+/// `Metric::face` for faces between the cells of slices `a` and `b` (elevation, validity,
+/// gradient across the faces' direction), face by face.
+#[inline(always)]
+fn interior_faces(
+    (za, va, ca): (&[f64], &[bool], &[f64]),
+    (zb, vb, cb): (&[f64], &[bool], &[f64]),
+    dx: f64,
+    kind: &mut [u8],
+    k: &mut [f64],
+    stretch: &mut [f64],
+) {
+    let n = kind.len();
+    let (za, va, ca, zb, vb, cb) = (&za[..n], &va[..n], &ca[..n], &zb[..n], &vb[..n], &cb[..n]);
+    let (k, stretch) = (&mut k[..n], &mut stretch[..n]);
+    for i in 0..n {
+        let (ina, inb) = (va[i], vb[i]);
+        let s = (zb[i] - za[i]) / dx;
+        let t = 0.5 * (ca[i] + cb[i]);
+        let both = ina && inb;
+        kind[i] = if both {
+            INTERIOR
+        } else if ina {
+            LEFT_INSIDE
+        } else if inb {
+            RIGHT_INSIDE
+        } else {
+            OUTSIDE
+        };
+        k[i] = if both {
+            G / (1.0 + s * s + t * t) / (1.0 + s * s)
+        } else {
+            0.0
+        };
+        stretch[i] = if both { 1.0 + s * s } else { 1.0 };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::terrain::GridGeom;
+
+    /// The metric by the per-cell and per-face definitions, one at a time.
+    fn per_cell(dem: &Raster<f64>) -> Metric {
+        let mut m = Metric::new(dem);
+        let (nx, ny) = (m.nx, m.ny);
+        m.cos.fill(1.0);
+        m.zx.fill(0.0);
+        m.zy.fill(0.0);
+        m.tan.fill(0.0);
+        m.kx.fill(G);
+        m.ky.fill(G);
+        for fs in [&mut m.fx, &mut m.fy] {
+            fs.kind.fill(OUTSIDE);
+            fs.k.fill(0.0);
+            fs.stretch.fill(1.0);
+        }
+        for j in 0..ny {
+            for i in 0..nx {
+                m.set_cell(dem, i, j);
+            }
+        }
+        for j in 0..ny {
+            for i in 0..=nx {
+                m.set_x_face(dem, i, j);
+            }
+        }
+        for j in 0..=ny {
+            for i in 0..nx {
+                m.set_y_face(dem, i, j);
+            }
+        }
+        m
+    }
+
+    fn bits(v: &[f64]) -> Vec<u64> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    #[test]
+    fn rows_give_the_per_cell_metric_bit_for_bit() {
+        // A rough bed with NODATA holes, a NODATA edge column and single-cell strips, from a
+        // fixed pseudo-random sequence: every case of the one-sided differences and face kinds.
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for (nx, ny) in [(17, 11), (1, 6), (7, 1), (2, 2)] {
+            let mut dem = Raster::filled(GridGeom::new(nx, ny, 0.0, 0.0, 2.5), 0.0);
+            for j in 0..ny {
+                for i in 0..nx {
+                    let z = if next() < 0.15 || (i == nx - 1 && nx > 3) {
+                        f64::NAN
+                    } else {
+                        100.0 * next() - 30.0 * i as f64
+                    };
+                    dem.set(i, j, z);
+                }
+            }
+            let (rows, one) = (Metric::new(&dem), per_cell(&dem));
+            assert_eq!(rows.valid, one.valid);
+            for (a, b) in [
+                (&rows.cos, &one.cos),
+                (&rows.zx, &one.zx),
+                (&rows.zy, &one.zy),
+                (&rows.tan, &one.tan),
+                (&rows.kx, &one.kx),
+                (&rows.ky, &one.ky),
+            ] {
+                assert_eq!(bits(a), bits(b), "{nx}×{ny}");
+            }
+            for (a, b) in [(&rows.fx, &one.fx), (&rows.fy, &one.fy)] {
+                assert_eq!(a.kind, b.kind, "{nx}×{ny}");
+                assert_eq!(bits(&a.k), bits(&b.k), "{nx}×{ny}");
+                assert_eq!(bits(&a.stretch), bits(&b.stretch), "{nx}×{ny}");
+            }
+            assert!(one.fx.kind.contains(&INTERIOR) || nx < 2);
+        }
     }
 }

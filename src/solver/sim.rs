@@ -70,7 +70,11 @@ fn released_state(sc: &Scene, m: &Metric) -> Result<Fields, SolverError> {
                 c / g.ncols
             )));
         }
-        a.h[c] = h / m.cos[c];
+        // Zero stays the zero of the allocation: a large grid's pages are touched only where
+        // there is a release.
+        if h.to_bits() != 0 {
+            a.h[c] = h / m.cos[c];
+        }
     }
     Ok(a)
 }
@@ -180,8 +184,8 @@ impl<'a> Sim<'a> {
             prim_j: (0, 0),
             sx: SlopeSet::zeros(n),
             sy: SlopeSet::zeros(n),
-            fy: vec![Flux::default(); nx * (ny + 1)],
-            fx: vec![Flux::default(); (nx + 1) * ny],
+            fy: Flux::zeros(nx * (ny + 1)),
+            fx: Flux::zeros((nx + 1) * ny),
             reg: Region::empty(nx, ny, sc.numerics.order.stages()),
             xrow: vec![RowOut::default(); ny],
             yrow: vec![RowOut::default(); ny + 1],
