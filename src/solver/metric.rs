@@ -343,6 +343,8 @@ fn interior_faces(
 mod tests {
     use super::*;
     use crate::terrain::GridGeom;
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
 
     /// The metric by the per-cell and per-face definitions, one at a time.
     fn per_cell(dem: &Raster<f64>) -> Metric {
@@ -385,13 +387,8 @@ mod tests {
     fn rows_give_the_per_cell_metric_bit_for_bit() {
         // A rough bed with NODATA holes, a NODATA edge column and single-cell strips, from a
         // fixed pseudo-random sequence: every case of the one-sided differences and face kinds.
-        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = StdRng::seed_from_u64(2026);
+        let mut next = move || rng.random::<f64>();
         for (nx, ny) in [(17, 11), (1, 6), (7, 1), (2, 2)] {
             let mut dem = Raster::filled(GridGeom::new(nx, ny, 0.0, 0.0, 2.5), 0.0);
             for j in 0..ny {
