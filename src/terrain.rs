@@ -817,20 +817,34 @@ pub fn hillshade(dem: &Raster<f64>) -> Vec<f64> {
 pub fn gradient(dem: &Raster<f64>, i: usize, j: usize) -> (f64, f64) {
     let g = &dem.geom;
     let z = |i: usize, j: usize| dem.get(i, j);
-    let d = |a: Option<f64>, c: f64, b: Option<f64>| -> f64 {
-        match (a.filter(|v| v.is_finite()), b.filter(|v| v.is_finite())) {
-            (Some(a), Some(b)) => (b - a) / (2.0 * g.cell),
-            (None, Some(b)) => (b - c) / g.cell,
-            (Some(a), None) => (c - a) / g.cell,
-            (None, None) => 0.0,
-        }
-    };
+    let off = f64::NAN;
     let c = z(i, j);
-    let xm = (i > 0).then(|| z(i - 1, j));
-    let xp = (i + 1 < g.ncols).then(|| z(i + 1, j));
-    let ym = (j > 0).then(|| z(i, j - 1));
-    let yp = (j + 1 < g.nrows).then(|| z(i, j + 1));
-    (d(xm, c, xp), d(ym, c, yp))
+    let xm = if i > 0 { z(i - 1, j) } else { off };
+    let xp = if i + 1 < g.ncols { z(i + 1, j) } else { off };
+    let ym = if j > 0 { z(i, j - 1) } else { off };
+    let yp = if j + 1 < g.nrows { z(i, j + 1) } else { off };
+    (
+        central_difference(xm, c, xp, g.cell),
+        central_difference(ym, c, yp, g.cell),
+    )
+}
+
+/// The difference quotient of `gradient` along one axis at a cell of elevation `c` between
+/// its neighbours `a` (behind) and `b` (ahead), each NaN where it is off the grid or NODATA:
+/// central where both are there, one-sided where one is, 0 where neither. Written as selects,
+/// so that a loop over a row of cells vectorises.
+#[inline(always)]
+pub fn central_difference(a: f64, c: f64, b: f64, cell: f64) -> f64 {
+    let (ina, inb) = (a.is_finite(), b.is_finite());
+    let num = if ina && inb {
+        b - a
+    } else if inb {
+        b - c
+    } else {
+        c - a
+    };
+    let den = if ina && inb { 2.0 * cell } else { cell };
+    if ina || inb { num / den } else { 0.0 }
 }
 
 /// One segment a → b of a polyline, with what a projection on it needs: its vector, squared

@@ -126,7 +126,8 @@ pub fn run_and_write(
         || -> Result<()> {
             write_rasters(sf, scene, &outcome, out)?;
             write_outline(scene, &outcome, out, sf.output.pressure_threshold_kpa)?;
-            write_series(&out.join("timeseries.csv"), &outcome.series)
+            io::write_rows_csv_atomic(&out.join("timeseries.csv"), &outcome.series)?;
+            Ok(())
         },
         || {
             write_pictures(
@@ -268,12 +269,6 @@ fn mask_outside(r: &mut Raster<f64>, dem: &Raster<f64>) {
             *v = f64::NAN;
         }
     }
-}
-
-/// The sampled time series as CSV.
-fn write_series(path: &Path, rows: &[SeriesRow]) -> Result<()> {
-    io::write_rows_csv_atomic(path, rows)?;
-    Ok(())
 }
 
 /// The maps (`map.png`, and `map_c1.png` with snowballs) and `timeseries.png` of a run;

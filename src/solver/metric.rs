@@ -19,7 +19,7 @@
 //! k from the face slope.
 
 use crate::physics::G;
-use crate::terrain::{Raster, gradient};
+use crate::terrain::{Raster, central_difference, gradient};
 
 /// Face kinds: both cells in the domain, or one side outside (open boundary).
 pub const INTERIOR: u8 = 0;
@@ -125,20 +125,17 @@ impl Metric {
             let xp = if i + 1 < nx { z[i + 1] } else { none };
             let ym = below.map_or(none, |b| b[i]);
             let yp = above.map_or(none, |a| a[i]);
-            let (gx, gy) = (central(xm, c, xp, dx), central(ym, c, yp, dx));
-            let c2 = 1.0 / (1.0 + gx * gx + gy * gy);
+            let gx = central_difference(xm, c, xp, dx);
+            let gy = central_difference(ym, c, yp, dx);
+            let cc = CellCoeffs::of(gx, gy);
             // Outside the domain: a flat cell (what `set_cell` leaves there).
             let v = valid[i];
-            cos[i] = if v { c2.sqrt() } else { 1.0 };
+            cos[i] = if v { cc.cos } else { 1.0 };
             zx[i] = if v { gx } else { 0.0 };
             zy[i] = if v { gy } else { 0.0 };
-            tan[i] = if v {
-                (gx.powi(2) + gy.powi(2)).sqrt()
-            } else {
-                0.0
-            };
-            kx[i] = if v { G * c2 / (1.0 + gx * gx) } else { G };
-            ky[i] = if v { G * c2 / (1.0 + gy * gy) } else { G };
+            tan[i] = if v { cc.tan } else { 0.0 };
+            kx[i] = if v { cc.kx } else { G };
+            ky[i] = if v { cc.ky } else { G };
         }
     }
 
@@ -222,13 +219,13 @@ impl Metric {
             return;
         }
         let (gx, gy) = gradient(dem, i, j);
-        let c2 = 1.0 / (1.0 + gx * gx + gy * gy);
-        self.cos[c] = c2.sqrt();
+        let cc = CellCoeffs::of(gx, gy);
+        self.cos[c] = cc.cos;
         self.zx[c] = gx;
         self.zy[c] = gy;
-        self.tan[c] = (gx.powi(2) + gy.powi(2)).sqrt();
-        self.kx[c] = G * c2 / (1.0 + gx * gx);
-        self.ky[c] = G * c2 / (1.0 + gy * gy);
+        self.tan[c] = cc.tan;
+        self.kx[c] = cc.kx;
+        self.ky[c] = cc.ky;
     }
 
     /// Kind, k and stretch of the face between cells `a` and `b` (either may be off the grid),
@@ -239,10 +236,8 @@ impl Metric {
         match (ina, inb) {
             (true, true) => {
                 let (a, b) = (a.unwrap_or(0), b.unwrap_or(0));
-                let s = (z[b] - z[a]) / self.dx;
-                let t = 0.5 * (cross[a] + cross[b]);
-                let k = G / (1.0 + s * s + t * t) / (1.0 + s * s);
-                (INTERIOR, k, 1.0 + s * s)
+                let (k, stretch) = face_coeffs(z[a], z[b], cross[a], cross[b], self.dx);
+                (INTERIOR, k, stretch)
             }
             (true, false) => (LEFT_INSIDE, 0.0, 1.0),
             (false, true) => (RIGHT_INSIDE, 0.0, 1.0),
@@ -286,20 +281,36 @@ impl Metric {
     }
 }
 
-/// The one-sided or central difference of `gradient` at a cell of elevation `c` between the
-/// neighbours `a` (behind) and `b` (ahead), NaN where a neighbour is off the grid or NODATA.
+/// What the metric keeps of a cell with gradient (gx, gy): cos θ, tan θ = |∇z| and the
+/// pressure coefficients per direction (m/s²). One definition for the per-cell refresh and the
+/// row passes of `Metric::new`.
+struct CellCoeffs {
+    cos: f64,
+    tan: f64,
+    kx: f64,
+    ky: f64,
+}
+
+impl CellCoeffs {
+    #[inline(always)]
+    fn of(gx: f64, gy: f64) -> Self {
+        let c2 = 1.0 / (1.0 + gx * gx + gy * gy);
+        Self {
+            cos: c2.sqrt(),
+            tan: (gx.powi(2) + gy.powi(2)).sqrt(),
+            kx: G * c2 / (1.0 + gx * gx),
+            ky: G * c2 / (1.0 + gy * gy),
+        }
+    }
+}
+
+/// k and the bed stretch 1 + s² of an interior face between cells of elevation `za` and `zb`
+/// with gradients `ca`, `cb` across the face's direction.
 #[inline(always)]
-fn central(a: f64, c: f64, b: f64, dx: f64) -> f64 {
-    let (ina, inb) = (a.is_finite(), b.is_finite());
-    let num = if ina && inb {
-        b - a
-    } else if inb {
-        b - c
-    } else {
-        c - a
-    };
-    let den = if ina && inb { 2.0 * dx } else { dx };
-    if ina || inb { num / den } else { 0.0 }
+fn face_coeffs(za: f64, zb: f64, ca: f64, cb: f64, dx: f64) -> (f64, f64) {
+    let s = (zb - za) / dx;
+    let t = 0.5 * (ca + cb);
+    (G / (1.0 + s * s + t * t) / (1.0 + s * s), 1.0 + s * s)
 }
 
 /// `Metric::face` for faces between the cells of slices `a` and `b` (elevation, validity,
@@ -318,8 +329,7 @@ fn interior_faces(
     let (k, stretch) = (&mut k[..n], &mut stretch[..n]);
     for i in 0..n {
         let (ina, inb) = (va[i], vb[i]);
-        let s = (zb[i] - za[i]) / dx;
-        let t = 0.5 * (ca[i] + cb[i]);
+        let (kf, sf) = face_coeffs(za[i], zb[i], ca[i], cb[i], dx);
         let both = ina && inb;
         kind[i] = if both {
             INTERIOR
@@ -330,12 +340,8 @@ fn interior_faces(
         } else {
             OUTSIDE
         };
-        k[i] = if both {
-            G / (1.0 + s * s + t * t) / (1.0 + s * s)
-        } else {
-            0.0
-        };
-        stretch[i] = if both { 1.0 + s * s } else { 1.0 };
+        k[i] = if both { kf } else { 0.0 };
+        stretch[i] = if both { sf } else { 1.0 };
     }
 }
 
