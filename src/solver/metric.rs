@@ -127,7 +127,7 @@ impl Metric {
             let yp = above.map_or(none, |a| a[i]);
             let gx = central_difference(xm, c, xp, dx);
             let gy = central_difference(ym, c, yp, dx);
-            let cc = CellCoeffs::of(gx, gy);
+            let cc = CellMetric::of(gx, gy);
             // Outside the domain: a flat cell (what `set_cell` leaves there).
             let v = valid[i];
             cos[i] = if v { cc.cos } else { 1.0 };
@@ -219,7 +219,7 @@ impl Metric {
             return;
         }
         let (gx, gy) = gradient(dem, i, j);
-        let cc = CellCoeffs::of(gx, gy);
+        let cc = CellMetric::of(gx, gy);
         self.cos[c] = cc.cos;
         self.zx[c] = gx;
         self.zy[c] = gy;
@@ -284,14 +284,14 @@ impl Metric {
 /// What the metric keeps of a cell with gradient (gx, gy): cos θ, tan θ = |∇z| and the
 /// pressure coefficients per direction (m/s²). One definition for the per-cell refresh and the
 /// row passes of `Metric::new`.
-struct CellCoeffs {
+struct CellMetric {
     cos: f64,
     tan: f64,
     kx: f64,
     ky: f64,
 }
 
-impl CellCoeffs {
+impl CellMetric {
     #[inline(always)]
     fn of(gx: f64, gy: f64) -> Self {
         let c2 = 1.0 / (1.0 + gx * gx + gy * gy);
