@@ -36,6 +36,17 @@ pub struct FaceSet {
     pub stretch: Vec<f64>,
 }
 
+impl FaceSet {
+    /// The kinds, pressure coefficients and stretch factors of faces `f`, to be written.
+    fn slices_mut(&mut self, f: std::ops::Range<usize>) -> (&mut [u8], &mut [f64], &mut [f64]) {
+        (
+            &mut self.kind[f.clone()],
+            &mut self.k[f.clone()],
+            &mut self.stretch[f],
+        )
+    }
+}
+
 pub struct Metric {
     pub nx: usize,
     pub ny: usize,
@@ -151,12 +162,7 @@ impl Metric {
         let c = j * nx..(j + 1) * nx;
         let f = j * (nx + 1) + 1..j * (nx + 1) + nx;
         let (z, valid, cross) = (&dem.data[c.clone()], &self.valid[c.clone()], &self.zy[c]);
-        let fs = &mut self.fx;
-        let (kind, k, stretch) = (
-            &mut fs.kind[f.clone()],
-            &mut fs.k[f.clone()],
-            &mut fs.stretch[f],
-        );
+        let (kind, k, stretch) = self.fx.slices_mut(f);
         interior_faces(
             (&z[..nx - 1], &valid[..nx - 1], &cross[..nx - 1]),
             (&z[1..], &valid[1..], &cross[1..]),
@@ -174,12 +180,7 @@ impl Metric {
         let f = j * nx..(j + 1) * nx;
         let (za, va, ca) = (&dem.data[a.clone()], &self.valid[a.clone()], &self.zx[a]);
         let (zb, vb, cb) = (&dem.data[b.clone()], &self.valid[b.clone()], &self.zx[b]);
-        let fs = &mut self.fy;
-        let (kind, k, stretch) = (
-            &mut fs.kind[f.clone()],
-            &mut fs.k[f.clone()],
-            &mut fs.stretch[f],
-        );
+        let (kind, k, stretch) = self.fy.slices_mut(f);
         interior_faces((za, va, ca), (zb, vb, cb), self.dx, kind, k, stretch);
     }
 
