@@ -120,24 +120,18 @@ pub fn run_and_write(
         .with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
     let mut summary = summarise(sf, scene, &outcome, wall);
     summary.warnings = w.warnings.to_vec();
-    // The rasters and tables, and the pictures (hillshade, contours, PNG encoding), are
-    // files of their own: written side by side on two cores.
+    // The maps (hillshade, contours, PNG encoding), and the rasters, tables and the time-series
+    // chart, are files of their own: written side by side on two cores, the maps (the
+    // larger share) on their own.
+    let title = sf.name.as_deref().unwrap_or("granava run");
     let (tables, pictures) = rayon::join(
         || -> Result<()> {
             write_rasters(sf, scene, &outcome, out)?;
             write_outline(scene, &outcome, out, sf.output.pressure_threshold_kpa)?;
             io::write_rows_csv_atomic(&out.join("timeseries.csv"), &outcome.series)?;
-            Ok(())
+            write_timeseries_chart(scene, &outcome, out, title)
         },
-        || {
-            write_pictures(
-                scene,
-                &outcome,
-                out,
-                summary.pressure_threshold_kpa,
-                sf.name.as_deref().unwrap_or("granava run"),
-            )
-        },
+        || write_maps(scene, &outcome, out, summary.pressure_threshold_kpa, title),
     );
     tables?;
     pictures?;
@@ -271,13 +265,8 @@ fn mask_outside(r: &mut Raster<f64>, dem: &Raster<f64>) {
     }
 }
 
-/// The maps (`map.png`, and `map_c1.png` with snowballs) and `timeseries.png` of a run;
-/// `thr` (kPa) is the affected-area threshold, drawn as the pressure contour.
-fn write_pictures(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -> Result<()> {
-    write_maps(scene, out, dir, thr, title)?;
-    write_timeseries_chart(scene, out, dir, title)
-}
-
+/// The maps of a run (`map.png`, and `map_c1.png` with snowballs); `thr` (kPa) is the
+/// affected-area threshold, drawn as the pressure contour.
 fn write_maps(scene: &Scene, out: &Outcome, dir: &Path, thr: f64, title: &str) -> Result<()> {
     let g = &scene.dem.geom;
     let field = Raster {

@@ -460,7 +460,10 @@ pub fn write_geotiff(path: &Path, r: &Raster<f64>) -> Result<(), IoError> {
     {
         let mut enc = TiffEncoder::new(&mut buf)
             .map_err(enc_err)?
-            .with_compression(Compression::Deflate(DeflateLevel::Balanced));
+            // The fast level: a seventh of the balanced level's work on a run's rasters (it
+            // was most of a short run's output time), for files about half as large again
+            // (tens of kB: mostly NODATA and zeros).
+            .with_compression(Compression::Deflate(DeflateLevel::Fast));
         let mut img = enc
             .new_image::<colortype::Gray32Float>(w, h)
             .map_err(enc_err)?;

@@ -65,6 +65,22 @@ fn rgb(c: (u8, u8, u8)) -> RGBColor {
     RGBColor(c.0, c.1, c.2)
 }
 
+/// Writes an RGB8 image as PNG: the fast deflate (the one plotters' own writer uses) with the
+/// Paeth filter on every row, which costs a third of the adaptive choice among all five
+/// filters for files of about the same size (`map.png`; line charts some 20 % larger).
+fn encode_png(path: &Path, rgb: &[u8], (w, h): (u32, u32)) -> Res {
+    use image::ImageEncoder;
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    PngEncoder::new_with_quality(file, CompressionType::Fast, FilterType::Paeth).write_image(
+        rgb,
+        w,
+        h,
+        image::ColorType::Rgb8,
+    )?;
+    Ok(())
+}
+
 /// Renders into a temporary PNG next to `path`, then renames it into place.
 pub(crate) fn write_atomic(
     path: &Path,
@@ -92,13 +108,15 @@ pub(crate) fn write_atomic(
         .unwrap_or_else(|| "png".into());
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
     let tmp = dir.join(format!(".{stem}.{}-{n}.tmp.{ext}", std::process::id()));
+    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
     let result = (|| -> Res {
-        let root = BitMapBackend::new(&tmp, size).into_drawing_area();
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
         root.fill(&WHITE)?;
         draw(&root)?;
         root.present()?;
         Ok(())
-    })();
+    })()
+    .and_then(|()| encode_png(&tmp, &rgb, size));
     if let Err(e) = result {
         let _ = std::fs::remove_file(&tmp);
         return Err(PlotError::Draw {
@@ -310,5 +328,33 @@ mod tests {
         assert_eq!(t, ["0", "0.2", "0.4", "0.6", "0.8", "1"]);
         let (major, _) = log_ticks(1.0, 1000.0);
         assert_eq!(major, vec![1.0, 10.0, 100.0, 1000.0]);
+    }
+
+    /// What is drawn is what the PNG holds, pixel for pixel: size, channel order, rows (a
+    /// filled rectangle covers the half-open box of its corners).
+    #[test]
+    fn the_png_holds_the_drawn_pixels() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("square.png");
+        let (w, h) = (120u32, 80u32);
+        write_atomic(&p, (w, h), |root| {
+            root.draw(&Rectangle::new(
+                [(10, 20), (29, 49)],
+                RGBColor(200, 30, 90).filled(),
+            ))?;
+            Ok(())
+        })
+        .unwrap();
+        let img = image::open(&p).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (w, h));
+        for (x, y, px) in img.enumerate_pixels() {
+            let inside = (10..29).contains(&x) && (20..49).contains(&y);
+            let want = if inside {
+                [200, 30, 90]
+            } else {
+                [255, 255, 255]
+            };
+            assert_eq!(px.0, want, "pixel ({x}, {y})");
+        }
     }
 }
