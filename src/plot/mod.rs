@@ -66,8 +66,9 @@ fn rgb(c: (u8, u8, u8)) -> RGBColor {
 }
 
 /// Writes an RGB8 image as PNG: the fast deflate (the one plotters' own writer uses) with the
-/// Paeth filter on every row, which costs a third of the adaptive choice among all five
-/// filters for files of about the same size (`map.png`; line charts some 20 % larger).
+/// Paeth filter on every row. Against plotters' adaptive choice among all five filters per row,
+/// encoding a run's two pictures takes 40 % fewer instructions, for the same size of `map.png`
+/// and a line chart some 20 % larger.
 fn encode_png(path: &Path, rgb: &[u8], (w, h): (u32, u32)) -> Res {
     use image::ImageEncoder;
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
