@@ -72,13 +72,16 @@ fn rgb(c: (u8, u8, u8)) -> RGBColor {
 fn encode_png(path: &Path, rgb: &[u8], (w, h): (u32, u32)) -> Res {
     use image::ImageEncoder;
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    PngEncoder::new_with_quality(file, CompressionType::Fast, FilterType::Paeth).write_image(
+    let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    PngEncoder::new_with_quality(&mut file, CompressionType::Fast, FilterType::Paeth).write_image(
         rgb,
         w,
         h,
         image::ColorType::Rgb8,
     )?;
+    // Flushed here, not on drop, so that a failed write (a full disk) is an error and the
+    // truncated file is not renamed into place.
+    std::io::Write::flush(&mut file)?;
     Ok(())
 }
 
