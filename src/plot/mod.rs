@@ -9,8 +9,8 @@
 use std::error::Error;
 use std::path::{Path, PathBuf};
 use std::sync::Once;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
+use crate::io::{self, IoError};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -29,11 +29,9 @@ pub use sbc::{SbcCoverage, SbcRanks, sbc_png};
 /// Failure to produce a figure; every variant names the output path.
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    /// Writing the file (the error names it).
+    #[error(transparent)]
+    Write(#[from] IoError),
     #[error("{path}: drawing failed: {msg}")]
     Draw { path: PathBuf, msg: String },
     #[error("{path}: nothing to plot: {msg}")]
@@ -65,73 +63,44 @@ fn rgb(c: (u8, u8, u8)) -> RGBColor {
     RGBColor(c.0, c.1, c.2)
 }
 
-/// Writes an RGB8 image as PNG: the fast deflate (the one plotters' own writer uses) with the
-/// Paeth filter on every row. Against plotters' adaptive choice among all five filters per row,
-/// encoding a run's two pictures takes 40 % fewer instructions, for the same size of `map.png`
-/// and a line chart some 20 % larger.
-fn encode_png(path: &Path, rgb: &[u8], (w, h): (u32, u32)) -> Res {
+/// Encodes an RGB8 image as PNG into `w`: the fast deflate (the one plotters' own writer uses)
+/// with the Paeth filter on every row. Against plotters' adaptive choice among all five filters
+/// per row, encoding a run's two pictures takes 40 % fewer instructions, for the same size of
+/// `map.png` and a line chart some 20 % larger.
+fn encode_png(
+    w: &mut dyn std::io::Write,
+    rgb: &[u8],
+    (width, height): (u32, u32),
+) -> std::io::Result<()> {
     use image::ImageEncoder;
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-    let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    PngEncoder::new_with_quality(&mut file, CompressionType::Fast, FilterType::Paeth).write_image(
-        rgb,
-        w,
-        h,
-        image::ColorType::Rgb8,
-    )?;
-    // Flushed here, not on drop, so that a failed write (a full disk) is an error and the
-    // truncated file is not renamed into place.
-    std::io::Write::flush(&mut file)?;
-    Ok(())
+    PngEncoder::new_with_quality(w, CompressionType::Fast, FilterType::Paeth)
+        .write_image(rgb, width, height, image::ColorType::Rgb8)
+        .map_err(std::io::Error::other)
 }
 
-/// Renders into a temporary PNG next to `path`, then renames it into place.
+/// Draws into memory, then writes the PNG atomically (`io::write_with_atomic`): nothing is
+/// written when drawing fails, and never a half-written file under `path`.
 pub(crate) fn write_atomic(
     path: &Path,
     size: (u32, u32),
     draw: impl FnOnce(&Area) -> Res,
 ) -> Result<(), PlotError> {
     ensure_fonts();
-    static COUNTER: AtomicUsize = AtomicUsize::new(0);
-    let io = |source| PlotError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(io)?;
-    let stem = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "plot".into());
-    let ext = path
-        .extension()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "png".into());
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let tmp = dir.join(format!(".{stem}.{}-{n}.tmp.{ext}", std::process::id()));
     let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
-    let result = (|| -> Res {
+    (|| -> Res {
         let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
         root.fill(&WHITE)?;
         draw(&root)?;
         root.present()?;
         Ok(())
     })()
-    .and_then(|()| encode_png(&tmp, &rgb, size));
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(PlotError::Draw {
-            path: path.to_path_buf(),
-            msg: e.to_string(),
-        });
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(e)
-    })
+    .map_err(|e| PlotError::Draw {
+        path: path.to_path_buf(),
+        msg: e.to_string(),
+    })?;
+    io::write_with_atomic(path, |w| encode_png(w, &rgb, size))?;
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -314,7 +283,7 @@ fn png_ok(p: &Path) {
     let leftovers: Vec<_> = std::fs::read_dir(p.parent().unwrap())
         .unwrap()
         .filter_map(|e| e.ok())
-        .filter(|e| e.file_name().to_string_lossy().contains(".tmp."))
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
         .collect();
     assert!(leftovers.is_empty(), "temporary files left behind");
 }
