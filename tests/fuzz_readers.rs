@@ -7,8 +7,9 @@
 //! `GRANAVA_MEMORY_MIB` and checks with a counting global allocator.
 //!
 //! `FUZZ_CASES` sets the mutated inputs per reader (default 48: the short bounded run the test
-//! suite and CI make, a few seconds); e.g. `FUZZ_CASES=20000 cargo test --release --test
-//! fuzz_readers` for a long one.
+//! suite makes, a few seconds; CI makes 2,000) and `FUZZ_SEED` their seed (fixed unless set);
+//! e.g. `FUZZ_CASES=20000 FUZZ_SEED=random cargo test --release --test fuzz_readers` for a
+//! long exploratory one.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -16,6 +17,7 @@ use std::path::PathBuf;
 use std::sync::Once;
 
 use proptest::prelude::*;
+use proptest::test_runner::RngSeed;
 
 /// The memory budget stated for the readers in this binary.
 const BUDGET_MIB: usize = 256;
@@ -93,9 +95,24 @@ fn cases() -> u32 {
         .unwrap_or(48)
 }
 
+/// The seed of the mutations: `FUZZ_SEED` (a number, or `random` for a fresh one that
+/// proptest prints with any failure), else a fixed one, so that the suite and CI are
+/// reproducible and a long random run is a choice.
+fn rng_seed() -> RngSeed {
+    match std::env::var("FUZZ_SEED").ok().as_deref() {
+        Some("random") => RngSeed::Random,
+        Some(s) => RngSeed::Fixed(
+            s.parse()
+                .unwrap_or_else(|_| panic!("FUZZ_SEED={s}: give a whole number or `random`")),
+        ),
+        None => RngSeed::Fixed(0x0067_7261_6e61_7661),
+    }
+}
+
 fn config() -> ProptestConfig {
     ProptestConfig {
         cases: cases(),
+        rng_seed: rng_seed(),
         failure_persistence: None,
         max_shrink_iters: 200,
         ..ProptestConfig::default()

@@ -187,6 +187,40 @@ fn shapefile_of_points_where_polygons_expected() {
     assert!(e.contains("lines are expected"), "{e}");
 }
 
+/// A damaged part index (found by `tests/fuzz_readers.rs`): the first part starting before
+/// point 0 made the shapefile reader size that part at two billion points.
+#[test]
+fn shapefile_part_indices_out_of_order_are_refused_without_allocating() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("rel.shp");
+    {
+        let ring = vec![
+            shapefile::Point::new(0.0, 0.0),
+            shapefile::Point::new(0.0, 10.0),
+            shapefile::Point::new(10.0, 10.0),
+            shapefile::Point::new(0.0, 0.0),
+        ];
+        let w = shapefile::ShapeWriter::from_path(&p).unwrap();
+        w.write_shapes(&[shapefile::Polygon::new(shapefile::PolygonRing::Outer(ring))])
+            .unwrap();
+    }
+    let good = std::fs::read(&p).unwrap();
+    assert!(read_polygons(&p, None).is_ok());
+    // The first part index sits after the 100-byte file header, the 8-byte record header,
+    // the shape type, the box, and the part and point counts.
+    let first_index = 100 + 8 + 4 + 32 + 4 + 4;
+    for bad in [-2_130_706_432_i32, -1, 1, 5] {
+        let mut b = good.clone();
+        b[first_index..first_index + 4].copy_from_slice(&bad.to_le_bytes());
+        std::fs::write(&p, &b).unwrap();
+        let e = read_polygons(&p, None).unwrap_err().to_string();
+        assert!(
+            e.contains("rel.shp") && e.contains("part indices") && e.contains("re-export"),
+            "first index {bad}: {e}"
+        );
+    }
+}
+
 #[test]
 fn geojson_syntax_error_has_line_and_column() {
     let dir = tempfile::tempdir().unwrap();

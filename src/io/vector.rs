@@ -478,6 +478,25 @@ fn check_shp_structure(path: &Path) -> Result<(), IoError> {
                 ),
             });
         }
+        // A part's size is the difference of two indices the reader trusts: the first must be
+        // 0 and each at most the next (the last at most the point count), or a damaged index
+        // would make it reserve gigabytes.
+        if content >= 44 && matches!(le(body), 3 | 5 | 13 | 15 | 23 | 25) {
+            let (parts, points) = (le(body + 36) as usize, le(body + 40));
+            let index = |i: usize| le(body + 44 + 4 * i);
+            let ordered = (0..parts).all(|i| {
+                let next = if i + 1 < parts { index(i + 1) } else { points };
+                index(i) <= next && (i > 0 || index(0) == 0)
+            });
+            if !ordered {
+                return Err(IoError::Shapefile {
+                    path: path.to_path_buf(),
+                    msg: format!(
+                        "record {k} (counting from 0) has part indices that do not start at 0 and rise to its {points} points; the file is damaged, re-export it from the GIS"
+                    ),
+                });
+            }
+        }
         at = end as usize;
         k += 1;
     }
