@@ -9,6 +9,7 @@ use granava::physics::G;
 use granava::solver::metric::{INTERIOR, Metric};
 use granava::terrain::{GridGeom, Raster};
 use proptest::prelude::*;
+use proptest::test_runner::RngSeed;
 
 /// A small raster with finite values and some NaN (no data) cells.
 fn raster() -> impl Strategy<Value = Raster<f64>> {
@@ -39,8 +40,19 @@ fn same_values(a: &Raster<f64>, b: &Raster<f64>, f32: bool) -> bool {
     })
 }
 
+/// A fixed seed, so that a failure in CI is the same failure on a developer's machine
+/// (`tests/fuzz_readers.rs` has `FUZZ_SEED` for exploratory runs of the readers).
+fn config() -> ProptestConfig {
+    ProptestConfig {
+        cases: 64,
+        failure_persistence: None,
+        rng_seed: RngSeed::Fixed(20_261_217),
+        ..ProptestConfig::default()
+    }
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(config())]
 
     /// Writing then reading gives the same grid and the same values: bit for bit in ASCII (the
     /// shortest round-trip form), rounded to f32 in GeoTIFF (the output rasters are f32).
