@@ -1636,6 +1636,14 @@ impl SceneBase {
         overrides: &[(String, toml::Value)],
     ) -> Result<(SceneFile, Scene), ConfigError> {
         let sf = read_scene_file(&self.path, overrides)?;
+        let sc = self.resolve_variant(&sf)?;
+        Ok((sf, sc))
+    }
+
+    /// The scene of `sf`, a reading of this base's file with overrides, by the rules of
+    /// [`SceneBase::variant`]: for a caller that reports the reading's errors apart from the
+    /// resolution's.
+    pub fn resolve_variant(&self, sf: &SceneFile) -> Result<Scene, ConfigError> {
         let base = &self.file;
         let ground_same = section(&sf.terrain) == section(&base.terrain)
             && section(&sf.erodible) == section(&base.erodible)
@@ -1645,8 +1653,7 @@ impl SceneBase {
         let release_same = section(&sf.release) == section(&base.release)
             && section(&sf.secondary_release) == section(&base.secondary_release);
         if !ground_same {
-            let sc = sf.resolve(&self.path)?;
-            return Ok((sf, sc));
+            return sf.resolve(&self.path);
         }
         sf.check_physics(&self.path)?;
         let mut sc = self.scene.clone();
@@ -1663,7 +1670,7 @@ impl SceneBase {
         sc.snow = sf.snow.clone();
         sc.erosion = sf.erosion.clone();
         sc.deposition = sf.deposition.clone();
-        Ok((sf, sc))
+        Ok(sc)
     }
 }
 

@@ -35,8 +35,10 @@ impl Calibration {
         }
         let (site, scene_file, scene) = load_site(path, &mut file)?;
         check_optimiser(path, &file)?;
-        let params = check_parameters(path, &file, &site.scene_path, &scene)?;
-        let obs = observed(&site, &scene);
+        // The scene read once: every check of a parameter and every evaluation is a variant.
+        let base = config::SceneBase::new(&site.scene_path, scene_file, scene, Vec::new())?;
+        let params = check_parameters(path, &file, &base)?;
+        let obs = observed(&site, &base.scene);
         if !has_optimiser && file.bayes.is_some() {
             drop_unobserved_terms(&mut file.objective, &obs);
         }
@@ -53,7 +55,6 @@ impl Calibration {
         };
         soft.validate()
             .map_err(|e| invalid(path, format!("`soft`: {e}")))?;
-        let base = config::SceneBase::new(&site.scene_path, scene_file, scene, Vec::new())?;
         let inputs = site_inputs(&site, &base)?;
         let cal = Self {
             path: path.to_path_buf(),
@@ -251,8 +252,7 @@ fn check_optimiser(path: &Path, file: &CalibFile) -> Result<(), CalibError> {
 fn check_parameters(
     path: &Path,
     file: &CalibFile,
-    scene_path: &Path,
-    scene: &Scene,
+    base: &config::SceneBase,
 ) -> Result<Vec<Parameter>, CalibError> {
     let mut params: Vec<Parameter> = Vec::with_capacity(file.parameter.len());
     for (k, p) in file.parameter.iter().enumerate() {
@@ -270,7 +270,7 @@ fn check_parameters(
             return Err(invalid(path, format!("{key} is given twice")));
         }
         let start = check_bounds(path, &key, p)?;
-        check_in_scene(path, &key, p, scene_path, scene)?;
+        check_in_scene(path, &key, p, base)?;
         let prior = Prior::new(p.prior, p.min, p.max)
             .map_err(|e| invalid(path, format!("{key}: `prior`: {e}")))?;
         params.push(Parameter {
@@ -323,12 +323,11 @@ fn check_in_scene(
     path: &Path,
     key: &str,
     p: &ParameterCfg,
-    scene_path: &Path,
-    scene: &Scene,
+    base: &config::SceneBase,
 ) -> Result<(), CalibError> {
     for (which, v) in [("min", p.min), ("max", p.max)] {
         let ov = [(p.name.clone(), toml::Value::Float(v))];
-        let sf = config::read_scene_file(scene_path, &ov).map_err(|e| {
+        let sf = config::read_scene_file(&base.path, &ov).map_err(|e| {
             invalid(
                 path,
                 format!(
@@ -336,7 +335,7 @@ fn check_in_scene(
                 ),
             )
         })?;
-        let sc = sf.resolve(scene_path).map_err(|e| {
+        let sc = base.resolve_variant(&sf).map_err(|e| {
             invalid(
                 path,
                 format!(
@@ -344,7 +343,7 @@ fn check_in_scene(
                 ),
             )
         })?;
-        if !sc.dem.geom.same_grid(&scene.dem.geom) {
+        if !sc.dem.geom.same_grid(&base.scene.dem.geom) {
             return Err(invalid(
                 path,
                 format!(

@@ -515,7 +515,7 @@ fn check_inputs(
             return Err(FileError::invalid(path, format!("{what} is given twice")).into());
         }
         let median = inp.dist.quantile(0.5);
-        check_param(path, &what, &base.path, &base.scene, &inp.name, median)?;
+        check_param(path, &what, base, &inp.name, median)?;
         names.push(inp.name.clone());
     }
     Ok(names)
@@ -543,7 +543,7 @@ fn load_posterior(
             )
             .into());
         }
-        check_param(path, &what, &base.path, &base.scene, n, post.rows[0][c])?;
+        check_param(path, &what, base, n, post.rows[0][c])?;
         names.push(n.clone());
     }
     Ok(post)
@@ -810,13 +810,12 @@ pub fn shard_range(m: usize, k: usize, n: usize) -> std::ops::Range<usize> {
 fn check_param(
     path: &Path,
     what: &str,
-    scene_path: &Path,
-    scene: &Scene,
+    base: &SceneBase,
     name: &str,
     value: f64,
 ) -> Result<(), HazardError> {
     let ov = [(name.to_string(), toml::Value::Float(value))];
-    let sf = config::read_scene_file(scene_path, &ov).map_err(|e| {
+    let sf = config::read_scene_file(&base.path, &ov).map_err(|e| {
         FileError::invalid(
             path,
             format!(
@@ -824,13 +823,13 @@ fn check_param(
             ),
         )
     })?;
-    let sc = sf.resolve(scene_path).map_err(|e: ConfigError| {
+    let sc = base.resolve_variant(&sf).map_err(|e: ConfigError| {
         FileError::invalid(
             path,
             format!("{what}: the scene rejects its median value {value}: {e}"),
         )
     })?;
-    if !sc.dem.geom.same_grid(&scene.dem.geom) {
+    if !sc.dem.geom.same_grid(&base.scene.dem.geom) {
         return Err(FileError::invalid(
             path,
             format!("{what} changes the scene's grid; terrain grids cannot vary in an ensemble"),
