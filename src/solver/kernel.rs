@@ -93,14 +93,50 @@ pub struct View<'a> {
 }
 
 impl View<'_> {
+    /// # Safety
+    /// `c < self.hw.len()`.
     #[inline(always)]
-    fn depth(&self, c: usize) -> f64 {
-        self.hw[c]
+    unsafe fn depth(&self, c: usize) -> f64 {
+        // SAFETY: the caller's contract.
+        unsafe { at(self.hw, c) }
     }
+    /// # Safety
+    /// `c` is below the lengths of `un` and `ut`.
     #[inline(always)]
-    fn vel(&self, c: usize) -> (f64, f64) {
-        (self.un[c], self.ut[c])
+    unsafe fn vel(&self, c: usize) -> (f64, f64) {
+        // SAFETY: the caller's contract.
+        unsafe { (at(self.un, c), at(self.ut, c)) }
     }
+}
+
+/// `s[i]` without the bounds check: the face kernel reads some twenty arrays per face, and
+/// checking each index cost 8 % of the solver's instructions on avaKot. Its callers'
+/// indices are checked once per row instead (`faces_row`) or once per face (`face_flux`).
+///
+/// # Safety
+/// `i < s.len()`.
+#[inline(always)]
+unsafe fn at<T: Copy>(s: &[T], i: usize) -> T {
+    debug_assert!(i < s.len());
+    // SAFETY: the caller's contract.
+    unsafe { *s.get_unchecked(i) }
+}
+
+/// The cells and the faces that every array the face kernel of order `SECOND` reads holds:
+/// what it may read unchecked.
+fn lengths<const SECOND: bool>(v: &View, d: &Dir, sl: &Slopes) -> (usize, usize) {
+    let f = d.faces;
+    let first = [v.hw, v.un, v.ut, v.bed, d.kcell, sl.e].map(<[f64]>::len);
+    let second = if SECOND {
+        [sl.h, sl.u, sl.t].map(<[f64]>::len)
+    } else {
+        [usize::MAX; 3]
+    };
+    let cells = first
+        .into_iter()
+        .chain(second)
+        .fold(v.still.len(), usize::min);
+    (cells, f.kind.len().min(f.k.len()).min(f.stretch.len()))
 }
 
 /// Primitive variables of one row: flowing depth (0 below the per-cell threshold) and velocity.
@@ -202,12 +238,18 @@ impl Slopes<'_> {
     }
 
     /// `get` with the order known at compile time (`SECOND` must equal `second_order`).
+    ///
+    /// # Safety
+    /// `c < self.e.len()`, and below the lengths of `h`, `u` and `t` when `SECOND`.
     #[inline(always)]
-    fn get_o<const SECOND: bool>(&self, c: usize) -> (f64, f64, f64, f64) {
-        if SECOND {
-            (self.h[c], self.e[c], self.u[c], self.t[c])
-        } else {
-            (0.0, self.e[c], 0.0, 0.0)
+    unsafe fn get_o<const SECOND: bool>(&self, c: usize) -> (f64, f64, f64, f64) {
+        // SAFETY: the caller's contract.
+        unsafe {
+            if SECOND {
+                (at(self.h, c), at(self.e, c), at(self.u, c), at(self.t, c))
+            } else {
+                (0.0, at(self.e, c), 0.0, 0.0)
+            }
         }
     }
 }
@@ -327,15 +369,17 @@ fn slopes_row_o<const SECOND: bool>(
 #[inline(always)]
 pub fn face_flux(v: &View, d: &Dir, sl: &Slopes, f: usize, a: usize, b: usize) -> (Flux, f64) {
     if sl.second_order {
-        face_flux_o::<true>(v, d, sl, f, a, b)
+        face_flux_checked::<true>(v, d, sl, f, a, b)
     } else {
-        face_flux_o::<false>(v, d, sl, f, a, b)
+        face_flux_checked::<false>(v, d, sl, f, a, b)
     }
 }
 
-/// `face_flux` with the order known at compile time (`SECOND == sl.second_order`).
-#[inline(always)]
-fn face_flux_o<const SECOND: bool>(
+/// `face_flux_o` after checking its contract: panics where an index is out of bounds, as
+/// indexing would (`a` and `b` only where the face's kind reads them). Out of line: in the
+/// face passes only the faces at the grid's edges come here.
+#[inline(never)]
+fn face_flux_checked<const SECOND: bool>(
     v: &View,
     d: &Dir,
     sl: &Slopes,
@@ -344,22 +388,25 @@ fn face_flux_o<const SECOND: bool>(
     b: usize,
 ) -> (Flux, f64) {
     let kind = d.faces.kind[f];
-    match kind {
-        // Two dry cells exchange nothing, whatever their neighbours (the limited slopes vanish).
-        INTERIOR if v.hw[a] == 0.0 && v.hw[b] == 0.0 => (Flux::default(), 0.0),
-        INTERIOR => interior_flux::<SECOND>(v, d, sl, f, a, b),
-        LEFT_INSIDE | RIGHT_INSIDE => boundary_flux::<SECOND>(v, d, sl, kind, a, b),
-        _ => {
-            debug_assert_eq!(kind, OUTSIDE);
-            (Flux::default(), 0.0)
-        }
-    }
+    let reads_a = matches!(kind, INTERIOR | LEFT_INSIDE);
+    let reads_b = matches!(kind, INTERIOR | RIGHT_INSIDE);
+    let (cells, faces) = lengths::<SECOND>(v, d, sl);
+    assert!(
+        f < faces && (!reads_a || a < cells) && (!reads_b || b < cells),
+        "face kernel: face {f} between cells {a} and {b}, outside arrays of {cells} cells and {faces} faces"
+    );
+    // SAFETY: f, and the cells the kind reads, are below the lengths just checked.
+    unsafe { face_flux_o::<SECOND>(v, d, sl, f, a, b) }
 }
 
-/// Flux through the interior face `f` between cells `a` and `b`, not both dry: the
-/// hydrostatic reconstruction, HLL, and the static-face rule.
+/// `face_flux` with the order known at compile time (`SECOND == sl.second_order`).
+///
+/// # Safety
+/// `f` is below the lengths of the face arrays of `d`; `a` where the face's kind is `INTERIOR`
+/// or `LEFT_INSIDE`, and `b` where it is `INTERIOR` or `RIGHT_INSIDE`, are below the lengths of
+/// every cell array of `v`, `d` and `sl` that order `SECOND` reads (`lengths`).
 #[inline(always)]
-fn interior_flux<const SECOND: bool>(
+unsafe fn face_flux_o<const SECOND: bool>(
     v: &View,
     d: &Dir,
     sl: &Slopes,
@@ -367,15 +414,47 @@ fn interior_flux<const SECOND: bool>(
     a: usize,
     b: usize,
 ) -> (Flux, f64) {
-    let (sha, sea, sua, sta) = sl.get_o::<SECOND>(a);
-    let (shb, seb, sub, stb) = sl.get_o::<SECOND>(b);
-    let (hl, hr, hls, hrs) = hydrostatic(v, d, f, a, b, (sha, sea), (shb, seb));
-    let (ua, ta) = v.vel(a);
-    let (ub, tb) = v.vel(b);
+    // SAFETY: the caller's contract; `a` and `b` are read only for the kinds it covers.
+    unsafe {
+        let kind = at(&d.faces.kind, f);
+        match kind {
+            // Two dry cells exchange nothing, whatever their neighbours (the limited slopes
+            // vanish).
+            INTERIOR if v.depth(a) == 0.0 && v.depth(b) == 0.0 => (Flux::default(), 0.0),
+            INTERIOR => interior_flux::<SECOND>(v, d, sl, f, a, b),
+            LEFT_INSIDE | RIGHT_INSIDE => boundary_flux::<SECOND>(v, d, sl, kind, a, b),
+            _ => {
+                debug_assert_eq!(kind, OUTSIDE);
+                (Flux::default(), 0.0)
+            }
+        }
+    }
+}
+
+/// Flux through the interior face `f` between cells `a` and `b`, not both dry: the
+/// hydrostatic reconstruction, HLL, and the static-face rule.
+///
+/// # Safety
+/// As for `face_flux_o`, `a` and `b` included.
+#[inline(always)]
+unsafe fn interior_flux<const SECOND: bool>(
+    v: &View,
+    d: &Dir,
+    sl: &Slopes,
+    f: usize,
+    a: usize,
+    b: usize,
+) -> (Flux, f64) {
+    // SAFETY (of every unchecked read below): the caller's contract.
+    let (sha, sea, sua, sta) = unsafe { sl.get_o::<SECOND>(a) };
+    let (shb, seb, sub, stb) = unsafe { sl.get_o::<SECOND>(b) };
+    let (hl, hr, hls, hrs) = unsafe { hydrostatic(v, d, f, a, b, (sha, sea), (shb, seb)) };
+    let ((ua, ta), (ub, tb)) = unsafe { (v.vel(a), v.vel(b)) };
     let (ul, tl) = (ua + 0.5 * sua, ta + 0.5 * sta);
     let (ur, tr) = (ub - 0.5 * sub, tb - 0.5 * stb);
-    let k = d.faces.k[f];
+    let k = unsafe { at(&d.faces.k, f) };
     let (fm, fq, s) = hll(hls, ul, hrs, ur, k);
+    let (ka, kb) = unsafe { (at(d.kcell, a), at(d.kcell, b)) };
     // Material at rest on both sides stays put unless the free-surface slope across the
     // face, k|Δη̃|/Δx (the force per unit mass pushing it), exceeds the yield of the
     // friction law at rest, g cosθ μ_rest/√(1+s²) = √(g k) μ_rest. Such a face carries
@@ -384,14 +463,16 @@ fn interior_flux<const SECOND: bool>(
     // friction decides whether it moves. Otherwise HLL's numerical diffusion at zero
     // velocity, and the averaged pressure it applies to the thin edge cells of a pile,
     // would spread a pile that friction holds.
-    if v.still[a] && v.still[b] {
-        let jump = v.depth(b) - v.depth(a) + (v.bed[b] - v.bed[a]) * d.faces.stretch[f];
+    if unsafe { at(v.still, a) && at(v.still, b) } {
+        let jump = unsafe {
+            v.depth(b) - v.depth(a) + (at(v.bed, b) - at(v.bed, a)) * at(&d.faces.stretch, f)
+        };
         if k.sqrt() * jump.abs() <= v.static_limit {
             return (
                 Flux {
                     m: 0.0,
-                    ml: 0.5 * d.kcell[a] * hl * hl,
-                    mr: 0.5 * d.kcell[b] * hr * hr,
+                    ml: 0.5 * ka * hl * hl,
+                    mr: 0.5 * kb * hr * hr,
                     t: 0.0,
                 },
                 s,
@@ -402,8 +483,8 @@ fn interior_flux<const SECOND: bool>(
     (
         Flux {
             m: fm,
-            ml: fq + 0.5 * (d.kcell[a] * hl * hl - k * hls * hls),
-            mr: fq + 0.5 * (d.kcell[b] * hr * hr - k * hrs * hrs),
+            ml: fq + 0.5 * (ka * hl * hl - k * hls * hls),
+            mr: fq + 0.5 * (kb * hr * hr - k * hrs * hrs),
             t: ft,
         },
         s,
@@ -413,8 +494,11 @@ fn interior_flux<const SECOND: bool>(
 /// The hydrostatic reconstruction at interior face `f` between cells `a` and `b`, from their
 /// limited slopes (σ_H, σ_η): the face depths (H_l, H_r) of the limited H, and the depths
 /// (H_l*, H_r*) cut at the higher of the two face beds, 0 ≤ H* ≤ H.
+///
+/// # Safety
+/// As for `face_flux_o`, `a` and `b` included.
 #[inline(always)]
-fn hydrostatic(
+unsafe fn hydrostatic(
     v: &View,
     d: &Dir,
     f: usize,
@@ -423,24 +507,18 @@ fn hydrostatic(
     (sha, sea): (f64, f64),
     (shb, seb): (f64, f64),
 ) -> (f64, f64, f64, f64) {
-    let hl = v.depth(a) + 0.5 * sha;
-    let hr = v.depth(b) - 0.5 * shb;
+    // SAFETY (of every unchecked read below): the caller's contract.
+    let (ha, hb) = unsafe { (v.depth(a), v.depth(b)) };
+    let hl = ha + 0.5 * sha;
+    let hr = hb - 0.5 * shb;
     // Bed on each side, relative to a's centre, in stretched units. A dry cell shows its
     // own centre bed: its limited free-surface slope would put its face bed level with
     // the midpoint surface of a wet neighbour above it, and dam a thin layer in place
     // on a slope (no mass flux, the layer kept moving against a wall). A lake shore is
     // still held: the wet cell's own surface slope is zero there.
-    let zl = if v.hw[a] > 0.0 {
-        0.5 * (sea - sha)
-    } else {
-        0.0
-    };
-    let zr = (v.bed[b] - v.bed[a]) * d.faces.stretch[f]
-        - if v.hw[b] > 0.0 {
-            0.5 * (seb - shb)
-        } else {
-            0.0
-        };
+    let zl = if ha > 0.0 { 0.5 * (sea - sha) } else { 0.0 };
+    let zr = unsafe { (at(v.bed, b) - at(v.bed, a)) * at(&d.faces.stretch, f) }
+        - if hb > 0.0 { 0.5 * (seb - shb) } else { 0.0 };
     let zs = zl.max(zr);
     let hls = (hl + zl - zs).max(0.0);
     let hrs = (hr + zr - zs).max(0.0);
@@ -449,8 +527,11 @@ fn hydrostatic(
 
 /// Flux through a DEM-edge or NODATA face of `kind` (`LEFT_INSIDE`: `a` is inside, or
 /// `RIGHT_INSIDE`: `b` is inside).
+///
+/// # Safety
+/// As for `face_flux_o`.
 #[inline(always)]
-fn boundary_flux<const SECOND: bool>(
+unsafe fn boundary_flux<const SECOND: bool>(
     v: &View,
     d: &Dir,
     sl: &Slopes,
@@ -465,16 +546,19 @@ fn boundary_flux<const SECOND: bool>(
     } else {
         (b, -1.0)
     };
-    if v.hw[c] == 0.0 {
+    // SAFETY (of every unchecked read below): the caller's contract; `c` is `a` only for a
+    // LEFT_INSIDE face.
+    let hc = unsafe { v.depth(c) };
+    if hc == 0.0 {
         // A dry inside cell: hll of two dry states.
         return (Flux::default(), 0.0);
     }
-    let (sh, _, su, _) = sl.get_o::<SECOND>(c);
-    let hs = v.depth(c) + out_sign * 0.5 * sh;
-    let (u, t) = v.vel(c);
+    let (sh, _, su, _) = unsafe { sl.get_o::<SECOND>(c) };
+    let hs = hc + out_sign * 0.5 * sh;
+    let (u, t) = unsafe { v.vel(c) };
     let us = u + out_sign * 0.5 * su;
     let ug = if us * out_sign > 0.0 { us } else { -us };
-    let k = d.kcell[c];
+    let k = unsafe { at(d.kcell, c) };
     let (fm, fq, s) = if kind == LEFT_INSIDE {
         hll(hs, us, hs, ug, k)
     } else {
@@ -561,14 +645,44 @@ fn faces_row_o<const SECOND: bool>(
     };
     let mut smax: f64 = 0.0;
     let mut outflow = 0.0;
-    for i in faces {
-        let f = frow0 + i;
-        let b = j * nx + i;
-        let a = b.wrapping_sub(d.cstride);
-        let (fl, s) = face_flux_o::<SECOND>(v, &d, sl, f, a, b);
-        outflow += boundary_outflow(d.faces.kind[f], fl.m);
+    // Checked once for the row: the faces, and the faces whose cells behind (b − stride) and
+    // ahead (b) are both in every array. Only faces at the grid's edges (a prefix and a
+    // suffix of the row) can lack one of them; those go through the checked `face_flux`.
+    let (cells, nfaces) = lengths::<SECOND>(v, &d, sl);
+    assert!(
+        frow0 + faces.end <= nfaces,
+        "face kernel: {nfaces} faces, shorter than the {} it reads",
+        frow0 + faces.end
+    );
+    let out = &mut out[..faces.end];
+    let inner = d
+        .cstride
+        .saturating_sub(j * nx)
+        .clamp(faces.start, faces.end);
+    let outer = cells.saturating_sub(j * nx).clamp(inner, faces.end);
+    let mut put = |i: usize, (fl, s): (Flux, f64)| {
+        // SAFETY: f < frow0 + faces.end, checked above.
+        outflow += boundary_outflow(unsafe { at(&d.faces.kind, frow0 + i) }, fl.m);
         out[i] = fl;
         smax = smax.max(s);
+    };
+    let edge = |i: usize| {
+        let b = j * nx + i;
+        face_flux_checked::<SECOND>(v, &d, sl, frow0 + i, b.wrapping_sub(d.cstride), b)
+    };
+    for i in faces.start..inner {
+        put(i, edge(i));
+    }
+    for i in inner..outer {
+        let b = j * nx + i;
+        // SAFETY: frow0 + i < frow0 + faces.end ≤ the faces' lengths, and the stride ≤ b <
+        // `cells` for i in inner..outer: both cells are in every array.
+        put(i, unsafe {
+            face_flux_o::<SECOND>(v, &d, sl, frow0 + i, b - d.cstride, b)
+        });
+    }
+    for i in outer..faces.end {
+        put(i, edge(i));
     }
     (smax, outflow)
 }
@@ -650,6 +764,109 @@ mod tests {
         face_flux(&v, &x_dir(&m), &sl, 1, 0, 1).0
     }
 
+    /// The face pass, which checks its arrays once per row and reads them unchecked between
+    /// the grid's edges, gives every face of every row bit for bit what the checked
+    /// `face_flux` gives it: x and y faces, both orders, edge faces included.
+    #[test]
+    fn faces_row_is_face_flux_on_every_face() {
+        let (nx, ny) = (7, 5);
+        let m = metric(nx, ny, 2.0, |i, j| 0.3 * (i * i) as f64 + 0.5 * j as f64);
+        let n = nx * ny;
+        let wave = |k: usize, a: f64| (0..n).map(|c| (a * (c * k % 11) as f64).sin()).collect();
+        let hw: Vec<f64> = (0..n)
+            .map(|c| {
+                if c % 4 == 0 {
+                    0.0
+                } else {
+                    1.0 + (c % 3) as f64
+                }
+            })
+            .collect();
+        let (un, ut): (Vec<f64>, Vec<f64>) = (wave(3, 1.7), wave(5, 0.9));
+        let (sh, se, su, st): (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) =
+            (wave(2, 0.1), wave(7, 0.2), wave(4, 0.3), wave(6, 0.05));
+        let bed: Vec<f64> = (0..n).map(|c| (c % nx) as f64).collect();
+        let still: Vec<bool> = (0..n).map(|c| c % 5 == 0).collect();
+        for second_order in [false, true] {
+            let v = View {
+                hw: &hw,
+                un: &un,
+                ut: &ut,
+                bed: &bed,
+                second_order,
+                static_limit: 0.5,
+                still: &still,
+            };
+            let sl = Slopes {
+                h: &sh,
+                e: &se,
+                u: &su,
+                t: &st,
+                second_order,
+            };
+            for (axis, rows, width) in [(Axis::X, ny, nx + 1), (Axis::Y, ny + 1, nx)] {
+                let d = match axis {
+                    Axis::X => x_dir(&m),
+                    Axis::Y => Dir {
+                        faces: &m.fy,
+                        cstride: nx,
+                        fstride: nx,
+                        kcell: &m.ky,
+                    },
+                };
+                for j in 0..rows {
+                    let mut out = vec![Flux::default(); width];
+                    faces_row(&m, &v, &sl, axis, j, 0..width, &mut out);
+                    for (i, got) in out.iter().enumerate() {
+                        let (f, b) = match axis {
+                            Axis::X => (j * (nx + 1) + i, j * nx + i),
+                            Axis::Y => (j * nx + i, j * nx + i),
+                        };
+                        let want = face_flux(&v, &d, &sl, f, b.wrapping_sub(d.cstride), b).0;
+                        assert_eq!(
+                            (got.m, got.ml, got.mr, got.t),
+                            (want.m, want.ml, want.mr, want.t),
+                            "{axis:?} face row {j}, face {i}, second order {second_order}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The face kernel reads its arrays unchecked after one check per row: a view shorter
+    /// than the rows asked for is refused (a panic, as indexing would), never read past.
+    #[test]
+    #[should_panic(
+        expected = "face kernel: face 13 between cells 10 and 11, outside arrays of 11 cells"
+    )]
+    fn faces_row_refuses_arrays_shorter_than_its_rows() {
+        let (nx, ny) = (4, 3);
+        let m = metric(nx, ny, 1.0, |i, j| (i + j) as f64);
+        let short = vec![1.0; nx * ny - 1];
+        let still = vec![false; nx * ny];
+        let full = vec![0.0; nx * ny];
+        let v = View {
+            hw: &short,
+            un: &full,
+            ut: &full,
+            bed: &full,
+            second_order: true,
+            static_limit: 0.0,
+            still: &still,
+        };
+        let sl = Slopes {
+            h: &full,
+            e: &full,
+            u: &full,
+            t: &full,
+            second_order: true,
+        };
+        let mut out = vec![Flux::default(); nx + 1];
+        // Face 3 of the last row lies between cells 10 and 11, and `hw` lacks cell 11.
+        faces_row(&m, &v, &sl, Axis::X, ny - 1, 0..nx + 1, &mut out);
+    }
+
     #[test]
     fn static_face_below_the_yield_carries_no_mass() {
         let held = two_columns(0.5, true);
@@ -723,12 +940,22 @@ mod tests {
             })
             .fold(0.0f64, f64::max);
         let tol = 8.0 * EPS * (3.0 + 2.0 * dzt);
+        let sl0 = Slopes {
+            h: &sh,
+            e: &se,
+            u: &su,
+            t: &st,
+            second_order: true,
+        };
         let mut faces = 0;
         for j in 0..ny {
             for i in 1..nx {
                 let (f, a, b) = (j * (nx + 1) + i, j * nx + i - 1, j * nx + i);
+                let (cells, nfaces) = lengths::<true>(&v, &d, &sl0);
+                assert!(b < cells && f < nfaces);
+                // SAFETY: a < b < cells and f < nfaces, just checked.
                 let (hl, hr, hls, hrs) =
-                    hydrostatic(&v, &d, f, a, b, (sh[a], se[a]), (sh[b], se[b]));
+                    unsafe { hydrostatic(&v, &d, f, a, b, (sh[a], se[a]), (sh[b], se[b])) };
                 assert!(
                     hl >= 0.0 && hr >= 0.0,
                     "face {f}: limited depths {hl}, {hr}"
