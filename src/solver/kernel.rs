@@ -648,6 +648,9 @@ fn faces_row_o<const SECOND: bool>(
     // Checked once for the row: the faces, and the faces whose cells behind (b − stride) and
     // ahead (b) are both in every array. Only faces at the grid's edges (a prefix and a
     // suffix of the row) can lack one of them; those go through the checked `face_flux`.
+    if faces.is_empty() {
+        return (smax, outflow);
+    }
     let (cells, nfaces) = lengths::<SECOND>(v, &d, sl);
     assert!(
         frow0 + faces.end <= nfaces,
