@@ -7,7 +7,8 @@
 //! (c) Work proportional to the flow: the same pile sliding down a 30° plane on a grid and on
 //!     a grid of ten times its area (the flow covers the same cells, the steps are the same);
 //!     the time per step of the larger grid as a multiple of the smaller's is printed first
-//!     (best of 3), then both run as criterion benchmarks.
+//!     (best of 3), for the loop alone (the run less a run of one step: the set-up over the
+//!     whole grid) and for the whole run, then both run as criterion benchmarks.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -69,7 +70,7 @@ fn wet_grid(c: &mut Criterion) {
 
 /// A 200 m × 200 m pile, 3 m thick, near the top of a 30° plane of `n`² cells of 5 m, Voellmy,
 /// second order, 20 s: the flow covers a few thousand cells whatever the grid's size.
-fn pile_on_plane(n: usize) -> Scene {
+fn pile_on_plane(n: usize, t_end_s: f64) -> Scene {
     let geom = GridGeom::new(n, n, 0.0, 0.0, CELL_M);
     let slope = 30f64.to_radians().tan();
     let mut dem = Raster::filled(geom.clone(), 0.0);
@@ -88,7 +89,7 @@ fn pile_on_plane(n: usize) -> Scene {
         mu: 0.155,
         xi: 1000.0,
     };
-    scene_on(dem, release, voellmy, Order::Second, 20.0)
+    scene_on(dem, release, voellmy, Order::Second, t_end_s)
 }
 
 fn grid_size(c: &mut Criterion) {
@@ -96,36 +97,54 @@ fn grid_size(c: &mut Criterion) {
     let sizes = [200usize, 632];
     let opts = RunOptions::default();
     let p = pool(1);
-    let per_step: Vec<(usize, u64, f64)> = sizes
+    // Best of 3 wall times (s) of a run of `sc`, and its steps.
+    let best = |sc: &Scene| {
+        (0..3)
+            .map(|_| {
+                let t0 = std::time::Instant::now();
+                let o = p.install(|| run(sc, &opts, &mut ()).expect("run"));
+                (o.steps, t0.elapsed().as_secs_f64())
+            })
+            .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a })
+    };
+    // Per size: the steps, the whole run's time per step, and the set-up (a run of one step:
+    // arrays and metric over the whole grid, the outcome's rasters) and the loop's time per
+    // step without it.
+    let per_step: Vec<(usize, usize, f64, f64, f64)> = sizes
         .iter()
         .map(|&n| {
-            let sc = pile_on_plane(n);
-            let best = (0..3)
-                .map(|_| {
-                    let t0 = std::time::Instant::now();
-                    let o = p.install(|| run(&sc, &opts, &mut ()).expect("run"));
-                    (o.steps as u64, t0.elapsed().as_secs_f64() / o.steps as f64)
-                })
-                .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
-            (n, best.0, best.1)
+            let (steps, whole) = best(&pile_on_plane(n, 20.0));
+            let (one, setup) = best(&pile_on_plane(n, 1e-3));
+            assert_eq!(one, 1, "a run to 1 ms is one step");
+            let looped = (whole - setup) / (steps - 1) as f64;
+            (n, steps, whole / steps as f64, setup, looped)
         })
         .collect();
     println!("grid size (same pile on a 30° plane, Voellmy, second order, 1 thread, best of 3):");
-    for (n, steps, t) in &per_step {
-        println!("  {n}² cells: {steps} steps, {:.3} ms per step", t * 1e3);
+    for (n, steps, whole, setup, looped) in &per_step {
+        println!(
+            "  {n}² cells: {steps} steps, {:.3} ms per step for the whole run, set-up {:.1} ms, \
+             the loop {:.3} ms per step",
+            whole * 1e3,
+            setup * 1e3,
+            looped * 1e3
+        );
     }
+    let (a, b) = (&per_step[0], &per_step[1]);
     println!(
-        "  {}² / {}² ({:.1}× the area): {:.2}× the time per step",
-        sizes[1],
-        sizes[0],
-        (sizes[1] * sizes[1]) as f64 / (sizes[0] * sizes[0]) as f64,
-        per_step[1].2 / per_step[0].2
+        "  {}² / {}² ({:.1}× the area): {:.2}× the time per step in the loop, {:.2}× for the \
+         whole run",
+        b.0,
+        a.0,
+        (b.0 * b.0) as f64 / (a.0 * a.0) as f64,
+        b.4 / a.4,
+        b.2 / a.2
     );
     let mut g = c.benchmark_group("grid_size");
     g.sample_size(10);
-    for (n, steps, _) in per_step {
-        let sc = pile_on_plane(n);
-        g.throughput(Throughput::Elements(steps));
+    for (n, steps, ..) in per_step {
+        let sc = pile_on_plane(n, 20.0);
+        g.throughput(Throughput::Elements(steps as u64));
         g.bench_function(BenchmarkId::new("pile", format!("{n}x{n}")), |b| {
             b.iter(|| p.install(|| black_box(run(&sc, &opts, &mut ()).expect("run"))));
         });

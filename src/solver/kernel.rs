@@ -254,11 +254,28 @@ impl Slopes<'_> {
     }
 }
 
-/// Branch-free minmod (the same values as `minmod`).
+/// Minmod without branches: 0 where `a` and `b` differ in sign or one is zero, else the one of
+/// smaller magnitude.
 #[inline(always)]
 fn minmod_bf(a: f64, b: f64) -> f64 {
     let m = if a.abs() < b.abs() { a } else { b };
     if a * b <= 0.0 { 0.0 } else { m }
+}
+
+/// Whether every face kind of `kinds` is `INTERIOR`. Every other kind is non-zero, so that is
+/// whether their OR is zero, taken eight bytes at a time: a row of faces is about 20 long on
+/// avaKot, too short for the compiler's vector loop, and a byte at a time cost 1 % of a run.
+#[inline(always)]
+fn all_interior(kinds: &[u8]) -> bool {
+    const _: () = assert!(INTERIOR == 0 && LEFT_INSIDE != 0 && RIGHT_INSIDE != 0 && OUTSIDE != 0);
+    let word = |b: &[u8]| u64::from_ne_bytes(b.try_into().unwrap_or([u8::MAX; 8]));
+    let n = kinds.len();
+    if n < 8 {
+        return kinds.iter().fold(0, |a, k| a | k) == INTERIOR;
+    }
+    // The last word overlaps the chunks where n is not a multiple of 8.
+    let chunks = kinds.chunks_exact(8).fold(0, |a, c| a | word(c));
+    chunks | word(&kinds[n - 8..]) == 0
 }
 
 /// Slopes of cells `lo..hi` of one row: `frow0 + i` is the face behind cell i of the row, the
@@ -312,7 +329,7 @@ fn slopes_row_o<const SECOND: bool>(
     // Fast path: every face behind and ahead is interior, so the neighbours are c ∓ cs and the
     // loop runs over contiguous slices (no gathers, vectorisable); the same arithmetic.
     let n = hi - lo;
-    let interior = |f0: usize| kind[f0..f0 + n].iter().all(|k| *k == INTERIOR);
+    let interior = |f0: usize| all_interior(&kind[f0..f0 + n]);
     if interior(frow0 + lo) && interior(frow0 + fs + lo) {
         let c0 = crow0 + lo;
         let (f0, f1) = (frow0 + lo, frow0 + fs + lo);
@@ -320,23 +337,29 @@ fn slopes_row_o<const SECOND: bool>(
         let (bl, bc, br) = (&bed[c0 - cs..][..n], &bed[c0..][..n], &bed[c0 + cs..][..n]);
         let (sl, sr) = (&stretch[f0..][..n], &stretch[f1..][..n]);
         let oe = &mut oe[lo..hi];
-        for k in 0..n {
-            let dhl = hc[k] - hl[k];
-            let dhr = hr[k] - hc[k];
-            let del = dhl + (bc[k] - bl[k]) * sl[k];
-            let der = dhr + (br[k] - bc[k]) * sr[k];
-            oe[k] = minmod_bf(del, der);
-        }
         if SECOND {
-            let oh = &mut oh[lo..hi];
+            // One loop for the four slopes: each input is loaded once, and a row (about 20
+            // cells on avaKot) pays one loop's set-up, not four.
+            let (ul, uc, ur) = (&un[c0 - cs..][..n], &un[c0..][..n], &un[c0 + cs..][..n]);
+            let (tl, tc, tr) = (&ut[c0 - cs..][..n], &ut[c0..][..n], &ut[c0 + cs..][..n]);
+            let (oh, ou, ot) = (&mut oh[lo..hi], &mut ou[lo..hi], &mut ot[lo..hi]);
             for k in 0..n {
-                oh[k] = minmod_bf(hc[k] - hl[k], hr[k] - hc[k]);
+                let dhl = hc[k] - hl[k];
+                let dhr = hr[k] - hc[k];
+                let del = dhl + (bc[k] - bl[k]) * sl[k];
+                let der = dhr + (br[k] - bc[k]) * sr[k];
+                oe[k] = minmod_bf(del, der);
+                oh[k] = minmod_bf(dhl, dhr);
+                ou[k] = minmod_bf(uc[k] - ul[k], ur[k] - uc[k]);
+                ot[k] = minmod_bf(tc[k] - tl[k], tr[k] - tc[k]);
             }
-            for (src, o) in [(un, &mut ou[lo..hi]), (ut, &mut ot[lo..hi])] {
-                let (ul, uc, ur) = (&src[c0 - cs..][..n], &src[c0..][..n], &src[c0 + cs..][..n]);
-                for k in 0..n {
-                    o[k] = minmod_bf(uc[k] - ul[k], ur[k] - uc[k]);
-                }
+        } else {
+            for k in 0..n {
+                let dhl = hc[k] - hl[k];
+                let dhr = hr[k] - hc[k];
+                let del = dhl + (bc[k] - bl[k]) * sl[k];
+                let der = dhr + (br[k] - bc[k]) * sr[k];
+                oe[k] = minmod_bf(del, der);
             }
         }
         return;
@@ -718,6 +741,15 @@ mod tests {
         }
     }
 
+    fn y_dir(m: &Metric) -> Dir<'_> {
+        Dir {
+            faces: &m.fy,
+            cstride: m.nx,
+            fstride: m.nx,
+            kcell: &m.ky,
+        }
+    }
+
     #[test]
     fn hll_of_equal_states_is_the_physical_flux() {
         for k in [G, 4.2] {
@@ -881,6 +913,128 @@ mod tests {
         // from the higher column (b) to the lower (a).
         assert!(two_columns(0.5, false).m < 0.0);
         assert!(two_columns(1.5, true).m < 0.0);
+    }
+
+    #[test]
+    fn all_interior_is_every_kind_interior() {
+        // Every length up to five words, all interior, and each other kind at each position.
+        for n in 0..=40 {
+            let mut kinds = vec![INTERIOR; n];
+            assert!(all_interior(&kinds), "{n} interior faces");
+            for p in 0..n {
+                for other in [LEFT_INSIDE, RIGHT_INSIDE, OUTSIDE] {
+                    kinds[p] = other;
+                    assert!(!all_interior(&kinds), "kind {other} at {p} of {n}");
+                }
+                kinds[p] = INTERIOR;
+            }
+        }
+    }
+
+    #[test]
+    fn slopes_rows_are_the_minmod_of_each_cell_in_both_orders() {
+        // A rough layer with dry cells on a bed with a NODATA cell, every row of both
+        // directions: rows between the grid's edges take the contiguous path, the others the
+        // per-cell one; both must give, bit for bit, the definition: minmod of the one-sided
+        // differences, a missing neighbour replaced by the cell itself.
+        let minmod = |a: f64, b: f64| {
+            if a * b <= 0.0 {
+                0.0
+            } else if a.abs() < b.abs() {
+                a
+            } else {
+                b
+            }
+        };
+        let (nx, ny, dx) = (13, 9, 2.0);
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let z: Vec<f64> = (0..nx * ny).map(|_| 3.0 * next()).collect();
+        let hole = 4 * nx + 6;
+        let m = metric(nx, ny, dx, |i, j| {
+            if j * nx + i == hole {
+                f64::NAN
+            } else {
+                z[j * nx + i]
+            }
+        });
+        let n = nx * ny;
+        let hw: Vec<f64> = (0..n)
+            .map(|c| {
+                let r = next();
+                if r < 0.3 || c == hole { 0.0 } else { 2.0 * r }
+            })
+            .collect();
+        let un: Vec<f64> = (0..n).map(|_| 4.0 * next() - 2.0).collect();
+        let ut: Vec<f64> = (0..n).map(|_| 4.0 * next() - 2.0).collect();
+        let still = vec![false; n];
+        for second in [false, true] {
+            let v = View {
+                hw: &hw,
+                un: &un,
+                ut: &ut,
+                bed: &z,
+                second_order: second,
+                static_limit: 0.0,
+                still: &still,
+            };
+            for (d, frow) in [(x_dir(&m), nx + 1), (y_dir(&m), nx)] {
+                let mut out = [vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+                // The edge cells apart, so that the rows between take the contiguous path
+                // where no face of theirs touches the grid's edge or the NODATA cell.
+                for j in 0..ny {
+                    for (lo, hi) in [(0, 1), (1, nx - 1), (nx - 1, nx)] {
+                        let r = j * nx..(j + 1) * nx;
+                        let [oh, oe, ou, ot] = &mut out;
+                        slopes_row(
+                            &v,
+                            &d,
+                            r.start,
+                            j * frow,
+                            lo,
+                            hi,
+                            &mut oh[r.clone()],
+                            &mut oe[r.clone()],
+                            &mut ou[r.clone()],
+                            &mut ot[r],
+                        );
+                    }
+                }
+                for j in 0..ny {
+                    for i in 0..nx {
+                        let c = j * nx + i;
+                        let (fl, fr) = (j * frow + i, j * frow + i + d.fstride);
+                        let k = &d.faces.kind;
+                        let l = if k[fl] == INTERIOR { c - d.cstride } else { c };
+                        let r = if k[fr] == INTERIOR { c + d.cstride } else { c };
+                        let st = &d.faces.stretch;
+                        let mm = |s: &[f64]| minmod(s[c] - s[l], s[r] - s[c]);
+                        let e = minmod(
+                            hw[c] - hw[l] + (z[c] - z[l]) * st[fl],
+                            hw[r] - hw[c] + (z[r] - z[c]) * st[fr],
+                        );
+                        let want = if second {
+                            [mm(&hw), e, mm(&un), mm(&ut)]
+                        } else {
+                            [0.0, e, 0.0, 0.0]
+                        };
+                        for (q, w) in want.iter().enumerate() {
+                            assert_eq!(
+                                out[q][c].to_bits(),
+                                w.to_bits(),
+                                "slope {q} of cell ({i}, {j}), stride {}, second order {second}",
+                                d.cstride
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]
