@@ -278,6 +278,17 @@ fn all_interior(kinds: &[u8]) -> bool {
     chunks | word(&kinds[n - 8..]) == 0
 }
 
+/// The one-sided differences of H of cell k of a stretch of cells (`h`: the stretch, behind,
+/// itself and ahead), and its limited free-surface slope σ_η (`b`: the beds, `s`: the stretches
+/// of the faces behind and ahead).
+#[inline(always)]
+fn eta_slope(h: [&[f64]; 3], b: [&[f64]; 3], s: [&[f64]; 2], k: usize) -> (f64, f64, f64) {
+    let (dhl, dhr) = (h[1][k] - h[0][k], h[2][k] - h[1][k]);
+    let del = dhl + (b[1][k] - b[0][k]) * s[0][k];
+    let der = dhr + (b[2][k] - b[1][k]) * s[1][k];
+    (dhl, dhr, minmod_bf(del, der))
+}
+
 /// Slopes of cells `lo..hi` of one row: `frow0 + i` is the face behind cell i of the row, the
 /// face ahead is `fstride` further. Outputs are the row's slices (index i): minmod of the two
 /// one-sided differences of H, η̃ = H + z̃, u_n and u_t, without branches: a missing neighbour is
@@ -337,6 +348,7 @@ fn slopes_row_o<const SECOND: bool>(
         let (bl, bc, br) = (&bed[c0 - cs..][..n], &bed[c0..][..n], &bed[c0 + cs..][..n]);
         let (sl, sr) = (&stretch[f0..][..n], &stretch[f1..][..n]);
         let oe = &mut oe[lo..hi];
+        let (h3, b3, s2) = ([hl, hc, hr], [bl, bc, br], [sl, sr]);
         if SECOND {
             // One loop for the four slopes: each input is loaded once, and a row (about 20
             // cells on avaKot) pays one loop's set-up, not four.
@@ -344,22 +356,15 @@ fn slopes_row_o<const SECOND: bool>(
             let (tl, tc, tr) = (&ut[c0 - cs..][..n], &ut[c0..][..n], &ut[c0 + cs..][..n]);
             let (oh, ou, ot) = (&mut oh[lo..hi], &mut ou[lo..hi], &mut ot[lo..hi]);
             for k in 0..n {
-                let dhl = hc[k] - hl[k];
-                let dhr = hr[k] - hc[k];
-                let del = dhl + (bc[k] - bl[k]) * sl[k];
-                let der = dhr + (br[k] - bc[k]) * sr[k];
-                oe[k] = minmod_bf(del, der);
+                let (dhl, dhr, e) = eta_slope(h3, b3, s2, k);
+                oe[k] = e;
                 oh[k] = minmod_bf(dhl, dhr);
                 ou[k] = minmod_bf(uc[k] - ul[k], ur[k] - uc[k]);
                 ot[k] = minmod_bf(tc[k] - tl[k], tr[k] - tc[k]);
             }
         } else {
             for k in 0..n {
-                let dhl = hc[k] - hl[k];
-                let dhr = hr[k] - hc[k];
-                let del = dhl + (bc[k] - bl[k]) * sl[k];
-                let der = dhr + (br[k] - bc[k]) * sr[k];
-                oe[k] = minmod_bf(del, der);
+                oe[k] = eta_slope(h3, b3, s2, k).2;
             }
         }
         return;
@@ -741,6 +746,16 @@ mod tests {
         }
     }
 
+    /// A fixed pseudo-random sequence in [0, 1) from `seed` (xorshift64).
+    fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     fn y_dir(m: &Metric) -> Dir<'_> {
         Dir {
             faces: &m.fy,
@@ -947,13 +962,7 @@ mod tests {
             }
         };
         let (nx, ny, dx) = (13, 9, 2.0);
-        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = uniform(0x9e37_79b9_7f4a_7c15);
         let z: Vec<f64> = (0..nx * ny).map(|_| 3.0 * next()).collect();
         let hole = 4 * nx + 6;
         let m = metric(nx, ny, dx, |i, j| {
@@ -1042,13 +1051,7 @@ mod tests {
         // A rough layer with dry cells on a rough bed, second order, from a fixed pseudo-random
         // sequence: minmod keeps H ± σ_H/2 ≥ 0, the cut at the higher face bed keeps H* in [0, H].
         let (nx, ny, dx) = (14, 9, 1.5);
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = uniform(0x2545_f491_4f6c_dd1d);
         let z: Vec<f64> = (0..nx * ny).map(|_| 2.0 * next()).collect();
         let m = metric(nx, ny, dx, |i, j| z[j * nx + i]);
         let hw: Vec<f64> = (0..nx * ny)
