@@ -206,3 +206,61 @@ fn two_avalanches_far_apart_run_as_each_alone() {
         .any(|(c, h)| *h > 0.0 && c % nx > 30);
     assert!(moved, "the avalanche ran down the plane");
 }
+
+/// A run given the DEM's metric computed once (`RunOptions::terrain`, as ensemble members and
+/// calibration evaluations are) must give the bits of a run that computes its own; a run whose
+/// bed moves (`numerics.live_metric` with erosion) changes its own copy and leaves the shared
+/// one as computed; and a run on another DEM must not use it.
+#[test]
+fn a_shared_terrain_gives_the_same_bits_and_only_on_its_own_dem() {
+    use granava::solver::Terrain;
+    use std::sync::Arc;
+    let with = |sc: &Scene, t: &Arc<Terrain>| {
+        let opts = RunOptions {
+            terrain: Some(t.clone()),
+            ..RunOptions::default()
+        };
+        run(sc, &opts, &mut ()).expect("run")
+    };
+    let voellmy = scene("avakot.toml", &[("numerics.t_end_s", 20.0)]);
+    let shared = Arc::new(Terrain::new(&voellmy.dem));
+    assert_same(
+        &run_on(&voellmy, 1, false),
+        &with(&voellmy, &shared),
+        "avaKot with the shared metric",
+    );
+
+    let mut live = scene(
+        "gongen-dry.toml",
+        &[
+            ("terrain.synthetic.cell_m", 20.0),
+            ("numerics.t_end_s", 60.0),
+        ],
+    );
+    live.numerics.live_metric = true;
+    let own = run_on(&live, 1, false);
+    assert!(own.budget.eroded_m3 > 0.0, "the case must move its bed");
+    let shared_live = Arc::new(Terrain::new(&live.dem));
+    for k in 1..=2 {
+        // The second run finds the shared metric as the first found it.
+        assert_same(
+            &own,
+            &with(&live, &shared_live),
+            &format!("Gongen with a live metric, run {k} on the shared metric"),
+        );
+    }
+
+    // The release cell raised by 2 m: a different DEM, so the run computes its own metric.
+    let mut moved = voellmy.clone();
+    let c = (0..moved.release_depth.len())
+        .max_by(|&a, &b| moved.release_depth[a].total_cmp(&moved.release_depth[b]))
+        .expect("cells");
+    moved.dem.data[c] += 2.0;
+    let on_moved = with(&moved, &shared);
+    assert_same(&run_on(&moved, 1, false), &on_moved, "a moved DEM");
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert!(
+        bits(&on_moved.peak_depth) != bits(&with(&voellmy, &shared).peak_depth),
+        "the moved cell must change the run, or the test shows nothing"
+    );
+}

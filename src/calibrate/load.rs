@@ -65,6 +65,7 @@ impl Calibration {
             obs_runout_m: obs.runout_m,
             obs_volume: obs.volume,
             has_optimiser,
+            terrain: std::sync::Arc::new(crate::solver::Terrain::new(&base.scene.dem)),
             base,
             inputs,
             site,

@@ -159,6 +159,8 @@ pub struct Calibration {
     pub has_optimiser: bool,
     /// The site's scene, read once: each evaluation is a variant of it.
     pub base: config::SceneBase,
+    /// The base scene's slope metric, computed once for every evaluation on its DEM.
+    pub terrain: std::sync::Arc<solver::Terrain>,
     /// The contents of every input file: the scene's, the site file and its observations.
     pub inputs: Vec<config::InputDigest>,
 }
@@ -186,7 +188,11 @@ impl Calibration {
         if !scene.dem.geom.same_grid(&self.site.geom) {
             return Err(CalibError::GridChanged);
         }
-        let out = solver::run(&scene, &RunOptions::default(), &mut ())?;
+        let opts = RunOptions {
+            terrain: Some(self.terrain.clone()),
+            ..RunOptions::default()
+        };
+        let out = solver::run(&scene, &opts, &mut ())?;
         if out.stop_reason == solver::StopReason::MaxSteps {
             return Err(CalibError::Unfinished {
                 steps: scene.numerics.max_steps,

@@ -306,6 +306,8 @@ pub struct Ensemble {
     pub file: EnsembleFile,
     /// The scene, read once; members are its variants.
     pub base: SceneBase,
+    /// The base scene's slope metric, computed once for every member on its DEM.
+    pub terrain: std::sync::Arc<crate::solver::Terrain>,
     pub site: Option<Site>,
     pub posterior: Option<Posterior>,
     /// The posterior's effective sample size per column.
@@ -665,6 +667,7 @@ impl Ensemble {
         let mut ens = Ensemble {
             path: path.to_path_buf(),
             file,
+            terrain: std::sync::Arc::new(crate::solver::Terrain::new(&base.scene.dem)),
             base,
             site,
             posterior_ess: posterior.as_ref().map(posterior::posterior_ess),

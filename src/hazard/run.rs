@@ -119,7 +119,11 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
     let result = std::panic::catch_unwind(AssertUnwindSafe(
         || -> Result<(Outcome, Option<f64>), MemberError> {
             let (scene, thr) = member_scene(ens, &params)?;
-            let o = solver::run(&scene, &RunOptions::default(), &mut ())?;
+            let opts = RunOptions {
+                terrain: Some(ens.terrain.clone()),
+                ..RunOptions::default()
+            };
+            let o = solver::run(&scene, &opts, &mut ())?;
             if o.stop_reason == solver::StopReason::MaxSteps {
                 return Err(MemberError::Unfinished(scene.numerics.max_steps));
             }

@@ -76,7 +76,7 @@ impl Sim<'_> {
         let nx = self.m.nx;
         let h_min = self.sc.numerics.h_min_m;
         for &c in &lb.dirty {
-            let (ir, jr) = self.m.refresh_around(&lb.dem, c % nx, c / nx);
+            let (ir, jr) = self.m.to_mut().refresh_around(&lb.dem, c % nx, c / nx);
             for j in jr {
                 for i in ir.clone() {
                     let b = j * nx + i;

@@ -28,6 +28,7 @@ pub const RIGHT_INSIDE: u8 = 2;
 pub const OUTSIDE: u8 = 3;
 
 /// Faces normal to one grid direction.
+#[derive(Clone)]
 pub struct FaceSet {
     pub kind: Vec<u8>,
     /// Pressure coefficient k at the face (m/s²).
@@ -47,6 +48,7 @@ impl FaceSet {
     }
 }
 
+#[derive(Clone)]
 pub struct Metric {
     pub nx: usize,
     pub ny: usize,

@@ -249,6 +249,50 @@ pub struct RunOptions {
     /// pass of their own instead of fused into the last update, so that they can be timed: the
     /// same arithmetic, so the same results.
     pub profile: bool,
+    /// The slope metric of the scene's DEM, computed once for the runs on it (the members of
+    /// an ensemble, the evaluations of a calibration). A run whose DEM differs from it, in
+    /// any cell or in its grid, computes its own.
+    pub terrain: Option<std::sync::Arc<Terrain>>,
+}
+
+/// A DEM's slope metric, computed once and shared by the runs on that DEM
+/// (`RunOptions::terrain`): the same values each run would compute, so the same results.
+pub struct Terrain {
+    dem: crate::terrain::Raster<f64>,
+    metric: Metric,
+}
+
+impl Terrain {
+    pub fn new(dem: &crate::terrain::Raster<f64>) -> Self {
+        Self {
+            dem: dem.clone(),
+            metric: Metric::new(dem),
+        }
+    }
+
+    /// The metric, where `dem` is the DEM it was computed from (the same grid and the same
+    /// bits in every cell, NODATA included).
+    fn metric_of(&self, dem: &crate::terrain::Raster<f64>) -> Option<&Metric> {
+        let same = self.dem.geom == dem.geom
+            && self.dem.data.len() == dem.data.len()
+            && self
+                .dem
+                .data
+                .iter()
+                .zip(&dem.data)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+        same.then_some(&self.metric)
+    }
+}
+
+impl std::fmt::Debug for Terrain {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "Terrain({} × {} cells)",
+            self.dem.geom.ncols, self.dem.geom.nrows
+        )
+    }
 }
 
 /// Wall time (s) spent in each part of the time loop, summed over the run (`--profile`).
@@ -289,7 +333,8 @@ pub fn run(
 struct Sim<'a> {
     sc: &'a Scene,
     opts: &'a RunOptions,
-    m: Metric,
+    /// The metric: `RunOptions::terrain`'s where it fits, copied before `live` first changes it.
+    m: std::borrow::Cow<'a, Metric>,
     /// The bed, moved by erosion and deposition (`snow.rs`).
     bed: Vec<f64>,
     /// The bed's curvature, with `numerics.curvature` (`curvature.rs`).

@@ -152,7 +152,10 @@ impl<'a> Sim<'a> {
         check_scene(sc)?;
         let g = &sc.dem.geom;
         let n = g.len();
-        let m = Metric::new(&sc.dem);
+        let m = match opts.terrain.as_ref().and_then(|t| t.metric_of(&sc.dem)) {
+            Some(m) => std::borrow::Cow::Borrowed(m),
+            None => std::borrow::Cow::Owned(Metric::new(&sc.dem)),
+        };
         let bed: Vec<f64> = sc
             .dem
             .data
