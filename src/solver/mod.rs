@@ -255,23 +255,25 @@ pub struct RunOptions {
     pub terrain: Option<std::sync::Arc<Terrain>>,
 }
 
-/// A DEM's slope metric, computed once and shared by the runs on that DEM
-/// (`RunOptions::terrain`): the same values each run would compute, so the same results.
+/// A DEM's slope metric, computed once, by the first run that asks for it, and shared by the
+/// runs on that DEM (`RunOptions::terrain`): the same values each run would compute, so the
+/// same results. Made where no run may follow (an ensemble loaded to merge its parts, a
+/// calibration loaded to check a posterior), it costs a copy of the DEM only.
 pub struct Terrain {
     dem: crate::terrain::Raster<f64>,
-    metric: Metric,
+    metric: std::sync::OnceLock<Metric>,
 }
 
 impl Terrain {
     pub fn new(dem: &crate::terrain::Raster<f64>) -> Self {
         Self {
             dem: dem.clone(),
-            metric: Metric::new(dem),
+            metric: std::sync::OnceLock::new(),
         }
     }
 
-    /// The metric, where `dem` is the DEM it was computed from (the same grid and the same
-    /// bits in every cell, NODATA included).
+    /// The metric, where `dem` is the DEM it is made from (the same grid and the same bits in
+    /// every cell, NODATA included).
     fn metric_of(&self, dem: &crate::terrain::Raster<f64>) -> Option<&Metric> {
         let same = self.dem.geom == dem.geom
             && self.dem.data.len() == dem.data.len()
@@ -281,7 +283,7 @@ impl Terrain {
                 .iter()
                 .zip(&dem.data)
                 .all(|(a, b)| a.to_bits() == b.to_bits());
-        same.then_some(&self.metric)
+        same.then(|| self.metric.get_or_init(|| Metric::new(&self.dem)))
     }
 }
 
