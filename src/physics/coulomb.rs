@@ -1,6 +1,7 @@
 //! Dry Coulomb friction: a constant coefficient μ_b = μ.
 
 use super::basal::{BasalState, FrictionLaw};
+use super::select::max;
 
 /// Coulomb friction with coefficient `mu` (tan of the friction angle).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -22,6 +23,6 @@ impl FrictionLaw for Coulomb {
     /// Closed form: m + a μ = m*.
     #[inline]
     fn implicit_momentum(&self, m_star: f64, a: f64, _w: f64, _s: &BasalState) -> f64 {
-        (m_star - a * self.mu).max(0.0)
+        max(m_star - a * self.mu, 0.0)
     }
 }

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::basal::{BasalState, FrictionLaw, G};
 use super::param::ParamError;
+use super::select::max;
 
 /// 4√15 / (75√π): the collisional prefactor of K1 and K2 (dense-limit kinetic theory).
 const A_COLL: f64 = 0.116_556_821_017_362_77;
@@ -339,13 +340,13 @@ impl GranularLaw {
 
     /// Effective friction μ_b and the shear part of the speed U − u_s (m/s), regularised form.
     pub fn regularised(&self, s: &BasalState) -> (f64, f64) {
-        let vg = (G * s.h.max(1e-9) * s.cos_theta).sqrt();
+        let vg = (G * max(s.h, 1e-9) * s.cos_theta).sqrt();
         let x = s.speed.abs() / vg;
         let (a, b, bb) = (self.a, self.b, self.big_b);
         if x <= (b - a) / bb {
             return (a + bb * x, 0.0);
         }
-        let ap = self.a_prime(s.h.max(1e-9), s);
+        let ap = self.a_prime(max(s.h, 1e-9), s);
         let q = ap * bb;
         let sq = 0.5 * (-q + (q * q + 4.0 * (bb * x - b + a)).sqrt());
         (b + sq * sq, vg * ap * sq)
@@ -354,7 +355,7 @@ impl GranularLaw {
     /// Dimensionless slip speed U_s1 of Eqs. 13 + 14 (printed form; negative below α tan δ).
     pub fn us1_printed(&self, tan_theta: f64) -> f64 {
         // Eq. 13 + 14 sum to (tanθ − α tanδ) / (B √tanθ).
-        (tan_theta - self.alpha * self.tan_delta) / (self.big_b * tan_theta.max(1e-12).sqrt())
+        (tan_theta - self.alpha * self.tan_delta) / (self.big_b * max(tan_theta, 1e-12).sqrt())
     }
 
     /// K of Eq. 11 (uniform-flow reading).
@@ -369,7 +370,10 @@ impl GranularLaw {
         self.cs0 / k_sum
             * r
             * r
-            * (1.0 - self.alpha * self.tan_phi_s / tan_theta.max(1e-12)).max(0.0)
+            * max(
+                1.0 - self.alpha * self.tan_phi_s / max(tan_theta, 1e-12),
+                0.0,
+            )
     }
 
     /// Weight of Eq. 10 in the paper form at slope tanθ: 0 at and below α tanδ (plug law only),
@@ -383,9 +387,9 @@ impl GranularLaw {
     /// U_s1 floored at `us1_floor` (only ever used where `paper_weight` < 1).
     #[inline]
     fn eq10_coefficient(&self, s: &BasalState) -> f64 {
-        let us1 = self.us1_printed(s.tan_theta).max(self.us1_floor);
+        let us1 = max(self.us1_printed(s.tan_theta), self.us1_floor);
         let k = self.k_uniform_ks(s.h, s.tan_theta, self.k_sum_of(s));
-        1.0 / ((0.4 * k.sqrt() + us1).powi(2) * G * s.h.max(1e-9) * s.cos_theta)
+        1.0 / ((0.4 * k.sqrt() + us1).powi(2) * G * max(s.h, 1e-9) * s.cos_theta)
     }
 
     /// The paper form: μ_b = (1 − w)(a + B U/√(g h cosθ)) + w f U²/(g h cosθ), w = `paper_weight`.
@@ -398,7 +402,7 @@ impl GranularLaw {
             mu += w * self.eq10_coefficient(s) * s.speed * s.speed;
         }
         if w < 1.0 {
-            let vg = (G * s.h.max(1e-9) * s.cos_theta).sqrt();
+            let vg = (G * max(s.h, 1e-9) * s.cos_theta).sqrt();
             mu += (1.0 - w) * (self.a + self.big_b * s.speed.abs() / vg);
         }
         mu
@@ -425,7 +429,7 @@ impl GranularLaw {
     /// Depth-mean shear rate γ̄ = (5/3)(U − u_s)/h (1/s); zero in the plug regime.
     pub fn mean_shear_rate(&self, s: &BasalState) -> f64 {
         match self.form {
-            ResistanceForm::Regularised => 5.0 / 3.0 * self.regularised(s).1 / s.h.max(1e-9),
+            ResistanceForm::Regularised => 5.0 / 3.0 * self.regularised(s).1 / max(s.h, 1e-9),
             ResistanceForm::Paper => {
                 // Eq. 5 is Bagnold's (stress ∝ (∂u/∂z)²), which is why Eq. 9 is ∝ U²: at given
                 // θ, h, c1 the profile is the uniform one scaled by U/U_eq, so the shear part of
@@ -435,8 +439,8 @@ impl GranularLaw {
                     return 0.0;
                 }
                 let sk = 0.4 * k.sqrt();
-                let us1 = self.us1_printed(s.tan_theta).max(self.us1_floor);
-                5.0 / 3.0 * s.speed.abs() * sk / (us1 + sk) / s.h.max(1e-9)
+                let us1 = max(self.us1_printed(s.tan_theta), self.us1_floor);
+                5.0 / 3.0 * s.speed.abs() * sk / (us1 + sk) / max(s.h, 1e-9)
             }
         }
     }
@@ -487,7 +491,7 @@ impl GranularLaw {
         }
         let (mut p, mut q) = (0.0, 0.0);
         if wt < 1.0 {
-            p = (1.0 - wt) * self.big_b * w / (G * s.h.max(1e-9) * s.cos_theta).sqrt();
+            p = (1.0 - wt) * self.big_b * w / (G * max(s.h, 1e-9) * s.cos_theta).sqrt();
         }
         if wt > 0.0 {
             q = wt * self.eq10_coefficient(s) * w * w;
@@ -504,7 +508,7 @@ impl GranularLaw {
         if m_star <= imp * l.a {
             return 0.0;
         }
-        let vg = (G * s.h.max(1e-9) * s.cos_theta).sqrt();
+        let vg = (G * max(s.h, 1e-9) * s.cos_theta).sqrt();
         let (a, b, bb) = (l.a, l.b, l.big_b);
         // Plug: m (1 + imp·B·w/V_g) = m* − imp·a.
         let m = (m_star - imp * a) / (1.0 + imp * bb * w / vg);
@@ -513,7 +517,7 @@ impl GranularLaw {
             return m;
         }
         // Shear: c (s² + q s + b − a) + imp (b + s²) = m*, c = V_g/(w B), q = A′B.
-        let q = 0.4 * (s.h.max(1e-9) / l.d_p1()) * l.sqrt_cs0_over_ksum(s) * bb;
+        let q = 0.4 * (max(s.h, 1e-9) / l.d_p1()) * l.sqrt_cs0_over_ksum(s) * bb;
         let c = vg / (w * bb);
         let qa = c + imp;
         let qb = c * q;

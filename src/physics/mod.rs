@@ -1,8 +1,9 @@
 //! Physical laws as pure functions of local state. Knows nothing of grids or files.
 //!
 //! Imports run one way: `basal` (the `FrictionLaw` trait, `BasalState`, `G`) imports nothing;
-//! each law (`coulomb`, `voellmy`, `granular`) imports only `basal`; `friction` (the law a scene
-//! names) imports the laws; `processes` imports `granular`; `resistance` (the forest's drag) imports nothing.
+//! each law (`coulomb`, `voellmy`, `granular`) imports only `basal` and `select`; `friction` (the law a scene
+//! names) imports the laws; `processes` imports `granular`; `resistance` (the forest's drag) imports nothing;
+//! `select` (max and min without std's NaN handling, for the hot loops) imports nothing.
 pub mod basal;
 pub mod coulomb;
 pub mod friction;
@@ -10,6 +11,7 @@ pub mod granular;
 pub mod param;
 pub mod processes;
 pub mod resistance;
+pub mod select;
 pub mod voellmy;
 
 pub use basal::{BasalState, FrictionLaw, G};

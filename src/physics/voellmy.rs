@@ -1,6 +1,7 @@
 //! Voellmy friction: τ_b = μ ρ g h cosθ + ρ g u²/ξ, i.e. μ_b = μ + u²/(ξ h cosθ).
 
 use super::basal::{BasalState, FrictionLaw};
+use super::select::max;
 
 /// Voellmy friction: dry coefficient `mu`, turbulence coefficient `xi` (m/s²).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -12,7 +13,7 @@ pub struct Voellmy {
 impl FrictionLaw for Voellmy {
     #[inline]
     fn mu(&self, s: &BasalState) -> f64 {
-        self.mu + s.speed * s.speed / (self.xi * (s.h * s.cos_theta).max(1e-12))
+        self.mu + s.speed * s.speed / (self.xi * max(s.h * s.cos_theta, 1e-12))
     }
 
     #[inline]
@@ -28,7 +29,7 @@ impl FrictionLaw for Voellmy {
         if r <= 0.0 {
             return 0.0;
         }
-        let b = a * w * w / (self.xi * (s.h * s.cos_theta).max(1e-12));
+        let b = a * w * w / (self.xi * max(s.h * s.cos_theta, 1e-12));
         2.0 * r / (1.0 + (1.0 + 4.0 * b * r).sqrt())
     }
 }

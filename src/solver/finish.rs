@@ -9,6 +9,7 @@ use super::rows::Sp;
 use super::{Sim, SolverError};
 use crate::physics::granular::{GranularLaw, c1_of_nu};
 use crate::physics::resistance::drag_momentum;
+use crate::physics::select::max;
 use crate::physics::{BasalState, Friction, FrictionLaw, G};
 use crate::scene::Scene;
 
@@ -284,7 +285,7 @@ fn resting_cell(cx: &RowCtx, s: &mut Stats, c: usize, i: usize, h: f64) {
     let depth = h * cx.m.cos[c];
     s.volume += h * cx.area;
     s.at_rest_volume += h * cx.area;
-    s.max_depth = s.max_depth.max(depth);
+    s.max_depth = max(s.max_depth, depth);
     if depth > cx.front_h
         && let Some(ts) = cx.thal
     {
@@ -374,14 +375,14 @@ pub(super) fn stats_row(
             s.at_rest_volume += h * area;
         }
         s.ke += 0.5 * h * area * speed * speed;
-        s.max_speed = s.max_speed.max(speed);
-        s.max_depth = s.max_depth.max(depth);
+        s.max_speed = max(s.max_speed, speed);
+        s.max_depth = max(s.max_depth, depth);
         if s.bad.is_none() && speed > cx.max_speed {
             s.bad = Some((c, false, speed));
         }
-        pd[i] = pd[i].max(depth);
-        ps[i] = ps[i].max(speed);
-        pp[i] = pp[i].max(cx.rho * speed * speed * 1e-3);
+        pd[i] = max(pd[i], depth);
+        ps[i] = max(ps[i], speed);
+        pp[i] = max(pp[i], cx.rho * speed * speed * 1e-3);
         if depth > cx.front_h {
             if ar[i].is_nan() {
                 ar[i] = cx.t;

@@ -8,6 +8,7 @@
 //! driving force), while a lake at rest still gives zero fluxes to round-off.
 
 use super::metric::{FaceSet, INTERIOR, LEFT_INSIDE, Metric, OUTSIDE, RIGHT_INSIDE};
+use crate::physics::select::{max, min};
 
 /// Conserved fields on the grid (H in m, q in m²/s).
 #[derive(Clone, Debug)]
@@ -177,11 +178,11 @@ fn hll(hl: f64, ul: f64, hr: f64, ur: f64, k: f64) -> (f64, f64, f64) {
     } else if hr <= 0.0 {
         (ul - cl, ul + 2.0 * cl)
     } else {
-        ((ul - cl).min(ur - cr), (ul + cl).max(ur + cr))
+        (min(ul - cl, ur - cr), max(ul + cl, ur + cr))
     };
     let fl = (hl * ul, hl * ul * ul + 0.5 * k * hl * hl);
     let fr = (hr * ur, hr * ur * ur + 0.5 * k * hr * hr);
-    let smax = sl.abs().max(sr.abs());
+    let smax = max(sl.abs(), sr.abs());
     if sl >= 0.0 {
         (fl.0, fl.1, smax)
     } else if sr <= 0.0 {
@@ -547,9 +548,9 @@ unsafe fn hydrostatic(
     let zl = if ha > 0.0 { 0.5 * (sea - sha) } else { 0.0 };
     let zr = unsafe { (at(v.bed, b) - at(v.bed, a)) * at(&d.faces.stretch, f) }
         - if hb > 0.0 { 0.5 * (seb - shb) } else { 0.0 };
-    let zs = zl.max(zr);
-    let hls = (hl + zl - zs).max(0.0);
-    let hrs = (hr + zr - zs).max(0.0);
+    let zs = max(zl, zr);
+    let hls = max(hl + zl - zs, 0.0);
+    let hrs = max(hr + zr - zs, 0.0);
     (hl, hr, hls, hrs)
 }
 
@@ -695,7 +696,7 @@ fn faces_row_o<const SECOND: bool>(
         // SAFETY: f < frow0 + faces.end, checked above.
         outflow += boundary_outflow(unsafe { at(&d.faces.kind, frow0 + i) }, fl.m);
         out[i] = fl;
-        smax = smax.max(s);
+        smax = max(smax, s);
     };
     let edge = |i: usize| {
         let b = j * nx + i;

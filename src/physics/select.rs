@@ -1,0 +1,61 @@
+//! The larger and the smaller of two numbers by one compare and one select.
+//!
+//! `f64::max` and `f64::min` must return the other argument where one is NaN. On x86-64
+//! without AVX (granava's build target) that costs four instructions beside the `maxsd` or
+//! `minsd` (an unordered compare and a blend made of and, andn and or), and the face kernel,
+//! the statistics and the friction laws take a dozen of them per cell. These give the same bits
+//! as std for every pair of numbers, signed zeros included (equal arguments give `a`, as std's
+//! does here; the test below holds them to it), and differ only where `a` is NaN: they return
+//! NaN there, where std returns `b`. A NaN in the state then travels on to the step's
+//! finiteness check instead of being dropped on the way.
+
+/// The larger of `a` and `b`; `a` where they are equal or `a` is NaN, `a` where `b` is NaN.
+#[inline(always)]
+pub fn max(a: f64, b: f64) -> f64 {
+    if b > a { b } else { a }
+}
+
+/// The smaller of `a` and `b`; `a` where they are equal or `a` is NaN, `a` where `b` is NaN.
+#[inline(always)]
+pub fn min(a: f64, b: f64) -> f64 {
+    if b < a { b } else { a }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::hint::black_box;
+
+    /// Every pair of a set of numbers with both zeros, the infinities, subnormals and values
+    /// that differ in the last bit: the same bits as `f64::max` and `f64::min` (run-time
+    /// values, so that what is compared is the instructions, not constant folding); where `a`
+    /// is NaN, NaN.
+    #[test]
+    fn max_and_min_are_std_for_numbers_and_keep_a_nan_first_argument() {
+        let one_up = f64::from_bits(1.0f64.to_bits() + 1);
+        let v = [
+            0.0,
+            -0.0,
+            1.0,
+            one_up,
+            -1.0,
+            f64::MIN_POSITIVE / 4.0,
+            -f64::MIN_POSITIVE / 4.0,
+            f64::MAX,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
+        for a in v {
+            for b in v {
+                let (x, y) = (black_box(a), black_box(b));
+                if a.is_nan() {
+                    assert!(max(x, y).is_nan() && min(x, y).is_nan(), "{a} {b}");
+                    continue;
+                }
+                assert_eq!(max(x, y).to_bits(), x.max(y).to_bits(), "max({a:?}, {b:?})");
+                assert_eq!(min(x, y).to_bits(), x.min(y).to_bits(), "min({a:?}, {b:?})");
+            }
+        }
+    }
+}
