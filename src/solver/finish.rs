@@ -7,9 +7,11 @@ use super::curvature::Curvature;
 use super::metric::Metric;
 use super::rows::Sp;
 use super::{Sim, SolverError};
+use crate::physics::coulomb::Coulomb;
 use crate::physics::granular::{GranularLaw, c1_of_nu};
 use crate::physics::resistance::drag_momentum;
 use crate::physics::select::max;
+use crate::physics::voellmy::Voellmy;
 use crate::physics::{BasalState, Friction, FrictionLaw, G};
 use crate::scene::Scene;
 
@@ -114,9 +116,18 @@ pub(super) fn friction_row(
     qxr: &mut [f64],
     qyr: &mut [f64],
 ) {
-    match cx.curv {
-        None => friction_cells::<false>(cx, None, dt, row0, lo, hi, hr, qxr, qyr),
-        Some(k) => friction_cells::<true>(cx, Some(k), dt, row0, lo, hi, hr, qxr, qyr),
+    // The law chosen once per row, not per cell: each law's loop then computes only what that
+    // law reads of the basal state (Voellmy and Coulomb read no speed, no c1).
+    match cx.law {
+        Friction::Coulomb { mu } => {
+            let law = Coulomb { mu: *mu };
+            friction_law_row(cx, &law, dt, row0, lo, hi, hr, qxr, qyr)
+        }
+        Friction::Voellmy { mu, xi } => {
+            let law = Voellmy { mu: *mu, xi: *xi };
+            friction_law_row(cx, &law, dt, row0, lo, hi, hr, qxr, qyr)
+        }
+        Friction::Granular(g) => friction_law_row(cx, &g.law, dt, row0, lo, hi, hr, qxr, qyr),
     }
     if let Some(r) = cx.res {
         drag_cells(cx, r, dt, row0, lo, hi, hr, qxr, qyr);
@@ -170,11 +181,32 @@ fn drag_cells(
     }
 }
 
+/// `friction_row` with the law `law`, with or without the bed's curvature.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn friction_law_row<L: FrictionLaw>(
+    cx: &RowCtx,
+    law: &L,
+    dt: f64,
+    row0: usize,
+    lo: usize,
+    hi: usize,
+    hr: &[f64],
+    qxr: &mut [f64],
+    qyr: &mut [f64],
+) {
+    match cx.curv {
+        None => friction_cells::<false, L>(cx, law, None, dt, row0, lo, hi, hr, qxr, qyr),
+        Some(k) => friction_cells::<true, L>(cx, law, Some(k), dt, row0, lo, hi, hr, qxr, qyr),
+    }
+}
+
 /// `friction_row`'s loop; `CURV` (with `curv` given) adds the centrifugal term.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn friction_cells<const CURV: bool>(
+fn friction_cells<const CURV: bool, L: FrictionLaw>(
     cx: &RowCtx,
+    law: &L,
     curv: Option<&Curvature>,
     dt: f64,
     row0: usize,
@@ -223,9 +255,7 @@ fn friction_cells<const CURV: bool>(
             c1,
             k_sum,
         };
-        let mm = cx
-            .law
-            .implicit_momentum(ms, dt * G * h * cos_n / rr, rr / h, &state);
+        let mm = law.implicit_momentum(ms, dt * G * h * cos_n / rr, rr / h, &state);
         let f = mm / ms;
         qxr[i] = qx * f;
         qyr[i] = qy * f;
