@@ -289,13 +289,15 @@ fn speeds_row(
     }
 }
 
-/// Grows an inclusive column extent by column i.
+/// Grows an inclusive column extent by column i, the row's columns visited in increasing
+/// order (as `stats_row` does): i is then the extent's last column.
 #[inline(always)]
 fn extend(e: &mut Option<(usize, usize)>, i: usize) {
-    *e = Some(match *e {
-        None => (i, i),
-        Some((lo, hi)) => (lo.min(i), hi.max(i)),
-    });
+    debug_assert!(
+        e.is_none_or(|(_, hi)| hi <= i),
+        "columns in increasing order"
+    );
+    *e = Some((e.map_or(i, |(lo, _)| lo), i));
 }
 
 /// What a wet cell outside the region adds to its row's statistics: it is at rest with a depth
