@@ -1,9 +1,10 @@
 //! Physical laws as pure functions of local state. Knows nothing of grids or files.
 //!
-//! Imports run one way: `basal` (the `FrictionLaw` trait, `BasalState`, `G`) imports nothing;
-//! each law (`coulomb`, `voellmy`, `granular`) imports only `basal` and `select`; `friction` (the law a scene
-//! names) imports the laws; `processes` imports `granular`; `resistance` (the forest's drag) imports nothing;
-//! `select` (max and min without std's NaN handling, for the hot loops) imports nothing.
+//! Imports run one way: `basal` (the `FrictionLaw` trait, `BasalState`, `G`) and `select` (max
+//! and min without std's NaN handling, for the hot loops) import nothing; each law (`coulomb`,
+//! `voellmy`, `granular`) imports only `basal` and `select` (and `param`, for its checks); `friction` (the law a scene names)
+//! imports the laws; `processes` imports `granular`; `resistance` (the forest's drag) imports
+//! nothing.
 pub mod basal;
 pub mod coulomb;
 pub mod friction;

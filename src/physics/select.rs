@@ -9,13 +9,13 @@
 //! NaN there, where std returns `b`. A NaN in the state then travels on to the step's
 //! finiteness check instead of being dropped on the way.
 
-/// The larger of `a` and `b`; `a` where they are equal or `a` is NaN, `a` where `b` is NaN.
+/// `b` where it is larger than `a`, else `a` (so `a` where they are equal or either is NaN).
 #[inline(always)]
 pub fn max(a: f64, b: f64) -> f64 {
     if b > a { b } else { a }
 }
 
-/// The smaller of `a` and `b`; `a` where they are equal or `a` is NaN, `a` where `b` is NaN.
+/// `b` where it is smaller than `a`, else `a` (so `a` where they are equal or either is NaN).
 #[inline(always)]
 pub fn min(a: f64, b: f64) -> f64 {
     if b < a { b } else { a }

@@ -195,19 +195,19 @@ fn friction_law_row<L: FrictionLaw>(
     qxr: &mut [f64],
     qyr: &mut [f64],
 ) {
-    match cx.curv {
-        None => friction_cells::<false, L>(cx, law, None, dt, row0, lo, hi, hr, qxr, qyr),
-        Some(k) => friction_cells::<true, L>(cx, law, Some(k), dt, row0, lo, hi, hr, qxr, qyr),
+    if cx.curv.is_some() {
+        friction_cells::<true, L>(cx, law, dt, row0, lo, hi, hr, qxr, qyr)
+    } else {
+        friction_cells::<false, L>(cx, law, dt, row0, lo, hi, hr, qxr, qyr)
     }
 }
 
-/// `friction_row`'s loop; `CURV` (with `curv` given) adds the centrifugal term.
+/// `friction_row`'s loop; `CURV` (with `cx.curv` given) adds the centrifugal term.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn friction_cells<const CURV: bool, L: FrictionLaw>(
     cx: &RowCtx,
     law: &L,
-    curv: Option<&Curvature>,
     dt: f64,
     row0: usize,
     lo: usize,
@@ -239,7 +239,7 @@ fn friction_cells<const CURV: bool, L: FrictionLaw>(
         let rr = m.speed_ratio(c, qx, qy);
         let cos = m.cos[c];
         // g_n / g: the normal stress's cos θ, or with curvature cosθ (1 + vᵀ∇∇z v / g), floored.
-        let cos_n = match curv {
+        let cos_n = match cx.curv {
             Some(k) if CURV => k.normal_cos(c, qx, qy, h, cos),
             _ => cos,
         };
