@@ -282,9 +282,11 @@ fn wet_scene(n: usize, friction: Friction, t_end_s: f64) -> Scene {
         Order::First,
         t_end_s,
     );
-    // Flocculation off (erosion and deposition are off in `scene_on`): this measures the
-    // kernel and the friction law.
+    // Flocculation and deposition off (erosion is off in `scene_on`; deposition is on by
+    // default with the granular law, a serial pass over every cell): this measures the kernel
+    // and the friction law, as the reference does.
     sc.snow.flocculation = false;
+    sc.deposition.enabled = Some(false);
     sc
 }
 

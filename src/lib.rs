@@ -5,6 +5,7 @@ pub mod calibrate;
 pub mod cli;
 pub mod config;
 pub mod coverage;
+pub mod cpu;
 pub mod diagnostics;
 pub mod hazard;
 pub mod import;

@@ -1,6 +1,14 @@
 use clap::Parser;
 
 fn main() -> std::process::ExitCode {
+    // Before anything else: a build for x86-64-v3 on an older processor stops here with a
+    // message, not later with SIGILL.
+    if let Err(msg) = granava::cpu::check() {
+        use std::io::Write;
+        // Where standard error itself fails there is nobody left to tell: the exit code says it.
+        let _ = std::io::stderr().write_all(msg.as_bytes());
+        return std::process::ExitCode::FAILURE;
+    }
     let cli = granava::cli::Cli::parse();
     match granava::cli::main_with(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,

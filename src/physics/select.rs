@@ -1,8 +1,8 @@
 //! The larger and the smaller of two numbers by one compare and one select.
 //!
-//! `f64::max` and `f64::min` must return the other argument where one is NaN. On x86-64
-//! without AVX (granava's build target) that costs four instructions beside the `maxsd` or
-//! `minsd` (an unordered compare and a blend made of and, andn and or), and the face kernel,
+//! `f64::max` and `f64::min` must return the other argument where one is NaN. On x86-64 that
+//! costs an unordered compare and a blend beside the `maxsd` or `minsd` (two instructions with
+//! AVX, granava's x86-64-v3 build; four without: and, andn and or), and the face kernel,
 //! the statistics and the friction laws take a dozen of them per cell. These give the same bits
 //! as std for every pair of numbers, signed zeros included (equal arguments give `a`, as std's
 //! does here; the test below holds them to it), and differ only where `a` is NaN: they return
