@@ -25,6 +25,8 @@
 #   `granava` on PATH. submit.sh passes it with --export=ALL,GRANAVA=...
 # * Load the modules your build needs (usually none: granava is a static Rust binary
 #   apart from libc) in the marked place below.
+# * On x86-64 the default build is for x86-64-v3 (AVX2): on older compute nodes granava stops
+#   with a message; build it for them with RUSTFLAGS="" cargo build --release (README).
 # Paths in #SBATCH lines are not shell-expanded: submit.sh passes --output on the command
 # line, which overrides the default here (a file in the directory you submitted from).
 # ------------------------------------------------------------------------------------------
