@@ -7,6 +7,7 @@
 //! thin layers on steep slopes (Δz ≫ H, where the first-order reconstruction loses most of the
 //! driving force), while a lake at rest still gives zero fluxes to round-off.
 
+use super::lanes;
 use super::metric::{FaceSet, INTERIOR, LEFT_INSIDE, Metric, OUTSIDE, RIGHT_INSIDE};
 use crate::physics::select::{max, min};
 
@@ -29,8 +30,10 @@ impl Fields {
 }
 
 /// Fluxes through one face: mass, normal momentum as seen by the left and by the right cell
-/// (they differ by the well-balancing correction), tangential momentum.
-#[derive(Clone, Copy, Debug, Default, bytemuck::Zeroable)]
+/// (they differ by the well-balancing correction), tangential momentum. Laid out as four
+/// numbers (`repr(C)`, `Pod`), so that four faces are one 4 × 4 block for `lanes`.
+#[derive(Clone, Copy, Debug, Default, bytemuck::Zeroable, bytemuck::Pod)]
+#[repr(C)]
 pub struct Flux {
     pub m: f64,
     pub ml: f64,
@@ -692,7 +695,7 @@ fn faces_row_o<const SECOND: bool>(
         .saturating_sub(j * nx)
         .clamp(faces.start, faces.end);
     let outer = cells.saturating_sub(j * nx).clamp(inner, faces.end);
-    let mut put = |i: usize, (fl, s): (Flux, f64)| {
+    let mut put = |out: &mut [Flux], i: usize, (fl, s): (Flux, f64)| {
         // SAFETY: f < frow0 + faces.end, checked above.
         outflow += boundary_outflow(unsafe { at(&d.faces.kind, frow0 + i) }, fl.m);
         out[i] = fl;
@@ -703,19 +706,42 @@ fn faces_row_o<const SECOND: bool>(
         face_flux_checked::<SECOND>(v, &d, sl, frow0 + i, b.wrapping_sub(d.cstride), b)
     };
     for i in faces.start..inner {
-        put(i, edge(i));
+        put(out, i, edge(i));
     }
-    for i in inner..outer {
+    // SAFETY (of `scalar`): frow0 + i < frow0 + faces.end ≤ the faces' lengths, and the
+    // stride ≤ b < `cells` for i in inner..outer: both cells are in every array.
+    let scalar = |i: usize| {
         let b = j * nx + i;
-        // SAFETY: frow0 + i < frow0 + faces.end ≤ the faces' lengths, and the stride ≤ b <
-        // `cells` for i in inner..outer: both cells are in every array.
-        put(i, unsafe {
-            face_flux_o::<SECOND>(v, &d, sl, frow0 + i, b - d.cstride, b)
-        });
+        unsafe { face_flux_o::<SECOND>(v, &d, sl, frow0 + i, b - d.cstride, b) }
+    };
+    // Four faces at a time where all four are interior (a word of kinds is zero), as
+    // `scalar` would give them; four between dry cells are zero.
+    let mut i = inner;
+    let mut smax4 = wide::f64x4::splat(0.0);
+    while i + 4 <= outer {
+        let (f, b) = (frow0 + i, j * nx + i);
+        let a = b - d.cstride;
+        // SAFETY: faces f..f + 4 and cells a..a + 4, b..b + 4 are below the lengths checked
+        // above (i + 4 ≤ outer); the word is faces i..i + 4 of the row.
+        let kinds = u32::from_ne_bytes(d.faces.kind[f..f + 4].try_into().unwrap_or([1; 4]));
+        if kinds != INTERIOR as u32 {
+            (i..i + 4).for_each(|i| put(out, i, scalar(i)));
+        } else if unsafe { lanes::all_dry(v, a, b) } {
+            out[i..i + 4].fill(Flux::default());
+        } else {
+            let (fl, s) = unsafe { lanes::interior_faces::<SECOND>(v, &d, sl, f, a, b) };
+            out[i..i + 4].copy_from_slice(&fl);
+            smax4 = lanes::max(smax4, s);
+        }
+        i += 4;
+    }
+    for i in i..outer {
+        put(out, i, scalar(i));
     }
     for i in outer..faces.end {
-        put(i, edge(i));
+        put(out, i, edge(i));
     }
+    let smax = smax4.to_array().into_iter().fold(smax, max);
     (smax, outflow)
 }
 
@@ -1133,5 +1159,151 @@ mod tests {
             }
         }
         assert_eq!(faces, ny * (nx - 1));
+    }
+
+    /// The face pass computes runs of four interior faces in four lanes (`lanes`): on a grid
+    /// where every case of the scalar kernel occurs (runs of dry cells, faces whose cut depth
+    /// is zero on one or both sides, resting pairs held by the static-face rule and pairs above
+    /// its yield, both signs of every velocity, supercritical faces), every face of both axes
+    /// and both orders has the bits `face_flux` gives it, signed zeros included, and the row's
+    /// wave speed is the largest of its faces'.
+    #[test]
+    fn four_lane_faces_are_the_scalar_faces_bit_for_bit() {
+        let (nx, ny, dx) = (37, 11, 2.0);
+        let n = nx * ny;
+        let mut next = uniform(0x9e37_79b9_7f4a_7c15);
+        // Steps of the bed up to 1.5 m cut thin layers to zero depth at some faces.
+        let z: Vec<f64> = (0..n).map(|_| (3.0 * next()).floor() * 0.5).collect();
+        let m = metric(nx, ny, dx, |i, j| z[j * nx + i]);
+        let hw: Vec<f64> = (0..n)
+            .map(|c| {
+                // Dry columns 5–11 (two whole chunks of dry pairs in the x rows), then depths
+                // from a few levels, so that resting neighbours often differ by less than the
+                // yield's jump and sometimes by more.
+                if (5..12).contains(&(c % nx)) {
+                    return 0.0;
+                }
+                let r = next();
+                [0.0, 0.05, 1.0, 1.02, 1.3, 2.5][(6.0 * r) as usize % 6]
+            })
+            .collect();
+        let vel = |next: &mut dyn FnMut() -> f64| 24.0 * next() - 12.0;
+        let un: Vec<f64> = (0..n)
+            .map(|c| if hw[c] > 0.0 { vel(&mut next) } else { 0.0 })
+            .collect();
+        let ut: Vec<f64> = (0..n)
+            .map(|c| if hw[c] > 0.0 { vel(&mut next) } else { 0.0 })
+            .collect();
+        let still: Vec<bool> = (0..n).map(|_| next() < 0.5).collect();
+        let mut faces = [0usize; 3];
+        for second_order in [false, true] {
+            let v = View {
+                hw: &hw,
+                un: &un,
+                ut: &ut,
+                bed: &z,
+                second_order,
+                static_limit: 1.0,
+                still: &still,
+            };
+            for (axis, rows, width) in [(Axis::X, ny, nx + 1), (Axis::Y, ny + 1, nx)] {
+                let d = match axis {
+                    Axis::X => x_dir(&m),
+                    Axis::Y => y_dir(&m),
+                };
+                let (mut sh, mut se, mut su, mut st) =
+                    (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+                for j in 0..ny {
+                    let (r0, f0) = match axis {
+                        Axis::X => (j * nx, j * (nx + 1)),
+                        Axis::Y => (j * nx, j * nx),
+                    };
+                    slopes_row(
+                        &v,
+                        &d,
+                        r0,
+                        f0,
+                        0,
+                        nx,
+                        &mut sh[r0..r0 + nx],
+                        &mut se[r0..r0 + nx],
+                        &mut su[r0..r0 + nx],
+                        &mut st[r0..r0 + nx],
+                    );
+                }
+                let sl = Slopes {
+                    h: &sh,
+                    e: &se,
+                    u: &su,
+                    t: &st,
+                    second_order,
+                };
+                for j in 0..rows {
+                    let mut out = vec![Flux::default(); width];
+                    let (smax, _) = faces_row(&m, &v, &sl, axis, j, 0..width, &mut out);
+                    let mut want_smax: f64 = 0.0;
+                    for (i, got) in out.iter().enumerate() {
+                        let (f, b) = match axis {
+                            Axis::X => (j * (nx + 1) + i, j * nx + i),
+                            Axis::Y => (j * nx + i, j * nx + i),
+                        };
+                        let a = b.wrapping_sub(d.cstride);
+                        let (want, s) = face_flux(&v, &d, &sl, f, a, b);
+                        want_smax = max(want_smax, s);
+                        let bits = |x: &Flux| [x.m, x.ml, x.mr, x.t].map(f64::to_bits);
+                        assert_eq!(
+                            bits(got),
+                            bits(&want),
+                            "{axis:?} face row {j}, face {i}, second order {second_order}: \
+                             {got:?} vs {want:?}"
+                        );
+                        if d.faces.kind[f] == INTERIOR {
+                            let jump = hw[b] - hw[a] + (z[b] - z[a]) * d.faces.stretch[f];
+                            let wet = hw[a] + hw[b] > 0.0;
+                            let held = wet
+                                && still[a]
+                                && still[b]
+                                && d.faces.k[f].sqrt() * jump.abs() <= v.static_limit;
+                            faces[usize::from(wet) + usize::from(held)] += 1;
+                        }
+                    }
+                    assert_eq!(smax.to_bits(), want_smax.to_bits(), "{axis:?} row {j}");
+                    // The lanes alone, from every face of the row that starts four interior
+                    // ones: each lane's wave speed too.
+                    for i in 0..width.saturating_sub(3) {
+                        let (f, b) = match axis {
+                            Axis::X => (j * (nx + 1) + i, j * nx + i),
+                            Axis::Y => (j * nx + i, j * nx + i),
+                        };
+                        let Some(a) = b.checked_sub(d.cstride) else {
+                            continue;
+                        };
+                        if b + 4 > n || d.faces.kind[f..f + 4].iter().any(|&k| k != INTERIOR) {
+                            continue;
+                        }
+                        // SAFETY: four interior faces, and cells a..a + 4, b..b + 4 of the
+                        // grid's arrays, just checked.
+                        let (got, s4) = unsafe {
+                            if second_order {
+                                lanes::interior_faces::<true>(&v, &d, &sl, f, a, b)
+                            } else {
+                                lanes::interior_faces::<false>(&v, &d, &sl, f, a, b)
+                            }
+                        };
+                        for (l, (got, s4)) in got.iter().zip(s4.to_array()).enumerate() {
+                            let (want, s) = face_flux(&v, &d, &sl, f + l, a + l, b + l);
+                            let bits = |x: &Flux| [x.m, x.ml, x.mr, x.t].map(f64::to_bits);
+                            assert_eq!(bits(got), bits(&want), "{axis:?} face {}", f + l);
+                            assert_eq!(s4.to_bits(), s.to_bits(), "{axis:?} face {}", f + l);
+                        }
+                    }
+                }
+            }
+        }
+        // Each kind of face occurs: dry pairs, flowing faces, and faces held at rest.
+        assert!(
+            faces.iter().all(|&c| c > 20),
+            "dry, flowing, held: {faces:?}"
+        );
     }
 }

@@ -27,13 +27,15 @@
 //! it once per step, only while an area is pending);
 //! `curvature` (the centrifugal term of `numerics.curvature`, used by `finish`'s friction)
 //! imports nothing of the solver; `rows` (the thread team of the row passes and `Sp`, with
-//! their `unsafe` and its contract) imports nothing of the solver, `kernel` only `metric`;
+//! their `unsafe` and its contract) imports nothing of the solver, `kernel` only `metric` and
+//! `lanes` (four faces or cells at once, the same bits), `lanes` only `kernel`'s types;
 //! `batch` (independent runs one per core, for calibrations and ensembles) nothing of it.
 
 pub mod batch;
 mod curvature;
 mod finish;
 pub mod kernel;
+mod lanes;
 mod live;
 pub mod metric;
 mod region;

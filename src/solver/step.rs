@@ -5,6 +5,7 @@
 
 use super::finish::{Stats, friction_row, row_ctx, stats_row};
 use super::kernel::{self, Dir, Fields, Flux, SlopeSet, Slopes, View};
+use super::lanes::{self, f64x4};
 use super::metric::Metric;
 use super::rows::Sp;
 use super::{Profile, Sim, SolverError};
@@ -119,33 +120,99 @@ impl CellUpdate<'_> {
             &src.qy[row0..row0 + nx],
         );
         let vrow = &m.valid[row0..row0 + nx];
-        for i in lo..hi {
-            if !vrow[i] {
+        let zero = f64x4::splat(0.0);
+        let (rv, half) = (f64x4::splat(r), f64x4::splat(0.5));
+        // Four valid cells at a time in four lanes where they are: the one-cell loop's
+        // operations in its order, its branches as selects, so the same bits (`lanes`).
+        let mut i = lo;
+        while i < hi {
+            if i + 4 > hi || vrow[i..i + 4] != [true; 4] {
+                self.cell(j, i, frow, hr, qxr, qyr);
+                i += 1;
                 continue;
             }
-            let (xl, xr) = (frow[i], frow[i + 1]);
-            let (yl, yr) = (fyl[i], fyr[i]);
-            let hc = ph[i];
-            let (mut sxs, mut sys) = (0.0, 0.0);
-            if hc > 0.0 {
-                // First order never writes σ_H (zero): skip reading it.
-                let (shxi, shyi) = if second { (shx[i], shy[i]) } else { (0.0, 0.0) };
-                sxs = -kx[i] * hc * (sex[i] - shxi);
-                sys = -ky[i] * hc * (sey[i] - shyi);
-            }
-            let dh = -(xr.m - xl.m + yr.m - yl.m);
-            let dqx = -(xr.ml - xl.mr + yr.t - yl.t) + sxs;
-            let dqy = -(xr.t - xl.t + yr.ml - yl.mr) + sys;
-            let (h1, qx1, qy1) = (sh[i] + r * dh, sqx[i] + r * dqx, sqy[i] + r * dqy);
-            if stage2 {
-                hr[i] = 0.5 * (hr[i] + h1);
-                qxr[i] = 0.5 * (qxr[i] + qx1);
-                qyr[i] = 0.5 * (qyr[i] + qy1);
+            let ([xlm, _, xlmr, xlt], [xrm, xrml, _, xrt]) =
+                (lanes::flux_fields(frow, i), lanes::flux_fields(frow, i + 1));
+            let ([ylm, _, ylmr, ylt], [yrm, yrml, _, yrt]) =
+                (lanes::flux_fields(fyl, i), lanes::flux_fields(fyr, i));
+            let hc = lanes::four(ph, i);
+            let wet = hc.simd_gt(zero);
+            let (shxi, shyi) = if second {
+                (lanes::four(shx, i), lanes::four(shy, i))
             } else {
-                hr[i] = h1;
-                qxr[i] = qx1;
-                qyr[i] = qy1;
+                (zero, zero)
+            };
+            let sxs = wet.select(
+                -lanes::four(kx, i) * hc * (lanes::four(sex, i) - shxi),
+                zero,
+            );
+            let sys = wet.select(
+                -lanes::four(ky, i) * hc * (lanes::four(sey, i) - shyi),
+                zero,
+            );
+            let dh = -(xrm - xlm + yrm - ylm);
+            let dqx = -(xrml - xlmr + yrt - ylt) + sxs;
+            let dqy = -(xrt - xlt + yrml - ylmr) + sys;
+            let h1 = lanes::four(sh, i) + rv * dh;
+            let qx1 = lanes::four(sqx, i) + rv * dqx;
+            let qy1 = lanes::four(sqy, i) + rv * dqy;
+            if stage2 {
+                lanes::put(hr, i, half * (lanes::four(hr, i) + h1));
+                lanes::put(qxr, i, half * (lanes::four(qxr, i) + qx1));
+                lanes::put(qyr, i, half * (lanes::four(qyr, i) + qy1));
+            } else {
+                lanes::put(hr, i, h1);
+                lanes::put(qxr, i, qx1);
+                lanes::put(qyr, i, qy1);
             }
+            i += 4;
+        }
+    }
+
+    /// Cell i of row j, as `row` (nothing where the cell is NODATA).
+    #[inline(always)]
+    fn cell(
+        &self,
+        j: usize,
+        i: usize,
+        frow: &[Flux],
+        hr: &mut [f64],
+        qxr: &mut [f64],
+        qyr: &mut [f64],
+    ) {
+        let (m, p, sx, sy, fy, src) = (self.m, self.p, self.sx, self.sy, self.fy, self.src);
+        let (r, second, stage2) = (self.r, self.second, self.stage2);
+        let nx = m.nx;
+        let c = j * nx + i;
+        if !m.valid[c] {
+            return;
+        }
+        let (xl, xr) = (frow[i], frow[i + 1]);
+        let (yl, yr) = (fy[c], fy[c + nx]);
+        let hc = p.h[c];
+        let (mut sxs, mut sys) = (0.0, 0.0);
+        if hc > 0.0 {
+            // First order never writes σ_H (zero): skip reading it.
+            let (shxi, shyi) = if second {
+                (sx.h[c], sy.h[c])
+            } else {
+                (0.0, 0.0)
+            };
+            sxs = -m.kx[c] * hc * (sx.e[c] - shxi);
+            sys = -m.ky[c] * hc * (sy.e[c] - shyi);
+        }
+        let dh = -(xr.m - xl.m + yr.m - yl.m);
+        let dqx = -(xr.ml - xl.mr + yr.t - yl.t) + sxs;
+        let dqy = -(xr.t - xl.t + yr.ml - yl.mr) + sys;
+        let (h1, qx1, qy1) = (src.h[c] + r * dh, src.qx[c] + r * dqx, src.qy[c] + r * dqy);
+        if stage2 {
+            hr[i] = 0.5 * (hr[i] + h1);
+            qxr[i] = 0.5 * (qxr[i] + qx1);
+            qyr[i] = 0.5 * (qyr[i] + qy1);
+        } else {
+            hr[i] = h1;
+            qxr[i] = qx1;
+            qyr[i] = qy1;
         }
     }
 }
@@ -647,5 +714,111 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The cell update takes four valid cells at a time in four lanes (`CellUpdate::row`):
+    /// every cell of every row, NODATA cells and dry cells among them, both stages and both
+    /// orders, gets the bits the one-cell update (`CellUpdate::cell`) gives it, signed zeros
+    /// included, and a NODATA cell is left as it was.
+    #[test]
+    fn four_lane_cell_update_is_the_one_cell_update_bit_for_bit() {
+        use crate::terrain::{GridGeom, Raster};
+        let (nx, ny) = (23, 6);
+        let n = nx * ny;
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let mut dem = Raster::filled(GridGeom::new(nx, ny, 0.0, 0.0, 5.0), 0.0);
+        for j in 0..ny {
+            for i in 0..nx {
+                // A NODATA cell in some rows' chunks, none in others.
+                let nodata = (j % 2 == 0 && i % 9 == 3) || (j == 3 && i == nx - 1);
+                let z = if nodata { f64::NAN } else { 40.0 * next() };
+                dem.set(i, j, z);
+            }
+        }
+        let m = Metric::new(&dem);
+        let field = |next: &mut dyn FnMut() -> f64, dry: bool| -> Vec<f64> {
+            (0..n)
+                .map(|c| if dry && c % 5 == 1 { 0.0 } else { next() })
+                .collect()
+        };
+        let p = Fields {
+            h: field(&mut next, true).iter().map(|h| h.abs()).collect(),
+            qx: field(&mut next, false),
+            qy: field(&mut next, false),
+        };
+        let src = Fields {
+            h: field(&mut next, false),
+            qx: field(&mut next, false),
+            qy: field(&mut next, false),
+        };
+        let slope_set = |next: &mut dyn FnMut() -> f64| SlopeSet {
+            h: field(next, false),
+            e: field(next, false),
+            u: field(next, false),
+            t: field(next, false),
+        };
+        let (sx, sy) = (slope_set(&mut next), slope_set(&mut next));
+        let mut flux = |k: usize| -> Vec<Flux> {
+            (0..k)
+                .map(|_| Flux {
+                    m: next(),
+                    ml: next(),
+                    mr: next(),
+                    t: next(),
+                })
+                .collect()
+        };
+        let (fy, fx) = (flux(nx * (ny + 1)), flux((nx + 1) * ny));
+        let before = field(&mut next, false);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let mut lanes_used = 0;
+        for second in [false, true] {
+            for stage2 in [false, true] {
+                let cells = CellUpdate {
+                    m: &m,
+                    p: &p,
+                    sx: &sx,
+                    sy: &sy,
+                    fy: &fy,
+                    src: &src,
+                    r: 0.37,
+                    second,
+                    stage2,
+                };
+                for j in 0..ny {
+                    let frow = &fx[j * (nx + 1)..(j + 1) * (nx + 1)];
+                    for (lo, hi) in [(0, nx), (1, nx - 2), (5, 14)] {
+                        let r0 = j * nx;
+                        let mut got = [0, 1, 2].map(|_| before[r0..r0 + nx].to_vec());
+                        let mut want = got.clone();
+                        let [h, qx, qy] = &mut got;
+                        cells.row(j, lo, hi, frow, h, qx, qy);
+                        let [h, qx, qy] = &mut want;
+                        for i in lo..hi {
+                            cells.cell(j, i, frow, h, qx, qy);
+                        }
+                        for (g, w) in got.iter().zip(&want) {
+                            assert_eq!(bits(g), bits(w), "row {j} {lo}..{hi} {second} {stage2}");
+                        }
+                        for i in lo..hi {
+                            if !m.valid[r0 + i] {
+                                assert_eq!(got[0][i].to_bits(), before[r0 + i].to_bits());
+                            }
+                        }
+                        lanes_used += (lo..hi)
+                            .step_by(4)
+                            .filter(|&i| i + 4 <= hi && m.valid[r0 + i..r0 + i + 4] == [true; 4])
+                            .count();
+                    }
+                }
+            }
+        }
+        assert!(lanes_used > 50, "the four-lane path ran {lanes_used} times");
     }
 }
