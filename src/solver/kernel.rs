@@ -7,7 +7,7 @@
 //! thin layers on steep slopes (Δz ≫ H, where the first-order reconstruction loses most of the
 //! driving force), while a lake at rest still gives zero fluxes to round-off.
 
-use super::lanes;
+use super::lanes::{self, f64x4};
 use super::metric::{FaceSet, INTERIOR, LEFT_INSIDE, Metric, OUTSIDE, RIGHT_INSIDE};
 use crate::physics::select::{max, min};
 
@@ -523,6 +523,138 @@ unsafe fn interior_flux<const SECOND: bool>(
     )
 }
 
+/// Whether the four cells from `a` and the four from `b` are all dry: their fluxes are zero.
+///
+/// # Safety
+/// `a + 4` and `b + 4` are at most `v.hw.len()`.
+#[inline(always)]
+unsafe fn all_dry(v: &View, a: usize, b: usize) -> bool {
+    // SAFETY: the caller's contract.
+    let (ha, hb) = unsafe { (lanes::load(v.hw, a), lanes::load(v.hw, b)) };
+    let zero = f64x4::splat(0.0);
+    (ha.simd_eq(zero) & hb.simd_eq(zero)).all()
+}
+
+/// The fluxes through the interior faces `f..f + 4` between cells `a + l` (behind) and
+/// `b + l` (ahead), l = 0..4, and the largest wave speed of each: `interior_flux` in four
+/// lanes. The scalar kernel is a chain of branches (a dry pair, the cut at the higher face bed,
+/// the four cases of HLL, the static-face rule, the upwind tangential momentum), which the
+/// compiler keeps scalar: one square root and one division at a time. Here every case is
+/// computed in every lane and the one the scalar kernel takes is selected, each with the scalar
+/// operations in their order (`lanes`): every lane has the bits of `face_flux_o` on its face
+/// (test `four_lane_faces_are_the_scalar_faces_bit_for_bit`).
+///
+/// # Safety
+/// The four faces are `INTERIOR`; `f + 4` is at most the lengths of the face arrays of `d`;
+/// `a + 4` and `b + 4` are at most the lengths of every cell array of `v`, `d` and `sl` that
+/// order `SECOND` reads.
+#[inline(always)]
+pub(super) unsafe fn interior_faces<const SECOND: bool>(
+    v: &View,
+    d: &Dir,
+    sl: &Slopes,
+    f: usize,
+    a: usize,
+    b: usize,
+) -> ([Flux; 4], f64x4) {
+    let zero = f64x4::splat(0.0);
+    let half = f64x4::splat(0.5);
+    // SAFETY (of every read below): the caller's contract.
+    let slopes = |c: usize| unsafe {
+        if SECOND {
+            (
+                lanes::load(sl.h, c),
+                lanes::load(sl.e, c),
+                lanes::load(sl.u, c),
+                lanes::load(sl.t, c),
+            )
+        } else {
+            (zero, lanes::load(sl.e, c), zero, zero)
+        }
+    };
+    let (sha, sea, sua, sta) = slopes(a);
+    let (shb, seb, sub, stb) = slopes(b);
+    let (ha, hb) = unsafe { (lanes::load(v.hw, a), lanes::load(v.hw, b)) };
+    let (bed_a, bed_b) = unsafe { (lanes::load(v.bed, a), lanes::load(v.bed, b)) };
+    let stretch = unsafe { lanes::load(&d.faces.stretch, f) };
+    let k = unsafe { lanes::load(&d.faces.k, f) };
+
+    // `hydrostatic`.
+    let hl = ha + half * sha;
+    let hr = hb - half * shb;
+    let zl = ha.simd_gt(zero).select(half * (sea - sha), zero);
+    let dz = (bed_b - bed_a) * stretch;
+    let zr = dz - hb.simd_gt(zero).select(half * (seb - shb), zero);
+    let zs = lanes::max(zl, zr);
+    let hls = lanes::max(hl + zl - zs, zero);
+    let hrs = lanes::max(hr + zr - zs, zero);
+
+    let (ua, ta, ub, tb) = unsafe {
+        (
+            lanes::load(v.un, a),
+            lanes::load(v.ut, a),
+            lanes::load(v.un, b),
+            lanes::load(v.ut, b),
+        )
+    };
+    let (ul, tl) = (ua + half * sua, ta + half * sta);
+    let (ur, tr) = (ub - half * sub, tb - half * stb);
+
+    // `hll(hls, ul, hrs, ur, k)`.
+    let (dry_l, dry_r) = (hls.simd_le(zero), hrs.simd_le(zero));
+    let two = f64x4::splat(2.0);
+    let cl = (k * hls).sqrt();
+    let cr = (k * hrs).sqrt();
+    let s_lo = dry_l.select(
+        ur - two * cr,
+        dry_r.select(ul - cl, lanes::min(ul - cl, ur - cr)),
+    );
+    let s_hi = dry_l.select(
+        ur + cr,
+        dry_r.select(ul + two * cl, lanes::max(ul + cl, ur + cr)),
+    );
+    let fl = (hls * ul, hls * ul * ul + half * k * hls * hls);
+    let fr = (hrs * ur, hrs * ur * ur + half * k * hrs * hrs);
+    let s = lanes::max(s_lo.abs(), s_hi.abs());
+    let inv = f64x4::splat(1.0) / (s_hi - s_lo);
+    let star = (
+        (s_hi * fl.0 - s_lo * fr.0 + s_lo * s_hi * (hrs - hls)) * inv,
+        (s_hi * fl.1 - s_lo * fr.1 + s_lo * s_hi * (hrs * ur - hls * ul)) * inv,
+    );
+    let (right, left) = (s_lo.simd_ge(zero), s_hi.simd_le(zero));
+    let pick = |l: f64x4, r: f64x4, st: f64x4| right.select(l, left.select(r, st));
+    let both_dry = dry_l & dry_r;
+    let fm = both_dry.select(zero, pick(fl.0, fr.0, star.0));
+    let fq = both_dry.select(zero, pick(fl.1, fr.1, star.1));
+    let s = both_dry.select(zero, s);
+
+    // The moving face of `interior_flux`.
+    let (ka, kb) = unsafe { (lanes::load(d.kcell, a), lanes::load(d.kcell, b)) };
+    let mut m = fm;
+    let mut ml = fq + half * (ka * hl * hl - k * hls * hls);
+    let mut mr = fq + half * (kb * hr * hr - k * hrs * hrs);
+    let mut t = fm * fm.simd_gt(zero).select(tl, tr);
+
+    // The static-face rule, where both cells of a face are still.
+    let still = unsafe { lanes::flags(v.still, a) & lanes::flags(v.still, b) };
+    if still != 0 {
+        let both_still = lanes::flag_mask(still);
+        let jump = hb - ha + dz;
+        let held = both_still & (k.sqrt() * jump.abs()).simd_le(f64x4::splat(v.static_limit));
+        m = held.select(zero, m);
+        ml = held.select(half * ka * hl * hl, ml);
+        mr = held.select(half * kb * hr * hr, mr);
+        t = held.select(zero, t);
+    }
+
+    // Two dry cells exchange nothing (`face_flux_o`).
+    let dry = ha.simd_eq(zero) & hb.simd_eq(zero);
+    let fields = [m, ml, mr, t].map(|x| dry.select(zero, x));
+    // Their wave speed is zero already: a dry cell's limited depth is zero, and so are both
+    // cut depths.
+    (lanes::rows(fields).map(bytemuck::cast), s)
+}
+
 /// The hydrostatic reconstruction at interior face `f` between cells `a` and `b`, from their
 /// limited slopes (σ_H, σ_η): the face depths (H_l, H_r) of the limited H, and the depths
 /// (H_l*, H_r*) cut at the higher of the two face beds, 0 ≤ H* ≤ H.
@@ -717,7 +849,7 @@ fn faces_row_o<const SECOND: bool>(
     // Four faces at a time where all four are interior (a word of kinds is zero), as
     // `scalar` would give them; four between dry cells are zero.
     let mut i = inner;
-    let mut smax4 = wide::f64x4::splat(0.0);
+    let mut smax4 = f64x4::splat(0.0);
     while i + 4 <= outer {
         let (f, b) = (frow0 + i, j * nx + i);
         let a = b - d.cstride;
@@ -726,10 +858,10 @@ fn faces_row_o<const SECOND: bool>(
         let kinds = u32::from_ne_bytes(d.faces.kind[f..f + 4].try_into().unwrap_or([1; 4]));
         if kinds != INTERIOR as u32 {
             (i..i + 4).for_each(|i| put(out, i, scalar(i)));
-        } else if unsafe { lanes::all_dry(v, a, b) } {
+        } else if unsafe { all_dry(v, a, b) } {
             out[i..i + 4].fill(Flux::default());
         } else {
-            let (fl, s) = unsafe { lanes::interior_faces::<SECOND>(v, &d, sl, f, a, b) };
+            let (fl, s) = unsafe { interior_faces::<SECOND>(v, &d, sl, f, a, b) };
             out[i..i + 4].copy_from_slice(&fl);
             smax4 = lanes::max(smax4, s);
         }
@@ -1285,9 +1417,9 @@ mod tests {
                         // grid's arrays, just checked.
                         let (got, s4) = unsafe {
                             if second_order {
-                                lanes::interior_faces::<true>(&v, &d, &sl, f, a, b)
+                                interior_faces::<true>(&v, &d, &sl, f, a, b)
                             } else {
-                                lanes::interior_faces::<false>(&v, &d, &sl, f, a, b)
+                                interior_faces::<false>(&v, &d, &sl, f, a, b)
                             }
                         };
                         for (l, (got, s4)) in got.iter().zip(s4.to_array()).enumerate() {

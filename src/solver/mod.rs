@@ -28,7 +28,7 @@
 //! `curvature` (the centrifugal term of `numerics.curvature`, used by `finish`'s friction)
 //! imports nothing of the solver; `rows` (the thread team of the row passes and `Sp`, with
 //! their `unsafe` and its contract) imports nothing of the solver, `kernel` only `metric` and
-//! `lanes` (four faces or cells at once, the same bits), `lanes` only `kernel`'s types;
+//! `lanes` (four numbers at once, for the four-lane faces and cell update), `lanes` nothing;
 //! `batch` (independent runs one per core, for calibrations and ensembles) nothing of it.
 
 pub mod batch;

@@ -74,6 +74,11 @@ fn slopes(s: &SlopeSet, second_order: bool) -> Slopes<'_> {
     }
 }
 
+/// Fluxes as rows of four numbers (m, ml, mr, t), for `lanes::columns`.
+fn rows4(f: &[Flux]) -> &[[f64; 4]] {
+    bytemuck::cast_slice(f)
+}
+
 /// What the cell update of a row reads: fluxes, slopes for the well-balancing source, the state
 /// the stage starts from.
 struct CellUpdate<'b> {
@@ -122,6 +127,7 @@ impl CellUpdate<'_> {
         let vrow = &m.valid[row0..row0 + nx];
         let zero = f64x4::splat(0.0);
         let (rv, half) = (f64x4::splat(r), f64x4::splat(0.5));
+        let (frow4, fyl4, fyr4) = (rows4(frow), rows4(fyl), rows4(fyr));
         // Four valid cells at a time in four lanes where they are: the one-cell loop's
         // operations in its order, its branches as selects, so the same bits (`lanes`).
         let mut i = lo;
@@ -132,9 +138,9 @@ impl CellUpdate<'_> {
                 continue;
             }
             let ([xlm, _, xlmr, xlt], [xrm, xrml, _, xrt]) =
-                (lanes::flux_fields(frow, i), lanes::flux_fields(frow, i + 1));
+                (lanes::columns(frow4, i), lanes::columns(frow4, i + 1));
             let ([ylm, _, ylmr, ylt], [yrm, yrml, _, yrt]) =
-                (lanes::flux_fields(fyl, i), lanes::flux_fields(fyr, i));
+                (lanes::columns(fyl4, i), lanes::columns(fyr4, i));
             let hc = lanes::four(ph, i);
             let wet = hc.simd_gt(zero);
             let (shxi, shyi) = if second {
