@@ -549,7 +549,7 @@ unsafe fn all_dry(v: &View, a: usize, b: usize) -> bool {
 /// `a + 4` and `b + 4` are at most the lengths of every cell array of `v`, `d` and `sl` that
 /// order `SECOND` reads.
 #[inline(always)]
-pub(super) unsafe fn interior_faces<const SECOND: bool>(
+unsafe fn interior_faces<const SECOND: bool>(
     v: &View,
     d: &Dir,
     sl: &Slopes,
@@ -846,17 +846,16 @@ fn faces_row_o<const SECOND: bool>(
         let b = j * nx + i;
         unsafe { face_flux_o::<SECOND>(v, &d, sl, frow0 + i, b - d.cstride, b) }
     };
-    // Four faces at a time where all four are interior (a word of kinds is zero), as
-    // `scalar` would give them; four between dry cells are zero.
+    // Four faces at a time where all four are interior, as `scalar` would give them; four
+    // between dry cells are zero.
     let mut i = inner;
     let mut smax4 = f64x4::splat(0.0);
     while i + 4 <= outer {
         let (f, b) = (frow0 + i, j * nx + i);
         let a = b - d.cstride;
-        // SAFETY: faces f..f + 4 and cells a..a + 4, b..b + 4 are below the lengths checked
-        // above (i + 4 ≤ outer); the word is faces i..i + 4 of the row.
-        let kinds = u32::from_ne_bytes(d.faces.kind[f..f + 4].try_into().unwrap_or([1; 4]));
-        if kinds != INTERIOR as u32 {
+        // SAFETY (of `all_dry` and `interior_faces`): faces f..f + 4 and cells a..a + 4,
+        // b..b + 4 are below the lengths checked above (i + 4 ≤ outer).
+        if !all_interior(&d.faces.kind[f..f + 4]) {
             (i..i + 4).for_each(|i| put(out, i, scalar(i)));
         } else if unsafe { all_dry(v, a, b) } {
             out[i..i + 4].fill(Flux::default());
@@ -1327,6 +1326,7 @@ mod tests {
             .map(|c| if hw[c] > 0.0 { vel(&mut next) } else { 0.0 })
             .collect();
         let still: Vec<bool> = (0..n).map(|_| next() < 0.5).collect();
+        let bits = |x: &Flux| [x.m, x.ml, x.mr, x.t].map(f64::to_bits);
         let mut faces = [0usize; 3];
         for second_order in [false, true] {
             let v = View {
@@ -1382,7 +1382,6 @@ mod tests {
                         let a = b.wrapping_sub(d.cstride);
                         let (want, s) = face_flux(&v, &d, &sl, f, a, b);
                         want_smax = max(want_smax, s);
-                        let bits = |x: &Flux| [x.m, x.ml, x.mr, x.t].map(f64::to_bits);
                         assert_eq!(
                             bits(got),
                             bits(&want),
@@ -1424,7 +1423,6 @@ mod tests {
                         };
                         for (l, (got, s4)) in got.iter().zip(s4.to_array()).enumerate() {
                             let (want, s) = face_flux(&v, &d, &sl, f + l, a + l, b + l);
-                            let bits = |x: &Flux| [x.m, x.ml, x.mr, x.t].map(f64::to_bits);
                             assert_eq!(bits(got), bits(&want), "{axis:?} face {}", f + l);
                             assert_eq!(s4.to_bits(), s.to_bits(), "{axis:?} face {}", f + l);
                         }

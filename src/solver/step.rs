@@ -729,15 +729,12 @@ mod tests {
     #[test]
     fn four_lane_cell_update_is_the_one_cell_update_bit_for_bit() {
         use crate::terrain::{GridGeom, Raster};
+        use rand::rngs::StdRng;
+        use rand::{Rng, SeedableRng};
         let (nx, ny) = (23, 6);
         let n = nx * ny;
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut rng = StdRng::seed_from_u64(0x2545_f491_4f6c_dd1d);
+        let mut next = move || rng.random_range(-1.0..1.0);
         let mut dem = Raster::filled(GridGeom::new(nx, ny, 0.0, 0.0, 5.0), 0.0);
         for j in 0..ny {
             for i in 0..nx {
