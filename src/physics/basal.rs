@@ -11,6 +11,8 @@
 //! - `mu_static` (μ_b at zero speed) is the yield coefficient: below it a flow at rest stays at
 //!   rest, and the implicit step sets the momentum to zero rather than reversing it.
 
+use wide::f64x4;
+
 /// Gravitational acceleration (m/s²).
 pub const G: f64 = 9.81;
 
@@ -31,6 +33,34 @@ pub struct BasalState {
     /// caller already has it, e.g. from the same cell's friction step; `None`: computed from
     /// `c1`. Other laws ignore it.
     pub k_sum: Option<f64>,
+}
+
+/// The basal state of four cells, one lane each, without snowballs (c1 = 0, ΣK not given):
+/// what `FrictionLaw::implicit_momentum4` reads. Lane l is `BasalState` `lane(l)`.
+#[derive(Clone, Copy, Debug)]
+pub struct BasalLanes {
+    /// Slope-normal flow depths h (m).
+    pub h: f64x4,
+    /// Slope-parallel speeds |u| (m/s).
+    pub speed: f64x4,
+    /// cos θ of the bed inclinations.
+    pub cos_theta: f64x4,
+    /// tan θ of the bed inclinations (≥ 0).
+    pub tan_theta: f64x4,
+}
+
+impl BasalLanes {
+    /// The scalar state of lane `l` (c1 = 0, `k_sum` not given).
+    pub fn lane(&self, l: usize) -> BasalState {
+        BasalState {
+            h: self.h.as_array()[l],
+            speed: self.speed.as_array()[l],
+            cos_theta: self.cos_theta.as_array()[l],
+            tan_theta: self.tan_theta.as_array()[l],
+            c1: 0.0,
+            k_sum: None,
+        }
+    }
 }
 
 /// A basal friction law.
@@ -67,4 +97,27 @@ pub trait FrictionLaw {
         }
         0.5 * (lo + hi)
     }
+    /// `implicit_momentum` of four cells at once: lane l is, bit for bit, the scalar call with
+    /// lane l's arguments and state `s.lane(l)`. This default makes the four scalar calls; a law
+    /// with a closed form overrides it with the same operations in the same order in every lane
+    /// and its branches as selects (which copy bits), so that its square roots and divisions
+    /// are four at a time.
+    fn implicit_momentum4(&self, m_star: f64x4, a: f64x4, w: f64x4, s: &BasalLanes) -> f64x4 {
+        each_lane(self, m_star, a, w, s)
+    }
+}
+
+/// `implicit_momentum4` as four scalar calls (the trait's default, and the fallback of a law
+/// whose closed form has no lane form in some of its settings).
+pub fn each_lane<L: FrictionLaw + ?Sized>(
+    law: &L,
+    m_star: f64x4,
+    a: f64x4,
+    w: f64x4,
+    s: &BasalLanes,
+) -> f64x4 {
+    let (m_star, a, w) = (m_star.as_array(), a.as_array(), w.as_array());
+    f64x4::from_array(std::array::from_fn(|l| {
+        law.implicit_momentum(m_star[l], a[l], w[l], &s.lane(l))
+    }))
 }

@@ -7,9 +7,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::basal::{BasalState, FrictionLaw, G};
+use super::basal::{BasalLanes, BasalState, FrictionLaw, G, each_lane};
 use super::param::ParamError;
-use super::select::max;
+use super::select::{max, max4};
+use wide::f64x4;
 
 /// 4√15 / (75√π): the collisional prefactor of K1 and K2 (dense-limit kinetic theory).
 const A_COLL: f64 = 0.116_556_821_017_362_77;
@@ -477,6 +478,14 @@ impl FrictionLaw for GranularLaw {
             ResistanceForm::Paper => self.paper_implicit(m_star, a, w, s),
         }
     }
+
+    #[inline]
+    fn implicit_momentum4(&self, m_star: f64x4, a: f64x4, w: f64x4, s: &BasalLanes) -> f64x4 {
+        match self.form {
+            ResistanceForm::Regularised => self.regularised_implicit4(m_star, a, w, s),
+            ResistanceForm::Paper => each_lane(self, m_star, a, w, s),
+        }
+    }
 }
 
 impl GranularLaw {
@@ -525,6 +534,29 @@ impl GranularLaw {
         // qc < 0 here (the plug root overshot x0); the positive root, without cancellation.
         let sq = 2.0 * (-qc) / (qb + (qb * qb - 4.0 * qa * qc).sqrt());
         c * (sq * sq + q * sq + b - a)
+    }
+
+    /// `regularised_implicit` in four lanes (c1 = 0): both regimes computed in every lane, the
+    /// one the scalar code takes selected, each with its operations in their order.
+    #[inline]
+    fn regularised_implicit4(&self, m_star: f64x4, imp: f64x4, w: f64x4, s: &BasalLanes) -> f64x4 {
+        let l = self;
+        let splat = f64x4::splat;
+        let (zero, one) = (splat(0.0), splat(1.0));
+        let stopped = m_star.simd_le(imp * splat(l.a));
+        let h = max4(s.h, splat(1e-9));
+        let vg = (splat(G) * h * s.cos_theta).sqrt();
+        let (a, b, bb) = (splat(l.a), splat(l.b), splat(l.big_b));
+        let m = (m_star - imp * a) / (one + imp * bb * w / vg);
+        let plug = (m * w / vg).simd_le(splat((l.b - l.a) / l.big_b));
+        let q = splat(0.4) * (h / splat(l.d_p1())) * splat(l.sqrt_cs0_ksum0) * bb;
+        let c = vg / (w * bb);
+        let qa = c + imp;
+        let qb = c * q;
+        let qc = c * (b - a) + imp * b - m_star;
+        let sq = splat(2.0) * -qc / (qb + (qb * qb - splat(4.0) * qa * qc).sqrt());
+        let shear = c * (sq * sq + q * sq + b - a);
+        stopped.select(zero, plug.select(m, shear))
     }
 }
 

@@ -15,6 +15,6 @@ pub mod resistance;
 pub mod select;
 pub mod voellmy;
 
-pub use basal::{BasalState, FrictionLaw, G};
+pub use basal::{BasalLanes, BasalState, FrictionLaw, G};
 pub use friction::Friction;
 pub use param::ParamError;

@@ -9,6 +9,8 @@
 //! NaN there, where std returns `b`. A NaN in the state then travels on to the step's
 //! finiteness check instead of being dropped on the way.
 
+use wide::f64x4;
+
 /// `b` where it is larger than `a`, else `a` (so `a` where they are equal or either is NaN).
 #[inline(always)]
 pub fn max(a: f64, b: f64) -> f64 {
@@ -19,6 +21,18 @@ pub fn max(a: f64, b: f64) -> f64 {
 #[inline(always)]
 pub fn min(a: f64, b: f64) -> f64 {
     if b < a { b } else { a }
+}
+
+/// `max` in each of four lanes.
+#[inline(always)]
+pub fn max4(a: f64x4, b: f64x4) -> f64x4 {
+    b.simd_gt(a).select(b, a)
+}
+
+/// `min` in each of four lanes.
+#[inline(always)]
+pub fn min4(a: f64x4, b: f64x4) -> f64x4 {
+    b.simd_lt(a).select(b, a)
 }
 
 #[cfg(test)]
@@ -55,6 +69,28 @@ mod tests {
                 }
                 assert_eq!(max(x, y).to_bits(), x.max(y).to_bits(), "max({a:?}, {b:?})");
                 assert_eq!(min(x, y).to_bits(), x.min(y).to_bits(), "min({a:?}, {b:?})");
+            }
+        }
+    }
+
+    /// `max4` and `min4` are `max` and `min` in each lane, NaN first arguments included.
+    #[test]
+    fn lanes_are_the_scalar_max_and_min() {
+        let v = [0.0, -0.0, 1.0, -1.0, f64::INFINITY, f64::NAN];
+        for a in v {
+            for b in v {
+                let (x, y) = (f64x4::splat(black_box(a)), f64x4::splat(black_box(b)));
+                let bits = |z: f64x4| z.to_array().map(f64::to_bits);
+                assert_eq!(
+                    bits(max4(x, y)),
+                    [max(a, b).to_bits(); 4],
+                    "max({a:?}, {b:?})"
+                );
+                assert_eq!(
+                    bits(min4(x, y)),
+                    [min(a, b).to_bits(); 4],
+                    "min({a:?}, {b:?})"
+                );
             }
         }
     }

@@ -1,7 +1,8 @@
 //! Voellmy friction: τ_b = μ ρ g h cosθ + ρ g u²/ξ, i.e. μ_b = μ + u²/(ξ h cosθ).
 
-use super::basal::{BasalState, FrictionLaw};
-use super::select::max;
+use super::basal::{BasalLanes, BasalState, FrictionLaw};
+use super::select::{max, max4};
+use wide::f64x4;
 
 /// Voellmy friction: dry coefficient `mu`, turbulence coefficient `xi` (m/s²).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -31,5 +32,15 @@ impl FrictionLaw for Voellmy {
         }
         let b = a * w * w / (self.xi * max(s.h * s.cos_theta, 1e-12));
         2.0 * r / (1.0 + (1.0 + 4.0 * b * r).sqrt())
+    }
+
+    #[inline]
+    fn implicit_momentum4(&self, m_star: f64x4, a: f64x4, w: f64x4, s: &BasalLanes) -> f64x4 {
+        let (zero, one) = (f64x4::splat(0.0), f64x4::splat(1.0));
+        let r = m_star - a * f64x4::splat(self.mu);
+        let xi = f64x4::splat(self.xi);
+        let b = a * w * w / (xi * max4(s.h * s.cos_theta, f64x4::splat(1e-12)));
+        let m = f64x4::splat(2.0) * r / (one + (one + f64x4::splat(4.0) * b * r).sqrt());
+        r.simd_le(zero).select(zero, m)
     }
 }

@@ -4,6 +4,7 @@
 //! reduction in row order and the checks.
 
 use super::curvature::Curvature;
+use super::lanes::{self, f64x4, four, put};
 use super::metric::Metric;
 use super::rows::Sp;
 use super::{Sim, SolverError};
@@ -12,7 +13,7 @@ use crate::physics::granular::{GranularLaw, c1_of_nu};
 use crate::physics::resistance::drag_momentum;
 use crate::physics::select::max;
 use crate::physics::voellmy::Voellmy;
-use crate::physics::{BasalState, Friction, FrictionLaw, G};
+use crate::physics::{BasalLanes, BasalState, Friction, FrictionLaw, G};
 use crate::scene::Scene;
 
 /// Statistics of one row, then of the region (`Sim::sum_rows`).
@@ -202,7 +203,9 @@ fn friction_law_row<L: FrictionLaw>(
     }
 }
 
-/// `friction_row`'s loop; `CURV` (with `cx.curv` given) adds the centrifugal term.
+/// `friction_row`'s loop; `CURV` (with `cx.curv` given) adds the centrifugal term. Without it
+/// and without snowballs (the basal state then comes from the cell's own arrays alone), four
+/// cells at a time (`friction_four`), the rest one by one (`friction_cell`): the same bits.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn friction_cells<const CURV: bool, L: FrictionLaw>(
@@ -222,7 +225,14 @@ fn friction_cells<const CURV: bool, L: FrictionLaw>(
         .memo
         .as_ref()
         .map(|mc| unsafe { (mc.c1.slice(row0, m.nx), mc.ks.slice(row0, m.nx), mc.law) });
-    for i in lo..hi {
+    let mut i = lo;
+    if !CURV && cx.n.is_none() && memo.is_none() {
+        while i + 4 <= hi {
+            friction_four(m, law, dt, row0, i, hr, qxr, qyr);
+            i += 4;
+        }
+    }
+    for i in i..hi {
         let c = row0 + i;
         let h = hr[i];
         if h <= 0.0 {
@@ -260,6 +270,46 @@ fn friction_cells<const CURV: bool, L: FrictionLaw>(
         qxr[i] = qx * f;
         qyr[i] = qy * f;
     }
+}
+
+/// The loop of `friction_cells` on cells `i..i + 4` of a row, without curvature or snowballs:
+/// its operations in its order in every lane (`Metric::speed_ratio` included), its two early
+/// exits (a dry cell loses its momentum, a cell at rest keeps it) as selects, and the law's
+/// `implicit_momentum4`; so every lane has the bits of the one-cell loop (test
+/// `four_lane_friction_is_the_one_cell_friction_bit_for_bit`).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn friction_four<L: FrictionLaw>(
+    m: &Metric,
+    law: &L,
+    dt: f64,
+    row0: usize,
+    i: usize,
+    hr: &[f64],
+    qxr: &mut [f64],
+    qyr: &mut [f64],
+) {
+    let c = row0 + i;
+    let (zero, one) = (f64x4::splat(0.0), f64x4::splat(1.0));
+    let (h, qx, qy) = (four(hr, i), four(qxr, i), four(qyr, i));
+    let (cos, tan) = (four(&m.cos, c), four(&m.tan, c));
+    let (zx, zy) = (four(&m.zx, c), four(&m.zy, c));
+    let v2 = qx * qx + qy * qy;
+    let ms = v2.sqrt();
+    let vz = qx * zx + qy * zy;
+    let rr = (one + vz * vz / v2).sqrt();
+    let state = BasalLanes {
+        h: h * cos,
+        speed: ms * rr / h,
+        cos_theta: cos,
+        tan_theta: tan,
+    };
+    let a = f64x4::splat(dt) * f64x4::splat(G) * h * cos / rr;
+    let mm = law.implicit_momentum4(ms, a, rr / h, &state);
+    let f = mm / ms;
+    let (dry, rest) = (h.simd_le(zero), ms.simd_eq(zero));
+    put(qxr, i, dry.select(zero, rest.select(qx, qx * f)));
+    put(qyr, i, dry.select(zero, rest.select(qy, qy * f)));
 }
 
 /// Slope-parallel speeds of a row segment into `sp` (arguments are the segment's slices; as a
@@ -328,6 +378,158 @@ fn resting_cell(cx: &RowCtx, s: &mut Stats, c: usize, i: usize, h: f64) {
     }
 }
 
+/// A row's peaks and arrival times, which `stats_row` raises.
+struct Peaks<'a> {
+    pd: &'a mut [f64],
+    ps: &'a mut [f64],
+    pp: &'a mut [f64],
+    ar: &'a mut [f64],
+}
+
+/// What cell i of a row (column i, grid cell `row0 + i`; state h, qx, qy, slope-parallel speed
+/// `speed`) adds to the row's statistics, peaks and arrival.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn stat_cell(
+    cx: &RowCtx,
+    s: &mut Stats,
+    o: &mut Peaks,
+    row0: usize,
+    i: usize,
+    h: f64,
+    qx: f64,
+    qy: f64,
+    speed: f64,
+) {
+    let c = row0 + i;
+    if !(h.is_finite() && qx.is_finite() && qy.is_finite()) {
+        s.bad.get_or_insert((c, true, 0.0));
+        return;
+    }
+    if h <= 0.0 {
+        return;
+    }
+    extend(&mut s.wet, i);
+    let moving = qx != 0.0 || qy != 0.0;
+    if moving || h >= cx.thr[c] {
+        extend(&mut s.live, i);
+    }
+    let depth = h * cx.m.cos[c];
+    s.volume += h * cx.area;
+    let resting = cx.steps > 0 && !moving;
+    if resting {
+        s.at_rest_volume += h * cx.area;
+    }
+    s.ke += 0.5 * h * cx.area * speed * speed;
+    s.max_speed = max(s.max_speed, speed);
+    s.max_depth = max(s.max_depth, depth);
+    if s.bad.is_none() && speed > cx.max_speed {
+        s.bad = Some((c, false, speed));
+    }
+    o.pd[i] = max(o.pd[i], depth);
+    o.ps[i] = max(o.ps[i], speed);
+    o.pp[i] = max(o.pp[i], cx.rho * speed * speed * 1e-3);
+    if depth > cx.front_h {
+        if o.ar[i].is_nan() {
+            o.ar[i] = cx.t;
+        }
+        front_cell(cx, s, c);
+    }
+}
+
+/// The thalweg position of cell c, where there is a thalweg, advances the row's front.
+#[inline(always)]
+fn front_cell(cx: &RowCtx, s: &mut Stats, c: usize) {
+    if let Some(ts) = cx.thal {
+        let sv = ts[c];
+        if sv.is_finite() && (s.front.is_nan() || sv > s.front) {
+            s.front = sv;
+        }
+    }
+}
+
+/// `stat_cell` on cells `i..i + 4` of a row at once where all four are finite and none is too
+/// fast (returns false, having changed nothing, where one is not: the caller then takes them
+/// one by one, which finds the first bad cell). Every lane computes what `stat_cell` computes
+/// for its cell and selects by its branches; the sums and maxima then take the four lanes in
+/// column order, a dry lane adding +0 (which leaves every sum, never -0, as it was) and raising
+/// no maximum; the extents take the first and the last wet (live) lane, and the front the
+/// lanes past the front depth in order: the bits of four `stat_cell` calls (test
+/// `four_lane_statistics_are_the_one_cell_statistics_bit_for_bit`).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn stats_four(
+    cx: &RowCtx,
+    s: &mut Stats,
+    o: &mut Peaks,
+    row0: usize,
+    i: usize,
+    hr: &[f64],
+    qxr: &[f64],
+    qyr: &[f64],
+    sp: &[f64],
+) -> bool {
+    let c = row0 + i;
+    let zero = f64x4::splat(0.0);
+    let (h, qx, qy, speed) = (four(hr, i), four(qxr, i), four(qyr, i), four(sp, i));
+    // x · 0 is ±0 where x is finite, NaN where it is infinite or NaN.
+    let finite = (h * zero + qx * zero + qy * zero).simd_eq(zero);
+    let wet = h.simd_gt(zero);
+    let too_fast = wet & speed.simd_gt(f64x4::splat(cx.max_speed));
+    if finite.to_bitmask() != 0b1111 || too_fast.any() {
+        return false;
+    }
+    let bits = wet.to_bitmask();
+    if bits == 0 {
+        return true;
+    }
+    let moving = qx.simd_ne(zero) | qy.simd_ne(zero);
+    let live = wet & (moving | h.simd_ge(four(cx.thr, c)));
+    let depth = h * four(&cx.m.cos, c);
+    let area = f64x4::splat(cx.area);
+    let vol = h * area;
+    let keep = |m: f64x4, x: f64x4| m.select(x, zero).to_array();
+    let rest = if cx.steps > 0 { wet & !moving } else { zero };
+    let ke = f64x4::splat(0.5) * h * area * speed * speed;
+    let (vol, rest_vol, ke) = (keep(wet, vol), keep(rest, vol), keep(wet, ke));
+    let (sp4, dp4) = (keep(wet, speed), keep(wet, depth));
+    for l in 0..4 {
+        s.volume += vol[l];
+        s.at_rest_volume += rest_vol[l];
+        s.ke += ke[l];
+        s.max_speed = max(s.max_speed, sp4[l]);
+        s.max_depth = max(s.max_depth, dp4[l]);
+    }
+    extend(&mut s.wet, i + bits.trailing_zeros() as usize);
+    extend(&mut s.wet, i + 31 - bits.leading_zeros() as usize);
+    let lb = live.to_bitmask();
+    if lb != 0 {
+        extend(&mut s.live, i + lb.trailing_zeros() as usize);
+        extend(&mut s.live, i + 31 - lb.leading_zeros() as usize);
+    }
+    let raise = |x: f64x4, y: f64x4| wet.select(lanes::max(x, y), x);
+    put(o.pd, i, raise(four(o.pd, i), depth));
+    put(o.ps, i, raise(four(o.ps, i), speed));
+    let p = f64x4::splat(cx.rho) * speed * speed * f64x4::splat(1e-3);
+    put(o.pp, i, raise(four(o.pp, i), p));
+    let front = wet & depth.simd_gt(f64x4::splat(cx.front_h));
+    let fb = front.to_bitmask();
+    if fb != 0 {
+        let ar = four(o.ar, i);
+        put(
+            o.ar,
+            i,
+            (front & ar.is_nan()).select(f64x4::splat(cx.t), ar),
+        );
+        for l in 0..4 {
+            if fb >> l & 1 != 0 {
+                front_cell(cx, s, c + l);
+            }
+        }
+    }
+    true
+}
+
 /// Peaks, arrival, finiteness and divergence checks of cells `lo..hi` of row j, and the
 /// resting wet cells of `wet` (the row's wet extent) outside them, in column order.
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
@@ -357,7 +559,6 @@ pub(super) fn stats_row(
             &mut o.rows.slice(j, 1)[0],
         )
     };
-    let area = cx.area;
     let mut s = Stats::empty();
     let (wlo, whi) = wet;
     if lo >= hi {
@@ -383,49 +584,22 @@ pub(super) fn stats_row(
         &m.zy[row0 + lo..row0 + hi],
         &mut sp[lo..hi],
     );
-    for i in lo..hi {
-        let c = row0 + i;
-        let h = hr[i];
-        let (qx, qy) = (qxr[i], qyr[i]);
-        if !(h.is_finite() && qx.is_finite() && qy.is_finite()) {
-            s.bad.get_or_insert((c, true, 0.0));
-            continue;
-        }
-        if h <= 0.0 {
-            continue;
-        }
-        extend(&mut s.wet, i);
-        let moving = qx != 0.0 || qy != 0.0;
-        if moving || h >= cx.thr[c] {
-            extend(&mut s.live, i);
-        }
-        let depth = h * m.cos[c];
-        let speed = sp[i];
-        s.volume += h * area;
-        let resting = cx.steps > 0 && !moving;
-        if resting {
-            s.at_rest_volume += h * area;
-        }
-        s.ke += 0.5 * h * area * speed * speed;
-        s.max_speed = max(s.max_speed, speed);
-        s.max_depth = max(s.max_depth, depth);
-        if s.bad.is_none() && speed > cx.max_speed {
-            s.bad = Some((c, false, speed));
-        }
-        pd[i] = max(pd[i], depth);
-        ps[i] = max(ps[i], speed);
-        pp[i] = max(pp[i], cx.rho * speed * speed * 1e-3);
-        if depth > cx.front_h {
-            if ar[i].is_nan() {
-                ar[i] = cx.t;
-            }
-            if let Some(ts) = cx.thal {
-                let sv = ts[c];
-                if sv.is_finite() && (s.front.is_nan() || sv > s.front) {
-                    s.front = sv;
-                }
+    let mut peaks = Peaks { pd, ps, pp, ar };
+    let mut i = lo;
+    while i + 4 <= hi {
+        if !stats_four(cx, &mut s, &mut peaks, row0, i, hr, qxr, qyr, sp) {
+            for k in i..i + 4 {
+                stat_cell(
+                    cx, &mut s, &mut peaks, row0, k, hr[k], qxr[k], qyr[k], sp[k],
+                );
             }
         }
+        i += 4;
+    }
+    for k in i..hi {
+        stat_cell(
+            cx, &mut s, &mut peaks, row0, k, hr[k], qxr[k], qyr[k], sp[k],
+        );
     }
     for i in wlo.max(hi)..whi {
         resting_cell(cx, &mut s, row0 + i, i, hr[i]);
@@ -635,6 +809,240 @@ mod tests {
     use crate::solver::RunOptions;
     use crate::terrain::{GridGeom, Raster};
     use crate::verify::scene_on;
+
+    /// Rows of a rough bed (every cell its own slope and direction), each with dry cells, cells
+    /// at rest, ones the friction stops, slow and fast ones, under each law (the granular law in
+    /// both forms, its plug and shear regimes): the friction of whole rows, four cells at a time
+    /// where four remain, gives each cell the bits of the same friction on that cell alone (the
+    /// one-cell loop).
+    #[test]
+    fn four_lane_friction_is_the_one_cell_friction_bit_for_bit() {
+        use crate::physics::granular::{GranularParams, ResistanceForm};
+        use rand::rngs::StdRng;
+        use rand::{Rng, SeedableRng};
+        let mut rng = StdRng::seed_from_u64(0x9e37_79b9_7f4a_7c15);
+        let (nx, ny) = (27, 6);
+        let geom = GridGeom::new(nx, ny, 0.0, 0.0, 5.0);
+        let dem = Raster {
+            geom,
+            data: (0..nx * ny)
+                .map(|c| -2.0 * (c % nx) as f64 + 4.0 * rng.random::<f64>())
+                .collect(),
+        };
+        let granular = |form| {
+            Friction::Granular(Box::new(
+                GranularParams {
+                    form,
+                    ..Default::default()
+                }
+                .into(),
+            ))
+        };
+        let laws = [
+            Friction::Coulomb { mu: 0.3 },
+            Friction::Voellmy {
+                mu: 0.155,
+                xi: 1000.0,
+            },
+            granular(ResistanceForm::Regularised),
+            granular(ResistanceForm::Paper),
+        ];
+        for law in laws {
+            let sc = scene_on(dem.clone(), vec![0.0; nx * ny], law, Order::First, 1.0);
+            let opts = RunOptions::default();
+            let sim = Sim::new(&sc, &opts).unwrap();
+            let ctx = row_ctx(&sim.m, &sc, &sim.thr, 0.0, 0, None, None, None, None);
+            for j in 0..ny {
+                let hr: Vec<f64> = (0..nx)
+                    .map(|_| match rng.random_range(0..8) {
+                        0 => 0.0,
+                        1 => 1e-4 * rng.random::<f64>(),
+                        _ => 3.0 * rng.random::<f64>(),
+                    })
+                    .collect();
+                let mut q = || match rng.random_range(0..6) {
+                    0 => 0.0,
+                    1 => 0.01 * (rng.random::<f64>() - 0.5),
+                    _ => 60.0 * (rng.random::<f64>() - 0.5),
+                };
+                let qx0: Vec<f64> = (0..nx).map(|_| q()).collect();
+                let qy0: Vec<f64> = (0..nx).map(|_| q()).collect();
+                let (lo, hi) = (j % 3, nx - j % 2);
+                let (mut qx, mut qy) = (qx0.clone(), qy0.clone());
+                friction_row(&ctx, 0.05, j * nx, lo, hi, &hr, &mut qx, &mut qy);
+                for i in 0..nx {
+                    let (mut qxi, mut qyi) = (qx0.clone(), qy0.clone());
+                    if (lo..hi).contains(&i) {
+                        friction_row(&ctx, 0.05, j * nx, i, i + 1, &hr, &mut qxi, &mut qyi);
+                    }
+                    assert_eq!(
+                        (qx[i].to_bits(), qy[i].to_bits()),
+                        (qxi[i].to_bits(), qyi[i].to_bits()),
+                        "{:?}, cell ({i}, {j}): h {}, q ({}, {})",
+                        sc.friction,
+                        hr[i],
+                        qx0[i],
+                        qy0[i]
+                    );
+                }
+            }
+        }
+    }
+
+    /// Rows with dry, resting, moving and too fast cells, an infinite and a NaN one in some,
+    /// on a thalweg with gaps, over peaks and arrival times partly set: the statistics of whole
+    /// rows, four cells at a time where four remain, are bit for bit those of the same cells
+    /// taken one by one (`stat_cell`), every sum, maximum, extent, front and first bad cell,
+    /// every peak and arrival time.
+    #[test]
+    #[allow(clippy::needless_range_loop)]
+    fn four_lane_statistics_are_the_one_cell_statistics_bit_for_bit() {
+        use rand::rngs::StdRng;
+        use rand::{Rng, SeedableRng};
+        let mut rng = StdRng::seed_from_u64(0x5851_f42d_4c95_7f2d);
+        let (nx, ny) = (31, 24);
+        let n = nx * ny;
+        let geom = GridGeom::new(nx, ny, 0.0, 0.0, 5.0);
+        let dem = Raster {
+            geom,
+            data: (0..n)
+                .map(|c| -2.0 * (c % nx) as f64 + 4.0 * rng.random::<f64>())
+                .collect(),
+        };
+        let mut sc = scene_on(
+            dem,
+            vec![0.0; n],
+            Friction::Coulomb { mu: 0.3 },
+            Order::First,
+            1.0,
+        );
+        sc.numerics.max_speed_m_s = 40.0;
+        sc.front_depth_m = 0.5;
+        sc.thalweg_s = Some(
+            (0..n)
+                .map(|_| {
+                    if rng.random_range(0..5) == 0 {
+                        f64::NAN
+                    } else {
+                        1000.0 * rng.random::<f64>()
+                    }
+                })
+                .collect(),
+        );
+        let opts = RunOptions::default();
+        let sim = Sim::new(&sc, &opts).unwrap();
+        let field = |rng: &mut StdRng, scale: f64| -> Vec<f64> {
+            (0..nx)
+                .map(|_| match rng.random_range(0..6) {
+                    0 => 0.0,
+                    _ => scale * rng.random::<f64>(),
+                })
+                .collect()
+        };
+        let bits = |s: &Stats| {
+            (
+                [
+                    s.volume,
+                    s.at_rest_volume,
+                    s.ke,
+                    s.max_speed,
+                    s.max_depth,
+                    s.front,
+                ]
+                .map(f64::to_bits),
+                s.wet,
+                s.live,
+                s.bad.map(|(c, f, v)| (c, f, v.to_bits())),
+            )
+        };
+        for j in 0..ny {
+            let steps = j % 3 / 2;
+            let ctx = row_ctx(&sim.m, &sc, &sim.thr, 7.5, steps, None, None, None, None);
+            let hr = field(&mut rng, 2.0);
+            // A quarter at rest, the others at up to 21 m/s, one in five rows too fast.
+            let (mut qxr, mut qyr) = (vec![0.0; nx], vec![0.0; nx]);
+            for i in 0..nx {
+                if rng.random_range(0..4) > 0 {
+                    qxr[i] = hr[i] * 30.0 * (rng.random::<f64>() - 0.5);
+                    qyr[i] = hr[i] * 30.0 * (rng.random::<f64>() - 0.5);
+                }
+            }
+            match j % 5 {
+                1 => qxr[5 + j % 7] = f64::INFINITY,
+                2 => qxr[9 + j % 5] = 60.0 * hr[9 + j % 5],
+                3 => qyr[13] = f64::NAN,
+                _ => {}
+            }
+            let (lo, hi) = (1 + j % 3, nx - 1 - j % 4);
+            // Half the rows with resting wet cells either side, half without.
+            let wet = if j % 4 < 2 { (0, nx) } else { (lo, hi) };
+            let peaks = |rng: &mut StdRng| -> Vec<f64> {
+                let mut v = vec![f64::NAN; n];
+                for x in &mut v[j * nx..(j + 1) * nx] {
+                    *x = match rng.random_range(0..3) {
+                        0 => f64::NAN,
+                        _ => 5.0 * rng.random::<f64>(),
+                    };
+                }
+                v
+            };
+            let start: [Vec<f64>; 5] = std::array::from_fn(|_| peaks(&mut rng));
+            // Four at a time, through `stats_row`.
+            let mut got = start.clone();
+            let mut rows: Vec<Stats> = (0..ny).map(|_| Stats::empty()).collect();
+            let [pd, ps, pp, ar, sp] = &mut got;
+            let o = StatPtrs {
+                pd: Sp::new(pd),
+                ps: Sp::new(ps),
+                pp: Sp::new(pp),
+                ar: Sp::new(ar),
+                sp: Sp::new(sp),
+                rows: Sp::new(&mut rows),
+            };
+            stats_row(&ctx, &o, j, lo, hi, wet, &hr, &qxr, &qyr);
+            // One by one.
+            let mut want = start.clone();
+            let row = j * nx..(j + 1) * nx;
+            let [pd, ps, pp, ar, sp] = &mut want;
+            let m = &sim.m;
+            let r = row.start;
+            speeds_row(
+                &hr[lo..hi],
+                &qxr[lo..hi],
+                &qyr[lo..hi],
+                &sim.thr[r + lo..r + hi],
+                &m.zx[r + lo..r + hi],
+                &m.zy[r + lo..r + hi],
+                &mut sp[r + lo..r + hi],
+            );
+            let mut s = Stats::empty();
+            for i in wet.0..lo {
+                resting_cell(&ctx, &mut s, r + i, i, hr[i]);
+            }
+            let mut peaks = Peaks {
+                pd: &mut pd[row.clone()],
+                ps: &mut ps[row.clone()],
+                pp: &mut pp[row.clone()],
+                ar: &mut ar[row.clone()],
+            };
+            for i in lo..hi {
+                let v = sp[r + i];
+                stat_cell(&ctx, &mut s, &mut peaks, r, i, hr[i], qxr[i], qyr[i], v);
+            }
+            for i in hi..wet.1 {
+                resting_cell(&ctx, &mut s, r + i, i, hr[i]);
+            }
+            assert_eq!(bits(&rows[j]), bits(&s), "statistics of row {j}");
+            for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+                let b = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    b(&g[row.clone()]),
+                    b(&w[row.clone()]),
+                    "array {k} of row {j}"
+                );
+            }
+        }
+    }
 
     /// One Coulomb friction step (μ = 0.3, dt = 0.01 s) of H = 2 m moving at 20 m/s along x at
     /// the apex of a parabolic bed z = ±(x − x₀)²/(2R): the momentum loses dt μ H g_n with

@@ -4,9 +4,10 @@
 //!
 //! Those loops do the scalar code's operations in its order, each lane with IEEE arithmetic
 //! without fused multiply-adds, and turn its branches into selects, which copy bits: so every
-//! lane has the bits the scalar code gives it. `max` and `min` here are `physics::select`'s in
-//! each lane. This file imports nothing of the solver.
+//! lane has the bits the scalar code gives it. `max` and `min` are `physics::select`'s in each
+//! lane (`max4`, `min4`). This file imports nothing of the solver.
 
+pub(super) use crate::physics::select::{max4 as max, min4 as min};
 pub(super) use wide::f64x4;
 
 /// Four consecutive values of `s` from `i`.
@@ -42,18 +43,6 @@ pub(super) fn flag_mask(word: u32) -> f64x4 {
         }
     };
     f64x4::from_array([lane(0), lane(1), lane(2), lane(3)])
-}
-
-/// `b` where it is larger than `a`, else `a`: `physics::select::max` in each lane.
-#[inline(always)]
-pub(super) fn max(a: f64x4, b: f64x4) -> f64x4 {
-    b.simd_gt(a).select(b, a)
-}
-
-/// `b` where it is smaller than `a`, else `a`: `physics::select::min` in each lane.
-#[inline(always)]
-pub(super) fn min(a: f64x4, b: f64x4) -> f64x4 {
-    b.simd_lt(a).select(b, a)
 }
 
 /// The columns of four rows of four numbers `s[i..i + 4]` (four fluxes: their fields m, ml,
