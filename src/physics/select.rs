@@ -23,16 +23,39 @@ pub fn min(a: f64, b: f64) -> f64 {
     if b < a { b } else { a }
 }
 
-/// `max` in each of four lanes.
+/// `max` in each of four lanes. With AVX this is one `vmaxpd b, a`, which is defined as
+/// exactly that (b where b > a, else a: a where they are equal or either is NaN); written as a
+/// compare and a select, a store of its result over `a`'s own memory becomes a masked store,
+/// which is slow on AMD's cores.
 #[inline(always)]
 pub fn max4(a: f64x4, b: f64x4) -> f64x4 {
-    b.simd_gt(a).select(b, a)
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+    {
+        use std::arch::x86_64::{__m256d, _mm256_max_pd};
+        let (a, b): (__m256d, __m256d) = (bytemuck::cast(a), bytemuck::cast(b));
+        // SAFETY: this code is compiled only where the build enables AVX (the `cfg` above).
+        bytemuck::cast(unsafe { _mm256_max_pd(b, a) })
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
+    {
+        b.simd_gt(a).select(b, a)
+    }
 }
 
-/// `min` in each of four lanes.
+/// `min` in each of four lanes (with AVX one `vminpd b, a`: b where b < a, else a).
 #[inline(always)]
 pub fn min4(a: f64x4, b: f64x4) -> f64x4 {
-    b.simd_lt(a).select(b, a)
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+    {
+        use std::arch::x86_64::{__m256d, _mm256_min_pd};
+        let (a, b): (__m256d, __m256d) = (bytemuck::cast(a), bytemuck::cast(b));
+        // SAFETY: this code is compiled only where the build enables AVX (the `cfg` above).
+        bytemuck::cast(unsafe { _mm256_min_pd(b, a) })
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
+    {
+        b.simd_lt(a).select(b, a)
+    }
 }
 
 #[cfg(test)]
@@ -76,7 +99,18 @@ mod tests {
     /// `max4` and `min4` are `max` and `min` in each lane, NaN first arguments included.
     #[test]
     fn lanes_are_the_scalar_max_and_min() {
-        let v = [0.0, -0.0, 1.0, -1.0, f64::INFINITY, f64::NAN];
+        let v = [
+            0.0,
+            -0.0,
+            1.0,
+            f64::from_bits(1.0f64.to_bits() + 1),
+            -1.0,
+            f64::MIN_POSITIVE / 4.0,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            -f64::NAN,
+        ];
         for a in v {
             for b in v {
                 let (x, y) = (f64x4::splat(black_box(a)), f64x4::splat(black_box(b)));

@@ -507,20 +507,27 @@ fn stats_four(
         extend(&mut s.live, i + lb.trailing_zeros() as usize);
         extend(&mut s.live, i + 31 - lb.leading_zeros() as usize);
     }
-    let raise = |x: f64x4, y: f64x4| wet.select(lanes::max(x, y), x);
-    put(o.pd, i, raise(four(o.pd, i), depth));
-    put(o.ps, i, raise(four(o.ps, i), speed));
-    let p = f64x4::splat(cx.rho) * speed * speed * f64x4::splat(1e-3);
-    put(o.pp, i, raise(four(o.pp, i), p));
+    // A dry lane raises its peak by −∞, which leaves any value as it is (`max` keeps its first
+    // argument unless the second is larger): the peaks are stored whole, not through a mask
+    // (a masked store is slow on some x86-64 cores).
+    let raise = |s: &mut [f64], y: f64x4| {
+        let y = wet.select(y, f64x4::splat(f64::NEG_INFINITY));
+        put(s, i, lanes::max(four(s, i), y));
+    };
+    raise(o.pd, depth);
+    raise(o.ps, speed);
+    raise(
+        o.pp,
+        f64x4::splat(cx.rho) * speed * speed * f64x4::splat(1e-3),
+    );
     let front = wet & depth.simd_gt(f64x4::splat(cx.front_h));
     let fb = front.to_bitmask();
     if fb != 0 {
         let ar = four(o.ar, i);
-        put(
-            o.ar,
-            i,
-            (front & ar.is_nan()).select(f64x4::splat(cx.t), ar),
-        );
+        let arrives = front & ar.is_nan();
+        if arrives.any() {
+            put(o.ar, i, arrives.select(f64x4::splat(cx.t), ar));
+        }
         for l in 0..4 {
             if fb >> l & 1 != 0 {
                 front_cell(cx, s, c + l);
@@ -668,11 +675,24 @@ impl Sim<'_> {
 
     /// Friction (when `dt` is given) and statistics of `a` over the region, as a separate pass.
     pub(super) fn finish_pass(&mut self, dt: Option<f64>, t: f64, steps: usize) {
-        self.finish_pass_with(dt, true, t, steps)
+        self.finish_pass_with(dt, true, false, t, steps)
     }
 
     /// Friction (when `dt` is given) and, when `stats`, the statistics, as a separate pass.
-    pub(super) fn finish_pass_with(&mut self, dt: Option<f64>, stats: bool, t: f64, steps: usize) {
+    ///
+    /// With `sync` (the last pass of a first-order step), each row of the region of `a` is then
+    /// copied into the stage buffer `b`, while it is in cache. After the step's swap `b` holds
+    /// the state of the step before over the region; the copy keeps `b == a` outside every later
+    /// region, so the next swap brings back no older values (a cell that left the region keeps
+    /// its state: the wet, resting cells of `region.rs`).
+    pub(super) fn finish_pass_with(
+        &mut self,
+        dt: Option<f64>,
+        stats: bool,
+        sync: bool,
+        t: f64,
+        steps: usize,
+    ) {
         let stp = self.stat_ptrs();
         let res = self.res_ctx();
         let nx = self.m.nx;
@@ -706,6 +726,12 @@ impl Sim<'_> {
             Sp::new(&mut self.a.qx),
             Sp::new(&mut self.a.qy),
         );
+        let (bh, bqx, bqy) = (
+            Sp::new(&mut self.b.h),
+            Sp::new(&mut self.b.qx),
+            Sp::new(&mut self.b.qy),
+        );
+        let (na, nb, n_on) = (&self.snow.na, Sp::new(&mut self.snow.nb), self.snow.n_on);
         self.team.rows(reg.sj0, reg.sj1, &reg.cum, reg.cells, |j| {
             let (lo, hi) = (reg.lo[j], reg.hi[j]);
             // SAFETY: row j is this task's (rows.rs contract).
@@ -731,6 +757,18 @@ impl Sim<'_> {
                     qxr,
                     qyr,
                 );
+            }
+            if sync && lo < hi {
+                let r = j * nx + lo..j * nx + hi;
+                // SAFETY: row j is this task's (rows.rs contract).
+                unsafe {
+                    bh.slice(j * nx, nx)[lo..hi].copy_from_slice(&hr[lo..hi]);
+                    bqx.slice(j * nx, nx)[lo..hi].copy_from_slice(&qxr[lo..hi]);
+                    bqy.slice(j * nx, nx)[lo..hi].copy_from_slice(&qyr[lo..hi]);
+                    if n_on {
+                        nb.slice(j * nx, nx)[lo..hi].copy_from_slice(&na[r]);
+                    }
+                }
             }
         });
     }

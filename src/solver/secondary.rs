@@ -70,7 +70,8 @@ impl Sim<'_> {
                 let dh = h / m.cos[c];
                 a.h[c] += dh;
                 // The stage buffer too: in first order it must equal `a` outside the region
-                // (`Sim::sync_scratch`); in second order it is overwritten before it is read.
+                // (the `sync` of `Sim::finish_pass_with`); in second order it is overwritten
+                // before it is read.
                 self.b.h[c] = a.h[c];
                 if self.snow.n_on {
                     // Released snow is fresh: ν = 1.

@@ -275,10 +275,8 @@ impl Sim<'_> {
             f64::INFINITY
         };
         if !fused {
-            self.end_of_step(dt);
-        }
-        if !second {
-            self.sync_scratch();
+            // First order: its last pass also copies the region into the stage buffer.
+            self.end_of_step(dt, !second);
         }
         self.t += dt;
         self.steps += 1;
@@ -325,7 +323,7 @@ impl Sim<'_> {
     }
 
     /// Inflow, friction, [the processes,] statistics, when not fused into the last update.
-    fn end_of_step(&mut self, dt: f64) {
+    fn end_of_step(&mut self, dt: f64, sync: bool) {
         self.timed(|p| &mut p.processes_s, |s| s.inflow(dt));
         let (t_after, steps_after) = (self.t + dt, self.steps + 1);
         let procs = self.snow.active;
@@ -334,7 +332,7 @@ impl Sim<'_> {
             // operations in the same order as the fused pass.
             self.timed(
                 |p| &mut p.friction_s,
-                |s| s.finish_pass_with(Some(dt), false, t_after, steps_after),
+                |s| s.finish_pass_with(Some(dt), false, false, t_after, steps_after),
             );
             if procs {
                 self.timed(
@@ -347,10 +345,10 @@ impl Sim<'_> {
             }
             self.timed(
                 |p| &mut p.statistics_s,
-                |s| s.finish_pass_with(None, true, t_after, steps_after),
+                |s| s.finish_pass_with(None, true, sync, t_after, steps_after),
             );
         } else {
-            self.finish_pass(Some(dt), t_after, steps_after);
+            self.finish_pass_with(Some(dt), true, sync, t_after, steps_after);
         }
     }
 
@@ -628,27 +626,6 @@ impl Sim<'_> {
         });
         self.cell_updates += reg.cells as u64;
         reduce_rows(&self.xrow[ja..jb], self.m.dx)
-    }
-
-    /// First order: after the swap, the stage buffer `b` holds the state of the step before
-    /// over the region; copying the region of `a` into it keeps `b == a` outside every later
-    /// region, so the next swap brings back no older values (a cell that left the region keeps
-    /// its state: the wet, resting cells of `region.rs`).
-    fn sync_scratch(&mut self) {
-        let nx = self.m.nx;
-        let reg = &self.reg;
-        for j in reg.j0..reg.j1 {
-            let r = j * nx + reg.lo[j]..j * nx + reg.hi[j];
-            if r.is_empty() {
-                continue;
-            }
-            self.b.h[r.clone()].copy_from_slice(&self.a.h[r.clone()]);
-            self.b.qx[r.clone()].copy_from_slice(&self.a.qx[r.clone()]);
-            self.b.qy[r.clone()].copy_from_slice(&self.a.qy[r.clone()]);
-            if self.snow.n_on {
-                self.snow.nb[r.clone()].copy_from_slice(&self.snow.na[r]);
-            }
-        }
     }
 
     /// The inflow hydrograph over the step: fresh material with its momentum into the inflow cells.
