@@ -8,6 +8,8 @@
 //! does here; the test below holds them to it), and differ only where `a` is NaN: they return
 //! NaN there, where std returns `b`. A NaN in the state then travels on to the step's
 //! finiteness check instead of being dropped on the way.
+//!
+//! `max4` and `min4` are the same in each of four lanes, for the solver's four-lane loops.
 
 use wide::f64x4;
 
