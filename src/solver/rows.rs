@@ -31,8 +31,10 @@ use std::time::Duration;
 pub const PAR_MIN_CELLS: usize = 1000;
 /// At most this many threads work on one run's rows (the calling thread included).
 pub const MAX_THREADS: usize = 16;
-/// Blocks of rows per thread in a pass: whoever is free takes the next block, so a helper that
-/// the operating system has not scheduled yet costs nothing (the others take its share).
+/// Blocks of rows per thread in a pass. Thread t first takes the blocks of its own share (the
+/// t-th of `threads` contiguous runs of blocks), so from one pass to the next it mostly works
+/// on the same rows, which are then in its own cache; then, free, it takes what is left of the
+/// others' shares, so a helper that the operating system has not scheduled yet costs nothing.
 const BLOCKS_PER_THREAD: usize = 4;
 const MAX_BLOCKS: usize = MAX_THREADS * BLOCKS_PER_THREAD;
 /// Spins of a waiting helper before it parks (some tens of microseconds: longer than the
@@ -46,13 +48,22 @@ struct Job {
     f: *const (dyn Fn(usize) + Sync),
     blocks: usize,
     bounds: [usize; MAX_BLOCKS + 1],
+    /// Threads sharing the pass: thread t's share is blocks `share(t)`.
+    threads: usize,
+}
+
+impl Job {
+    /// The blocks of thread t's share.
+    fn share(&self, t: usize) -> std::ops::Range<usize> {
+        t * self.blocks / self.threads..(t + 1) * self.blocks / self.threads
+    }
 }
 
 fn noop(_: usize) {}
 /// The job before the first pass (never run: helpers run only a published pass).
 const NOOP: &(dyn Fn(usize) + Sync) = &noop;
 
-/// The next block to take, tagged with its pass: pass in the high 40 bits, block in the low 24.
+/// The next block of a share, tagged with its pass: pass in the high 40 bits, block in the low 24.
 const BLOCK_BITS: u32 = 24;
 
 struct Shared {
@@ -60,8 +71,8 @@ struct Shared {
     state: AtomicU64,
     /// Helpers between their check of `state` and leaving the pass (they may be reading `job`).
     inside: AtomicUsize,
-    /// The next block of the current pass (tagged, see `BLOCK_BITS`).
-    next: AtomicU64,
+    /// The next block of each thread's share of the current pass (tagged, see `BLOCK_BITS`).
+    next: [AtomicU64; MAX_THREADS],
     /// Blocks of the current pass that are finished.
     finished: AtomicUsize,
     exit: AtomicBool,
@@ -77,15 +88,23 @@ unsafe impl Sync for Shared {}
 unsafe impl Send for Shared {}
 
 impl Shared {
-    /// Takes the next block of pass `pass`, if any is left; runs it; returns whether it did.
-    fn take(&self, job: &Job, pass: u64) -> bool {
-        let mut v = self.next.load(Acquire);
+    /// Takes the next block of pass `pass` for thread `me`, from its own share while any is
+    /// left, then from the others'; runs it; returns whether it did.
+    fn take(&self, job: &Job, pass: u64, me: usize) -> bool {
+        (0..job.threads).any(|k| self.take_from(job, pass, (me + k) % job.threads))
+    }
+
+    /// Takes the next block of thread t's share of pass `pass`, if any is left; runs it.
+    fn take_from(&self, job: &Job, pass: u64, t: usize) -> bool {
+        let next = &self.next[t];
+        let end = job.share(t).end;
+        let mut v = next.load(Acquire);
         loop {
             let (p, b) = (v >> BLOCK_BITS, (v & ((1 << BLOCK_BITS) - 1)) as usize);
-            if p != pass || b >= job.blocks {
+            if p != pass || b >= end {
                 return false;
             }
-            match self.next.compare_exchange_weak(v, v + 1, AcqRel, Acquire) {
+            match next.compare_exchange_weak(v, v + 1, AcqRel, Acquire) {
                 Ok(_) => {
                     // SAFETY: rule 3: the pass has not returned, since this block is not
                     // finished yet.
@@ -120,7 +139,7 @@ impl Team {
         let shared = Arc::new(Shared {
             state: AtomicU64::new(0),
             inside: AtomicUsize::new(0),
-            next: AtomicU64::new(0),
+            next: [const { AtomicU64::new(0) }; MAX_THREADS],
             finished: AtomicUsize::new(0),
             exit: AtomicBool::new(false),
             panicked: AtomicBool::new(false),
@@ -128,6 +147,7 @@ impl Team {
                 f: NOOP as *const _,
                 blocks: 0,
                 bounds: [0; MAX_BLOCKS + 1],
+                threads: 1,
             }),
         });
         let helpers = (1..n)
@@ -135,7 +155,7 @@ impl Team {
                 let sh = Arc::clone(&shared);
                 std::thread::Builder::new()
                     .name(format!("granava-rows-{t}"))
-                    .spawn(move || helper(&sh))
+                    .spawn(move || helper(&sh, t))
                     .ok()
             })
             .collect();
@@ -208,17 +228,20 @@ impl Team {
                 >(fr as *const _),
                 blocks,
                 bounds,
+                threads: self.threads(),
             };
         }
         sh.finished.store(0, Relaxed);
-        sh.next.store(pass << BLOCK_BITS, Release);
+        // SAFETY: as above; the calling thread reads its own write.
+        let job = unsafe { *sh.job.get() };
+        for (t, next) in sh.next.iter().enumerate().take(job.threads) {
+            next.store(pass << BLOCK_BITS | job.share(t).start as u64, Release);
+        }
         sh.state.store(2 * pass, SeqCst);
         for h in &self.helpers {
             h.thread().unpark();
         }
-        // SAFETY: as above; the calling thread reads its own write.
-        let job = unsafe { *sh.job.get() };
-        while sh.take(&job, pass) {}
+        while sh.take(&job, pass, 0) {}
         spins = 0;
         while sh.finished.load(Acquire) < blocks {
             spins = spins.saturating_add(1);
@@ -234,8 +257,9 @@ impl Team {
     }
 }
 
-/// A helper's loop: wait for a published pass, take its blocks while any are left.
-fn helper(sh: &Shared) {
+/// The loop of helper `me` (the calling thread is 0): wait for a published pass, take its
+/// blocks while any are left.
+fn helper(sh: &Shared, me: usize) {
     let mut done_pass = 0u64;
     let mut spins = 0u32;
     loop {
@@ -251,7 +275,7 @@ fn helper(sh: &Shared) {
                 // until this helper leaves.
                 let job = unsafe { *sh.job.get() };
                 sh.inside.fetch_sub(1, SeqCst);
-                while sh.take(&job, st / 2) {}
+                while sh.take(&job, st / 2, me) {}
                 done_pass = st / 2;
                 spins = 0;
                 continue;
