@@ -4,12 +4,11 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::basal::{BasalLanes, BasalState, FrictionLaw};
+use super::basal::{BasalState, FrictionLaw};
 use super::coulomb::Coulomb;
 pub use super::granular::Granular;
 use super::param::ParamError;
 use super::voellmy::Voellmy;
-use wide::f64x4;
 
 /// The friction laws a scene can name.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -86,15 +85,6 @@ impl FrictionLaw for Friction {
             Friction::Coulomb { mu } => Coulomb { mu }.implicit_momentum(m_star, a, w, s),
             Friction::Voellmy { mu, xi } => Voellmy { mu, xi }.implicit_momentum(m_star, a, w, s),
             Friction::Granular(ref g) => g.law.implicit_momentum(m_star, a, w, s),
-        }
-    }
-
-    #[inline]
-    fn implicit_momentum4(&self, m_star: f64x4, a: f64x4, w: f64x4, s: &BasalLanes) -> f64x4 {
-        match *self {
-            Friction::Coulomb { mu } => Coulomb { mu }.implicit_momentum4(m_star, a, w, s),
-            Friction::Voellmy { mu, xi } => Voellmy { mu, xi }.implicit_momentum4(m_star, a, w, s),
-            Friction::Granular(ref g) => g.law.implicit_momentum4(m_star, a, w, s),
         }
     }
 }
