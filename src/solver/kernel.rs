@@ -319,9 +319,9 @@ pub fn slopes_row(
     }
 }
 
-/// `slopes_row` in order `SECOND`: one contiguous loop (`SlopeRow::interior`) where every face
-/// of `lo..hi` is interior. Else the cells at either end with a face at an edge or NODATA take
-/// the per-cell path (`SlopeRow::cell`), so that a row reaching the grid's edges still runs its
+/// `slopes_row` in order `SECOND`: one contiguous loop (`slopes_interior`) where every face of
+/// `lo..hi` is interior. Else the cells at either end with a face at an edge or NODATA take the
+/// per-cell path (`slope_cell`), so that a row reaching the grid's edges still runs its
 /// interior stretch as one loop when every face there is interior; else that stretch is per
 /// cell too.
 #[allow(clippy::too_many_arguments)]
@@ -338,118 +338,120 @@ fn slopes_row_o<const SECOND: bool>(
     ou: &mut [f64],
     ot: &mut [f64],
 ) {
-    if lo >= hi {
-        return;
-    }
-    let (kind, fs) = (&d.faces.kind, d.fstride);
+    let kind = &d.faces.kind;
+    let fs = d.fstride;
     let interior = |a: usize, b: usize| {
         all_interior(&kind[frow0 + a..frow0 + b])
             && all_interior(&kind[frow0 + fs + a..frow0 + fs + b])
     };
-    let mut row = SlopeRow {
-        v,
-        d,
-        crow0,
-        frow0,
-        out: [oh, oe, ou, ot],
-    };
+    if lo >= hi {
+        return;
+    }
     if interior(lo, hi) {
-        return row.interior::<SECOND>(lo, hi);
+        return slopes_interior::<SECOND>(v, d, crow0, frow0, lo, hi, oh, oe, ou, ot);
     }
     let inner = |i: usize| kind[frow0 + i] == INTERIOR && kind[frow0 + fs + i] == INTERIOR;
     let (mut a, mut b) = (lo, hi);
     while a < b && !inner(a) {
-        row.cell::<SECOND>(a);
+        slope_cell::<SECOND>(v, d, crow0, frow0, a, oh, oe, ou, ot);
         a += 1;
     }
     while a < b && !inner(b - 1) {
-        row.cell::<SECOND>(b - 1);
+        slope_cell::<SECOND>(v, d, crow0, frow0, b - 1, oh, oe, ou, ot);
         b -= 1;
     }
     if a < b && interior(a, b) {
-        row.interior::<SECOND>(a, b);
+        slopes_interior::<SECOND>(v, d, crow0, frow0, a, b, oh, oe, ou, ot);
     } else {
-        (a..b).for_each(|i| row.cell::<SECOND>(i));
+        for i in a..b {
+            slope_cell::<SECOND>(v, d, crow0, frow0, i, oh, oe, ou, ot);
+        }
     }
 }
 
-/// One row of `slopes_row`: its inputs, the cell behind cell 0 of the row (`crow0`) and the
-/// face behind it (`frow0`), and its four outputs σ_H, σ_η, σ_un, σ_ut (index i: cell i).
-struct SlopeRow<'a, 'v> {
-    v: &'a View<'v>,
-    d: &'a Dir<'v>,
+/// The slopes of cells `lo..hi` (`lo < hi`) of a row whose faces behind and ahead are all
+/// interior: the neighbours are c ∓ cs, so the loop runs over contiguous slices (no gathers,
+/// vectorisable) with the arithmetic of `slope_cell`.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+#[inline(always)]
+fn slopes_interior<const SECOND: bool>(
+    v: &View,
+    d: &Dir,
     crow0: usize,
     frow0: usize,
-    out: [&'a mut [f64]; 4],
-}
-
-impl SlopeRow<'_, '_> {
-    /// The slopes of cells `lo..hi` (`lo < hi`) whose faces behind and ahead are all interior:
-    /// the neighbours are c ∓ cs, so the loop runs over contiguous slices (no gathers,
-    /// vectorisable) with the arithmetic of `cell`.
-    #[allow(clippy::needless_range_loop)]
-    #[inline(always)]
-    fn interior<const SECOND: bool>(&mut self, lo: usize, hi: usize) {
-        let (v, d) = (self.v, self.d);
-        let stretch = &d.faces.stretch;
-        let cs = d.cstride;
-        let (hw, bed, un, ut) = (v.hw, v.bed, v.un, v.ut);
-        let n = hi - lo;
-        let c0 = self.crow0 + lo;
-        let (f0, f1) = (self.frow0 + lo, self.frow0 + d.fstride + lo);
-        let (hl, hc, hr) = (&hw[c0 - cs..][..n], &hw[c0..][..n], &hw[c0 + cs..][..n]);
-        let (bl, bc, br) = (&bed[c0 - cs..][..n], &bed[c0..][..n], &bed[c0 + cs..][..n]);
-        let (sl, sr) = (&stretch[f0..][..n], &stretch[f1..][..n]);
-        let [oh, oe, ou, ot] = &mut self.out;
-        let oe = &mut oe[lo..hi];
-        let (h3, b3, s2) = ([hl, hc, hr], [bl, bc, br], [sl, sr]);
-        if SECOND {
-            // One loop for the four slopes: each input is loaded once, and a row (about 20
-            // cells on avaKot) pays one loop's set-up, not four.
-            let (ul, uc, ur) = (&un[c0 - cs..][..n], &un[c0..][..n], &un[c0 + cs..][..n]);
-            let (tl, tc, tr) = (&ut[c0 - cs..][..n], &ut[c0..][..n], &ut[c0 + cs..][..n]);
-            let (oh, ou, ot) = (&mut oh[lo..hi], &mut ou[lo..hi], &mut ot[lo..hi]);
-            for k in 0..n {
-                let (dhl, dhr, e) = eta_slope(h3, b3, s2, k);
-                oe[k] = e;
-                oh[k] = minmod_bf(dhl, dhr);
-                ou[k] = minmod_bf(uc[k] - ul[k], ur[k] - uc[k]);
-                ot[k] = minmod_bf(tc[k] - tl[k], tr[k] - tc[k]);
-            }
-        } else {
-            for k in 0..n {
-                oe[k] = eta_slope(h3, b3, s2, k).2;
-            }
+    lo: usize,
+    hi: usize,
+    oh: &mut [f64],
+    oe: &mut [f64],
+    ou: &mut [f64],
+    ot: &mut [f64],
+) {
+    let stretch = &d.faces.stretch;
+    let cs = d.cstride;
+    let (hw, bed, un, ut) = (v.hw, v.bed, v.un, v.ut);
+    let n = hi - lo;
+    let c0 = crow0 + lo;
+    let (f0, f1) = (frow0 + lo, frow0 + d.fstride + lo);
+    let (hl, hc, hr) = (&hw[c0 - cs..][..n], &hw[c0..][..n], &hw[c0 + cs..][..n]);
+    let (bl, bc, br) = (&bed[c0 - cs..][..n], &bed[c0..][..n], &bed[c0 + cs..][..n]);
+    let (sl, sr) = (&stretch[f0..][..n], &stretch[f1..][..n]);
+    let oe = &mut oe[lo..hi];
+    let (h3, b3, s2) = ([hl, hc, hr], [bl, bc, br], [sl, sr]);
+    if SECOND {
+        // One loop for the four slopes: each input is loaded once, and a row (about 20
+        // cells on avaKot) pays one loop's set-up, not four.
+        let (ul, uc, ur) = (&un[c0 - cs..][..n], &un[c0..][..n], &un[c0 + cs..][..n]);
+        let (tl, tc, tr) = (&ut[c0 - cs..][..n], &ut[c0..][..n], &ut[c0 + cs..][..n]);
+        let (oh, ou, ot) = (&mut oh[lo..hi], &mut ou[lo..hi], &mut ot[lo..hi]);
+        for k in 0..n {
+            let (dhl, dhr, e) = eta_slope(h3, b3, s2, k);
+            oe[k] = e;
+            oh[k] = minmod_bf(dhl, dhr);
+            ou[k] = minmod_bf(uc[k] - ul[k], ur[k] - uc[k]);
+            ot[k] = minmod_bf(tc[k] - tl[k], tr[k] - tc[k]);
+        }
+    } else {
+        for k in 0..n {
+            oe[k] = eta_slope(h3, b3, s2, k).2;
         }
     }
+}
 
-    /// The slopes of cell i, any faces: a neighbour behind a face that is not interior is
-    /// replaced by the cell itself.
-    #[inline(always)]
-    fn cell<const SECOND: bool>(&mut self, i: usize) {
-        let (v, d) = (self.v, self.d);
-        let (kind, stretch, cs) = (&d.faces.kind, &d.faces.stretch, d.cstride);
-        let (hw, bed, un, ut) = (v.hw, v.bed, v.un, v.ut);
-        let c = self.crow0 + i;
-        let fl = self.frow0 + i;
-        let fr = fl + d.fstride;
-        let l = if kind[fl] == INTERIOR { c - cs } else { c };
-        let r = if kind[fr] == INTERIOR { c + cs } else { c };
-        let (hl, hc, hr) = (hw[l], hw[c], hw[r]);
-        let (bl, bc, br) = (bed[l], bed[c], bed[r]);
-        let dhl = hc - hl;
-        let dhr = hr - hc;
-        let del = dhl + (bc - bl) * stretch[fl];
-        let der = dhr + (br - bc) * stretch[fr];
-        let [oh, oe, ou, ot] = &mut self.out;
-        oe[i] = minmod_bf(del, der);
-        if SECOND {
-            oh[i] = minmod_bf(dhl, dhr);
-            let (ul, uc, ur) = (un[l], un[c], un[r]);
-            let (tl, tc, tr) = (ut[l], ut[c], ut[r]);
-            ou[i] = minmod_bf(uc - ul, ur - uc);
-            ot[i] = minmod_bf(tc - tl, tr - tc);
-        }
+/// The slopes of cell i of a row, any faces: a neighbour behind a face that is not interior
+/// is replaced by the cell itself.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn slope_cell<const SECOND: bool>(
+    v: &View,
+    d: &Dir,
+    crow0: usize,
+    frow0: usize,
+    i: usize,
+    oh: &mut [f64],
+    oe: &mut [f64],
+    ou: &mut [f64],
+    ot: &mut [f64],
+) {
+    let (kind, stretch, cs) = (&d.faces.kind, &d.faces.stretch, d.cstride);
+    let (hw, bed, un, ut) = (v.hw, v.bed, v.un, v.ut);
+    let c = crow0 + i;
+    let fl = frow0 + i;
+    let fr = fl + d.fstride;
+    let l = if kind[fl] == INTERIOR { c - cs } else { c };
+    let r = if kind[fr] == INTERIOR { c + cs } else { c };
+    let (hl, hc, hr) = (hw[l], hw[c], hw[r]);
+    let (bl, bc, br) = (bed[l], bed[c], bed[r]);
+    let dhl = hc - hl;
+    let dhr = hr - hc;
+    let del = dhl + (bc - bl) * stretch[fl];
+    let der = dhr + (br - bc) * stretch[fr];
+    oe[i] = minmod_bf(del, der);
+    if SECOND {
+        oh[i] = minmod_bf(dhl, dhr);
+        let (ul, uc, ur) = (un[l], un[c], un[r]);
+        let (tl, tc, tr) = (ut[l], ut[c], ut[r]);
+        ou[i] = minmod_bf(uc - ul, ur - uc);
+        ot[i] = minmod_bf(tc - tl, tr - tc);
     }
 }
 
