@@ -7,7 +7,9 @@
 //! contiguous rows, one sweep over the rows with the y-faces of a row computed once, while in
 //! cache). It knows nothing of dry cells, boundaries, active regions, peaks, statistics or
 //! checks, so it is an upper bound of what a first-order kernel can do per core on this
-//! machine with the same compiler flags as granava. Absolute times drift between machines by
+//! machine with the same compiler flags as granava. The same reference in f32 (twice the
+//! lanes per vector, cheaper square roots and divisions) is what an f32 solver could gain at
+//! most; `granava verify --f32-study` measures what an f32 state would cost in accuracy. Absolute times drift between machines by
 //! 2–3×; the figure to quote is the fraction granava reaches of the reference, printed first
 //! (best of 3 timed runs each), then the criterion groups run as usual.
 //!
@@ -18,6 +20,7 @@
 //! cells) for the thread scaling.
 
 use std::hint::black_box;
+use std::ops::{Add, Div, Mul, Neg, Sub};
 use std::time::Instant;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
@@ -31,48 +34,103 @@ const CELL_M: f64 = 5.0;
 const G: f64 = 9.81;
 const SLOPE_DEG: f64 = 30.0;
 
+/// The reference's number type: f64, or f32 for what an f32 kernel gains.
+trait Real:
+    Copy
+    + PartialOrd
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+{
+    /// The bits of a non-negative value, ordered as the values are.
+    type Bits: Copy + Ord;
+    const NAME: &'static str;
+    fn of(x: f64) -> Self;
+    fn sqrt(self) -> Self;
+    fn max(self, o: Self) -> Self;
+    fn min(self, o: Self) -> Self;
+    fn bits(self) -> Self::Bits;
+    fn from_bits(b: Self::Bits) -> Self;
+    fn to_f64(self) -> f64;
+}
+
+macro_rules! real {
+    ($t:ty, $b:ty, $name:literal) => {
+        impl Real for $t {
+            type Bits = $b;
+            const NAME: &'static str = $name;
+            fn of(x: f64) -> Self {
+                x as $t
+            }
+            fn sqrt(self) -> Self {
+                <$t>::sqrt(self)
+            }
+            fn max(self, o: Self) -> Self {
+                <$t>::max(self, o)
+            }
+            fn min(self, o: Self) -> Self {
+                <$t>::min(self, o)
+            }
+            fn bits(self) -> $b {
+                self.to_bits()
+            }
+            fn from_bits(b: $b) -> Self {
+                <$t>::from_bits(b)
+            }
+            fn to_f64(self) -> f64 {
+                self as f64
+            }
+        }
+    };
+}
+real!(f64, u64, "f64");
+real!(f32, u32, "f32");
+
 /// The reference scheme's state: conserved variables and the bed, row-major, all wet.
 /// Velocities are computed once per cell and step; per face, two square roots and one
 /// division (HLL); per cell, the update, one square root and one division (friction).
-struct Reference {
+struct Reference<R> {
     nx: usize,
     ny: usize,
-    dx: f64,
+    dx: R,
     /// Pressure coefficient g cos²θ (horizontal-grid form, as granava).
-    k: f64,
+    k: R,
     /// g cosθ μ: the Coulomb friction per unit depth.
-    fric: f64,
-    z: Vec<f64>,
-    h: Vec<f64>,
-    hu: Vec<f64>,
-    hv: Vec<f64>,
+    fric: R,
+    z: Vec<R>,
+    h: Vec<R>,
+    hu: Vec<R>,
+    hv: Vec<R>,
     /// Velocities, once per cell and step.
-    u: Vec<f64>,
-    v: Vec<f64>,
+    u: Vec<R>,
+    v: Vec<R>,
     /// Fluxes of one row of x-faces, and of the y-faces behind and ahead of the row being
     /// updated (a rolling pair: each row of y-faces is computed once, while it is in cache).
-    fx: FaceRow,
-    fy_behind: FaceRow,
-    fy_ahead: FaceRow,
-    dt: f64,
+    fx: FaceRow<R>,
+    fy_behind: FaceRow<R>,
+    fy_ahead: FaceRow<R>,
+    dt: R,
 }
 
 /// Fluxes of a row of faces: mass, momentum seen from the left and from the right cell
 /// (they differ by the well-balancing correction), tangential momentum.
-struct FaceRow {
-    m: Vec<f64>,
-    ml: Vec<f64>,
-    mr: Vec<f64>,
-    t: Vec<f64>,
+struct FaceRow<R> {
+    m: Vec<R>,
+    ml: Vec<R>,
+    mr: Vec<R>,
+    t: Vec<R>,
 }
 
-impl FaceRow {
+impl<R: Real> FaceRow<R> {
     fn new(n: usize) -> Self {
+        let zero = vec![R::of(0.0); n];
         Self {
-            m: vec![0.0; n],
-            ml: vec![0.0; n],
-            mr: vec![0.0; n],
-            t: vec![0.0; n],
+            m: zero.clone(),
+            ml: zero.clone(),
+            mr: zero.clone(),
+            t: zero,
         }
     }
 }
@@ -84,46 +142,37 @@ impl FaceRow {
 /// compiler vectorises the face loops; returns the fluxes and the largest wave speed.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn face(
-    k: f64,
-    hl: f64,
-    zl: f64,
-    ul: f64,
-    tl: f64,
-    hr: f64,
-    zr: f64,
-    ur: f64,
-    tr: f64,
-) -> (f64, f64, f64, f64, f64) {
+fn face<R: Real>(k: R, hl: R, zl: R, ul: R, tl: R, hr: R, zr: R, ur: R, tr: R) -> (R, R, R, R, R) {
+    let (zero, half, one) = (R::of(0.0), R::of(0.5), R::of(1.0));
     let zf = zl.max(zr);
-    let hls = (hl + zl - zf).max(0.0);
-    let hrs = (hr + zr - zf).max(0.0);
+    let hls = (hl + zl - zf).max(zero);
+    let hrs = (hr + zr - zf).max(zero);
     let (cl, cr) = ((k * hls).sqrt(), (k * hrs).sqrt());
-    let sl = (ul - cl).min(ur - cr).min(0.0);
-    let sr = (ul + cl).max(ur + cr).max(0.0);
-    let (fl0, fl1) = (hls * ul, hls * ul * ul + 0.5 * k * hls * hls);
-    let (fr0, fr1) = (hrs * ur, hrs * ur * ur + 0.5 * k * hrs * hrs);
+    let sl = (ul - cl).min(ur - cr).min(zero);
+    let sr = (ul + cl).max(ur + cr).max(zero);
+    let (fl0, fl1) = (hls * ul, hls * ul * ul + half * k * hls * hls);
+    let (fr0, fr1) = (hrs * ur, hrs * ur * ur + half * k * hrs * hrs);
     let d = sr - sl;
-    let inv = 1.0 / if d > 0.0 { d } else { 1.0 };
+    let inv = one / if d > zero { d } else { one };
     let m = (sr * fl0 - sl * fr0 + sl * sr * (hrs - hls)) * inv;
     let q = (sr * fl1 - sl * fr1 + sl * sr * (hrs * ur - hls * ul)) * inv;
-    let ml = q + 0.5 * k * (hl * hl - hls * hls);
-    let mr = q + 0.5 * k * (hr * hr - hrs * hrs);
-    let t = m * if m > 0.0 { tl } else { tr };
+    let ml = q + half * k * (hl * hl - hls * hls);
+    let mr = q + half * k * (hr * hr - hrs * hrs);
+    let t = m * if m > zero { tl } else { tr };
     (m, ml, mr, t, (-sl).max(sr))
 }
 
 /// Cells of one side of a run of faces: depth, bed, normal and tangential velocity.
 #[derive(Clone, Copy)]
-struct Side<'a> {
-    h: &'a [f64],
-    z: &'a [f64],
-    un: &'a [f64],
-    ut: &'a [f64],
+struct Side<'a, R> {
+    h: &'a [R],
+    z: &'a [R],
+    un: &'a [R],
+    ut: &'a [R],
 }
 
-impl<'a> Side<'a> {
-    fn sub(self, r: std::ops::Range<usize>) -> Side<'a> {
+impl<'a, R> Side<'a, R> {
+    fn sub(self, r: std::ops::Range<usize>) -> Side<'a, R> {
         Side {
             h: &self.h[r.clone()],
             z: &self.z[r.clone()],
@@ -137,13 +186,13 @@ impl<'a> Side<'a> {
 /// wave speed. The speeds are not negative, so their maximum is taken over their bits: LLVM
 /// vectorises an integer maximum, not a floating-point one.
 #[inline(always)]
-fn faces(k: f64, l: Side, r: Side, o: &mut FaceRow, at: usize) -> f64 {
+fn faces<R: Real>(k: R, l: Side<R>, r: Side<R>, o: &mut FaceRow<R>, at: usize) -> R {
     let n = l.h.len();
     let r = r.sub(0..n);
     let (lz, lu, lt) = (&l.z[..n], &l.un[..n], &l.ut[..n]);
     let (om, oml) = (&mut o.m[at..at + n], &mut o.ml[at..at + n]);
     let (omr, ot) = (&mut o.mr[at..at + n], &mut o.t[at..at + n]);
-    let mut smax = 0u64;
+    let mut smax = R::of(0.0).bits();
     for i in 0..n {
         let (m, ml, mr, t, s) = face(
             k, l.h[i], lz[i], lu[i], lt[i], r.h[i], r.z[i], r.un[i], r.ut[i],
@@ -152,38 +201,38 @@ fn faces(k: f64, l: Side, r: Side, o: &mut FaceRow, at: usize) -> f64 {
         oml[i] = ml;
         omr[i] = mr;
         ot[i] = t;
-        smax = smax.max(s.to_bits());
+        smax = smax.max(s.bits());
     }
-    f64::from_bits(smax)
+    R::from_bits(smax)
 }
 
-impl Reference {
+impl<R: Real> Reference<R> {
     fn new(nx: usize, ny: usize) -> Self {
         let th = SLOPE_DEG.to_radians();
         let n = nx * ny;
-        let mut z = vec![0.0; n];
+        let mut z = vec![R::of(0.0); n];
         for j in 0..ny {
             for i in 0..nx {
-                z[j * nx + i] = 2000.0 - th.tan() * (i as f64 + 0.5) * CELL_M;
+                z[j * nx + i] = R::of(2000.0 - th.tan() * (i as f64 + 0.5) * CELL_M);
             }
         }
         let k = G * th.cos().powi(2);
         Self {
             nx,
             ny,
-            dx: CELL_M,
-            k,
-            fric: G * th.cos() * 0.3,
+            dx: R::of(CELL_M),
+            k: R::of(k),
+            fric: R::of(G * th.cos() * 0.3),
             z,
-            h: vec![2.0; n],
-            hu: vec![0.0; n],
-            hv: vec![0.0; n],
-            u: vec![0.0; n],
-            v: vec![0.0; n],
+            h: vec![R::of(2.0); n],
+            hu: vec![R::of(0.0); n],
+            hv: vec![R::of(0.0); n],
+            u: vec![R::of(0.0); n],
+            v: vec![R::of(0.0); n],
             fx: FaceRow::new(nx + 1),
             fy_behind: FaceRow::new(nx),
             fy_ahead: FaceRow::new(nx),
-            dt: 0.45 * CELL_M / (2.0 * (k * 2.0).sqrt()),
+            dt: R::of(0.45 * CELL_M / (2.0 * (k * 2.0).sqrt())),
         }
     }
 
@@ -193,13 +242,14 @@ impl Reference {
     fn step(&mut self) -> usize {
         let (nx, ny, k) = (self.nx, self.ny, self.k);
         let r = self.dt / self.dx;
+        let (zero, one) = (R::of(0.0), R::of(1.0));
         for c in 0..nx * ny {
-            let inv = 1.0 / self.h[c];
+            let inv = one / self.h[c];
             self.u[c] = self.hu[c] * inv;
             self.v[c] = self.hv[c] * inv;
         }
         let fric_dt = self.fric * self.dt;
-        let mut smax: f64 = 0.0;
+        let mut smax = zero;
         for j in 0..ny {
             let (h, z, u, v) = (&self.h, &self.z, &self.u, &self.v);
             let row = |j: usize| j * nx..(j + 1) * nx;
@@ -239,10 +289,10 @@ impl Reference {
                 let qy = qyc[i] - r * (fx.t[i + 1] - fx.t[i] + fyr.ml[i] - fyl.mr[i]);
                 // Backward Euler on |q|: friction stops, never reverses.
                 let ms = (qx * qx + qy * qy).sqrt();
-                let f = if ms > 0.0 {
-                    (ms - fric_dt * h).max(0.0) / ms
+                let f = if ms > zero {
+                    (ms - fric_dt * h).max(zero) / ms
                 } else {
-                    0.0
+                    zero
                 };
                 hc[i] = h;
                 qxc[i] = qx * f;
@@ -250,7 +300,7 @@ impl Reference {
             }
             std::mem::swap(&mut self.fy_behind, &mut self.fy_ahead);
         }
-        self.dt = 0.45 * self.dx / smax.max(1e-12);
+        self.dt = R::of(0.45) * self.dx / smax.max(R::of(1e-12));
         nx * ny
     }
 }
@@ -297,16 +347,21 @@ fn pool(threads: usize) -> rayon::ThreadPool {
         .expect("rayon pool")
 }
 
-/// Best of three: cell updates per second of the reference over `steps` steps.
-fn reference_rate(n: usize, steps: usize) -> f64 {
+/// Best of three: cell updates per second of the reference in `R` over `steps` steps.
+fn reference_rate<R: Real>(n: usize, steps: usize) -> f64 {
     (0..3)
         .map(|_| {
-            let mut r = Reference::new(n, n);
+            let mut r = Reference::<R>::new(n, n);
             let t0 = Instant::now();
             let mut cells = 0;
             for _ in 0..steps {
                 cells += r.step();
             }
+            assert!(
+                r.h.iter().all(|h| h.to_f64().is_finite()),
+                "{} reference",
+                R::NAME
+            );
             black_box(&r.h);
             cells as f64 / t0.elapsed().as_secs_f64()
         })
@@ -342,11 +397,17 @@ fn laws() -> Vec<(&'static str, Friction)> {
 /// The fractions, printed before criterion's own groups.
 fn summary() {
     let n = 256;
-    let reference = reference_rate(n, 200);
+    let reference = reference_rate::<f64>(n, 200);
+    let reference32 = reference_rate::<f32>(n, 200);
     println!("kernel summary (cell updates per second, best of 3, f64, first order):");
     println!(
         "  reference kernel, 1 thread, {n}²: {:.1} M/s",
         reference / 1e6
+    );
+    println!(
+        "  reference kernel in f32, 1 thread, {n}²: {:.1} M/s = {:.2}× the f64 reference",
+        reference32 / 1e6,
+        reference32 / reference
     );
     for (name, law) in laws() {
         let sc = wet_scene(n, law, 10.0);
@@ -385,7 +446,16 @@ fn kernel(c: &mut Criterion) {
     g.throughput(Throughput::Elements((n * n * steps) as u64));
     g.bench_function("reference", |b| {
         b.iter(|| {
-            let mut r = Reference::new(n, n);
+            let mut r = Reference::<f64>::new(n, n);
+            for _ in 0..steps {
+                r.step();
+            }
+            black_box(r.h[0])
+        })
+    });
+    g.bench_function("reference_f32", |b| {
+        b.iter(|| {
+            let mut r = Reference::<f32>::new(n, n);
             for _ in 0..steps {
                 r.step();
             }

@@ -187,6 +187,11 @@ pub struct VerifyArgs {
     /// Two coarse resolutions per case only (a few seconds; what the tests run).
     #[arg(long)]
     pub quick: bool,
+    /// Run each configuration again in the f32-state study (the state H, qx, qy rounded to f32
+    /// wherever it is stored, the arithmetic f64); verify.md then sets its errors against f64's
+    /// under issue #10's rule for an f32 state (within 1 %).
+    #[arg(long)]
+    pub f32_study: bool,
     /// Output directory (created; existing results in it are replaced).
     #[arg(long, short)]
     pub out: PathBuf,

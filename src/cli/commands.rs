@@ -18,6 +18,7 @@ use crate::io::{self, RasterFormat};
 use crate::plot;
 use crate::resolution;
 use crate::site;
+use crate::solver::Precision;
 use crate::verify::suite;
 
 pub(super) fn cmd_run(a: RunArgs, quiet: bool, force: bool) -> Result<()> {
@@ -152,16 +153,21 @@ struct ScenarioRow {
 
 pub(super) fn cmd_verify(a: VerifyArgs, quiet: bool, force: bool) -> Result<()> {
     let out = outdir::prepare(&a.out, outdir::VERIFY, force, &[])?;
+    let precisions: &[Precision] = if a.f32_study {
+        &[Precision::F64, Precision::F32]
+    } else {
+        &[Precision::F64]
+    };
     let pb = if quiet {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new(suite::configs(a.quick).len() as u64)
+        ProgressBar::new(suite::configs(a.quick, precisions).len() as u64)
     };
     pb.set_style(
         ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let rows = suite::run_suite(a.quick, &mut |label| {
+    let rows = suite::run_suite(a.quick, precisions, &mut |label| {
         pb.inc(1);
         pb.set_message(label.to_string());
     });
@@ -172,6 +178,9 @@ pub(super) fn cmd_verify(a: VerifyArgs, quiet: bool, force: bool) -> Result<()> 
     let mut so = std::io::stdout().lock();
     for r in &res {
         let _ = writeln!(so, "{}", r.line());
+    }
+    for c in suite::precision_checks(&rows) {
+        let _ = writeln!(so, "{}", c.line());
     }
     if a.quick {
         let _ = writeln!(

@@ -108,7 +108,7 @@ pub fn run_and_write(
     let opts = RunOptions {
         snapshot_times_s: sf.output.snapshots.clone(),
         profile: w.profile,
-        terrain: None,
+        ..RunOptions::default()
     };
     let mut prog = progress(w.quiet);
     let t0 = Instant::now();

@@ -7,7 +7,7 @@ use super::curvature::Curvature;
 use super::lanes::{self, f64x4, four, put};
 use super::metric::Metric;
 use super::rows::Sp;
-use super::{Sim, SolverError};
+use super::{Precision, Sim, SolverError};
 use crate::physics::coulomb::Coulomb;
 use crate::physics::granular::{GranularLaw, c1_of_nu};
 use crate::physics::resistance::drag_momentum;
@@ -99,6 +99,23 @@ pub(super) struct StatPtrs {
     ar: Sp<f64>,
     sp: Sp<f64>,
     rows: Sp<Stats>,
+}
+
+/// Cells `lo..hi` of a row of the state as `prec` holds them (`Precision::hold`).
+#[inline]
+pub(super) fn hold(
+    prec: Precision,
+    lo: usize,
+    hi: usize,
+    hr: &mut [f64],
+    qxr: &mut [f64],
+    qyr: &mut [f64],
+) {
+    if prec != Precision::F64 && lo < hi {
+        prec.hold(&mut hr[lo..hi]);
+        prec.hold(&mut qxr[lo..hi]);
+        prec.hold(&mut qyr[lo..hi]);
+    }
 }
 
 /// Backward-Euler friction on the momentum magnitude of cells `lo..hi` of a row, direction
@@ -696,6 +713,7 @@ impl Sim<'_> {
         let stp = self.stat_ptrs();
         let res = self.res_ctx();
         let nx = self.m.nx;
+        let prec = self.opts.precision;
         let memo = match (&self.sc.friction, self.snow.memo_ptrs()) {
             (Friction::Granular(g), Some((c1, ks))) => Some(MemoCtx {
                 c1,
@@ -745,6 +763,8 @@ impl Sim<'_> {
             if let Some(dt) = dt {
                 friction_row(&ctx, dt, j * nx, lo, hi, hr, qxr, qyr);
             }
+            // After friction, or after the processes when this is the statistics' own pass.
+            hold(prec, lo, hi, hr, qxr, qyr);
             if stats {
                 stats_row(
                     &ctx,

@@ -255,6 +255,43 @@ pub struct RunOptions {
     /// an ensemble, the evaluations of a calibration). A run whose DEM differs from it, in
     /// any cell or in its grid, computes its own.
     pub terrain: Option<std::sync::Arc<Terrain>>,
+    /// How the conserved state is held: f64, or the f32-state study (`Precision::F32`).
+    pub precision: Precision,
+}
+
+/// The precision of the conserved state H, qx, qy between the operations of a step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Precision {
+    /// f64 state and arithmetic: every run of granava.
+    #[default]
+    F64,
+    /// The f32-state study of `granava verify --precision f32`: the arithmetic stays f64, and
+    /// every value of H, qx and qy is rounded to the nearest f32 where it is stored (the
+    /// release, each stage's cell update, friction, the end of the processes). No f32 solver
+    /// holds its state closer to f64's, so this study's errors are what an f32 state costs at
+    /// the least. Scenes do not offer it: it misses issue #10's rule for keeping an f32 state
+    /// (within 1 % of f64's error on every case of `granava verify`; see
+    /// docs/speed-accuracy.md).
+    F32,
+}
+
+impl Precision {
+    /// Rounds `s` to the values the precision holds (nothing in f64).
+    #[inline]
+    pub(crate) fn hold(self, s: &mut [f64]) {
+        if self == Precision::F32 {
+            for x in s {
+                *x = *x as f32 as f64;
+            }
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+        }
+    }
 }
 
 /// A DEM's slope metric, computed once, by the first run that asks for it, and shared by the

@@ -163,7 +163,8 @@ impl<'a> Sim<'a> {
             .map(|z| if z.is_finite() { *z } else { 0.0 })
             .collect();
         let thr: Vec<f64> = m.cos.iter().map(|c| sc.numerics.h_min_m / c).collect();
-        let a = released_state(sc, &m)?;
+        let mut a = released_state(sc, &m)?;
+        opts.precision.hold(&mut a.h);
         let (nx, ny) = (g.ncols, g.nrows);
         let num = &sc.numerics;
         let curv = num.curvature.then(|| Curvature::new(&sc.dem));

@@ -3,7 +3,7 @@
 //! number-density transport; then the inflow, the friction, the snow processes and the
 //! statistics (`end_of_step`, or fused into the last update), and the next region.
 
-use super::finish::{Stats, friction_row, row_ctx, stats_row};
+use super::finish::{Stats, friction_row, hold, row_ctx, stats_row};
 use super::kernel::{self, Dir, Fields, Flux, SlopeSet, Slopes, View};
 use super::lanes::{self, f64x4};
 use super::metric::Metric;
@@ -539,6 +539,7 @@ impl Sim<'_> {
         let second = self.sc.numerics.order == Order::Second;
         let nx = self.m.nx;
         let sc = self.sc;
+        let prec = self.opts.precision;
         let stp = self.stat_ptrs();
         let res = self.res_ctx();
         let ctx = finish.map(|(t, steps)| {
@@ -615,12 +616,14 @@ impl Sim<'_> {
             }
             let (smax, out) = kernel::faces_row(m, &vx, &slx, kernel::Axis::X, j, lo..hi + 1, frow);
             cells.row(j, lo, hi, frow, hr, qxr, qyr);
+            hold(prec, lo, hi, hr, qxr, qyr);
             let n_out = nrow
                 .as_ref()
                 .map_or(0.0, |nr| nr.row(j, lo, hi, frow, cells.r, stage2));
             *ro = RowOut { smax, out, n_out };
             if let Some(cx) = &ctx {
                 friction_row(cx, dt, j * nx, lo, hi, hr, qxr, qyr);
+                hold(prec, lo, hi, hr, qxr, qyr);
                 stats_row(cx, &stp, j, lo, hi, wet, hr, qxr, qyr);
             }
         });
@@ -695,6 +698,43 @@ mod tests {
                         "{order:?} still {still} cell {c}: q {q:e} > {tol_q:e}"
                     );
                 }
+            }
+        }
+    }
+
+    /// `Precision::F32` holds every stored value of H, qx and qy in f32: after the release,
+    /// and after every step of a moving dam break (both orders, so both stages' updates and
+    /// friction). In f64 the same run holds values that f32 cannot, so the check can fail.
+    #[test]
+    fn f32_state_holds_every_stored_value_in_f32() {
+        use crate::solver::Precision;
+        use crate::verify::DamBreak;
+        let in_f32 = |f: &Fields| {
+            [&f.h, &f.qx, &f.qy].iter().all(|v| {
+                v.iter()
+                    .all(|x| (*x as f32 as f64).to_bits() == x.to_bits())
+            })
+        };
+        for order in [Order::First, Order::Second] {
+            let (sc, _) = DamBreak::standard().scene(1.0, 4, order, 5.0);
+            for precision in [Precision::F32, Precision::F64] {
+                let opts = RunOptions {
+                    precision,
+                    ..RunOptions::default()
+                };
+                let mut sim = Sim::new(&sc, &opts).unwrap();
+                let f32_state = precision == Precision::F32;
+                assert_eq!(in_f32(&sim.a), f32_state, "{order:?} {precision:?} release");
+                let mut held = true;
+                for _ in 0..20 {
+                    sim.step(0.05).unwrap();
+                    held &= in_f32(&sim.a);
+                }
+                assert!(
+                    sim.a.qx.iter().any(|q| q.abs() > 0.1),
+                    "the dam break flows"
+                );
+                assert_eq!(held, f32_state, "{order:?} {precision:?} after 20 steps");
             }
         }
     }

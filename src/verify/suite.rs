@@ -2,7 +2,9 @@
 //! at a ladder of resolutions and both scheme orders, timed, with its errors; the outputs
 //! `verify.csv`, `speed_accuracy.png` and `verify.md`, and the accuracy-per-time targets.
 //!
-//! granava computes in f64 only, so every row's precision is `f64`.
+//! granava computes in f64. `--precision f32` adds the f32-state study (`Precision::F32`): each
+//! configuration again with its state held in f32, and `verify.md` then sets each case's errors
+//! against f64's under issue #10's rule for keeping an f32 state (within 1 %).
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -13,7 +15,7 @@ use crate::io::{self, IoError};
 use crate::numfmt::sci_or_empty;
 use crate::plot::{self, Curve, PlotError};
 use crate::scene::{Order, Scene};
-use crate::solver::{self, Outcome, RunOptions, SolverError};
+use crate::solver::{self, Outcome, Precision, RunOptions, SolverError};
 
 /// Depth (m) of the contour whose position is the front (dam break and caps).
 pub const FRONT_DEPTH_M: f64 = 0.05;
@@ -73,16 +75,25 @@ pub struct Config {
     pub case: Case,
     pub dx: f64,
     pub order: Order,
+    pub precision: Precision,
 }
 
 impl Config {
     pub fn label(&self) -> String {
         format!(
-            "{} dx={} {}",
+            "{} dx={} {} {}",
             self.case.name(),
             self.dx,
-            order_name(self.order)
+            order_name(self.order),
+            self.precision.name()
         )
+    }
+
+    fn opts(&self) -> RunOptions {
+        RunOptions {
+            precision: self.precision,
+            ..RunOptions::default()
+        }
     }
 }
 
@@ -93,13 +104,21 @@ pub fn order_name(o: Order) -> &'static str {
     }
 }
 
-/// Every configuration of the suite, in the order they run.
-pub fn configs(quick: bool) -> Vec<Config> {
+/// Every configuration of the suite, in the order they run: each in the `precisions` asked,
+/// one after the other.
+pub fn configs(quick: bool, precisions: &[Precision]) -> Vec<Config> {
     let mut v = vec![];
     for case in Case::ALL {
         for order in [Order::First, Order::Second] {
             for &dx in case.ladder(quick) {
-                v.push(Config { case, dx, order });
+                for &precision in precisions {
+                    v.push(Config {
+                        case,
+                        dx,
+                        order,
+                        precision,
+                    });
+                }
             }
         }
     }
@@ -197,7 +216,7 @@ fn empty_row(c: &Config) -> SuiteRow {
         case: c.case.name(),
         resolution_m: c.dx,
         order: order_name(c.order),
-        precision: "f64",
+        precision: c.precision.name(),
         wall_time_s: 0.0,
         cells: 0,
         steps: 0,
@@ -219,7 +238,7 @@ fn run_dam_break(c: &Config, row: &mut SuiteRow) -> Result<Comparison, SuiteErro
     let db = DamBreak::standard();
     let t = 5.0;
     let (sc, xis) = db.scene(c.dx, 4, c.order, t);
-    let (out, wall) = timed(c, &sc, &RunOptions::default())?;
+    let (out, wall) = timed(c, &sc, &c.opts())?;
     let nx = sc.dem.geom.ncols;
     // Row 1 (the scene is uniform across).
     let r = nx..2 * nx;
@@ -247,7 +266,7 @@ fn run_cap(c: &Config, row: &mut SuiteRow) -> Result<Comparison, SuiteError> {
     };
     let t = 4.0;
     let (sc, xis, ys) = cap.scene_until(c.dx, c.order, t);
-    let (out, wall) = timed(c, &sc, &RunOptions::default())?;
+    let (out, wall) = timed(c, &sc, &c.opts())?;
     fill_run(row, &sc, &out, wall);
     Ok(cap.compare(
         &xis,
@@ -268,7 +287,7 @@ fn run_sliding_block(c: &Config, row: &mut SuiteRow) -> Result<(), SuiteError> {
     })?;
     let opts = RunOptions {
         snapshot_times_s: vec![b.t_plug],
-        ..RunOptions::default()
+        ..c.opts()
     };
     let (out, wall) = timed(c, &sc, &opts)?;
     fill_run(row, &sc, &out, wall);
@@ -288,7 +307,7 @@ fn run_lake_at_rest(c: &Config, row: &mut SuiteRow) -> Result<(), SuiteError> {
         (34.0 / c.dx).round() as usize,
     );
     let sc = lake_scene(nx, ny, c.dx, 0.2, c.order, true);
-    let (out, wall) = timed(c, &sc, &RunOptions::default())?;
+    let (out, wall) = timed(c, &sc, &c.opts())?;
     fill_run(row, &sc, &out, wall);
     let e = errors(&out.final_depth, &sc.release_depth);
     set_h(row, e);
@@ -299,7 +318,7 @@ fn run_lake_at_rest(c: &Config, row: &mut SuiteRow) -> Result<(), SuiteError> {
 fn run_uniform_flow(c: &Config, row: &mut SuiteRow) -> Result<(), SuiteError> {
     let uf = UniformFlow::standard();
     let (sc, xis) = uf.scene(c.dx, c.order);
-    let (out, wall) = timed(c, &sc, &RunOptions::default())?;
+    let (out, wall) = timed(c, &sc, &c.opts())?;
     fill_run(row, &sc, &out, wall);
     let (_, u) = uf.at_probe(&out.final_depth, &out.final_speed, xis.len());
     let ue = uf.exact_speed();
@@ -323,9 +342,13 @@ fn fill_run(row: &mut SuiteRow, sc: &Scene, out: &Outcome, wall: f64) {
 
 /// Runs the whole suite (`quick`: two coarse resolutions per case); `progress` is called with
 /// each configuration's label once it has run.
-pub fn run_suite(quick: bool, progress: &mut dyn FnMut(&str)) -> Result<Vec<SuiteRow>, SuiteError> {
+pub fn run_suite(
+    quick: bool,
+    precisions: &[Precision],
+    progress: &mut dyn FnMut(&str),
+) -> Result<Vec<SuiteRow>, SuiteError> {
     let mut rows = vec![];
-    for c in configs(quick) {
+    for c in configs(quick, precisions) {
         rows.push(run_config(&c)?);
         progress(&c.label());
     }
@@ -387,14 +410,14 @@ impl TargetResult {
     }
 }
 
-/// Evaluates [`TARGETS`] on the rows.
+/// Evaluates [`TARGETS`] on the rows in f64 (granava's precision).
 pub fn targets(rows: &[SuiteRow]) -> Vec<TargetResult> {
     TARGETS
         .iter()
         .map(|t| {
             let cands: Vec<(f64, &'static str, f64, f64)> = rows
                 .iter()
-                .filter(|r| r.case == t.case.name())
+                .filter(|r| r.case == t.case.name() && is_f64(r))
                 .filter_map(|r| {
                     r.h_rel_l2
                         .map(|e| (r.resolution_m, r.order, e, r.wall_time_s))
@@ -418,6 +441,120 @@ pub fn targets(rows: &[SuiteRow]) -> Vec<TargetResult> {
             }
         })
         .collect()
+}
+
+fn is_f64(r: &SuiteRow) -> bool {
+    r.precision == Precision::F64.name()
+}
+
+/// Issue #10's rule for keeping an f32 state: every case's error within this fraction of f64's.
+pub const F32_RULE: f64 = 0.01;
+
+/// An error measure of a row, where its case has it.
+type Measure = fn(&SuiteRow) -> Option<f64>;
+
+/// Where a change is: dx (m), order, e_f64, e_f32.
+type At = (f64, &'static str, f64, f64);
+
+/// The error measures the f32-state study sets against f64, per case: what `best_per_case`
+/// reports, the other field's L2 error, the mass residual (round-off in f64 on every case), and
+/// the lake's largest speed (its exact value is 0).
+const MEASURES: [(&str, Measure); 6] = [
+    ("rel. L2 of h", |r| r.h_rel_l2),
+    ("rel. L2 of hu", |r| r.hu_rel_l2),
+    ("speed rel. error", |r| r.speed_rel_error),
+    ("front/runout error (m)", |r| r.front_error_m),
+    ("mass residual", |r| Some(r.mass_error)),
+    ("max speed (m/s), exact 0", |r| {
+        (r.case == Case::LakeAtRest.name()).then_some(r.max_speed_m_s)
+    }),
+];
+
+/// One error measure of one case in the f32-state study against f64.
+#[derive(Clone, Debug)]
+pub struct PrecisionCheck {
+    pub case: &'static str,
+    pub measure: &'static str,
+    /// Configurations run in both precisions.
+    pub pairs: usize,
+    /// The largest |e_f32 − e_f64| / |e_f64| over them (∞ where f64's is 0 and f32's is not).
+    pub worst_change: f64,
+    /// Where it is.
+    pub worst_at: At,
+}
+
+impl PrecisionCheck {
+    pub fn pass(&self) -> bool {
+        self.worst_change <= F32_RULE
+    }
+
+    pub fn line(&self) -> String {
+        let (dx, order, e64, e32) = self.worst_at;
+        format!(
+            "{}  f32 state, {} {}: worst change {:.2e} of f64's (rule: {}), at dx = {dx} m, {order} order: {e64:.3e} in f64, {e32:.3e} in f32",
+            if self.pass() { "PASS" } else { "MISS" },
+            self.case,
+            self.measure,
+            self.worst_change,
+            F32_RULE
+        )
+    }
+}
+
+/// The f32-state rows set against their f64 twins (same case, cell size and order), per case
+/// and measure; empty when the suite ran in one precision only.
+pub fn precision_checks(rows: &[SuiteRow]) -> Vec<PrecisionCheck> {
+    let f32 = Precision::F32.name();
+    let mut out = vec![];
+    for case in Case::ALL {
+        let pairs: Vec<(&SuiteRow, &SuiteRow)> = rows
+            .iter()
+            .filter(|r| r.case == case.name() && r.precision == f32)
+            .filter_map(|r32| {
+                rows.iter()
+                    .find(|r| {
+                        is_f64(r)
+                            && r.case == r32.case
+                            && r.order == r32.order
+                            && r.resolution_m == r32.resolution_m
+                    })
+                    .map(|r64| (r64, r32))
+            })
+            .collect();
+        for (measure, f) in MEASURES {
+            let mut worst: Option<(f64, At)> = None;
+            let mut n = 0;
+            for (r64, r32) in &pairs {
+                let (Some(e64), Some(e32)) = (f(r64), f(r32)) else {
+                    continue;
+                };
+                n += 1;
+                let change = if e32 == e64 {
+                    0.0
+                } else {
+                    (e32 - e64).abs() / e64.abs()
+                };
+                let change = if change.is_nan() {
+                    f64::INFINITY
+                } else {
+                    change
+                };
+                if worst.is_none_or(|(w, _)| change > w) {
+                    worst = Some((change, (r64.resolution_m, r64.order, e64, e32)));
+                }
+            }
+            if let Some((worst_change, worst_at)) = worst {
+                out.push(PrecisionCheck {
+                    case: case.name(),
+                    measure,
+                    pairs: n,
+                    worst_change,
+                    worst_at,
+                });
+            }
+        }
+    }
+    out
 }
 
 /// Indices of the points not dominated in (wall time, error): no other point is at least as
@@ -466,7 +603,7 @@ fn write_chart(rows: &[SuiteRow], path: &Path) -> Result<(), SuiteError> {
         for order in [Order::First, Order::Second] {
             let sel: Vec<&SuiteRow> = rows
                 .iter()
-                .filter(|r| r.case == case.name() && r.order == order_name(order))
+                .filter(|r| r.case == case.name() && r.order == order_name(order) && is_f64(r))
                 .filter(|r| r.h_rel_l2.is_some())
                 .collect();
             if sel.is_empty() {
@@ -488,6 +625,14 @@ fn write_chart(rows: &[SuiteRow], path: &Path) -> Result<(), SuiteError> {
             py.extend([pts[i].1, f64::NAN]);
         }
     }
+    // The f32-state study's runs as marks only, each on (or beside) its f64 twin's curve.
+    let (mut fx, mut fy) = (vec![], vec![]);
+    for r in rows.iter().filter(|r| !is_f64(r)) {
+        if let (true, Some(e)) = (CHARTED.iter().any(|c| c.name() == r.case), r.h_rel_l2) {
+            fx.extend([r.wall_time_s, f64::NAN]);
+            fy.extend([e, f64::NAN]);
+        }
+    }
     let mut curves: Vec<Curve> = series
         .iter()
         .map(|(l, x, y)| Curve { label: l, x, y })
@@ -497,6 +642,13 @@ fn write_chart(rows: &[SuiteRow], path: &Path) -> Result<(), SuiteError> {
         x: &px,
         y: &py,
     });
+    if !fx.is_empty() {
+        curves.push(Curve {
+            label: "f32 state (study; every case and order)",
+            x: &fx,
+            y: &fy,
+        });
+    }
     let spec = plot::XySpec {
         title: "granava verify: accuracy against wall time",
         x_label: "wall time of the run (s)",
@@ -514,6 +666,7 @@ fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
     let mut s = String::new();
     summary_head(&mut s, rows, res, quick);
     best_per_case(&mut s, rows);
+    f32_against_f64(&mut s, rows);
     column_docs(&mut s);
     all_runs(&mut s, rows);
     s
@@ -525,13 +678,19 @@ fn summary_md(rows: &[SuiteRow], res: &[TargetResult], quick: bool) -> String {
 fn summary_head(s: &mut String, rows: &[SuiteRow], res: &[TargetResult], quick: bool) {
     let total: f64 = rows.iter().map(|r| r.wall_time_s).sum();
     let _ = writeln!(s, "# granava verify\n");
+    let study = rows.iter().any(|r| !is_f64(r));
     let _ = writeln!(
         s,
-        "{} suite, {} runs, {:.1} s of solver time on {} threads; precision f64 (granava computes in f64 only). Results in `verify.csv`, chart in `speed_accuracy.png`.\n",
+        "{} suite, {} runs, {:.1} s of solver time on {} threads; {}. Results in `verify.csv`, chart in `speed_accuracy.png`.\n",
         if quick { "Quick" } else { "Full" },
         rows.len(),
         total,
-        rayon::current_num_threads()
+        rayon::current_num_threads(),
+        if study {
+            "each configuration in f64 and again in the f32-state study (section \"f32 state against f64\"); the targets and the best errors are f64's"
+        } else {
+            "precision f64 (granava's)"
+        }
     );
     let _ = writeln!(s, "## Targets\n");
     for r in res {
@@ -563,7 +722,7 @@ fn best_per_case(s: &mut String, rows: &[SuiteRow]) {
         };
         let sel: Vec<(&SuiteRow, f64)> = rows
             .iter()
-            .filter(|r| r.case == case.name())
+            .filter(|r| r.case == case.name() && is_f64(r))
             .filter_map(|r| f(r).map(|e| (r, e.abs())))
             .collect();
         let best = sel.iter().min_by(|a, b| a.1.total_cmp(&b.1));
@@ -586,6 +745,65 @@ fn best_per_case(s: &mut String, rows: &[SuiteRow]) {
     }
 }
 
+/// The f32-state study against f64, when it ran: per case and error measure, the largest
+/// relative change, against issue #10's rule.
+fn f32_against_f64(s: &mut String, rows: &[SuiteRow]) {
+    let checks = precision_checks(rows);
+    if checks.is_empty() {
+        return;
+    }
+    let _ = writeln!(s, "\n## f32 state against f64\n");
+    let _ = writeln!(
+        s,
+        "The f32-state study holds H, qx and qy in f32 (every stored value rounded to the nearest f32) and computes in f64: no f32 solver holds its state closer to f64's, so these are the least errors an f32 state costs. Issue #10 keeps an f32 state only if its error is within {} % of f64's on every case. Per case and measure, over the configurations run in both precisions: the largest |e_f32 − e_f64| / |e_f64|, and where it is.\n",
+        F32_RULE * 100.0
+    );
+    let _ = writeln!(
+        s,
+        "| case | measure | configurations | worst change | at dx (m), order | f64 | f32 | within {} % |",
+        F32_RULE * 100.0
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    for c in &checks {
+        let (dx, order, e64, e32) = c.worst_at;
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.2e} | {dx}, {order} | {e64:.3e} | {e32:.3e} | {} |",
+            c.case,
+            c.measure,
+            c.pairs,
+            c.worst_change,
+            if c.pass() { "yes" } else { "no" }
+        );
+    }
+    let missed: Vec<&PrecisionCheck> = checks.iter().filter(|c| !c.pass()).collect();
+    let _ = writeln!(
+        s,
+        "\n{}",
+        if missed.is_empty() {
+            "Every measure of every case is within the rule.".to_string()
+        } else {
+            format!(
+                "{} of {} measures miss the rule, in the cases {}: an f32 state is not kept.",
+                missed.len(),
+                checks.len(),
+                distinct(missed.iter().map(|c| c.case))
+            )
+        }
+    );
+}
+
+/// The distinct names of `it`, in their first order, joined by commas.
+fn distinct<'a>(it: impl Iterator<Item = &'a str>) -> String {
+    let mut v: Vec<&str> = vec![];
+    for x in it {
+        if !v.contains(&x) {
+            v.push(x);
+        }
+    }
+    v.join(", ")
+}
+
 /// What the columns mean, in general and per case.
 fn column_docs(s: &mut String) {
     let _ = writeln!(s, "\n## What each case's columns mean\n");
@@ -598,7 +816,7 @@ fn column_docs(s: &mut String) {
     }
     let _ = writeln!(
         s,
-        "\nChart: relative L2 error of h against wall time, log–log, one curve per case and order (dam break and caps); the \"Pareto-optimal (per case)\" marks sit on each case's configurations that no other configuration of the same case beats in both wall time and error.\n"
+        "\nChart: relative L2 error of h against wall time, log–log, one curve per case and order (dam break and caps); the \"Pareto-optimal (per case)\" marks sit on each case's configurations that no other configuration of the same case beats in both wall time and error (f64 runs); with `--precision f32`, \"f32 state\" marks each f32-state run of those cases.\n"
     );
 }
 
@@ -607,19 +825,20 @@ fn all_runs(s: &mut String, rows: &[SuiteRow]) {
     let _ = writeln!(s, "## All runs\n");
     let _ = writeln!(
         s,
-        "| case | dx (m) | order | wall (s) | cells | steps | h L1 | h L2 | h L∞ | hu L1 | hu L2 | hu L∞ | front (m) | mass | speed | max speed (m/s) |"
+        "| case | dx (m) | order | precision | wall (s) | cells | steps | h L1 | h L2 | h L∞ | hu L1 | hu L2 | hu L∞ | front (m) | mass | speed | max speed (m/s) |"
     );
     let _ = writeln!(
         s,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1e} | {} | {:.3e} |",
+            "| {} | {} | {} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1e} | {} | {:.3e} |",
             r.case,
             r.resolution_m,
             r.order,
+            r.precision,
             r.wall_time_s,
             r.cells,
             r.steps,
