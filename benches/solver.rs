@@ -7,8 +7,9 @@
 //! (c) Work proportional to the flow: the same pile sliding down a 30° plane on a grid and on
 //!     a grid of ten times its area (the flow covers the same cells, the steps are the same);
 //!     the time per step of the larger grid as a multiple of the smaller's is printed first
-//!     (best of 3), for the loop alone (the run less a run of one step: the set-up over the
-//!     whole grid) and for the whole run, then both run as criterion benchmarks.
+//!     (best of 3), for the loop alone (first sample to last: the set-up over the whole grid
+//!     comes before) and for the whole run, in the first runs of a grid in the process and
+//!     once its memory is reused, then both run as criterion benchmarks.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -16,7 +17,7 @@ use std::path::Path;
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use granava::physics::Friction;
 use granava::scene::{Order, Scene};
-use granava::solver::{RunOptions, run};
+use granava::solver::{Observer, RunOptions, SeriesRow, StopReason, run};
 use granava::terrain::{GridGeom, Raster};
 use granava::verify::scene_on;
 
@@ -92,53 +93,78 @@ fn pile_on_plane(n: usize, t_end_s: f64) -> Scene {
     scene_on(dem, release, voellmy, Order::Second, t_end_s)
 }
 
+/// Wall-clock times of the run's samples: the first is taken after the set-up, before the
+/// first step, the last after the last step, so between them lies the loop alone.
+#[derive(Default)]
+struct SampleClock(Vec<std::time::Instant>);
+
+impl Observer for SampleClock {
+    fn on_sample(&mut self, _row: &SeriesRow, _t_end_s: f64) {
+        self.0.push(std::time::Instant::now());
+    }
+}
+
+/// (loop, whole run) time per step, s: in the first runs of a grid, then with its memory reused.
+type Regimes = [(f64, f64); 2];
+
 fn grid_size(c: &mut Criterion) {
     // 200² and 632² cells: 10.0× the area around the same flow.
     let sizes = [200usize, 632];
     let opts = RunOptions::default();
     let p = pool(1);
-    // Best of 3 wall times (s) of a run of `sc`, and its steps.
+    // One run of `sc`: its steps, the loop's time per step (first sample to last: the run
+    // ends at t_end on a sample) and the whole run's.
+    let once = |sc: &Scene| {
+        let mut clock = SampleClock::default();
+        let t0 = std::time::Instant::now();
+        let o = p.install(|| run(sc, &opts, &mut clock).expect("run"));
+        let whole = t0.elapsed().as_secs_f64();
+        assert_eq!(o.stop_reason, StopReason::TEnd, "the pile runs to t_end");
+        let looped = (clock.0[clock.0.len() - 1] - clock.0[0]).as_secs_f64();
+        (o.steps, looped / o.steps as f64, whole / o.steps as f64)
+    };
+    // Best of 3 of (loop, whole) per step.
     let best = |sc: &Scene| {
         (0..3)
-            .map(|_| {
-                let t0 = std::time::Instant::now();
-                let o = p.install(|| run(sc, &opts, &mut ()).expect("run"));
-                (o.steps, t0.elapsed().as_secs_f64())
+            .map(|_| once(sc))
+            .fold((0, f64::INFINITY, f64::INFINITY), |a, b| {
+                (b.0, a.1.min(b.1), a.2.min(b.2))
             })
-            .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a })
     };
-    // Per size: the steps, the whole run's time per step, and the set-up (a run of one step:
-    // arrays and metric over the whole grid, the outcome's rasters) and the loop's time per
-    // step without it.
-    let per_step: Vec<(usize, usize, f64, f64, f64)> = sizes
+    // Per size, twice: the first runs of that grid in the process (its memory freshly mapped,
+    // as in a single `granava run`), then three more (memory reused, as the members of an
+    // ensemble or the evaluations of a calibration are).
+    let per_step: Vec<(usize, usize, Regimes)> = sizes
         .iter()
         .map(|&n| {
-            let (steps, whole) = best(&pile_on_plane(n, 20.0));
-            let (one, setup) = best(&pile_on_plane(n, 1e-3));
-            assert_eq!(one, 1, "a run to 1 ms is one step");
-            let looped = (whole - setup) / (steps - 1) as f64;
-            (n, steps, whole / steps as f64, setup, looped)
+            let sc = pile_on_plane(n, 20.0);
+            let (steps, l1, w1) = best(&sc);
+            let (_, l2, w2) = best(&sc);
+            (n, steps, [(l1, w1), (l2, w2)])
         })
         .collect();
     println!("grid size (same pile on a 30° plane, Voellmy, second order, 1 thread, best of 3):");
-    for (n, steps, whole, setup, looped) in &per_step {
+    for (n, steps, r) in &per_step {
         println!(
-            "  {n}² cells: {steps} steps, {:.3} ms per step for the whole run, set-up {:.1} ms, \
-             the loop {:.3} ms per step",
-            whole * 1e3,
-            setup * 1e3,
-            looped * 1e3
+            "  {n}² cells, {steps} steps, ms per step: first runs: the loop {:.3}, the whole run \
+             {:.3}; memory reused: the loop {:.3}, the whole run {:.3}",
+            r[0].0 * 1e3,
+            r[0].1 * 1e3,
+            r[1].0 * 1e3,
+            r[1].1 * 1e3
         );
     }
     let (a, b) = (&per_step[0], &per_step[1]);
     println!(
-        "  {}² / {}² ({:.1}× the area): {:.2}× the time per step in the loop, {:.2}× for the \
-         whole run",
+        "  {}² / {}² ({:.1}× the area), time per step: first runs: the loop {:.2}×, the whole \
+         run {:.2}×; memory reused: the loop {:.2}×, the whole run {:.2}×",
         b.0,
         a.0,
         (b.0 * b.0) as f64 / (a.0 * a.0) as f64,
-        b.4 / a.4,
-        b.2 / a.2
+        b.2[0].0 / a.2[0].0,
+        b.2[0].1 / a.2[0].1,
+        b.2[1].0 / a.2[1].0,
+        b.2[1].1 / a.2[1].1
     );
     let mut g = c.benchmark_group("grid_size");
     g.sample_size(10);
