@@ -10,8 +10,9 @@
 //! machine with the same compiler flags as granava. The same reference in f32 (twice the
 //! lanes per vector, cheaper square roots and divisions) is what an f32 solver could gain at
 //! most; `granava verify --f32-study` measures what an f32 state would cost in accuracy. Absolute times drift between machines by
-//! 2–3×; the figure to quote is the fraction granava reaches of the reference, printed first
-//! (best of 3 timed runs each), then the criterion groups run as usual.
+//! 2–3×, and a shared host's within minutes; the figure to quote is the fraction granava
+//! reaches of the reference, printed first (the median over rounds that time every case once,
+//! each ratio within its round), then the criterion groups run as usual.
 //!
 //! Cases: a 2 m layer over a whole 30° plane (descending with x), 256² cells of 5 m, first
 //! order, 200 steps of the reference against a 10 s granava run (cell updates counted by the
@@ -25,6 +26,7 @@ use std::time::Instant;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use granava::physics::Friction;
+use granava::physics::granular::{GranularParams, ResistanceForm};
 use granava::scene::{Order, Scene};
 use granava::solver::{RunOptions, run};
 use granava::terrain::{GridGeom, Raster};
@@ -317,10 +319,15 @@ fn plane_dem(nx: usize, ny: usize) -> Raster<f64> {
     dem
 }
 
-fn granular() -> Friction {
+/// The granular law with the paper's dry constants, in resistance form `form`.
+fn granular(form: ResistanceForm) -> Friction {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/gongen-dry.toml");
     let (_, sc) = granava::config::load_scene(&path, &[]).expect("configs/gongen-dry.toml");
-    sc.friction
+    let Friction::Granular(g) = sc.friction else {
+        panic!("configs/gongen-dry.toml: the granular law");
+    };
+    let params = GranularParams { form, ..g.params };
+    Friction::Granular(Box::new(params.into()))
 }
 
 /// The wet plane with a friction law, first order, to t_end.
@@ -347,37 +354,28 @@ fn pool(threads: usize) -> rayon::ThreadPool {
         .expect("rayon pool")
 }
 
-/// Best of three: cell updates per second of the reference in `R` over `steps` steps.
+/// Cell updates per second of one run of the reference in `R` over `steps` steps.
 fn reference_rate<R: Real>(n: usize, steps: usize) -> f64 {
-    (0..3)
-        .map(|_| {
-            let mut r = Reference::<R>::new(n, n);
-            let t0 = Instant::now();
-            let mut cells = 0;
-            for _ in 0..steps {
-                cells += r.step();
-            }
-            assert!(
-                r.h.iter().all(|h| h.to_f64().is_finite()),
-                "{} reference",
-                R::NAME
-            );
-            black_box(&r.h);
-            cells as f64 / t0.elapsed().as_secs_f64()
-        })
-        .fold(0.0, f64::max)
+    let mut r = Reference::<R>::new(n, n);
+    let t0 = Instant::now();
+    let mut cells = 0;
+    for _ in 0..steps {
+        cells += r.step();
+    }
+    assert!(
+        r.h.iter().all(|h| h.to_f64().is_finite()),
+        "{} reference",
+        R::NAME
+    );
+    black_box(&r.h);
+    cells as f64 / t0.elapsed().as_secs_f64()
 }
 
-/// Best of three: cell updates per second of granava's solver on `threads` threads.
-fn granava_rate(sc: &Scene, threads: usize) -> f64 {
-    let p = pool(threads);
-    (0..3)
-        .map(|_| {
-            let t0 = Instant::now();
-            let o = p.install(|| run(sc, &RunOptions::default(), &mut ()).expect("run"));
-            o.cell_updates as f64 / t0.elapsed().as_secs_f64()
-        })
-        .fold(0.0, f64::max)
+/// Cell updates per second of one run of granava's solver in the pool `p`.
+fn granava_rate(sc: &Scene, p: &rayon::ThreadPool) -> f64 {
+    let t0 = Instant::now();
+    let o = p.install(|| run(sc, &RunOptions::default(), &mut ()).expect("run"));
+    o.cell_updates as f64 / t0.elapsed().as_secs_f64()
 }
 
 fn laws() -> Vec<(&'static str, Friction)> {
@@ -390,36 +388,33 @@ fn laws() -> Vec<(&'static str, Friction)> {
                 xi: 1000.0,
             },
         ),
-        ("granular", granular()),
+        ("granular", granular(ResistanceForm::Regularised)),
+        ("paper", granular(ResistanceForm::Paper)),
     ]
 }
 
-/// The fractions, printed before criterion's own groups.
+/// Rounds of the summary: each times every case once, one after the other.
+const ROUNDS: usize = 7;
+
+/// Median and range of per-round values.
+fn spread(mut v: Vec<f64>) -> (f64, f64, f64) {
+    v.sort_by(f64::total_cmp);
+    (v[v.len() / 2], v[0], v[v.len() - 1])
+}
+
+/// The fractions, printed before criterion's own groups. A shared host's speed drifts by 2× within
+/// minutes, so each ratio is taken between neighbouring runs of one round and the median over
+/// the rounds is the figure; timing each case in a block of its own would set one spell of
+/// the host against another.
 fn summary() {
     let n = 256;
-    let reference = reference_rate::<f64>(n, 200);
-    let reference32 = reference_rate::<f32>(n, 200);
-    println!("kernel summary (cell updates per second, best of 3, f64, first order):");
-    println!(
-        "  reference kernel, 1 thread, {n}²: {:.1} M/s",
-        reference / 1e6
-    );
-    println!(
-        "  reference kernel in f32, 1 thread, {n}²: {:.1} M/s = {:.2}× the f64 reference",
-        reference32 / 1e6,
-        reference32 / reference
-    );
-    for (name, law) in laws() {
-        let sc = wet_scene(n, law, 10.0);
-        let g = granava_rate(&sc, 1);
-        println!(
-            "  granava {name:<9} 1 thread, {n}²: {:.1} M/s = {:.0} % of the reference",
-            g / 1e6,
-            100.0 * g / reference
-        );
-    }
     let big = 320;
-    let sc = wet_scene(
+    let laws = laws();
+    let scenes: Vec<Scene> = laws
+        .iter()
+        .map(|(_, law)| wet_scene(n, law.clone(), 10.0))
+        .collect();
+    let big_scene = wet_scene(
         big,
         Friction::Voellmy {
             mu: 0.155,
@@ -427,13 +422,55 @@ fn summary() {
         },
         5.0,
     );
-    let (g1, g2) = (granava_rate(&sc, 1), granava_rate(&sc, 2));
+    let (p1, p2) = (pool(1), pool(2));
+    let mut reference = Vec::new();
+    let mut f32_ratio = Vec::new();
+    let mut fractions = vec![Vec::new(); laws.len()];
+    let mut scaling = Vec::new();
+    // Every granava run sits between two reference runs (and the 2-thread run between two
+    // 1-thread runs); its ratio is against their mean, so a drift of the host's speed within
+    // the round cancels to first order.
+    for _ in 0..ROUNDS {
+        let mut before = reference_rate::<f64>(n, 200);
+        f32_ratio.push(reference_rate::<f32>(n, 200) / before);
+        reference.push(before);
+        for (f, sc) in fractions.iter_mut().zip(&scenes) {
+            let g = granava_rate(sc, &p1);
+            let after = reference_rate::<f64>(n, 200);
+            f.push(g / (0.5 * (before + after)));
+            before = after;
+        }
+        let one = granava_rate(&big_scene, &p1);
+        let two = granava_rate(&big_scene, &p2);
+        scaling.push(two / (0.5 * (one + granava_rate(&big_scene, &p1))));
+    }
     println!(
-        "  granava voellmy, {big}² ({} cells): 1 thread {:.1} M/s, 2 threads {:.1} M/s: scaling {:.2}×",
-        big * big,
-        g1 / 1e6,
-        g2 / 1e6,
-        g2 / g1
+        "kernel summary (f64, first order; {ROUNDS} rounds, each granava run against the reference runs on either side of it; median [range] of the rounds):"
+    );
+    let (m, lo, hi) = spread(reference);
+    println!(
+        "  reference kernel, 1 thread, {n}²: {:.1} M cell updates/s [{:.1}–{:.1}]",
+        m / 1e6,
+        lo / 1e6,
+        hi / 1e6
+    );
+    let (m, lo, hi) = spread(f32_ratio);
+    println!(
+        "  reference kernel in f32, 1 thread, {n}²: {m:.2}× the f64 reference [{lo:.2}–{hi:.2}]"
+    );
+    for ((name, _), f) in laws.iter().zip(fractions) {
+        let (m, lo, hi) = spread(f);
+        println!(
+            "  granava {name:<9} 1 thread, {n}²: {:.0} % of the reference [{:.0}–{:.0} %]",
+            100.0 * m,
+            100.0 * lo,
+            100.0 * hi
+        );
+    }
+    let (m, lo, hi) = spread(scaling);
+    println!(
+        "  granava voellmy, {big}² ({} cells), 2 threads against 1: scaling {m:.2}× [{lo:.2}–{hi:.2}]",
+        big * big
     );
 }
 
