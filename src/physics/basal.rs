@@ -35,8 +35,8 @@ pub struct BasalState {
     pub k_sum: Option<f64>,
 }
 
-/// The basal state of four cells, one lane each, without snowballs (c1 = 0, ΣK not given):
-/// what `FrictionLaw::implicit_momentum4` reads. Lane l is `BasalState` `lane(l)`.
+/// The basal state of four cells, one lane each: what `FrictionLaw::implicit_momentum4` reads.
+/// Lane l is `BasalState` `lane(l)`.
 #[derive(Clone, Copy, Debug)]
 pub struct BasalLanes {
     /// Slope-normal flow depths h (m).
@@ -47,18 +47,22 @@ pub struct BasalLanes {
     pub cos_theta: f64x4,
     /// tan θ of the bed inclinations (≥ 0).
     pub tan_theta: f64x4,
+    /// Snowball volume fractions c1 (0 where the cells carry none).
+    pub c1: f64x4,
+    /// The granular law's ΣK of each lane when the caller has it (`BasalState::k_sum`).
+    pub k_sum: Option<f64x4>,
 }
 
 impl BasalLanes {
-    /// The scalar state of lane `l` (c1 = 0, `k_sum` not given).
+    /// The scalar state of lane `l`.
     pub fn lane(&self, l: usize) -> BasalState {
         BasalState {
             h: self.h.as_array()[l],
             speed: self.speed.as_array()[l],
             cos_theta: self.cos_theta.as_array()[l],
             tan_theta: self.tan_theta.as_array()[l],
-            c1: 0.0,
-            k_sum: None,
+            c1: self.c1.as_array()[l],
+            k_sum: self.k_sum.map(|k| k.as_array()[l]),
         }
     }
 }

@@ -481,9 +481,12 @@ impl FrictionLaw for GranularLaw {
 
     #[inline]
     fn implicit_momentum4(&self, m_star: f64x4, a: f64x4, w: f64x4, s: &BasalLanes) -> f64x4 {
+        let Some(ks) = self.k_sum4(s) else {
+            return each_lane(self, m_star, a, w, s);
+        };
         match self.form {
-            ResistanceForm::Regularised => self.regularised_implicit4(m_star, a, w, s),
-            ResistanceForm::Paper => each_lane(self, m_star, a, w, s),
+            ResistanceForm::Regularised => self.regularised_implicit4(m_star, a, w, s, ks),
+            ResistanceForm::Paper => self.paper_implicit4(m_star, a, w, s, ks),
         }
     }
 }
@@ -536,10 +539,41 @@ impl GranularLaw {
         c * (sq * sq + q * sq + b - a)
     }
 
-    /// `regularised_implicit` in four lanes (c1 = 0): both regimes computed in every lane, the
-    /// one the scalar code takes selected, each with its operations in their order.
+    /// `k_sum_of` in four lanes: the caller's ΣK where it gives them, the cache where no lane
+    /// carries snowballs; `None` otherwise (the lanes then go one by one).
     #[inline]
-    fn regularised_implicit4(&self, m_star: f64x4, imp: f64x4, w: f64x4, s: &BasalLanes) -> f64x4 {
+    fn k_sum4(&self, s: &BasalLanes) -> Option<f64x4> {
+        match s.k_sum {
+            Some(ks) => Some(ks),
+            None if s.c1.simd_le(f64x4::splat(0.0)).all() => Some(f64x4::splat(self.k_sum0)),
+            None => None,
+        }
+    }
+
+    /// `sqrt_cs0_over_ksum` in four lanes, ΣK `ks` (`k_sum4`).
+    #[inline]
+    fn sqrt_cs0_over_ksum4(&self, s: &BasalLanes, ks: f64x4) -> f64x4 {
+        let cached = f64x4::splat(self.sqrt_cs0_ksum0);
+        match s.k_sum {
+            None => cached,
+            Some(_) => {
+                s.c1.simd_le(f64x4::splat(0.0))
+                    .select(cached, (f64x4::splat(self.cs0) / ks).sqrt())
+            }
+        }
+    }
+
+    /// `regularised_implicit` in four lanes, ΣK `ks` (`k_sum4`): both regimes computed in every
+    /// lane, the one the scalar code takes selected, each with its operations in their order.
+    #[inline]
+    fn regularised_implicit4(
+        &self,
+        m_star: f64x4,
+        imp: f64x4,
+        w: f64x4,
+        s: &BasalLanes,
+        ks: f64x4,
+    ) -> f64x4 {
         let l = self;
         let splat = f64x4::splat;
         let (zero, one) = (splat(0.0), splat(1.0));
@@ -549,7 +583,7 @@ impl GranularLaw {
         let (a, b, bb) = (splat(l.a), splat(l.b), splat(l.big_b));
         let m = (m_star - imp * a) / (one + imp * bb * w / vg);
         let plug = (m * w / vg).simd_le(splat((l.b - l.a) / l.big_b));
-        let q = splat(0.4) * (h / splat(l.d_p1())) * splat(l.sqrt_cs0_ksum0) * bb;
+        let q = splat(0.4) * (h / splat(l.d_p1())) * l.sqrt_cs0_over_ksum4(s, ks) * bb;
         let c = vg / (w * bb);
         let qa = c + imp;
         let qb = c * q;
@@ -557,6 +591,49 @@ impl GranularLaw {
         let sq = splat(2.0) * -qc / (qb + (qb * qb - splat(4.0) * qa * qc).sqrt());
         let shear = c * (sq * sq + q * sq + b - a);
         stopped.select(zero, plug.select(m, shear))
+    }
+
+    /// `paper_implicit` in four lanes, ΣK `ks` (`k_sum4`): both of the law's terms computed in
+    /// every lane and kept where the scalar code computes them, each with its operations in
+    /// their order (`eq10_coefficient`, `us1_printed`, `k_uniform_ks`, `paper_weight`'s clamp).
+    #[inline]
+    fn paper_implicit4(
+        &self,
+        m_star: f64x4,
+        imp: f64x4,
+        w: f64x4,
+        s: &BasalLanes,
+        ks: f64x4,
+    ) -> f64x4 {
+        let splat = f64x4::splat;
+        let (zero, one) = (splat(0.0), splat(1.0));
+        let tan = s.tan_theta;
+        // paper_weight: f64::clamp(x, 0, 1) is x raised to 0 where below, then lowered to 1.
+        let x = (tan - splat(self.a)) / splat(self.tan_handover - self.a);
+        let x = x.simd_lt(zero).select(zero, x);
+        let wt = x.simd_gt(one).select(one, x);
+        let mu0 = (one - wt) * splat(self.a);
+        let r = m_star - imp * mu0;
+        let h = max4(s.h, splat(1e-9));
+        let p = (one - wt) * splat(self.big_b) * w / (splat(G) * h * s.cos_theta).sqrt();
+        // eq10_coefficient
+        let tan_floor = max4(tan, splat(1e-12));
+        let us1 =
+            (tan - splat(self.alpha * self.tan_delta)) / (splat(self.big_b) * tan_floor.sqrt());
+        let us1 = max4(us1, splat(self.us1_floor));
+        let rd = s.h / splat(self.d_p1);
+        let k = splat(self.cs0) / ks
+            * rd
+            * rd
+            * max4(one - splat(self.alpha * self.tan_phi_s) / tan_floor, zero);
+        let t = splat(0.4) * k.sqrt() + us1;
+        let eq10 = one / (t * t * splat(G) * h * s.cos_theta);
+        let q = wt * eq10 * w * w;
+        let p = wt.simd_lt(one).select(p, zero);
+        let q = wt.simd_gt(zero).select(q, zero);
+        let lin = one + imp * p;
+        let m = splat(2.0) * r / (lin + (lin * lin + splat(4.0) * imp * q * r).sqrt());
+        r.simd_le(zero).select(zero, m)
     }
 }
 

@@ -243,9 +243,9 @@ fn friction_cells<const CURV: bool, L: FrictionLaw>(
         .as_ref()
         .map(|mc| unsafe { (mc.c1.slice(row0, m.nx), mc.ks.slice(row0, m.nx), mc.law) });
     let mut i = lo;
-    if !CURV && cx.n.is_none() && memo.is_none() {
+    if !CURV {
         while i + 4 <= hi {
-            friction_four(m, law, dt, row0, i, hr, qxr, qyr);
+            friction_four(cx, law, memo.as_mut(), dt, row0, i, hr, qxr, qyr);
             i += 4;
         }
     }
@@ -289,16 +289,19 @@ fn friction_cells<const CURV: bool, L: FrictionLaw>(
     }
 }
 
-/// The loop of `friction_cells` on cells `i..i + 4` of a row, without curvature or snowballs:
-/// its operations in its order in every lane (`Metric::speed_ratio` included), its two early
-/// exits (a dry cell loses its momentum, a cell at rest keeps it) as selects, and the law's
-/// `implicit_momentum4`; so every lane has the bits of the one-cell loop (test
+/// The loop of `friction_cells` on cells `i..i + 4` of a row, without curvature: its
+/// operations in its order in every lane (`Metric::speed_ratio` included), its two early exits
+/// (a dry cell loses its momentum, a cell at rest keeps it) as selects, and the law's
+/// `implicit_momentum4`; the snowball fraction and the ΣK memo, where the cells carry
+/// snowballs, one lane at a time for the lanes that reach them in the one-cell loop. So every
+/// lane has the bits of the one-cell loop (test
 /// `four_lane_friction_is_the_one_cell_friction_bit_for_bit`).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn friction_four<L: FrictionLaw>(
-    m: &Metric,
+    cx: &RowCtx,
     law: &L,
+    mut memo: Option<&mut (&mut [f64], &mut [f64], &GranularLaw)>,
     dt: f64,
     row0: usize,
     i: usize,
@@ -306,6 +309,7 @@ fn friction_four<L: FrictionLaw>(
     qxr: &mut [f64],
     qyr: &mut [f64],
 ) {
+    let m = cx.m;
     let c = row0 + i;
     let (zero, one) = (f64x4::splat(0.0), f64x4::splat(1.0));
     let (h, qx, qy) = (four(hr, i), four(qxr, i), four(qyr, i));
@@ -315,16 +319,32 @@ fn friction_four<L: FrictionLaw>(
     let ms = v2.sqrt();
     let vz = qx * zx + qy * zy;
     let rr = (one + vz * vz / v2).sqrt();
+    let (dry, rest) = (h.simd_le(zero), ms.simd_eq(zero));
+    let (mut c1, mut k_sum) = (zero, None);
+    if let Some(n) = cx.n {
+        let (hs, moving) = (h.as_array(), (dry | rest).to_bitmask());
+        let mut c1s = [0.0; 4];
+        let mut ks = [1.0; 4];
+        for l in (0..4).filter(|l| moving & (1 << l) == 0) {
+            c1s[l] = c1_of_nu(n[c + l] / hs[l], cx.cs0, cx.d_ratio);
+            if let Some((mc1, mks, g)) = memo.as_deref_mut() {
+                ks[l] = super::snow::memo_k_sum(g, &mut mc1[i + l], &mut mks[i + l], c1s[l]);
+            }
+        }
+        c1 = f64x4::from_array(c1s);
+        k_sum = memo.is_some().then(|| f64x4::from_array(ks));
+    }
     let state = BasalLanes {
         h: h * cos,
         speed: ms * rr / h,
         cos_theta: cos,
         tan_theta: tan,
+        c1,
+        k_sum,
     };
     let a = f64x4::splat(dt) * f64x4::splat(G) * h * cos / rr;
     let mm = law.implicit_momentum4(ms, a, rr / h, &state);
     let f = mm / ms;
-    let (dry, rest) = (h.simd_le(zero), ms.simd_eq(zero));
     put(qxr, i, dry.select(zero, rest.select(qx, qx * f)));
     put(qyr, i, dry.select(zero, rest.select(qy, qy * f)));
 }
@@ -870,9 +890,10 @@ mod tests {
 
     /// Rows of a rough bed (every cell its own slope and direction), each with dry cells, cells
     /// at rest, ones the friction stops, slow and fast ones, under each law (the granular law in
-    /// both forms, its plug and shear regimes): the friction of whole rows, four cells at a time
-    /// where four remain, gives each cell the bits of the same friction on that cell alone (the
-    /// one-cell loop).
+    /// both forms, its plug and shear regimes), without snowballs and with them (fresh snow and
+    /// snowball fractions up to c̃_s0, the ΣK memo empty and then filled): the friction of whole
+    /// rows, four cells at a time where four remain, gives each cell the bits of the same
+    /// friction on that cell alone (the one-cell loop).
     #[test]
     fn four_lane_friction_is_the_one_cell_friction_bit_for_bit() {
         use crate::physics::granular::{GranularParams, ResistanceForm};
@@ -881,10 +902,22 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(0x9e37_79b9_7f4a_7c15);
         let (nx, ny) = (27, 6);
         let geom = GridGeom::new(nx, ny, 0.0, 0.0, 5.0);
+        // The bed's slope changes from column to column, from flat through the granular paper
+        // form's hand-over band (tanθ from a ≈ 0.029 to 0.037 with its default constants: both
+        // of its terms weighted) to steep (Eq. 11's K > 0 from tanθ > α tanφ_s on), and 5 mm
+        // of noise turns each cell its own way.
+        let slopes = [0.0, 0.02, 0.03, 0.033, 0.036, 0.05, 0.3, 0.8, 1.5, 1.5];
+        let mut z = 0.0;
+        let profile: Vec<f64> = (0..nx)
+            .map(|i| {
+                z -= slopes[i % slopes.len()] * 5.0;
+                z
+            })
+            .collect();
         let dem = Raster {
             geom,
             data: (0..nx * ny)
-                .map(|c| -2.0 * (c % nx) as f64 + 4.0 * rng.random::<f64>())
+                .map(|c| profile[c % nx] + 0.005 * rng.random::<f64>())
                 .collect(),
         };
         let granular = |form| {
@@ -905,11 +938,24 @@ mod tests {
             granular(ResistanceForm::Regularised),
             granular(ResistanceForm::Paper),
         ];
-        for law in laws {
+        // (law, with snowballs): without them every law; with them Voellmy (c1 read and
+        // ignored, no memo) and both granular forms (with the memo).
+        let cases = laws
+            .iter()
+            .map(|l| (l.clone(), false))
+            .chain(laws.iter().skip(1).map(|l| (l.clone(), true)));
+        for (law, snowballs) in cases {
             let sc = scene_on(dem.clone(), vec![0.0; nx * ny], law, Order::First, 1.0);
             let opts = RunOptions::default();
             let sim = Sim::new(&sc, &opts).unwrap();
-            let ctx = row_ctx(&sim.m, &sc, &sim.thr, 0.0, 0, None, None, None, None);
+            // H·ν per cell for the rows' depths below; the memo's slots start empty (c1 = 0).
+            let mut n = vec![0.0; nx * ny];
+            let (mut memo_c1, mut memo_ks) = (vec![0.0; nx * ny], vec![0.0; nx * ny]);
+            let granular = match &sc.friction {
+                Friction::Granular(g) => Some(&g.law),
+                _ => None,
+            };
+            let mut rows = Vec::new();
             for j in 0..ny {
                 let hr: Vec<f64> = (0..nx)
                     .map(|_| match rng.random_range(0..8) {
@@ -925,24 +971,54 @@ mod tests {
                 };
                 let qx0: Vec<f64> = (0..nx).map(|_| q()).collect();
                 let qy0: Vec<f64> = (0..nx).map(|_| q()).collect();
-                let (lo, hi) = (j % 3, nx - j % 2);
-                let (mut qx, mut qy) = (qx0.clone(), qy0.clone());
-                friction_row(&ctx, 0.05, j * nx, lo, hi, &hr, &mut qx, &mut qy);
                 for i in 0..nx {
-                    let (mut qxi, mut qyi) = (qx0.clone(), qy0.clone());
-                    if (lo..hi).contains(&i) {
-                        friction_row(&ctx, 0.05, j * nx, i, i + 1, &hr, &mut qxi, &mut qyi);
-                    }
-                    assert_eq!(
-                        (qx[i].to_bits(), qy[i].to_bits()),
-                        (qxi[i].to_bits(), qyi[i].to_bits()),
-                        "{:?}, cell ({i}, {j}): h {}, q ({}, {})",
-                        sc.friction,
-                        hr[i],
-                        qx0[i],
-                        qy0[i]
-                    );
+                    let nu = match rng.random_range(0..4) {
+                        0 => 1.0,
+                        1 => 0.0,
+                        _ => rng.random::<f64>(),
+                    };
+                    n[j * nx + i] = nu * hr[i];
                 }
+                rows.push((hr, qx0, qy0));
+            }
+            // Twice: the memo's slots empty, then holding each cell's ΣK.
+            for pass in 0..2 {
+                let memo = granular.filter(|_| snowballs).map(|law| MemoCtx {
+                    c1: Sp::new(&mut memo_c1),
+                    ks: Sp::new(&mut memo_ks),
+                    law,
+                });
+                let nu = snowballs.then_some(&n[..]);
+                let ctx = row_ctx(&sim.m, &sc, &sim.thr, 0.0, 0, nu, None, None, memo);
+                for (j, (hr, qx0, qy0)) in rows.iter().enumerate() {
+                    let (lo, hi) = (j % 3, nx - j % 2);
+                    let (mut qx, mut qy) = (qx0.clone(), qy0.clone());
+                    friction_row(&ctx, 0.05, j * nx, lo, hi, hr, &mut qx, &mut qy);
+                    for i in 0..nx {
+                        let (mut qxi, mut qyi) = (qx0.clone(), qy0.clone());
+                        if (lo..hi).contains(&i) {
+                            friction_row(&ctx, 0.05, j * nx, i, i + 1, hr, &mut qxi, &mut qyi);
+                        }
+                        assert_eq!(
+                            (qx[i].to_bits(), qy[i].to_bits()),
+                            (qxi[i].to_bits(), qyi[i].to_bits()),
+                            "{:?}, snowballs {snowballs}, pass {pass}, cell ({i}, {j}): h {}, \
+                             H·ν {}, q ({}, {})",
+                            sc.friction,
+                            hr[i],
+                            n[j * nx + i],
+                            qx0[i],
+                            qy0[i]
+                        );
+                    }
+                }
+            }
+            if snowballs && granular.is_some() {
+                assert!(
+                    memo_c1.iter().any(|&c1| c1 > 0.0),
+                    "{:?}: some cells carried snowballs",
+                    sc.friction
+                );
             }
         }
     }
