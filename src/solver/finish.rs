@@ -244,9 +244,17 @@ fn friction_cells<const CURV: bool, L: FrictionLaw>(
         .map(|mc| unsafe { (mc.c1.slice(row0, m.nx), mc.ks.slice(row0, m.nx), mc.law) });
     let mut i = lo;
     if !CURV {
-        while i + 4 <= hi {
-            friction_four(cx, law, memo.as_mut(), dt, row0, i, hr, qxr, qyr);
-            i += 4;
+        // With snowballs or without, chosen once per row: without, the loop reads no ν.
+        if cx.n.is_some() {
+            while i + 4 <= hi {
+                friction_four::<true, L>(cx, law, memo.as_mut(), dt, row0, i, hr, qxr, qyr);
+                i += 4;
+            }
+        } else {
+            while i + 4 <= hi {
+                friction_four::<false, L>(cx, law, None, dt, row0, i, hr, qxr, qyr);
+                i += 4;
+            }
         }
     }
     for i in i..hi {
@@ -298,7 +306,7 @@ fn friction_cells<const CURV: bool, L: FrictionLaw>(
 /// `four_lane_friction_is_the_one_cell_friction_bit_for_bit`).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn friction_four<L: FrictionLaw>(
+fn friction_four<const SNOW: bool, L: FrictionLaw>(
     cx: &RowCtx,
     law: &L,
     mut memo: Option<&mut (&mut [f64], &mut [f64], &GranularLaw)>,
@@ -319,13 +327,14 @@ fn friction_four<L: FrictionLaw>(
     let ms = v2.sqrt();
     let vz = qx * zx + qy * zy;
     let rr = (one + vz * vz / v2).sqrt();
-    let (dry, rest) = (h.simd_le(zero), ms.simd_eq(zero));
     let (mut c1, mut k_sum) = (zero, None);
-    if let Some(n) = cx.n {
-        let (hs, moving) = (h.as_array(), (dry | rest).to_bitmask());
+    if let (true, Some(n)) = (SNOW, cx.n) {
+        // The lanes the one-cell loop takes past its early exits (wet, moving).
+        let still = (h.simd_le(zero) | ms.simd_eq(zero)).to_bitmask();
+        let hs = h.as_array();
         let mut c1s = [0.0; 4];
         let mut ks = [1.0; 4];
-        for l in (0..4).filter(|l| moving & (1 << l) == 0) {
+        for l in (0..4).filter(|l| still & (1 << l) == 0) {
             c1s[l] = c1_of_nu(n[c + l] / hs[l], cx.cs0, cx.d_ratio);
             if let Some((mc1, mks, g)) = memo.as_deref_mut() {
                 ks[l] = super::snow::memo_k_sum(g, &mut mc1[i + l], &mut mks[i + l], c1s[l]);
@@ -345,6 +354,7 @@ fn friction_four<L: FrictionLaw>(
     let a = f64x4::splat(dt) * f64x4::splat(G) * h * cos / rr;
     let mm = law.implicit_momentum4(ms, a, rr / h, &state);
     let f = mm / ms;
+    let (dry, rest) = (h.simd_le(zero), ms.simd_eq(zero));
     put(qxr, i, dry.select(zero, rest.select(qx, qx * f)));
     put(qyr, i, dry.select(zero, rest.select(qy, qy * f)));
 }
