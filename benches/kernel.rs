@@ -17,8 +17,8 @@
 //! Cases: a 2 m layer over a whole 30° plane (descending with x), 256² cells of 5 m, first
 //! order, 200 steps of the reference against a 10 s granava run (cell updates counted by the
 //! solver); granava with Coulomb (μ 0.3), Voellmy (μ 0.155, ξ 1000) and the granular law
-//! (the paper's dry constants), on 1 thread; and 2 threads on a 320² grid (102,400 active
-//! cells) for the thread scaling.
+//! (the paper's dry constants) in its regularised form and in the paper's form as printed, on
+//! 1 thread; and 2 threads on a 320² grid (102,400 active cells) for the thread scaling.
 
 use std::hint::black_box;
 use std::ops::{Add, Div, Mul, Neg, Sub};

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::basal::{BasalLanes, BasalState, FrictionLaw, G, each_lane};
 use super::param::ParamError;
-use super::select::{max, max4};
+use super::select::{max, max4, min4};
 use wide::f64x4;
 
 /// 4√15 / (75√π): the collisional prefactor of K1 and K2 (dense-limit kinetic theory).
@@ -608,10 +608,10 @@ impl GranularLaw {
         let splat = f64x4::splat;
         let (zero, one) = (splat(0.0), splat(1.0));
         let tan = s.tan_theta;
-        // paper_weight: f64::clamp(x, 0, 1) is x raised to 0 where below, then lowered to 1.
+        // paper_weight: f64::clamp(x, 0, 1) raises x to 0 where below, then lowers it to 1,
+        // NaN kept: what max4 and min4 do.
         let x = (tan - splat(self.a)) / splat(self.tan_handover - self.a);
-        let x = x.simd_lt(zero).select(zero, x);
-        let wt = x.simd_gt(one).select(one, x);
+        let wt = min4(max4(x, zero), one);
         let mu0 = (one - wt) * splat(self.a);
         let r = m_star - imp * mu0;
         let h = max4(s.h, splat(1e-9));
