@@ -29,18 +29,30 @@ impl Order {
     }
 }
 
-/// When a run ends (besides `t_end_s`, which always ends it).
+/// When a run ends (besides `t_end_s` and `max_steps`, the limits that always end it).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum StopRule {
-    /// Flowing kinetic energy has fallen below `stop_fraction` of its peak (AvaFrame's rule).
+    /// The moving volume (cells faster than the stop speed, `Numerics::stop_speed`) has fallen
+    /// below `stop_moving_fraction` of the volume in the domain: the avalanche is at rest.
     #[default]
+    MovingVolume,
+    /// Flowing kinetic energy has fallen below `stop_fraction` of its peak (AvaFrame's rule).
     KineticEnergy,
     /// Every cell is at rest.
     Deposited,
     /// Run to `t_end_s`.
     TEnd,
+    /// Run to `stop_time_s` (a published snapshot's time), whatever still moves.
+    Time,
 }
+
+/// Speed (m/s) above which a cell counts as moving for the `moving_volume` stop rule when the
+/// scene has no deposition speed U_min.
+pub const DEFAULT_STOP_SPEED_M_S: f64 = 0.1;
+/// Moving fraction of the volume above which a run that ended on a limit (`t_end_s`,
+/// `max_steps`) or on the kinetic-energy rule is reported as unfinished.
+pub const UNFINISHED_FRACTION: f64 = 0.01;
 
 /// Numerical settings. Defaults are the ones the verification suite was run with.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -52,12 +64,23 @@ pub struct Numerics {
     pub order: Order,
     /// Depth (m, slope-normal) below which a cell sends no flux and counts as dry. Default 0.01.
     pub h_min_m: f64,
-    /// Simulated time limit (s). Default 600.
+    /// Simulated time limit (s): a run still moving then ends unfinished and says so. Default
+    /// 3600, which every shipped scene reaches rest well within.
     pub t_end_s: f64,
-    /// Stop rule. Default kinetic_energy.
+    /// Stop rule. Default moving_volume.
     pub stop: StopRule,
     /// Fraction of peak kinetic energy for the kinetic_energy rule. Default 0.01.
     pub stop_fraction: f64,
+    /// Fraction of the volume in the domain below which the moving volume counts as at rest
+    /// (moving_volume rule), in (0, 1). Default 0.001.
+    pub stop_moving_fraction: f64,
+    /// Speed (m/s, slope-parallel) above which a cell counts as moving. Unset: the deposition
+    /// speed U_min (`deposition.u_min_m_s`) where the scene deposits, else 0.1.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_speed_m_s: Option<f64>,
+    /// Time (s) at which the `time` rule ends the run, at most `t_end_s`; read only by it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_time_s: Option<f64>,
     /// Sampling interval of the time series (s). Default 1.
     pub series_interval_s: f64,
     /// A speed above this (m/s) is reported as a diverging run. Default 300.
@@ -83,9 +106,12 @@ impl Default for Numerics {
             cfl: 0.45,
             order: Order::Second,
             h_min_m: 0.01,
-            t_end_s: 600.0,
-            stop: StopRule::KineticEnergy,
+            t_end_s: 3600.0,
+            stop: StopRule::MovingVolume,
             stop_fraction: 0.01,
+            stop_moving_fraction: 0.001,
+            stop_speed_m_s: None,
+            stop_time_s: None,
             series_interval_s: 1.0,
             max_speed_m_s: 300.0,
             max_steps: 10_000_000,
@@ -96,9 +122,10 @@ impl Default for Numerics {
     }
 }
 
-/// A `[numerics]` value out of its range: `numerics.<key> <why>, got <value>`.
+/// A `[numerics]` value out of its range: `numerics.<key> <why>, got <value>` (a missing
+/// value, NaN here, says only what is wanted).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("numerics.{key} {why}, got {value}")]
+#[error("numerics.{key} {why}{}", got(*.value))]
 pub struct NumericsError {
     pub key: &'static str,
     /// The allowed range, as a phrase ("must be in (0, 1)").
@@ -106,7 +133,23 @@ pub struct NumericsError {
     pub value: f64,
 }
 
+fn got(value: f64) -> String {
+    if value.is_nan() {
+        String::new()
+    } else {
+        format!(", got {value}")
+    }
+}
+
 impl Numerics {
+    /// When the run ends at the latest (s): `stop_time_s` under the `time` rule, else `t_end_s`.
+    pub fn end_time_s(&self) -> f64 {
+        match (self.stop, self.stop_time_s) {
+            (StopRule::Time, Some(ts)) => ts.min(self.t_end_s),
+            _ => self.t_end_s,
+        }
+    }
+
     /// Checks every value against its range; the error names the first one outside.
     pub fn validate(&self) -> Result<(), NumericsError> {
         let bad = |key: &'static str, why: &'static str, value: f64| {
@@ -131,6 +174,43 @@ impl Numerics {
         }
         if !(self.stop_fraction > 0.0 && self.stop_fraction < 1.0) {
             return bad("stop_fraction", "must be in (0, 1)", self.stop_fraction);
+        }
+        if !(self.stop_moving_fraction > 0.0 && self.stop_moving_fraction < 1.0) {
+            return bad(
+                "stop_moving_fraction",
+                "must be a fraction of the volume in (0, 1)",
+                self.stop_moving_fraction,
+            );
+        }
+        if let Some(v) = self.stop_speed_m_s
+            && !(v > 0.0 && v.is_finite())
+        {
+            return bad("stop_speed_m_s", "must be a positive speed in m/s", v);
+        }
+        match (self.stop, self.stop_time_s) {
+            (StopRule::Time, None) => {
+                return bad(
+                    "stop_time_s",
+                    "must be set with stop = \"time\" (the time the run ends, s)",
+                    f64::NAN,
+                );
+            }
+            (StopRule::Time, Some(ts)) if !(ts > 0.0 && ts <= self.t_end_s) => {
+                return bad(
+                    "stop_time_s",
+                    "must be a positive time no later than numerics.t_end_s",
+                    ts,
+                );
+            }
+            (StopRule::Time, Some(_)) => {}
+            (_, Some(ts)) => {
+                return bad(
+                    "stop_time_s",
+                    "is read only with stop = \"time\": remove it or set stop = \"time\"",
+                    ts,
+                );
+            }
+            (_, None) => {}
         }
         if !(self.series_interval_s > 0.0 && self.series_interval_s.is_finite()) {
             return bad(
@@ -267,6 +347,17 @@ impl Scene {
         self.deposition
             .enabled
             .unwrap_or(matches!(self.friction, Friction::Granular(_)))
+    }
+    /// Speed (m/s) above which a cell counts as moving (`numerics.stop_speed_m_s`): unset, the
+    /// deposition speed U_min where the scene deposits (and it is positive), else 0.1.
+    pub fn stop_speed_m_s(&self) -> f64 {
+        self.numerics.stop_speed_m_s.unwrap_or(
+            if self.deposits() && self.deposition.u_min_m_s > 0.0 {
+                self.deposition.u_min_m_s
+            } else {
+                DEFAULT_STOP_SPEED_M_S
+            },
+        )
     }
     /// Whether the bed erodes: enabled, and some erodible snow in the scene.
     pub fn erodes(&self) -> bool {

@@ -259,6 +259,8 @@ impl Calibration {
             classes,
             flow_volumes_m3,
             own_soft_csi,
+            moving_fraction: out.moving_fraction(),
+            unfinished: out.unfinished(scene.numerics.stop),
         })
     }
 }
@@ -276,6 +278,11 @@ pub struct Measured {
     /// this simulation would score if the observed outline were exactly its own, the reachable
     /// top of its soft CSI (the likelihood's area term; `None` without an observed outline).
     pub own_soft_csi: Option<f64>,
+    /// Fraction of the volume still moving at the end ([`solver::Outcome::moving_fraction`]).
+    pub moving_fraction: f64,
+    /// Whether the run ended on a limit with more than 1 % moving
+    /// ([`solver::Outcome::unfinished`]): its outline is of an avalanche still under way.
+    pub unfinished: bool,
 }
 
 /// Volume of the avalanche (flowing + deposited) at `t_s`, linear between the recorded rows;
@@ -318,6 +325,10 @@ pub struct Evaluation {
     pub log_likelihood: Option<f64>,
     /// [`Measured::own_soft_csi`].
     pub own_soft_csi: Option<f64>,
+    /// [`Measured::moving_fraction`] (`None` when failed).
+    pub moving_fraction: Option<f64>,
+    /// [`Measured::unfinished`] (false when failed).
+    pub unfinished: bool,
 }
 
 impl Evaluation {
@@ -342,6 +353,8 @@ impl Evaluation {
                 flow_volumes_m3: m.flow_volumes_m3.clone(),
                 log_likelihood: None,
                 own_soft_csi: m.own_soft_csi,
+                moving_fraction: Some(m.moving_fraction),
+                unfinished: m.unfinished,
             },
             Err(e) => Evaluation {
                 index,
@@ -354,6 +367,8 @@ impl Evaluation {
                 flow_volumes_m3: Vec::new(),
                 log_likelihood: None,
                 own_soft_csi: None,
+                moving_fraction: None,
+                unfinished: false,
             },
         }
     }
@@ -389,6 +404,7 @@ pub fn trace_header(params: &[Parameter]) -> Vec<String> {
         "status",
         "phase",
         "log_likelihood",
+        "moving_fraction",
     ] {
         h.push(k.to_string());
     }
@@ -422,6 +438,7 @@ pub fn write_trace_row<W: std::io::Write>(
     row.push(e.status.replace(['\n', '\r'], " "));
     row.push(e.phase.to_string());
     row.push(opt(e.log_likelihood));
+    row.push(opt(e.moving_fraction));
     w.write_record(&row)?;
     w.flush()?;
     Ok(())

@@ -188,11 +188,33 @@ fn best_map_png(cal: &Calibration, res: &Outcome, out: &Path) -> Result<(), Cali
     Ok(())
 }
 
+/// The warning about the evaluations that ended on a limit with more than 1 % of their volume
+/// still moving (`Evaluation::unfinished`), if any: their outlines are of avalanches still
+/// under way, so their objectives measure the numerics' stop, not the model.
+pub fn unfinished_warning(evals: &[Evaluation]) -> Option<String> {
+    let un: Vec<&Evaluation> = evals.iter().filter(|e| e.unfinished).collect();
+    let worst = un
+        .iter()
+        .filter_map(|e| e.moving_fraction)
+        .fold(0.0f64, f64::max);
+    (!un.is_empty()).then(|| {
+        format!(
+            "UNFINISHED: {} of {} simulations ended on numerics.t_end_s, numerics.max_steps or the kinetic-energy rule with more than 1 % of the volume still moving (up to {:.1} %; trace.csv's moving_fraction); raise the limit or use numerics.stop = \"moving_volume\"",
+            un.len(),
+            evals.len(),
+            100.0 * worst
+        )
+    })
+}
+
 /// The optimiser's part of report.md (the whole of it without `[bayes]`).
 fn report_md(cal: &Calibration, res: &Outcome, version: &str) -> String {
     let mut s = String::new();
     let failed = res.evaluations.iter().filter(|e| !e.ok()).count();
     s.push_str(&format!("# Calibration: {}\n\n", cal.site.name));
+    if let Some(w) = unfinished_warning(&res.evaluations) {
+        s.push_str(&format!("> **{w}**\n\n"));
+    }
     s.push_str(&format!(
         "- calibration file: `{}`\n- site: `{}`\n- scene: `{}`\n- method: {}; stopped: {}\n- simulations: {} ({} failed)\n- wall time: {:.1} s\n- {version}\n\n",
         cal.path.display(),
@@ -242,4 +264,40 @@ fn report_md(cal: &Calibration, res: &Outcome, version: &str) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn eval(index: usize, moving: Option<f64>, unfinished: bool) -> Evaluation {
+        Evaluation {
+            index,
+            params: vec![0.1],
+            report: None,
+            objective: 1.0,
+            wall_s: 0.0,
+            status: "ok".into(),
+            phase: "optimiser",
+            flow_volumes_m3: Vec::new(),
+            log_likelihood: None,
+            own_soft_csi: None,
+            moving_fraction: moving,
+            unfinished,
+        }
+    }
+
+    #[test]
+    fn unfinished_evaluations_are_counted_with_the_worst_fraction() {
+        let evals = [
+            eval(0, Some(0.0005), false),
+            eval(1, Some(0.31), true),
+            eval(2, None, false),
+            eval(3, Some(0.07), true),
+        ];
+        let w = unfinished_warning(&evals).expect("a warning");
+        assert!(w.starts_with("UNFINISHED: 2 of 4 simulations"), "{w}");
+        assert!(w.contains("31.0 %"), "{w}");
+        assert_eq!(unfinished_warning(&evals[..1]), None);
+    }
 }

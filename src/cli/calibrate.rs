@@ -120,7 +120,11 @@ pub(super) fn cmd_calibrate(a: CalibrateArgs, quiet: bool, force: bool) -> Resul
         force,
     );
     pb.finish_and_clear();
-    print_calibration(&a, &cal, &res?);
+    let res = res?;
+    if let Some(w) = calibrate::unfinished_warning(&res.outcome.evaluations) {
+        super::warn_all(std::slice::from_ref(&w));
+    }
+    print_calibration(&a, &cal, &res);
     Ok(())
 }
 

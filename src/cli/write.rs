@@ -46,6 +46,12 @@ pub struct Summary {
     pub max_mean_c1: f64,
     pub max_mean_c1_time_s: f64,
     pub stop_reason: StopReason,
+    /// Volume (m³) still moving at the end (cells faster than `stop_speed_m_s`), and its
+    /// fraction of the volume in the domain.
+    pub moving_volume_m3: f64,
+    pub moving_fraction: f64,
+    /// The speed (m/s) above which a cell counted as moving.
+    pub stop_speed_m_s: f64,
     pub runout_m: Option<f64>,
     pub runout_angle_deg: Option<f64>,
     pub affected_area_m2: f64,
@@ -84,9 +90,11 @@ impl Summary {
     /// The stop reason as `granava run` prints it.
     pub(super) fn stop_reason_text(&self) -> &'static str {
         match self.stop_reason {
+            StopReason::AtRest => "stopped (at rest: moving volume below threshold)",
             StopReason::KineticEnergy => "stopped (kinetic energy below threshold)",
             StopReason::Deposited => "stopped (everything at rest)",
             StopReason::TEnd => "reached t_end",
+            StopReason::Time => "stopped at numerics.stop_time_s",
             StopReason::LeftDomain => "all material left the domain",
             StopReason::MaxSteps => {
                 "STOPPED EARLY at numerics.max_steps (the results are those of an unfinished run)"
@@ -121,6 +129,10 @@ pub fn run_and_write(
         .with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
     let mut summary = summarise(sf, scene, &outcome, wall);
     summary.warnings = w.warnings.to_vec();
+    if let Some(u) = outcome.unfinished_warning(&scene.numerics) {
+        super::warn_all(std::slice::from_ref(&u));
+        summary.warnings.push(u);
+    }
     // The maps (hillshade, contours, PNG encoding), and the rasters, tables and the time-series
     // chart, are files of their own: written side by side on two cores, the maps (the
     // larger share) on their own.
@@ -241,6 +253,9 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         max_mean_c1: outcome.max_mean_c1,
         max_mean_c1_time_s: outcome.max_mean_c1_time_s,
         stop_reason: outcome.stop_reason,
+        moving_volume_m3: outcome.moving_volume_m3,
+        moving_fraction: outcome.moving_fraction(),
+        stop_speed_m_s: outcome.stop_speed_m_s,
         runout_m: runout,
         runout_angle_deg: runout.and_then(|r| measure::runout_angle_deg(scene, &mask, r)),
         affected_area_m2: measure::affected_area_m2(scene, &mask),

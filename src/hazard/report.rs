@@ -139,7 +139,8 @@ fn write_summary(r: &mut String, ens: &Ensemble, acc: &Accum, info: &RunInfo) {
 /// Warnings about the configuration (also printed by the command): inputs the posterior's
 /// calibration held fixed, more members than the posterior's ESS.
 fn write_warnings(r: &mut String, ens: &Ensemble, acc: &Accum) {
-    let w = ens.warnings(acc.rows.len());
+    let mut w = ens.warnings(acc.rows.len());
+    w.extend(super::run::unfinished_warning(acc.rows.values()));
     if w.is_empty() {
         return;
     }

@@ -16,7 +16,7 @@ use super::accum::{self, Accum, Layout, MemberRow, PartHeader};
 use super::{Ensemble, HazardError};
 use crate::config::ConfigError;
 use crate::measure;
-use crate::scene::Scene;
+use crate::scene::{Scene, StopRule};
 use crate::solver::{self, Outcome, RunOptions, SolverError};
 use crate::terrain::GridGeom;
 
@@ -117,7 +117,7 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
     let (params, posterior_row) = ens.member_params(i);
     let t0 = Instant::now();
     let result = std::panic::catch_unwind(AssertUnwindSafe(
-        || -> Result<(Outcome, Option<f64>), MemberError> {
+        || -> Result<(Outcome, Option<f64>, StopRule), MemberError> {
             let (scene, thr) = member_scene(ens, &params)?;
             let opts = RunOptions {
                 terrain: Some(ens.terrain.clone()),
@@ -129,7 +129,7 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
             }
             let mask = measure::affected_mask(&o, thr);
             let runout = measure::runout_m(&scene, &mask);
-            Ok((o, runout))
+            Ok((o, runout, scene.numerics.stop))
         },
     ));
     let wall_s = t0.elapsed().as_secs_f64();
@@ -152,7 +152,10 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
         row.reason = why.replace(['\n', '\r'], " ");
     };
     match result {
-        Ok(Ok((o, runout))) => {
+        Ok(Ok((o, runout, rule))) => {
+            if o.unfinished(rule) {
+                row.reason = unfinished_reason(&o);
+            }
             let b = &o.budget;
             row.runout_m = runout;
             row.released_m3 = Some(b.released_m3 + b.inflow_m3);
@@ -176,6 +179,47 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
             (row, None)
         }
     }
+}
+
+/// The `reason` of a member that succeeded but ended unfinished (`Outcome::unfinished`): its
+/// status stays "ok" (its maps count), `members.csv` and the report say it.
+fn unfinished_reason(o: &Outcome) -> String {
+    format!(
+        "{UNFINISHED}: {:.1} % of the volume still moving at t = {:.0} s ({:?})",
+        100.0 * o.moving_fraction(),
+        o.simulated_time_s,
+        o.stop_reason
+    )
+}
+
+/// How the `reason` of an unfinished member starts.
+pub const UNFINISHED: &str = "unfinished";
+
+/// The warning about the members that ended with more than 1 % of their volume moving, if any.
+pub fn unfinished_warning<'r>(rows: impl Iterator<Item = &'r MemberRow>) -> Option<String> {
+    let (mut n, mut total, mut worst) = (0usize, 0usize, 0.0f64);
+    let mut first = None;
+    for r in rows
+        .inspect(|_| total += 1)
+        .filter(|r| r.ok() && r.reason.starts_with(UNFINISHED))
+    {
+        n += 1;
+        first.get_or_insert(r.member);
+        let pct = r
+            .reason
+            .split(": ")
+            .nth(1)
+            .and_then(|s| s.split(' ').next())
+            .and_then(|s| s.parse::<f64>().ok())
+            .unwrap_or(0.0);
+        worst = worst.max(pct);
+    }
+    (n > 0).then(|| {
+        format!(
+            "UNFINISHED: {n} of {total} members ended on a limit (numerics.t_end_s or max_steps) or on the kinetic-energy rule with more than 1 % of their volume still moving (up to {worst:.1} %; the first is member {}, see the reason column of members.csv): their outlines and deposits are of avalanches still under way, so the maps under-state the reach. Use numerics.stop = \"moving_volume\" and raise numerics.t_end_s",
+            first.unwrap_or(0)
+        )
+    })
 }
 
 /// What to run.

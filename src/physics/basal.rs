@@ -71,6 +71,11 @@ impl BasalLanes {
 pub trait FrictionLaw {
     /// Effective friction coefficient μ_b (dimensionless); non-decreasing in `s.speed`.
     fn mu(&self, s: &BasalState) -> f64;
+    /// `mu` of four cells: lane l is, bit for bit, `mu(&s.lane(l))`. This default makes the four
+    /// scalar calls; a law with a short closed form overrides it with the same operations.
+    fn mu4(&self, s: &BasalLanes) -> f64x4 {
+        f64x4::from_array(std::array::from_fn(|l| self.mu(&s.lane(l))))
+    }
     /// Yield coefficient at rest: μ_b at zero speed.
     fn mu_static(&self, s: &BasalState) -> f64 {
         self.mu(&BasalState { speed: 0.0, ..*s })

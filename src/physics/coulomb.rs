@@ -17,6 +17,11 @@ impl FrictionLaw for Coulomb {
     }
 
     #[inline]
+    fn mu4(&self, _s: &BasalLanes) -> f64x4 {
+        f64x4::splat(self.mu)
+    }
+
+    #[inline]
     fn mu_static(&self, _s: &BasalState) -> f64 {
         self.mu
     }

@@ -18,6 +18,12 @@ impl FrictionLaw for Voellmy {
     }
 
     #[inline]
+    fn mu4(&self, s: &BasalLanes) -> f64x4 {
+        let d = f64x4::splat(self.xi) * max4(s.h * s.cos_theta, f64x4::splat(1e-12));
+        f64x4::splat(self.mu) + s.speed * s.speed / d
+    }
+
+    #[inline]
     fn mu_static(&self, _s: &BasalState) -> f64 {
         self.mu
     }

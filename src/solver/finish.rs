@@ -4,6 +4,7 @@
 //! reduction in row order and the checks.
 
 use super::curvature::Curvature;
+use super::kernel::Fields;
 use super::lanes::{self, f64x4, four, put};
 use super::metric::Metric;
 use super::rows::Sp;
@@ -11,7 +12,7 @@ use super::{Precision, Sim, SolverError};
 use crate::physics::coulomb::Coulomb;
 use crate::physics::granular::{GranularLaw, c1_of_nu};
 use crate::physics::resistance::drag_momentum;
-use crate::physics::select::max;
+use crate::physics::select::{max, max4};
 use crate::physics::voellmy::Voellmy;
 use crate::physics::{BasalLanes, BasalState, Friction, FrictionLaw, G};
 use crate::scene::Scene;
@@ -20,6 +21,8 @@ use crate::scene::Scene;
 pub(super) struct Stats {
     pub(super) volume: f64,
     pub(super) at_rest_volume: f64,
+    /// Volume (m³) of the cells faster than the stop speed (`Scene::stop_speed_m_s`).
+    pub(super) moving_volume: f64,
     pub(super) ke: f64,
     pub(super) max_speed: f64,
     pub(super) max_depth: f64,
@@ -36,6 +39,7 @@ impl Stats {
         Self {
             volume: 0.0,
             at_rest_volume: 0.0,
+            moving_volume: 0.0,
             ke: 0.0,
             max_speed: 0.0,
             max_depth: 0.0,
@@ -57,6 +61,8 @@ pub(super) struct RowCtx<'a> {
     rho: f64,
     front_h: f64,
     max_speed: f64,
+    /// A cell faster than this (m/s) is moving (`Scene::stop_speed_m_s`).
+    stop_speed: f64,
     /// Time and step count after the step (for arrival and rest).
     t: f64,
     steps: usize,
@@ -150,6 +156,203 @@ pub(super) fn friction_row(
     if let Some(r) = cx.res {
         drag_cells(cx, r, dt, row0, lo, hi, hr, qxr, qyr);
     }
+}
+
+/// The first stage's friction (SSP-RK2): forward Euler over `dt` at the stage's source `a` on
+/// the stage's result b* (cells `lo..hi` of a row): |b| = max(|b*| − dt r(a), 0) in the
+/// direction of b*, r(a) the rate at which friction (and the forest's drag) takes horizontal
+/// momentum from a, g H cos_n μ_b(a)/rr + c_res rr |q|²/(cosθ H²). With the last update's
+/// backward-Euler friction over dt/2 (`Sim::friction_dt`) the step treats friction by the
+/// trapezoidal rule and driving by Heun's: second order for any law, and exact for a block at
+/// constant deceleration. The clamp keeps what the implicit step keeps: friction stops a flow
+/// (a cell at rest under its yield stays at rest) and never reverses it. At a cell dry in `a`
+/// the rate is b*'s own.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn explicit_friction_row(
+    cx: &RowCtx,
+    dt: f64,
+    row0: usize,
+    lo: usize,
+    hi: usize,
+    a: &Fields,
+    hr: &[f64],
+    qxr: &mut [f64],
+    qyr: &mut [f64],
+) {
+    match cx.law {
+        Friction::Coulomb { mu } => {
+            let law = Coulomb { mu: *mu };
+            explicit_cells(cx, &law, dt, row0, lo, hi, a, hr, qxr, qyr)
+        }
+        Friction::Voellmy { mu, xi } => {
+            let law = Voellmy { mu: *mu, xi: *xi };
+            explicit_cells(cx, &law, dt, row0, lo, hi, a, hr, qxr, qyr)
+        }
+        Friction::Granular(g) => explicit_cells(cx, &g.law, dt, row0, lo, hi, a, hr, qxr, qyr),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn explicit_cells<L: FrictionLaw>(
+    cx: &RowCtx,
+    law: &L,
+    dt: f64,
+    row0: usize,
+    lo: usize,
+    hi: usize,
+    a: &Fields,
+    hr: &[f64],
+    qxr: &mut [f64],
+    qyr: &mut [f64],
+) {
+    let m = cx.m;
+    // SAFETY: only the task of this row calls this for the row (rows.rs contract).
+    let mut memo = cx
+        .memo
+        .as_ref()
+        .map(|mc| unsafe { (mc.c1.slice(row0, m.nx), mc.ks.slice(row0, m.nx), mc.law) });
+    let forest = cx.res.as_ref().map(|r| unsafe { r.c.slice(row0, m.nx) });
+    let mut i = lo;
+    if cx.curv.is_none() {
+        while i + 4 <= hi {
+            explicit_four(
+                cx,
+                law,
+                memo.as_mut(),
+                forest.as_deref(),
+                dt,
+                row0,
+                i,
+                a,
+                hr,
+                qxr,
+                qyr,
+            );
+            i += 4;
+        }
+    }
+    for i in i..hi {
+        let c = row0 + i;
+        if hr[i] <= 0.0 {
+            qxr[i] = 0.0;
+            qyr[i] = 0.0;
+            continue;
+        }
+        let (qx, qy) = (qxr[i], qyr[i]);
+        let ms = (qx * qx + qy * qy).sqrt();
+        if ms == 0.0 {
+            continue;
+        }
+        // The state the rate is taken at: a, or b* where a is dry.
+        let (h, sx, sy) = if a.h[c] > 0.0 {
+            (a.h[c], a.qx[c], a.qy[c])
+        } else {
+            (hr[i], qx, qy)
+        };
+        let msa = (sx * sx + sy * sy).sqrt();
+        // At rest in a the yield acts against b*'s direction.
+        let rr = if msa > 0.0 {
+            m.speed_ratio(c, sx, sy)
+        } else {
+            m.speed_ratio(c, qx, qy)
+        };
+        let cos = m.cos[c];
+        let cos_n = match cx.curv {
+            Some(k) => k.normal_cos(c, sx, sy, h, cos),
+            None => cos,
+        };
+        let c1 = cx.n.map_or(0.0, |n| c1_of_nu(n[c] / h, cx.cs0, cx.d_ratio));
+        let k_sum = memo
+            .as_mut()
+            .map(|(mc1, mks, law)| super::snow::memo_k_sum(law, &mut mc1[i], &mut mks[i], c1));
+        let state = BasalState {
+            h: h * cos,
+            speed: msa * rr / h,
+            cos_theta: cos_n,
+            tan_theta: m.tan[c],
+            c1,
+            k_sum,
+        };
+        let mut rate = G * h * cos_n / rr * law.mu(&state);
+        if let Some(cr) = &forest {
+            rate += cr[i] * rr * msa * msa / (cos * h * h);
+        }
+        let f = max(ms - dt * rate, 0.0) / ms;
+        qxr[i] = qx * f;
+        qyr[i] = qy * f;
+    }
+}
+
+/// `explicit_cells`' loop on cells `i..i + 4` of a row, without curvature: its operations in
+/// its order in every lane, its branches as selects, the law's `mu4`, and the snowball fraction
+/// and ΣK memo one lane at a time for the lanes that reach them in the one-cell loop, so that
+/// every lane has the one-cell loop's bits (test
+/// `four_lane_explicit_friction_is_the_one_cell_friction_bit_for_bit`).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn explicit_four<L: FrictionLaw>(
+    cx: &RowCtx,
+    law: &L,
+    mut memo: Option<&mut (&mut [f64], &mut [f64], &GranularLaw)>,
+    forest: Option<&[f64]>,
+    dt: f64,
+    row0: usize,
+    i: usize,
+    a: &Fields,
+    hr: &[f64],
+    qxr: &mut [f64],
+    qyr: &mut [f64],
+) {
+    let m = cx.m;
+    let c = row0 + i;
+    let (zero, one) = (f64x4::splat(0.0), f64x4::splat(1.0));
+    let (hb, qx, qy) = (four(hr, i), four(qxr, i), four(qyr, i));
+    let ms = (qx * qx + qy * qy).sqrt();
+    let ha = four(&a.h, c);
+    let wet_a = ha.simd_gt(zero);
+    let h = wet_a.select(ha, hb);
+    let sx = wet_a.select(four(&a.qx, c), qx);
+    let sy = wet_a.select(four(&a.qy, c), qy);
+    let msa = (sx * sx + sy * sy).sqrt();
+    let moving_a = msa.simd_gt(zero);
+    let (dx, dy) = (moving_a.select(sx, qx), moving_a.select(sy, qy));
+    let v2 = dx * dx + dy * dy;
+    let vz = dx * four(&m.zx, c) + dy * four(&m.zy, c);
+    let rr = v2.simd_eq(zero).select(one, (one + vz * vz / v2).sqrt());
+    let cos = four(&m.cos, c);
+    let (dry, rest) = (hb.simd_le(zero), ms.simd_eq(zero));
+    let (mut c1, mut k_sum) = (zero, None);
+    if let Some(n) = cx.n {
+        let skip = (dry | rest).to_bitmask();
+        let hs = h.as_array();
+        let mut c1s = [0.0; 4];
+        let mut ks = [1.0; 4];
+        for l in (0..4).filter(|l| skip & (1 << l) == 0) {
+            c1s[l] = c1_of_nu(n[c + l] / hs[l], cx.cs0, cx.d_ratio);
+            if let Some((mc1, mks, g)) = memo.as_deref_mut() {
+                ks[l] = super::snow::memo_k_sum(g, &mut mc1[i + l], &mut mks[i + l], c1s[l]);
+            }
+        }
+        c1 = f64x4::from_array(c1s);
+        k_sum = memo.is_some().then(|| f64x4::from_array(ks));
+    }
+    let state = BasalLanes {
+        h: h * cos,
+        speed: msa * rr / h,
+        cos_theta: cos,
+        tan_theta: four(&m.tan, c),
+        c1,
+        k_sum,
+    };
+    let g = f64x4::splat(G);
+    let mut rate = g * h * cos / rr * law.mu4(&state);
+    if let Some(cr) = forest {
+        rate += four(cr, i) * rr * msa * msa / (cos * h * h);
+    }
+    let f = max4(ms - f64x4::splat(dt) * rate, zero) / ms;
+    put(qxr, i, dry.select(zero, rest.select(qx, qx * f)));
+    put(qyr, i, dry.select(zero, rest.select(qy, qy * f)));
 }
 
 /// The forest's drag after the basal friction, backward Euler like it (operator splitting
@@ -467,6 +670,9 @@ fn stat_cell(
     if resting {
         s.at_rest_volume += h * cx.area;
     }
+    if speed > cx.stop_speed {
+        s.moving_volume += h * cx.area;
+    }
     s.ke += 0.5 * h * cx.area * speed * speed;
     s.max_speed = max(s.max_speed, speed);
     s.max_depth = max(s.max_depth, depth);
@@ -538,11 +744,14 @@ fn stats_four(
     let keep = |m: f64x4, x: f64x4| m.select(x, zero).to_array();
     let rest = if cx.steps > 0 { wet & !moving } else { zero };
     let ke = f64x4::splat(0.5) * h * area * speed * speed;
+    let fast = wet & speed.simd_gt(f64x4::splat(cx.stop_speed));
     let (vol, rest_vol, ke) = (keep(wet, vol), keep(rest, vol), keep(wet, ke));
+    let moving_vol = keep(fast, h * area);
     let (sp4, dp4) = (keep(wet, speed), keep(wet, depth));
     for l in 0..4 {
         s.volume += vol[l];
         s.at_rest_volume += rest_vol[l];
+        s.moving_volume += moving_vol[l];
         s.ke += ke[l];
         s.max_speed = max(s.max_speed, sp4[l]);
         s.max_depth = max(s.max_depth, dp4[l]);
@@ -692,6 +901,7 @@ pub(super) fn row_ctx<'b>(
         rho: sc.density_kg_m3,
         front_h: sc.front_depth_m,
         max_speed: sc.numerics.max_speed_m_s,
+        stop_speed: sc.stop_speed_m_s(),
         t,
         steps,
     }
@@ -842,6 +1052,7 @@ impl Sim<'_> {
             let r = &self.srow[j];
             tot.volume += r.volume;
             tot.at_rest_volume += r.at_rest_volume;
+            tot.moving_volume += r.moving_volume;
             tot.ke += r.ke;
             tot.max_speed = tot.max_speed.max(r.max_speed);
             tot.max_depth = tot.max_depth.max(r.max_depth);
@@ -903,7 +1114,8 @@ mod tests {
     /// both forms, its plug and shear regimes), without snowballs and with them (fresh snow and
     /// snowball fractions up to c̃_s0, the ΣK memo empty and then filled): the friction of whole
     /// rows, four cells at a time where four remain, gives each cell the bits of the same
-    /// friction on that cell alone (the one-cell loop).
+    /// friction on that cell alone (the one-cell loop); so does the first stage's explicit
+    /// friction (`explicit_friction_row`) from a source state with dry, resting and moving cells.
     #[test]
     fn four_lane_friction_is_the_one_cell_friction_bit_for_bit() {
         use crate::physics::granular::{GranularParams, ResistanceForm};
@@ -991,6 +1203,18 @@ mod tests {
                 }
                 rows.push((hr, qx0, qy0));
             }
+            // The source state of the explicit friction: dry, resting and moving cells.
+            let mut a = Fields::zeros(nx * ny);
+            for c in 0..nx * ny {
+                a.h[c] = match rng.random_range(0..5) {
+                    0 => 0.0,
+                    _ => 3.0 * rng.random::<f64>(),
+                };
+                if a.h[c] > 0.0 && rng.random_range(0..4) > 0 {
+                    a.qx[c] = 60.0 * (rng.random::<f64>() - 0.5);
+                    a.qy[c] = 60.0 * (rng.random::<f64>() - 0.5);
+                }
+            }
             // Twice: the memo's slots empty, then holding each cell's ΣK.
             for pass in 0..2 {
                 let memo = granular.filter(|_| snowballs).map(|law| MemoCtx {
@@ -1019,6 +1243,31 @@ mod tests {
                             n[j * nx + i],
                             qx0[i],
                             qy0[i]
+                        );
+                    }
+                    // The first stage's explicit friction, at a source state `a` of its own.
+                    let (mut qx, mut qy) = (qx0.clone(), qy0.clone());
+                    explicit_friction_row(&ctx, 0.05, j * nx, lo, hi, &a, hr, &mut qx, &mut qy);
+                    for i in 0..nx {
+                        let (mut qxi, mut qyi) = (qx0.clone(), qy0.clone());
+                        if (lo..hi).contains(&i) {
+                            explicit_friction_row(
+                                &ctx,
+                                0.05,
+                                j * nx,
+                                i,
+                                i + 1,
+                                &a,
+                                hr,
+                                &mut qxi,
+                                &mut qyi,
+                            );
+                        }
+                        assert_eq!(
+                            (qx[i].to_bits(), qy[i].to_bits()),
+                            (qxi[i].to_bits(), qyi[i].to_bits()),
+                            "explicit {:?}, snowballs {snowballs}, pass {pass}, cell ({i}, {j})",
+                            sc.friction,
                         );
                     }
                 }
@@ -1088,6 +1337,7 @@ mod tests {
                 [
                     s.volume,
                     s.at_rest_volume,
+                    s.moving_volume,
                     s.ke,
                     s.max_speed,
                     s.max_depth,

@@ -57,9 +57,13 @@ use step::RowOut;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
+    /// The moving volume fell below `numerics.stop_moving_fraction` of the volume.
+    AtRest,
     KineticEnergy,
     Deposited,
     TEnd,
+    /// `numerics.stop_time_s` under the `time` rule.
+    Time,
     /// All material left the domain.
     LeftDomain,
     /// `numerics.max_steps` steps were taken before any other stop.
@@ -112,6 +116,8 @@ pub struct SeriesRow {
     pub mean_c1: f64,
     /// Furthest thalweg position (m) reached by depth above the front threshold; NaN without thalweg.
     pub front_m: f64,
+    /// Volume in cells faster than the stop speed (`Scene::stop_speed_m_s`).
+    pub moving_volume_m3: f64,
 }
 
 /// Fields at a requested time.
@@ -194,6 +200,57 @@ pub struct Outcome {
     pub profile: Option<Profile>,
     /// Each secondary release area of the scene, in its order.
     pub secondary: Vec<SecondaryOutcome>,
+    /// Volume (m³) still moving at the end: cells faster than `stop_speed_m_s`.
+    pub moving_volume_m3: f64,
+    /// The speed (m/s) above which a cell counted as moving (`Scene::stop_speed_m_s`).
+    pub stop_speed_m_s: f64,
+}
+
+impl Outcome {
+    /// Moving volume over the volume in the domain at the end (0 when the domain is empty).
+    pub fn moving_fraction(&self) -> f64 {
+        let v = self.budget.flowing_m3 + self.budget.deposited_m3;
+        if v > 0.0 {
+            (self.moving_volume_m3 / v).min(1.0)
+        } else {
+            0.0
+        }
+    }
+
+    /// Whether the run ended with more than 1 % of its volume moving on a limit (`t_end_s`,
+    /// `max_steps`) or on the kinetic-energy rule: its outline and deposit are of an
+    /// avalanche still under way. A stop at a stated time (`time`, `t_end`) was asked for.
+    pub fn unfinished(&self, rule: crate::scene::StopRule) -> bool {
+        use crate::scene::StopRule;
+        let limit = match self.stop_reason {
+            StopReason::TEnd => rule != StopRule::TEnd,
+            StopReason::MaxSteps | StopReason::KineticEnergy => true,
+            _ => false,
+        };
+        limit && self.moving_fraction() > crate::scene::UNFINISHED_FRACTION
+    }
+
+    /// The warning an unfinished run (`unfinished`) carries, naming what to change.
+    pub fn unfinished_warning(&self, num: &crate::scene::Numerics) -> Option<String> {
+        if !self.unfinished(num.stop) {
+            return None;
+        }
+        let why = match self.stop_reason {
+            StopReason::TEnd => format!("numerics.t_end_s = {} s was reached", num.t_end_s),
+            StopReason::MaxSteps => format!("numerics.max_steps = {} was reached", num.max_steps),
+            _ => format!(
+                "the kinetic-energy rule stopped it (below {} of its peak)",
+                num.stop_fraction
+            ),
+        };
+        Some(format!(
+            "UNFINISHED: {why} at t = {:.1} s with {:.1} % of the volume ({:.0} m³) still moving faster than {} m/s; its outline, runout and deposit are of an avalanche still under way (use numerics.stop = \"moving_volume\" and raise numerics.t_end_s or numerics.max_steps)",
+            self.simulated_time_s,
+            100.0 * self.moving_fraction(),
+            self.moving_volume_m3,
+            self.stop_speed_m_s
+        ))
+    }
 }
 
 /// What became of a secondary release area.

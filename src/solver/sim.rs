@@ -246,7 +246,7 @@ impl<'a> Sim<'a> {
     fn record(&self, st: &Stats, rec: &mut Record, obs: &mut dyn Observer) {
         if self.t >= rec.next_sample - 1e-9 {
             let row = self.row(st);
-            obs.on_sample(&row, self.sc.numerics.t_end_s);
+            obs.on_sample(&row, self.sc.numerics.end_time_s());
             rec.series.push(row);
             rec.next_sample += self.sc.numerics.series_interval_s;
         }
@@ -276,22 +276,31 @@ impl<'a> Sim<'a> {
             }
             let all_rest = st.volume - st.at_rest_volume <= 1e-12 * st.volume.max(1e-300);
             let stopped = match num.stop {
+                StopRule::MovingVolume => {
+                    all_rest || st.moving_volume < num.stop_moving_fraction * st.volume
+                }
                 StopRule::KineticEnergy => {
                     (ke_peak > 0.0 && st.ke < num.stop_fraction * ke_peak) || all_rest
                 }
                 StopRule::Deposited => all_rest,
-                StopRule::TEnd => false,
+                StopRule::TEnd | StopRule::Time => false,
             };
             if stopped {
                 return Some(if all_rest {
                     StopReason::Deposited
+                } else if num.stop == StopRule::MovingVolume {
+                    StopReason::AtRest
                 } else {
                     StopReason::KineticEnergy
                 });
             }
         }
-        if self.t >= num.t_end_s - 1e-12 {
-            return Some(StopReason::TEnd);
+        if self.t >= num.end_time_s() - 1e-12 {
+            return Some(if num.stop == StopRule::Time {
+                StopReason::Time
+            } else {
+                StopReason::TEnd
+            });
         }
         if self.steps as u64 >= num.max_steps {
             return Some(StopReason::MaxSteps);
@@ -312,7 +321,7 @@ impl<'a> Sim<'a> {
         } else {
             self.initial_dt()
         };
-        let mut t_next = num.t_end_s.min(rec.next_sample);
+        let mut t_next = num.end_time_s().min(rec.next_sample);
         if let Some(ts) = rec.snaps_due.last() {
             t_next = t_next.min(*ts);
         }
@@ -411,6 +420,8 @@ impl<'a> Sim<'a> {
             number_budget,
             profile,
             secondary,
+            moving_volume_m3: st.moving_volume,
+            stop_speed_m_s: sc.stop_speed_m_s(),
         }
     }
 
@@ -461,6 +472,7 @@ impl<'a> Sim<'a> {
             flowing_volume_m3: st.volume - st.at_rest_volume,
             deposited_volume_m3: st.at_rest_volume
                 + self.snow.deposit_volume(self.m.dx * self.m.dx),
+            moving_volume_m3: st.moving_volume,
             eroded_volume_m3: self.snow.eroded_volume(self.m.dx * self.m.dx),
             max_c1: self.snow.cur_max_c1,
             mean_c1: self.snow.cur_mean_c1,

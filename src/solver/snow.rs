@@ -204,7 +204,12 @@ pub(super) struct NumberRow<'b> {
     fy: &'b [Flux],
 }
 
-impl NumberRow<'_> {
+impl<'b> NumberRow<'b> {
+    /// The stage's source N (`na` in stage 1, `nb` in stage 2).
+    pub(super) fn source(&self) -> &'b [f64] {
+        self.ns
+    }
+
     /// Flux of N through a face with mass flux `mf` from cell `a` to `b`: ν of the upwind
     /// cell, of the inside cell at a boundary face (a DEM edge or NODATA: one side only is a
     /// cell).

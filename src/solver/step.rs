@@ -3,12 +3,15 @@
 //! number-density transport; then the inflow, the friction, the snow processes and the
 //! statistics (`end_of_step`, or fused into the last update), and the next region.
 
-use super::finish::{Stats, friction_row, hold, row_ctx, stats_row};
+use super::finish::{
+    MemoCtx, Stats, explicit_friction_row, friction_row, hold, row_ctx, stats_row,
+};
 use super::kernel::{self, Dir, Fields, Flux, SlopeSet, Slopes, View};
 use super::lanes::{self, f64x4};
 use super::metric::Metric;
 use super::rows::Sp;
 use super::{Profile, Sim, SolverError};
+use crate::physics::Friction;
 use crate::scene::Order;
 
 /// Per-row results of a face pass: the largest wave speed, the outflow rate per metre of face.
@@ -332,7 +335,7 @@ impl Sim<'_> {
             // operations in the same order as the fused pass.
             self.timed(
                 |p| &mut p.friction_s,
-                |s| s.finish_pass_with(Some(dt), false, false, t_after, steps_after),
+                |s| s.finish_pass_with(Some(s.friction_dt(dt)), false, false, t_after, steps_after),
             );
             if procs {
                 self.timed(
@@ -348,7 +351,21 @@ impl Sim<'_> {
                 |s| s.finish_pass_with(None, true, sync, t_after, steps_after),
             );
         } else {
-            self.finish_pass_with(Some(dt), true, sync, t_after, steps_after);
+            self.finish_pass_with(Some(self.friction_dt(dt)), true, sync, t_after, steps_after);
+        }
+    }
+
+    /// The friction step at the end of a step of `dt`: all of it under first order (forward
+    /// Euler, friction split after it); under SSP-RK2 half of it, on the combination
+    /// ½a + ½(b + dt L(b)) whose b already had friction over dt (`update`). For a friction
+    /// independent of the speed (Coulomb, every law's yield part) that is Heun's method on
+    /// driving and friction together, exact for a block sliding at constant deceleration,
+    /// where friction split after the step made the position lag by ½ μ g cosθ t dt.
+    pub(super) fn friction_dt(&self, dt: f64) -> f64 {
+        if self.sc.numerics.order == Order::Second {
+            0.5 * dt
+        } else {
+            dt
         }
     }
 
@@ -555,7 +572,31 @@ impl Sim<'_> {
                 None,
             )
         });
+        let fric_dt = self.friction_dt(dt);
+        let memo = match (&sc.friction, self.snow.memo_ptrs()) {
+            (Friction::Granular(g), Some((c1, ks))) => Some(MemoCtx {
+                c1,
+                ks,
+                law: &g.law,
+            }),
+            _ => None,
+        };
         let nrow = self.snow.number_row(stage2, &self.m, &self.fy);
+        // Friction inside the stages (second order): the first stage's explicit at its source
+        // (`explicit_friction_row`), the last update's implicit over dt/2 (`Sim::friction_dt`).
+        let fric1 = (second && !stage2).then(|| {
+            row_ctx(
+                &self.m,
+                sc,
+                &self.thr,
+                self.t,
+                self.steps,
+                nrow.as_ref().map(|nr| nr.source()),
+                self.curv.as_ref(),
+                res,
+                memo,
+            )
+        });
         let (m, reg) = (&self.m, &self.reg);
         let (src, dst) = if stage2 {
             (&self.b, &mut self.a)
@@ -621,8 +662,12 @@ impl Sim<'_> {
                 .as_ref()
                 .map_or(0.0, |nr| nr.row(j, lo, hi, frow, cells.r, stage2));
             *ro = RowOut { smax, out, n_out };
+            if let Some(cx) = &fric1 {
+                explicit_friction_row(cx, dt, j * nx, lo, hi, src, hr, qxr, qyr);
+                hold(prec, lo, hi, hr, qxr, qyr);
+            }
             if let Some(cx) = &ctx {
-                friction_row(cx, dt, j * nx, lo, hi, hr, qxr, qyr);
+                friction_row(cx, fric_dt, j * nx, lo, hi, hr, qxr, qyr);
                 hold(prec, lo, hi, hr, qxr, qyr);
                 stats_row(cx, &stp, j, lo, hi, wet, hr, qxr, qyr);
             }
@@ -658,7 +703,7 @@ impl Sim<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::physics::G;
+    use crate::physics::{Friction, G};
     use crate::solver::RunOptions;
     use crate::verify::lake_scene;
 
@@ -699,6 +744,110 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// A uniform layer on a plane along x (h = 1 m slope-normal, θ = 20°, 400 m × 6 m, walls
+    /// where flow would enter, open where it leaves) moving at u0 down the slope: away from its
+    /// ends it stays uniform, so the volume through the middle face (what came to lie below it
+    /// plus what left the domain) is H · width · the distance a block travels, the solver's own
+    /// time integration with no spatial error.
+    /// Returns that slope distance after `t` (s) at `cfl`, and the number of steps.
+    fn layer_travel(friction: Friction, u0: f64, t: f64, cfl: f64) -> (f64, usize) {
+        use crate::terrain::{GridGeom, Raster};
+        let (th, dx, nx, ny) = (20f64.to_radians(), 2.0, 200, 3);
+        let mut dem = Raster::filled(GridGeom::new(nx, ny, 0.0, 0.0, dx), 0.0);
+        for j in 0..ny {
+            for i in 0..nx {
+                dem.data[j * nx + i] = -th.tan() * (i as f64 + 0.5) * dx;
+            }
+        }
+        // The DEM's rows run north to south: make the fall line +x whatever the row order.
+        let mut sc = crate::verify::scene_on(dem, vec![1.0; nx * ny], friction, Order::Second, t);
+        sc.numerics.cfl = cfl;
+        let opts = RunOptions::default();
+        let mut sim = Sim::new(&sc, &opts).unwrap();
+        let h = sim.a.h[nx + nx / 2];
+        // Horizontal momentum of slope-parallel speed u0 along the fall line: v = u0 cosθ.
+        for c in 0..nx * ny {
+            sim.a.qx[c] = sim.a.h[c] * u0 * th.cos();
+        }
+        let m_down0: f64 = (0..ny)
+            .map(|j| sim.a.h[j * nx + nx / 2..(j + 1) * nx].iter().sum::<f64>())
+            .sum::<f64>()
+            * dx
+            * dx;
+        let mut steps = 0;
+        let mut dt = 0.1 * dx / (u0 + 10.0);
+        while sim.t < t - 1e-12 {
+            sim.step(dt.min(t - sim.t)).unwrap();
+            steps += 1;
+            dt = sim.dt_next;
+        }
+        let width = ny as f64 * dx;
+        let down = |f: &Fields| -> f64 {
+            (0..ny)
+                .map(|j| f.h[j * nx + nx / 2..(j + 1) * nx].iter().sum::<f64>())
+                .sum::<f64>()
+                * dx
+                * dx
+        };
+        let through = down(&sim.a) - m_down0 + sim.outflow;
+        (through / (h * width) / th.cos(), steps)
+    }
+
+    /// Friction is second order in time (issue #33, item 4). A block decelerating on a Coulomb
+    /// plane (μ = tan 30° on 20°, from 12 m/s: stops after 6.1 s): while it slides, the
+    /// distance is exact up to round-off at every cfl (Heun on driving with the trapezoidal
+    /// friction is exact for a constant deceleration; the friction split after the step ran
+    /// ahead by ½ μ g cosθ t dt); after it stops, off by at most the one step it stopped in,
+    /// |A| dt²/8. A layer accelerating from 2 m/s under Voellmy's speed-dependent friction
+    /// against the closed form u∞ tanh: the measured order over three halvings of cfl ≥ 1.8.
+    #[test]
+    fn friction_is_second_order_in_time() {
+        let th = 20f64.to_radians();
+        let mu = 30f64.to_radians().tan();
+        let a = G * (th.sin() - mu * th.cos());
+        let u0 = 12.0;
+        let t_stop = u0 / -a;
+        for cfl in [0.4, 0.2, 0.1] {
+            let t = 3.0;
+            let (x, _) = layer_travel(Friction::Coulomb { mu }, u0, t, cfl);
+            let exact = u0 * t + 0.5 * a * t * t;
+            assert!(
+                (x - exact).abs() < 1e-9 * exact,
+                "cfl {cfl}: {x} m after {t} s, exact {exact}"
+            );
+            let t = t_stop + 1.0;
+            let (x, steps) = layer_travel(Friction::Coulomb { mu }, u0, t, cfl);
+            let exact = u0 * u0 / (2.0 * -a);
+            let dt = t / steps as f64;
+            assert!(
+                (x - exact).abs() <= -a * dt * dt / 8.0 * 4.0 + 1e-9,
+                "cfl {cfl}: {x} m at rest, exact {exact} (dt ≈ {dt})"
+            );
+        }
+        // Voellmy: u' = A − g u²/(ξ H cosθ), u∞² = A ξ H cosθ / g, from u0 < u∞:
+        // u = u∞ tanh(k t + atanh(u0/u∞)), k = g u∞/(ξ h); x = (u∞/k) ln(cosh(k t + c)/cosh c).
+        let (mu_v, xi) = (0.15, 400.0);
+        let av = G * (th.sin() - mu_v * th.cos());
+        let hn = 1.0;
+        let uinf = (av * xi * hn / G).sqrt();
+        let k = G * uinf / (xi * hn);
+        let c0 = (2.0 / uinf).atanh();
+        let t = 8.0;
+        let exact = uinf / k * ((k * t + c0).cosh() / c0.cosh()).ln();
+        let errs: Vec<f64> = [0.4, 0.2, 0.1, 0.05]
+            .iter()
+            .map(|cfl| {
+                let (x, _) = layer_travel(Friction::Voellmy { mu: mu_v, xi }, 2.0, t, *cfl);
+                (x - exact).abs()
+            })
+            .collect();
+        println!("Voellmy layer, error at cfl 0.4, 0.2, 0.1, 0.05 (m): {errs:?}");
+        for w in errs.windows(2) {
+            let order = (w[0] / w[1]).log2();
+            assert!(order >= 1.8, "errors {errs:?}: order {order:.2}");
         }
     }
 
