@@ -365,9 +365,11 @@ fn sliding_mass_plug_and_energy_line() {
 // ------------------------------------------------------------------------------------------
 
 /// The lake of `granava::verify::lake_scene`: the scheme's discrete lake at rest (H + z̃
-/// constant, z̃ from the face rule Δz̃ = Δz (1 + s²) per direction) on a separable bed.
-/// Frictionless lakes at rest on bumps of slope ≤ 0.21, 20 s (≈ 130–260 steps): x-only bed,
-/// separable 2-D bed, each fully covered and with dry islands, both orders. The equilibrium is
+/// constant, z̃ from the face rule Δz̃ = Δz (1 + s² + t²)). Frictionless lakes at rest, 20 s
+/// (≈ 130–260 steps): on bumps z = f(x) of slope ≤ 0.21 and on a plane oblique to the grid
+/// (where the metric's cross source acts), each fully covered and with dry islands or a
+/// shore, both orders. (A separable bed f(x) + g(y) with both curved has no lake at rest in
+/// the exact metric, in the model as in the scheme: `lake_scene`.) The equilibrium is
 /// exact in the scheme's arithmetic except for rounding (the face pressures ½kH² and the cell
 /// correction cancel to ~1e-16·gH per step), so speeds must stay at round-off: < 1e-10 m/s.
 #[test]
@@ -397,7 +399,7 @@ fn lake_at_rest_is_exact() {
 }
 
 /// A flat free surface in z over non-separable Gaussian bumps (slope ≤ 0.2), frictionless,
-/// 20 s: not the scheme's equilibrium (the face rule stretches bed steps by 1 + s²), so a
+/// 20 s: not the scheme's equilibrium (the face rule stretches bed steps by 1 + s² + t²), so a
 /// small flow is driven by the metric mismatch g cos²θ H ∂z·s² ≲ g s³ ≈ 0.08 m/s² at the
 /// steepest bump flanks, oscillating over a few cells. Bound: the speed such a force reaches
 /// over the gravity-wave crossing time of a bump (~5 m / √(gH) ≈ 1.3 s): 0.1 m/s.
@@ -706,10 +708,10 @@ fn runout(out: &Outcome, g: &GridGeom, s_of: impl Fn(f64, f64) -> f64) -> f64 {
 
 /// The same scene on a grid rotated by 90° (DEM and release transposed): the same runout within
 /// one cell (the scheme treats x and y alike: the fields agree to round-off, measured and
-/// printed). A plane whose fall line runs at 45° to the grid against the grid-aligned one: the
-/// metric is exact only on grid-aligned planes (on the diagonal the per-direction k and bed
-/// stretch carry the cross term, docs/MODEL.md §7), and the staircase resolves the front at ~√2
-/// coarser spacing along s: runout within 2 cells.
+/// printed). A slope whose fall line runs at 45° to the grid against the grid-aligned one: the
+/// metric's tensor is exact on planes in any orientation (docs/MODEL.md §7; on the curved
+/// transition only to the curvature across a cell), and the staircase resolves the front at
+/// ~√2 coarser spacing along s: runout within 2 cells.
 #[test]
 fn rotation_invariance() {
     let (th, mu, dx) = (30f64.to_radians(), 0.45, 1.0);

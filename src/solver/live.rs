@@ -185,6 +185,7 @@ mod tests {
             assert_eq!(m.tan, m0.tan);
             assert_eq!(m.kx, m0.kx);
             assert_eq!(m.ky, m0.ky);
+            assert_eq!(m.kxy, m0.kxy);
             assert_eq!(m.fx.k, m0.fx.k);
             assert_eq!(m.fx.stretch, m0.fx.stretch);
             assert_eq!(m.fy.k, m0.fy.k);

@@ -3,20 +3,23 @@
 //!
 //! The state lives on the horizontal grid: H is volume per unit *horizontal* area (so mass is
 //! exactly Σ H·Δx² and fluxes are horizontal), q = H·v with v the horizontal velocity. The
-//! slope-normal depth is h = H cosθ. For a plane inclined along one grid axis the Savage–Hutter
-//! equations in slope-parallel coordinates transform exactly into
+//! slope-normal depth is h = H cosθ. On a plane of gradient ∇z, in any orientation on the grid,
+//! the Savage–Hutter equations in slope-parallel coordinates transform exactly into
 //!
-//! ∂H/∂t + ∂(Hv)/∂x = 0,
-//! ∂(Hv)/∂t + ∂(Hv²)/∂x + k H ∂(H + z̃)/∂x = −(friction),
+//! ∂H/∂t + ∇·(Hv) = 0,
+//! ∂(Hv)/∂t + ∇·(Hv⊗v) + H K ∇(H + z̃) = −(friction),
 //!
-//! with a pressure coefficient k = g cos²θ cos²θ_x and a "stretched" bed z̃ whose jumps are
-//! Δz̃ = Δz (1 + s_x²), s_x = ∂z/∂x (so that k ∂z̃/∂x = g cos²θ ∂z/∂x, the exact driving). Across
-//! the slope (y on that plane) the same rule gives k = g cos²θ, again exact. We apply the rule per
-//! face and per direction on any DEM: exact on planes aligned with the grid, and on a general
-//! surface it keeps the two effects that matter at 30–45° (wave speed √(g h cosθ) along the
-//! surface, driving g sinθ along the fall line) to within the cross term of the metric.
-//! Cells keep their own k (`kx`, `ky`) for the well-balanced pressure correction; faces carry
-//! k from the face slope.
+//! with the pressure tensor K = g c² (I − c² ∇z∇zᵀ), c² = cos²θ = 1/(1 + |∇z|²) (g cos⁴θ along
+//! the fall line, g cos²θ across it) and a "stretched" bed ∇z̃ = (1 + |∇z|²) ∇z: ∇z is an
+//! eigenvector of K (eigenvalue g c⁴), so K ∇z̃ = g c² ∇z, the exact driving. The solver applies
+//! this per face and per cell on any DEM (docs/MODEL.md §7): a face carries the normal
+//! coefficient K_nn = g c² (1 − c² s²) and the stretch 1 + s² + t² (s the gradient normal to the
+//! face, t the mean tangential one) for the fluxes; a cell keeps k_xx, k_yy for the
+//! well-balanced pressure correction and k_xy for the cross source −k_xy H ∂η̃/∂y (x-momentum),
+//! −k_xy H ∂η̃/∂x (y-momentum) of `step::CellUpdate`, with η̃ = H + z̃ differenced as the
+//! well-balancing does (so a lake at rest stays at rest). Exact on planes at any orientation;
+//! on planes along a grid axis (k_xy = 0, t = 0 or Δz = 0 across) the bits of the
+//! per-direction metric of before.
 
 use crate::physics::G;
 use crate::terrain::{Raster, central_difference, gradient};
@@ -31,9 +34,9 @@ pub const OUTSIDE: u8 = 3;
 #[derive(Clone)]
 pub struct FaceSet {
     pub kind: Vec<u8>,
-    /// Pressure coefficient k at the face (m/s²).
+    /// Normal pressure coefficient K_nn at the face (m/s²).
     pub k: Vec<f64>,
-    /// Bed stretch factor 1 + s² (dimensionless).
+    /// Bed stretch factor 1 + s² + t² = 1/cos²θ at the face (dimensionless).
     pub stretch: Vec<f64>,
 }
 
@@ -60,9 +63,11 @@ pub struct Metric {
     pub zy: Vec<f64>,
     /// tan θ = |∇z| of each cell (0 outside the domain), for the friction laws.
     pub tan: Vec<f64>,
-    /// Cell pressure coefficients per direction (m/s²).
+    /// Cell pressure tensor K = g cos²θ (I − cos²θ ∇z∇zᵀ) (m/s²): its diagonal per direction
+    /// and its cross coefficient.
     pub kx: Vec<f64>,
     pub ky: Vec<f64>,
+    pub kxy: Vec<f64>,
     /// x-faces: index j·(nx+1) + i, between cells (i−1, j) and (i, j).
     pub fx: FaceSet,
     /// y-faces: index j·nx + i, between cells (i, j−1) and (i, j).
@@ -92,6 +97,7 @@ impl Metric {
             tan: vec![0.0; n],
             kx: vec![0.0; n],
             ky: vec![0.0; n],
+            kxy: vec![0.0; n],
             fx: face_set((nx + 1) * ny),
             fy: face_set(nx * (ny + 1)),
         };
@@ -130,7 +136,8 @@ impl Metric {
         let zy = &mut self.zy[r.clone()];
         let tan = &mut self.tan[r.clone()];
         let kx = &mut self.kx[r.clone()];
-        let ky = &mut self.ky[r];
+        let ky = &mut self.ky[r.clone()];
+        let kxy = &mut self.kxy[r];
         let none = f64::NAN;
         for i in 0..nx {
             let c = z[i];
@@ -149,6 +156,7 @@ impl Metric {
             tan[i] = if v { cc.tan } else { 0.0 };
             kx[i] = if v { cc.kx } else { G };
             ky[i] = if v { cc.ky } else { G };
+            kxy[i] = if v { cc.kxy } else { 0.0 };
         }
     }
 
@@ -229,6 +237,7 @@ impl Metric {
         self.tan[c] = cc.tan;
         self.kx[c] = cc.kx;
         self.ky[c] = cc.ky;
+        self.kxy[c] = cc.kxy;
     }
 
     /// Kind, k and stretch of the face between cells `a` and `b` (either may be off the grid),
@@ -285,35 +294,47 @@ impl Metric {
 }
 
 /// What the metric keeps of a cell with gradient (gx, gy): cos θ, tan θ = |∇z| and the
-/// pressure coefficients per direction (m/s²). One definition for the per-cell refresh and the
-/// row passes of `Metric::new`.
+/// pressure tensor K = g c² (I − c² ∇z∇zᵀ), c² = cos²θ = 1/(1 + gx² + gy²) (m/s²):
+/// k_xx = g c² (1 − c² gx²), k_yy = g c² (1 − c² gy²), k_xy = −g c⁴ gx gy. One definition for
+/// the per-cell refresh and the row passes of `Metric::new`.
 struct CellMetric {
     cos: f64,
     tan: f64,
     kx: f64,
     ky: f64,
+    kxy: f64,
 }
 
 impl CellMetric {
     #[inline(always)]
     fn of(gx: f64, gy: f64) -> Self {
-        let c2 = 1.0 / (1.0 + gx * gx + gy * gy);
+        let q = 1.0 + gx * gx + gy * gy;
+        let c2 = 1.0 / q;
+        // 1 − c² gx² = (1 + gy²)/q, written as a division by q/(1 + gy²): on a plane along a
+        // grid axis (gy = 0 or gx = 0) that quotient is 1 + gx² or 1 exactly, so such planes
+        // keep the bits of the per-direction metric of before, g c²/(1 + gx²).
         Self {
             cos: c2.sqrt(),
             tan: (gx.powi(2) + gy.powi(2)).sqrt(),
-            kx: G * c2 / (1.0 + gx * gx),
-            ky: G * c2 / (1.0 + gy * gy),
+            kx: G * c2 / (q / (1.0 + gy * gy)),
+            ky: G * c2 / (q / (1.0 + gx * gx)),
+            kxy: -(G * c2 * c2 * gx * gy),
         }
     }
 }
 
-/// k and the bed stretch 1 + s² of an interior face between cells of elevation `za` and `zb`
-/// with gradients `ca`, `cb` across the face's direction.
+/// The face-normal pressure coefficient K_nn and the bed stretch of an interior face between
+/// cells of elevation `za` and `zb` with gradients `ca`, `cb` across the face's direction:
+/// s = Δz/Δx normal to the face, t the mean tangential gradient, q = 1 + s² + t² = 1/cos²θ,
+/// K_nn = g c² (1 − c² s²) = g (1 + t²)/q², stretch q (isotropic: ∇z is an eigenvector of K,
+/// K ∇z = g c⁴ ∇z, so K q ∇z = g c² ∇z is the exact driving).
 #[inline(always)]
 fn face_coeffs(za: f64, zb: f64, ca: f64, cb: f64, dx: f64) -> (f64, f64) {
     let s = (zb - za) / dx;
     let t = 0.5 * (ca + cb);
-    (G / (1.0 + s * s + t * t) / (1.0 + s * s), 1.0 + s * s)
+    let q = 1.0 + s * s + t * t;
+    // As in `CellMetric::of`: q/(1 + t²) is 1 + s² or 1 exactly where t = 0 or s = 0.
+    (G / q / (q / (1.0 + t * t)), q)
 }
 
 /// `Metric::face` for faces between the cells of slices `a` and `b` (elevation, validity,
@@ -365,6 +386,7 @@ mod tests {
         m.tan.fill(0.0);
         m.kx.fill(G);
         m.ky.fill(G);
+        m.kxy.fill(0.0);
         for fs in [&mut m.fx, &mut m.fy] {
             fs.kind.fill(OUTSIDE);
             fs.k.fill(0.0);
@@ -419,6 +441,7 @@ mod tests {
                 (&rows.tan, &one.tan),
                 (&rows.kx, &one.kx),
                 (&rows.ky, &one.ky),
+                (&rows.kxy, &one.kxy),
             ] {
                 assert_eq!(bits(a), bits(b), "{nx}×{ny}");
             }

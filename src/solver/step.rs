@@ -96,7 +96,8 @@ struct CellUpdate<'b> {
 
 impl CellUpdate<'_> {
     /// Cells `lo..hi` of row j: flux differences plus the centred well-balancing source
-    /// −k H (σ_η − σ_H)/Δx, into the row slices `hr`, `qxr`, `qyr` of the stage's output.
+    /// −k H (σ_η − σ_H)/Δx and the metric's cross source −k_xy H σ_η/Δx of the other
+    /// direction (`metric`), into the row slices `hr`, `qxr`, `qyr` of the stage's output.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn row(
@@ -117,6 +118,7 @@ impl CellUpdate<'_> {
         let fyr = &fy[(j + 1) * nx..(j + 2) * nx];
         let ph = &p.h[row0..row0 + nx];
         let (kx, ky) = (&m.kx[row0..row0 + nx], &m.ky[row0..row0 + nx]);
+        let kxy = &m.kxy[row0..row0 + nx];
         let (shx, sex) = (&sx.h[row0..row0 + nx], &sx.e[row0..row0 + nx]);
         let (shy, sey) = (&sy.h[row0..row0 + nx], &sy.e[row0..row0 + nx]);
         let (sh, sqx, sqy) = (
@@ -148,14 +150,13 @@ impl CellUpdate<'_> {
             } else {
                 (zero, zero)
             };
-            let sxs = wet.select(
-                -lanes::four(kx, i) * hc * (lanes::four(sex, i) - shxi),
-                zero,
+            let (ex, ey, kc) = (
+                lanes::four(sex, i),
+                lanes::four(sey, i),
+                lanes::four(kxy, i),
             );
-            let sys = wet.select(
-                -lanes::four(ky, i) * hc * (lanes::four(sey, i) - shyi),
-                zero,
-            );
+            let sxs = wet.select(-lanes::four(kx, i) * hc * (ex - shxi) - kc * hc * ey, zero);
+            let sys = wet.select(-lanes::four(ky, i) * hc * (ey - shyi) - kc * hc * ex, zero);
             let dh = -(xrm - xlm + yrm - ylm);
             let dqx = -(xrml - xlmr + yrt - ylt) + sxs;
             let dqy = -(xrt - xlt + yrml - ylmr) + sys;
@@ -204,8 +205,12 @@ impl CellUpdate<'_> {
             } else {
                 (0.0, 0.0)
             };
-            sxs = -m.kx[c] * hc * (sx.e[c] - shxi);
-            sys = -m.ky[c] * hc * (sy.e[c] - shyi);
+            // The diagonal of K: its pressure part is in the face fluxes (½k H² at the faces),
+            // the rest here. The cross coefficient has no flux part: all of −k_xy H ∂η̃ is a
+            // source, from the same limited surface differences σ_η (zero on a lake at rest).
+            let (ex, ey, kc) = (sx.e[c], sy.e[c], m.kxy[c]);
+            sxs = -m.kx[c] * hc * (ex - shxi) - kc * hc * ey;
+            sys = -m.ky[c] * hc * (ey - shyi) - kc * hc * ex;
         }
         let dh = -(xr.m - xl.m + yr.m - yl.m);
         let dqx = -(xr.ml - xl.mr + yr.t - yl.t) + sxs;
@@ -660,17 +665,26 @@ mod tests {
     use super::*;
     use crate::physics::G;
     use crate::solver::RunOptions;
-    use crate::verify::lake_scene;
+    use crate::verify::{lake_scene, plane_lake_scene};
 
-    /// A frictionless lake at rest (H + z̃ constant) on a bumpy separable bed with dry islands:
-    /// one stage of the scheme (slopes, faces, well-balancing source) leaves it at rest to
+    /// A frictionless lake at rest (H + z̃ constant) on a bumpy bed z = f(x) with dry islands,
+    /// on a gentle oblique plane and on a steep one (slope 0.56, its fall line 27° off the x
+    /// axis: the metric's cross coefficient k_xy is −0.073 g there), each with a shore: one stage
+    /// of the scheme (slopes, faces, well-balancing and cross sources) leaves it at rest to
     /// round-off, in both orders, on the static-face path and on the HLL path.
     #[test]
     fn lake_at_rest_stays_at_rest() {
         let eps = f64::EPSILON;
         for order in [Order::First, Order::Second] {
-            for still in [true, false] {
-                let sc = lake_scene(24, 18, 1.0, 0.2, order, true);
+            for (still, lake) in [true, false]
+                .into_iter()
+                .flat_map(|s| [(s, 0), (s, 1), (s, 2)])
+            {
+                let sc = match lake {
+                    0 => lake_scene(24, 18, 1.0, 0.2, order, false),
+                    1 => lake_scene(24, 18, 1.0, 0.2, order, true),
+                    _ => plane_lake_scene(24, 18, 1.0, (0.5, 0.25), 2.0, order),
+                };
                 let opts = RunOptions::default();
                 let mut sim = Sim::new(&sc, &opts).unwrap();
                 sim.mark_still();
@@ -691,11 +705,14 @@ mod tests {
                 let tol_h = 64.0 * eps * r * (G * hmax).sqrt() * hmax;
                 for c in 0..sim.a.h.len() {
                     let dh = (sim.b.h[c] - sim.a.h[c]).abs();
-                    assert!(dh <= tol_h, "{order:?} still {still} cell {c}: ΔH {dh:e}");
+                    assert!(
+                        dh <= tol_h,
+                        "{order:?} still {still} lake {lake} cell {c}: ΔH {dh:e}"
+                    );
                     let q = sim.b.qx[c].abs().max(sim.b.qy[c].abs());
                     assert!(
                         q <= tol_q,
-                        "{order:?} still {still} cell {c}: q {q:e} > {tol_q:e}"
+                        "{order:?} still {still} lake {lake} cell {c}: q {q:e} > {tol_q:e}"
                     );
                 }
             }

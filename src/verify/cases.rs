@@ -502,10 +502,9 @@ impl SavageHutterCap {
     }
 }
 
-/// The discrete lake at rest of the scheme: H + z̃ constant, with z̃ built from the face rule
-/// Δz̃ = Δz (1 + s²), s = Δz/Δx, per direction. That is path-independent (so consistent in 2-D)
-/// when z = f(x) + g(y): each x-face stretch depends on i only and each y-face stretch on j only.
-/// (A flat free surface in z is *not* the scheme's equilibrium on a bumpy bed.)
+/// The discrete lake at rest of the scheme on a bed z = f(x): H + z̃ constant, with z̃ built
+/// from the face rule Δz̃ = Δz (1 + s² + t²), s = Δz/Δx, t = 0 (the gradient across, zero on
+/// such a bed). (A flat free surface in z is *not* the scheme's equilibrium on a bumpy bed.)
 pub fn stretched_bed(f: &[f64], dx: f64) -> Vec<f64> {
     let mut zt = vec![f[0]; f.len()];
     for i in 1..f.len() {
@@ -516,43 +515,73 @@ pub fn stretched_bed(f: &[f64], dx: f64) -> Vec<f64> {
     zt
 }
 
-/// Frictionless lake on the separable bed z = f(x) + g(y) (f: sines of 20 m and 11 m, g: a sine
-/// of 17 m when `fy`, slope ≤ 0.21), `nx` × `ny` cells of `dx`; `eta` the level in z̃ units;
-/// run for 20 s with one series sample a second.
+/// Frictionless lake at rest (H + z̃ constant, `eta` the level in z̃ units), `nx` × `ny` cells
+/// of `dx`, run for 20 s with one series sample a second. Without `fy`: on the bed z = f(x)
+/// (sines of 20 m and 11 m, slope ≤ 0.21), with dry islands at low levels. With `fy`: on the
+/// plane z = x′/32 + y′/64 (x′, y′ from the grid's centre), oblique to the grid, so that the
+/// metric's cross coefficient k_xy is not zero (`plane_lake_scene`).
+///
+/// Only beds on which (1 + |∇z|²) ∇z is a gradient have a lake at rest, in the model as in the
+/// scheme (its equilibrium is K ∇H = −g c² ∇z, i.e. ∇H = −(1 + |∇z|²) ∇z): planes in any
+/// orientation, beds along one grid axis; not z = f(x) + g(y) with both curved.
 pub fn lake_scene(nx: usize, ny: usize, dx: f64, eta: f64, order: Order, fy: bool) -> Scene {
     use std::f64::consts::PI;
+    if fy {
+        return plane_lake_scene(nx, ny, dx, (1.0 / 32.0, 1.0 / 64.0), eta, order);
+    }
     let f: Vec<f64> = (0..nx)
         .map(|i| {
             let x = (i as f64 + 0.5) * dx;
             0.4 * (2.0 * PI * x / 20.0).sin() + 0.15 * (2.0 * PI * x / 11.0).cos()
         })
         .collect();
-    let gy: Vec<f64> = (0..ny)
-        .map(|j| {
-            let y = (j as f64 + 0.5) * dx;
-            if fy {
-                0.3 * (2.0 * PI * y / 17.0).sin()
-            } else {
-                0.0
-            }
-        })
-        .collect();
-    let (ft, gt) = (stretched_bed(&f, dx), stretched_bed(&gy, dx));
+    let ft = stretched_bed(&f, dx);
     let geom = GridGeom::new(nx, ny, 0.0, 0.0, dx);
     let mut dem = Raster::filled(geom.clone(), 0.0);
-    for (j, gj) in gy.iter().enumerate() {
+    for j in 0..ny {
         for (i, fi) in f.iter().enumerate() {
-            dem.set(i, j, fi + gj);
+            dem.set(i, j, *fi);
         }
     }
     let cos = cos_field(&dem);
     let mut rel = vec![0.0; geom.len()];
-    for (j, gj) in gt.iter().enumerate() {
+    for j in 0..ny {
         for (i, fi) in ft.iter().enumerate() {
             let c = geom.idx(i, j);
-            rel[c] = (eta - fi - gj).max(0.0) * cos[c];
+            rel[c] = (eta - fi).max(0.0) * cos[c];
         }
     }
+    let mut sc = scene_on(dem, rel, Friction::Coulomb { mu: 0.0 }, order, 20.0);
+    sc.numerics.series_interval_s = 1.0;
+    sc
+}
+
+/// Frictionless lake at rest on the plane z = a x′ + b y′ (`(a, b)` the gradient, x′, y′ from
+/// the grid's centre): H = η − (1 + a² + b²) z where positive, a shore where not. Gradients and
+/// cell size that are short binary fractions (1/32, 1/64, 1 m) make every face's s and t,
+/// hence its stretch, the same bits, so z̃ = (1 + a² + b²) z holds to the last rounding.
+pub fn plane_lake_scene(
+    nx: usize,
+    ny: usize,
+    dx: f64,
+    (a, b): (f64, f64),
+    eta: f64,
+    order: Order,
+) -> Scene {
+    let geom = GridGeom::new(nx, ny, 0.0, 0.0, dx);
+    let (xc, yc) = (0.5 * nx as f64 * dx, 0.5 * ny as f64 * dx);
+    let mut dem = Raster::filled(geom.clone(), 0.0);
+    for j in 0..ny {
+        for i in 0..nx {
+            let (x, y) = ((i as f64 + 0.5) * dx - xc, (j as f64 + 0.5) * dx - yc);
+            dem.set(i, j, a * x + b * y);
+        }
+    }
+    let cos = cos_field(&dem);
+    let q = 1.0 + a * a + b * b;
+    let rel = (0..geom.len())
+        .map(|c| (eta - q * dem.data[c]).max(0.0) * cos[c])
+        .collect();
     let mut sc = scene_on(dem, rel, Friction::Coulomb { mu: 0.0 }, order, 20.0);
     sc.numerics.series_interval_s = 1.0;
     sc

@@ -31,7 +31,7 @@ pub enum Case {
     Cap2d,
     /// Sliding block on a 30° plane onto flat ground, μ = tan 20°.
     SlidingBlock,
-    /// Frictionless lake at rest on a separable bumpy bed with dry islands, 20 s.
+    /// Frictionless lake at rest on a plane oblique to the grid, with a shore, 20 s.
     LakeAtRest,
     /// Uniform dry granular flow, 2.5 m on 30°, 60 s.
     UniformFlow,
@@ -877,7 +877,7 @@ const CASE_DOCS: [(Case, &str); 6] = [
     ),
     (
         Case::LakeAtRest,
-        "Frictionless lake at rest, 60 m × 34 m, on the separable bed z = f(x) + g(y) with dry islands, 20 s: the scheme's discrete equilibrium. h errors: final against initial depth (exact: unchanged); `max_speed_m_s` is the error measure (exact: 0); no hu error (the exact hu is 0) and no front. Not charted (round-off).",
+        "Frictionless lake at rest, 60 m × 34 m, on the plane z = x′/32 + y′/64 oblique to the grid, with a shore, 20 s: the scheme's discrete equilibrium. h errors: final against initial depth (exact: unchanged); `max_speed_m_s` is the error measure (exact: 0); no hu error (the exact hu is 0) and no front. Not charted (round-off).",
     ),
     (
         Case::UniformFlow,
