@@ -121,9 +121,12 @@ proptest! {
     }
 
     /// On a plane z = a x + b y (any slope up to ~60° along either axis) the metric is exact in
-    /// every cell: cos θ = (1 + a² + b²)^−½, tan θ = |∇z|, k_x (1 + a²) = k_y (1 + b²) = g cos²θ;
-    /// and on every interior x-face the pressure times the bed stretch gives the exact driving
-    /// g cos²θ · a, and the speed along the fall line is √(1 + |∇z|²) times its horizontal part.
+    /// every cell: cos θ = (1 + a² + b²)^−½, tan θ = |∇z|, the tensor K = g c² (I − c² ∇z∇zᵀ)
+    /// (k_x = g c² (1 − c² a²), k_y = g c² (1 − c² b²), k_xy = −g c⁴ a b) with K (1 + |∇z|²) ∇z
+    /// = g c² ∇z, the exact driving; on every interior face the normal coefficient is
+    /// g c² (1 − c² s²), the stretch 1 + |∇z|², and the face's pressure times the stretch plus
+    /// the cell's cross term gives that driving; and the speed along the fall line is
+    /// √(1 + |∇z|²) times its horizontal part.
     #[test]
     fn metric_identities_on_planes(a in -1.7f64..1.7, b in -1.7f64..1.7, cell in 1.0f64..20.0) {
         let (nx, ny) = (6, 5);
@@ -141,20 +144,36 @@ proptest! {
         for c in 0..nx * ny {
             prop_assert!((m.cos[c] - c2.sqrt()).abs() < tol);
             prop_assert!((m.tan[c] - (a * a + b * b).sqrt()).abs() < 1e-9);
-            prop_assert!((m.kx[c] * (1.0 + a * a) - G * c2).abs() < 1e-10);
-            prop_assert!((m.ky[c] * (1.0 + b * b) - G * c2).abs() < 1e-10);
+            prop_assert!((m.kx[c] - G * c2 * (1.0 - c2 * a * a)).abs() < 1e-10);
+            prop_assert!((m.ky[c] - G * c2 * (1.0 - c2 * b * b)).abs() < 1e-10);
+            prop_assert!((m.kxy[c] + G * c2 * c2 * a * b).abs() < 1e-10);
+            let q = 1.0 + a * a + b * b;
+            prop_assert!(((m.kx[c] * a + m.kxy[c] * b) * q - G * c2 * a).abs() < 1e-9);
+            prop_assert!(((m.kxy[c] * a + m.ky[c] * b) * q - G * c2 * b).abs() < 1e-9);
             let fall = m.speed_ratio(c, a, b);
             prop_assert!((fall - (1.0 + a * a + b * b).sqrt()).abs() < 1e-9);
             // Across the fall line the surface is level: no stretch of the speed.
             prop_assert!((m.speed_ratio(c, -b, a) - 1.0).abs() < 1e-9);
         }
+        let q = 1.0 + a * a + b * b;
         for j in 0..ny {
             for i in 1..nx {
                 let f = j * (nx + 1) + i;
                 prop_assert_eq!(m.fx.kind[f], INTERIOR);
+                prop_assert!((m.fx.k[f] - G * c2 * (1.0 - c2 * a * a)).abs() < 1e-10);
+                prop_assert!((m.fx.stretch[f] - q).abs() < 1e-9 * q);
                 let dz = dem.get(i, j) - dem.get(i - 1, j);
-                let driving = m.fx.k[f] * m.fx.stretch[f] * dz / cell;
+                let driving = m.fx.k[f] * m.fx.stretch[f] * dz / cell
+                    + m.kxy[j * nx + i] * m.fx.stretch[f] * b;
                 prop_assert!((driving - G * c2 * a).abs() < 1e-9 * (1.0 + a.abs()), "{driving} vs {}", G * c2 * a);
+            }
+        }
+        for j in 1..ny {
+            for i in 0..nx {
+                let f = j * nx + i;
+                prop_assert_eq!(m.fy.kind[f], INTERIOR);
+                prop_assert!((m.fy.k[f] - G * c2 * (1.0 - c2 * b * b)).abs() < 1e-10);
+                prop_assert!((m.fy.stretch[f] - q).abs() < 1e-9 * q);
             }
         }
     }

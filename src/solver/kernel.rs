@@ -548,7 +548,7 @@ unsafe fn interior_flux<const SECOND: bool>(
     let (ka, kb) = unsafe { (at(d.kcell, a), at(d.kcell, b)) };
     // Material at rest on both sides stays put unless the free-surface slope across the
     // face, k|Δη̃|/Δx (the force per unit mass pushing it), exceeds the yield of the
-    // friction law at rest, g cosθ μ_rest/√(1+s²) = √(g k) μ_rest. Such a face carries
+    // friction law at rest, g cosθ μ_rest/√(1+s²/(1+t²)) = √(g k) μ_rest. Such a face carries
     // no mass, and each side feels only its own hydrostatic pressure, so a resting
     // column is pushed by its own (limited) surface slope −k̄ H σ_η/Δx and the implicit
     // friction decides whether it moves. Otherwise HLL's numerical diffusion at zero
