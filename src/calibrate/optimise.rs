@@ -287,6 +287,16 @@ fn nelder_mead(
         let Some((after, x)) = best_of(shared) else {
             return Ok(status);
         };
+        // argmin's Nelder–Mead evaluates its whole first simplex without a way to stop (it
+        // unwraps each cost): restart only while the budget holds one.
+        let left = shared
+            .lock()
+            .map_or(0, |s| cost.budget.saturating_sub(s.next));
+        if left < u0.len() + 1 {
+            return Ok(format!(
+                "{status}; the budget left ({left}) holds no new simplex"
+            ));
+        }
         if restarts >= MAX_RESTARTS || !(before - after > tol.max(1e-12)) {
             return Ok(if restarts == 0 {
                 status
