@@ -503,7 +503,7 @@ fn pile_below_friction_angle_stays_at_rest() {
 /// Ritter tip's lead 2c0 (a dry front outruns the bulk by 2√(g h cosθ) even without friction;
 /// per-particle energy is no bound in shallow water). Measured: 24.6 m/s (H_min = 1 cm) and
 /// 28.9 m/s (1e-6 m) second order, 28.6 m/s first order with H_min = 1 cm, against 26.5 + 6.3 m/s.
-fn positivity_case(cases: &[(Order, f64)]) {
+fn positivity_case(cases: &[(Order, f64, f64)]) {
     let dem = Synthetic::InclinedPlane {
         slope_deg: 45.0,
         length_m: 50.0,
@@ -533,7 +533,7 @@ fn positivity_case(cases: &[(Order, f64)]) {
     }
     let dz = dem.max_finite().unwrap() - dem.min_finite().unwrap();
     let vmax = (2.0 * G * dz).sqrt() + 2.0 * G.sqrt();
-    for &(order, hmin) in cases {
+    for &(order, hmin, cfl) in cases {
         {
             let mut sc = scene_on(
                 dem.clone(),
@@ -543,6 +543,7 @@ fn positivity_case(cases: &[(Order, f64)]) {
                 12.0,
             );
             sc.numerics.h_min_m = hmin;
+            sc.numerics.cfl = cfl;
             let out = checked(
                 &sc,
                 &RunOptions {
@@ -562,10 +563,41 @@ fn positivity_case(cases: &[(Order, f64)]) {
 #[test]
 fn positivity_steep_thin_layers() {
     positivity_case(&[
-        (Order::Second, 0.01),
-        (Order::Second, 1e-6),
-        (Order::First, 0.01),
+        (Order::Second, 0.01, 0.45),
+        (Order::Second, 1e-6, 0.45),
+        (Order::First, 0.01, 0.45),
     ]);
+}
+
+/// Positivity in both stages at the largest cfl a scene may set (0.5, the 2-D limit): the same
+/// steep thin layers, and the real avaKot path under Voellmy and the granular paper form for
+/// 200 s. A negative depth in either stage is an error of the run naming the cell and the time
+/// (`SolverError::NegativeDepth`), so each run completing is the check; `checked` also finds
+/// every depth ≥ 0.
+#[test]
+fn positivity_at_the_largest_cfl() {
+    positivity_case(&[
+        (Order::Second, 0.01, 0.5),
+        (Order::Second, 1e-6, 0.5),
+        (Order::First, 0.01, 0.5),
+    ]);
+    for scene in ["avakot.toml", "avakot-granular.toml"] {
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("configs")
+            .join(scene);
+        let set = |k: &str, v: toml::Value| (k.to_string(), v);
+        let (_, sc) = granava::config::load_scene(
+            &p,
+            &[
+                set("numerics.cfl", toml::Value::Float(0.5)),
+                set("numerics.stop", toml::Value::String("time".into())),
+                set("numerics.stop_time_s", toml::Value::Float(200.0)),
+            ],
+        )
+        .unwrap();
+        let out = checked(&sc, &RunOptions::default());
+        assert!(out.final_depth.iter().all(|h| !(*h < 0.0)), "{scene}");
+    }
 }
 
 /// First order with H_min = 1e-6 m on the same scene: positivity and finiteness hold, but the
@@ -576,7 +608,7 @@ fn positivity_steep_thin_layers() {
 #[test]
 #[ignore = "solver bug: first order with h_min = 1e-6 m exceeds the physical speed bound on a 45° frictionless plane (37.4 vs 32.4 m/s)"]
 fn positivity_first_order_microfilm_speed() {
-    positivity_case(&[(Order::First, 1e-6)]);
+    positivity_case(&[(Order::First, 1e-6, 0.45)]);
 }
 
 /// Mass leaves through the open lower edge (a plane with no runout): the budget must still

@@ -12,8 +12,9 @@ use super::param::ParamError;
 use super::select::{max, max4, min4};
 use wide::f64x4;
 
-/// 4√15 / (75√π): the collisional prefactor of K1 and K2 (dense-limit kinetic theory).
-const A_COLL: f64 = 0.116_556_821_017_362_77;
+/// 4√15 / (75√π): the collisional prefactor of K1 and K2 (dense-limit kinetic theory), to the
+/// last bit (test `a_coll_is_its_formula`; `f64::sqrt` is not usable in a const).
+const A_COLL: f64 = 0.116_538_499_263_155_11;
 
 /// How the basal resistance is evaluated.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -680,6 +681,12 @@ impl GranularLaw {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_coll_is_its_formula() {
+        let f = 4.0 * 15f64.sqrt() / (75.0 * std::f64::consts::PI.sqrt());
+        assert!((A_COLL - f).abs() <= f64::EPSILON * f, "{A_COLL} vs {f}");
+    }
 
     fn dry() -> GranularLaw {
         GranularParams::default().law()

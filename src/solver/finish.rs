@@ -31,7 +31,19 @@ pub(super) struct Stats {
     pub(super) wet: Option<(usize, usize)>,
     /// First and last live column (flowing, or with momentum: `region.rs`).
     pub(super) live: Option<(usize, usize)>,
-    pub(super) bad: Option<(usize, bool, f64)>,
+    /// The first cell of the row whose state is bad, and how.
+    pub(super) bad: Option<(usize, Bad)>,
+}
+
+/// What makes a cell's state an error of the run (`Sim::bad_cell_error`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) enum Bad {
+    /// NaN or infinite depth or momentum.
+    NonFinite,
+    /// Faster (m/s) than `numerics.max_speed_m_s`.
+    TooFast(f64),
+    /// A negative depth (m): the scheme's positivity broke.
+    Negative(f64),
 }
 
 impl Stats {
@@ -653,10 +665,13 @@ fn stat_cell(
 ) {
     let c = row0 + i;
     if !(h.is_finite() && qx.is_finite() && qy.is_finite()) {
-        s.bad.get_or_insert((c, true, 0.0));
+        s.bad.get_or_insert((c, Bad::NonFinite));
         return;
     }
     if h <= 0.0 {
+        if h < 0.0 {
+            s.bad.get_or_insert((c, Bad::Negative(h)));
+        }
         return;
     }
     extend(&mut s.wet, i);
@@ -677,7 +692,7 @@ fn stat_cell(
     s.max_speed = max(s.max_speed, speed);
     s.max_depth = max(s.max_depth, depth);
     if s.bad.is_none() && speed > cx.max_speed {
-        s.bad = Some((c, false, speed));
+        s.bad = Some((c, Bad::TooFast(speed)));
     }
     o.pd[i] = max(o.pd[i], depth);
     o.ps[i] = max(o.ps[i], speed);
@@ -701,8 +716,8 @@ fn front_cell(cx: &RowCtx, s: &mut Stats, c: usize) {
     }
 }
 
-/// `stat_cell` on cells `i..i + 4` of a row at once where all four are finite and none is too
-/// fast (returns false, having changed nothing, where one is not: the caller then takes them
+/// `stat_cell` on cells `i..i + 4` of a row at once where all four are finite, none is too
+/// fast and none negative (returns false, having changed nothing, where one is not: the caller then takes them
 /// one by one, which finds the first bad cell). Every lane computes what `stat_cell` computes
 /// for its cell and selects by its branches; the sums and maxima then take the four lanes in
 /// column order, a dry lane adding +0 (which leaves every sum, never -0, as it was) and raising
@@ -729,7 +744,7 @@ fn stats_four(
     let finite = (h * zero + qx * zero + qy * zero).simd_eq(zero);
     let wet = h.simd_gt(zero);
     let too_fast = wet & speed.simd_gt(f64x4::splat(cx.max_speed));
-    if finite.to_bitmask() != 0b1111 || too_fast.any() {
+    if finite.to_bitmask() != 0b1111 || too_fast.any() || h.simd_lt(zero).any() {
         return false;
     }
     let bits = wet.to_bitmask();
@@ -1073,22 +1088,31 @@ impl Sim<'_> {
     }
 
     /// The error that names the first non-finite or too fast cell.
-    fn bad_cell_error(&self, (c, nonfinite, speed): (usize, bool, f64)) -> SolverError {
+    fn bad_cell_error(&self, (c, bad): (usize, Bad)) -> SolverError {
         let (nx, t) = (self.m.nx, self.t);
         let g = &self.sc.dem.geom;
         let (i, j) = (c % nx, c / nx);
         let (x, y) = g.center(i, j);
-        if nonfinite {
-            SolverError::NonFinite {
+        match bad {
+            Bad::NonFinite => SolverError::NonFinite {
                 i,
                 j,
                 x,
                 y,
                 t,
                 steps: self.steps,
-            }
-        } else {
-            SolverError::Diverged {
+            },
+            Bad::Negative(h) => SolverError::NegativeDepth {
+                h,
+                i,
+                j,
+                x,
+                y,
+                t,
+                steps: self.steps,
+                cfl: self.sc.numerics.cfl,
+            },
+            Bad::TooFast(speed) => SolverError::Diverged {
                 speed,
                 limit: self.sc.numerics.max_speed_m_s,
                 i,
@@ -1096,7 +1120,7 @@ impl Sim<'_> {
                 x,
                 y,
                 t,
-            }
+            },
         }
     }
 }
@@ -1108,6 +1132,40 @@ mod tests {
     use crate::solver::RunOptions;
     use crate::terrain::{GridGeom, Raster};
     use crate::verify::scene_on;
+
+    /// A negative depth is an error of the run naming the cell and the time, never skipped (nor
+    /// is a NaN one): in the statistics of the one-cell loop and of four lanes alike.
+    #[test]
+    fn a_negative_or_nan_depth_is_an_error_naming_the_cell() {
+        let (nx, ny) = (13, 5);
+        let dem = Raster::filled(GridGeom::new(nx, ny, 0.0, 0.0, 2.0), 0.0);
+        let sc = scene_on(
+            dem,
+            vec![1.0; nx * ny],
+            Friction::Coulomb { mu: 0.3 },
+            Order::Second,
+            1.0,
+        );
+        let opts = RunOptions::default();
+        for (i, bad) in [(2, -1e-9), (8, -0.5), (11, f64::NAN)] {
+            let mut sim = Sim::new(&sc, &opts).unwrap();
+            let c = 3 * nx + i;
+            sim.a.h[c] = bad;
+            sim.finish_pass(None, 1.25, 7);
+            let Err(e) = sim.reduce_stats() else {
+                panic!("a bad depth {bad} is an error");
+            };
+            let e = e.to_string();
+            let want = if bad.is_nan() {
+                "non-finite"
+            } else {
+                "negative depth"
+            };
+            assert!(e.contains(want), "{e}");
+            assert!(e.contains(&format!("column {i}, row 3")), "{e}");
+            assert!(e.contains("t = "), "{e}");
+        }
+    }
 
     /// Rows of a rough bed (every cell its own slope and direction), each with dry cells, cells
     /// at rest, ones the friction stops, slow and fast ones, under each law (the granular law in
@@ -1346,7 +1404,7 @@ mod tests {
                 .map(f64::to_bits),
                 s.wet,
                 s.live,
-                s.bad.map(|(c, f, v)| (c, f, v.to_bits())),
+                s.bad.map(|(c, b)| (c, format!("{b:?}"))),
             )
         };
         for j in 0..ny {

@@ -85,6 +85,19 @@ pub enum SolverError {
         steps: usize,
     },
     #[error(
+        "negative depth {h:e} m in cell (column {i}, row {j}) at x = {x:.1} m, y = {y:.1} m, t = {t:.3} s after {steps} steps: the scheme's positivity broke (a stage's waves outran numerics.cfl = {cfl}); lower numerics.cfl or use numerics.order = \"first\""
+    )]
+    NegativeDepth {
+        h: f64,
+        i: usize,
+        j: usize,
+        x: f64,
+        y: f64,
+        t: f64,
+        steps: usize,
+        cfl: f64,
+    },
+    #[error(
         "diverging run: speed {speed:.1} m/s exceeds numerics.max_speed_m_s = {limit} in cell (column {i}, row {j}) at x = {x:.1} m, y = {y:.1} m, t = {t:.3} s; check the friction parameters, or raise the limit if such speeds are physical"
     )]
     Diverged {
