@@ -199,7 +199,7 @@ pub fn unfinished_warning(evals: &[Evaluation]) -> Option<String> {
         .fold(0.0f64, f64::max);
     (!un.is_empty()).then(|| {
         format!(
-            "UNFINISHED: {} of {} simulations ended on numerics.t_end_s, numerics.max_steps or the kinetic-energy rule with more than 1 % of the volume still moving (up to {:.1} %; trace.csv's moving_fraction); raise the limit or use numerics.stop = \"moving_volume\"",
+            "UNFINISHED: {} of {} simulations ended on numerics.t_end_s, numerics.max_steps or the kinetic-energy rule with more than 1 % of the volume still moving (up to {:.1} %; trace.csv's moving_fraction): their outlines may be of avalanches still under way. Raise the limit, or with the kinetic-energy rule use numerics.stop = \"moving_volume\"",
             un.len(),
             evals.len(),
             100.0 * worst

@@ -216,7 +216,7 @@ pub fn unfinished_warning<'r>(rows: impl Iterator<Item = &'r MemberRow>) -> Opti
     }
     (n > 0).then(|| {
         format!(
-            "UNFINISHED: {n} of {total} members ended on a limit (numerics.t_end_s or max_steps) or on the kinetic-energy rule with more than 1 % of their volume still moving (up to {worst:.1} %; the first is member {}, see the reason column of members.csv): their outlines and deposits are of avalanches still under way, so the maps under-state the reach. Use numerics.stop = \"moving_volume\" and raise numerics.t_end_s",
+            "UNFINISHED: {n} of {total} members ended on a limit (numerics.t_end_s or max_steps) or on the kinetic-energy rule with more than 1 % of their volume still moving (up to {worst:.1} %; the first is member {}, see the reason column of members.csv): their outlines and deposits are of avalanches still under way, so the maps may under-state the reach. Raise the limit, or with the kinetic-energy rule use numerics.stop = \"moving_volume\"",
             first.unwrap_or(0)
         )
     })

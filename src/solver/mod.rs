@@ -257,11 +257,16 @@ impl Outcome {
             ),
         };
         Some(format!(
-            "UNFINISHED: {why} at t = {:.1} s with {:.1} % of the volume ({:.0} m³) still moving faster than {} m/s; its outline, runout and deposit are of an avalanche still under way (use numerics.stop = \"moving_volume\" and raise numerics.t_end_s or numerics.max_steps)",
+            "UNFINISHED: {why} at t = {:.1} s with {:.1} % of the volume ({:.0} m³) still moving faster than {} m/s; its outline, runout and deposit are of an avalanche still under way ({fix})",
             self.simulated_time_s,
             100.0 * self.moving_fraction(),
             self.moving_volume_m3,
-            self.stop_speed_m_s
+            self.stop_speed_m_s,
+            fix = match self.stop_reason {
+                StopReason::TEnd => "raise numerics.t_end_s",
+                StopReason::MaxSteps => "raise numerics.max_steps",
+                _ => "use numerics.stop = \"moving_volume\"",
+            }
         ))
     }
 }
