@@ -15,6 +15,7 @@ use crate::VERSION_LINE;
 use crate::config;
 use crate::io::outdir;
 use crate::io::{self, RasterFormat};
+use crate::measure;
 use crate::plot;
 use crate::resolution;
 use crate::site;
@@ -43,7 +44,7 @@ pub(super) fn cmd_run(a: RunArgs, quiet: bool, force: bool) -> Result<()> {
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
         so,
-        "{}: {} in {:.1} s simulated ({} steps, {:.2} s wall); runout {}; max speed {:.1} m/s; mass balance error {:.1e}",
+        "{}: {} in {:.1} s simulated ({} steps, {:.2} s wall); runout {}; max speed {}; mass balance error {:.1e}",
         a.scene.display(),
         summary.stop_reason_text(),
         summary.simulated_time_s,
@@ -52,12 +53,37 @@ pub(super) fn cmd_run(a: RunArgs, quiet: bool, force: bool) -> Result<()> {
         summary
             .runout_m
             .map_or("n/a (no thalweg)".to_string(), |r| format!("{r:.0} m")),
-        summary.max_speed_m_s,
+        max_speed_text(
+            summary.max_speed_m_s,
+            summary.max_speed_cell.as_ref(),
+            summary.p99_9_speed_m_s
+        ),
         summary.mass_balance_rel_error
     );
     let _ = writeln!(so, "results in {}", a.out.display());
     let _ = writeln!(so, "  map: {}", a.out.join("map.png").display());
     Ok(())
+}
+
+/// The max speed as `granava run` prints it: with the 99.9th percentile over the reached cells,
+/// and where the maximum is when it sits on a cliff (a bed steeper than
+/// `measure::CLIFF_SLOPE_DEG`, where the depth-averaged equations do not hold).
+fn max_speed_text(max: f64, cell: Option<&measure::CellAt>, p99_9: Option<f64>) -> String {
+    let mut notes = Vec::new();
+    if let Some(c) = cell.filter(|c| c.slope_deg > measure::CLIFF_SLOPE_DEG) {
+        notes.push(format!(
+            "at a {:.0}° cliff cell, column {} row {}",
+            c.slope_deg, c.col, c.row
+        ));
+    }
+    if let Some(p) = p99_9 {
+        notes.push(format!("99.9th percentile {p:.1} m/s"));
+    }
+    if notes.is_empty() {
+        format!("{max:.1} m/s")
+    } else {
+        format!("{max:.1} m/s ({})", notes.join("; "))
+    }
 }
 
 /// Resolves `sf` (its warnings on stderr), runs it and writes its results into `out`.
@@ -332,4 +358,29 @@ pub(super) fn cmd_observe(a: ObserveArgs, quiet: bool, force: bool) -> Result<()
     );
     let _ = writeln!(so, "site written: {}", r.site_path.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_max_speed_names_a_cliff_and_gives_the_percentile() {
+        let at = |slope_deg| measure::CellAt {
+            col: 3,
+            row: 7,
+            x: 1.0,
+            y: 2.0,
+            slope_deg,
+        };
+        assert_eq!(
+            max_speed_text(97.14, Some(&at(74.2)), Some(59.0)),
+            "97.1 m/s (at a 74° cliff cell, column 3 row 7; 99.9th percentile 59.0 m/s)"
+        );
+        assert_eq!(
+            max_speed_text(40.0, Some(&at(35.0)), Some(39.5)),
+            "40.0 m/s (99.9th percentile 39.5 m/s)"
+        );
+        assert_eq!(max_speed_text(0.0, None, None), "0.0 m/s");
+    }
 }

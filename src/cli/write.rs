@@ -27,6 +27,19 @@ pub struct Summary {
     pub wall_time_s: f64,
     pub cell_updates_per_s: f64,
     pub max_speed_m_s: f64,
+    /// The 99.9th percentile of the peak speed (m/s) over the cells the flow reached (peak depth
+    /// above `output.front_depth_m`; `measure::quantile`'s rule); null when none was reached.
+    /// A few cells on cliffs, where the equations do not hold, can make the maximum
+    /// (docs/MODEL.md, "Cliffs").
+    pub p99_9_speed_m_s: Option<f64>,
+    /// Where `max_speed_m_s` is: column and row as the rasters are written (row 0 at the
+    /// north), the map x, y of the cell's centre and the bed slope there (degrees).
+    pub max_speed_cell: Option<measure::CellAt>,
+    /// The largest peak pressure (kPa), its 99.9th percentile over the reached cells, and where
+    /// the largest is (as `max_speed_cell`).
+    pub max_pressure_kpa: f64,
+    pub p99_9_pressure_kpa: Option<f64>,
+    pub max_pressure_cell: Option<measure::CellAt>,
     pub max_depth_m: f64,
     pub final_volume_m3: f64,
     pub released_volume_m3: f64,
@@ -230,6 +243,9 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
     let thr = sf.output.pressure_threshold_kpa;
     let mask = measure::affected_mask(outcome, thr);
     let runout = measure::runout_m(scene, &mask);
+    let reached = measure::reached_mask(outcome, scene.front_depth_m);
+    let speed = measure::extremes(&scene.dem, &outcome.peak_speed, &reached);
+    let pressure = measure::extremes(&scene.dem, &outcome.peak_pressure_kpa, &reached);
     Summary {
         granava_version: VERSION_LINE.to_string(),
         scene: sf.name.clone().unwrap_or_default(),
@@ -238,6 +254,11 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         wall_time_s: wall,
         cell_updates_per_s: outcome.cell_updates as f64 / wall.max(1e-9),
         max_speed_m_s: outcome.max_speed_m_s,
+        p99_9_speed_m_s: speed.high,
+        max_speed_cell: speed.cell,
+        max_pressure_kpa: pressure.max,
+        p99_9_pressure_kpa: pressure.high,
+        max_pressure_cell: pressure.cell,
         max_depth_m: outcome.max_depth_m,
         final_volume_m3: outcome.budget.flowing_m3 + outcome.budget.deposited_m3,
         released_volume_m3: outcome.budget.released_m3,
