@@ -596,7 +596,10 @@ fn positivity_at_the_largest_cfl() {
         )
         .unwrap();
         let out = checked(&sc, &RunOptions::default());
-        assert!(out.final_depth.iter().all(|h| h.is_nan() || *h >= 0.0), "{scene}");
+        assert!(
+            out.final_depth.iter().all(|h| h.is_nan() || *h >= 0.0),
+            "{scene}"
+        );
     }
 }
 

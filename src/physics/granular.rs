@@ -481,6 +481,14 @@ impl FrictionLaw for GranularLaw {
     }
 
     #[inline]
+    fn mu4(&self, s: &BasalLanes) -> f64x4 {
+        match (self.form, self.k_sum4(s)) {
+            (ResistanceForm::Paper, Some(ks)) => self.paper_mu4(s, ks),
+            _ => f64x4::from_array(std::array::from_fn(|l| GranularLaw::mu(self, &s.lane(l)))),
+        }
+    }
+
+    #[inline]
     fn implicit_momentum4(&self, m_star: f64x4, a: f64x4, w: f64x4, s: &BasalLanes) -> f64x4 {
         let Some(ks) = self.k_sum4(s) else {
             return each_lane(self, m_star, a, w, s);
@@ -598,6 +606,33 @@ impl GranularLaw {
     /// every lane and kept where the scalar code computes them, each with its operations in
     /// their order (`eq10_coefficient`, `us1_printed`, `k_uniform_ks`, `paper_weight`'s clamp).
     #[inline]
+    /// `paper` in four lanes, ΣK given: its operations in its order, its branches as selects
+    /// (adding +0 where a branch is not taken leaves its sum's bits as they were, μ ≥ 0).
+    fn paper_mu4(&self, s: &BasalLanes, ks: f64x4) -> f64x4 {
+        let splat = f64x4::splat;
+        let (zero, one) = (splat(0.0), splat(1.0));
+        let tan = s.tan_theta;
+        let x = (tan - splat(self.a)) / splat(self.tan_handover - self.a);
+        let wt = min4(max4(x, zero), one);
+        let h = max4(s.h, splat(1e-9));
+        let tan_floor = max4(tan, splat(1e-12));
+        let us1 =
+            (tan - splat(self.alpha * self.tan_delta)) / (splat(self.big_b) * tan_floor.sqrt());
+        let us1 = max4(us1, splat(self.us1_floor));
+        let rd = s.h / splat(self.d_p1);
+        let k = splat(self.cs0) / ks
+            * rd
+            * rd
+            * max4(one - splat(self.alpha * self.tan_phi_s) / tan_floor, zero);
+        let t = splat(0.4) * k.sqrt() + us1;
+        let eq10 = one / (t * t * splat(G) * h * s.cos_theta);
+        let sheared = wt * eq10 * s.speed * s.speed;
+        let mu = zero + wt.simd_gt(zero).select(sheared, zero);
+        let vg = (splat(G) * h * s.cos_theta).sqrt();
+        let plug = (one - wt) * (splat(self.a) + splat(self.big_b) * s.speed.abs() / vg);
+        mu + wt.simd_lt(one).select(plug, zero)
+    }
+
     fn paper_implicit4(
         &self,
         m_star: f64x4,
