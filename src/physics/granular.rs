@@ -484,6 +484,7 @@ impl FrictionLaw for GranularLaw {
     fn mu4(&self, s: &BasalLanes) -> f64x4 {
         match (self.form, self.k_sum4(s)) {
             (ResistanceForm::Paper, Some(ks)) => self.paper_mu4(s, ks),
+            (ResistanceForm::Regularised, Some(ks)) => self.regularised_mu4(s, ks),
             _ => f64x4::from_array(std::array::from_fn(|l| GranularLaw::mu(self, &s.lane(l)))),
         }
     }
@@ -602,10 +603,21 @@ impl GranularLaw {
         stopped.select(zero, plug.select(m, shear))
     }
 
-    /// `paper_implicit` in four lanes, ΣK `ks` (`k_sum4`): both of the law's terms computed in
-    /// every lane and kept where the scalar code computes them, each with its operations in
-    /// their order (`eq10_coefficient`, `us1_printed`, `k_uniform_ks`, `paper_weight`'s clamp).
-    #[inline]
+    /// `regularised(s).0` in four lanes, ΣK given: both regimes in every lane, each with its
+    /// operations in their order, the plug test as a select.
+    fn regularised_mu4(&self, s: &BasalLanes, ks: f64x4) -> f64x4 {
+        let splat = f64x4::splat;
+        let h = max4(s.h, splat(1e-9));
+        let vg = (splat(G) * h * s.cos_theta).sqrt();
+        let x = s.speed.abs() / vg;
+        let (a, b, bb) = (splat(self.a), splat(self.b), splat(self.big_b));
+        let plug = x.simd_le(splat((self.b - self.a) / self.big_b));
+        let ap = splat(0.4) * (h / splat(self.d_p1)) * self.sqrt_cs0_over_ksum4(s, ks);
+        let q = ap * bb;
+        let sq = splat(0.5) * (-q + (q * q + splat(4.0) * (bb * x - b + a)).sqrt());
+        plug.select(a + bb * x, b + sq * sq)
+    }
+
     /// `paper` in four lanes, ΣK given: its operations in its order, its branches as selects
     /// (adding +0 where a branch is not taken leaves its sum's bits as they were, μ ≥ 0).
     fn paper_mu4(&self, s: &BasalLanes, ks: f64x4) -> f64x4 {
@@ -633,6 +645,10 @@ impl GranularLaw {
         mu + wt.simd_lt(one).select(plug, zero)
     }
 
+    /// `paper_implicit` in four lanes, ΣK `ks` (`k_sum4`): both of the law's terms computed in
+    /// every lane and kept where the scalar code computes them, each with its operations in
+    /// their order (`eq10_coefficient`, `us1_printed`, `k_uniform_ks`, `paper_weight`'s clamp).
+    #[inline]
     fn paper_implicit4(
         &self,
         m_star: f64x4,
