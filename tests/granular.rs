@@ -1118,8 +1118,9 @@ fn final_volume(out: &Outcome) -> f64 {
 
 /// Dry: "flow velocity became about 60 m/s immediately before it came to the flatter slope".
 #[test]
-#[ignore = "known difference: the paper form peaks at 73.7 m/s on the 45°, 707 m analog reach \
-            (+23 %); the paper's real reach is only 'average 45°', its length and profile unknown"]
+#[ignore = "known difference: the paper form peaks at 73.1 / 74.3 / 78.1 m/s at 20 / 10 / 5 m on \
+            the 45°, 707 m analog reach (+22–30 %, rising as the cells shrink); the paper's real \
+            reach is only 'average 45°', its length and profile unknown"]
 fn paper_dry_peak_speed_within_20_percent() {
     let (_, out) = paper_case("gongen-dry.toml");
     assert!(
@@ -1129,14 +1130,45 @@ fn paper_dry_peak_speed_within_20_percent() {
     );
 }
 
-/// Dry: the survey's (1–3)e5 m³.
+/// The paper form's volume (flowing + deposited, m³) of a paper case at `t_s`, where the paper
+/// states it (`numerics.stop = "time"`), at the scene's 10 m cells and at `cell_m`.
+fn paper_volume_at(name: &str, t_s: f64, cell_m: f64) -> f64 {
+    let sc = load(
+        name,
+        &[
+            "friction.form=\"paper\"",
+            "numerics.stop=\"time\"",
+            &format!("numerics.stop_time_s={t_s:?}"),
+            &format!("terrain.synthetic.cell_m={cell_m:?}"),
+        ],
+    );
+    let out = checked(&sc, &RunOptions::default());
+    assert_eq!(out.stop_reason, granava::solver::StopReason::Time);
+    final_volume(&out)
+}
+
+/// Dry: the survey's (1–3)e5 m³, at the paper's 200 s, within the band widened by the
+/// discretisation spread measured here (the 10 m volume against the 5 m one: 3.2 % on
+/// 2026-12-24, docs/granular-model.md "At the paper's times"), taken from the same two runs.
 #[test]
-#[ignore = "known difference: 3.16e5 m³, the analog's 160 m channel lets the flow erode a wider \
-            path than the paper's 100 m on the flatter reaches"]
-fn paper_dry_volume_within_the_survey() {
-    let (_, out) = paper_case("gongen-dry.toml");
-    let v = final_volume(out);
-    assert!((1.0e5..=3.0e5).contains(&v), "{v:e}");
+fn paper_dry_volume_at_200_s_within_the_survey() {
+    let v10 = paper_volume_at("gongen-dry.toml", 200.0, 10.0);
+    let v5 = paper_volume_at("gongen-dry.toml", 200.0, 5.0);
+    let spread = (v10 / v5 - 1.0).abs();
+    println!("dry volume at 200 s: {v10:.3e} m³ at 10 m, {v5:.3e} at 5 m (spread {spread:.3})");
+    assert!(
+        spread < 0.1,
+        "not converged: {v10:e} at 10 m, {v5:e} at 5 m"
+    );
+    let band = 1.0e5 * (1.0 - spread)..=3.0e5 * (1.0 + spread);
+    assert!(band.contains(&v10), "{v10:e} outside {band:?}");
+}
+
+/// Wet: the paper's 4.2e5 m³ at 300 s, with the 20 % the site file assumes for the survey.
+#[test]
+fn paper_wet_volume_at_300_s_within_20_percent() {
+    let v = paper_volume_at("shirouma-wet.toml", 300.0, 10.0);
+    assert!((v / 4.2e5 - 1.0).abs() <= 0.2, "{v:e}");
 }
 
 /// Dry: "the maximum volume fraction c1 was about 10 %" (the largest of any cell).
@@ -1167,7 +1199,7 @@ fn paper_wet_volume_within_the_survey() {
 
 /// Wet: "snowballs are produced in early stage up to the volume fraction becomes about 45 %".
 #[test]
-#[ignore = "known difference: 0.52 in the most sheared cells (0.38 mass-weighted): Eq. 17 \
+#[ignore = "known difference: 0.53 in the most sheared cells at 20 / 10 / 5 m: Eq. 17 \
             limits c1 only by using up the free particles, and the paper's 0.45 is of an \
             unstated quantity"]
 fn paper_wet_max_c1_within_0_05() {
@@ -1179,7 +1211,7 @@ fn paper_wet_max_c1_within_0_05() {
 /// 200 m of drop above 1,500 m a.s.l.
 #[test]
 #[ignore = "known difference: the front runs the 25° and 12° reaches onto the flat ground at \
-            ≈ 1,340 m a.s.l.; the analog cannot stop it on 25° (tan 25° > α tan δ = 0.073)"]
+            ≈ 1,310 m a.s.l.; the analog cannot stop it on 25° (tan 25° > α tan δ = 0.073)"]
 fn paper_wet_front_stops_above_1500_m() {
     let (sc, out) = paper_case("shirouma-wet.toml");
     let z = lowest_affected(sc, out);
