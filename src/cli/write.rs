@@ -411,7 +411,8 @@ fn write_timeseries_chart(scene: &Scene, out: &Outcome, dir: &Path, title: &str)
     let col = |f: fn(&SeriesRow) -> f64| out.series.iter().map(f).collect::<Vec<f64>>();
     let speed = col(|r| r.max_speed_m_s);
     let depth = col(|r| r.max_depth_m);
-    let flowing = col(|r| r.flowing_volume_m3);
+    // What the stop rule reads: the volume faster than the stop speed.
+    let moving = col(|r| r.moving_volume_m3);
     let front = col(|r| r.front_m);
     let mut panels = vec![
         Series {
@@ -427,7 +428,7 @@ fn write_timeseries_chart(scene: &Scene, out: &Outcome, dir: &Path, title: &str)
         Series {
             label: "moving volume",
             unit: "m³",
-            values: &flowing,
+            values: &moving,
         },
     ];
     let c1s = col(|r| r.max_c1);
