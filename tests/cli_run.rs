@@ -6,29 +6,13 @@ mod common;
 use common::granava;
 use std::path::Path;
 
-const SCENE: &str = r#"
-name = "cli test plane"
-[terrain.synthetic]
-kind = "inclined_plane"
-slope_deg = 35.0
-length_m = 150.0
-runout_m = 150.0
-width_m = 60.0
-cell_m = 5.0
-transition_radius_m = 50.0
-
-[release]
-polygon = [[10.0, -15.0], [40.0, -15.0], [40.0, 15.0], [10.0, 15.0]]
-thickness_m = 1.5
-
-[friction]
-law = "voellmy"
-mu = 0.3
-xi = 800.0
-
-[output]
-snapshots = [2.0, 4.0]
-"#;
+/// The shared plane with a name and two snapshots.
+fn scene_text() -> String {
+    format!(
+        "name = \"cli test plane\"\n{}\n[output]\nsnapshots = [2.0, 4.0]\n",
+        common::PLANE_SCENE
+    )
+}
 
 fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
@@ -38,7 +22,7 @@ fn summary(dir: &Path) -> serde_json::Value {
 fn run_writes_every_output_and_the_resolved_scene_repeats_it() {
     let d = tempfile::tempdir().unwrap();
     let scene = d.path().join("plane.toml");
-    std::fs::write(&scene, SCENE).unwrap();
+    std::fs::write(&scene, scene_text()).unwrap();
     let out = d.path().join("out");
     let st = granava()
         .args(["-q", "run"])
@@ -136,7 +120,7 @@ fn run_writes_every_output_and_the_resolved_scene_repeats_it() {
 fn results_do_not_depend_on_the_thread_count() {
     let d = tempfile::tempdir().unwrap();
     let scene = d.path().join("plane.toml");
-    std::fs::write(&scene, SCENE).unwrap();
+    std::fs::write(&scene, scene_text()).unwrap();
     let mut outs = vec![];
     for n in ["1", "2"] {
         let out = d.path().join(format!("t{n}"));
@@ -169,7 +153,7 @@ fn results_do_not_depend_on_the_thread_count() {
 fn bad_scene_exits_non_zero_with_the_key_named() {
     let d = tempfile::tempdir().unwrap();
     let scene = d.path().join("bad.toml");
-    std::fs::write(&scene, SCENE.replace("thickness_m", "thikness_m")).unwrap();
+    std::fs::write(&scene, scene_text().replace("thickness_m", "thikness_m")).unwrap();
     let st = granava()
         .args(["-q", "run"])
         .arg(&scene)

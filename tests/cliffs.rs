@@ -175,32 +175,11 @@ fn quantile_of_a_hand_computed_case() {
     assert!((measure::quantile([40.0, 10.0, 30.0, 20.0], 0.5) - 25.0).abs() < 1e-12);
 }
 
-const SCENE: &str = r#"
-name = "cliff summary plane"
-[terrain.synthetic]
-kind = "inclined_plane"
-slope_deg = 35.0
-length_m = 150.0
-runout_m = 100.0
-width_m = 60.0
-cell_m = 5.0
-transition_radius_m = 50.0
-
-[release]
-polygon = [[10.0, -15.0], [40.0, -15.0], [40.0, 15.0], [10.0, 15.0]]
-thickness_m = 1.5
-
-[friction]
-law = "voellmy"
-mu = 0.3
-xi = 800.0
-"#;
-
 #[test]
 fn run_reports_the_percentiles_and_where_the_maxima_are() {
     let d = tempfile::tempdir().unwrap();
     let scene = d.path().join("plane.toml");
-    std::fs::write(&scene, SCENE).unwrap();
+    std::fs::write(&scene, common::PLANE_SCENE).unwrap();
     let out = d.path().join("out");
     let st = granava()
         .args(["-q", "run"])

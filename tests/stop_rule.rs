@@ -93,25 +93,7 @@ fn every_shipped_scene_rests_and_running_on_moves_nothing() {
     }
 }
 
-const PLANE: &str = r#"
-[terrain.synthetic]
-kind = "inclined_plane"
-slope_deg = 35.0
-length_m = 200.0
-runout_m = 200.0
-width_m = 80.0
-cell_m = 5.0
-transition_radius_m = 80.0
-
-[release]
-polygon = [[10.0, -15.0], [40.0, -15.0], [40.0, 15.0], [10.0, 15.0]]
-thickness_m = 1.5
-
-[friction]
-law = "voellmy"
-mu = 0.3
-xi = 800.0
-"#;
+use common::PLANE_SCENE as PLANE;
 
 fn load_err(numerics: &str) -> String {
     let d = tempfile::tempdir().unwrap();

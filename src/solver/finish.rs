@@ -306,7 +306,7 @@ fn explicit_cells<L: FrictionLaw>(
 fn explicit_four<L: FrictionLaw>(
     cx: &RowCtx,
     law: &L,
-    mut memo: Option<&mut (&mut [f64], &mut [f64], &GranularLaw)>,
+    memo: Option<&mut (&mut [f64], &mut [f64], &GranularLaw)>,
     forest: Option<&[f64]>,
     dt: f64,
     row0: usize,
@@ -334,21 +334,10 @@ fn explicit_four<L: FrictionLaw>(
     let rr = v2.simd_eq(zero).select(one, (one + vz * vz / v2).sqrt());
     let cos = four(&m.cos, c);
     let (dry, rest) = (hb.simd_le(zero), ms.simd_eq(zero));
-    let (mut c1, mut k_sum) = (zero, None);
-    if let Some(n) = cx.n {
-        let skip = (dry | rest).to_bitmask();
-        let hs = h.as_array();
-        let mut c1s = [0.0; 4];
-        let mut ks = [1.0; 4];
-        for l in (0..4).filter(|l| skip & (1 << l) == 0) {
-            c1s[l] = c1_of_nu(n[c + l] / hs[l], cx.cs0, cx.d_ratio);
-            if let Some((mc1, mks, g)) = memo.as_deref_mut() {
-                ks[l] = super::snow::memo_k_sum(g, &mut mc1[i + l], &mut mks[i + l], c1s[l]);
-            }
-        }
-        c1 = f64x4::from_array(c1s);
-        k_sum = memo.is_some().then(|| f64x4::from_array(ks));
-    }
+    let (c1, k_sum) = match cx.n {
+        Some(n) => snow_lanes(cx, n, memo, c, i, (dry | rest).to_bitmask(), h),
+        None => (zero, None),
+    };
     let state = BasalLanes {
         h: h * cos,
         speed: msa * rr / h,
@@ -524,7 +513,7 @@ fn friction_cells<const CURV: bool, L: FrictionLaw>(
 fn friction_four<const SNOW: bool, L: FrictionLaw>(
     cx: &RowCtx,
     law: &L,
-    mut memo: Option<&mut (&mut [f64], &mut [f64], &GranularLaw)>,
+    memo: Option<&mut (&mut [f64], &mut [f64], &GranularLaw)>,
     dt: f64,
     row0: usize,
     i: usize,
@@ -542,22 +531,14 @@ fn friction_four<const SNOW: bool, L: FrictionLaw>(
     let ms = v2.sqrt();
     let vz = qx * zx + qy * zy;
     let rr = (one + vz * vz / v2).sqrt();
-    let (mut c1, mut k_sum) = (zero, None);
-    if let (true, Some(n)) = (SNOW, cx.n) {
+    let (c1, k_sum) = match (SNOW, cx.n) {
         // The lanes the one-cell loop takes past its early exits (wet, moving).
-        let still = (h.simd_le(zero) | ms.simd_eq(zero)).to_bitmask();
-        let hs = h.as_array();
-        let mut c1s = [0.0; 4];
-        let mut ks = [1.0; 4];
-        for l in (0..4).filter(|l| still & (1 << l) == 0) {
-            c1s[l] = c1_of_nu(n[c + l] / hs[l], cx.cs0, cx.d_ratio);
-            if let Some((mc1, mks, g)) = memo.as_deref_mut() {
-                ks[l] = super::snow::memo_k_sum(g, &mut mc1[i + l], &mut mks[i + l], c1s[l]);
-            }
+        (true, Some(n)) => {
+            let still = (h.simd_le(zero) | ms.simd_eq(zero)).to_bitmask();
+            snow_lanes(cx, n, memo, c, i, still, h)
         }
-        c1 = f64x4::from_array(c1s);
-        k_sum = memo.is_some().then(|| f64x4::from_array(ks));
-    }
+        _ => (zero, None),
+    };
     let state = BasalLanes {
         h: h * cos,
         speed: ms * rr / h,
@@ -572,6 +553,32 @@ fn friction_four<const SNOW: bool, L: FrictionLaw>(
     let (dry, rest) = (h.simd_le(zero), ms.simd_eq(zero));
     put(qxr, i, dry.select(zero, rest.select(qx, qx * f)));
     put(qyr, i, dry.select(zero, rest.select(qy, qy * f)));
+}
+
+/// The snowball fraction c1 of four cells from H·ν (`n`) and depth `h`, and their ΣK from the
+/// memo where there is one, one lane at a time for the lanes not in `skip` (those the one-cell
+/// loops take past their early exits); 0 and ΣK 1 in the others, which the caller selects away.
+#[inline(always)]
+fn snow_lanes(
+    cx: &RowCtx,
+    n: &[f64],
+    mut memo: Option<&mut (&mut [f64], &mut [f64], &GranularLaw)>,
+    c: usize,
+    i: usize,
+    skip: u32,
+    h: f64x4,
+) -> (f64x4, Option<f64x4>) {
+    let hs = h.as_array();
+    let mut c1s = [0.0; 4];
+    let mut ks = [1.0; 4];
+    for l in (0..4).filter(|l| skip & (1 << l) == 0) {
+        c1s[l] = c1_of_nu(n[c + l] / hs[l], cx.cs0, cx.d_ratio);
+        if let Some((mc1, mks, g)) = memo.as_deref_mut() {
+            ks[l] = super::snow::memo_k_sum(g, &mut mc1[i + l], &mut mks[i + l], c1s[l]);
+        }
+    }
+    let k_sum = memo.is_some().then(|| f64x4::from_array(ks));
+    (f64x4::from_array(c1s), k_sum)
 }
 
 /// Slope-parallel speeds of a row segment into `sp` (arguments are the segment's slices; as a

@@ -48,3 +48,25 @@ pub fn read_csv(p: &Path) -> (Vec<String>, Vec<Vec<String>>) {
         .collect();
     (h, rows)
 }
+
+/// A small Voellmy scene on the synthetic 35° plane (5 m cells, a 30 m × 30 m release 1.5 m
+/// slope-normal): a run takes a fraction of a second. Tests append their own tables.
+pub const PLANE_SCENE: &str = r#"
+[terrain.synthetic]
+kind = "inclined_plane"
+slope_deg = 35.0
+length_m = 150.0
+runout_m = 150.0
+width_m = 60.0
+cell_m = 5.0
+transition_radius_m = 50.0
+
+[release]
+polygon = [[10.0, -15.0], [40.0, -15.0], [40.0, 15.0], [10.0, 15.0]]
+thickness_m = 1.5
+
+[friction]
+law = "voellmy"
+mu = 0.3
+xi = 800.0
+"#;
