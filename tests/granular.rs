@@ -144,6 +144,40 @@ fn gongen_dry() -> &'static (Scene, Outcome) {
     })
 }
 
+/// The paper form has no yield on the steep track: on the dry analog its front creeps off the
+/// DEM (docs/granular-model.md, "Where each form comes to rest": 22,778 m³ out). With the named
+/// extension `friction.paper_yield` (α tanδ kept at every slope) the same scene comes to rest
+/// on the DEM with nothing out, its front short of the paper form's.
+#[test]
+fn paper_yield_stops_the_dry_analog_on_its_dem() {
+    let paper = load("gongen-dry.toml", &["friction.form=\"paper\""]);
+    let yielded = load(
+        "gongen-dry.toml",
+        &["friction.form=\"paper\"", "friction.paper_yield=true"],
+    );
+    let (p, y) = (
+        checked(&paper, &RunOptions::default()),
+        checked(&yielded, &RunOptions::default()),
+    );
+    let released = y.budget.released_m3 + y.budget.inflow_m3;
+    assert!(
+        p.budget.outflow_m3 > 0.01 * released,
+        "paper form: {} m³ out of {released} m³",
+        p.budget.outflow_m3
+    );
+    assert_eq!(y.stop_reason, StopReason::AtRest, "with paper_yield");
+    assert!(
+        y.budget.outflow_m3 <= 1e-9 * released,
+        "with paper_yield {} m³ left the DEM",
+        y.budget.outflow_m3
+    );
+    let (rp, ry) = (runout(&paper, &p), runout(&yielded, &y));
+    assert!(
+        ry < rp - 100.0,
+        "runout {ry} m with the yield, {rp} m without"
+    );
+}
+
 // ------------------------------------------------------------------------------------------
 // 1. Uniform flow on a long plane: U → u*(U_s1 + 0.4√K)
 // ------------------------------------------------------------------------------------------

@@ -79,6 +79,12 @@ pub struct GranularParams {
     /// Paper form: the printed slip velocity U_s1 (dimensionless) below which the law hands over
     /// to the plug law (gentle slopes; dry 1.7°–2.2°, wet 4.2°–6.7° at the default). Default 0.5.
     pub us1_floor: f64,
+    /// Paper form only, an extension that is not the paper's (docs/MODEL.md §3, "The paper form
+    /// with a yield"): keep the plug law's Coulomb part α tanδ at every slope, μ_b = α tanδ +
+    /// Eq. 9–10's drag, so that the flow can stop wherever tanθ < α tanδ instead of only where
+    /// its speed falls below U_min. Default false (the paper as printed).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub paper_yield: bool,
 }
 
 impl Default for GranularParams {
@@ -97,6 +103,7 @@ impl Default for GranularParams {
             plug_below_deg: 38.0,
             form: ResistanceForm::Regularised,
             us1_floor: 0.5,
+            paper_yield: false,
         }
     }
 }
@@ -155,6 +162,9 @@ pub struct GranularLaw {
     /// Paper form: tanθ at which the printed U_s1 equals `us1_floor`; from here up the law is
     /// Eq. 10 as printed, below it hands over to the plug law (reaching it at tanθ = a).
     pub tan_handover: f64,
+    /// The Coulomb part the paper form keeps where Eq. 10 takes over (weight w): α tanδ with
+    /// `paper_yield`, else 0 (Eq. 10 as printed has no yield).
+    yield_a: f64,
     /// √(c̃_s0/ΣK) and ΣK at c1 = 0 (fresh snow, no snowballs), cached: `k_sum` costs two
     /// cube roots and the friction step asks for it in every sheared cell.
     sqrt_cs0_ksum0: f64,
@@ -227,6 +237,13 @@ impl GranularParams {
                 "friction: the plug limit tan(plug_below_deg) must exceed α tan(delta_deg)".into(),
             ));
         }
+        if p.paper_yield && l.form != ResistanceForm::Paper {
+            return Err(ParamError(
+                "friction.paper_yield applies to form = \"paper\" only (the regularised form has \
+                 the yield α tanδ already); remove it or set friction.form = \"paper\""
+                    .into(),
+            ));
+        }
         if l.form == ResistanceForm::Paper && l.tan_handover >= l.b {
             return Err(ParamError(format!(
                 "friction.us1_floor = {} puts the paper form's hand-over to the plug law at {:.1}°, \
@@ -264,6 +281,11 @@ impl GranularParams {
             form: p.form,
             us1_floor: p.us1_floor,
             tan_handover: 0.0,
+            yield_a: if p.paper_yield {
+                alpha * tan_delta
+            } else {
+                0.0
+            },
             sqrt_cs0_ksum0: 0.0,
             k_sum0: 0.0,
         }
@@ -394,14 +416,16 @@ impl GranularLaw {
         1.0 / ((0.4 * k.sqrt() + us1).powi(2) * G * max(s.h, 1e-9) * s.cos_theta)
     }
 
-    /// The paper form: μ_b = (1 − w)(a + B U/√(g h cosθ)) + w f U²/(g h cosθ), w = `paper_weight`.
-    /// For tanθ ≥ `tan_handover` this is Eq. 9–10 exactly, i.e. μ_b = tanθ (U/U_eq)² with U_eq
-    /// the uniform speed of Eqs. 9–14; continuous in θ and U, non-decreasing in U.
+    /// The paper form: μ_b = (1 − w)(a + B U/√(g h cosθ)) + w (y + f U²/(g h cosθ)), w =
+    /// `paper_weight`, y the yield (0, or a with `paper_yield`). For tanθ ≥ `tan_handover` and
+    /// y = 0 this is Eq. 9–10 exactly, i.e. μ_b = tanθ (U/U_eq)² with U_eq the uniform speed of
+    /// Eqs. 9–14; continuous in θ and U, non-decreasing in U.
     pub fn paper(&self, s: &BasalState) -> f64 {
         let w = self.paper_weight(s.tan_theta);
         let mut mu = 0.0;
         if w > 0.0 {
-            mu += w * self.eq10_coefficient(s) * s.speed * s.speed;
+            // The yield added last: with y = 0 the sum keeps Eq. 10's bits.
+            mu += w * self.eq10_coefficient(s) * s.speed * s.speed + w * self.yield_a;
         }
         if w < 1.0 {
             let vg = (G * max(s.h, 1e-9) * s.cos_theta).sqrt();
@@ -424,8 +448,14 @@ impl GranularLaw {
     pub fn mu_static_at(&self, tan_theta: f64) -> f64 {
         match self.form {
             ResistanceForm::Regularised => self.a,
-            ResistanceForm::Paper => (1.0 - self.paper_weight(tan_theta)) * self.a,
+            ResistanceForm::Paper => self.paper_mu0(self.paper_weight(tan_theta)),
         }
+    }
+
+    /// The paper form's yield coefficient at weight w: (1 − w) a + w y.
+    #[inline]
+    fn paper_mu0(&self, w: f64) -> f64 {
+        (1.0 - w) * self.a + w * self.yield_a
     }
 
     /// Depth-mean shear rate γ̄ = (5/3)(U − u_s)/h (1/s); zero in the plug regime.
@@ -506,7 +536,7 @@ impl GranularLaw {
     /// m (speed m·w), so m + imp·μ_b = m* is a quadratic with one positive root.
     fn paper_implicit(&self, m_star: f64, imp: f64, w: f64, s: &BasalState) -> f64 {
         let wt = self.paper_weight(s.tan_theta);
-        let mu0 = (1.0 - wt) * self.a;
+        let mu0 = self.paper_mu0(wt);
         let r = m_star - imp * mu0;
         if r <= 0.0 {
             return 0.0;
@@ -638,7 +668,7 @@ impl GranularLaw {
             * max4(one - splat(self.alpha * self.tan_phi_s) / tan_floor, zero);
         let t = splat(0.4) * k.sqrt() + us1;
         let eq10 = one / (t * t * splat(G) * h * s.cos_theta);
-        let sheared = wt * eq10 * s.speed * s.speed;
+        let sheared = wt * eq10 * s.speed * s.speed + wt * splat(self.yield_a);
         let mu = zero + wt.simd_gt(zero).select(sheared, zero);
         let vg = (splat(G) * h * s.cos_theta).sqrt();
         let plug = (one - wt) * (splat(self.a) + splat(self.big_b) * s.speed.abs() / vg);
@@ -664,7 +694,7 @@ impl GranularLaw {
         // NaN kept: what max4 and min4 do.
         let x = (tan - splat(self.a)) / splat(self.tan_handover - self.a);
         let wt = min4(max4(x, zero), one);
-        let mu0 = (one - wt) * splat(self.a);
+        let mu0 = (one - wt) * splat(self.a) + wt * splat(self.yield_a);
         let r = m_star - imp * mu0;
         let h = max4(s.h, splat(1e-9));
         let p = (one - wt) * splat(self.big_b) * w / (splat(G) * h * s.cos_theta).sqrt();
@@ -870,6 +900,59 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// `paper_yield` keeps the plug law's α tanδ at every slope: μ_b(U → 0) = a above the
+    /// hand-over (0 without it), the sheared part Eq. 10's, so uniform flow runs at
+    /// U_eq √((tanθ − a)/tanθ); the backward-Euler step stops a cell whose momentum the yield
+    /// takes within the step and agrees with the law (m + imp μ_b(m) = m*). Off, the law is
+    /// the paper's to the bit; with form = "regularised" the key is refused by name.
+    #[test]
+    fn paper_yield_is_a_coulomb_term_on_alpha_tan_delta() {
+        let params = |paper_yield| GranularParams {
+            form: ResistanceForm::Paper,
+            paper_yield,
+            ..Default::default()
+        };
+        let (plain, yielded) = (params(false).law(), params(true).law());
+        assert_eq!(plain, paper(dry()));
+        for th in [10.0f64, 30.0, 45.0] {
+            let t = th.to_radians();
+            assert_eq!(
+                FrictionLaw::mu_static(&plain, &state(2.5, 0.0, th, 0.0)),
+                0.0
+            );
+            let rest = FrictionLaw::mu_static(&yielded, &state(2.5, 0.0, th, 0.0));
+            assert!((rest - yielded.a).abs() < 1e-15, "{th}°: {rest}");
+            for u in [0.0, 5.0, 30.0] {
+                let s = state(2.5, u, th, 0.1);
+                let d = yielded.mu(&s) - plain.mu(&s);
+                assert!((d - yielded.a).abs() < 1e-12, "{th}° {u}: {d}");
+            }
+            // Uniform flow: μ_b = tanθ at U_eq √((tanθ − a)/tanθ).
+            let u = plain.uniform_speed(t, 2.5, 0.1) * ((t.tan() - yielded.a) / t.tan()).sqrt();
+            let mu = yielded.mu(&state(2.5, u, th, 0.1));
+            assert!((mu - t.tan()).abs() < 1e-9, "{th}°: {mu}");
+            // The implicit step: stopped within the step, else the root of the law.
+            let s = state(2.5, 0.0, th, 0.1);
+            let imp = 0.1 * G * 2.5 * t.cos();
+            assert_eq!(
+                yielded.implicit_momentum(0.9 * imp * yielded.a, imp, 1.0 / 2.5, &s),
+                0.0
+            );
+            assert!(plain.implicit_momentum(0.9 * imp * yielded.a, imp, 1.0 / 2.5, &s) > 0.0);
+            let m_star = 20.0;
+            let m = yielded.implicit_momentum(m_star, imp, 1.0 / 2.5, &s);
+            let mu = yielded.mu(&state(2.5, m / 2.5, th, 0.1));
+            assert!((m + imp * mu - m_star).abs() < 1e-9 * m_star, "{th}°: {m}");
+        }
+        let e = GranularParams {
+            paper_yield: true,
+            ..Default::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert!(e.0.contains("friction.paper_yield"), "{}", e.0);
     }
 
     /// Shear is decided by slope alone in the paper form (the paper's tanθ > α tanφ_s), at any

@@ -1207,10 +1207,11 @@ mod tests {
                 .map(|c| profile[c % nx] + 0.005 * rng.random::<f64>())
                 .collect(),
         };
-        let granular = |form| {
+        let granular = |form, paper_yield| {
             Friction::Granular(Box::new(
                 GranularParams {
                     form,
+                    paper_yield,
                     ..Default::default()
                 }
                 .into(),
@@ -1222,8 +1223,9 @@ mod tests {
                 mu: 0.155,
                 xi: 1000.0,
             },
-            granular(ResistanceForm::Regularised),
-            granular(ResistanceForm::Paper),
+            granular(ResistanceForm::Regularised, false),
+            granular(ResistanceForm::Paper, false),
+            granular(ResistanceForm::Paper, true),
         ];
         // (law, with snowballs): without them every law; with them Voellmy (c1 read and
         // ignored, no memo) and both granular forms (with the memo).
