@@ -304,6 +304,26 @@ impl GranularLaw {
         self
     }
 
+    /// Whether ΣK can reach μ_b, the backward-Euler step or the shear rate at state `s` (its
+    /// `k_sum` aside): the regularised form reads it (through A′) only past the plug limit
+    /// X > (b − a)/B, the paper form (through K) only where Eq. 11's K > 0, tanθ > α tanφ_s.
+    /// Elsewhere any positive ΣK gives the same bits, so the solver skips its two cube roots
+    /// there (`snow::k_sum_for`): most cells of a flow are plugs or on slopes below 38°. The
+    /// regularised test keeps a 1e-9 margin because the implicit step decides on its plug
+    /// root, which is m* at most up to rounding, not on the state's speed.
+    #[inline]
+    pub fn reads_k_sum(&self, s: &BasalState) -> bool {
+        match self.form {
+            ResistanceForm::Regularised => {
+                let vg = (G * max(s.h, 1e-9) * s.cos_theta).sqrt();
+                s.speed.abs() / vg > (self.b - self.a) / self.big_b * (1.0 - 1e-9)
+            }
+            ResistanceForm::Paper => {
+                1.0 - self.alpha * self.tan_phi_s / max(s.tan_theta, 1e-12) > 0.0
+            }
+        }
+    }
+
     /// √(c̃_s0/ΣK(c1)) of state `s`: the same value as computing it, from the cache when
     /// c1 ≤ 0 (`k_sum` clamps c1 to [0, c̃_s0], so any c1 ≤ 0 is c1 = 0).
     #[inline]
@@ -899,6 +919,77 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// Where `reads_k_sum` says no, μ_b, the backward-Euler step (from any m* up to the state's
+    /// momentum) and the shear rate have the same bits under two very different ΣK, in both
+    /// forms and both lane widths; and it says yes somewhere in each form (the test would pass
+    /// vacuously otherwise), with the ΣK then changing the result.
+    #[test]
+    fn a_state_that_does_not_read_k_sum_ignores_it() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        for law in [dry(), wet(), paper(dry()), paper(wet())] {
+            let (mut skipped, mut read) = (0, 0);
+            for _ in 0..20_000 {
+                let h = rng.random_range(0.01..6.0);
+                let th: f64 = rng.random_range(0.0..60.0);
+                let speed = rng.random_range(0.0..80.0);
+                let s = state(h, speed, th, rng.random_range(0.0..0.5));
+                let with = |ks: f64| BasalState {
+                    k_sum: Some(ks),
+                    ..s
+                };
+                let (lo, hi) = (with(0.05), with(40.0));
+                let rr = 1.0 + rng.random_range(0.0..0.3);
+                let (w, m_star) = (rr / h, speed * h / rr);
+                let imp = rng.random_range(1e-4..0.5) * G * h / rr;
+                let outs = |x: &BasalState| {
+                    let lanes = BasalLanes {
+                        h: f64x4::splat(x.h),
+                        speed: f64x4::splat(x.speed),
+                        cos_theta: f64x4::splat(x.cos_theta),
+                        tan_theta: f64x4::splat(x.tan_theta),
+                        c1: f64x4::splat(x.c1),
+                        k_sum: x.k_sum.map(f64x4::splat),
+                    };
+                    let sp = f64x4::splat;
+                    [
+                        law.mu(x),
+                        law.implicit_momentum(m_star, imp, w, x),
+                        law.implicit_momentum(0.5 * m_star, imp, w, x),
+                        law.mean_shear_rate(x),
+                        law.mu4(&lanes).as_array()[0],
+                        law.implicit_momentum4(sp(m_star), sp(imp), sp(w), &lanes)
+                            .as_array()[0],
+                    ]
+                    .map(f64::to_bits)
+                };
+                if law.reads_k_sum(&s) {
+                    read += 1;
+                } else {
+                    skipped += 1;
+                    assert_eq!(outs(&lo), outs(&hi), "{:?} {s:?}", law.form);
+                }
+            }
+            assert!(
+                skipped > 1000 && read > 100,
+                "{:?}: {skipped} {read}",
+                law.form
+            );
+        }
+        // Where it reads ΣK, ΣK matters: a fast sheared state on 45°.
+        for law in [dry(), paper(dry())] {
+            let s = state(2.5, 60.0, 45.0, 0.2);
+            assert!(law.reads_k_sum(&s));
+            let mu = |ks: f64| {
+                law.mu(&BasalState {
+                    k_sum: Some(ks),
+                    ..s
+                })
+            };
+            assert_ne!(mu(0.05), mu(40.0), "{:?}", law.form);
         }
     }
 

@@ -275,17 +275,18 @@ fn explicit_cells<L: FrictionLaw>(
             None => cos,
         };
         let c1 = cx.n.map_or(0.0, |n| c1_of_nu(n[c] / h, cx.cs0, cx.d_ratio));
-        let k_sum = memo
-            .as_mut()
-            .map(|(mc1, mks, law)| super::snow::memo_k_sum(law, &mut mc1[i], &mut mks[i], c1));
-        let state = BasalState {
+        let bare = BasalState {
             h: h * cos,
             speed: msa * rr / h,
             cos_theta: cos_n,
             tan_theta: m.tan[c],
             c1,
-            k_sum,
+            k_sum: None,
         };
+        let k_sum = memo
+            .as_mut()
+            .map(|(mc1, mks, g)| super::snow::k_sum_for(g, &bare, &mut mc1[i], &mut mks[i]));
+        let state = BasalState { k_sum, ..bare };
         let mut rate = G * h * cos_n / rr * law.mu(&state);
         if let Some(cr) = &forest {
             rate += cr[i] * rr * msa * msa / (cos * h * h);
@@ -334,15 +335,19 @@ fn explicit_four<L: FrictionLaw>(
     let rr = v2.simd_eq(zero).select(one, (one + vz * vz / v2).sqrt());
     let cos = four(&m.cos, c);
     let (dry, rest) = (hb.simd_le(zero), ms.simd_eq(zero));
+    let (hn, speed, tan) = (h * cos, msa * rr / h, four(&m.tan, c));
     let (c1, k_sum) = match cx.n {
-        Some(n) => snow_lanes(cx, n, memo, c, i, (dry | rest).to_bitmask(), h),
+        Some(n) => {
+            let lanes = (hn, speed, cos, tan);
+            snow_lanes(cx, n, memo, c, i, (dry | rest).to_bitmask(), h, lanes)
+        }
         None => (zero, None),
     };
     let state = BasalLanes {
-        h: h * cos,
-        speed: msa * rr / h,
+        h: hn,
+        speed,
         cos_theta: cos,
-        tan_theta: four(&m.tan, c),
+        tan_theta: tan,
         c1,
         k_sum,
     };
@@ -483,17 +488,18 @@ fn friction_cells<const CURV: bool, L: FrictionLaw>(
             _ => cos,
         };
         let c1 = cx.n.map_or(0.0, |n| c1_of_nu(n[c] / h, cx.cs0, cx.d_ratio));
-        let k_sum = memo
-            .as_mut()
-            .map(|(mc1, mks, law)| super::snow::memo_k_sum(law, &mut mc1[i], &mut mks[i], c1));
-        let state = BasalState {
+        let bare = BasalState {
             h: h * cos,
             speed: ms * rr / h,
             cos_theta: cos_n,
             tan_theta: m.tan[c],
             c1,
-            k_sum,
+            k_sum: None,
         };
+        let k_sum = memo
+            .as_mut()
+            .map(|(mc1, mks, g)| super::snow::k_sum_for(g, &bare, &mut mc1[i], &mut mks[i]));
+        let state = BasalState { k_sum, ..bare };
         let mm = law.implicit_momentum(ms, dt * G * h * cos_n / rr, rr / h, &state);
         let f = mm / ms;
         qxr[i] = qx * f;
@@ -531,17 +537,18 @@ fn friction_four<const SNOW: bool, L: FrictionLaw>(
     let ms = v2.sqrt();
     let vz = qx * zx + qy * zy;
     let rr = (one + vz * vz / v2).sqrt();
+    let (hn, speed) = (h * cos, ms * rr / h);
     let (c1, k_sum) = match (SNOW, cx.n) {
         // The lanes the one-cell loop takes past its early exits (wet, moving).
         (true, Some(n)) => {
             let still = (h.simd_le(zero) | ms.simd_eq(zero)).to_bitmask();
-            snow_lanes(cx, n, memo, c, i, still, h)
+            snow_lanes(cx, n, memo, c, i, still, h, (hn, speed, cos, tan))
         }
         _ => (zero, None),
     };
     let state = BasalLanes {
-        h: h * cos,
-        speed: ms * rr / h,
+        h: hn,
+        speed,
         cos_theta: cos,
         tan_theta: tan,
         c1,
@@ -556,9 +563,13 @@ fn friction_four<const SNOW: bool, L: FrictionLaw>(
 }
 
 /// The snowball fraction c1 of four cells from H·ν (`n`) and depth `h`, and their ΣK from the
-/// memo where there is one, one lane at a time for the lanes not in `skip` (those the one-cell
-/// loops take past their early exits); 0 and ΣK 1 in the others, which the caller selects away.
-#[inline(always)]
+/// memo where there is one (`snow::k_sum_for` on each lane's basal state, from `lanes`: the
+/// slope-normal depth, speed, cos θ and tan θ), one lane at a time for the lanes not in `skip`
+/// (those the one-cell loops take past their early exits); 0 and ΣK 1 in the others, which
+/// the caller selects away. Out of line: it runs only with snowballs, and inlined into the
+/// cell update's loop (which inlines every law's friction) it slowed that loop for all laws.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
 fn snow_lanes(
     cx: &RowCtx,
     n: &[f64],
@@ -567,6 +578,7 @@ fn snow_lanes(
     i: usize,
     skip: u32,
     h: f64x4,
+    lanes: (f64x4, f64x4, f64x4, f64x4),
 ) -> (f64x4, Option<f64x4>) {
     let hs = h.as_array();
     let mut c1s = [0.0; 4];
@@ -574,7 +586,15 @@ fn snow_lanes(
     for l in (0..4).filter(|l| skip & (1 << l) == 0) {
         c1s[l] = c1_of_nu(n[c + l] / hs[l], cx.cs0, cx.d_ratio);
         if let Some((mc1, mks, g)) = memo.as_deref_mut() {
-            ks[l] = super::snow::memo_k_sum(g, &mut mc1[i + l], &mut mks[i + l], c1s[l]);
+            let lane = BasalState {
+                h: lanes.0.as_array()[l],
+                speed: lanes.1.as_array()[l],
+                cos_theta: lanes.2.as_array()[l],
+                tan_theta: lanes.3.as_array()[l],
+                c1: c1s[l],
+                k_sum: None,
+            };
+            ks[l] = super::snow::k_sum_for(g, &lane, &mut mc1[i + l], &mut mks[i + l]);
         }
     }
     let k_sum = memo.is_some().then(|| f64x4::from_array(ks));

@@ -193,6 +193,23 @@ pub(super) fn memo_k_sum(law: &GranularLaw, c1_slot: &mut f64, ks_slot: &mut f64
     *ks_slot
 }
 
+/// ΣK for a cell at basal state `s` (its c1 set): from the cell's memo where the law reads ΣK
+/// there (`GranularLaw::reads_k_sum`), else the fresh-snow ΣK, which gives the same bits there
+/// without the two cube roots.
+#[inline]
+pub(super) fn k_sum_for(
+    law: &GranularLaw,
+    s: &BasalState,
+    c1_slot: &mut f64,
+    ks_slot: &mut f64,
+) -> f64 {
+    if law.reads_k_sum(s) {
+        memo_k_sum(law, c1_slot, ks_slot, s.c1)
+    } else {
+        law.k_sum_at(0.0)
+    }
+}
+
 /// The number density's share of a stage's update, row by row inside the update pass (the
 /// mass fluxes of the row's faces are at hand there): N moves with the same face mass fluxes as
 /// H, upwinded, so a uniform ν stays uniform and N stays ≥ 0 under the CFL limit.
@@ -384,15 +401,20 @@ impl Sim<'_> {
                 {
                     let nu = sn.na[c] / h;
                     let c1 = c1_of_nu(nu, law.cs0(), law.d_ratio());
-                    let k_sum = memo_k_sum(law, &mut sn.memo_c1[c], &mut sn.memo_ks[c], c1);
-                    let state = BasalState {
+                    let mut state = BasalState {
                         h: h * cos,
                         speed,
                         cos_theta: cos,
                         tan_theta: tan,
                         c1,
-                        k_sum: Some(k_sum),
+                        k_sum: None,
                     };
+                    state.k_sum = Some(k_sum_for(
+                        law,
+                        &state,
+                        &mut sn.memo_c1[c],
+                        &mut sn.memo_ks[c],
+                    ));
                     let gamma = law.mean_shear_rate(&state);
                     if gamma > 0.0 {
                         let nu1 = flocculate(nu, gamma, sn.e_t, law.cs0(), dt, sn.volume);
