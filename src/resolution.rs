@@ -8,16 +8,26 @@ use crate::config::{self, ConfigError};
 use crate::measure;
 use crate::solver::{self, RunOptions, SolverError};
 
-/// One rung of the ladder.
+/// One rung of the ladder: the run's state where it ended (at rest, or at the stated time of
+/// `--at-time-s`, which is how the paper's volumes and fronts at 200 s and 300 s are compared).
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct ResolutionRow {
     pub cell_m: f64,
     pub cells: usize,
     pub steps: usize,
     pub wall_time_s: f64,
+    /// Simulated time (s) at the end, and why it ended there.
+    pub simulated_time_s: f64,
+    pub stop_reason: solver::StopReason,
+    /// The front: the runout along the thalweg (m).
     pub runout_m: Option<f64>,
     pub affected_area_m2: f64,
+    /// The avalanche's volume (m³), flowing + deposited: the paper's "volume" at a time.
+    pub volume_m3: f64,
     pub deposited_volume_m3: f64,
+    pub eroded_volume_m3: f64,
+    /// Volume (m³) in cells faster than the stop speed at the end.
+    pub moving_volume_m3: f64,
     pub max_speed_m_s: f64,
     pub mass_balance_rel_error: f64,
 }
@@ -69,9 +79,14 @@ pub fn study(
             cells: sc.dem.geom.len(),
             steps: out.steps,
             wall_time_s: wall,
+            simulated_time_s: out.simulated_time_s,
+            stop_reason: out.stop_reason,
             runout_m: measure::runout_m(&sc, &mask),
             affected_area_m2: measure::affected_area_m2(&sc, &mask),
+            volume_m3: out.budget.flowing_m3 + out.budget.deposited_m3,
             deposited_volume_m3: out.budget.deposited_m3,
+            eroded_volume_m3: out.budget.eroded_m3,
+            moving_volume_m3: out.moving_volume_m3,
             max_speed_m_s: out.max_speed_m_s,
             mass_balance_rel_error: out.budget.rel_error(),
         });
@@ -101,6 +116,13 @@ pub fn relative_to_finest(rows: &[ResolutionRow]) -> Vec<(String, Vec<f64>, Vec<
         wall.clone(),
         rows.iter()
             .map(|r| rel(r.affected_area_m2, fine.affected_area_m2))
+            .collect(),
+    ));
+    out.push((
+        "volume".to_string(),
+        wall.clone(),
+        rows.iter()
+            .map(|r| rel(r.volume_m3, fine.volume_m3))
             .collect(),
     ));
     out.push((

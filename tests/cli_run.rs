@@ -169,3 +169,81 @@ fn bad_scene_exits_non_zero_with_the_key_named() {
     );
     assert!(!d.path().join("o/summary.json").exists());
 }
+
+/// `granava resolution --at-time-s T` compares the cell sizes at a stated time (as the paper's
+/// volumes at 200 s and 300 s are compared): every row ends at T on the `time` rule, with the
+/// volume, front and deposit of `granava run` stopped at T at that cell size; without it the
+/// rows are at rest; a time that is not positive is refused with the flag named.
+#[test]
+fn resolution_at_a_stated_time_is_the_run_stopped_there() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("plane.toml");
+    std::fs::write(&scene, common::PLANE_SCENE).unwrap();
+    let study = |extra: &[&str], out: &str| {
+        let st = granava()
+            .args(["-q", "resolution"])
+            .arg(&scene)
+            .args(["--cells", "10,5", "--out"])
+            .arg(d.path().join(out))
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        common::read_csv(&d.path().join(out).join("resolution.csv"))
+    };
+    let col = |h: &[String], name: &str| h.iter().position(|x| x == name).unwrap();
+    let (h, rows) = study(&["--at-time-s", "3"], "at3");
+    assert_eq!(rows.len(), 2);
+    for r in &rows {
+        assert_eq!(r[col(&h, "stop_reason")], "time");
+        assert_eq!(r[col(&h, "simulated_time_s")].parse::<f64>().unwrap(), 3.0);
+        let cell = &r[col(&h, "cell_m")];
+        let out = d.path().join(format!("run{cell}"));
+        let st = granava()
+            .args(["-q", "run"])
+            .arg(&scene)
+            .arg("--out")
+            .arg(&out)
+            .args([
+                "--set",
+                "numerics.stop=\"time\"",
+                "--set",
+                "numerics.stop_time_s=3",
+            ])
+            .args(["--set", &format!("terrain.synthetic.cell_m={cell}")])
+            .status()
+            .unwrap();
+        assert!(st.success());
+        let s = summary(&out);
+        let num = |k: &str| r[col(&h, k)].parse::<f64>().unwrap();
+        assert_eq!(num("volume_m3"), s["final_volume_m3"].as_f64().unwrap());
+        assert_eq!(
+            num("deposited_volume_m3"),
+            s["deposited_volume_m3"].as_f64().unwrap()
+        );
+        assert_eq!(num("runout_m"), s["runout_m"].as_f64().unwrap());
+        assert!(
+            num("moving_volume_m3") > 0.5 * num("volume_m3"),
+            "still sliding at 3 s"
+        );
+    }
+    let (h, rows) = study(&[], "rest");
+    for r in &rows {
+        assert_eq!(r[col(&h, "stop_reason")], "at_rest");
+        assert!(r[col(&h, "simulated_time_s")].parse::<f64>().unwrap() > 3.0);
+    }
+    let bad = granava()
+        .args(["-q", "resolution"])
+        .arg(&scene)
+        .args(["--cells", "10", "--at-time-s", "-1", "--out"])
+        .arg(d.path().join("bad"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    let msg = String::from_utf8_lossy(&bad.stderr);
+    assert!(msg.contains("--at-time-s"), "{msg}");
+}

@@ -177,6 +177,10 @@ pub struct ResolutionArgs {
     /// Output directory (resolution.csv, resolution.png).
     #[arg(long, short)]
     pub out: PathBuf,
+    /// Compare the runs at this simulated time (s) instead of at rest: each ends there
+    /// (`numerics.stop = "time"`), as a published snapshot's volume and front are read.
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub at_time_s: Option<f64>,
     /// Override a scene value by its dotted name (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,

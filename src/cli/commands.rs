@@ -3,7 +3,7 @@
 
 use std::io::Write as _;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::write::{WriteOptions, run_and_write};
@@ -229,6 +229,15 @@ pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool, force: bool) -> Res
         .iter()
         .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
         .collect::<Result<Vec<_>>>()?;
+    let mut overrides = overrides;
+    if let Some(t) = a.at_time_s {
+        if !(t.is_finite() && t > 0.0) {
+            bail!("--at-time-s must be a positive number of seconds, got {t}");
+        }
+        // The scene's own check refuses a time beyond its t_end_s, naming the key.
+        overrides.push(("numerics.stop".into(), toml::Value::String("time".into())));
+        overrides.push(("numerics.stop_time_s".into(), toml::Value::Float(t)));
+    }
     let out = outdir::prepare(&a.out, outdir::RESOLUTION, force, &[])?;
     let pb = if quiet {
         ProgressBar::hidden()
@@ -273,16 +282,18 @@ pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool, force: bool) -> Res
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
         so,
-        "cell (m)  wall (s)  runout (m)  affected area (m²)  deposited (m³)"
+        "cell (m)  wall (s)  at (s)  runout (m)  affected area (m²)  volume (m³)  deposited (m³)"
     );
     for r in &rows {
         let _ = writeln!(
             so,
-            "{:8}  {:8.2}  {:10}  {:18.0}  {:14.0}",
+            "{:8}  {:8.2}  {:6.0}  {:10}  {:18.0}  {:11.0}  {:14.0}",
             r.cell_m,
             r.wall_time_s,
+            r.simulated_time_s,
             r.runout_m.map_or("n/a".into(), |v| format!("{v:.0}")),
             r.affected_area_m2,
+            r.volume_m3,
             r.deposited_volume_m3
         );
     }
