@@ -322,6 +322,13 @@ fn explicit_four<L: FrictionLaw>(
     let (zero, one) = (f64x4::splat(0.0), f64x4::splat(1.0));
     let (hb, qx, qy) = (four(hr, i), four(qxr, i), four(qyr, i));
     let ms = (qx * qx + qy * qy).sqrt();
+    let (dry, rest) = (hb.simd_le(zero), ms.simd_eq(zero));
+    if (dry | rest).all() {
+        // No lane moves (a deposit, the region's dry margin): what the selects below give.
+        put(qxr, i, dry.select(zero, qx));
+        put(qyr, i, dry.select(zero, qy));
+        return;
+    }
     let ha = four(&a.h, c);
     let wet_a = ha.simd_gt(zero);
     let h = wet_a.select(ha, hb);
@@ -334,7 +341,6 @@ fn explicit_four<L: FrictionLaw>(
     let vz = dx * four(&m.zx, c) + dy * four(&m.zy, c);
     let rr = v2.simd_eq(zero).select(one, (one + vz * vz / v2).sqrt());
     let cos = four(&m.cos, c);
-    let (dry, rest) = (hb.simd_le(zero), ms.simd_eq(zero));
     let (hn, speed, tan) = (h * cos, msa * rr / h, four(&m.tan, c));
     let (c1, k_sum) = match cx.n {
         Some(n) => {
@@ -535,13 +541,20 @@ fn friction_four<const SNOW: bool, L: FrictionLaw>(
     let (zx, zy) = (four(&m.zx, c), four(&m.zy, c));
     let v2 = qx * qx + qy * qy;
     let ms = v2.sqrt();
+    let (dry, rest) = (h.simd_le(zero), ms.simd_eq(zero));
+    if (dry | rest).all() {
+        // No lane moves (a deposit, the region's dry margin): what the selects below give.
+        put(qxr, i, dry.select(zero, qx));
+        put(qyr, i, dry.select(zero, qy));
+        return;
+    }
     let vz = qx * zx + qy * zy;
     let rr = (one + vz * vz / v2).sqrt();
     let (hn, speed) = (h * cos, ms * rr / h);
     let (c1, k_sum) = match (SNOW, cx.n) {
         // The lanes the one-cell loop takes past its early exits (wet, moving).
         (true, Some(n)) => {
-            let still = (h.simd_le(zero) | ms.simd_eq(zero)).to_bitmask();
+            let still = (dry | rest).to_bitmask();
             snow_lanes(cx, n, memo, c, i, still, h, (hn, speed, cos, tan))
         }
         _ => (zero, None),
@@ -557,7 +570,6 @@ fn friction_four<const SNOW: bool, L: FrictionLaw>(
     let a = f64x4::splat(dt) * f64x4::splat(G) * h * cos / rr;
     let mm = law.implicit_momentum4(ms, a, rr / h, &state);
     let f = mm / ms;
-    let (dry, rest) = (h.simd_le(zero), ms.simd_eq(zero));
     put(qxr, i, dry.select(zero, rest.select(qx, qx * f)));
     put(qyr, i, dry.select(zero, rest.select(qy, qy * f)));
 }
