@@ -384,6 +384,18 @@ fn end_to_end_twin_posterior_contains_truth_and_flags_inert_parameter() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("25 simulations"), "{stdout}");
+    // A twin of the model itself: the predictive check says so, and no misfit is claimed.
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!stderr.contains("MISFIT"), "{stderr}");
+    assert!(
+        stdout.contains("predictive check: 0 of 3 observations outside"),
+        "{stdout}"
+    );
+    let best = std::fs::read_to_string(out.join("best.toml")).unwrap();
+    assert!(
+        best.contains("# Predictive check: every observation consistent"),
+        "{best}"
+    );
 
     // posterior.csv: draw, chain, the parameters by dotted name, log_posterior.
     let (h, rows) = read_csv(&out.join(POSTERIOR_FILE));

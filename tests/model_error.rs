@@ -277,7 +277,82 @@ fn misspecified_twin_is_reported_by_the_predictive_check() {
     )
     .unwrap();
     let out = d.path().join("out");
-    run_ok(&["-q", "calibrate", s(&cfg), "--out", s(&out)]);
+    let o = granava()
+        .args(["-q", "calibrate", s(&cfg), "--out", s(&out)])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Where the user looks: the console's last lines, best.toml's header and table, the
+    // manifest.
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(
+        stderr.contains("warning: MISFIT: the model cannot fit the area observation"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("fit the runout observation"), "{stderr}");
+    let last = stdout.lines().last().unwrap_or("");
+    assert!(
+        last.starts_with("predictive check: 1 of 3 observations outside, joint p = "),
+        "{stdout}"
+    );
+    let best = std::fs::read_to_string(out.join("best.toml")).unwrap();
+    assert!(
+        best.starts_with("# Best = ") && best.contains("\n# MISFIT: the model cannot fit the area"),
+        "{best}"
+    );
+    let bt: toml::Table = toml::from_str(&best).unwrap();
+    let pc = bt["predictive_check"].as_table().unwrap();
+    assert_eq!(pc["area"].as_str(), Some("outside"));
+    assert_eq!(pc["runout"].as_str(), Some("consistent"));
+    let joint = pc["joint_p"].as_float().unwrap();
+    assert!((0.0..=1.0).contains(&joint), "{joint}");
+    let man: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(man["checks"]["predictive_check"]["area"], "outside");
+    // `granava hazard` refuses a map from this posterior before any member runs, and draws
+    // it with --accept-misfit, its report warning at the top.
+    let ens = d.path().join("ens.toml");
+    std::fs::write(
+        &ens,
+        format!(
+            "scene = {:?}\nmembers = 4\nseed = 1\n[posterior]\ncsv = {:?}\n\
+             [[threshold]]\nfield = \"peak_pressure_kpa\"\nvalues = [1.0]\n",
+            s(&vp),
+            s(&out.join("posterior.csv"))
+        ),
+    )
+    .unwrap();
+    let map = d.path().join("map");
+    let refused = granava()
+        .args(["-q", "hazard", s(&ens), "--out", s(&map)])
+        .output()
+        .unwrap();
+    let msg = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success(), "{msg}");
+    assert!(
+        msg.contains("cannot fit its observations") && msg.contains("--accept-misfit"),
+        "{msg}"
+    );
+    assert!(
+        !map.join("members.csv").exists(),
+        "members ran before the refusal"
+    );
+    let accepted = granava()
+        .args(["-q", "hazard", s(&ens), "--out", s(&map), "--accept-misfit"])
+        .output()
+        .unwrap();
+    let msg = String::from_utf8_lossy(&accepted.stderr);
+    assert!(accepted.status.success(), "{msg}");
+    assert!(msg.contains("MISFIT accepted"), "{msg}");
+    let report = std::fs::read_to_string(map.join("report.md")).unwrap();
+    let top: String = report.lines().take(4).collect::<Vec<_>>().join("\n");
+    assert!(
+        top.contains("**WARNING (MISFIT)") && top.contains("the area observation"),
+        "{top}"
+    );
     let (h, rows) = read_csv(&out.join("ppc.csv"));
     let col = |n: &str| h.iter().position(|c| c == n).unwrap();
     let verdict = |t: &str| {

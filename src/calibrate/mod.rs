@@ -214,7 +214,13 @@ pub fn run_with(
     let prep = outdir::prepare(out, outdir::CALIBRATE, force, &[])?;
     let res = run_stages(cal, out, max_evaluations, progress)?;
     write_outputs(cal, &res, out, version)?;
-    prep.write_manifest(version)?;
+    let checks = res
+        .bayes
+        .as_ref()
+        .filter(|b| b.ppc_runs > 0)
+        .and_then(|b| serde_json::to_value(bayes::report::check_table(b)).ok())
+        .map(|c| serde_json::json!({ "predictive_check": c }));
+    prep.write_manifest_with(version, checks)?;
     Ok(res)
 }
 

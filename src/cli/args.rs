@@ -84,6 +84,10 @@ pub struct HazardArgs {
     /// Carry on from the checkpoint in DIR (members already done are not run again).
     #[arg(long)]
     pub resume: bool,
+    /// Draw the map even though the posterior's calibration found a misfit (an observation
+    /// outside its predictive check, ppc.csv); the map's report then says so at its top.
+    #[arg(long)]
+    pub accept_misfit: bool,
 }
 
 #[derive(Args, Debug)]

@@ -189,4 +189,21 @@ fn print_calibration(
         a.out.display(),
         r.files.join(", ")
     );
+    // The predictive check last, where a user's eye lands.
+    if let Some(b) = &r.bayes {
+        use crate::calibrate::bayes::ppc;
+        if let Some(j) = &b.ppc_joint {
+            let bad = b.ppc.iter().filter(|c| c.consistent == Some(false)).count();
+            let _ = writeln!(
+                so,
+                "predictive check: {} of {} observations outside, joint p = {:.3} ({} re-run draws)",
+                bad,
+                b.ppc.len(),
+                j.p_value,
+                j.runs
+            );
+        }
+        drop(so);
+        super::warn_all(&ppc::warnings(&b.ppc, b.ppc_joint.as_ref()));
+    }
 }

@@ -19,6 +19,7 @@ pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool, force: bool) -> Result<()> 
         ensure_posterior(&calib, &csv, shard.is_some(), quiet, force)?;
     }
     let ens = Ensemble::load(&a.ensemble, a.members)?;
+    check_misfit(&ens, a.accept_misfit)?;
     warn_all(&ens.base.warnings);
     warn(&ens, ens.members());
     if let Some((_, n)) = shard
@@ -48,6 +49,25 @@ pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool, force: bool) -> Result<()> 
         (None, Some(prep)) => write_whole(&ens, &a, &res, &prep),
         (None, None) => unreachable!("a whole ensemble always prepares its folder"),
     }
+}
+
+/// Refuses, before any member runs, a posterior whose calibration could not fit its
+/// observations, unless `accept` (`--accept-misfit`); then warns. `--accept-misfit` with
+/// nothing to accept is a note.
+fn check_misfit(ens: &Ensemble, accept: bool) -> Result<()> {
+    match (ens.misfit_warning(), accept) {
+        (Some(w), false) => bail!(
+            "{}: {w}.\nNothing was run. Fix the calibration, or pass --accept-misfit to draw the map anyway (its report.md then carries this warning at its top)",
+            ens.path.display()
+        ),
+        (Some(w), true) => warn_all(&[format!("MISFIT accepted (--accept-misfit): {w}")]),
+        (None, true) => warn_all(&[
+            "--accept-misfit: the posterior's predictive check found no misfit; nothing to accept"
+                .into(),
+        ]),
+        (None, false) => {}
+    }
+    Ok(())
 }
 
 /// Clears the output folder before the members run. A whole ensemble takes the folder over

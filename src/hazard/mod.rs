@@ -314,6 +314,9 @@ pub struct Ensemble {
     pub posterior_ess: Option<posterior::PosteriorEss>,
     /// What the posterior was conditioned on, and the inputs that contradict it.
     pub conditioning: Option<posterior::Conditioning>,
+    /// The observations the posterior's calibration could not fit (its `ppc.csv`), one line
+    /// each; `granava hazard` refuses such a posterior without `--accept-misfit`.
+    pub misfit: Vec<String>,
     /// (field, threshold) pairs, in file order.
     pub thresholds: Vec<(Field, f64)>,
     /// Fields with percentile maps, and their percentiles.
@@ -655,6 +658,10 @@ impl Ensemble {
             Some(s) => Some(load_site(path, s, &base.scene)?),
         };
         let conditioning = posterior::conditioning(path, &file)?;
+        let misfit = match &file.posterior {
+            Some(p) => posterior::misfit(&p.csv)?,
+            None => Vec::new(),
+        };
         check_memory(path, &file, &base, posterior.is_some())?;
         let mut inputs = base.inputs.clone();
         if let Some(p) = &posterior {
@@ -672,6 +679,7 @@ impl Ensemble {
             site,
             posterior_ess: posterior.as_ref().map(posterior::posterior_ess),
             conditioning,
+            misfit,
             posterior,
             thresholds,
             percentiles,
@@ -749,6 +757,25 @@ impl Ensemble {
 
     /// Warnings about the ensemble as configured, for stderr and the report: `[[input]]`s
     /// that the posterior's calibration held fixed, and more members than the posterior's ESS.
+    /// The warning at the top of a map drawn from a posterior that cannot fit its
+    /// observations (`misfit`); None where it fits.
+    pub fn misfit_warning(&self) -> Option<String> {
+        if self.misfit.is_empty() {
+            return None;
+        }
+        let csv = self
+            .file
+            .posterior
+            .as_ref()
+            .map(|p| p.csv.display().to_string());
+        Some(format!(
+            "this map is drawn from a posterior whose calibration cannot fit its observations ({}; {} beside {}): its members carry that misfit, so its probabilities are not those of the observed behaviour. See the calibration's report.md",
+            self.misfit.join("; "),
+            posterior::PPC_FILE,
+            csv.unwrap_or_default()
+        ))
+    }
+
     pub fn warnings(&self, members: usize) -> Vec<String> {
         let mut w = self
             .conditioning

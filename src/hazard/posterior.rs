@@ -219,6 +219,46 @@ fn read_calibration(calib: &Path) -> Result<(PathBuf, Vec<String>, toml::Table),
     Ok((scene, free, table))
 }
 
+/// The predictive check `granava calibrate` writes beside `posterior.csv` (the value of
+/// `calibrate::bayes::ppc::PPC_FILE`).
+pub const PPC_FILE: &str = "ppc.csv";
+
+/// One line per observation that the posterior's calibration could not fit (verdict
+/// `outside` in the `ppc.csv` beside the posterior `csv`), naming it and how far it lies
+/// beyond what the posterior simulates; empty where every term is consistent or where no
+/// check lies beside the posterior (one from elsewhere). A check that cannot be read is an
+/// error naming the file.
+pub fn misfit(csv: &Path) -> Result<Vec<String>, FileError> {
+    let path = csv.parent().unwrap_or(Path::new(".")).join(PPC_FILE);
+    if !path.is_file() {
+        return Ok(Vec::new());
+    }
+    let bad = |why: String| FileError::invalid(&path, why);
+    let mut r = ::csv::Reader::from_path(&path).map_err(|e| bad(e.to_string()))?;
+    let h = r.headers().map_err(|e| bad(e.to_string()))?.clone();
+    let col = |n: &str| {
+        h.iter()
+            .position(|c| c == n)
+            .ok_or_else(|| bad(format!("no `{n}` column (rerun the calibration)")))
+    };
+    let (term, dist, verdict) = (col("term")?, col("distance_sigma")?, col("verdict")?);
+    let mut out = Vec::new();
+    for rec in r.records() {
+        let rec = rec.map_err(|e| bad(e.to_string()))?;
+        let get = |i: usize| rec.get(i).unwrap_or("");
+        if get(verdict) == "outside" {
+            out.push(format!(
+                "the {} observation lies {} σ beyond what the posterior simulates",
+                get(term),
+                get(dist)
+                    .parse::<f64>()
+                    .map_or("?".into(), |d| format!("{d:.1}"))
+            ));
+        }
+    }
+    Ok(out)
+}
+
 /// The value of a dotted key in a table.
 fn dotted<'a>(t: &'a toml::Table, key: &str) -> Option<&'a toml::Value> {
     let mut parts = key.split('.');

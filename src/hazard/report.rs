@@ -52,6 +52,9 @@ pub(super) fn text<'a>(
 ) -> String {
     let mut r = String::new();
     let _ = writeln!(r, "# Hazard ensemble: {name}\n");
+    if let Some(w) = ens.misfit_warning() {
+        let _ = writeln!(r, "**WARNING (MISFIT): {w}.**\n");
+    }
     write_summary(&mut r, ens, acc, info);
     write_warnings(&mut r, ens, acc);
     write_posterior(&mut r, ens, acc);

@@ -189,6 +189,10 @@ pub struct Manifest {
     pub command: String,
     /// Every file the command wrote into the folder (the manifest itself aside).
     pub files: Vec<FileEntry>,
+    /// The command's verdicts on its result where it has some (a calibration's predictive
+    /// check: per observation "consistent" / "outside", the joint p-value).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checks: Option<serde_json::Value>,
 }
 
 /// An output folder prepared for a command (see [`prepare`]).
@@ -371,11 +375,21 @@ impl Prepared {
     /// Writes [`MANIFEST_FILE`] listing [`Prepared::produced`], last: its presence means the
     /// folder is complete. Returns the files listed.
     pub fn write_manifest(&self, version: &str) -> Result<Vec<FileEntry>, IoError> {
+        self.write_manifest_with(version, None)
+    }
+
+    /// [`Self::write_manifest`] with the command's `checks`.
+    pub fn write_manifest_with(
+        &self,
+        version: &str,
+        checks: Option<serde_json::Value>,
+    ) -> Result<Vec<FileEntry>, IoError> {
         let files = self.produced()?;
         let m = Manifest {
             granava_version: version.to_string(),
             command: self.kind.command.to_string(),
             files: files.clone(),
+            checks,
         };
         let json = serde_json::to_string_pretty(&m).map_err(|e| IoError::Io {
             path: self.dir.join(MANIFEST_FILE),

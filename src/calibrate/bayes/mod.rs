@@ -203,6 +203,8 @@ pub struct BayesOutcome {
     /// The posterior predictive check, per term, and how many draws it re-ran.
     pub ppc: Vec<ppc::PpcTerm>,
     pub ppc_runs: usize,
+    /// The joint predictive check over every term.
+    pub ppc_joint: Option<ppc::PpcJoint>,
 }
 
 // ------------------------------------------------------------------------------------------
@@ -291,6 +293,7 @@ pub fn run(
     let first_ppc = sim.evals.len();
     sim.run(&ppc_runs, "ppc")?;
     let ppc = ppc::check(&terms, &sim.evals[first_ppc..]);
+    let ppc_joint = ppc::joint(&terms, &sim.evals[first_ppc..]);
     let (sobol_loglik, sobol_terms) = sobol(params, &em, b);
     let truth = read_truth(cal);
     let summary = summarise(params, &post.xs_chains, &sobol_loglik, &sobol_terms, &truth);
@@ -343,6 +346,7 @@ pub fn run(
         truth,
         ppc,
         ppc_runs: ppc_runs.len(),
+        ppc_joint,
     };
     Ok((outcome, bayes))
 }

@@ -69,8 +69,80 @@ pub fn check(terms: &[Term], evals: &[Evaluation]) -> Vec<PpcTerm> {
         .collect()
 }
 
+/// The joint check over every term: the posterior predictive p-value of the discrepancy
+/// T(y, θ) = Σ_k (r_k/σ_k)² (Gelman, Meng & Stern 1996). Replicated data drawn from the stated
+/// likelihood at a draw θ_j have T ~ χ²_K exactly, so p_j = P(χ²_K ≥ T(y_obs, θ_j)) and the
+/// p-value is their mean over the re-run draws. Like the per-term check it uses the stated σ_k
+/// alone, not the discrepancy: a small p says the observations together are not what the model
+/// gives at any allowed value, even where each term alone passes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PpcJoint {
+    /// Re-runs that gave every term's quantity.
+    pub runs: usize,
+    /// K: the number of terms.
+    pub terms: usize,
+    pub p_value: f64,
+}
+
+/// The joint p-value below which calibrate warns.
+pub const JOINT_P_WARN: f64 = 0.05;
+
+/// The joint check of `terms` from the "ppc" re-runs `evals`; None without terms or re-runs.
+pub fn joint(terms: &[Term], evals: &[Evaluation]) -> Option<PpcJoint> {
+    use statrs::distribution::{ChiSquared, ContinuousCDF};
+    let chi2 = ChiSquared::new(terms.len() as f64).ok()?;
+    let p: Vec<f64> = evals
+        .iter()
+        .filter_map(|e| {
+            terms
+                .iter()
+                .map(|t| {
+                    t.quantity_of(e)
+                        .map(|q| (t.residual(q).0 / t.sigma).powi(2))
+                })
+                .sum::<Option<f64>>()
+        })
+        .map(|t| chi2.sf(t))
+        .collect();
+    (!p.is_empty()).then(|| PpcJoint {
+        runs: p.len(),
+        terms: terms.len(),
+        p_value: p.iter().sum::<f64>() / p.len() as f64,
+    })
+}
+
+/// One console line per term outside the check, naming it, by how far, and what to do.
+pub fn warnings(checks: &[PpcTerm], joint: Option<&PpcJoint>) -> Vec<String> {
+    let mut w: Vec<String> = checks
+        .iter()
+        .filter(|c| c.consistent == Some(false))
+        .map(|c| {
+            format!(
+                "MISFIT: the model cannot fit the {} observation: its {} {} lies {:.1} σ beyond the 5–95 % range [{}, {}] that the posterior's draws simulate (ppc.csv). The posterior is then a compromise of a model that cannot reach it, not a measurement: check the observation and its σ, widen the prior ranges, or change the law",
+                c.term,
+                c.quantity,
+                numfmt::table(if c.sim_q05 > c.observed_hi {
+                    c.observed_hi
+                } else {
+                    c.observed_lo
+                }),
+                c.distance_sigma,
+                numfmt::table(c.sim_q05),
+                numfmt::table(c.sim_q95),
+            )
+        })
+        .collect();
+    if let Some(j) = joint.filter(|j| j.p_value < JOINT_P_WARN) {
+        w.push(format!(
+            "MISFIT: the observations together: joint predictive p-value {:.3} (Σ(r/σ)² against χ²_{}, {} re-run draws) is below {JOINT_P_WARN}: the model does not give these observations at once at any value the posterior allows",
+            j.p_value, j.terms, j.runs
+        ));
+    }
+    w
+}
+
 /// The verdict word of ppc.csv.
-fn verdict(c: Option<bool>) -> &'static str {
+pub fn verdict(c: Option<bool>) -> &'static str {
     match c {
         Some(true) => "consistent",
         Some(false) => "outside",

@@ -148,6 +148,19 @@ fn write_corner(cal: &Calibration, r: &BayesOutcome, path: &Path) -> Result<(), 
 pub fn best_toml_head(r: &BayesOutcome) -> String {
     let mut head = String::new();
     head.push_str("# Best = the simulation with the highest simulated log posterior (trace.csv `log_likelihood` + log prior).\n");
+    let misfit = ppc::warnings(&r.ppc, r.ppc_joint.as_ref());
+    for w in &misfit {
+        head.push_str(&format!("# {w}.\n"));
+    }
+    if misfit.is_empty() && r.ppc_runs > 0 {
+        head.push_str(&format!(
+            "# Predictive check: every observation consistent{} ([predictive_check] below, ppc.csv).\n",
+            r.ppc_joint
+                .as_ref()
+                .map(|j| format!(", joint p = {:.3}", j.p_value))
+                .unwrap_or_default()
+        ));
+    }
     for s in r.summary.iter().filter(|s| !s.constrained) {
         head.push_str(&format!(
             "# NOT CONSTRAINED by these observations: {} (posterior sd / prior sd = {:.2}, largest total Sobol index {:.3}); its value here is not a result: use the prior.\n",
@@ -177,10 +190,34 @@ pub fn best_toml_posterior(r: &BayesOutcome) -> String {
     }
     let mut root = toml::Table::new();
     root.insert("posterior".into(), toml::Value::Table(post));
+    if r.ppc_runs > 0 {
+        root.insert(
+            "predictive_check".into(),
+            toml::Value::Table(check_table(r)),
+        );
+    }
     format!(
-        "\n# [posterior]: the marginal posterior of each parameter (median, 5–95 % interval).\n{}",
+        "\n# [posterior]: the marginal posterior of each parameter (median, 5–95 % interval).\n# [predictive_check]: each observation's verdict (ppc.csv) and the joint p-value.\n{}",
         toml::to_string(&root).unwrap_or_default()
     )
+}
+
+/// The predictive check's verdicts as a table: per term "consistent", "outside" or "no_runs",
+/// the joint p-value and the number of re-runs (best.toml's `[predictive_check]`, the
+/// manifest's `checks`).
+pub fn check_table(r: &BayesOutcome) -> toml::Table {
+    let mut t = toml::Table::new();
+    for c in &r.ppc {
+        t.insert(
+            c.term.clone(),
+            toml::Value::String(ppc::verdict(c.consistent).into()),
+        );
+    }
+    if let Some(j) = &r.ppc_joint {
+        t.insert("joint_p".into(), toml::Value::Float(j.p_value));
+    }
+    t.insert("runs".into(), toml::Value::Integer(r.ppc_runs as i64));
+    t
 }
 
 // ------------------------------------------------------------------------------------------
@@ -205,6 +242,19 @@ pub fn report_section(cal: &Calibration, ev: &[Evaluation], r: &BayesOutcome) ->
     s.push_str(&sobol_md(&cal.params, r));
     s.push_str(&reruns_md(r));
     s.push_str(&ppc::md(&r.ppc, r.ppc_runs));
+    if let Some(j) = &r.ppc_joint {
+        s.push_str(&format!(
+            "\nJoint check: the posterior predictive p-value of Σ_k (r_k/σ_k)² against χ²_{} over {} re-run draws is **{:.3}**{}.\n",
+            j.terms,
+            j.runs,
+            j.p_value,
+            if j.p_value < ppc::JOINT_P_WARN {
+                format!(" (below {}: the observations together are out of the model's reach)", ppc::JOINT_P_WARN)
+            } else {
+                String::new()
+            }
+        ));
+    }
     if let Some(i) = r.best_index {
         s.push_str(&format!(
             "\nBest simulation (highest simulated log posterior): evaluation {i} ({}).\n",
