@@ -11,7 +11,7 @@ use granava::calibrate::bayes::gp::{Gp, Hyper};
 use granava::calibrate::bayes::mcmc::{self, McmcSettings};
 use granava::calibrate::bayes::sensitivity::sobol_indices;
 use granava::diagnostics;
-use granava::sampling::{Design, Dist, design_point};
+use granava::sampling::{Design, Dist, design_point, item_rng, normal_quantile, open_unit};
 
 fn lhs(n: usize, d: usize, seed: u64) -> Vec<Vec<f64>> {
     (0..n)
@@ -468,4 +468,98 @@ fn end_to_end_twin_posterior_contains_truth_and_flags_inert_parameter() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
+}
+
+/// A summary row with what `ridges` reads (name, prior sd, constrained); the rest neutral.
+fn summary_row(
+    name: &str,
+    prior_sd: f64,
+    constrained: bool,
+) -> granava::calibrate::bayes::ParamSummary {
+    granava::calibrate::bayes::ParamSummary {
+        name: name.into(),
+        prior: String::new(),
+        prior_mean: 0.0,
+        prior_sd,
+        mean: 0.0,
+        median: 0.0,
+        q05: 0.0,
+        q95: 0.0,
+        sd: 0.0,
+        sd_ratio: 1.0,
+        s1_loglik: 0.0,
+        st_loglik: 0.0,
+        st_max_quantity: 0.0,
+        st_max_quantity_low: 0.0,
+        rhat: 1.0,
+        ess_bulk: 1000.0,
+        ess_tail: 1000.0,
+        constrained,
+        truth: None,
+        shift_sd: 0.0,
+        against: None,
+    }
+}
+
+/// Posterior draws, in prior-sd units, of sd `sa` along (1, −1)/√2 and `sb` along (1, 1)/√2,
+/// scaled back by the prior sds.
+fn ridge_draws(sa: f64, sb: f64, psd: [f64; 2]) -> Vec<granava::calibrate::bayes::Draw> {
+    let mut rng = item_rng(11, 0, 0);
+    let r = std::f64::consts::FRAC_1_SQRT_2;
+    (0..4000)
+        .map(|i| {
+            let g = |rng: &mut rand::rngs::StdRng| normal_quantile(open_unit(rng));
+            let (a, b) = (sa * g(&mut rng), sb * g(&mut rng));
+            let z = [r * (a + b), r * (b - a)];
+            (i, vec![z[0] * psd[0], z[1] * psd[1]], 0.0)
+        })
+        .collect()
+}
+
+/// The φ′–δ kind of ridge: neither parameter narrowed alone (marginal sd ≈ 0.72 of the prior)
+/// but their sum in prior-sd units fixed to 0.2: found, with loadings ±1/√2 and its sd ratio;
+/// no ridge where the posterior is only a little narrower in every direction, nor where the
+/// narrow direction is a single (constrained) parameter.
+#[test]
+fn a_ridge_is_found_where_no_parameter_alone_is_constrained() {
+    use granava::calibrate::bayes::ridges;
+    let rows = [
+        summary_row("friction.phi_prime", 0.02, false),
+        summary_row("friction.delta_deg", 1.5, false),
+    ];
+    let found = ridges(&rows, &ridge_draws(1.0, 0.2, [0.02, 1.5]));
+    assert_eq!(found.len(), 1, "{found:?}");
+    let rd = &found[0];
+    assert!((rd.sd_ratio - 0.2).abs() < 0.02, "{rd:?}");
+    assert_eq!(rd.loadings.len(), 2);
+    for (_, l) in &rd.loadings {
+        assert!(
+            (l.abs() - std::f64::consts::FRAC_1_SQRT_2).abs() < 0.02,
+            "{rd:?}"
+        );
+    }
+    assert!(
+        rd.loadings[0].1 > 0.0 && rd.loadings[1].1 > 0.0,
+        "a sum: {rd:?}"
+    );
+    assert!(ridges(&rows, &ridge_draws(0.9, 0.8, [0.02, 1.5])).is_empty());
+    // Narrow along one parameter only: that parameter is constrained, there is no ridge.
+    let one = [
+        summary_row("friction.mu", 0.05, true),
+        summary_row("friction.xi", 500.0, false),
+    ];
+    let mut rng = item_rng(12, 0, 0);
+    let draws: Vec<_> = (0..4000)
+        .map(|i| {
+            let g = |rng: &mut rand::rngs::StdRng| normal_quantile(open_unit(rng));
+            (i, vec![0.3 * 0.05 * g(&mut rng), 500.0 * g(&mut rng)], 0.0)
+        })
+        .collect();
+    assert!(ridges(&one, &draws).is_empty());
+    // A shift of 1.6 prior sd is "moved", never "use the prior".
+    let mut moved = summary_row("release.thickness_m", 0.2, false);
+    moved.shift_sd = 1.6;
+    assert!(moved.moved());
+    moved.shift_sd = -0.4;
+    assert!(!moved.moved());
 }

@@ -165,6 +165,7 @@ fn print_calibration(
             let _ = writeln!(so, "no simulation succeeded; see trace.csv for why");
         }
     }
+    let on_ridge = |n: &str| r.bayes.as_ref().is_some_and(|b| b.on_ridge(n));
     for p in r.bayes.iter().flat_map(|b| &b.summary) {
         let _ = writeln!(
             so,
@@ -176,11 +177,28 @@ fn print_calibration(
             p.rhat,
             p.ess_bulk,
             p.ess_tail,
-            if p.constrained {
-                ""
-            } else {
-                "; NOT CONSTRAINED by these observations"
+            match (p.constrained, p.moved()) {
+                (true, _) => String::new(),
+                (false, true) => format!(
+                    "; MOVED {:+.1} prior sd by these observations, not narrowed",
+                    p.shift_sd
+                ),
+                (false, false) if on_ridge(&p.name) => {
+                    "; NOT CONSTRAINED alone, on a ridge (below)".into()
+                }
+                (false, false) => "; NOT CONSTRAINED by these observations".into(),
+            } + match p.against {
+                Some(crate::calibrate::bayes::Bound::Upper) => "; against its upper bound",
+                Some(crate::calibrate::bayes::Bound::Lower) => "; against its lower bound",
+                None => "",
             }
+        );
+    }
+    for rd in r.bayes.iter().flat_map(|b| &b.ridges) {
+        let _ = writeln!(
+            so,
+            "ridge: {}",
+            crate::calibrate::bayes::report::ridge_text(rd)
         );
     }
     let _ = writeln!(

@@ -151,6 +151,95 @@ pub struct ParamSummary {
     pub ess_tail: f64,
     pub constrained: bool,
     pub truth: Option<f64>,
+    /// (posterior mean − prior mean)/prior sd: how far the observations moved it.
+    pub shift_sd: f64,
+    /// The bound the posterior lies against (its 5 % or 95 % point within 2 % of the range
+    /// from it), for every parameter, constrained or not.
+    pub against: Option<Bound>,
+}
+
+/// A bound of a parameter's range.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Bound {
+    Lower,
+    Upper,
+}
+
+/// A posterior shift larger than this many prior sd is "moved": the observations pushed the
+/// parameter, whatever its width says.
+pub const MOVED_PRIOR_SD: f64 = 1.0;
+
+impl ParamSummary {
+    /// Moved by the observations (|shift| > [`MOVED_PRIOR_SD`]).
+    pub fn moved(&self) -> bool {
+        self.shift_sd.abs() > MOVED_PRIOR_SD
+    }
+}
+
+/// A combination of parameters the observations fix although none of them alone is
+/// constrained: a principal direction of the posterior (in prior-sd units) whose sd is at most
+/// [`SD_RATIO_UNCONSTRAINED`] of the prior's, over the parameters with loadings of at least
+/// 0.3 in it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Ridge {
+    /// (parameter, loading) in prior-sd units, largest first.
+    pub loadings: Vec<(String, f64)>,
+    /// Posterior sd along the direction over the prior's.
+    pub sd_ratio: f64,
+}
+
+/// The ridges of the posterior `draws` (parameter columns, physical units): the principal
+/// directions of their covariance in prior-sd units (z_k = x_k / prior sd_k; independent priors
+/// have unit variance along every direction there) that the data narrow to at most
+/// [`SD_RATIO_UNCONSTRAINED`], involve two or more parameters, and are not just one
+/// constrained parameter.
+pub fn ridges(summary: &[ParamSummary], draws: &[Draw]) -> Vec<Ridge> {
+    let d = summary.len();
+    if d < 2 || draws.len() < 10 {
+        return Vec::new();
+    }
+    let n = draws.len() as f64;
+    let z = |x: &[f64], k: usize| x[k] / summary[k].prior_sd;
+    let mean: Vec<f64> = (0..d)
+        .map(|k| draws.iter().map(|x| z(&x.1, k)).sum::<f64>() / n)
+        .collect();
+    let cov = nalgebra::DMatrix::from_fn(d, d, |a, b| {
+        draws
+            .iter()
+            .map(|x| (z(&x.1, a) - mean[a]) * (z(&x.1, b) - mean[b]))
+            .sum::<f64>()
+            / n
+    });
+    let eig = nalgebra::SymmetricEigen::new(cov);
+    let mut out = Vec::new();
+    for (i, &ev) in eig.eigenvalues.iter().enumerate() {
+        let ratio = ev.max(0.0).sqrt();
+        if ratio > SD_RATIO_UNCONSTRAINED {
+            continue;
+        }
+        let v = eig.eigenvectors.column(i);
+        let mut load: Vec<(String, f64)> = (0..d)
+            .filter(|&k| v[k].abs() >= 0.3)
+            .map(|k| (summary[k].name.clone(), v[k]))
+            .collect();
+        if load.len() < 2
+            || load
+                .iter()
+                .all(|(n, _)| summary.iter().any(|s| &s.name == n && s.constrained))
+        {
+            continue;
+        }
+        load.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
+        // The sign of an eigenvector is arbitrary: the largest loading positive.
+        if load[0].1 < 0.0 {
+            load.iter_mut().for_each(|l| l.1 = -l.1);
+        }
+        out.push(Ridge {
+            loadings: load,
+            sd_ratio: ratio,
+        });
+    }
+    out
 }
 
 /// One re-run candidate: emulated against simulated.
@@ -205,6 +294,17 @@ pub struct BayesOutcome {
     pub ppc_runs: usize,
     /// The joint predictive check over every term.
     pub ppc_joint: Option<ppc::PpcJoint>,
+    /// Combinations the data fix that no single parameter shows ([`ridges`]).
+    pub ridges: Vec<Ridge>,
+}
+
+impl BayesOutcome {
+    /// Whether parameter `name` is part of a ridge ([`ridges`]).
+    pub fn on_ridge(&self, name: &str) -> bool {
+        self.ridges
+            .iter()
+            .any(|rd| rd.loadings.iter().any(|(n, _)| n == name))
+    }
 }
 
 // ------------------------------------------------------------------------------------------
@@ -329,6 +429,7 @@ pub fn run(
         .map(|t| t.name)
         .filter(|n| !terms.iter().any(|t| &t.name == n))
         .collect();
+    let ridges = ridges(&summary, &post.draws);
     let bayes = BayesOutcome {
         terms,
         left_out,
@@ -344,6 +445,7 @@ pub fn run(
         mcmc_wall_s,
         emulator_data,
         truth,
+        ridges,
         ppc,
         ppc_runs: ppc_runs.len(),
         ppc_joint,
@@ -625,6 +727,18 @@ fn summarise(
                 // estimate above the threshold with an interval reaching below is not enough.
                 constrained: ratio <= SD_RATIO_UNCONSTRAINED && st_max_low >= SOBOL_INERT,
                 truth: truth.as_ref().and_then(|t| t[k]),
+                shift_sd: (mean - pm) / psd,
+                against: {
+                    let span = p.max - p.min;
+                    let (q05, q95) = (quantile_sorted(&all, 0.05), quantile_sorted(&all, 0.95));
+                    if q95 > p.max - 0.02 * span {
+                        Some(Bound::Upper)
+                    } else if q05 < p.min + 0.02 * span {
+                        Some(Bound::Lower)
+                    } else {
+                        None
+                    }
+                },
             }
         })
         .collect()

@@ -161,11 +161,32 @@ pub fn best_toml_head(r: &BayesOutcome) -> String {
                 .unwrap_or_default()
         ));
     }
-    for s in r.summary.iter().filter(|s| !s.constrained) {
-        head.push_str(&format!(
-            "# NOT CONSTRAINED by these observations: {} (posterior sd / prior sd = {:.2}, largest total Sobol index {:.3}); its value here is not a result: use the prior.\n",
-            s.name, s.sd_ratio, s.st_max_quantity
-        ));
+    for s in &r.summary {
+        if let Some(b) = s.against {
+            head.push_str(&format!("# AGAINST ITS BOUND: {}.\n", bound_text(s, b)));
+        }
+        if s.constrained {
+            continue;
+        }
+        if s.moved() {
+            head.push_str(&format!(
+                "# MOVED, not narrowed: {} (posterior mean {:+.1} prior sd from the prior's, sd ratio {:.2}): the observations push it, so its value here is part of the fit, not the prior; read it with the check above.\n",
+                s.name, s.shift_sd, s.sd_ratio
+            ));
+        } else if r.on_ridge(&s.name) {
+            head.push_str(&format!(
+                "# ON A RIDGE: {} is not narrowed alone (posterior sd / prior sd = {:.2}), but the observations fix a combination of it with others (RIDGE below): take it with them from one posterior draw, never from the prior on its own.\n",
+                s.name, s.sd_ratio
+            ));
+        } else {
+            head.push_str(&format!(
+                "# NOT CONSTRAINED by these observations: {} (posterior sd / prior sd = {:.2}, largest total Sobol index {:.3}); its value here is not a result: use the prior.\n",
+                s.name, s.sd_ratio, s.st_max_quantity
+            ));
+        }
+    }
+    for rd in &r.ridges {
+        head.push_str(&format!("# RIDGE: {}.\n", ridge_text(rd)));
     }
     head
 }
@@ -235,7 +256,7 @@ pub fn report_section(cal: &Calibration, ev: &[Evaluation], r: &BayesOutcome) ->
     s.push_str(&emulators_md(r));
     s.push_str(&posterior_md(r, &b));
     s.push_str(&correlations_md(&cal.params, r));
-    s.push_str(&warnings_md(&cal.params, &r.summary));
+    s.push_str(&warnings_md(&r.summary, &r.ridges));
     s.push_str(&format!(
         "\nRule: *not constrained* when the posterior sd exceeds {SD_RATIO_UNCONSTRAINED} of the prior sd, or the lower end of the 95 % bootstrap interval of the parameter's total Sobol index is below {SOBOL_INERT} for every emulated quantity (the data cannot show it moves any); the values in parentheses are then the prior's, reshaped a little, not a result.\n\n"
     ));
@@ -441,21 +462,69 @@ fn correlations_md(params: &[Parameter], r: &BayesOutcome) -> String {
 }
 
 /// Posteriors against a bound, R̂ too large, ESS too small.
-fn warnings_md(params: &[Parameter], summary: &[ParamSummary]) -> String {
-    let mut s = String::new();
-    for (p, q) in summary.iter().zip(params) {
-        let span = q.max - q.min;
-        if p.constrained && (p.q95 > q.max - 0.02 * span || p.q05 < q.min + 0.02 * span) {
-            let which = if p.q95 > q.max - 0.02 * span {
-                "upper"
+/// "the posterior of X lies against its upper bound …", with the range and what to do.
+fn bound_text(p: &ParamSummary, b: super::Bound) -> String {
+    let which = match b {
+        super::Bound::Upper => "upper",
+        super::Bound::Lower => "lower",
+    };
+    format!(
+        "the posterior of `{}` lies against its {which} bound ({}, 5–95 % [{}, {}]{}): the observations ask for values beyond its range; widen it if it is not a physical limit, or suspect the model (or the terrain) rather than the parameter",
+        p.name,
+        numfmt::table(if b == super::Bound::Upper {
+            p.q95
+        } else {
+            p.q05
+        }),
+        numfmt::table(p.q05),
+        numfmt::table(p.q95),
+        if p.constrained {
+            ""
+        } else {
+            "; not constrained, but piled against the bound"
+        }
+    )
+}
+
+/// "the data fix 0.71·z(a) − 0.70·z(b) …" for a ridge, z in prior sd.
+pub fn ridge_text(rd: &super::Ridge) -> String {
+    let terms: Vec<String> = rd
+        .loadings
+        .iter()
+        .enumerate()
+        .map(|(i, (n, l))| {
+            let sign = if *l < 0.0 {
+                "− "
+            } else if i > 0 {
+                "+ "
             } else {
-                "lower"
+                ""
             };
+            format!("{sign}{:.2}·z(`{n}`)", l.abs())
+        })
+        .collect();
+    format!(
+        "the observations fix the combination {} (z: the parameter in prior sd; its posterior sd {:.2} of the prior's) though not each of them alone: a ridge, on which the parameters trade off",
+        terms.join(" "),
+        rd.sd_ratio
+    )
+}
+
+fn warnings_md(summary: &[ParamSummary], ridges: &[super::Ridge]) -> String {
+    let mut s = String::new();
+    for p in summary {
+        if let Some(b) = p.against {
+            s.push_str(&format!("\n**Warning:** {}.\n", bound_text(p, b)));
+        }
+        if !p.constrained && p.moved() {
             s.push_str(&format!(
-                "\n**Warning:** the posterior of `{}` lies against its {which} bound: the observations ask for values outside [{}, {}]; widen the bounds if they are not physical limits, or suspect the model (or the terrain) rather than the parameter.\n",
-                p.name, q.min, q.max
+                "\n**Warning:** `{}` is not narrowed (sd ratio {:.2}) but moved: its posterior mean lies {:+.1} prior sd from the prior's. The observations push it; its values are part of the fit, not the prior.\n",
+                p.name, p.sd_ratio, p.shift_sd
             ));
         }
+    }
+    for rd in ridges {
+        s.push_str(&format!("\n**Ridge:** {}.\n", ridge_text(rd)));
     }
     for p in summary {
         if p.rhat > 1.01 {
