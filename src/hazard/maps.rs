@@ -104,9 +104,12 @@ pub struct RunoutPoint {
 }
 
 /// The empirical survival function of the runouts of the successful members, at each distinct
-/// runout, with a DKW 95 % band; members without a runout (nothing above the pressure threshold
-/// in the corridor) count as never exceeding. None when no member has a runout.
-pub fn runout_curve(rows: &[&MemberRow]) -> Option<(Vec<RunoutPoint>, f64)> {
+/// runout, with a DKW 95 % band over `n_eff` members: the effective number (n·E/(n + E) with a
+/// posterior of ESS E, `Ensemble::interval_n`), since autocorrelated posterior rows are worth
+/// fewer independent members than there are; members without a runout (nothing above the
+/// pressure threshold in the corridor) count as never exceeding. None when no member has a
+/// runout.
+pub fn runout_curve(rows: &[&MemberRow], n_eff: f64) -> Option<(Vec<RunoutPoint>, f64)> {
     let ok: Vec<&&MemberRow> = rows.iter().filter(|r| r.ok()).collect();
     let n = ok.len();
     let mut r: Vec<f64> = ok.iter().filter_map(|r| r.runout_m).collect();
@@ -114,7 +117,7 @@ pub fn runout_curve(rows: &[&MemberRow]) -> Option<(Vec<RunoutPoint>, f64)> {
         return None;
     }
     r.sort_by(f64::total_cmp);
-    let eps = ((2.0 / BAND_ALPHA).ln() / (2.0 * n as f64)).sqrt();
+    let eps = ((2.0 / BAND_ALPHA).ln() / (2.0 * n_eff.min(n as f64).max(1.0))).sqrt();
     let mut pts = Vec::new();
     let mut k = 0;
     while k < r.len() {
@@ -485,7 +488,7 @@ fn write_runout_curve(
         return Ok("no thalweg in the scene: no runout exceedance curve".to_string());
     }
     let rows: Vec<&MemberRow> = acc.rows.values().collect();
-    let Some((pts, eps)) = runout_curve(&rows) else {
+    let Some((pts, eps)) = runout_curve(&rows, cx.interval_n) else {
         return Ok(
             "no member has a runout (nothing above the pressure threshold along the thalweg)"
                 .to_string(),
@@ -542,7 +545,47 @@ fn write_runout_curve(
     plot::xy_png(&cx.dir.join("runout_exceedance.png"), &spec).map_err(herr)?;
     cx.maps.push(cx.dir.join("runout_exceedance.png"));
     Ok(format!(
-        "runout_exceedance.csv/.png: P(runout > s) over {n_ok} members with a {:.0} % DKW band (±{eps:.3})",
-        100.0 * (1.0 - BAND_ALPHA)
+        "runout_exceedance.csv/.png: P(runout > s) over {n_ok} members with a {:.0} % DKW band (±{eps:.3}, over {:.1} effective members)",
+        100.0 * (1.0 - BAND_ALPHA),
+        cx.interval_n.min(n_ok as f64)
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The DKW band is ±√(ln(2/α)/(2 n_eff)): over the effective number of members when a
+    /// posterior's autocorrelated rows are worth fewer (a quarter of them: twice as wide),
+    /// never over more members than succeeded, and the curve itself does not move with it.
+    #[test]
+    fn the_runout_band_is_over_the_effective_members() {
+        let rows: Vec<MemberRow> = (0..100)
+            .map(|i| MemberRow {
+                member: i,
+                status: if i % 10 == 9 { "failed" } else { "ok" }.into(),
+                reason: String::new(),
+                params: vec![],
+                posterior_row: None,
+                runout_m: Some(1000.0 + i as f64),
+                released_m3: None,
+                final_volume_m3: None,
+                deposited_m3: None,
+                max_speed_m_s: None,
+                max_depth_m: None,
+                wall_s: 0.0,
+            })
+            .collect();
+        let refs: Vec<&MemberRow> = rows.iter().collect();
+        let (all, eps90) = runout_curve(&refs, 90.0).unwrap();
+        let want = ((2.0 / BAND_ALPHA).ln() / (2.0 * 90.0)).sqrt();
+        assert!((eps90 - want).abs() < 1e-15, "{eps90} {want}");
+        let (quarter, eps) = runout_curve(&refs, 22.5).unwrap();
+        assert!((eps - 2.0 * eps90).abs() < 1e-12, "{eps} {eps90}");
+        let (_, capped) = runout_curve(&refs, 1e6).unwrap();
+        assert_eq!(capped, eps90, "more effective members than successful ones");
+        let p = |v: &[RunoutPoint]| v.iter().map(|x| x.p).collect::<Vec<_>>();
+        assert_eq!(p(&all), p(&quarter));
+        assert!(quarter.iter().all(|x| x.upper - x.p <= eps + 1e-15));
+    }
 }
