@@ -222,6 +222,7 @@ fn print_calibration(
             );
         }
         drop(so);
+        super::warn_all(&crate::calibrate::bayes::report::emulator_warnings(&b.fits));
         super::warn_all(&ppc::warnings(&b.ppc, b.ppc_joint.as_ref()));
     }
 }

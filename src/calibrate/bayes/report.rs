@@ -362,6 +362,34 @@ fn noise_model_md(r: &BayesOutcome, inflate: bool) -> String {
     s
 }
 
+/// The standardised leave-one-out rms of a calibrated emulator is 1; outside this range its
+/// stated uncertainty is off by more than that factor (issue #35).
+pub const LOO_SRMS_RANGE: (f64, f64) = (0.5, 1.5);
+
+/// One warning per emulator whose leave-one-out errors do not match its stated uncertainty:
+/// overconfident (standardised rms above the range: the posterior is narrower than the
+/// emulator's real error allows) or underconfident (below it: wider than the data need).
+pub fn emulator_warnings(fits: &[super::TermFit]) -> Vec<String> {
+    let (lo, hi) = LOO_SRMS_RANGE;
+    fits.iter()
+        .filter(|f| !(lo..=hi).contains(&f.loo.standardized_rms))
+        .map(|f| {
+            let (what, effect) = if f.loo.standardized_rms > hi {
+                ("overconfident", "narrower than the emulator's real error allows")
+            } else {
+                ("underconfident", "wider than the simulations need")
+            };
+            format!(
+                "EMULATOR: the {} emulator is {what}: its leave-one-out errors are {:.2} of the sd it states (1 when calibrated; {:.0} % of them within ±2σ, RMSE/sd {:.3}; report.md, emulator.csv), so the posterior is {effect}. More design or active simulations usually help",
+                f.term.name,
+                f.loo.standardized_rms,
+                100.0 * f.loo.within_2sd,
+                f.loo.relative
+            )
+        })
+        .collect()
+}
+
 fn emulators_md(r: &BayesOutcome) -> String {
     let mut s = String::from(
         "### Emulators (leave-one-out)\n\n| term | training points | LOO RMSE | data sd | RMSE / sd | standardised LOO rms | within ±2σ | length scales (unit cube) |\n|---|---|---|---|---|---|---|---|\n",
@@ -379,6 +407,9 @@ fn emulators_md(r: &BayesOutcome) -> String {
             100.0 * f.loo.within_2sd,
             ls.join(", ")
         ));
+    }
+    for w in emulator_warnings(&r.fits) {
+        s.push_str(&format!("\n**Warning:** {w}.\n"));
     }
     s
 }
@@ -601,4 +632,53 @@ fn reruns_md(r: &BayesOutcome) -> String {
         ));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::TermFit;
+    use super::super::gp::LooSummary;
+    use super::super::likelihood::{Term, TermKind};
+    use super::*;
+
+    fn fit(name: &str, srms: f64) -> TermFit {
+        TermFit {
+            term: Term {
+                name: name.into(),
+                quantity: String::new(),
+                kind: TermKind::Runout { obs_m: 0.0 },
+                sigma: 10.0,
+                delta_scale: None,
+            },
+            n: 40,
+            loo: LooSummary {
+                rmse: 1.0,
+                data_sd: 10.0,
+                relative: 0.1,
+                standardized_rms: srms,
+                within_2sd: 0.9,
+            },
+            length_scales: vec![1.0],
+            nugget: 0.0,
+        }
+    }
+
+    /// An emulator whose leave-one-out errors are 0.27 or 2.1 of the sd it states is named as
+    /// under- or overconfident; one within [0.5, 1.5] (the main job's are 0.99–1.06) is not.
+    #[test]
+    fn emulators_with_a_wrong_uncertainty_are_named() {
+        let w = emulator_warnings(&[fit("area", 0.99), fit("volume", 0.27), fit("runout", 2.1)]);
+        assert_eq!(w.len(), 2, "{w:?}");
+        assert!(
+            w[0].starts_with("EMULATOR: the volume emulator is underconfident"),
+            "{}",
+            w[0]
+        );
+        assert!(
+            w[1].starts_with("EMULATOR: the runout emulator is overconfident"),
+            "{}",
+            w[1]
+        );
+        assert!(emulator_warnings(&[fit("area", 0.5), fit("runout", 1.5)]).is_empty());
+    }
 }
