@@ -83,6 +83,11 @@ fn the_resolved_calibration_name_is_the_one_calibrate_writes() {
         granava::hazard::posterior::CALIBRATION_RESOLVED,
         granava::calibrate::RESOLVED_FILE
     );
+    // The predictive check hazard reads (`--accept-misfit`) is the one calibrate writes.
+    assert_eq!(
+        granava::hazard::posterior::PPC_FILE,
+        granava::calibrate::bayes::ppc::PPC_FILE
+    );
 }
 
 #[test]

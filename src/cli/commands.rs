@@ -224,12 +224,11 @@ pub(super) fn cmd_verify(a: VerifyArgs, quiet: bool, force: bool) -> Result<()> 
 }
 
 pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool, force: bool) -> Result<()> {
-    let overrides = a
+    let mut overrides = a
         .set
         .iter()
         .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
         .collect::<Result<Vec<_>>>()?;
-    let mut overrides = overrides;
     if let Some(t) = a.at_time_s {
         if !(t.is_finite() && t > 0.0) {
             bail!("--at-time-s must be a positive number of seconds, got {t}");

@@ -220,7 +220,7 @@ fn read_calibration(calib: &Path) -> Result<(PathBuf, Vec<String>, toml::Table),
 }
 
 /// The predictive check `granava calibrate` writes beside `posterior.csv` (the value of
-/// `calibrate::bayes::ppc::PPC_FILE`).
+/// `calibrate::bayes::ppc::PPC_FILE`; tests/hazard_uncertainty.rs checks that they agree).
 pub const PPC_FILE: &str = "ppc.csv";
 
 /// One line per observation that the posterior's calibration could not fit (verdict

@@ -668,9 +668,12 @@ impl GranularLaw {
         plug.select(a + bb * x, b + sq * sq)
     }
 
-    /// `paper` in four lanes, ΣK given: its operations in its order, its branches as selects
-    /// (adding +0 where a branch is not taken leaves its sum's bits as they were, μ ≥ 0).
-    fn paper_mu4(&self, s: &BasalLanes, ks: f64x4) -> f64x4 {
+    /// What both four-lane paper-form functions need, in the scalar code's operations and
+    /// order: the weight w (`paper_weight`: f64::clamp(x, 0, 1) raises x to 0 where below, then
+    /// lowers it to 1, NaN kept, which is what max4 and min4 do), the floored depth, and Eq. 10's
+    /// coefficient (`eq10_coefficient` with `us1_printed` and `k_uniform_ks`), ΣK `ks`.
+    #[inline(always)]
+    fn paper_parts4(&self, s: &BasalLanes, ks: f64x4) -> (f64x4, f64x4, f64x4) {
         let splat = f64x4::splat;
         let (zero, one) = (splat(0.0), splat(1.0));
         let tan = s.tan_theta;
@@ -687,7 +690,15 @@ impl GranularLaw {
             * rd
             * max4(one - splat(self.alpha * self.tan_phi_s) / tan_floor, zero);
         let t = splat(0.4) * k.sqrt() + us1;
-        let eq10 = one / (t * t * splat(G) * h * s.cos_theta);
+        (wt, h, one / (t * t * splat(G) * h * s.cos_theta))
+    }
+
+    /// `paper` in four lanes, ΣK given: its operations in its order, its branches as selects
+    /// (adding +0 where a branch is not taken leaves its sum's bits as they were, μ ≥ 0).
+    fn paper_mu4(&self, s: &BasalLanes, ks: f64x4) -> f64x4 {
+        let splat = f64x4::splat;
+        let (zero, one) = (splat(0.0), splat(1.0));
+        let (wt, h, eq10) = self.paper_parts4(s, ks);
         let sheared = wt * eq10 * s.speed * s.speed + wt * splat(self.yield_a);
         let mu = zero + wt.simd_gt(zero).select(sheared, zero);
         let vg = (splat(G) * h * s.cos_theta).sqrt();
@@ -709,27 +720,10 @@ impl GranularLaw {
     ) -> f64x4 {
         let splat = f64x4::splat;
         let (zero, one) = (splat(0.0), splat(1.0));
-        let tan = s.tan_theta;
-        // paper_weight: f64::clamp(x, 0, 1) raises x to 0 where below, then lowers it to 1,
-        // NaN kept: what max4 and min4 do.
-        let x = (tan - splat(self.a)) / splat(self.tan_handover - self.a);
-        let wt = min4(max4(x, zero), one);
+        let (wt, h, eq10) = self.paper_parts4(s, ks);
         let mu0 = (one - wt) * splat(self.a) + wt * splat(self.yield_a);
         let r = m_star - imp * mu0;
-        let h = max4(s.h, splat(1e-9));
         let p = (one - wt) * splat(self.big_b) * w / (splat(G) * h * s.cos_theta).sqrt();
-        // eq10_coefficient
-        let tan_floor = max4(tan, splat(1e-12));
-        let us1 =
-            (tan - splat(self.alpha * self.tan_delta)) / (splat(self.big_b) * tan_floor.sqrt());
-        let us1 = max4(us1, splat(self.us1_floor));
-        let rd = s.h / splat(self.d_p1);
-        let k = splat(self.cs0) / ks
-            * rd
-            * rd
-            * max4(one - splat(self.alpha * self.tan_phi_s) / tan_floor, zero);
-        let t = splat(0.4) * k.sqrt() + us1;
-        let eq10 = one / (t * t * splat(G) * h * s.cos_theta);
         let q = wt * eq10 * w * w;
         let p = wt.simd_lt(one).select(p, zero);
         let q = wt.simd_gt(zero).select(q, zero);
