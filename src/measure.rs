@@ -157,6 +157,29 @@ pub fn extremes(dem: &Raster<f64>, field: &[f64], reached: &[bool]) -> Extremes 
     }
 }
 
+/// Front position along the thalweg (m) at `t_s`, linear between the recorded rows that have
+/// one; the last one's once the run has stopped before `t_s`; NaN without any.
+pub fn front_at(series: &[crate::solver::SeriesRow], t_s: f64) -> f64 {
+    let rows: Vec<(f64, f64)> = series
+        .iter()
+        .filter(|r| r.front_m.is_finite())
+        .map(|r| (r.t_s, r.front_m))
+        .collect();
+    match rows.iter().position(|r| r.0 >= t_s) {
+        None => rows.last().map_or(f64::NAN, |r| r.1),
+        Some(0) => rows[0].1,
+        Some(k) => {
+            let (a, b) = (rows[k - 1], rows[k]);
+            let w = if b.0 > a.0 {
+                (t_s - a.0) / (b.0 - a.0)
+            } else {
+                1.0
+            };
+            a.1 + w * (b.1 - a.1)
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -662,6 +662,25 @@ impl Polyline {
         self.project_within(x, y, f64::INFINITY)
             .unwrap_or((0.0, f64::INFINITY))
     }
+
+    /// The point `s_m` metres along the line from its start, `s_m` clamped to [0, length];
+    /// `None` for a line of fewer than two points.
+    pub fn point_at(&self, s_m: f64) -> Option<(f64, f64)> {
+        if self.points.len() < 2 {
+            return None;
+        }
+        let mut left = s_m.max(0.0);
+        for w in self.points.windows(2) {
+            let ((ax, ay), (bx, by)) = (w[0], w[1]);
+            let l = ((bx - ax).powi(2) + (by - ay).powi(2)).sqrt();
+            if left <= l && l > 0.0 {
+                let t = left / l;
+                return Some((ax + t * (bx - ax), ay + t * (by - ay)));
+            }
+            left -= l;
+        }
+        self.points.last().copied()
+    }
 }
 
 /// The crest of a dam along its line.

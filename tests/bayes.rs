@@ -345,7 +345,8 @@ fn likelihood_terms_choose_the_observations() {
 /// A twin of the inclined plane made with Voellmy μ = 0.3; the calibration frees μ and the
 /// flocculation constant snow.a_c, which the Voellmy law never reads. The posterior's 90 %
 /// interval of μ must contain 0.3 and be under 0.1 wide (a third of the prior's); a_c must be flagged as
-/// not constrained. An exact twin: no discrepancy term. ~25 simulations of ~0.05 s.
+/// not constrained. An exact twin: the default "auto" discrepancy must stay off. ~25
+/// simulations of ~0.05 s.
 #[test]
 fn end_to_end_twin_posterior_contains_truth_and_flags_inert_parameter() {
     let d = tempfile::tempdir().unwrap();
@@ -368,7 +369,7 @@ fn end_to_end_twin_posterior_contains_truth_and_flags_inert_parameter() {
              [[parameter]]\nname = \"friction.mu\"\nmin = 0.15\nmax = 0.45\n\
              [[parameter]]\nname = \"snow.a_c\"\nmin = 0.4\nmax = 1.2\n\
              [bayes]\ndesign = 12\nactive = 8\nbatch = 4\nchains = 4\nsteps = 6000\nrerun = 3\nppc = 2\nsobol_samples = 1024\n\
-             [likelihood]\nrunout_sigma_m = 10.0\narea_sigma = 0.02\ndiscrepancy = false\n",
+             [likelihood]\nrunout_sigma_m = 10.0\narea_sigma = 0.02\n",
             site.join("site.toml").to_string_lossy()
         ),
     )
@@ -395,6 +396,10 @@ fn end_to_end_twin_posterior_contains_truth_and_flags_inert_parameter() {
     assert!(
         best.contains("# Predictive check: every observation consistent"),
         "{best}"
+    );
+    assert!(
+        stdout.contains("discrepancy: none (\"auto\": the predictive check found every"),
+        "{stdout}"
     );
 
     // posterior.csv: draw, chain, the parameters by dotted name, log_posterior.

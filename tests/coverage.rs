@@ -116,6 +116,30 @@ fn quick_study_is_calibrated_consistent_and_resumes() {
             p.name
         );
     }
+    // Sharpness: each replicate's posterior 90 % width over the prior's, in (0, 1] up to the
+    // sampling noise of a quantile, and the report's median of it.
+    let cw = col("width_ratio");
+    for p in &study.cal.params {
+        let mut w: Vec<f64> = rows
+            .iter()
+            .filter(|r| r[cp] == p.name && r[cs] == "ok")
+            .map(|r| r[cw].parse().unwrap())
+            .collect();
+        assert!(w.iter().all(|v| *v > 0.0 && *v < 1.2), "{w:?}");
+        w.sort_by(f64::total_cmp);
+        let med = w[((w.len() - 1) as f64 * 0.5).round() as usize];
+        let cell = format!("| `{}` | {med:.2} |", p.name);
+        assert!(md.contains(&cell), "{cell} not in coverage.md:\n{md}");
+    }
+    assert!(md.contains("share a family-wise error of 5 %"), "{md}");
+    // The twins' scalar noise is the calibration's stated σ: the runout point ±10 m and
+    // ln(volume) ±0.1, recorded in each twin's truth.toml.
+    let truth: toml::Table = toml::from_str(
+        &std::fs::read_to_string(out.join("replicates/0000/site/truth.toml")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(truth["noise"]["runout_sigma_m"].as_float(), Some(10.0));
+    assert_eq!(truth["noise"]["volume_sigma"].as_float(), Some(0.1));
     let png = std::fs::read(out.join("coverage.png")).unwrap();
     assert!(png.starts_with(b"\x89PNG") && png.len() > 10_000);
     let resolved = std::fs::read_to_string(out.join("coverage.resolved.toml")).unwrap();
@@ -180,6 +204,12 @@ fn bad_coverage_files_name_the_key() {
     assert!(e.contains("not both"), "{e}");
     let e = load_err("[twin]\nvolume_error = -0.1\n");
     assert!(e.contains("twin.volume_error"), "{e}");
+    let e = load_err("noise = \"sometimes\"\n");
+    assert!(e.contains("sometimes") && e.contains("likelihood"), "{e}");
+    let e = load_err("[twin]\nrunout_error_m = -1.0\n");
+    assert!(e.contains("twin.runout_error_m"), "{e}");
+    let e = load_err("[twin]\nfront_times_s = [-5.0]\n");
+    assert!(e.contains("twin.front_times_s"), "{e}");
     let e = load_err("[twin]\noverrides = { \"friction.mu\" = 0.3 }\n");
     assert!(e.contains("friction.mu") && e.contains("calibrated"), "{e}");
     let e = load_err("[twin]\noverrides = { \"friction.nope\" = 1.0 }\n");
@@ -200,6 +230,34 @@ fn bad_coverage_files_name_the_key() {
     std::fs::write(&p, "calibration = \"opt.toml\"\n").unwrap();
     let e = Study::load(&p).err().unwrap().to_string();
     assert!(e.contains("[bayes]") && e.contains("calibration"), "{e}");
+}
+
+/// `noise = "robustness"`: the twins get `[twin]`'s noise (here an exact runout point and a
+/// 5 % volume error), not the calibration's σ, and coverage.md says which mode ran.
+#[test]
+fn robustness_mode_uses_the_twin_noise() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("cov.toml");
+    let cal = root().join("configs/calibrate-coverage-quick.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "calibration = {:?}\nnoise = \"robustness\"\n[twin]\nvolume_error = 0.05\nrunout_error_m = 0.0\npoints = [[125.0, 5.0]]\nspeed_error_m_s = 1.0\n",
+            cal.to_string_lossy()
+        ),
+    )
+    .unwrap();
+    let study = Study::load(&p).unwrap();
+    let out = d.path().join("out");
+    coverage::run(&study, &out, Some(2), &|_| {}).unwrap();
+    let truth: toml::Table = toml::from_str(
+        &std::fs::read_to_string(out.join("replicates/0001/site/truth.toml")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(truth["noise"]["runout_sigma_m"].as_float(), Some(0.0));
+    assert_eq!(truth["noise"]["volume_sigma"].as_float(), Some(0.05));
+    let md = std::fs::read_to_string(out.join("coverage.md")).unwrap();
+    assert!(md.contains("- noise: `robustness`"), "{md}");
 }
 
 #[test]

@@ -414,6 +414,54 @@ values = [0.01]
     let p = granava::io::read_raster(&out.join("prob_peak_depth_m_gt_0.01.tif")).unwrap();
     let (i, j) = p.geom.cell_of(50.0, 0.0).unwrap();
     assert_eq!(p.get(i, j), 1.0);
+    // The unconditional probability is bounded whatever the failed members did: per cell
+    // [k/N, (k + f)/N], k = p̂·n_ok, N all members; the report says so.
+    let f = failed.len() as f64;
+    let all = m.len() as f64;
+    let lo =
+        granava::io::read_raster(&out.join("bound_low_prob_peak_depth_m_gt_0.01.tif")).unwrap();
+    let hi =
+        granava::io::read_raster(&out.join("bound_high_prob_peak_depth_m_gt_0.01.tif")).unwrap();
+    let mut checked = 0;
+    for ((p, l), h) in p.data.iter().zip(&lo.data).zip(&hi.data) {
+        if p.is_finite() {
+            let k = (p * n_ok as f64).round();
+            // GeoTIFF rasters hold f32.
+            assert_eq!(*l, (k / all) as f32 as f64);
+            assert_eq!(*h, ((k + f) / all) as f32 as f64);
+            assert!(l <= p && (*p as f32 as f64) <= (h + 1e-7));
+            checked += 1;
+        }
+    }
+    assert!(checked > 0);
+    assert!(
+        report.contains(&format!(
+            "the share of all {} members that exceed lies in [k/{}, (k + {})/{}]",
+            m.len(),
+            m.len(),
+            failed.len(),
+            m.len()
+        )),
+        "{report}"
+    );
+    // 12 members cannot resolve the 1 % contour: the console and the report say so.
+    let e = granava::hazard::Ensemble::load(&ens, None).unwrap();
+    assert!(
+        e.warnings(12).iter().any(
+            |w| w.starts_with("with 12 members the lowest contour drawn, 1 %, is NOT resolved")
+        ),
+        "{:?}",
+        e.warnings(12)
+    );
+    assert!(e.lowest_contour(381).0 && !e.lowest_contour(380).0);
+    assert!(
+        report.contains("**Contours: the lowest contour drawn, 1 %, is NOT resolved"),
+        "{report}"
+    );
+    assert!(
+        report.contains("it needs 380 effective members: 381 successful members"),
+        "{report}"
+    );
 }
 
 #[test]

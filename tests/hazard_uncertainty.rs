@@ -176,7 +176,7 @@ fn more_members_than_the_posterior_ess_is_warned_about_and_fewer_is_not() {
     let iid = write_posterior(&t.path().join("iid"), 4, 100, 0.0);
     let ens = write_ensemble(&t.path().join("iid"), &iid, "");
     let (_, err) = hazard(&ens, &t.path().join("out-iid"));
-    assert!(!err.contains("warning"), "{err}");
+    assert!(!err.contains("the posterior's draws are worth"), "{err}");
 }
 
 #[test]
@@ -224,7 +224,7 @@ fn an_input_the_calibration_held_fixed_is_warned_about() {
         "[[parameter]]\nname = \"friction.mu\"\nmin = 0.2\nmax = 0.35\n[[parameter]]\nname = \"release.thickness_m\"\nmin = 1.0\nmax = 3.0\n",
     );
     let (_, err) = hazard(&ens, &t.path().join("out2"));
-    assert!(!err.contains("warning"), "{err}");
+    assert!(!err.contains("warning: [[input]]"), "{err}");
     let report = std::fs::read_to_string(t.path().join("out2/report.md")).unwrap();
     assert!(
         report.contains("nothing the posterior held fixed is varied"),

@@ -179,6 +179,75 @@ fn discrepancy_widens_the_posterior_of_a_model_that_cannot_fit() {
     assert!((l0 + 50.0).abs() < 1e-9 && l1 > -5.0, "{l0} {l1}");
 }
 
+/// "auto" gives a discrepancy to the terms the check puts outside and to no other, with τ the
+/// distance of the observation from the simulated median (never below σ_k).
+#[test]
+fn auto_discrepancy_is_set_from_the_misfit_of_flagged_terms_only() {
+    use granava::calibrate::bayes::discrepancy_from_misfit;
+    use granava::calibrate::bayes::ppc::PpcTerm;
+    let term = |name: &str, obs_m: f64, sigma: f64| Term {
+        name: name.into(),
+        quantity: "q".into(),
+        kind: TermKind::Runout { obs_m },
+        sigma,
+        delta_scale: None,
+    };
+    let check = |name: &str, obs: f64, median: f64, sigma: f64, consistent| PpcTerm {
+        term: name.into(),
+        quantity: "q".into(),
+        observed_lo: obs,
+        observed_hi: obs,
+        n: 8,
+        sim_q05: median - 5.0,
+        sim_median: median,
+        sim_q95: median + 5.0,
+        sigma,
+        distance_sigma: ((obs - median).abs() - 5.0).max(0.0) / sigma,
+        consistent: Some(consistent),
+    };
+    let mut terms = vec![
+        term("a", 100.0, 4.0),
+        term("b", 100.0, 4.0),
+        term("c", 10.0, 4.0),
+    ];
+    let checks = [
+        check("a", 100.0, 140.0, 4.0, false),
+        check("b", 100.0, 102.0, 4.0, true),
+        check("c", 10.0, 7.0, 4.0, false),
+    ];
+    let sw = discrepancy_from_misfit(&mut terms, &checks);
+    assert_eq!(
+        sw.iter().map(|s| s.term.as_str()).collect::<Vec<_>>(),
+        ["a", "c"]
+    );
+    assert_eq!(terms[0].delta_scale, Some(40.0));
+    assert_eq!(terms[1].delta_scale, None);
+    // A misfit smaller than σ still gets τ = σ: never a discrepancy narrower than the noise.
+    assert_eq!(terms[2].delta_scale, Some(4.0));
+}
+
+/// `likelihood.discrepancy`: "off", "auto" (the default), "fixed"; the booleans of earlier
+/// files read as off and fixed; any other word refused with the choices named.
+#[test]
+fn the_discrepancy_key_takes_its_three_modes() {
+    use granava::calibrate::file::{Discrepancy, LikelihoodCfg};
+    let read = |v: &str| toml::from_str::<LikelihoodCfg>(&format!("discrepancy = {v}"));
+    assert_eq!(read("\"off\"").unwrap().discrepancy, Discrepancy::Off);
+    assert_eq!(read("\"auto\"").unwrap().discrepancy, Discrepancy::Auto);
+    assert_eq!(read("\"fixed\"").unwrap().discrepancy, Discrepancy::Fixed);
+    assert_eq!(read("false").unwrap().discrepancy, Discrepancy::Off);
+    assert_eq!(read("true").unwrap().discrepancy, Discrepancy::Fixed);
+    assert_eq!(
+        toml::from_str::<LikelihoodCfg>("").unwrap().discrepancy,
+        Discrepancy::Auto
+    );
+    let e = read("\"sometimes\"").unwrap_err().to_string();
+    assert!(
+        e.contains("\"off\", \"auto\"") && e.contains("\"fixed\""),
+        "{e}"
+    );
+}
+
 /// Runs `granava` with `args`, asserting success.
 fn run_ok(args: &[&str]) {
     let o = granava().args(args).output().unwrap();
@@ -223,6 +292,74 @@ fn area_residual_at_the_truth_of_an_exact_twin_is_zero() {
     let area = ts.iter().find(|t| t.name == "area").unwrap();
     let (r, _) = area.residual(area.quantity_of(&e).unwrap());
     assert!(r.abs() < 0.005, "area residual at the truth {r}");
+}
+
+/// A calibration whose σ is not its twin's noise says so, term by term: an exact runout point
+/// against a stated 10 m, an outline jittered by up to 8 m (sd 4 m) against a stated sd of 0;
+/// made with the stated noise, the same calibration is silent.
+#[test]
+fn a_sigma_that_is_not_the_twins_noise_is_named() {
+    use granava::calibrate::bayes::likelihood::noise_warnings;
+    let d = tempfile::tempdir().unwrap();
+    let scene = root().join("configs/inclined-plane.toml");
+    let calib = |site: &Path, outline_sd: f64| {
+        let cfg = d.path().join("calib.toml");
+        std::fs::write(
+            &cfg,
+            format!(
+                "site = {:?}\n[[parameter]]\nname = \"friction.mu\"\nmin = 0.15\nmax = 0.45\n[bayes]\n\
+                 [likelihood]\nrunout_sigma_m = 10.0\nvolume_sigma = 0.1\noutline_sd_m = {outline_sd:?}\n",
+                s(&site.join("site.toml"))
+            ),
+        )
+        .unwrap();
+        let cal = Calibration::load(&cfg).unwrap();
+        noise_warnings(&cal, &terms(&cal))
+    };
+    let exact = d.path().join("exact");
+    run_ok(&[
+        "-q",
+        "observe",
+        s(&scene),
+        "--out",
+        s(&exact),
+        "--outline-jitter-m",
+        "8",
+        "--volume-error",
+        "0.1",
+    ]);
+    let w = calib(&exact, 0.0);
+    assert_eq!(w.len(), 2, "{w:#?}");
+    // In the order of the terms: the area's outline, then the runout.
+    assert!(
+        w[0].contains("outline_sd_m` = 0 m but its twin was made with 4 m")
+            && w[0].contains("narrower than the data warrant"),
+        "{}",
+        w[0]
+    );
+    assert!(
+        w[1].starts_with("NOISE: the runout term states `likelihood.runout_sigma_m` = 10 m")
+            && w[1].contains("0 (exact)")
+            && w[1].contains("wider than the data warrant")
+            && w[1].contains("--runout-error-m 10"),
+        "{}",
+        w[1]
+    );
+    let noisy = d.path().join("noisy");
+    run_ok(&[
+        "-q",
+        "observe",
+        s(&scene),
+        "--out",
+        s(&noisy),
+        "--outline-jitter-m",
+        "8",
+        "--volume-error",
+        "0.1",
+        "--runout-error-m",
+        "10",
+    ]);
+    assert!(calib(&noisy, 4.0).is_empty(), "{:#?}", calib(&noisy, 4.0));
 }
 
 /// Observations made with the granular law on the Gongen analog (20 m cells), calibrated with
@@ -307,6 +444,16 @@ fn misspecified_twin_is_reported_by_the_predictive_check() {
     let pc = bt["predictive_check"].as_table().unwrap();
     assert_eq!(pc["area"].as_str(), Some("outside"));
     assert_eq!(pc["runout"].as_str(), Some("consistent"));
+    // "auto" (the default) gives the flagged term alone a discrepancy, τ from its misfit (at
+    // least its σ = 0.01), says so, and draws the posterior again with it.
+    let tau = pc["discrepancy_tau"].as_table().unwrap();
+    assert!(tau["area"].as_float().unwrap() >= 0.01, "{tau:?}");
+    assert_eq!(tau.len(), 1, "{tau:?}");
+    assert!(
+        stdout.contains("discrepancy: on for area (τ = "),
+        "{stdout}"
+    );
+    assert!(best.contains("\n# Discrepancy: on for area"), "{best}");
     let joint = pc["joint_p"].as_float().unwrap();
     assert!((0.0..=1.0).contains(&joint), "{joint}");
     let man: serde_json::Value =

@@ -343,8 +343,9 @@ fn jitter_and_volume_error_follow_the_seed() {
     let Some(Volume::Value { value_m3, sigma_m3 }) = sa.deposit_volume else {
         panic!("{:?}", sa.deposit_volume)
     };
+    // σ/value is the stated relative error (the calibration's default volume_sigma).
     assert!(
-        sigma_m3 > 0.0 && value_m3 != sigma_m3 / 0.2,
+        (sigma_m3 / value_m3 - 0.2).abs() < 1e-12,
         "{value_m3} ± {sigma_m3}"
     );
     assert_ne!(sa.deposit_volume, sc.deposit_volume);
@@ -360,6 +361,57 @@ fn jitter_and_volume_error_follow_the_seed() {
     let differ = m0.iter().zip(&m1).filter(|(x, y)| x != y).count();
     let n = m0.iter().filter(|v| **v).count();
     assert!(differ > 0 && differ * 4 < n, "{differ} of {n} cells differ");
+    // The volume is the exact twin's times exp(0.2 z): a different value, of the same order.
+    let Some(Volume::Value { value_m3: v0, .. }) =
+        Site::load(&exact.join("site.toml")).unwrap().deposit_volume
+    else {
+        panic!()
+    };
+    let z = (value_m3 / v0).ln() / 0.2;
+    assert!(z != 0.0 && z.abs() < 5.0, "z = {z}");
+    // truth.toml records the noise in the calibration's units: the outline's sd is half the
+    // jitter (uniform over a disc), the volume's the relative error, the runout point exact.
+    let truth: toml::Table =
+        toml::from_str(&std::fs::read_to_string(a.join("truth.toml")).unwrap()).unwrap();
+    let noise = truth["noise"].as_table().unwrap();
+    assert_eq!(noise["outline_jitter_m"].as_float(), Some(4.0));
+    assert_eq!(noise["outline_sd_m"].as_float(), Some(2.0));
+    assert_eq!(noise["volume_sigma"].as_float(), Some(0.2));
+    assert_eq!(noise["runout_sigma_m"].as_float(), Some(0.0));
+}
+
+/// `--runout-error-m σ` moves the runout point along the thalweg: its projection, the runout a
+/// calibration reads, is the simulated runout plus a seeded N(0, σ) draw, recorded in
+/// truth.toml beside the simulated one.
+#[test]
+fn runout_error_moves_the_point_along_the_thalweg() {
+    let (d, _) = setup();
+    let scene = d.path().join("scene.toml");
+    let (_, sc) = load_scene(&scene, &[]).unwrap();
+    let line = sc.thalweg.as_ref().unwrap();
+    let mut z = Vec::new();
+    for seed in ["1", "2", "3"] {
+        let dir = d.path().join(format!("r{seed}"));
+        observe(&scene, &dir, &["--seed", seed, "--runout-error-m", "15"]);
+        let truth: toml::Table =
+            toml::from_str(&std::fs::read_to_string(dir.join("truth.toml")).unwrap()).unwrap();
+        assert_eq!(truth["noise"]["runout_sigma_m"].as_float(), Some(15.0));
+        let oc = &truth["outcome"];
+        let (obs, sim) = (
+            oc["runout_m"].as_float().unwrap(),
+            oc["simulated_runout_m"].as_float().unwrap(),
+        );
+        let site = Site::load(&dir.join("site.toml")).unwrap();
+        let (x, y) = site.runout_points[0];
+        let (s, off) = line.project(x, y);
+        assert!(
+            (s - obs).abs() < 1e-6 && off < 1e-6,
+            "s {s} vs {obs}, off {off}"
+        );
+        z.push((obs - sim) / 15.0);
+    }
+    assert!(z.iter().all(|v| *v != 0.0 && v.abs() < 5.0), "{z:?}");
+    assert!(z[0] != z[1] && z[1] != z[2], "{z:?}");
 }
 
 #[test]
@@ -472,13 +524,24 @@ fn avakot_granular_twin_is_reproduced_from_its_truth() {
     let v = out.budget.deposited_m3 + out.budget.flowing_m3;
     let v_truth = oc["deposit_volume_m3"].as_float().unwrap();
     assert!((v - v_truth).abs() <= 1e-9 * v_truth, "{v} vs {v_truth}");
-    // The observed volume carries the stated 10 % error: drawn, not the simulated value.
+    // The observed volume carries the stated 10 % error (the sd of its log): drawn, not the
+    // simulated value, with σ/value = 0.1.
     let Some(Volume::Value { value_m3, sigma_m3 }) = site.deposit_volume else {
         panic!("{:?}", site.deposit_volume)
     };
     assert_eq!(value_m3, oc["observed_volume_m3"].as_float().unwrap());
-    assert!((sigma_m3 - 0.1 * v_truth).abs() < 1e-6 * v_truth);
+    assert!((sigma_m3 - 0.1 * value_m3).abs() < 1e-9 * value_m3);
     assert!((value_m3 - v_truth).abs() > 1e-3 * v_truth);
+    // The runout point carries the calibration's 20 m: its projection is the recorded
+    // observed runout, not the simulated one.
+    assert_eq!(truth["noise"]["runout_sigma_m"].as_float(), Some(20.0));
+    let line = sc.thalweg.as_ref().unwrap();
+    let (x, y) = site.runout_points[0];
+    let s_obs = line.project(x, y).0;
+    assert!((s_obs - oc["runout_m"].as_float().unwrap()).abs() < 1e-6);
+    let s_sim = granava::measure::runout_m(&sc, &affected_mask(&out, 1.0)).unwrap();
+    assert_eq!(s_sim, oc["simulated_runout_m"].as_float().unwrap());
+    assert!((s_obs - s_sim).abs() > 1e-3, "{s_obs} {s_sim}");
 }
 
 #[test]
@@ -513,4 +576,122 @@ fn polygon_in_another_crs_is_refused() {
     fc.as_object_mut().unwrap().remove("crs");
     std::fs::write(site.join("a.geojson"), fc.to_string()).unwrap();
     Site::load(&p).unwrap();
+}
+
+/// `--front-times` and `--point` observe the front along the thalweg and a point's peak speed
+/// and arrival time; the site states each point's σ; a calibration reads them as likelihood
+/// terms whose simulated value at the truth is the observed one (exact front, a point σ of
+/// 1e-9).
+#[test]
+fn fronts_and_points_are_observed_and_become_likelihood_terms() {
+    use granava::calibrate::Calibration;
+    use granava::calibrate::Evaluation;
+    use granava::calibrate::bayes::likelihood::terms;
+    let (d, _) = setup();
+    let scene = d.path().join("scene.toml");
+    let out = d.path().join("twin");
+    observe(
+        &scene,
+        &out,
+        &[
+            "--front-times",
+            "4,8",
+            "--point",
+            "100,2",
+            "--speed-error-m-s",
+            "1e-9",
+            "--arrival-error-s",
+            "1e-9",
+        ],
+    );
+    let site = Site::load(&out.join("site.toml")).unwrap();
+    assert_eq!(site.front_positions.len(), 2);
+    assert!(site.front_positions[1].distance_m > site.front_positions[0].distance_m);
+    let p = &site.points[0];
+    assert_eq!((p.name.as_str(), p.x, p.y), ("p1", 100.0, 2.0));
+    let speed = p.peak_speed_m_s.unwrap();
+    assert!(speed.value > 1.0 && speed.sigma == 1e-9, "{speed:?}");
+    assert!(p.arrival_time_s.unwrap().value > 0.0);
+    let cfg = d.path().join("calib.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "site = {:?}\n[[parameter]]\nname = \"friction.mu\"\nmin = 0.2\nmax = 0.4\n[bayes]\n",
+            out.join("site.toml").to_string_lossy()
+        ),
+    )
+    .unwrap();
+    let cal = Calibration::load(&cfg).unwrap();
+    let ts = terms(&cal);
+    let names: Vec<&str> = ts.iter().map(|t| t.name.as_str()).collect();
+    for n in ["front_4s", "front_8s", "speed_p1", "arrival_p1"] {
+        assert!(names.contains(&n), "{names:?}");
+    }
+    let e = Evaluation::new(0, vec![0.3], &cal.evaluate(&[0.3]), 0.0, "design");
+    for t in ts
+        .iter()
+        .filter(|t| t.name.starts_with("front") || t.name.ends_with("_p1"))
+    {
+        let (r, _) = t.residual(t.quantity_of(&e).unwrap());
+        assert!(r.abs() < 1e-6, "{}: residual {r} at the truth", t.name);
+    }
+    // A different μ moves them.
+    let e = Evaluation::new(1, vec![0.2], &cal.evaluate(&[0.2]), 0.0, "design");
+    let speed = ts.iter().find(|t| t.name == "speed_p1").unwrap();
+    assert!(speed.residual(speed.quantity_of(&e).unwrap()).0 > 0.1);
+}
+
+/// A `[[point]]` off the DEM, without an observation, with σ 0 or a duplicate name is refused
+/// with the entry and the key named; `--point` without a σ is refused.
+#[test]
+fn bad_points_are_refused() {
+    let (d, site) = setup();
+    let scene = d.path().join("scene.toml");
+    let err = |point: &str| {
+        let p = site.join("site.toml");
+        std::fs::write(
+            &p,
+            format!(
+                "name = \"x\"\nscene = {:?}\nrunout_points = [[100.0, 0.0]]\n{point}",
+                scene.to_string_lossy()
+            ),
+        )
+        .unwrap();
+        Site::load(&p)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default()
+    };
+    let e = err(
+        "[[point]]\nname = \"a\"\nx = 9000.0\ny = 0.0\npeak_speed_m_s = { value = 5.0, sigma = 1.0 }\n",
+    );
+    assert!(
+        e.contains("`point` 0") && e.contains("outside the DEM"),
+        "{e}"
+    );
+    let e = err("[[point]]\nname = \"a\"\nx = 100.0\ny = 0.0\n");
+    assert!(e.contains("observes nothing"), "{e}");
+    let e = err(
+        "[[point]]\nname = \"a\"\nx = 100.0\ny = 0.0\narrival_time_s = { value = 5.0, sigma = 0.0 }\n",
+    );
+    assert!(
+        e.contains("`arrival_time_s`") && e.contains("sigma > 0"),
+        "{e}"
+    );
+    let one = "[[point]]\nname = \"a\"\nx = 100.0\ny = 0.0\npeak_speed_m_s = { value = 5.0, sigma = 1.0 }\n";
+    let e = err(&format!("{one}{one}"));
+    assert!(e.contains("`point` 1") && e.contains("used twice"), "{e}");
+    let st = granava()
+        .args(["-q", "observe"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(d.path().join("t"))
+        .args(["--point", "100,0"])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&st.stderr);
+    assert!(
+        !st.status.success() && e.contains("--speed-error-m-s"),
+        "{e}"
+    );
 }

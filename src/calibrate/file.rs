@@ -219,10 +219,53 @@ impl BayesCfg {
     }
 }
 
+/// Whether and how the likelihood's terms carry a model-discrepancy sd δ_k ~ half-normal(τ_k).
+///
+/// A fixed τ only widens the posterior by a chosen amount (one residual per term cannot learn
+/// it), and it hides the misfit that the bound and shift warnings would otherwise show; so the
+/// default is none unless the posterior predictive check without it says the model cannot fit
+/// a term.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Discrepancy {
+    /// No discrepancy term: the stated σ_k alone.
+    Off,
+    /// None at first; a term that the predictive check of that posterior puts outside gets one,
+    /// τ_k set from its misfit (the distance of the observation from the simulated median), and
+    /// the posterior is drawn again. Needs `bayes.ppc` > 0 (without a check: off).
+    Auto,
+    /// Every term, with the stated `*_discrepancy` τ_k (a prior judgement of the model error).
+    Fixed,
+}
+
+impl<'de> Deserialize<'de> for Discrepancy {
+    /// "off", "auto" or "fixed"; `false` and `true` are read as "off" and "fixed" (the meaning
+    /// of the boolean key of earlier files).
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Bool(bool),
+            Word(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Bool(false) => Ok(Discrepancy::Off),
+            Raw::Bool(true) => Ok(Discrepancy::Fixed),
+            Raw::Word(w) => match w.as_str() {
+                "off" => Ok(Discrepancy::Off),
+                "auto" => Ok(Discrepancy::Auto),
+                "fixed" => Ok(Discrepancy::Fixed),
+                _ => Err(serde::de::Error::custom(format!(
+                    "`discrepancy` = \"{w}\": use \"off\", \"auto\" (the default: on only for a term the predictive check flags) or \"fixed\" (every term, with the `*_discrepancy` scales)"
+                ))),
+            },
+        }
+    }
+}
+
 /// The `[likelihood]` section: the noise model. σ: the stated sd of each observation;
-/// `*_discrepancy`: the scale τ_k of the half-normal prior of each term's model-discrepancy sd
-/// δ_k (of the order of the model error typical of that quantity), integrated out unless
-/// `discrepancy = false`.
+/// `discrepancy`: whether a term carries a model-discrepancy sd δ_k ([`Discrepancy`]);
+/// `*_discrepancy`: the scale τ_k of its half-normal prior under `discrepancy = "fixed"`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LikelihoodCfg {
@@ -231,10 +274,11 @@ pub struct LikelihoodCfg {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub volume_sigma: Option<f64>,
     pub flow_volume_sigma: f64,
-    /// Whether each term carries a model-discrepancy sd δ_k (false: the model is taken as
-    /// exact, for twins). Default true.
-    pub discrepancy: bool,
-    /// τ of the area term (soft-CSI deficit). Default 0.1.
+    /// σ of each front position (m along the thalweg). Default 20.
+    pub front_sigma_m: f64,
+    /// Which terms carry a model-discrepancy sd δ_k. Default "auto".
+    pub discrepancy: Discrepancy,
+    /// τ of the area term (soft-CSI deficit) under "fixed". Default 0.1.
     pub area_discrepancy: f64,
     /// τ of the runout term (m). Default 50.
     pub runout_discrepancy_m: f64,
@@ -242,6 +286,12 @@ pub struct LikelihoodCfg {
     pub volume_discrepancy: f64,
     /// τ of each flow-volume term (ln units). Default 0.2.
     pub flow_volume_discrepancy: f64,
+    /// τ of each front-position term (m) under "fixed". Default 50.
+    pub front_discrepancy_m: f64,
+    /// τ of each point's peak-speed term (m/s) under "fixed". Default 5.
+    pub speed_discrepancy_m_s: f64,
+    /// τ of each point's arrival-time term (s) under "fixed". Default 10.
+    pub arrival_discrepancy_s: f64,
     /// Positional sd of the observed outline (m): sets the area term's target. Default 0.
     pub outline_sd_m: f64,
     /// The terms to use, by name ("area", "runout", "volume", "flow_volume_60s", ...):
@@ -258,11 +308,15 @@ impl Default for LikelihoodCfg {
             runout_sigma_m: 25.0,
             volume_sigma: None,
             flow_volume_sigma: 0.1,
-            discrepancy: true,
+            front_sigma_m: 20.0,
+            discrepancy: Discrepancy::Auto,
             area_discrepancy: 0.1,
             runout_discrepancy_m: 50.0,
             volume_discrepancy: 0.2,
             flow_volume_discrepancy: 0.2,
+            front_discrepancy_m: 50.0,
+            speed_discrepancy_m_s: 5.0,
+            arrival_discrepancy_s: 10.0,
             outline_sd_m: 0.0,
             terms: None,
         }
@@ -285,6 +339,7 @@ impl LikelihoodCfg {
         pos("area_sigma", self.area_sigma)?;
         pos("runout_sigma_m", self.runout_sigma_m)?;
         pos("flow_volume_sigma", self.flow_volume_sigma)?;
+        pos("front_sigma_m", self.front_sigma_m)?;
         if let Some(v) = self.volume_sigma {
             pos("volume_sigma", v)?;
         }
@@ -292,6 +347,9 @@ impl LikelihoodCfg {
         pos("runout_discrepancy_m", self.runout_discrepancy_m)?;
         pos("volume_discrepancy", self.volume_discrepancy)?;
         pos("flow_volume_discrepancy", self.flow_volume_discrepancy)?;
+        pos("front_discrepancy_m", self.front_discrepancy_m)?;
+        pos("speed_discrepancy_m_s", self.speed_discrepancy_m_s)?;
+        pos("arrival_discrepancy_s", self.arrival_discrepancy_s)?;
         if !(self.outline_sd_m >= 0.0 && self.outline_sd_m.is_finite()) {
             return Err(ValueError(format!(
                 "`likelihood.outline_sd_m` must be a finite number ≥ 0 (m), got {}",

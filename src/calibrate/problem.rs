@@ -253,11 +253,29 @@ impl Calibration {
             .iter()
             .map(|fv| volume_at(&out.series, fv.t_s))
             .collect();
+        let g = &scene.dem.geom;
+        let point_values = self
+            .site
+            .points
+            .iter()
+            .map(|p| match g.cell_of(p.x, p.y) {
+                Some((i, j)) => [out.peak_speed[g.idx(i, j)], out.arrival_s[g.idx(i, j)]],
+                None => [f64::NAN; 2],
+            })
+            .collect();
+        let front_positions_m = self
+            .site
+            .front_positions
+            .iter()
+            .map(|f| crate::measure::front_at(&out.series, f.t_s))
+            .collect();
         Ok(Measured {
             objective: rep.objective.unwrap_or(FAILED_PENALTY),
             report: rep,
             classes,
             flow_volumes_m3,
+            front_positions_m,
+            point_values,
             own_soft_csi,
             moving_fraction: out.moving_fraction(),
             unfinished: out.unfinished(scene.numerics.stop),
@@ -274,6 +292,12 @@ pub struct Measured {
     pub classes: Vec<f64>,
     /// Simulated volume (flowing + deposited, m³) at each of the site's `flow_volumes` times.
     pub flow_volumes_m3: Vec<f64>,
+    /// Simulated front position along the thalweg (m) at each of the site's `front_positions`
+    /// times (NaN where the series has none).
+    pub front_positions_m: Vec<f64>,
+    /// Per site `[[point]]`: the peak speed (m/s) and the arrival time (s; NaN where the
+    /// flow never arrived) of its cell.
+    pub point_values: Vec<[f64; 2]>,
     /// Soft CSI of the simulated field against its own hard outline (field > threshold): what
     /// this simulation would score if the observed outline were exactly its own, the reachable
     /// top of its soft CSI (the likelihood's area term; `None` without an observed outline).
@@ -321,6 +345,10 @@ pub struct Evaluation {
     pub phase: &'static str,
     /// Simulated volumes at the site's `flow_volumes` times (empty when failed).
     pub flow_volumes_m3: Vec<f64>,
+    /// Simulated front positions at the site's `front_positions` times (empty when failed).
+    pub front_positions_m: Vec<f64>,
+    /// [`Measured::point_values`] (empty when failed).
+    pub point_values: Vec<[f64; 2]>,
     /// Log-likelihood of the Bayesian calibration's noise model, when it is configured.
     pub log_likelihood: Option<f64>,
     /// [`Measured::own_soft_csi`].
@@ -351,6 +379,8 @@ impl Evaluation {
                 status: "ok".into(),
                 phase,
                 flow_volumes_m3: m.flow_volumes_m3.clone(),
+                front_positions_m: m.front_positions_m.clone(),
+                point_values: m.point_values.clone(),
                 log_likelihood: None,
                 own_soft_csi: m.own_soft_csi,
                 moving_fraction: Some(m.moving_fraction),
@@ -365,6 +395,8 @@ impl Evaluation {
                 status: format!("failed: {e}"),
                 phase,
                 flow_volumes_m3: Vec::new(),
+                front_positions_m: Vec::new(),
+                point_values: Vec::new(),
                 log_likelihood: None,
                 own_soft_csi: None,
                 moving_fraction: None,

@@ -280,6 +280,8 @@ mod tests {
             status: "ok".into(),
             phase: "optimiser",
             flow_volumes_m3: Vec::new(),
+            front_positions_m: Vec::new(),
+            point_values: Vec::new(),
             log_likelihood: None,
             own_soft_csi: None,
             moving_fraction: moving,

@@ -132,22 +132,43 @@ pub struct ObserveArgs {
     /// Site folder to write: site.toml, affected.geojson, deposit.geojson, truth.toml.
     #[arg(long, short)]
     pub out: PathBuf,
-    /// Seed of every random draw (outline jitter, volume error).
+    /// Seed of every random draw (outline jitter, volume error, runout error).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Move each outline vertex by a random offset of up to this many metres.
     #[arg(long, default_value_t = 0.0, value_name = "M")]
     pub outline_jitter_m: f64,
-    /// Relative error R of the deposit volume: σ = R × volume, value drawn from N(volume, σ).
+    /// Relative error R of the deposit volume: ln(volume) drawn from N(ln volume, R), the
+    /// noise a calibration's `volume_sigma = R` states.
     #[arg(long, value_name = "R")]
     pub volume_error: Option<f64>,
+    /// sd (m) of the runout point along the thalweg, the noise a calibration's
+    /// `runout_sigma_m` states: the point is moved by a seeded N(0, σ) draw.
+    #[arg(long, value_name = "M")]
+    pub runout_error_m: Option<f64>,
+    /// Observe the front position along the thalweg at these times (s), e.g. 10,20.
+    #[arg(long, value_name = "T,...", value_delimiter = ',')]
+    pub front_times: Vec<f64>,
+    /// sd (m) of each front position, the noise a calibration's `front_sigma_m` states.
+    #[arg(long, value_name = "M", requires = "front_times")]
+    pub front_error_m: Option<f64>,
+    /// Observe the peak speed and the arrival time at this point (map coordinates, m),
+    /// e.g. --point 185,5 (repeatable; named p1, p2, … in the site).
+    #[arg(long = "point", value_name = "X,Y", value_parser = parse_xy)]
+    pub points: Vec<(f64, f64)>,
+    /// sd (m/s) of each point's peak speed: observed only with it.
+    #[arg(long, value_name = "S", requires = "points")]
+    pub speed_error_m_s: Option<f64>,
+    /// sd (s) of each point's arrival time: observed only with it.
+    #[arg(long, value_name = "S", requires = "points")]
+    pub arrival_error_s: Option<f64>,
     /// Override a scene value by its dotted name, e.g. --set friction.mu=0.2 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Make the site from this raster (.asc or GeoTIFF, any grid in the DEM's CRS) instead of
     /// running the scene: affected where it exceeds --threshold (another model's peak pressure,
     /// or a mapped event rasterised as 1/0). Writes site.toml and affected.geojson.
-    #[arg(long, value_name = "RASTER", requires = "threshold", conflicts_with_all = ["seed", "outline_jitter_m", "volume_error", "set"])]
+    #[arg(long, value_name = "RASTER", requires = "threshold", conflicts_with_all = ["seed", "outline_jitter_m", "volume_error", "runout_error_m", "front_times", "front_error_m", "points", "speed_error_m_s", "arrival_error_s", "set"])]
     pub from_raster: Option<PathBuf>,
     /// Threshold of --from-raster, in the raster's unit (e.g. 1.0 for a peak pressure in kPa).
     #[arg(long, value_name = "T", requires = "from_raster")]
@@ -242,4 +263,20 @@ pub fn parse_shard(s: &str) -> Result<(usize, usize)> {
         return Err(bad());
     }
     Ok((k, n))
+}
+
+/// Parses `X,Y` (map coordinates, m).
+pub fn parse_xy(s: &str) -> Result<(f64, f64)> {
+    let bad = || {
+        anyhow::anyhow!("--point {s:?}: expected X,Y in map coordinates (m), e.g. --point 185,5")
+    };
+    let (x, y) = s.split_once(',').ok_or_else(bad)?;
+    let (x, y): (f64, f64) = (
+        x.trim().parse().map_err(|_| bad())?,
+        y.trim().parse().map_err(|_| bad())?,
+    );
+    if !(x.is_finite() && y.is_finite()) {
+        return Err(bad());
+    }
+    Ok((x, y))
 }

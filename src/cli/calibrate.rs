@@ -210,6 +210,7 @@ fn print_calibration(
     // The predictive check last, where a user's eye lands.
     if let Some(b) = &r.bayes {
         use crate::calibrate::bayes::ppc;
+        let _ = writeln!(so, "{}", b.discrepancy.text(b.ppc_runs));
         if let Some(j) = &b.ppc_joint {
             let bad = b.ppc.iter().filter(|c| c.consistent == Some(false)).count();
             let _ = writeln!(
@@ -222,6 +223,7 @@ fn print_calibration(
             );
         }
         drop(so);
+        super::warn_all(&b.noise_warnings);
         super::warn_all(&crate::calibrate::bayes::report::emulator_warnings(&b.fits));
         super::warn_all(&ppc::warnings(&b.ppc, b.ppc_joint.as_ref()));
     }

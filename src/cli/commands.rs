@@ -345,6 +345,12 @@ pub(super) fn cmd_observe(a: ObserveArgs, quiet: bool, force: bool) -> Result<()
         seed: a.seed,
         outline_jitter_m: a.outline_jitter_m,
         volume_error: a.volume_error,
+        runout_error_m: a.runout_error_m,
+        front_times_s: &a.front_times,
+        front_error_m: a.front_error_m,
+        points: &a.points,
+        speed_error_m_s: a.speed_error_m_s,
+        arrival_error_s: a.arrival_error_s,
     };
     let mut prog = progress(quiet);
     let result = site::make_twin(&req, &mut prog);
@@ -363,8 +369,11 @@ pub(super) fn cmd_observe(a: ObserveArgs, quiet: bool, force: bool) -> Result<()
         r.deposit_cells,
         r.deposited_m3,
         r.observed_volume_m3,
-        r.runout_m
-            .map_or("n/a (no thalweg)".to_string(), |v| format!("{v:.0} m"))
+        match (r.runout_m, r.observed_runout_m) {
+            (Some(v), Some(o)) if o != v => format!("{v:.0} m (written as observed: {o:.1} m)"),
+            (Some(v), _) => format!("{v:.0} m"),
+            _ => "n/a (no thalweg)".to_string(),
+        }
     );
     let _ = writeln!(so, "site written: {}", r.site_path.display());
     Ok(())

@@ -23,11 +23,30 @@
 //! rank_draws = 99          # L: posterior draws each rank is taken over (thinned evenly)
 //! bins = 10                # most rank-histogram bins (fewer when replicates are few)
 //!
+//! noise = "likelihood"     # or "robustness": how the twins' scalar observations are drawn
+//!
 //! [twin]                   # the noise of each replicate's twin
 //! outline_jitter_cells = 1.0   # or outline_jitter_m; at least one cell
-//! volume_error = 0.1           # relative σ of the observed deposit volume
+//! volume_error = 0.1           # sd of ln(deposit volume) ("robustness"; "likelihood" when
+//!                              # the calibration states no volume_sigma)
+//! runout_error_m = 0.0         # sd of the runout point along the thalweg ("robustness")
+//! front_times_s = [10.0]       # observe the front along the thalweg at these times
+//! front_error_m = 0.0          # sd of each front position ("robustness")
+//! points = [[185.0, 5.0]]      # observe the peak speed and arrival time here (both modes:
+//! speed_error_m_s = 2.0        #   the twin's site states these σ, so they are the likelihood's)
+//! arrival_error_s = 0.0        #   0: that quantity not observed
 //! overrides = { "friction.xi" = 1500.0 }   # only when making the twin: mis-specification
 //! ```
+//!
+//! **Noise.** Simulation-based calibration tests the inference only when the data are drawn
+//! from the likelihood the calibration states. Under `noise = "likelihood"` (the default) each
+//! twin's scalar observations are: the runout point and the front positions moved along the
+//! thalweg by N(0, σ) with the calibration's `runout_sigma_m` and `front_sigma_m`, ln(volume) by N(0, σ) with its `volume_sigma` (or
+//! `twin.volume_error` when it states none, which then is its σ), and, under `discrepancy =
+//! "fixed"`, each σ widened to √(σ² + δ²) with δ ~ half-normal(τ) drawn per replicate. The
+//! outline is not a scalar: it keeps `twin`'s jitter in both modes. `noise = "robustness"`:
+//! the noise of `[twin]` whatever the calibration states: a test of the calibration against
+//! twins that are not what it assumes, not of the inference.
 
 mod replicate;
 mod report;
@@ -84,8 +103,22 @@ pub struct CoverageFile {
     /// The most bins of a rank histogram.
     #[serde(default = "default_bins")]
     pub bins: usize,
+    /// How the twins' scalar observations are drawn.
+    #[serde(default)]
+    pub noise: NoiseMode,
     #[serde(default)]
     pub twin: TwinCfg,
+}
+
+/// How each replicate's scalar observations are drawn (see the module's "Noise").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NoiseMode {
+    /// From the calibration's stated likelihood: a test of the inference.
+    #[default]
+    Likelihood,
+    /// From `[twin]`: a test against realistic, possibly mis-stated, noise.
+    Robustness,
 }
 
 /// `[twin]`: how each replicate's synthetic observations are made.
@@ -98,8 +131,21 @@ pub struct TwinCfg {
     /// The same in metres (give one of the two).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub outline_jitter_m: Option<f64>,
-    /// Relative σ of the observed deposit volume (0.1: 10 %).
+    /// sd of ln(observed deposit volume) (0.1: about 10 %).
     pub volume_error: f64,
+    /// sd (m) of the observed runout point along the thalweg (`noise = "robustness"`).
+    pub runout_error_m: f64,
+    /// Times (s) at which each twin observes the front position along the thalweg.
+    pub front_times_s: Vec<f64>,
+    /// sd (m) of each front position (`noise = "robustness"`).
+    pub front_error_m: f64,
+    /// Points [[x, y], …] at which each twin observes the peak speed and the arrival time
+    /// (their σ below, written into the twin's site: the same in both modes).
+    pub points: Vec<[f64; 2]>,
+    /// sd (m/s) of each point's peak speed; 0: not observed.
+    pub speed_error_m_s: f64,
+    /// sd (s) of each point's arrival time; 0: not observed.
+    pub arrival_error_s: f64,
     /// Scene values set only when making the twin, by dotted name (model mis-specification).
     pub overrides: toml::Table,
 }
@@ -110,6 +156,12 @@ impl Default for TwinCfg {
             outline_jitter_cells: None,
             outline_jitter_m: None,
             volume_error: 0.1,
+            runout_error_m: 0.0,
+            front_times_s: Vec::new(),
+            front_error_m: 0.0,
+            points: Vec::new(),
+            speed_error_m_s: 0.0,
+            arrival_error_s: 0.0,
             overrides: toml::Table::new(),
         }
     }
@@ -138,6 +190,8 @@ pub struct Study {
     pub jitter_m: f64,
     /// The twin overrides, in key order.
     pub overrides: Vec<(String, toml::Value)>,
+    /// `twin.points` as (x, y).
+    pub points: Vec<(f64, f64)>,
     /// CRC-32 of everything a replicate's result depends on but its index: a replicate
     /// recorded with another fingerprint is redone.
     pub fingerprint: u32,
@@ -163,12 +217,14 @@ impl Study {
         let jitter_m = jitter_m(path, &file.twin, cell_m)?;
         let overrides = twin_overrides(path, &file, &cal)?;
         let fingerprint = fingerprint(&file, &cal)?;
+        let points = file.twin.points.iter().map(|p| (p[0], p[1])).collect();
         Ok(Study {
             path: path.to_path_buf(),
             file,
             cal,
             jitter_m,
             overrides,
+            points,
             fingerprint,
         })
     }
@@ -216,8 +272,86 @@ fn check(path: &Path, f: &CoverageFile, cal: &Calibration) -> Result<(), Coverag
             format!("`twin.volume_error` must be a relative error ≥ 0 (e.g. 0.1), got {r}"),
         ));
     }
+    for (key, r) in [
+        ("runout_error_m", f.twin.runout_error_m),
+        ("front_error_m", f.twin.front_error_m),
+        ("speed_error_m_s", f.twin.speed_error_m_s),
+        ("arrival_error_s", f.twin.arrival_error_s),
+    ] {
+        if !(r.is_finite() && r >= 0.0) {
+            return Err(invalid(
+                path,
+                format!("`twin.{key}` must be a finite sd ≥ 0, got {r}"),
+            ));
+        }
+    }
+    if let Some(t) = f
+        .twin
+        .front_times_s
+        .iter()
+        .find(|t| !(t.is_finite() && **t >= 0.0))
+    {
+        return Err(invalid(
+            path,
+            format!("`twin.front_times_s`: {t} is not a time ≥ 0 s since release"),
+        ));
+    }
     Ok(())
 }
+
+impl Study {
+    /// The sd of each replicate's scalar noise: the stated likelihood's σ (widened by the
+    /// replicate's discrepancy draw under "fixed") or `[twin]`'s.
+    pub fn scalar_noise(&self, r: usize) -> ScalarNoise {
+        use crate::calibrate::file::Discrepancy;
+        let (t, lk) = (&self.file.twin, &self.cal.file.likelihood);
+        match self.file.noise {
+            NoiseMode::Robustness => ScalarNoise {
+                volume: t.volume_error,
+                runout_m: t.runout_error_m,
+                front_m: t.front_error_m,
+            },
+            NoiseMode::Likelihood => {
+                let vol = lk.volume_sigma.unwrap_or(t.volume_error);
+                let (run, front) = (lk.runout_sigma_m, lk.front_sigma_m);
+                if lk.discrepancy != Discrepancy::Fixed {
+                    return ScalarNoise {
+                        volume: vol,
+                        runout_m: run,
+                        front_m: front,
+                    };
+                }
+                // δ ~ half-normal(τ): |N(0, τ)|, one per term, from the replicate's stream.
+                let mut rng =
+                    crate::sampling::item_rng(self.file.seed, STREAM_DISCREPANCY, r as u64);
+                let mut widen = |s: f64, tau: f64| {
+                    let z: f64 =
+                        rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
+                    (s * s + (tau * z).powi(2)).sqrt()
+                };
+                ScalarNoise {
+                    volume: widen(vol, lk.volume_discrepancy),
+                    runout_m: widen(run, lk.runout_discrepancy_m),
+                    front_m: widen(front, lk.front_discrepancy_m),
+                }
+            }
+        }
+    }
+}
+
+/// The sd of a replicate's scalar observations' noise.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScalarNoise {
+    /// Of ln(deposit volume).
+    pub volume: f64,
+    /// Of the runout along the thalweg (m).
+    pub runout_m: f64,
+    /// Of each front position (m).
+    pub front_m: f64,
+}
+
+/// Random stream of the replicates' discrepancy draws (`noise = "likelihood"`, "fixed").
+const STREAM_DISCREPANCY: u64 = 4;
 
 /// The outline jitter in metres: one of `outline_jitter_cells` (default 1) and
 /// `outline_jitter_m`, at least one cell (a traced outline is exact to the cell: less would

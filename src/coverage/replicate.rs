@@ -48,6 +48,8 @@ pub struct ParamRecord {
     pub q95: f64,
     pub ess_bulk: f64,
     pub rhat: f64,
+    /// The posterior's 90 % width over the prior's: its sharpness (1: nothing learnt).
+    pub width_ratio: f64,
 }
 
 /// The record of one replicate.
@@ -158,13 +160,20 @@ fn calibrate_twin(
     for (p, v) in study.cal.params.iter().zip(truth) {
         overrides.push((p.name.clone(), toml::Value::Float(*v)));
     }
+    let noise = study.scalar_noise(r);
     let req = TwinRequest {
         scene: &study.cal.site.scene_path,
         out: &site_dir,
         overrides: &overrides,
         seed: item_rng(seed, STREAM_TWIN, r as u64).next_u64(),
         outline_jitter_m: study.jitter_m,
-        volume_error: Some(study.file.twin.volume_error),
+        volume_error: Some(noise.volume),
+        runout_error_m: Some(noise.runout_m),
+        front_times_s: &study.file.twin.front_times_s,
+        front_error_m: Some(noise.front_m),
+        points: &study.points,
+        speed_error_m_s: Some(study.file.twin.speed_error_m_s),
+        arrival_error_s: Some(study.file.twin.arrival_error_s),
     };
     let twin = site::make_twin(&req, &mut ()).map_err(|e| format!("twin: {e}"))?;
     let mut cal = Calibration::load_with_site(&study.file.calibration, Some(&twin.site_path))
@@ -204,6 +213,8 @@ fn calibrate_twin(
             q95: get(|s| s.q95),
             ess_bulk: get(|s| s.ess_bulk),
             rhat: get(|s| s.rhat),
+            width_ratio: (get(|s| s.q95) - get(|s| s.q05))
+                / (p.prior.quantile(0.95) - p.prior.quantile(0.05)),
         });
     }
     if out.iter().any(|p| p.n_draws == 0) {

@@ -20,6 +20,26 @@ pub const RESOLVED_FILE: &str = "coverage.resolved.toml";
 /// The levels of the table and of the verdicts, and those of the figure's curve.
 pub const LEVELS: [f64; 2] = [0.5, 0.9];
 const CURVE_LEVELS: [f64; 9] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
+/// The family-wise error rate of a study's verdicts: the chance that a calibrated posterior
+/// gets any flag.
+pub const FAMILY_ALPHA: f64 = 0.05;
+/// R̂ above which a replicate's chains are counted as not mixed.
+pub const RHAT_MAX: f64 = 1.01;
+/// The sharpness a useful posterior has: its 90 % width at most this share of the prior's
+/// (a posterior equal to the prior passes every coverage check by construction).
+pub const SHARP_WIDTH_RATIO: f64 = 0.7;
+
+/// The checks that share [`FAMILY_ALPHA`]: per parameter one coverage check per level and the
+/// rank histogram's χ² test. Bonferroni: each at level FAMILY_ALPHA / m.
+pub fn family_checks(params: usize) -> usize {
+    params * (LEVELS.len() + 1)
+}
+
+/// The confidence of each check's band under the family-wise rate.
+pub fn check_conf(params: usize) -> f64 {
+    1.0 - FAMILY_ALPHA / family_checks(params).max(1) as f64
+}
+
 /// The confidence of a rank-histogram bin's band (Talts et al. draw 99 %: with B bins a 95 %
 /// band would be left by some bin of a calibrated posterior every few studies).
 const BIN_CONF: f64 = 0.99;
@@ -108,6 +128,7 @@ fn write_csv(path: &Path, study: &Study, records: &[Record]) -> Result<(), Cover
             "q95",
             "ess_bulk",
             "rhat",
+            "width_ratio",
         ]
         .map(String::from)
         .to_vec(),
@@ -131,11 +152,12 @@ fn write_csv(path: &Path, study: &Study, records: &[Record]) -> Result<(), Cover
                     shortest(q.q95),
                     format!("{:.1}", q.ess_bulk),
                     format!("{:.4}", q.rhat),
+                    format!("{:.4}", q.width_ratio),
                 ],
                 _ => {
                     let mut v = vec![r.replicate.to_string(), p.name.clone(), "failed".into()];
                     v.push(truth);
-                    v.resize(14, String::new());
+                    v.resize(15, String::new());
                     v
                 }
             };
@@ -166,10 +188,11 @@ fn write_png(
             expected: n_ok as f64 / bins as f64,
         })
         .collect();
+    let conf = check_conf(cover.len());
     let band: Vec<(f64, f64)> = CURVE_LEVELS
         .iter()
         .map(|&a| {
-            let (l, h) = stats::binomial_band(n_ok, a, 0.95);
+            let (l, h) = stats::binomial_band(n_ok, a, conf);
             (l as f64 / n_ok as f64, h as f64 / n_ok as f64)
         })
         .collect();
@@ -237,27 +260,75 @@ fn markdown(
         "- this run: {} replicates run, {} resumed, {:.1} s on {} threads",
         res.ran, res.resumed, res.wall_s, res.threads
     );
+    let _ = writeln!(
+        s,
+        "- noise: {}",
+        match f.noise {
+            super::NoiseMode::Likelihood => format!(
+                "`likelihood`: each twin's runout, front positions ({}) and ln volume drawn from the calibration's stated likelihood (σ = {} m, {} m and {}){}; the outline jittered as above (not a scalar): this tests the inference",
+                if f.twin.front_times_s.is_empty() {
+                    "none".to_string()
+                } else {
+                    f.twin
+                        .front_times_s
+                        .iter()
+                        .map(|t| format!("{} s", shortest(*t)))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                },
+                shortest(study.cal.file.likelihood.runout_sigma_m),
+                shortest(study.cal.file.likelihood.front_sigma_m),
+                shortest(
+                    study
+                        .cal
+                        .file
+                        .likelihood
+                        .volume_sigma
+                        .unwrap_or(f.twin.volume_error)
+                ),
+                if study.cal.file.likelihood.discrepancy
+                    == crate::calibrate::file::Discrepancy::Fixed
+                {
+                    ", each widened by a half-normal(τ) discrepancy drawn per replicate"
+                } else {
+                    ""
+                }
+            ),
+            super::NoiseMode::Robustness => format!(
+                "`robustness`: the twins' noise of `[twin]` (runout sd {} m, front sd {} m, ln-volume sd {}) whatever the calibration states: this tests the calibration against realistic twins, not the inference",
+                shortest(f.twin.runout_error_m),
+                shortest(f.twin.front_error_m),
+                shortest(f.twin.volume_error)
+            ),
+        }
+    );
     write_coverage_table(&mut s, cover, n_ok);
+    write_sharpness(&mut s, study, &res.records);
     write_rank_table(&mut s, study, res, cover, n_ok, bins);
     write_failed(&mut s, &res.records);
     s
 }
 
 fn write_coverage_table(s: &mut String, cover: &[ParamCoverage], n_ok: usize) {
+    let conf = check_conf(cover.len());
     let _ = writeln!(s, "\n## Coverage of the central credible intervals\n");
     let _ = writeln!(
         s,
-        "Covered: the truth lies in the posterior's central interval of that level (from all kept draws). Band: the counts a calibrated posterior gives with 95 % probability (Binomial(n, level), 2.5 % cut off each side); below it the intervals are too narrow (overconfident), above it too wide (underconfident). Wilson: the 95 % interval of the observed coverage.\n"
+        "Covered: the truth lies in the posterior's central interval of that level (from all kept draws). Band: the counts a calibrated posterior gives with probability {conf_pct:.2} % (Binomial(n, level), half the rest cut off each side): the {m} checks of this study (each parameter's coverage at {nl} levels and its rank histogram's χ²) share a family-wise error of {fam:.0} % (Bonferroni), so that a calibrated posterior is flagged anywhere at most {fam:.0} % of the time. Below the band the intervals are too narrow (overconfident), above it too wide (underconfident). Wilson: the 95 % interval of the observed coverage.\n",
+        conf_pct = conf * 100.0,
+        m = family_checks(cover.len()),
+        nl = LEVELS.len(),
+        fam = FAMILY_ALPHA * 100.0
     );
     let _ = writeln!(
         s,
-        "| parameter | level | covered | coverage | 95 % band | Wilson 95 % | verdict |"
+        "| parameter | level | covered | coverage | family-wise band | Wilson 95 % | verdict |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|");
     for c in cover {
         for &a in &LEVELS {
             let k = c.covered(a);
-            let (lo, hi) = stats::binomial_band(n_ok, a, 0.95);
+            let (lo, hi) = stats::binomial_band(n_ok, a, conf);
             let (wl, wh) = diagnostics::wilson(
                 k as f64 / n_ok.max(1) as f64,
                 n_ok as f64,
@@ -272,7 +343,7 @@ fn write_coverage_table(s: &mut String, cover: &[ParamCoverage], n_ok: usize) {
                 k as f64 / nf,
                 lo as f64 / nf,
                 hi as f64 / nf,
-                Verdict::of(k, n_ok, a).text()
+                Verdict::of(k, n_ok, a, conf).text()
             );
         }
     }
@@ -300,28 +371,85 @@ fn write_rank_table(
         .flat_map(|r| &r.param)
         .filter(|p| p.n_draws < l)
         .count();
+    let chi2_alpha = FAMILY_ALPHA / family_checks(cover.len()).max(1) as f64;
     let _ = writeln!(
         s,
-        "Rank of the truth among L = {l} posterior draws thinned evenly from the kept draws (draw ⌊(j + ½)·n/L⌋, j = 0..L, chains one after the other), so that the ranks are over about as many draws as are independent (Talts et al. 2018). Ranks over fewer draws (a posterior that kept fewer): {short}; parameter-replicates whose bulk ESS is below their L (their ranks may be correlated): {low_ess}. {bins} bins (χ²: at least 5 expected per bin); p < 0.05 says the ranks are not uniform.\n"
+        "Rank of the truth among L = {l} posterior draws thinned evenly from the kept draws (draw ⌊(j + ½)·n/L⌋, j = 0..L, chains one after the other), so that the ranks are over about as many draws as are independent (Talts et al. 2018). Ranks over fewer draws (a posterior that kept fewer): {short}; parameter-replicates whose bulk ESS is below their L (their ranks may be correlated): {low_ess}. {bins} bins (χ²: at least 5 expected per bin); p < {} (the family-wise share of one check) says the ranks are not uniform.\n",
+        shortest(chi2_alpha)
     );
-    let _ = writeln!(s, "| parameter | counts per bin | χ² | p |");
-    let _ = writeln!(s, "|---|---|---|---|");
+    let _ = writeln!(s, "| parameter | counts per bin | χ² | p | verdict |");
+    let _ = writeln!(s, "|---|---|---|---|---|");
     for c in cover {
         let h = stats::histogram(&c.ranks, bins);
         let (x2, p) = stats::chi2_uniform(&h);
         let counts: Vec<String> = h.iter().map(|v| v.to_string()).collect();
         let _ = writeln!(
             s,
-            "| `{}` | {} | {x2:.2} | {p:.3} |",
+            "| `{}` | {} | {x2:.2} | {p:.3} | {} |",
             c.name,
-            counts.join(" ")
+            counts.join(" "),
+            if p < chi2_alpha {
+                "not uniform"
+            } else {
+                "consistent with uniform"
+            }
         );
     }
     let _ = writeln!(
         s,
-        "\n`coverage.png`: the histograms with the {:.0} % band of one bin's count under uniform ranks (Binomial({n_ok}, 1/{bins})), and coverage against the nominal level with its 95 % band.",
+        "\n`coverage.png`: the histograms with the {:.0} % band of one bin's count under uniform ranks (Binomial({n_ok}, 1/{bins})), and coverage against the nominal level with its family-wise band.",
         BIN_CONF * 100.0
     );
+}
+
+/// Sharpness (posterior over prior 90 % width) and mixing (R̂) per parameter: coverage alone
+/// passes a posterior equal to the prior, and chains that did not mix make ranks of nothing.
+fn write_sharpness(s: &mut String, study: &Study, records: &[Record]) {
+    let _ = writeln!(s, "\n## Sharpness and mixing\n");
+    let _ = writeln!(
+        s,
+        "Width ratio: the posterior's 90 % interval over the prior's, per replicate (`width_ratio` in coverage.csv); 1 means the observations taught nothing, and a posterior equal to the prior covers at every level by construction. Sharp: median at most {SHARP_WIDTH_RATIO}. R̂: replicates whose rank-normalised R̂ exceeds {RHAT_MAX} (chains not mixed; their ranks are of a wrong posterior).\n"
+    );
+    let _ = writeln!(
+        s,
+        "| parameter | median width ratio | 10–90 % of replicates | sharp | R̂ > {RHAT_MAX} |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|");
+    for (k, p) in study.cal.params.iter().enumerate() {
+        let rows: Vec<&super::ParamRecord> = records
+            .iter()
+            .filter(|r| r.status == Status::Ok)
+            .filter_map(|r| r.param.get(k))
+            .collect();
+        let mut w: Vec<f64> = rows
+            .iter()
+            .map(|q| q.width_ratio)
+            .filter(|v| v.is_finite())
+            .collect();
+        w.sort_by(f64::total_cmp);
+        let q = |f: f64| {
+            if w.is_empty() {
+                f64::NAN
+            } else {
+                w[((w.len() - 1) as f64 * f).round() as usize]
+            }
+        };
+        let high_rhat = rows.iter().filter(|q| !(q.rhat <= RHAT_MAX)).count();
+        let _ = writeln!(
+            s,
+            "| `{}` | {:.2} | {:.2}–{:.2} | {} | {high_rhat}/{} |",
+            p.name,
+            q(0.5),
+            q(0.1),
+            q(0.9),
+            if q(0.5) <= SHARP_WIDTH_RATIO {
+                "yes"
+            } else {
+                "**no**: the posterior is close to the prior"
+            },
+            rows.len()
+        );
+    }
 }
 
 fn write_failed(s: &mut String, records: &[Record]) {

@@ -70,9 +70,9 @@ pub enum Verdict {
 }
 
 impl Verdict {
-    /// The count `k` of `n` against the 95 % band of the nominal `level`.
-    pub fn of(k: usize, n: usize, level: f64) -> Verdict {
-        let (lo, hi) = binomial_band(n, level, 0.95);
+    /// The count `k` of `n` against the band of confidence `conf` of the nominal `level`.
+    pub fn of(k: usize, n: usize, level: f64, conf: f64) -> Verdict {
+        let (lo, hi) = binomial_band(n, level, conf);
         if k < lo {
             Verdict::Overconfident
         } else if k > hi {

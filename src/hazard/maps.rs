@@ -179,6 +179,7 @@ pub fn write_outputs(
         inside: scene.dem.data.iter().map(|z| z.is_finite()).collect(),
         overlays: &overlays,
         n_ok: acc.n_ok(),
+        n_failed: acc.n_failed(),
         interval_n: ens.interval_n(acc.n_ok()),
         z: z_of_level(ens.file.output.ci_level),
         rasters: Vec::new(),
@@ -266,6 +267,8 @@ struct MapContext<'a> {
     inside: Vec<bool>,
     overlays: &'a [Overlay<'a>],
     n_ok: u64,
+    /// Members that failed: their outcomes are unknown.
+    n_failed: u64,
     /// Trials of the Wilson intervals: n_ok, or the effective members with a posterior.
     interval_n: f64,
     /// Normal quantile of the intervals' level.
@@ -380,6 +383,29 @@ fn write_probability_maps(
         cx.write_qml(&stem)?;
         cx.write_raster(&format!("ci_low_{stem}"), ci.iter().map(|c| c.0).collect())?;
         cx.write_raster(&format!("ci_high_{stem}"), ci.iter().map(|c| c.1).collect())?;
+        if cx.n_failed > 0 {
+            // p̂ = k/n_ok is P(exceed | success); whatever the f failed members would have
+            // done, the unconditional share of all N members lies in [k/N, (k + f)/N].
+            let all = (cx.n_ok + cx.n_failed) as f64;
+            let f = cx.n_failed as f64;
+            let inside = &cx.inside;
+            let bound = |extra: f64| -> Vec<f64> {
+                acc.exceed[t]
+                    .iter()
+                    .zip(inside)
+                    .map(|(c, ins)| {
+                        if *ins {
+                            (*c as f64 + extra) / all
+                        } else {
+                            f64::NAN
+                        }
+                    })
+                    .collect()
+            };
+            let (low, high) = (bound(0.0), bound(f));
+            cx.write_raster(&format!("bound_low_{stem}"), low)?;
+            cx.write_raster(&format!("bound_high_{stem}"), high)?;
+        }
         let pct = cx.raster(p.iter().map(|v| v * 100.0).collect());
         let (words, unit) = f.label();
         let title = format!(

@@ -78,6 +78,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{self, ConfigError, InputDigest, SceneBase, abs};
 use crate::io::{self, FileError, RasterFormat};
+use crate::numfmt::shortest;
 use crate::sampling::{
     Design, DesignError, Dist, SOBOL_MAX_DIMS, SOBOL_MAX_POINTS, check_sobol, design_point,
 };
@@ -755,6 +756,52 @@ impl Ensemble {
         }
     }
 
+    /// Whether the lowest probability contour drawn ([`maps::PROB_CONTOURS`]) is resolved by
+    /// `n_ok` successful members: a cell where no member exceeds must be told from one at the
+    /// contour's level, i.e. the upper end of the Wilson interval at p̂ = 0, z²/(n + z²), must
+    /// lie below it: n ≥ z²(1 − L)/L effective members. The sentence for the report and,
+    /// when not resolved, the console.
+    pub fn lowest_contour(&self, n_ok: u64) -> (bool, String) {
+        let level = maps::PROB_CONTOURS[0] / 100.0;
+        let z = crate::diagnostics::z_of_level(self.file.output.ci_level);
+        let need_eff = z * z * (1.0 - level) / level;
+        let n_w = self.interval_n(n_ok);
+        let upper = crate::diagnostics::wilson(0.0, n_w, z).1;
+        let resolved = n_w >= need_eff;
+        let need = posterior::members_for_effective(need_eff, self.posterior_ess_min());
+        let how = match need {
+            Some(m) => format!(
+                "{m:.0} successful members{}",
+                if self.posterior.is_some() {
+                    " (with the posterior's ESS)"
+                } else {
+                    ""
+                }
+            ),
+            None => format!(
+                "more posterior draws: the posterior is worth only about {:.0} independent draws, fewer than the {need_eff:.0} effective members it needs, so run the calibration's chains longer",
+                self.posterior_ess_min().unwrap_or(0.0)
+            ),
+        };
+        let text = if resolved {
+            format!(
+                "the lowest contour drawn, {} %, is resolved: at p̂ = 0 the {} % interval's upper end is {:.4}, below it ({n_w:.0} effective members; {need_eff:.0} needed)",
+                shortest(level * 100.0),
+                shortest(self.file.output.ci_level * 100.0),
+                upper
+            )
+        } else {
+            format!(
+                "the lowest contour drawn, {} %, is NOT resolved: a cell no member reached may still have p up to {:.4} (the {} % interval's upper end at p̂ = 0 over {n_w:.0} effective members), above the contour, so the {} % zone may be larger than drawn; it needs {need_eff:.0} effective members: {how}",
+                shortest(level * 100.0),
+                upper,
+                shortest(self.file.output.ci_level * 100.0),
+                shortest(level * 100.0),
+            )
+        };
+        (resolved, text)
+    }
+
     /// Warnings about the ensemble as configured, for stderr and the report: `[[input]]`s
     /// that the posterior's calibration held fixed, and more members than the posterior's ESS.
     /// The warning at the top of a map drawn from a posterior that cannot fit its
@@ -789,6 +836,12 @@ impl Ensemble {
                 "{members} members but the posterior's draws are worth about {e:.0} independent ones (smallest bulk/tail ESS): members beyond that add no information about the parameters; the effective number of members for the parameter-driven part is {:.0} (n·E/(n + E)). Run the calibration's chains longer, or use fewer members unless the [[input]]s need them",
                 posterior::effective_members(members as f64, e)
             ));
+        }
+        // Before the run, as if every member succeeds; the report says it again with the
+        // members that did.
+        let (resolved, text) = self.lowest_contour(members as u64);
+        if !resolved {
+            w.push(format!("with {members} members {text}"));
         }
         w
     }

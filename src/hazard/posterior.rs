@@ -79,6 +79,16 @@ pub fn posterior_ess(p: &Posterior) -> PosteriorEss {
 
 /// The effective number of members for the parameter-driven part of the uncertainty: n
 /// members drawn from draws worth `ess` independent ones, n·E/(n + E) (module docs).
+/// The members n whose effective number n·E/(n + E) reaches `target`; None when the posterior's
+/// ESS E is not above it (no number of members does).
+pub fn members_for_effective(target: f64, ess: Option<f64>) -> Option<f64> {
+    match ess {
+        None => Some(target.ceil()),
+        Some(e) if e > target => Some((target * e / (e - target)).ceil()),
+        Some(_) => None,
+    }
+}
+
 pub fn effective_members(n: f64, ess: f64) -> f64 {
     if !(ess > 0.0) || !ess.is_finite() {
         return n;

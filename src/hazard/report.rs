@@ -228,6 +228,13 @@ fn write_failed(r: &mut String, ens: &Ensemble, acc: &Accum) {
     if n_failed > 20 {
         let _ = writeln!(r, "- … ({} more in members.csv)", n_failed - 20);
     }
+    let all = acc.n_ok() + n_failed;
+    let _ = writeln!(
+        r,
+        "\nWith {n_failed} of {all} members failed, each probability map estimates P(exceedance | the run succeeds), k/{}. Whatever the failed members would have done, the share of all {all} members that exceed lies in [k/{all}, (k + {n_failed})/{all}] per cell: the `bound_low_*` and `bound_high_*` rasters, a band {:.4} wide everywhere.",
+        acc.n_ok(),
+        n_failed as f64 / all as f64
+    );
     let rows: Vec<&MemberRow> = acc.rows.values().collect();
     let tests = failure_dependence(&ens.param_names, &rows);
     let _ = writeln!(r, "\n{}", failure_verdict(&tests, acc.n_ok()));
@@ -349,6 +356,16 @@ fn write_mc_error(r: &mut String, ens: &Ensemble, n_ok: u64, lines: &[IntervalLi
         shortest(100.0 * level),
         crate::diagnostics::wilson(0.0, n_w, crate::diagnostics::z_of_level(level)).1,
         (0.25 / (eps * eps)).ceil()
+    );
+    let (resolved, text) = ens.lowest_contour(n_ok);
+    let _ = writeln!(
+        r,
+        "{}\n",
+        if resolved {
+            format!("Contours: {text}.")
+        } else {
+            format!("**Contours: {text}.**")
+        }
     );
     let _ = writeln!(
         r,

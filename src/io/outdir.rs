@@ -68,6 +68,8 @@ pub const HAZARD: Kind = Kind {
         "prob_*",
         "ci_low_*",
         "ci_high_*",
+        "bound_low_*",
+        "bound_high_*",
         "p#*_peak_*",
         "p#*_deposit_depth_m.*",
         "checkpoint.gvpart",

@@ -139,7 +139,7 @@ fn coverage(area: &plot::Area, cov: &SbcCoverage) -> plot::Res {
         )
         .collect();
     ch.draw_series([Polygon::new(poly, BAND.filled())])?
-        .label("95 % band of a calibrated posterior")
+        .label("family-wise band of a calibrated posterior")
         .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], BAND.filled()));
     ch.draw_series(LineSeries::new(
         [(0.0, 0.0), (1.0, 1.0)],

@@ -55,6 +55,36 @@ pub struct SiteFile {
     /// Volume of the avalanche (m³, flowing with what it entrained) at times (s).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub flow_volumes: Vec<FlowVolume>,
+    /// Point observations (`[[point]]`): the peak speed or the arrival time at a coordinate
+    /// (a radar or video record, a witness), each with its sd.
+    #[serde(default, rename = "point", skip_serializing_if = "Vec::is_empty")]
+    pub points: Vec<PointObs>,
+}
+
+/// `[[point]]`: what was observed at one coordinate. The simulated value is the cell's that
+/// holds it.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointObs {
+    /// Label of the point: the likelihood's terms are `speed_<name>` and `arrival_<name>`.
+    pub name: String,
+    /// Map coordinates (m).
+    pub x: f64,
+    pub y: f64,
+    /// Peak speed there (m/s) and its sd.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peak_speed_m_s: Option<ValueSd>,
+    /// Time since release at which the flow arrived there (s) and its sd.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arrival_time_s: Option<ValueSd>,
+}
+
+/// An observed value and its sd, in the quantity's unit.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValueSd {
+    pub value: f64,
+    pub sigma: f64,
 }
 
 /// `deposit_volume`: either `{ value_m3, sigma_m3 }` (σ 0: no stated uncertainty) or
@@ -180,6 +210,8 @@ pub struct Site {
     pub front_positions: Vec<FrontPosition>,
     /// Flow volumes at times.
     pub flow_volumes: Vec<FlowVolume>,
+    /// Point observations, checked: inside the DEM, names unique, σ > 0.
+    pub points: Vec<PointObs>,
     /// What "affected" means.
     pub affected_by: AffectedBy,
 }
@@ -221,6 +253,7 @@ impl Site {
         check_runout_points(path, &file.runout_points, &geom)?;
         check_front_positions(path, &file.front_positions, scene.thalweg.is_some())?;
         check_flow_volumes(path, &file.flow_volumes)?;
+        check_points(path, &file.points, &geom)?;
         check_threshold(path, file.affected_by.threshold)?;
         check_holds_observation(path, &file)?;
         let domain = evaluation_domain(path, &scene, domain_polygons.as_deref())?;
@@ -237,6 +270,7 @@ impl Site {
             runout_points: file.runout_points.iter().map(|p| (p[0], p[1])).collect(),
             front_positions: file.front_positions.clone(),
             flow_volumes: file.flow_volumes.clone(),
+            points: file.points.clone(),
             affected_by: file.affected_by,
             file,
         };
@@ -276,6 +310,79 @@ fn read_site_file(path: &Path) -> Result<SiteFile, SiteError> {
         *p = abs(base, p);
     }
     Ok(file)
+}
+
+/// Each `[[point]]` has a unique name of letters, digits, `_` or `-`, lies on a DEM cell, and
+/// holds at least one observation, each a finite value ≥ 0 with a σ > 0.
+fn check_points(path: &Path, points: &[PointObs], geom: &GridGeom) -> Result<(), SiteError> {
+    let bad = |k: usize, msg: String| -> SiteError {
+        FileError::invalid(path, format!("`point` {k}: {msg}")).into()
+    };
+    for (k, p) in points.iter().enumerate() {
+        if p.name.is_empty()
+            || !p
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            return Err(bad(
+                k,
+                format!(
+                    "`name` = {:?}: give a label of letters, digits, `_` or `-` (it names the likelihood's terms)",
+                    p.name
+                ),
+            ));
+        }
+        if points[..k].iter().any(|q| q.name == p.name) {
+            return Err(bad(
+                k,
+                format!(
+                    "`name` = {:?} is used twice; give each point its own",
+                    p.name
+                ),
+            ));
+        }
+        if !(p.x.is_finite() && p.y.is_finite()) || geom.cell_of(p.x, p.y).is_none() {
+            return Err(bad(
+                k,
+                format!(
+                    "({}, {}) lies outside the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check its coordinates and CRS",
+                    p.x,
+                    p.y,
+                    geom.x_min,
+                    geom.x_max(),
+                    geom.y_min,
+                    geom.y_max()
+                ),
+            ));
+        }
+        if p.peak_speed_m_s.is_none() && p.arrival_time_s.is_none() {
+            return Err(bad(
+                k,
+                format!(
+                    "{:?} observes nothing; give `peak_speed_m_s` or `arrival_time_s` = {{ value, sigma }}",
+                    p.name
+                ),
+            ));
+        }
+        for (key, v) in [
+            ("peak_speed_m_s", p.peak_speed_m_s),
+            ("arrival_time_s", p.arrival_time_s),
+        ] {
+            if let Some(v) = v
+                && !(v.value.is_finite() && v.value >= 0.0 && v.sigma.is_finite() && v.sigma > 0.0)
+            {
+                return Err(bad(
+                    k,
+                    format!(
+                        "`{key}` = {{ value = {}, sigma = {} }}: the value must be ≥ 0 and the sigma > 0 (its measurement sd, in the same unit)",
+                        v.value, v.sigma
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Every runout point is finite and inside the DEM extent.
@@ -447,10 +554,11 @@ fn check_holds_observation(path: &Path, file: &SiteFile) -> Result<(), SiteError
         && file.runout_points.is_empty()
         && file.front_positions.is_empty()
         && file.flow_volumes.is_empty()
+        && file.points.is_empty()
     {
         return Err(FileError::invalid(
             path,
-            "the site holds no observation; give at least one of `affected`, `affected_raster`, `deposit`, `deposit_volume`, `runout_points`, `front_positions`, `flow_volumes`",
+            "the site holds no observation; give at least one of `affected`, `affected_raster`, `deposit`, `deposit_volume`, `runout_points`, `front_positions`, `flow_volumes`, `[[point]]`",
         ).into());
     }
     Ok(())

@@ -8,8 +8,11 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 
-use super::file::{AffectedBy, AffectedField, Site, SiteFile, VolumeCfg, ring_crossing};
-use super::{DEPOSIT_DEPTH_M, SITE_FILE, SiteError, TRUTH_FILE};
+use super::file::{
+    AffectedBy, AffectedField, FrontPosition, PointObs, Site, SiteFile, ValueSd, VolumeCfg,
+    ring_crossing,
+};
+use super::{DEPOSIT_DEPTH_M, SITE_FILE, SiteError, TRUTH_FILE, TwinNoise};
 use crate::config::{self, SceneFile};
 use crate::io::{self, IoError};
 use crate::measure;
@@ -30,8 +33,22 @@ pub struct TwinRequest<'a> {
     pub seed: u64,
     /// Largest random move of an outline vertex (m); 0: the exact cell outline.
     pub outline_jitter_m: f64,
-    /// Relative error R of the deposit volume: σ = R × volume, value perturbed by N(0, σ).
+    /// Relative error R of the deposit volume: the sd of ln(volume), the noise a calibration's
+    /// `volume_sigma` states: ln V_obs = ln V + R z, z ~ N(0, 1); the site's σ is R × V.
     pub volume_error: Option<f64>,
+    /// The sd (m) of the runout point along the thalweg, as a calibration's `runout_sigma_m`
+    /// states it: the point is moved to s + σ z along the thalweg (onto the line).
+    pub runout_error_m: Option<f64>,
+    /// Times (s) at which to observe the front position along the thalweg.
+    pub front_times_s: &'a [f64],
+    /// The sd (m) of each front position, as a calibration's `front_sigma_m` states it.
+    pub front_error_m: Option<f64>,
+    /// Points (map coordinates, m) at which to observe the peak speed and the arrival time.
+    pub points: &'a [(f64, f64)],
+    /// The sd of each point's peak speed (m/s): observed, and stated in the site, only with it.
+    pub speed_error_m_s: Option<f64>,
+    /// The sd of each point's arrival time (s): observed, and stated, only with it.
+    pub arrival_error_s: Option<f64>,
 }
 
 /// What a twin holds, for the caller to report.
@@ -51,6 +68,8 @@ pub struct TwinReport {
     pub observed_volume_m3: f64,
     /// Runout along the thalweg (m), when the scene has one.
     pub runout_m: Option<f64>,
+    /// The runout written as observed (the point's projection; the runout error applied).
+    pub observed_runout_m: Option<f64>,
     /// Centre of the affected cell furthest along the thalweg.
     pub runout_point: Option<(f64, f64)>,
 }
@@ -66,7 +85,9 @@ struct Observed {
     deposit_cells: usize,
     /// All material on the ground at the end (m³).
     deposited_m3: f64,
+    /// The runout written as observed (noise applied) and the simulated one.
     runout_m: Option<f64>,
+    true_runout_m: Option<f64>,
     runout_point: Option<(f64, f64)>,
 }
 
@@ -156,6 +177,7 @@ pub fn site_from_raster(req: &RasterSiteRequest) -> Result<TwinReport, SiteError
         deposited_m3: 0.0,
         observed_volume_m3: 0.0,
         runout_m,
+        observed_runout_m: runout_m,
         runout_point,
     })
 }
@@ -188,6 +210,8 @@ pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport
     let observed = observe(req, &sf, &scene, &outcome)?;
     let (affected, deposit) = outlines(req, geom, &observed);
     let (value, sigma) = observed_volume(req, observed.deposited_m3);
+    let observed = noisy_runout(req, &scene, observed);
+    let fronts = observed_fronts(req, &scene, &outcome)?;
 
     let site_path = req.out.join(SITE_FILE);
     write_outlines(req.out, geom, &affected, &deposit)?;
@@ -195,7 +219,7 @@ pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport
     let friction = toml::Value::try_from(&sf.friction)
         .map_err(|e| SiteError::Request(format!("cannot write the friction parameters: {e}")))?;
     let head = site_header(req, &scene_rel, &friction, &observed);
-    let site = twin_site_file(
+    let mut site = twin_site_file(
         req,
         &sf,
         &scene_rel,
@@ -204,6 +228,8 @@ pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport
         value,
         sigma,
     );
+    site.front_positions = fronts;
+    site.points = observed_points(req, &scene, &outcome)?;
     let body = toml::to_string(&site)
         .map_err(|e| SiteError::Request(format!("cannot write {}: {e}", site_path.display())))?;
     let truth = truth_text(
@@ -220,7 +246,8 @@ pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport
         deposit_cells: observed.deposit_cells,
         deposited_m3: observed.deposited_m3,
         observed_volume_m3: value,
-        runout_m: observed.runout_m,
+        runout_m: observed.true_runout_m,
+        observed_runout_m: observed.runout_m,
         runout_point: observed.runout_point,
     })
 }
@@ -238,6 +265,29 @@ fn check_request(req: &TwinRequest) -> Result<(), SiteError> {
     {
         return Err(SiteError::Request(format!(
             "--volume-error must be a relative error ≥ 0 (e.g. 0.1 for 10 %), got {r}"
+        )));
+    }
+    if let Some(r) = req.front_error_m
+        && !(r.is_finite() && r >= 0.0)
+    {
+        return Err(SiteError::Request(format!(
+            "--front-error-m must be a distance ≥ 0 m (the sd along the thalweg), got {r}"
+        )));
+    }
+    if let Some(t) = req
+        .front_times_s
+        .iter()
+        .find(|t| !(t.is_finite() && **t >= 0.0))
+    {
+        return Err(SiteError::Request(format!(
+            "--front-times: {t} is not a time ≥ 0 s since release"
+        )));
+    }
+    if let Some(r) = req.runout_error_m
+        && !(r.is_finite() && r >= 0.0)
+    {
+        return Err(SiteError::Request(format!(
+            "--runout-error-m must be a distance ≥ 0 m (the sd along the thalweg), got {r}"
         )));
     }
     Ok(())
@@ -316,6 +366,7 @@ fn observe(
         deposit_cells,
         deposited_m3,
         runout_m,
+        true_runout_m: runout_m,
         runout_point,
     })
 }
@@ -343,17 +394,144 @@ fn outlines(
     (affected, deposit)
 }
 
-/// The deposit volume written as observed and its σ (m³): the simulated one drawn from
-/// N(volume, R × volume) with a volume error R > 0 (stream 3), else exact with σ 0.
+/// The deposit volume written as observed and its σ (m³): with a volume error R > 0 the
+/// simulated one times exp(R z) (stream 3; lognormal, as the likelihood's ln-volume term states
+/// it, and never negative), σ = R × the observed volume (so that the site's σ/value, the
+/// calibration's default `volume_sigma`, is R); else exact with σ 0.
 fn observed_volume(req: &TwinRequest, deposited_m3: f64) -> (f64, f64) {
     match req.volume_error {
         Some(r) if r > 0.0 => {
-            let s = r * deposited_m3;
             let z: f64 = StandardNormal.sample(&mut stream(req.seed, 3));
-            ((deposited_m3 + s * z).max(0.0), s)
+            {
+                let v = deposited_m3 * (r * z).exp();
+                (v, r * v)
+            }
         }
         _ => (deposited_m3, 0.0),
     }
+}
+
+/// The front position along the thalweg at each `front_times_s` (the solver's series), each
+/// with N(0, σ) added under a front error σ > 0 (stream 5 + k) and kept ≥ 0.
+fn observed_fronts(
+    req: &TwinRequest,
+    scene: &Scene,
+    outcome: &Outcome,
+) -> Result<Vec<FrontPosition>, SiteError> {
+    if req.front_times_s.is_empty() {
+        return Ok(Vec::new());
+    }
+    if scene.thalweg.is_none() {
+        return Err(SiteError::Request(format!(
+            "--front-times: {} has no thalweg to measure the front along; set output.thalweg in the scene",
+            req.scene.display()
+        )));
+    }
+    let sigma = req.front_error_m.unwrap_or(0.0);
+    req.front_times_s
+        .iter()
+        .enumerate()
+        .map(|(k, &t_s)| {
+            let s = measure::front_at(&outcome.series, t_s);
+            if !s.is_finite() {
+                return Err(SiteError::Request(format!(
+                    "--front-times: the run has no front on the thalweg at {t_s} s (nothing reached the thalweg corridor)"
+                )));
+            }
+            let z: f64 = if sigma > 0.0 {
+                StandardNormal.sample(&mut stream(req.seed, 5 + k as u64))
+            } else {
+                0.0
+            };
+            Ok(FrontPosition {
+                t_s,
+                distance_m: (s + sigma * z).max(0.0),
+            })
+        })
+        .collect()
+}
+
+/// The `[[point]]`s: at each requested point (named p1, p2, …) its cell's peak speed and
+/// arrival time, each with N(0, σ) added (streams 20 + 2k and 21 + 2k) and kept ≥ 0, and the σ
+/// stated beside it. A point observation needs a σ > 0 (an exact one would claim a precision
+/// no record has); a point the flow never reaches has no arrival time.
+fn observed_points(
+    req: &TwinRequest,
+    scene: &Scene,
+    outcome: &Outcome,
+) -> Result<Vec<PointObs>, SiteError> {
+    if req.points.is_empty() {
+        return Ok(Vec::new());
+    }
+    let (speed, arrival) = (
+        req.speed_error_m_s.filter(|s| *s > 0.0),
+        req.arrival_error_s.filter(|s| *s > 0.0),
+    );
+    if speed.is_none() && arrival.is_none() {
+        return Err(SiteError::Request(
+            "--point observes the peak speed with --speed-error-m-s and the arrival time with --arrival-error-s (sd > 0); give at least one".into(),
+        ));
+    }
+    let g = &scene.dem.geom;
+    let draw = |stream_k: u64, v: f64, s: f64| -> f64 {
+        let z: f64 = StandardNormal.sample(&mut stream(req.seed, stream_k));
+        (v + s * z).max(0.0)
+    };
+    req.points
+        .iter()
+        .enumerate()
+        .map(|(k, &(x, y))| {
+            let Some((i, j)) = g.cell_of(x, y) else {
+                return Err(SiteError::Request(format!(
+                    "--point {x},{y} lies outside the DEM of {} (x {:.1}..{:.1}, y {:.1}..{:.1})",
+                    req.scene.display(),
+                    g.x_min,
+                    g.x_max(),
+                    g.y_min,
+                    g.y_max()
+                )));
+            };
+            let c = g.idx(i, j);
+            let k = k as u64;
+            let (u, t) = (outcome.peak_speed[c], outcome.arrival_s[c]);
+            Ok(PointObs {
+                name: format!("p{}", k + 1),
+                x,
+                y,
+                peak_speed_m_s: speed.map(|s| ValueSd {
+                    value: draw(20 + 2 * k, u, s),
+                    sigma: s,
+                }),
+                arrival_time_s: arrival.filter(|_| t.is_finite()).map(|s| ValueSd {
+                    value: draw(21 + 2 * k, t, s),
+                    sigma: s,
+                }),
+            })
+        })
+        .collect()
+}
+
+/// The runout point moved along the thalweg by N(0, σ) with a runout error σ > 0 (stream 4),
+/// onto the line, so that the observed runout (its projection) is the simulated one plus the
+/// noise; unchanged otherwise.
+fn noisy_runout(req: &TwinRequest, scene: &Scene, mut observed: Observed) -> Observed {
+    let (Some(sigma), Some(line), Some(s)) = (
+        req.runout_error_m,
+        scene.thalweg.as_ref(),
+        observed.runout_m,
+    ) else {
+        return observed;
+    };
+    if sigma <= 0.0 {
+        return observed;
+    }
+    let z: f64 = StandardNormal.sample(&mut stream(req.seed, 4));
+    let s_obs = (s + sigma * z).clamp(0.0, line.length());
+    if let Some(p) = line.point_at(s_obs) {
+        observed.runout_point = Some(p);
+        observed.runout_m = Some(s_obs);
+    }
+    observed
 }
 
 /// Creates the site folder, removes a stale `site.toml` and `deposit.geojson` (so that a failed
@@ -386,6 +564,38 @@ fn write_outlines(
     Ok(())
 }
 
+/// The front options of the command line, as given.
+fn fronts_text(req: &TwinRequest) -> String {
+    if req.front_times_s.is_empty() {
+        return String::new();
+    }
+    let times: Vec<String> = req.front_times_s.iter().map(|t| t.to_string()).collect();
+    format!(
+        " --front-times {}{}",
+        times.join(","),
+        req.front_error_m
+            .map_or(String::new(), |r| format!(" --front-error-m {r}"))
+    )
+}
+
+/// The point options of the command line, as given.
+fn points_text(req: &TwinRequest) -> String {
+    let mut s: String = req
+        .points
+        .iter()
+        .map(|(x, y)| format!(" --point {x},{y}"))
+        .collect();
+    if !req.points.is_empty() {
+        if let Some(e) = req.speed_error_m_s {
+            s.push_str(&format!(" --speed-error-m-s {e}"));
+        }
+        if let Some(e) = req.arrival_error_s {
+            s.push_str(&format!(" --arrival-error-s {e}"));
+        }
+    }
+    s
+}
+
 /// The overrides as `key=value`, in the order given.
 fn override_texts(req: &TwinRequest) -> Vec<String> {
     req.overrides
@@ -412,7 +622,7 @@ fn site_header(
         crate::VERSION_LINE
     ));
     head.push_str(&format!(
-        "#   granava observe SCENE --out SITE --seed {}{}{}{}\n",
+        "#   granava observe SCENE --out SITE --seed {}{}{}{}{}{}{}\n",
         req.seed,
         if x > 0.0 {
             format!(" --outline-jitter-m {x}")
@@ -421,6 +631,10 @@ fn site_header(
         },
         req.volume_error
             .map_or(String::new(), |r| format!(" --volume-error {r}")),
+        req.runout_error_m
+            .map_or(String::new(), |r| format!(" --runout-error-m {r}")),
+        fronts_text(req),
+        points_text(req),
         set_text
             .iter()
             .map(|s| format!(" --set {s}"))
@@ -480,10 +694,12 @@ fn twin_site_file(
         domain: None,
         runout_points: observed.runout_point.iter().map(|&(x, y)| [x, y]).collect(),
         notes: Some(format!(
-            "synthetic twin: granava observe, seed {}, outline jitter {} m, volume error {}",
+            "synthetic twin: granava observe, seed {}, outline jitter {} m, volume error {}, runout error {}",
             req.seed,
             req.outline_jitter_m,
-            req.volume_error.map_or("none".into(), |r| format!("{r}"))
+            req.volume_error.map_or("none".into(), |r| format!("{r}")),
+            req.runout_error_m
+                .map_or("none".into(), |r| format!("{r} m"))
         )),
         deposit_volume: Some(VolumeCfg {
             value_m3: Some(value_m3),
@@ -494,6 +710,7 @@ fn twin_site_file(
         affected_by: observed.affected_by,
         front_positions: Vec::new(),
         flow_volumes: Vec::new(),
+        points: Vec::new(),
     }
 }
 
@@ -521,10 +738,11 @@ fn truth_text(
             Err(_) => toml::Value::String(req.seed.to_string()),
         },
     );
-    truth.insert("outline_jitter_m".into(), req.outline_jitter_m.into());
-    if let Some(r) = req.volume_error {
-        truth.insert("volume_error".into(), r.into());
-    }
+    truth.insert(
+        "noise".into(),
+        toml::Value::try_from(TwinNoise::of(req))
+            .map_err(|e| SiteError::Request(format!("cannot write the noise: {e}")))?,
+    );
     let mut ov = toml::Table::new();
     for (k, v) in req.overrides {
         ov.insert(k.clone(), v.clone());
@@ -575,6 +793,9 @@ fn truth_text(
     );
     if let Some(r) = observed.runout_m {
         oc.insert("runout_m".into(), r.into());
+    }
+    if let Some(r) = observed.true_runout_m {
+        oc.insert("simulated_runout_m".into(), r.into());
     }
     truth.insert("outcome".into(), toml::Value::Table(oc));
     Ok(format!(

@@ -7,8 +7,9 @@ use std::sync::OnceLock;
 
 use nalgebra::{DMatrix, SymmetricEigen};
 
+use crate::calibrate::file::Discrepancy;
 use crate::calibrate::problem::{Calibration, Evaluation, Parameter};
-use crate::site::Volume;
+use crate::site::{TRUTH_FILE, TwinNoise, Volume};
 
 /// What a term compares.
 #[derive(Clone, Debug, PartialEq)]
@@ -22,6 +23,11 @@ pub enum TermKind {
     Volume { lo: f64, hi: f64 },
     /// ln of the volume at the i-th `flow_volumes` time.
     FlowVolume { i: usize, obs: f64 },
+    /// Front position along the thalweg (m) at the i-th `front_positions` time.
+    Front { i: usize, obs_m: f64 },
+    /// At the i-th `[[point]]`: its cell's peak speed (m/s, `which` 0) or arrival time (s,
+    /// `which` 1; a run that never reaches the point gives no value).
+    Point { i: usize, which: usize, obs: f64 },
 }
 
 /// One residual term of the likelihood.
@@ -51,6 +57,8 @@ impl Term {
                 let v = *e.flow_volumes_m3.get(*i)?;
                 if v > 0.0 { v.ln() } else { return None }
             }
+            TermKind::Front { i, .. } => *e.front_positions_m.get(*i)?,
+            TermKind::Point { i, which, .. } => e.point_values.get(*i)?[*which],
         };
         v.is_finite().then_some(v)
     }
@@ -69,6 +77,8 @@ impl Term {
                 }
             }
             TermKind::FlowVolume { obs, .. } => (y - obs, 1.0),
+            TermKind::Front { obs_m, .. } => (y - obs_m, 1.0),
+            TermKind::Point { obs, .. } => (y - obs, 1.0),
         }
     }
     /// The observed value (or range) in the units of the simulated quantity: where a
@@ -79,6 +89,8 @@ impl Term {
             TermKind::Runout { obs_m } => (*obs_m, *obs_m),
             TermKind::Volume { lo, hi } => (*lo, *hi),
             TermKind::FlowVolume { obs, .. } => (*obs, *obs),
+            TermKind::Front { obs_m, .. } => (*obs_m, *obs_m),
+            TermKind::Point { obs, .. } => (*obs, *obs),
         }
     }
     /// The observation, as the report states it.
@@ -89,6 +101,9 @@ impl Term {
             TermKind::Volume { lo, hi } if lo == hi => format!("{:.4e} m³", lo.exp()),
             TermKind::Volume { lo, hi } => format!("{:.3e}–{:.3e} m³", lo.exp(), hi.exp()),
             TermKind::FlowVolume { obs, .. } => format!("{:.4e} m³", obs.exp()),
+            TermKind::Front { obs_m, .. } => format!("front at {obs_m:.1} m"),
+            TermKind::Point { which: 0, obs, .. } => format!("peak speed {obs:.2} m/s"),
+            TermKind::Point { obs, .. } => format!("arrival at {obs:.1} s"),
         }
     }
 }
@@ -102,10 +117,91 @@ pub fn terms(cal: &Calibration) -> Vec<Term> {
     t
 }
 
+/// A stated σ within this factor of the twin's recorded noise is taken as the same.
+pub const NOISE_RATIO_OK: f64 = 1.25;
+
+/// One warning per likelihood term whose stated σ is not the noise the site's twin was made
+/// with (`truth.toml`'s `[noise]`, [`TwinNoise`]): a σ larger than the noise gives posteriors
+/// wider than the data warrant (coverage above nominal), a smaller one narrower (below). Empty
+/// for a site that is not a twin. Points state their σ in the site itself and are not checked.
+pub fn noise_warnings(cal: &Calibration, terms: &[Term]) -> Vec<String> {
+    let Some(noise) = TwinNoise::beside(&cal.site.path) else {
+        return Vec::new();
+    };
+    let lk = &cal.file.likelihood;
+    let mut w = Vec::new();
+    let mut check = |what: &str, key: &str, stated: f64, twin: f64, unit: &str, flag: &str| {
+        let same = if twin > 0.0 {
+            (stated / twin) <= NOISE_RATIO_OK && (twin / stated) <= NOISE_RATIO_OK
+        } else {
+            stated == 0.0
+        };
+        if same {
+            return;
+        }
+        let effect = if stated > twin {
+            "wider than the data warrant (coverage above nominal)"
+        } else {
+            "narrower than the data warrant (overconfident)"
+        };
+        let twin_text = if twin > 0.0 {
+            format!("{} {unit}", crate::numfmt::shortest(twin))
+        } else {
+            "0 (exact)".into()
+        };
+        w.push(format!(
+            "NOISE: the {what} states `likelihood.{key}` = {} {unit} but its twin was made with {twin_text} ({} `[noise]`): the posterior will be {effect}; state the twin's noise, or make the twin with {flag}",
+            crate::numfmt::shortest(stated),
+            cal.site.path.with_file_name(TRUTH_FILE).display(),
+        ));
+    };
+    for t in terms {
+        match t.kind {
+            TermKind::Runout { .. } => check(
+                "runout term",
+                "runout_sigma_m",
+                t.sigma,
+                noise.runout_sigma_m,
+                "m",
+                &format!("`granava observe --runout-error-m {}`", t.sigma),
+            ),
+            TermKind::Volume { lo, hi } if lo == hi => check(
+                "volume term",
+                "volume_sigma",
+                t.sigma,
+                noise.volume_sigma,
+                "(ln units)",
+                &format!("`--volume-error {}`", t.sigma),
+            ),
+            TermKind::Front { .. } => check(
+                &format!("{} term", t.name),
+                "front_sigma_m",
+                t.sigma,
+                noise.front_sigma_m,
+                "m",
+                &format!("`--front-error-m {}`", t.sigma),
+            ),
+            TermKind::Area { .. } => check(
+                "area term's outline",
+                "outline_sd_m",
+                lk.outline_sd_m,
+                noise.outline_sd_m,
+                "m",
+                &format!(
+                    "`--outline-jitter-m {}` (the sd of a jitter uniform over a disc is half its radius)",
+                    2.0 * lk.outline_sd_m
+                ),
+            ),
+            _ => {}
+        }
+    }
+    w
+}
+
 /// Every term the site observes, whatever `likelihood.terms` keeps.
 pub fn site_terms(cal: &Calibration) -> Vec<Term> {
     let lk = &cal.file.likelihood;
-    let delta = |tau: f64| lk.discrepancy.then_some(tau);
+    let delta = |tau: f64| (lk.discrepancy == Discrepancy::Fixed).then_some(tau);
     let mut t = Vec::new();
     if cal.site.affected.is_some() {
         t.push(Term {
@@ -162,6 +258,44 @@ pub fn site_terms(cal: &Calibration) -> Vec<Term> {
                 sigma: lk.flow_volume_sigma,
                 delta_scale: delta(lk.flow_volume_discrepancy),
             });
+        }
+    }
+    // The site's loader has checked that the scene has a thalweg to measure them along.
+    for (i, f) in cal.site.front_positions.iter().enumerate() {
+        t.push(Term {
+            name: format!("front_{:.0}s", f.t_s),
+            quantity: format!("front position along the thalweg at {} s (m)", f.t_s),
+            kind: TermKind::Front {
+                i,
+                obs_m: f.distance_m,
+            },
+            sigma: lk.front_sigma_m,
+            delta_scale: delta(lk.front_discrepancy_m),
+        });
+    }
+    // A point's σ is the site's: the noise of that record, stated where it is recorded.
+    for (i, p) in cal.site.points.iter().enumerate() {
+        for (which, v, name, quantity) in [
+            (0, p.peak_speed_m_s, "speed", "peak speed (m/s)"),
+            (1, p.arrival_time_s, "arrival", "arrival time (s)"),
+        ] {
+            if let Some(v) = v {
+                t.push(Term {
+                    name: format!("{name}_{}", p.name),
+                    quantity: format!("{quantity} at point {}", p.name),
+                    kind: TermKind::Point {
+                        i,
+                        which,
+                        obs: v.value,
+                    },
+                    sigma: v.sigma,
+                    delta_scale: delta(if which == 0 {
+                        lk.speed_discrepancy_m_s
+                    } else {
+                        lk.arrival_discrepancy_s
+                    }),
+                });
+            }
         }
     }
     t

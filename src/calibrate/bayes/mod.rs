@@ -28,8 +28,8 @@
 //! runout_sigma_m = 25.0    # on the runout along the thalweg (m)
 //! volume_sigma = 0.05      # on ln(deposit volume); default σ/value, or 0.05 (no σ), 0.1 (range)
 //! flow_volume_sigma = 0.1  # on ln(volume at a time) of each `flow_volumes` entry
-//! discrepancy = true       # δ_k ~ half-normal(τ_k) per term, integrated out; false for exact twins
-//! area_discrepancy = 0.1   # τ of the area term
+//! discrepancy = "auto"     # "off" | "auto" (default): δ_k only where the check flags | "fixed"
+//! area_discrepancy = 0.1   # τ of the area term under "fixed"
 //! runout_discrepancy_m = 50.0
 //! volume_discrepancy = 0.2
 //! flow_volume_discrepancy = 0.2
@@ -48,12 +48,19 @@
 //! thalweg (needs a runout point; a run reaching no thalweg cell has s_sim = 0), the deposit
 //! volume r = ln V − ln V_obs (a value) or the distance of ln V outside [ln min, ln max] (a
 //! range: 0 inside), and one r = ln V(t) − ln V_obs(t) per `flow_volumes` entry. They are
-//! independent; each is Gaussian with the stated σ_k plus a model-discrepancy sd δ_k with a
-//! half-normal(τ_k) prior, integrated out by a fixed Gauss–Hermite quadrature
-//! ([`likelihood::term_log_lik`]): log L(θ) = Σ_k ln ∫ N(r_k; 0, σ_k² + δ²) p(δ) dδ. A model
-//! that cannot fit then widens its posterior instead of collapsing it onto a bound; the
-//! posterior predictive check ([`ppc`]) says that it cannot. `discrepancy = false`:
-//! log L(θ) = −½ Σ_k (r_k(θ)/σ_k)².
+//! independent and Gaussian with the stated σ_k: log L(θ) = −½ Σ_k (r_k(θ)/σ_k)².
+//!
+//! **Discrepancy.** A term may carry a model-discrepancy sd δ_k with a half-normal(τ_k) prior,
+//! integrated out by a fixed Gauss–Hermite quadrature ([`likelihood::term_log_lik`]):
+//! log L(θ) = Σ_k ln ∫ N(r_k; 0, σ_k² + δ²) p(δ) dδ. With one residual per term τ_k cannot be
+//! learned, and a fixed τ_k widens every posterior whether the model fits or not, hiding the
+//! bound and shift that would name a misfit. So under "auto" (the default) no term has one;
+//! the posterior predictive check ([`ppc`]) of that posterior flags the terms the model
+//! cannot reach, those alone get δ_k with τ_k = the distance of the observation from the
+//! posterior's simulated median (at least σ_k; [`discrepancy_from_misfit`]), and the MCMC is
+//! run again on the same emulators. The check's verdicts stay those of the posterior without
+//! it; the console, best.toml and report.md say which terms got one. "fixed": every term with
+//! the stated `*_discrepancy` τ_k; "off": none.
 //!
 //! **Emulator.** Each term's simulated quantity is emulated by its own GP ([`gp`],
 //! [`emulator`]) on the unit-cube coordinates of the parameters. With `inflate`, σ_k² is
@@ -89,7 +96,7 @@ pub mod sensitivity;
 
 use std::time::Instant;
 
-use super::file::BayesCfg;
+use super::file::{BayesCfg, Discrepancy};
 use super::problem::{Calibration, Evaluation, Measured, Outcome, Parameter, Trace};
 use super::{CalibError, Progress};
 use crate::diagnostics;
@@ -296,6 +303,75 @@ pub struct BayesOutcome {
     pub ppc_joint: Option<ppc::PpcJoint>,
     /// Combinations the data fix that no single parameter shows ([`ridges`]).
     pub ridges: Vec<Ridge>,
+    /// Which terms carry a discrepancy, and why.
+    pub discrepancy: DiscrepancyChoice,
+    /// Terms whose stated σ is not the noise their twin was made with
+    /// ([`likelihood::noise_warnings`]).
+    pub noise_warnings: Vec<String>,
+}
+
+/// What the calibration did about the model discrepancy.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DiscrepancyChoice {
+    pub mode: Discrepancy,
+    /// Under "auto": the terms the predictive check put outside, each given a discrepancy
+    /// with τ from its misfit ([`discrepancy_from_misfit`]).
+    pub switched: Vec<SwitchedTerm>,
+}
+
+/// A term "auto" gave a discrepancy.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SwitchedTerm {
+    pub term: String,
+    /// τ (units of the term's quantity).
+    pub tau: f64,
+    /// How far outside the check without a discrepancy put the observation (σ_k).
+    pub distance_sigma: f64,
+}
+
+impl DiscrepancyChoice {
+    /// One sentence for the console and the report: which terms carry one, and why.
+    pub fn text(&self, ppc_runs: usize) -> String {
+        match self.mode {
+            Discrepancy::Off => "discrepancy: off (`likelihood.discrepancy = \"off\"`): the stated σ_k alone".into(),
+            Discrepancy::Fixed => "discrepancy: fixed (`likelihood.discrepancy = \"fixed\"`): every term widened by the stated τ_k, whatever the fit; the bound and shift warnings then understate a misfit".into(),
+            Discrepancy::Auto if ppc_runs == 0 => "discrepancy: none (\"auto\" decides from the predictive check, and `bayes.ppc` = 0 runs none)".into(),
+            Discrepancy::Auto if self.switched.is_empty() => "discrepancy: none (\"auto\": the predictive check found every observation within the model's reach)".into(),
+            Discrepancy::Auto => format!(
+                "discrepancy: on for {} (\"auto\": the predictive check without it put {} outside; τ set from the misfit) and the posterior drawn again with it; other terms: none",
+                self.switched
+                    .iter()
+                    .map(|s| format!("{} (τ = {}, {:.1} σ outside)", s.term, crate::numfmt::table(s.tau), s.distance_sigma))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                if self.switched.len() == 1 { "it" } else { "them" }
+            ),
+        }
+    }
+}
+
+/// "auto": gives each term the check `checks` put outside a discrepancy whose scale τ is its
+/// misfit, the distance of the observation from the posterior's simulated median (at least
+/// σ_k), so that the discrepancy is of the size the data show and no larger. Returns them.
+pub fn discrepancy_from_misfit(terms: &mut [Term], checks: &[ppc::PpcTerm]) -> Vec<SwitchedTerm> {
+    let mut out = Vec::new();
+    for (t, c) in terms.iter_mut().zip(checks) {
+        debug_assert_eq!(t.name, c.term);
+        if c.consistent != Some(false) {
+            continue;
+        }
+        let misfit = (c.observed_lo - c.sim_median)
+            .max(c.sim_median - c.observed_hi)
+            .max(0.0);
+        let tau = misfit.max(t.sigma);
+        t.delta_scale = Some(tau);
+        out.push(SwitchedTerm {
+            term: t.name.clone(),
+            tau,
+            distance_sigma: c.distance_sigma,
+        });
+    }
+    out
 }
 
 impl BayesOutcome {
@@ -314,7 +390,8 @@ impl BayesOutcome {
 /// The simulations of the stage: run in parallel, recorded in index order in the trace.
 struct Simulations<'a> {
     cal: &'a Calibration,
-    terms: &'a [Term],
+    /// The likelihood's terms; "auto" gives flagged ones a discrepancy after the check.
+    terms: Vec<Term>,
     evals: Vec<Evaluation>,
     trace: &'a mut Trace,
     progress: &'a Progress<'a>,
@@ -336,7 +413,7 @@ impl Simulations<'_> {
             },
             |k, (res, wall_s)| {
                 let mut ev = Evaluation::new(first + k, points[k].clone(), &res, wall_s, phase);
-                ev.log_likelihood = log_likelihood(self.terms, &ev);
+                ev.log_likelihood = log_likelihood(&self.terms, &ev);
                 self.trace.write(&ev).map_err(|e| self.trace.error(e))?;
                 if ev.ok() {
                     self.best_j = self.best_j.min(ev.objective);
@@ -366,6 +443,7 @@ pub fn run(
     t0: Instant,
 ) -> Result<(Outcome, BayesOutcome), CalibError> {
     let params = &cal.params;
+    let noise_warnings = likelihood::noise_warnings(cal, &terms);
     let stop = prior
         .as_ref()
         .map_or(String::new(), |r| format!("optimiser: {}; ", r.stop));
@@ -377,23 +455,42 @@ pub fn run(
         .fold(super::FAILED_PENALTY, f64::min);
     let mut sim = Simulations {
         cal,
-        terms: &terms,
+        terms,
         evals,
         trace,
         progress,
         best_j,
     };
     sim.run(&design(params, b), "design")?;
-    let em = active_learning(&mut sim, b)?;
+    let mut em = active_learning(&mut sim, b)?;
     let tm = Instant::now();
-    let post = posterior(params, &em, b);
-    let mcmc_wall_s = tm.elapsed().as_secs_f64();
-    let reruns = rerun_best(&mut sim, &em, &post.draws, b.rerun)?;
+    let mut post = posterior(params, &em, b);
+    let mut mcmc_wall_s = tm.elapsed().as_secs_f64();
+    // The check runs on the posterior of the terms as configured ("auto": none has a
+    // discrepancy yet), so that what it flags is the model's misfit, not a widened one.
     let ppc_runs = ppc_draws(&post.draws, b);
     let first_ppc = sim.evals.len();
     sim.run(&ppc_runs, "ppc")?;
-    let ppc = ppc::check(&terms, &sim.evals[first_ppc..]);
-    let ppc_joint = ppc::joint(&terms, &sim.evals[first_ppc..]);
+    let ppc = ppc::check(&sim.terms, &sim.evals[first_ppc..]);
+    let ppc_joint = ppc::joint(&sim.terms, &sim.evals[first_ppc..]);
+    let mode = cal.file.likelihood.discrepancy;
+    let switched = if mode == Discrepancy::Auto {
+        discrepancy_from_misfit(&mut sim.terms, &ppc)
+    } else {
+        Vec::new()
+    };
+    if !switched.is_empty() {
+        // The GPs emulate the quantities, not the likelihood: only the terms change.
+        em.terms = sim.terms.clone();
+        let tm = Instant::now();
+        post = posterior(params, &em, b);
+        mcmc_wall_s += tm.elapsed().as_secs_f64();
+        for e in &mut sim.evals {
+            e.log_likelihood = log_likelihood(&sim.terms, e);
+        }
+    }
+    let reruns = rerun_best(&mut sim, &em, &post.draws, b.rerun)?;
+    let terms = sim.terms.clone();
     let (sobol_loglik, sobol_terms) = sobol(params, &em, b);
     let truth = read_truth(cal);
     let summary = summarise(params, &post.xs_chains, &sobol_loglik, &sobol_terms, &truth);
@@ -449,6 +546,8 @@ pub fn run(
         ppc,
         ppc_runs: ppc_runs.len(),
         ppc_joint,
+        discrepancy: DiscrepancyChoice { mode, switched },
+        noise_warnings,
     };
     Ok((outcome, bayes))
 }
@@ -472,9 +571,8 @@ fn design(params: &[Parameter], b: &BayesCfg) -> Vec<Vec<f64>> {
 /// largest predictive variance among short-MCMC posterior draws simulated, until `active`
 /// simulations are done. Returns the emulators fitted on every simulation.
 fn active_learning(sim: &mut Simulations, b: &BayesCfg) -> Result<Emulator, CalibError> {
-    let (cal, terms) = (sim.cal, sim.terms);
-    let params = &cal.params;
-    let mut em = Emulator::fit(params, terms, &sim.evals, b.inflate)?;
+    let params = &sim.cal.params;
+    let mut em = Emulator::fit(params, &sim.terms, &sim.evals, b.inflate)?;
     let mut done = 0;
     let mut round = 0u64;
     while done < b.active {
@@ -486,7 +584,7 @@ fn active_learning(sim: &mut Simulations, b: &BayesCfg) -> Result<Emulator, Cali
         sim.run(&pts, "active")?;
         done += pts.len();
         round += 1;
-        em = Emulator::fit(params, terms, &sim.evals, b.inflate)?;
+        em = Emulator::fit(params, &sim.terms, &sim.evals, b.inflate)?;
     }
     Ok(em)
 }

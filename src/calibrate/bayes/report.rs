@@ -161,6 +161,10 @@ pub fn best_toml_head(r: &BayesOutcome) -> String {
                 .unwrap_or_default()
         ));
     }
+    head.push_str(&format!(
+        "# {}.\n",
+        capitalise(&r.discrepancy.text(r.ppc_runs))
+    ));
     for s in &r.summary {
         if let Some(b) = s.against {
             head.push_str(&format!("# AGAINST ITS BOUND: {}.\n", bound_text(s, b)));
@@ -238,6 +242,12 @@ pub fn check_table(r: &BayesOutcome) -> toml::Table {
         t.insert("joint_p".into(), toml::Value::Float(j.p_value));
     }
     t.insert("runs".into(), toml::Value::Integer(r.ppc_runs as i64));
+    // The terms "auto" gave a discrepancy, with τ: the posterior was drawn with them.
+    let mut d = toml::Table::new();
+    for sw in &r.discrepancy.switched {
+        d.insert(sw.term.clone(), toml::Value::Float(sw.tau));
+    }
+    t.insert("discrepancy_tau".into(), toml::Value::Table(d));
     t
 }
 
@@ -328,6 +338,12 @@ fn ppc_warning_md(r: &BayesOutcome) -> String {
     )
 }
 
+fn capitalise(s: &str) -> String {
+    let mut c = s.chars();
+    c.next()
+        .map_or(String::new(), |f| f.to_uppercase().chain(c).collect())
+}
+
 fn noise_model_md(r: &BayesOutcome, inflate: bool) -> String {
     let with_delta = r.terms.iter().any(|t| t.delta_scale.is_some());
     let mut s = String::from(if with_delta {
@@ -344,6 +360,13 @@ fn noise_model_md(r: &BayesOutcome, inflate: bool) -> String {
             numfmt::table(t.sigma),
             t.delta_scale.map_or("–".into(), numfmt::table)
         ));
+    }
+    s.push_str(&format!(
+        "\n{}.\n",
+        capitalise(&r.discrepancy.text(r.ppc_runs))
+    ));
+    for w in &r.noise_warnings {
+        s.push_str(&format!("\n**WARNING:** {w}.\n"));
     }
     if !r.left_out.is_empty() {
         s.push_str(&format!(
