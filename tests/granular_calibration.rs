@@ -40,6 +40,9 @@ fn shipped_granular_calibration_recovers_what_the_twin_constrains() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The twin was made with the noise the main job states: no term's σ is called off.
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!stderr.contains("NOISE:"), "{stderr}");
 
     let truth: toml::Table = toml::from_str(
         &std::fs::read_to_string(root().join("observations/avakot-granular-twin/truth.toml"))

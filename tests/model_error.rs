@@ -294,6 +294,86 @@ fn area_residual_at_the_truth_of_an_exact_twin_is_zero() {
     assert!(r.abs() < 0.005, "area residual at the truth {r}");
 }
 
+/// The issue's case in small: a twin released 3 m thick, calibrated with a thickness prior that
+/// stops at 2 m. The volume term is outside the predictive check, "auto" gives it alone a
+/// discrepancy, and the thickness, piled against its upper bound before that widening, is
+/// named as the likely cause. ~30 simulations of ~0.05 s.
+#[test]
+fn a_twin_outside_the_prior_names_the_bound_behind_the_misfit() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = root().join("configs/inclined-plane.toml");
+    let site = d.path().join("site");
+    run_ok(&[
+        "-q",
+        "observe",
+        s(&scene),
+        "--out",
+        s(&site),
+        "--set",
+        "release.thickness_m=3.0",
+        "--volume-error",
+        "0.05",
+        "--outline-jitter-m",
+        "10",
+        "--runout-error-m",
+        "10",
+    ]);
+    let cfg = d.path().join("calib.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "site = {:?}\n\
+             [[parameter]]\nname = \"friction.mu\"\nmin = 0.15\nmax = 0.45\n\
+             [[parameter]]\nname = \"release.thickness_m\"\nmin = 1.0\nmax = 2.0\n\
+             [bayes]\ndesign = 16\nactive = 8\nbatch = 4\nchains = 4\nsteps = 4000\nrerun = 0\nppc = 8\nsobol_samples = 256\n\
+             [likelihood]\narea_sigma = 0.03\noutline_sd_m = 5.0\nrunout_sigma_m = 10.0\n",
+            s(&site.join("site.toml"))
+        ),
+    )
+    .unwrap();
+    let out = d.path().join("out");
+    let o = granava()
+        .args(["-q", "calibrate", s(&cfg), "--out", s(&out)])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(
+        stderr.contains("warning: MISFIT: the model cannot fit the volume observation"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains(
+            "warning: AGAINST ITS BOUND before the discrepancy: release.thickness_m's posterior"
+        ) && stderr.contains("against its upper bound"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("NOISE:"), "{stderr}");
+    assert!(
+        stdout.contains("discrepancy: on for volume (τ = "),
+        "{stdout}"
+    );
+    let best = std::fs::read_to_string(out.join("best.toml")).unwrap();
+    assert!(
+        best.contains("\n# AGAINST ITS BOUND before the discrepancy: release.thickness_m"),
+        "{best}"
+    );
+    // trace.csv, written again after the switch, holds every simulation once, in order.
+    let (h, rows) = read_csv(&out.join("trace.csv"));
+    let (ix, ll) = (
+        h.iter().position(|c| c == "index").unwrap(),
+        h.iter().position(|c| c == "log_likelihood").unwrap(),
+    );
+    assert_eq!(rows.len(), 16 + 8 + 8);
+    for (k, r) in rows.iter().enumerate() {
+        assert_eq!(r[ix], k.to_string());
+        assert!(r[ll].parse::<f64>().is_ok(), "{r:?}");
+    }
+}
+
 /// A calibration whose σ is not its twin's noise says so, term by term: an exact runout point
 /// against a stated 10 m, an outline jittered by up to 8 m (sd 4 m) against a stated sd of 0;
 /// made with the stated noise, the same calibration is silent.

@@ -271,6 +271,16 @@ fn run_stages(
         None => None,
     };
     let (outcome, r) = bayes::run(cal, b, terms, optimised, &mut trace, progress, t0)?;
+    if !r.discrepancy.switched.is_empty() {
+        // The rows written before "auto" switched a discrepancy on carry the log-likelihood
+        // under the stated σ alone: written again under the terms the posterior was drawn
+        // with, which the best simulation is chosen by.
+        drop(trace);
+        let mut trace = Trace::create(&trace_path, &cal.params)?;
+        for e in &outcome.evaluations {
+            trace.write(e).map_err(|err| trace.error(err))?;
+        }
+    }
     Ok(CalibResult {
         outcome,
         bayes: Some(r),

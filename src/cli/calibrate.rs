@@ -226,5 +226,6 @@ fn print_calibration(
         super::warn_all(&b.noise_warnings);
         super::warn_all(&crate::calibrate::bayes::report::emulator_warnings(&b.fits));
         super::warn_all(&ppc::warnings(&b.ppc, b.ppc_joint.as_ref()));
+        super::warn_all(&b.discrepancy.bound_warnings());
     }
 }

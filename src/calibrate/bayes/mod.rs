@@ -317,6 +317,9 @@ pub struct DiscrepancyChoice {
     /// Under "auto": the terms the predictive check put outside, each given a discrepancy
     /// with τ from its misfit ([`discrepancy_from_misfit`]).
     pub switched: Vec<SwitchedTerm>,
+    /// The parameters whose posterior without the discrepancy lay against a bound (empty when
+    /// none was switched on): the likely cause of the misfit, which the wider posterior hides.
+    pub against_before: Vec<(String, Bound)>,
 }
 
 /// A term "auto" gave a discrepancy.
@@ -330,6 +333,22 @@ pub struct SwitchedTerm {
 }
 
 impl DiscrepancyChoice {
+    /// One warning per parameter that lay against a bound before the discrepancy widened it.
+    pub fn bound_warnings(&self) -> Vec<String> {
+        self.against_before
+            .iter()
+            .map(|(name, b)| {
+                format!(
+                    "AGAINST ITS BOUND before the discrepancy: {name}'s posterior under the stated σ alone lies against its {} bound; the observations ask for a value beyond the prior's range, the likely cause of the misfit: widen the range if such values are possible, else check the observations",
+                    match b {
+                        Bound::Lower => "lower",
+                        Bound::Upper => "upper",
+                    }
+                )
+            })
+            .collect()
+    }
+
     /// One sentence for the console and the report: which terms carry one, and why.
     pub fn text(&self, ppc_runs: usize) -> String {
         match self.mode {
@@ -479,7 +498,15 @@ pub fn run(
     } else {
         Vec::new()
     };
+    // A discrepancy widens the posterior off a bound it was piled against, and that bound is
+    // often the misfit's cause (a release thicker than the prior allows): kept to be said.
+    let mut against_before = Vec::new();
     if !switched.is_empty() {
+        against_before = params
+            .iter()
+            .zip(bounds_of(params, &post.xs_chains))
+            .filter_map(|(p, b)| b.map(|b| (p.name.clone(), b)))
+            .collect();
         // The GPs emulate the quantities, not the likelihood: only the terms change.
         em.terms = sim.terms.clone();
         let tm = Instant::now();
@@ -546,7 +573,11 @@ pub fn run(
         ppc,
         ppc_runs: ppc_runs.len(),
         ppc_joint,
-        discrepancy: DiscrepancyChoice { mode, switched },
+        discrepancy: DiscrepancyChoice {
+            mode,
+            switched,
+            against_before,
+        },
         noise_warnings,
     };
     Ok((outcome, bayes))
@@ -826,18 +857,35 @@ fn summarise(
                 constrained: ratio <= SD_RATIO_UNCONSTRAINED && st_max_low >= SOBOL_INERT,
                 truth: truth.as_ref().and_then(|t| t[k]),
                 shift_sd: (mean - pm) / psd,
-                against: {
-                    let span = p.max - p.min;
-                    let (q05, q95) = (quantile_sorted(&all, 0.05), quantile_sorted(&all, 0.95));
-                    if q95 > p.max - 0.02 * span {
-                        Some(Bound::Upper)
-                    } else if q05 < p.min + 0.02 * span {
-                        Some(Bound::Lower)
-                    } else {
-                        None
-                    }
-                },
+                against: against(p, &all),
             }
+        })
+        .collect()
+}
+
+/// The bound a posterior lies against: its 5 % or 95 % point (of the sorted values `all`)
+/// within 2 % of the range from it.
+fn against(p: &Parameter, all: &[f64]) -> Option<Bound> {
+    let span = p.max - p.min;
+    let (q05, q95) = (quantile_sorted(all, 0.05), quantile_sorted(all, 0.95));
+    if q95 > p.max - 0.02 * span {
+        Some(Bound::Upper)
+    } else if q05 < p.min + 0.02 * span {
+        Some(Bound::Lower)
+    } else {
+        None
+    }
+}
+
+/// Per parameter, the bound the posterior draws `xs_chains` lie against, if any.
+fn bounds_of(params: &[Parameter], xs_chains: &[Vec<Vec<f64>>]) -> Vec<Option<Bound>> {
+    params
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let mut all: Vec<f64> = xs_chains.iter().flatten().map(|x| x[k]).collect();
+            all.sort_by(f64::total_cmp);
+            against(p, &all)
         })
         .collect()
 }

@@ -4,8 +4,10 @@
 //! [`PPC_WIDEN_SIGMA`] σ_k on each side is one the model does not produce at any value the
 //! posterior allows: the report says so, and `ppc.csv` carries the verdict.
 //!
-//! The band is widened by the stated σ_k only, not by the discrepancy δ_k: the discrepancy lets
-//! the posterior widen where the model cannot fit, and the check must still say that it cannot.
+//! The band is widened by the stated σ_k only, not by any discrepancy δ_k, and under
+//! `discrepancy = "auto"` the check runs on the posterior without one: the check decides which
+//! terms get a discrepancy, and must say that the model cannot fit whatever a discrepancy then
+//! absorbs.
 
 use super::likelihood::Term;
 use super::quantile_sorted;
@@ -228,8 +230,9 @@ pub fn md(checks: &[PpcTerm], runs: usize) -> String {
         s.push_str("\nEvery observation lies within what the posterior's simulations produce.\n");
     } else {
         s.push_str(&format!(
-            "\n**WARNING: the model cannot reproduce {}**: no value the posterior allows simulates {} within {PPC_WIDEN_SIGMA} σ. The posterior is then the best compromise of a wrong model (its width comes from the discrepancy term, not from the data), not a measurement of the parameters.\n",
+            "\n**WARNING: the model cannot reproduce {}**: no value the posterior allows simulates {} within {PPC_WIDEN_SIGMA} σ. The posterior is then the best compromise of a wrong model, not a measurement of the parameters (where a discrepancy term was switched on for {}, its width is that term's, not the data's: see the noise model above).\n",
             bad.join(", "),
+            if bad.len() == 1 { "it" } else { "them" },
             if bad.len() == 1 { "it" } else { "them" }
         ));
     }

@@ -165,6 +165,9 @@ pub fn best_toml_head(r: &BayesOutcome) -> String {
         "# {}.\n",
         capitalise(&r.discrepancy.text(r.ppc_runs))
     ));
+    for w in r.discrepancy.bound_warnings() {
+        head.push_str(&format!("# {w}.\n"));
+    }
     for s in &r.summary {
         if let Some(b) = s.against {
             head.push_str(&format!("# AGAINST ITS BOUND: {}.\n", bound_text(s, b)));
@@ -365,6 +368,9 @@ fn noise_model_md(r: &BayesOutcome, inflate: bool) -> String {
         "\n{}.\n",
         capitalise(&r.discrepancy.text(r.ppc_runs))
     ));
+    for w in r.discrepancy.bound_warnings() {
+        s.push_str(&format!("\n**WARNING:** {w}.\n"));
+    }
     for w in &r.noise_warnings {
         s.push_str(&format!("\n**WARNING:** {w}.\n"));
     }
