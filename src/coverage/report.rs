@@ -265,27 +265,8 @@ fn markdown(
         "- noise: {}",
         match f.noise {
             super::NoiseMode::Likelihood => format!(
-                "`likelihood`: each twin's runout, front positions ({}) and ln volume drawn from the calibration's stated likelihood (σ = {} m, {} m and {}){}; the outline jittered as above (not a scalar): this tests the inference",
-                if f.twin.front_times_s.is_empty() {
-                    "none".to_string()
-                } else {
-                    f.twin
-                        .front_times_s
-                        .iter()
-                        .map(|t| format!("{} s", shortest(*t)))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                },
-                shortest(study.cal.file.likelihood.runout_sigma_m),
-                shortest(study.cal.file.likelihood.front_sigma_m),
-                shortest(
-                    study
-                        .cal
-                        .file
-                        .likelihood
-                        .volume_sigma
-                        .unwrap_or(f.twin.volume_error)
-                ),
+                "`likelihood`: each twin's scalar observations drawn from the calibration's stated likelihood: {}{}; the outline jittered as above (not a scalar): this tests the inference",
+                likelihood_noise(study),
                 if study.cal.file.likelihood.discrepancy
                     == crate::calibrate::file::Discrepancy::Fixed
                 {
@@ -400,6 +381,43 @@ fn write_rank_table(
         "\n`coverage.png`: the histograms with the {:.0} % band of one bin's count under uniform ranks (Binomial({n_ok}, 1/{bins})), and coverage against the nominal level with its family-wise band.",
         BIN_CONF * 100.0
     );
+}
+
+/// The likelihood-mode noise of a study's twins, as coverage.md states it.
+fn likelihood_noise(study: &Study) -> String {
+    let (f, lk) = (&study.file, &study.cal.file.likelihood);
+    let mut parts = vec![
+        format!(
+            "the runout point ±{} m along the thalweg",
+            shortest(lk.runout_sigma_m)
+        ),
+        format!(
+            "ln volume ±{}",
+            shortest(lk.volume_sigma.unwrap_or(f.twin.volume_error))
+        ),
+    ];
+    if !f.twin.front_times_s.is_empty() {
+        let times: Vec<String> = f
+            .twin
+            .front_times_s
+            .iter()
+            .map(|t| format!("{} s", shortest(*t)))
+            .collect();
+        parts.push(format!(
+            "the front at {} ±{} m",
+            times.join(", "),
+            shortest(lk.front_sigma_m)
+        ));
+    }
+    if !f.twin.points.is_empty() {
+        parts.push(format!(
+            "{} point(s) with the σ their site states (speed ±{} m/s, arrival ±{} s; 0: not observed)",
+            f.twin.points.len(),
+            shortest(f.twin.speed_error_m_s),
+            shortest(f.twin.arrival_error_s)
+        ));
+    }
+    parts.join(", ")
 }
 
 /// Sharpness (posterior over prior 90 % width) and mixing (R̂) per parameter: coverage alone
