@@ -208,6 +208,8 @@ fn bad_coverage_files_name_the_key() {
     assert!(e.contains("sometimes") && e.contains("likelihood"), "{e}");
     let e = load_err("[twin]\nrunout_error_m = -1.0\n");
     assert!(e.contains("twin.runout_error_m"), "{e}");
+    let e = load_err("[twin]\npoints = [[125.0, 5.0]]\n");
+    assert!(e.contains("twin.speed_error_m_s"), "{e}");
     let e = load_err("[twin]\nfront_times_s = [-5.0]\n");
     assert!(e.contains("twin.front_times_s"), "{e}");
     let e = load_err("[twin]\noverrides = { \"friction.mu\" = 0.3 }\n");

@@ -694,4 +694,19 @@ fn bad_points_are_refused() {
         !st.status.success() && e.contains("--speed-error-m-s"),
         "{e}"
     );
+    // Refused before the scene runs: nothing is written.
+    assert!(!d.path().join("t").exists());
+    let st = granava()
+        .args(["-q", "observe"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(d.path().join("t"))
+        .args(["--point", "100,0", "--speed-error-m-s=-1"])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&st.stderr);
+    assert!(
+        !st.status.success() && e.contains("--speed-error-m-s must be an sd"),
+        "{e}"
+    );
 }

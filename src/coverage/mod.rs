@@ -285,6 +285,12 @@ fn check(path: &Path, f: &CoverageFile, cal: &Calibration) -> Result<(), Coverag
             ));
         }
     }
+    if !f.twin.points.is_empty() && f.twin.speed_error_m_s == 0.0 && f.twin.arrival_error_s == 0.0 {
+        return Err(invalid(
+            path,
+            "`twin.points` observes the peak speed with `twin.speed_error_m_s` and the arrival time with `twin.arrival_error_s`; give at least one sd > 0",
+        ));
+    }
     if let Some(t) = f
         .twin
         .front_times_s

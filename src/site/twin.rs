@@ -211,7 +211,9 @@ pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport
     let (affected, deposit) = outlines(req, geom, &observed);
     let (value, sigma) = observed_volume(req, observed.deposited_m3);
     let observed = noisy_runout(req, &scene, observed);
+    // Everything that can still fail, before the first file is written.
     let fronts = observed_fronts(req, &scene, &outcome)?;
+    let points = observed_points(req, &scene, &outcome)?;
 
     let site_path = req.out.join(SITE_FILE);
     write_outlines(req.out, geom, &affected, &deposit)?;
@@ -229,7 +231,7 @@ pub fn make_twin(req: &TwinRequest, obs: &mut dyn Observer) -> Result<TwinReport
         sigma,
     );
     site.front_positions = fronts;
-    site.points = observed_points(req, &scene, &outcome)?;
+    site.points = points;
     let body = toml::to_string(&site)
         .map_err(|e| SiteError::Request(format!("cannot write {}: {e}", site_path.display())))?;
     let truth = truth_text(
@@ -282,6 +284,25 @@ fn check_request(req: &TwinRequest) -> Result<(), SiteError> {
         return Err(SiteError::Request(format!(
             "--front-times: {t} is not a time ≥ 0 s since release"
         )));
+    }
+    for (flag, v) in [
+        ("--speed-error-m-s", req.speed_error_m_s),
+        ("--arrival-error-s", req.arrival_error_s),
+    ] {
+        if let Some(r) = v
+            && !(r.is_finite() && r >= 0.0)
+        {
+            return Err(SiteError::Request(format!(
+                "{flag} must be an sd ≥ 0, got {r}"
+            )));
+        }
+    }
+    if !req.points.is_empty()
+        && !(req.speed_error_m_s > Some(0.0) || req.arrival_error_s > Some(0.0))
+    {
+        return Err(SiteError::Request(
+            "--point observes the peak speed with --speed-error-m-s and the arrival time with --arrival-error-s (sd > 0); give at least one".into(),
+        ));
     }
     if let Some(r) = req.runout_error_m
         && !(r.is_finite() && r >= 0.0)

@@ -25,9 +25,20 @@ pub enum TermKind {
     FlowVolume { i: usize, obs: f64 },
     /// Front position along the thalweg (m) at the i-th `front_positions` time.
     Front { i: usize, obs_m: f64 },
-    /// At the i-th `[[point]]`: its cell's peak speed (m/s, `which` 0) or arrival time (s,
-    /// `which` 1; a run that never reaches the point gives no value).
-    Point { i: usize, which: usize, obs: f64 },
+    /// At the i-th `[[point]]`: its cell's peak speed (m/s) or arrival time (s; a run that
+    /// never reaches the point gives no value).
+    Point {
+        i: usize,
+        what: PointQuantity,
+        obs: f64,
+    },
+}
+
+/// What a point observation records.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PointQuantity {
+    PeakSpeed,
+    Arrival,
 }
 
 /// One residual term of the likelihood.
@@ -58,7 +69,13 @@ impl Term {
                 if v > 0.0 { v.ln() } else { return None }
             }
             TermKind::Front { i, .. } => *e.front_positions_m.get(*i)?,
-            TermKind::Point { i, which, .. } => e.point_values.get(*i)?[*which],
+            TermKind::Point { i, what, .. } => {
+                let [speed, arrival] = *e.point_values.get(*i)?;
+                match what {
+                    PointQuantity::PeakSpeed => speed,
+                    PointQuantity::Arrival => arrival,
+                }
+            }
         };
         v.is_finite().then_some(v)
     }
@@ -102,8 +119,16 @@ impl Term {
             TermKind::Volume { lo, hi } => format!("{:.3e}–{:.3e} m³", lo.exp(), hi.exp()),
             TermKind::FlowVolume { obs, .. } => format!("{:.4e} m³", obs.exp()),
             TermKind::Front { obs_m, .. } => format!("front at {obs_m:.1} m"),
-            TermKind::Point { which: 0, obs, .. } => format!("peak speed {obs:.2} m/s"),
-            TermKind::Point { obs, .. } => format!("arrival at {obs:.1} s"),
+            TermKind::Point {
+                what: PointQuantity::PeakSpeed,
+                obs,
+                ..
+            } => format!("peak speed {obs:.2} m/s"),
+            TermKind::Point {
+                what: PointQuantity::Arrival,
+                obs,
+                ..
+            } => format!("arrival at {obs:.1} s"),
         }
     }
 }
@@ -275,9 +300,21 @@ pub fn site_terms(cal: &Calibration) -> Vec<Term> {
     }
     // A point's σ is the site's: the noise of that record, stated where it is recorded.
     for (i, p) in cal.site.points.iter().enumerate() {
-        for (which, v, name, quantity) in [
-            (0, p.peak_speed_m_s, "speed", "peak speed (m/s)"),
-            (1, p.arrival_time_s, "arrival", "arrival time (s)"),
+        for (what, v, name, quantity, tau) in [
+            (
+                PointQuantity::PeakSpeed,
+                p.peak_speed_m_s,
+                "speed",
+                "peak speed (m/s)",
+                lk.speed_discrepancy_m_s,
+            ),
+            (
+                PointQuantity::Arrival,
+                p.arrival_time_s,
+                "arrival",
+                "arrival time (s)",
+                lk.arrival_discrepancy_s,
+            ),
         ] {
             if let Some(v) = v {
                 t.push(Term {
@@ -285,15 +322,11 @@ pub fn site_terms(cal: &Calibration) -> Vec<Term> {
                     quantity: format!("{quantity} at point {}", p.name),
                     kind: TermKind::Point {
                         i,
-                        which,
+                        what,
                         obs: v.value,
                     },
                     sigma: v.sigma,
-                    delta_scale: delta(if which == 0 {
-                        lk.speed_discrepancy_m_s
-                    } else {
-                        lk.arrival_discrepancy_s
-                    }),
+                    delta_scale: delta(tau),
                 });
             }
         }
