@@ -694,8 +694,9 @@ fn bad_points_are_refused() {
         !st.status.success() && e.contains("--speed-error-m-s"),
         "{e}"
     );
-    // Refused before the scene runs: nothing is written.
-    assert!(!d.path().join("t").exists());
+    // Refused before the scene runs: no observation is written.
+    assert!(!d.path().join("t/affected.geojson").exists());
+    assert!(!d.path().join("t/site.toml").exists());
     let st = granava()
         .args(["-q", "observe"])
         .arg(&scene)

@@ -297,9 +297,8 @@ fn check_request(req: &TwinRequest) -> Result<(), SiteError> {
             )));
         }
     }
-    if !req.points.is_empty()
-        && !(req.speed_error_m_s > Some(0.0) || req.arrival_error_s > Some(0.0))
-    {
+    let point_sd = req.speed_error_m_s > Some(0.0) || req.arrival_error_s > Some(0.0);
+    if !req.points.is_empty() && !point_sd {
         return Err(SiteError::Request(
             "--point observes the peak speed with --speed-error-m-s and the arrival time with --arrival-error-s (sd > 0); give at least one".into(),
         ));
