@@ -372,6 +372,25 @@ fn a_twin_outside_the_prior_names_the_bound_behind_the_misfit() {
         assert_eq!(r[ix], k.to_string());
         assert!(r[ll].parse::<f64>().is_ok(), "{r:?}");
     }
+
+    // With the discrepancy off the posterior stays against the bound, and the plain bound
+    // warning says so.
+    let off = d.path().join("off.toml");
+    std::fs::write(
+        &off,
+        std::fs::read_to_string(&cfg)
+            .unwrap()
+            .replace("[likelihood]\n", "[likelihood]\ndiscrepancy = \"off\"\n"),
+    )
+    .unwrap();
+    let out_off = d.path().join("out-off");
+    run_ok(&["-q", "calibrate", s(&off), "--out", s(&out_off)]);
+    let best = std::fs::read_to_string(out_off.join("best.toml")).unwrap();
+    assert!(
+        best.contains("\n# AGAINST ITS BOUND: the posterior of `release.thickness_m` lies against its upper bound")
+            && best.contains("# Discrepancy: off"),
+        "{best}"
+    );
 }
 
 /// A calibration whose σ is not its twin's noise says so, term by term: an exact runout point
