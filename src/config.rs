@@ -224,7 +224,8 @@ pub struct OutputCfg {
     pub format: RasterFormat,
     /// Times (s) at which depth and speed fields are written.
     pub snapshots: Vec<f64>,
-    /// Thalweg polyline file (shapefile or GeoJSON) for front position and runout.
+    /// Thalweg polyline file (shapefile or GeoJSON) for front position and runout: its lines
+    /// joined end to end, turned to run downhill.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub thalweg: Option<PathBuf>,
     /// Inline thalweg [[x, y], ...]; synthetic terrains default to their centre line.
@@ -1020,29 +1021,53 @@ impl SceneFile {
             (Some(f), None) => {
                 let (lines, crs) = io::read_lines(f)?;
                 check_crs(path, dem, f, crs.as_deref())?;
-                let l = lines.into_iter().next().ok_or_else(|| {
-                    FileError::invalid(
+                if lines.is_empty() {
+                    return Err(FileError::invalid(
                         path,
                         format!("output.thalweg: {} holds no line", f.display()),
                     )
-                })?;
-                Some(l)
+                    .into());
+                }
+                Some(join_parts(lines, dem.geom.cell).map_err(|why| {
+                    FileError::invalid(path, format!("output.thalweg: {}: {why}", f.display()))
+                })?)
             }
             (None, Some(pts)) => Some(Polyline {
                 points: pts.iter().map(|p| (p[0], p[1])).collect(),
             }),
             (None, None) => default_thalweg,
         };
-        if let Some(l) = &thalweg
-            && (l.points.len() < 2 || l.length() <= 0.0)
-        {
+        let Some(mut l) = thalweg else {
+            return Ok(None);
+        };
+        if l.points.len() < 2 || l.length() <= 0.0 {
             return Err(FileError::invalid(
                 path,
                 "output: the thalweg needs at least two distinct points",
             )
             .into());
         }
-        Ok(thalweg)
+        let g = &dem.geom;
+        if !crosses_the_dem(&l, dem) {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "output: the thalweg lies wholly outside the DEM's cells with a value (x {:.1}..{:.1}, y {:.1}..{:.1}); check its coordinates and CRS",
+                    g.x_min,
+                    g.x_max(),
+                    g.y_min,
+                    g.y_max()
+                ),
+            )
+            .into());
+        }
+        // Distances are measured from the line's start: it must start at the top, however it
+        // was digitised.
+        let (z0, z1) = (end_elevation(&l, dem, false), end_elevation(&l, dem, true));
+        if z1 > z0 {
+            l.points.reverse();
+        }
+        Ok(Some(l))
     }
 
     fn terrain_raster(&self, path: &Path) -> Result<(Raster<f64>, Option<Polyline>), ConfigError> {
@@ -1677,6 +1702,77 @@ impl SceneBase {
 /// A scene section in TOML form, for comparing sections.
 fn section<T: Serialize>(v: &T) -> Option<toml::Value> {
     toml::Value::try_from(v).ok()
+}
+
+/// The parts of a thalweg file joined into one line, in file order: each next part continues
+/// from the end of the line so far (within one cell), drawn either way; parts that do not meet
+/// are refused with where the gap is.
+fn join_parts(parts: Vec<Polyline>, cell_m: f64) -> Result<Polyline, String> {
+    let n = parts.len();
+    let mut it = parts.into_iter().filter(|p| !p.points.is_empty());
+    let mut line = it.next().unwrap_or_default();
+    let d = |a: (f64, f64), b: (f64, f64)| ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt();
+    for (k, mut part) in it.enumerate() {
+        let (start, end) = (line.points[0], line.points[line.points.len() - 1]);
+        let (first, last) = (part.points[0], part.points[part.points.len() - 1]);
+        // The four ways the part can meet the line so far: (gap, turn the line, turn the part)
+        // so that the part then continues from the line's end; the closest decides.
+        let (gap, turn_line, turn_part) = [
+            (d(end, first), false, false),
+            (d(end, last), false, true),
+            (d(start, last), true, true),
+            (d(start, first), true, false),
+        ]
+        .into_iter()
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .unwrap_or((f64::INFINITY, false, false));
+        if gap > cell_m {
+            return Err(format!(
+                "its {n} lines do not join end to end: line {} is {gap:.0} m from the ends of the lines before it (more than one {cell_m} m cell); merge them into one line",
+                k + 2
+            ));
+        }
+        if turn_line {
+            line.points.reverse();
+        }
+        if turn_part {
+            part.points.reverse();
+        }
+        // The shared vertex once.
+        let skip = (gap == 0.0) as usize;
+        line.points.extend(part.points.into_iter().skip(skip));
+    }
+    Ok(line)
+}
+
+/// Whether any point of the line, sampled every half cell, lies on a DEM cell with a value.
+fn crosses_the_dem(line: &Polyline, dem: &Raster<f64>) -> bool {
+    let g = &dem.geom;
+    let step = 0.5 * g.cell;
+    line.points.windows(2).any(|w| {
+        let ((ax, ay), (bx, by)) = (w[0], w[1]);
+        let len = ((bx - ax).powi(2) + (by - ay).powi(2)).sqrt();
+        let n = (len / step).ceil().max(1.0) as usize;
+        (0..=n).any(|k| {
+            let t = k as f64 / n as f64;
+            g.cell_of(ax + t * (bx - ax), ay + t * (by - ay))
+                .is_some_and(|(i, j)| dem.get(i, j).is_finite())
+        })
+    })
+}
+
+/// The DEM's elevation at the line's first (or last) point on a cell with a value, walking in
+/// from that end; −∞ where none has one.
+fn end_elevation(line: &Polyline, dem: &Raster<f64>, last: bool) -> f64 {
+    let g = &dem.geom;
+    let mut pts: Vec<(f64, f64)> = line.points.clone();
+    if last {
+        pts.reverse();
+    }
+    pts.iter()
+        .filter_map(|&(x, y)| g.cell_of(x, y).map(|(i, j)| dem.get(i, j)))
+        .find(|z| z.is_finite())
+        .unwrap_or(f64::NEG_INFINITY)
 }
 
 #[cfg(test)]
