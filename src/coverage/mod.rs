@@ -233,6 +233,44 @@ impl Study {
     pub fn replicates(&self, n: Option<usize>) -> usize {
         n.unwrap_or(self.file.replicates)
     }
+
+    /// The sd of each replicate's scalar noise: the stated likelihood's σ (widened by the
+    /// replicate's discrepancy draw under "fixed") or `[twin]`'s.
+    pub fn scalar_noise(&self, r: usize) -> ScalarNoise {
+        use crate::calibrate::file::Discrepancy;
+        let (t, lk) = (&self.file.twin, &self.cal.file.likelihood);
+        match self.file.noise {
+            NoiseMode::Robustness => ScalarNoise {
+                volume: t.volume_error,
+                runout_m: t.runout_error_m,
+                front_m: t.front_error_m,
+            },
+            NoiseMode::Likelihood => {
+                let vol = lk.volume_sigma.unwrap_or(t.volume_error);
+                let (run, front) = (lk.runout_sigma_m, lk.front_sigma_m);
+                if lk.discrepancy != Discrepancy::Fixed {
+                    return ScalarNoise {
+                        volume: vol,
+                        runout_m: run,
+                        front_m: front,
+                    };
+                }
+                // δ ~ half-normal(τ): |N(0, τ)|, one per term, from the replicate's stream.
+                let mut rng =
+                    crate::sampling::item_rng(self.file.seed, STREAM_DISCREPANCY, r as u64);
+                let mut widen = |s: f64, tau: f64| {
+                    let z: f64 =
+                        rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
+                    (s * s + (tau * z).powi(2)).sqrt()
+                };
+                ScalarNoise {
+                    volume: widen(vol, lk.volume_discrepancy),
+                    runout_m: widen(run, lk.runout_discrepancy_m),
+                    front_m: widen(front, lk.front_discrepancy_m),
+                }
+            }
+        }
+    }
 }
 
 /// The settings that need only the file and the calibration.
@@ -303,46 +341,6 @@ fn check(path: &Path, f: &CoverageFile, cal: &Calibration) -> Result<(), Coverag
         ));
     }
     Ok(())
-}
-
-impl Study {
-    /// The sd of each replicate's scalar noise: the stated likelihood's σ (widened by the
-    /// replicate's discrepancy draw under "fixed") or `[twin]`'s.
-    pub fn scalar_noise(&self, r: usize) -> ScalarNoise {
-        use crate::calibrate::file::Discrepancy;
-        let (t, lk) = (&self.file.twin, &self.cal.file.likelihood);
-        match self.file.noise {
-            NoiseMode::Robustness => ScalarNoise {
-                volume: t.volume_error,
-                runout_m: t.runout_error_m,
-                front_m: t.front_error_m,
-            },
-            NoiseMode::Likelihood => {
-                let vol = lk.volume_sigma.unwrap_or(t.volume_error);
-                let (run, front) = (lk.runout_sigma_m, lk.front_sigma_m);
-                if lk.discrepancy != Discrepancy::Fixed {
-                    return ScalarNoise {
-                        volume: vol,
-                        runout_m: run,
-                        front_m: front,
-                    };
-                }
-                // δ ~ half-normal(τ): |N(0, τ)|, one per term, from the replicate's stream.
-                let mut rng =
-                    crate::sampling::item_rng(self.file.seed, STREAM_DISCREPANCY, r as u64);
-                let mut widen = |s: f64, tau: f64| {
-                    let z: f64 =
-                        rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
-                    (s * s + (tau * z).powi(2)).sqrt()
-                };
-                ScalarNoise {
-                    volume: widen(vol, lk.volume_discrepancy),
-                    runout_m: widen(run, lk.runout_discrepancy_m),
-                    front_m: widen(front, lk.front_discrepancy_m),
-                }
-            }
-        }
-    }
 }
 
 /// The sd of a replicate's scalar observations' noise.
