@@ -157,27 +157,34 @@ pub fn extremes(dem: &Raster<f64>, field: &[f64], reached: &[bool]) -> Extremes 
     }
 }
 
-/// Front position along the thalweg (m) at `t_s`, linear between the recorded rows that have
-/// one; the last one's once the run has stopped before `t_s`; NaN without any.
-pub fn front_at(series: &[crate::solver::SeriesRow], t_s: f64) -> f64 {
-    let rows: Vec<(f64, f64)> = series
-        .iter()
-        .filter(|r| r.front_m.is_finite())
-        .map(|r| (r.t_s, r.front_m))
-        .collect();
-    match rows.iter().position(|r| r.0 >= t_s) {
-        None => rows.last().map_or(f64::NAN, |r| r.1),
-        Some(0) => rows[0].1,
-        Some(k) => {
-            let (a, b) = (rows[k - 1], rows[k]);
-            let w = if b.0 > a.0 {
-                (t_s - a.0) / (b.0 - a.0)
-            } else {
-                1.0
-            };
-            a.1 + w * (b.1 - a.1)
+/// A quantity of the solver's series at `t_s`: linear between the recorded rows where it is
+/// finite, the last such row's value once the run has stopped before `t_s`, the first one's
+/// before it starts; NaN where no row has one.
+pub fn series_at(
+    series: &[crate::solver::SeriesRow],
+    t_s: f64,
+    value: impl Fn(&crate::solver::SeriesRow) -> f64,
+) -> f64 {
+    let mut before: Option<(f64, f64)> = None;
+    for r in series {
+        let v = value(r);
+        if !v.is_finite() {
+            continue;
         }
+        if r.t_s >= t_s {
+            return match before {
+                Some((t0, v0)) if r.t_s > t0 => v0 + (t_s - t0) / (r.t_s - t0) * (v - v0),
+                _ => v,
+            };
+        }
+        before = Some((r.t_s, v));
     }
+    before.map_or(f64::NAN, |b| b.1)
+}
+
+/// Front position along the thalweg (m) at `t_s` ([`series_at`]); NaN without any.
+pub fn front_at(series: &[crate::solver::SeriesRow], t_s: f64) -> f64 {
+    series_at(series, t_s, |r| r.front_m)
 }
 
 #[cfg(test)]

@@ -248,10 +248,14 @@ fn the_discrepancy_key_takes_its_three_modes() {
     );
 }
 
-/// Runs `granava` with `args`, asserting success.
-fn run_ok(args: &[&str]) {
+/// Runs `granava` with `args`, asserting success; its stdout and stderr.
+fn run_ok(args: &[&str]) -> (String, String) {
     let o = granava().args(args).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
 }
 
 fn s(p: &Path) -> &str {
@@ -332,15 +336,7 @@ fn a_twin_outside_the_prior_names_the_bound_behind_the_misfit() {
     )
     .unwrap();
     let out = d.path().join("out");
-    let o = granava()
-        .args(["-q", "calibrate", s(&cfg), "--out", s(&out)])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr),
-    );
+    let (stdout, stderr) = run_ok(&["-q", "calibrate", s(&cfg), "--out", s(&out)]);
     assert!(
         stderr.contains("warning: MISFIT: the model cannot fit the volume observation"),
         "{stderr}"
@@ -513,17 +509,9 @@ fn misspecified_twin_is_reported_by_the_predictive_check() {
     )
     .unwrap();
     let out = d.path().join("out");
-    let o = granava()
-        .args(["-q", "calibrate", s(&cfg), "--out", s(&out)])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // Where the user looks: the console's last lines, best.toml's header and table, the
     // manifest.
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr),
-    );
+    let (stdout, stderr) = run_ok(&["-q", "calibrate", s(&cfg), "--out", s(&out)]);
     assert!(
         stderr.contains("warning: MISFIT: the model cannot fit the area observation"),
         "{stderr}"

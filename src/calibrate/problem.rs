@@ -312,20 +312,8 @@ pub struct Measured {
 /// Volume of the avalanche (flowing + deposited) at `t_s`, linear between the recorded rows;
 /// the last row's volume once the run has stopped before `t_s`.
 pub fn volume_at(series: &[solver::SeriesRow], t_s: f64) -> f64 {
-    let v = |r: &solver::SeriesRow| r.flowing_volume_m3 + r.deposited_volume_m3;
-    match series.iter().position(|r| r.t_s >= t_s) {
-        None => series.last().map_or(0.0, v),
-        Some(0) => v(&series[0]),
-        Some(k) => {
-            let (a, b) = (&series[k - 1], &series[k]);
-            let w = if b.t_s > a.t_s {
-                (t_s - a.t_s) / (b.t_s - a.t_s)
-            } else {
-                1.0
-            };
-            v(a) + w * (v(b) - v(a))
-        }
-    }
+    let v = crate::measure::series_at(series, t_s, |r| r.flowing_volume_m3 + r.deposited_volume_m3);
+    if v.is_nan() { 0.0 } else { v }
 }
 
 /// One evaluation of the trace.
