@@ -567,7 +567,9 @@ impl SceneFile {
             resistance,
             dams,
         };
-        Ok((scene, rel.warnings))
+        let mut warnings = rel.warnings;
+        warnings.extend(scene.run_length_warning());
+        Ok((scene, warnings))
     }
 
     /// What the release and secondary-release sections build on the DEM (dams burnt in):
@@ -872,6 +874,7 @@ impl SceneFile {
                 polys.push((p, th, format!("polygon {k} of {}", areas.display())));
             }
         } else if let Some(ring) = &r.polygon {
+            finite_points(path, "release.polygon", ring)?;
             let th = match (r.thickness_m, masked) {
                 (_, true) => 1.0,
                 (Some(t), false) => t,
@@ -1032,9 +1035,12 @@ impl SceneFile {
                     FileError::invalid(path, format!("output.thalweg: {}: {why}", f.display()))
                 })?)
             }
-            (None, Some(pts)) => Some(Polyline {
-                points: pts.iter().map(|p| (p[0], p[1])).collect(),
-            }),
+            (None, Some(pts)) => {
+                finite_points(path, "output.thalweg_line", pts)?;
+                Some(Polyline {
+                    points: pts.iter().map(|p| (p[0], p[1])).collect(),
+                })
+            }
             (None, None) => default_thalweg,
         };
         let Some(mut l) = thalweg else {
@@ -1164,6 +1170,8 @@ impl SceneFile {
                 .into());
             }
         }
+        finite_points(path, "release.inflow.from", &[c.from])?;
+        finite_points(path, "release.inflow.to", &[c.to])?;
         let (ax, ay) = (c.from[0], c.from[1]);
         let (bx, by) = (c.to[0], c.to[1]);
         let width = ((bx - ax).powi(2) + (by - ay).powi(2)).sqrt();
@@ -1252,6 +1260,17 @@ impl SceneFile {
             }
         }
         bands.sort_by(|a, b| b.above_m.total_cmp(&a.above_m));
+        // Two bands from the same elevation would let their order in the file pick the depth.
+        if let Some(w) = bands.windows(2).find(|w| w[0].above_m == w[1].above_m) {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "erodible.bands: two bands start at above_m = {} m (depths {} and {} m); each band needs its own lower elevation: merge them or move one",
+                    w[0].above_m, w[0].depth_m, w[1].depth_m
+                ),
+            )
+            .into());
+        }
         let base_depth = e.depth_m;
         if let Some(d) = base_depth
             && !(d.is_finite() && (0.0..=MAX_THICKNESS_M).contains(&d))
@@ -1521,6 +1540,25 @@ fn burn_release(
         outline.push(p.clone());
     }
     Ok((release_depth, outline))
+}
+
+/// Refuses a non-finite coordinate (TOML's `nan` and `inf` are numbers) in the inline points
+/// of `key`: a NaN vertex would make every cell's inside test fail or pass.
+fn finite_points(path: &Path, key: &str, pts: &[[f64; 2]]) -> Result<(), ConfigError> {
+    match pts
+        .iter()
+        .position(|p| !(p[0].is_finite() && p[1].is_finite()))
+    {
+        Some(k) => Err(FileError::invalid(
+            path,
+            format!(
+                "{key}: point {k} (counting from 0) is [{}, {}]; every coordinate must be a finite map coordinate (m)",
+                pts[k][0], pts[k][1]
+            ),
+        )
+        .into()),
+        None => Ok(()),
+    }
 }
 
 /// Warnings about release polygons that are accepted but probably not meant: a ring that

@@ -337,7 +337,55 @@ pub struct Dam {
     pub volume_m3: f64,
 }
 
+/// Cell updates per second above which no machine granava runs on goes (a 64-core node runs
+/// about 10⁹): the run-length estimate divides by it, so that it is a lower bound.
+const FASTEST_CELL_UPDATES_PER_S: f64 = 1e9;
+
 impl Scene {
+    /// The warning, before a run to its end time (`numerics.stop` "t_end" or "time"), that it
+    /// cannot get there within `numerics.max_steps` or would take more than an hour: steps
+    /// counted at the release's gravity-wave speed √(g h), the slowest a flow on it goes, over
+    /// the released cells alone, at the fastest rate of any machine: all lower bounds.
+    pub fn run_length_warning(&self) -> Option<String> {
+        let num = &self.numerics;
+        if !matches!(num.stop, StopRule::TEnd | StopRule::Time) {
+            return None;
+        }
+        let h = self.release_depth.iter().fold(0.0f64, |a, b| a.max(*b));
+        let h = match &self.inflow {
+            Some(i) => h.max(i.depth_m),
+            None => h,
+        };
+        let cells = self
+            .release_depth
+            .iter()
+            .filter(|d| **d > 0.0)
+            .count()
+            .max(1) as f64;
+        let speed = (crate::physics::G * h).sqrt();
+        let steps = num.end_time_s() * speed / (num.cfl * self.dem.geom.cell);
+        let key = if num.stop == StopRule::Time {
+            "numerics.stop_time_s"
+        } else {
+            "numerics.t_end_s"
+        };
+        if steps > num.max_steps as f64 {
+            return Some(format!(
+                "{key} = {} s needs at least {steps:.3e} steps at this release's wave speed, more than numerics.max_steps = {}: the run will stop there, unfinished, after computing all of them. Lower {key}, or use numerics.stop = \"moving_volume\" to end when the snow is at rest",
+                num.end_time_s(),
+                num.max_steps
+            ));
+        }
+        let wall_s = steps * cells / FASTEST_CELL_UPDATES_PER_S;
+        (wall_s > 3600.0).then(|| {
+            format!(
+                "{key} = {} s implies at least {steps:.3e} steps over {cells:.0} cells: more than {:.1} hours even on the fastest machine. Lower {key}, or use numerics.stop = \"moving_volume\" to end when the snow is at rest",
+                num.end_time_s(),
+                wall_s / 3600.0
+            )
+        })
+    }
+
     /// Whether snowballs form: the granular law with flocculation on.
     pub fn flocculates(&self) -> bool {
         self.snow.flocculation && matches!(self.friction, Friction::Granular(_))

@@ -247,3 +247,263 @@ fn resolution_at_a_stated_time_is_the_run_stopped_there() {
     let msg = String::from_utf8_lossy(&bad.stderr);
     assert!(msg.contains("--at-time-s"), "{msg}");
 }
+
+/// A 35° slope falling in +x (5 m cells, `ncols` × 16), flat from `flat_from_m` on; cells in
+/// `nodata` (columns, rows; row 0 at the north) have no value.
+fn write_slope_dem(
+    p: &Path,
+    ncols: usize,
+    flat_from_m: f64,
+    nodata: (std::ops::Range<usize>, std::ops::Range<usize>),
+) {
+    let (nr, cell) = (16, 5.0);
+    let mut t = format!(
+        "ncols {ncols}\nnrows {nr}\nxllcorner 0\nyllcorner 0\ncellsize {cell}\nNODATA_value -9999\n"
+    );
+    for r in 0..nr {
+        for c in 0..ncols {
+            let x = ((c as f64 + 0.5) * cell).min(flat_from_m);
+            let z = 400.0 - x * 35f64.to_radians().tan();
+            if nodata.0.contains(&c) && nodata.1.contains(&r) {
+                t += "-9999 ";
+            } else {
+                t += &format!("{z:.3} ");
+            }
+        }
+        t += "\n";
+    }
+    std::fs::write(p, t).unwrap();
+}
+
+/// A scene on `dem.asc` in `dir` releasing 1.5 m over 30 × 30 m near the top.
+fn slope_scene(dir: &Path) -> std::path::PathBuf {
+    let p = dir.join("scene.toml");
+    std::fs::write(
+        &p,
+        "[terrain]\ndem = \"dem.asc\"\n[release]\npolygon = [[15.0, 25.0], [45.0, 25.0], [45.0, 55.0], [15.0, 55.0]]\nthickness_m = 1.5\n[friction]\nlaw = \"voellmy\"\nmu = 0.3\nxi = 1000.0\n[numerics]\nt_end_s = 120.0\n",
+    )
+    .unwrap();
+    p
+}
+
+fn run_scene(scene: &Path, out: &Path) -> (serde_json::Value, String) {
+    let o = granava()
+        .args(["-q", "run"])
+        .arg(scene)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "{err}");
+    (summary(out), err)
+}
+
+#[test]
+fn snow_that_leaves_across_the_dems_edge_is_counted_and_warned() {
+    let d = tempfile::tempdir().unwrap();
+    // 35° all the way down: no runout zone, the snow leaves at x = 200 m.
+    write_slope_dem(&d.path().join("dem.asc"), 40, 1e9, (0..0, 0..0));
+    let (s, err) = run_scene(&slope_scene(d.path()), &d.path().join("out"));
+    let f = |k: &str| {
+        s[k].as_f64()
+            .unwrap_or_else(|| panic!("{k} in summary.json"))
+    };
+    let released = f("released_volume_m3");
+    assert!(f("outflow_edge_volume_m3") > 0.5 * released, "{s}");
+    assert_eq!(f("outflow_nodata_volume_m3"), 0.0);
+    assert!(
+        (f("outflow_fraction") - f("outflow_volume_m3") / (released + f("eroded_volume_m3"))).abs()
+            < 1e-12
+    );
+    let warned = |w: &str| w.contains("LEFT THE TERRAIN") && w.contains("across its edge");
+    assert!(
+        s["warnings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|w| warned(w.as_str().unwrap())),
+        "{s}"
+    );
+    assert!(warned(&err), "{err}");
+}
+
+#[test]
+fn snow_that_flows_into_nodata_is_counted_apart_from_the_edge() {
+    let d = tempfile::tempdir().unwrap();
+    // A long flat runout stops the snow before the edge; an 8-row × 4-column NODATA block
+    // across the path at x = 75..95 m swallows what reaches it.
+    write_slope_dem(&d.path().join("dem.asc"), 90, 150.0, (15..19, 4..12));
+    let (s, err) = run_scene(&slope_scene(d.path()), &d.path().join("out"));
+    let f = |k: &str| s[k].as_f64().unwrap();
+    let released = f("released_volume_m3");
+    assert!(f("outflow_nodata_volume_m3") > 0.1 * released, "{s}");
+    assert!(f("outflow_edge_volume_m3") < 0.01 * released, "{s}");
+    assert!(
+        (f("outflow_edge_volume_m3") + f("outflow_nodata_volume_m3") - f("outflow_volume_m3"))
+            .abs()
+            < 1e-9 * released
+    );
+    assert!(f("mass_balance_rel_error") < 1e-10);
+    assert!(
+        err.contains("LEFT THE TERRAIN") && err.contains("into NODATA"),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_ensemble_counts_the_members_that_left_the_terrain() {
+    let d = tempfile::tempdir().unwrap();
+    write_slope_dem(&d.path().join("dem.asc"), 40, 1e9, (0..0, 0..0));
+    slope_scene(d.path());
+    let e = d.path().join("ens.toml");
+    std::fs::write(
+        &e,
+        "scene = \"scene.toml\"\nmembers = 3\nseed = 3\n[[input]]\nname = \"friction.mu\"\ndist = { dist = \"uniform\", min = 0.25, max = 0.35 }\n[[threshold]]\nfield = \"peak_depth_m\"\nvalues = [0.01]\n",
+    )
+    .unwrap();
+    let out = d.path().join("haz");
+    let o = granava()
+        .args(["-q", "hazard"])
+        .arg(&e)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("LEFT THE TERRAIN: 3 of 3 members"), "{err}");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("LEFT THE TERRAIN: 3 of 3 members"),
+        "{report}"
+    );
+    let (h, rows) = common::read_csv(&out.join("members.csv"));
+    let c = h
+        .iter()
+        .position(|x| x == "outflow_fraction")
+        .expect("column");
+    for r in &rows {
+        assert!(r[c].parse::<f64>().unwrap() > 0.1, "{r:?}");
+    }
+}
+
+#[test]
+fn snapshot_files_keep_their_time_and_one_after_the_end_is_warned() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("plane.toml");
+    std::fs::write(
+        &scene,
+        format!(
+            "{}\n[output]\nsnapshots = [0.2, 0.25, 2.0, 10.01, 10.04, 5000.0]\n",
+            common::PLANE_SCENE
+        ),
+    )
+    .unwrap();
+    let out = d.path().join("out");
+    let o = granava()
+        .args(["-q", "run"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    for t in ["00000.2", "00000.25", "00002.0", "00010.01", "00010.04"] {
+        for f in ["depth_m", "speed_m_s"] {
+            let p = out.join(format!("snapshot_t{t}s_{f}.tif"));
+            assert!(p.exists(), "{} missing", p.display());
+        }
+    }
+    let snaps = std::fs::read_dir(&out)
+        .unwrap()
+        .filter(|e| {
+            let n = e.as_ref().unwrap().file_name();
+            n.to_string_lossy().starts_with("snapshot_t") && n.to_string_lossy().ends_with(".tif")
+        })
+        .count();
+    assert_eq!(snaps, 10, "five times, two fields each");
+    assert!(
+        err.contains("output.snapshots") && err.contains("5000 s"),
+        "{err}"
+    );
+    let s = summary(&out);
+    assert!(
+        s["warnings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("5000 s")),
+        "{s}"
+    );
+}
+
+#[test]
+fn two_cell_grids_on_a_slope_flow_and_leave() {
+    let d = tempfile::tempdir().unwrap();
+    for (nc, nr) in [(2, 1), (2, 2), (1, 2)] {
+        let cell = 10.0;
+        let mut t = format!(
+            "ncols {nc}\nnrows {nr}\nxllcorner 0\nyllcorner 0\ncellsize {cell}\nNODATA_value -9999\n"
+        );
+        for _ in 0..nr {
+            for c in 0..nc {
+                // 45° falling in +x (flat across x where there is one column).
+                t += &format!("{:.3} ", 100.0 - (c as f64 + 0.5) * cell);
+            }
+            t += "\n";
+        }
+        std::fs::write(d.path().join("dem.asc"), t).unwrap();
+        let (w, h) = (nc as f64 * cell, nr as f64 * cell);
+        let p = d.path().join("scene.toml");
+        std::fs::write(
+            &p,
+            format!(
+                "[terrain]\ndem = \"dem.asc\"\n[release]\npolygon = [[0.0, 0.0], [{w}, 0.0], [{w}, {h}], [0.0, {h}]]\nthickness_m = 1.0\n[friction]\nlaw = \"voellmy\"\nmu = 0.2\nxi = 1000.0\n"
+            ),
+        )
+        .unwrap();
+        let out = d.path().join(format!("out{nc}x{nr}"));
+        let (s, _) = run_scene(&p, &out);
+        let f = |k: &str| s[k].as_f64().unwrap();
+        if nc == 2 {
+            assert!(f("max_speed_m_s") > 1.0, "{nc}×{nr}: {s}");
+            assert!(
+                f("outflow_volume_m3") > 0.9 * f("released_volume_m3"),
+                "{nc}×{nr}: {s}"
+            );
+        } else {
+            // Flat: it spreads but does not run off downhill.
+            assert!(f("max_speed_m_s") < 20.0, "{nc}×{nr}: {s}");
+        }
+        assert!(f("mass_balance_rel_error") < 1e-12, "{nc}×{nr}: {s}");
+    }
+}
+
+#[test]
+fn a_run_to_an_unreachable_t_end_is_warned_before_it_starts() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("plane.toml");
+    std::fs::write(
+        &scene,
+        format!(
+            "{}\n[numerics]\nstop = \"t_end\"\nt_end_s = 1e12\nmax_steps = 200\n",
+            common::PLANE_SCENE
+        ),
+    )
+    .unwrap();
+    let o = granava()
+        .args(["-q", "run"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(d.path().join("out"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    let first = err.lines().next().unwrap_or("");
+    assert!(
+        first.contains("numerics.t_end_s") && first.contains("numerics.max_steps = 200"),
+        "{err}"
+    );
+}

@@ -279,3 +279,56 @@ fn bad_forests_and_dams_are_refused_with_the_key() {
     );
     assert!(m.contains("slope"), "{m}");
 }
+
+#[test]
+fn impossible_geometry_is_refused_naming_the_key_and_the_vertex() {
+    let d = tempfile::tempdir().unwrap();
+    // A 3-D crest 50 km up: a wrong unit or datum, not a 1.5e9 m³ dam.
+    let high = write(
+        d.path(),
+        "high.geojson",
+        &line_across(300.0, 20.0, Some(50_000.0)),
+    );
+    let m = err_of(
+        d.path(),
+        &format!("[[dam]]\nlines = \"{high}\"\nslope_deg = 45.0\n"),
+    );
+    assert!(
+        m.contains("high.geojson") && m.contains("vertex 0") && m.contains("100 m above"),
+        "{m}"
+    );
+    // Non-finite release vertices (TOML's nan and inf) and thalweg points.
+    for (bad, key) in [
+        ("nan", "release.polygon"),
+        ("inf", "release.polygon"),
+        ("-inf", "release.polygon"),
+    ] {
+        let p = d.path().join("bad.toml");
+        let text = PLANE.replace(
+            "[[10.0, -20.0], [40.0, -20.0]",
+            &format!("[[10.0, -20.0], [{bad}, -20.0]"),
+        );
+        assert_ne!(text, PLANE);
+        std::fs::write(&p, text).unwrap();
+        let m = load_scene(&p, &[]).err().map(|e| e.to_string());
+        let m = m.unwrap_or_else(|| panic!("{bad} vertex accepted"));
+        assert!(m.contains(key) && m.contains("point 1"), "{m}");
+    }
+    let m = err_of(
+        d.path(),
+        "[output]\nthalweg_line = [[10.0, 0.0], [nan, 0.0], [300.0, 0.0]]\n",
+    );
+    assert!(
+        m.contains("output.thalweg_line") && m.contains("point 1"),
+        "{m}"
+    );
+    // Two erodible bands from one elevation: their order in the file would pick the depth.
+    let m = err_of(
+        d.path(),
+        "[erodible]\nbands = [{ above_m = 50.0, depth_m = 2.0 }, { above_m = 50.0, depth_m = 0.1 }]\n",
+    );
+    assert!(
+        m.contains("erodible.bands") && m.contains("above_m = 50"),
+        "{m}"
+    );
+}

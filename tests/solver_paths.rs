@@ -264,3 +264,37 @@ fn a_shared_terrain_gives_the_same_bits_and_only_on_its_own_dem() {
         "the moved cell must change the run, or the test shows nothing"
     );
 }
+
+#[test]
+fn asking_for_snapshots_changes_no_bit_of_the_run() {
+    // Granular with erosion and deposition: times between steps, on a sample time, past the end.
+    let sc = scene(
+        "gongen-dry.toml",
+        &[
+            ("terrain.synthetic.cell_m", 20.0),
+            ("numerics.t_end_s", 120.0),
+        ],
+    );
+    let plain = run(&sc, &RunOptions::default(), &mut ()).expect("run");
+    let times = vec![0.25, 2.0, 7.77, 30.01, 30.04, 1e6];
+    let opts = RunOptions {
+        snapshot_times_s: times.clone(),
+        ..RunOptions::default()
+    };
+    let snapped = run(&sc, &opts, &mut ()).expect("run");
+    assert_same(&plain, &snapped, "with snapshots");
+    let got: Vec<f64> = snapped.snapshots.iter().map(|s| s.t_s).collect();
+    assert_eq!(got, times[..5], "every time before the end, none after");
+    // Between two steps the fields lie between the steps' own: the peak depth bounds the
+    // interpolated depth in every cell.
+    for s in &snapped.snapshots {
+        for (d, p) in s.depth.iter().zip(&plain.peak_depth) {
+            assert!(
+                *d >= 0.0 && *d <= p + 1e-12,
+                "t = {}: depth {d} above peak {p}",
+                s.t_s
+            );
+        }
+    }
+    assert!(snapped.snapshots[3].depth != snapped.snapshots[4].depth);
+}

@@ -85,8 +85,8 @@ pub use problem::{
     trace_header, volume_at, write_trace_row,
 };
 pub use write::{
-    BEST_FILE, REPORT_FILE, RESOLVED_FILE, TRACE_FILE, best_toml, resolved_toml,
-    unfinished_warning, write_outputs,
+    BEST_FILE, REPORT_FILE, RESOLVED_FILE, TRACE_FILE, best_toml, outflow_warning, resolved_toml,
+    run_warnings, unfinished_warning, write_outputs,
 };
 
 /// An error of a calibration file or of a calibration; messages name the file and the key.

@@ -279,6 +279,7 @@ impl Calibration {
             own_soft_csi,
             moving_fraction: out.moving_fraction(),
             unfinished: out.unfinished(scene.numerics.stop),
+            outflow_fraction: out.budget.outflow_fraction(),
         })
     }
 }
@@ -307,6 +308,8 @@ pub struct Measured {
     /// Whether the run ended on a limit with more than 1 % moving
     /// ([`solver::Outcome::unfinished`]): its outline is of an avalanche still under way.
     pub unfinished: bool,
+    /// Fraction of the volume that left the terrain ([`solver::Budget::outflow_fraction`]).
+    pub outflow_fraction: f64,
 }
 
 /// Volume of the avalanche (flowing + deposited) at `t_s`, linear between the recorded rows;
@@ -345,6 +348,8 @@ pub struct Evaluation {
     pub moving_fraction: Option<f64>,
     /// [`Measured::unfinished`] (false when failed).
     pub unfinished: bool,
+    /// [`Measured::outflow_fraction`] (`None` when failed).
+    pub outflow_fraction: Option<f64>,
 }
 
 impl Evaluation {
@@ -373,6 +378,7 @@ impl Evaluation {
                 own_soft_csi: m.own_soft_csi,
                 moving_fraction: Some(m.moving_fraction),
                 unfinished: m.unfinished,
+                outflow_fraction: Some(m.outflow_fraction),
             },
             Err(e) => Evaluation {
                 index,
@@ -389,6 +395,7 @@ impl Evaluation {
                 own_soft_csi: None,
                 moving_fraction: None,
                 unfinished: false,
+                outflow_fraction: None,
             },
         }
     }

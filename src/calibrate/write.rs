@@ -207,12 +207,39 @@ pub fn unfinished_warning(evals: &[Evaluation]) -> Option<String> {
     })
 }
 
+/// The warning about the evaluations that lost more than 1 % of their volume off the terrain
+/// (`solver::OUTFLOW_WARN_FRACTION`), if any: their outlines and deposits stop at the DEM's
+/// edge, so the fit compares a truncated avalanche.
+pub fn outflow_warning(evals: &[Evaluation]) -> Option<String> {
+    let lost: Vec<f64> = evals
+        .iter()
+        .filter_map(|e| e.outflow_fraction)
+        .filter(|f| *f > crate::solver::OUTFLOW_WARN_FRACTION)
+        .collect();
+    (!lost.is_empty()).then(|| {
+        format!(
+            "LEFT THE TERRAIN: {} of {} simulations lost more than 1 % of their volume across the DEM's edge or into NODATA (up to {:.1} %): their outlines, runouts and deposits stop where the terrain stops, so the fit compares truncated avalanches. Extend the DEM downhill (or fill its NODATA)",
+            lost.len(),
+            evals.len(),
+            100.0 * lost.iter().fold(0.0f64, |a, b| a.max(*b))
+        )
+    })
+}
+
+/// The warnings about the simulations a calibration ran: unfinished, lost off the terrain.
+pub fn run_warnings(evals: &[Evaluation]) -> Vec<String> {
+    [unfinished_warning(evals), outflow_warning(evals)]
+        .into_iter()
+        .flatten()
+        .collect()
+}
+
 /// The optimiser's part of report.md (the whole of it without `[bayes]`).
 fn report_md(cal: &Calibration, res: &Outcome, version: &str) -> String {
     let mut s = String::new();
     let failed = res.evaluations.iter().filter(|e| !e.ok()).count();
     s.push_str(&format!("# Calibration: {}\n\n", cal.site.name));
-    if let Some(w) = unfinished_warning(&res.evaluations) {
+    for w in run_warnings(&res.evaluations) {
         s.push_str(&format!("> **{w}**\n\n"));
     }
     s.push_str(&format!(
@@ -286,6 +313,7 @@ mod tests {
             own_soft_csi: None,
             moving_fraction: moving,
             unfinished,
+            outflow_fraction: moving.map(|_| 0.0),
         }
     }
 
@@ -301,5 +329,18 @@ mod tests {
         assert!(w.starts_with("UNFINISHED: 2 of 4 simulations"), "{w}");
         assert!(w.contains("31.0 %"), "{w}");
         assert_eq!(unfinished_warning(&evals[..1]), None);
+    }
+
+    #[test]
+    fn evaluations_that_lost_snow_off_the_terrain_are_counted_with_the_worst_share() {
+        let mut evals: Vec<Evaluation> = (0..4).map(|i| eval(i, Some(0.0), false)).collect();
+        evals[1].outflow_fraction = Some(0.42);
+        evals[2].outflow_fraction = Some(0.005);
+        evals[3].outflow_fraction = Some(0.03);
+        let w = outflow_warning(&evals).expect("a warning");
+        assert!(w.starts_with("LEFT THE TERRAIN: 2 of 4 simulations"), "{w}");
+        assert!(w.contains("42.0 %"), "{w}");
+        assert_eq!(outflow_warning(&evals[..1]), None);
+        assert_eq!(run_warnings(&evals), vec![w]);
     }
 }

@@ -121,9 +121,7 @@ pub(super) fn cmd_calibrate(a: CalibrateArgs, quiet: bool, force: bool) -> Resul
     );
     pb.finish_and_clear();
     let res = res?;
-    if let Some(w) = calibrate::unfinished_warning(&res.outcome.evaluations) {
-        super::warn_all(std::slice::from_ref(&w));
-    }
+    super::warn_all(&calibrate::run_warnings(&res.outcome.evaluations));
     print_calibration(&a, &cal, &res);
     Ok(())
 }

@@ -41,9 +41,7 @@ pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool, force: bool) -> Result<()> 
             res.checkpoint.display()
         );
     }
-    if let Some(w) = run::unfinished_warning(res.accum.rows.values()) {
-        warn_all(&[w]);
-    }
+    warn_all(&run::member_warnings(&res.accum.rows));
     match (shard, prep) {
         (Some((k, n)), _) => write_shard(&ens, &a, &res, (k, n)),
         (None, Some(prep)) => write_whole(&ens, &a, &res, &prep),

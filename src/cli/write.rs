@@ -48,7 +48,13 @@ pub struct Summary {
     pub inflow_volume_m3: f64,
     pub eroded_volume_m3: f64,
     pub deposited_volume_m3: f64,
+    /// Volume that left the terrain (m³): across the DEM's edge plus into NODATA cells.
     pub outflow_volume_m3: f64,
+    pub outflow_edge_volume_m3: f64,
+    pub outflow_nodata_volume_m3: f64,
+    /// `outflow_volume_m3` over everything set moving (released, secondary, inflow, eroded);
+    /// above 0.01 the run warns (`warnings`).
+    pub outflow_fraction: f64,
     pub mass_balance_rel_error: f64,
     /// Residual of the number-density budget (Eq. 25), relative; 0 without snowballs.
     pub number_balance_rel_error: f64,
@@ -142,7 +148,14 @@ pub fn run_and_write(
         .with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
     let mut summary = summarise(sf, scene, &outcome, wall);
     summary.warnings = w.warnings.to_vec();
-    if let Some(u) = outcome.unfinished_warning(&scene.numerics) {
+    for u in [
+        outcome.unfinished_warning(&scene.numerics),
+        outcome.budget.outflow_warning(),
+        late_snapshots_warning(&sf.output.snapshots, &outcome),
+    ]
+    .into_iter()
+    .flatten()
+    {
         super::warn_all(std::slice::from_ref(&u));
         summary.warnings.push(u);
     }
@@ -214,14 +227,44 @@ fn write_rasters(sf: &SceneFile, scene: &Scene, outcome: &Outcome, out: &Path) -
         for (name, v) in [("depth_m", &s.depth), ("speed_m_s", &s.speed)] {
             let mut r = raster(v);
             mask_outside(&mut r, &scene.dem);
-            io::write_raster(
-                &out.join(format!("snapshot_t{:07.1}s_{name}.{ext}", s.t_s)),
-                &r,
-                fmt,
-            )?;
+            io::write_raster(&out.join(snapshot_file(s.t_s, name, ext)), &r, fmt)?;
         }
     }
     Ok(())
+}
+
+/// The file name of field `name` of the snapshot at `t_s`: `snapshot_t00010.0s_depth_m.tif`,
+/// with as many decimals as the time needs to be read back exactly (`snapshot_t00000.25s_…`),
+/// so two requested times never share a name.
+pub fn snapshot_file(t_s: f64, name: &str, ext: &str) -> String {
+    let one = format!("{t_s:07.1}");
+    let time = if one.parse::<f64>() == Ok(t_s) {
+        one
+    } else {
+        // The shortest decimal that reads back as t_s, its whole part padded as above.
+        let exact = format!("{t_s}");
+        let (whole, frac) = exact.split_once('.').unwrap_or((&exact, "0"));
+        format!("{whole:0>5}.{frac}")
+    };
+    format!("snapshot_t{time}s_{name}.{ext}")
+}
+
+/// The warning for the requested snapshot times a run ended before (`output.snapshots`), if
+/// any: no file is written for them.
+fn late_snapshots_warning(requested: &[f64], outcome: &Outcome) -> Option<String> {
+    let late: Vec<String> = requested
+        .iter()
+        .filter(|t| !outcome.snapshots.iter().any(|s| s.t_s == **t))
+        .map(|t| format!("{t} s"))
+        .collect();
+    (!late.is_empty()).then(|| {
+        format!(
+            "output.snapshots: the run ended at t = {:.1} s, before {}; no snapshot is written for {}. Ask for earlier times, or let the run go on (numerics.stop = \"t_end\" with numerics.t_end_s past them)",
+            outcome.simulated_time_s,
+            late.join(", "),
+            if late.len() == 1 { "it" } else { "them" }
+        )
+    })
 }
 
 /// `affected.geojson`: the outline of the cells whose peak pressure exceeds `thr` (kPa), the
@@ -267,6 +310,9 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
         eroded_volume_m3: outcome.budget.eroded_m3,
         deposited_volume_m3: outcome.budget.deposited_m3,
         outflow_volume_m3: outcome.budget.outflow_m3,
+        outflow_edge_volume_m3: outcome.budget.outflow_edge_m3,
+        outflow_nodata_volume_m3: outcome.budget.outflow_nodata_m3(),
+        outflow_fraction: outcome.budget.outflow_fraction(),
         mass_balance_rel_error: outcome.budget.rel_error(),
         number_balance_rel_error: outcome.number_budget.rel_error(),
         max_c1: outcome.max_c1,

@@ -237,6 +237,17 @@ pub(super) fn dams(
             let volume_m3 = match (height, &layer.z[n]) {
                 (Some(h), _) => burn_dam(dem, line, Crest::Height(h), slope),
                 (None, Some(z)) => {
+                    // A crest higher above the ground than a `height_m` may be is a wrong
+                    // unit or a wrong vertical datum, not a dam.
+                    for (k, (&(x, y), zc)) in line.points.iter().zip(z).enumerate() {
+                        let ground = crate::terrain::bilinear(dem, x, y);
+                        if !zc.is_finite() || zc - ground > MAX_DAM_HEIGHT_M {
+                            return Err(bad(format!(
+                                "{what}: vertex {k} (counting from 0) has crest z = {zc} m over ground at {ground:.1} m, {:.1} m above it; a dam's crest must be at most {MAX_DAM_HEIGHT_M} m above the ground: check the z values' unit and vertical datum",
+                                zc - ground
+                            )));
+                        }
+                    }
                     // A crest nowhere above the ground is a file of heights, or of zeros.
                     let above = line
                         .points

@@ -110,6 +110,12 @@ pub struct MemberRow {
     pub deposited_m3: Option<f64>,
     pub max_speed_m_s: Option<f64>,
     pub max_depth_m: Option<f64>,
+    /// Volume that left the terrain (m³: across the DEM's edge and into NODATA) and its
+    /// fraction of what the member set moving (`solver::Budget::outflow_fraction`).
+    #[serde(default)]
+    pub outflow_m3: Option<f64>,
+    #[serde(default)]
+    pub outflow_fraction: Option<f64>,
     /// Wall time of the member (s): informative only, never used by the maps.
     pub wall_s: f64,
 }
@@ -655,6 +661,8 @@ mod tests {
             deposited_m3: None,
             max_speed_m_s: None,
             max_depth_m: None,
+            outflow_m3: None,
+            outflow_fraction: None,
             wall_s: 0.0,
         }
     }

@@ -62,6 +62,8 @@ pub fn write_members_csv(path: &Path, ens: &Ensemble, acc: &Accum) -> Result<(),
             "deposited_m3",
             "max_speed_m_s",
             "max_depth_m",
+            "outflow_m3",
+            "outflow_fraction",
             "wall_s",
         ] {
             head.push(h.into());
@@ -82,6 +84,8 @@ pub fn write_members_csv(path: &Path, ens: &Ensemble, acc: &Accum) -> Result<(),
                 o(r.deposited_m3),
                 o(r.max_speed_m_s),
                 o(r.max_depth_m),
+                o(r.outflow_m3),
+                o(r.outflow_fraction),
                 format!("{:.3}", r.wall_s),
             ]);
             wr.write_record(&rec).map_err(std::io::Error::other)?;
@@ -599,6 +603,8 @@ mod tests {
                 deposited_m3: None,
                 max_speed_m_s: None,
                 max_depth_m: None,
+                outflow_m3: None,
+                outflow_fraction: None,
                 wall_s: 0.0,
             })
             .collect();

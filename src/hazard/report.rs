@@ -143,7 +143,7 @@ fn write_summary(r: &mut String, ens: &Ensemble, acc: &Accum, info: &RunInfo) {
 /// calibration held fixed, more members than the posterior's ESS.
 fn write_warnings(r: &mut String, ens: &Ensemble, acc: &Accum) {
     let mut w = ens.warnings(acc.rows.len());
-    w.extend(super::run::unfinished_warning(acc.rows.values()));
+    w.extend(super::run::member_warnings(&acc.rows));
     if w.is_empty() {
         return;
     }

@@ -8,6 +8,7 @@
 //! values, the solver diverges, or anything panics) is recorded with its reason and left out of
 //! the counts.
 
+use std::collections::BTreeMap;
 use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -145,6 +146,8 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
         deposited_m3: None,
         max_speed_m_s: None,
         max_depth_m: None,
+        outflow_m3: None,
+        outflow_fraction: None,
         wall_s,
     };
     let fail = |row: &mut MemberRow, why: String| {
@@ -163,6 +166,8 @@ pub fn run_member(ens: &Ensemble, i: usize) -> (MemberRow, Option<Outcome>) {
             row.deposited_m3 = Some(b.deposited_m3);
             row.max_speed_m_s = Some(o.max_speed_m_s);
             row.max_depth_m = Some(o.max_depth_m);
+            row.outflow_m3 = Some(b.outflow_m3);
+            row.outflow_fraction = Some(b.outflow_fraction());
             (row, Some(o))
         }
         Ok(Err(e)) => {
@@ -220,6 +225,40 @@ pub fn unfinished_warning<'r>(rows: impl Iterator<Item = &'r MemberRow>) -> Opti
             first.unwrap_or(0)
         )
     })
+}
+
+/// The warning about the members that lost more than 1 % of their volume off the terrain
+/// (`solver::OUTFLOW_WARN_FRACTION`), if any: the maps stop at the terrain's edge.
+pub fn outflow_warning<'r>(rows: impl Iterator<Item = &'r MemberRow>) -> Option<String> {
+    let (mut n, mut total, mut worst, mut volume) = (0usize, 0usize, 0.0f64, 0.0f64);
+    let mut first = None;
+    for r in rows.inspect(|_| total += 1) {
+        let f = r.outflow_fraction.unwrap_or(0.0);
+        if r.ok() && f > crate::solver::OUTFLOW_WARN_FRACTION {
+            n += 1;
+            first.get_or_insert(r.member);
+            worst = worst.max(f);
+            volume = volume.max(r.outflow_m3.unwrap_or(0.0));
+        }
+    }
+    (n > 0).then(|| {
+        format!(
+            "LEFT THE TERRAIN: {n} of {total} members lost more than 1 % of their volume across the DEM's edge or into NODATA (up to {:.1} %, {volume:.0} m³; the first is member {}, see members.csv's outflow_m3 and outflow_fraction): the probabilities stop where the terrain stops, so beyond its edge the map says nothing and near it the exceedance is under-stated. Extend the DEM downhill (or fill its NODATA)",
+            100.0 * worst,
+            first.unwrap_or(0)
+        )
+    })
+}
+
+/// The warnings about the members that ran: unfinished, and lost off the terrain.
+pub fn member_warnings(rows: &BTreeMap<usize, MemberRow>) -> Vec<String> {
+    [
+        unfinished_warning(rows.values()),
+        outflow_warning(rows.values()),
+    ]
+    .into_iter()
+    .flatten()
+    .collect()
 }
 
 /// What to run.

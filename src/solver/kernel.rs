@@ -437,14 +437,21 @@ fn slope_cell<const SECOND: bool>(
     let c = crow0 + i;
     let fl = frow0 + i;
     let fr = fl + d.fstride;
-    let l = if kind[fl] == INTERIOR { c - cs } else { c };
-    let r = if kind[fr] == INTERIOR { c + cs } else { c };
+    let (inl, inr) = (kind[fl] == INTERIOR, kind[fr] == INTERIOR);
+    let l = if inl { c - cs } else { c };
+    let r = if inr { c + cs } else { c };
     let (hl, hc, hr) = (hw[l], hw[c], hw[r]);
     let (bl, bc, br) = (bed[l], bed[c], bed[r]);
     let dhl = hc - hl;
     let dhr = hr - hc;
-    let del = dhl + (bc - bl) * stretch[fl];
-    let der = dhr + (br - bc) * stretch[fr];
+    // Behind an edge or NODATA face the ghost is the open boundary's (`boundary_flux`): the
+    // same depth on the bed continued at the other side's slope, so a cell at the edge of a
+    // slope is driven down it (a zero bed difference there held snow on the DEM's last
+    // row); a lake at rest stays at rest (one-sided zero, minmod zero).
+    let bed_l = (bc - bl) * stretch[fl];
+    let bed_r = (br - bc) * stretch[fr];
+    let del = dhl + if inl || !inr { bed_l } else { bed_r };
+    let der = dhr + if inr || !inl { bed_r } else { bed_l };
     oe[i] = minmod_bf(del, der);
     if SECOND {
         oh[i] = minmod_bf(dhl, dhr);

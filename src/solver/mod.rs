@@ -154,10 +154,47 @@ pub struct Budget {
     pub eroded_m3: f64,
     pub flowing_m3: f64,
     pub deposited_m3: f64,
+    /// Left the domain: across the DEM's edge and into NODATA cells.
     pub outflow_m3: f64,
+    /// The part of `outflow_m3` that left across the DEM's edge.
+    pub outflow_edge_m3: f64,
 }
 
+/// The share of its volume a run may lose off the terrain before it is warned about.
+pub const OUTFLOW_WARN_FRACTION: f64 = 0.01;
+
 impl Budget {
+    /// The part of the outflow that went into NODATA cells (m³).
+    pub fn outflow_nodata_m3(&self) -> f64 {
+        (self.outflow_m3 - self.outflow_edge_m3).max(0.0)
+    }
+
+    /// Everything the run set moving (m³): released, secondary, inflow and eroded.
+    pub fn mobilised_m3(&self) -> f64 {
+        self.released_m3 + self.secondary_released_m3 + self.inflow_m3 + self.eroded_m3
+    }
+
+    /// The fraction of the mobilised volume that left the terrain (0 when nothing moved).
+    pub fn outflow_fraction(&self) -> f64 {
+        let m = self.mobilised_m3();
+        if m > 0.0 { self.outflow_m3 / m } else { 0.0 }
+    }
+
+    /// The warning for a run that lost more than [`OUTFLOW_WARN_FRACTION`] of its volume off
+    /// the terrain, if it did.
+    pub fn outflow_warning(&self) -> Option<String> {
+        let f = self.outflow_fraction();
+        (f > OUTFLOW_WARN_FRACTION).then(|| {
+            format!(
+                "LEFT THE TERRAIN: {:.1} % of the volume ({:.0} m³) left the DEM: {:.0} m³ across its edge, {:.0} m³ into NODATA cells. The peak and deposit maps stop where the terrain stops, so they under-state the reach and the deposit: extend the DEM downhill (or fill its NODATA)",
+                100.0 * f,
+                self.outflow_m3,
+                self.outflow_edge_m3,
+                self.outflow_nodata_m3()
+            )
+        })
+    }
+
     /// |flowing + deposited − eroded − released − secondary − inflow + outflow| / (released +
     /// secondary + inflow).
     pub fn rel_error(&self) -> f64 {
@@ -490,7 +527,11 @@ struct Sim<'a> {
     t: f64,
     dt_next: f64,
     steps: usize,
+    /// Volume that left the domain (m³), and the part of it across the grid's edge.
     outflow: f64,
+    outflow_edge: f64,
+    /// The last x- and y-face passes' outflow rates across the grid's edge (m³/s).
+    edge_rate: (f64, f64),
     cell_updates: u64,
     /// Snowballs, erosion and deposition (`snow.rs`).
     snow: snow::SnowState,

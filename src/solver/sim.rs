@@ -117,6 +117,9 @@ fn static_limit(sc: &Scene, dx: f64) -> f64 {
 struct Record {
     /// Snapshot times still due, latest first.
     snaps_due: Vec<f64>,
+    /// The state before a step that reaches the next snapshot time: snapshots are interpolated
+    /// between the steps around them, so asking for one never changes a step.
+    before_snap: Option<Snapshot>,
     snapshots: Vec<Snapshot>,
     series: Vec<SeriesRow>,
     next_sample: f64,
@@ -134,9 +137,11 @@ impl Record {
             .filter(|t| *t >= 0.0)
             .collect();
         snaps_due.sort_by(f64::total_cmp);
+        snaps_due.dedup();
         snaps_due.reverse();
         Self {
             snaps_due,
+            before_snap: None,
             snapshots: Vec::new(),
             series: Vec::new(),
             next_sample: 0.0,
@@ -204,6 +209,8 @@ impl<'a> Sim<'a> {
             dt_next: f64::INFINITY,
             steps: 0,
             outflow: 0.0,
+            outflow_edge: 0.0,
+            edge_rate: (0.0, 0.0),
             cell_updates: 0,
             snow: snow::SnowState::new(sc, &a.h),
             prof: opts.profile.then(Profile::default),
@@ -230,6 +237,9 @@ impl<'a> Sim<'a> {
                 break reason;
             }
             let dt = self.next_dt(&rec);
+            if rec.snaps_due.last().is_some_and(|ts| *ts <= self.t + dt) {
+                rec.before_snap = Some(self.snapshot_now());
+            }
             st = self.step(dt)?;
             if self.sec.is_some() && self.trigger_secondary() {
                 // New material at rest outside the region: a region around every wet cell
@@ -250,12 +260,24 @@ impl<'a> Sim<'a> {
             rec.series.push(row);
             rec.next_sample += self.sc.numerics.series_interval_s;
         }
+        // Within 1e-9 s of a time the steps land on (a sample's) is that time's state.
         while rec.snaps_due.last().is_some_and(|ts| self.t >= ts - 1e-9) {
             let ts = rec.snaps_due.pop().unwrap_or(self.t);
-            rec.snapshots.push(Snapshot {
-                t_s: ts,
-                depth: self.depth_field(),
-                speed: self.speed.clone(),
+            let now = self.snapshot_now();
+            rec.snapshots.push(match &rec.before_snap {
+                Some(b) if b.t_s < ts && ts < self.t - 1e-9 => {
+                    // Linear in time between the states before and after the step.
+                    let w = (ts - b.t_s) / (self.t - b.t_s);
+                    let lerp = |p: &[f64], q: &[f64]| -> Vec<f64> {
+                        p.iter().zip(q).map(|(p, q)| p + w * (q - p)).collect()
+                    };
+                    Snapshot {
+                        t_s: ts,
+                        depth: lerp(&b.depth, &now.depth),
+                        speed: lerp(&b.speed, &now.speed),
+                    }
+                }
+                _ => Snapshot { t_s: ts, ..now },
             });
         }
         rec.max_speed = rec.max_speed.max(st.max_speed);
@@ -311,8 +333,17 @@ impl<'a> Sim<'a> {
         None
     }
 
+    /// The depth and speed fields now.
+    fn snapshot_now(&self) -> Snapshot {
+        Snapshot {
+            t_s: self.t,
+            depth: self.depth_field(),
+            speed: self.speed.clone(),
+        }
+    }
+
     /// Step size: CFL from the last step's waves (cells at the first step), clipped to land on
-    /// sample, snapshot, inflow-end and end times.
+    /// sample, inflow-end and end times (not on snapshot times: those are interpolated).
     fn next_dt(&self, rec: &Record) -> f64 {
         let num = &self.sc.numerics;
         let inflow_end = self.sc.inflow.as_ref().map_or(0.0, |i| i.duration_s);
@@ -322,9 +353,6 @@ impl<'a> Sim<'a> {
             self.initial_dt()
         };
         let mut t_next = num.end_time_s().min(rec.next_sample);
-        if let Some(ts) = rec.snaps_due.last() {
-            t_next = t_next.min(*ts);
-        }
         if self.t < inflow_end {
             t_next = t_next.min(inflow_end);
         }
@@ -357,6 +385,7 @@ impl<'a> Sim<'a> {
             flowing_m3: st.volume - st.at_rest_volume,
             deposited_m3: st.at_rest_volume + layer,
             outflow_m3: self.outflow,
+            outflow_edge_m3: self.outflow_edge,
         };
         // The deposit: material at rest plus the deposited layer, slope-normal.
         for (c, d) in depth.iter_mut().enumerate() {

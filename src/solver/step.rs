@@ -21,19 +21,23 @@ pub(super) struct RowOut {
     out: f64,
     /// What leaves through the row's boundary faces of the number density N (`NumberRow`).
     n_out: f64,
+    /// The part of `out` through faces on the grid's edge (the rest goes into NODATA).
+    edge: f64,
 }
 
 /// The largest wave speed, the outflow rate (m³/s) and the number density's outflow (per metre
-/// of face) of the face rows `rows`, reduced in row order.
-fn reduce_rows(rows: &[RowOut], dx: f64) -> (f64, f64, f64) {
+/// of face) of the face rows `rows`, reduced in row order; and the outflow rate (m³/s) across
+/// the grid's edge.
+fn reduce_rows(rows: &[RowOut], dx: f64) -> ((f64, f64, f64), f64) {
     let mut smax: f64 = 0.0;
-    let (mut out, mut n_out) = (0.0, 0.0);
+    let (mut out, mut n_out, mut edge) = (0.0, 0.0, 0.0);
     for r in rows {
         smax = smax.max(r.smax);
         out += r.out;
         n_out += r.n_out;
+        edge += r.edge;
     }
-    (smax, out * dx, n_out)
+    ((smax, out * dx, n_out), edge * dx)
 }
 
 /// The primitive state seen by the x-sweep and by the y-sweep (normal and tangential velocity
@@ -260,6 +264,7 @@ impl Sim<'_> {
         let (dt, s1, out1, n_out1) =
             self.timed(|p| &mut p.xfaces_update_s, |s| s.first_stage(dt, sy1));
         let out1 = out1 + oy1;
+        let edge1 = self.edge_rate.0 + self.edge_rate.1;
         let inflow_active = self
             .sc
             .inflow
@@ -268,13 +273,14 @@ impl Sim<'_> {
         let w1 = if second { 0.5 * dt } else { dt };
         self.snow.book_number_outflow(w1, n_out1, self.m.dx);
         let (smax, fused) = if second {
-            self.second_stage(dt, s1, out1, inflow_active)
+            self.second_stage(dt, s1, (out1, edge1), inflow_active)
         } else {
             std::mem::swap(&mut self.a, &mut self.b);
             if self.snow.n_on {
                 std::mem::swap(&mut self.snow.na, &mut self.snow.nb);
             }
             self.outflow += dt * out1;
+            self.outflow_edge += dt * edge1;
             (s1, false)
         };
         self.dt_next = if smax > 0.0 {
@@ -315,7 +321,13 @@ impl Sim<'_> {
     /// The second stage of SSP-RK2, with friction and statistics fused into its update when
     /// nothing comes between (no inflow, no processes, no profiling); books the step's outflow.
     /// Returns the fastest wave of both stages and whether the end of the step was fused.
-    fn second_stage(&mut self, dt: f64, s1: f64, out1: f64, inflow_active: bool) -> (f64, bool) {
+    fn second_stage(
+        &mut self,
+        dt: f64,
+        s1: f64,
+        (out1, edge1): (f64, f64),
+        inflow_active: bool,
+    ) -> (f64, bool) {
         let procs = self.snow.active;
         let (sy2, oy2) = self.timed(|p| &mut p.primitives_slopes_yfaces_s, |s| s.prepare(true));
         if self.snow.n_on {
@@ -327,6 +339,7 @@ impl Sim<'_> {
             self.timed(|p| &mut p.xfaces_update_s, |s| s.update(dt, true, finish));
         self.snow.book_number_outflow(0.5 * dt, nx2, self.m.dx);
         self.outflow += 0.5 * dt * (out1 + (ox2 + oy2));
+        self.outflow_edge += 0.5 * dt * (edge1 + (self.edge_rate.0 + self.edge_rate.1));
         (s1.max(sx2.max(sy2)), finish.is_some())
     }
 
@@ -543,12 +556,16 @@ impl Sim<'_> {
                     smax,
                     out,
                     n_out: 0.0,
+                    // Face rows 0 and ny lie on the grid's edge; the others' boundary faces
+                    // border NODATA.
+                    edge: if fj == 0 || fj == m.ny { out } else { 0.0 },
                 }
             } else {
                 RowOut::default()
             };
         });
-        let (smax, out, _) = reduce_rows(&self.yrow[reg.j0..fj1], m.dx);
+        let ((smax, out, _), edge) = reduce_rows(&self.yrow[reg.j0..fj1], m.dx);
+        self.edge_rate.1 = edge;
         (smax, out)
     }
 
@@ -666,7 +683,22 @@ impl Sim<'_> {
             let n_out = nrow
                 .as_ref()
                 .map_or(0.0, |nr| nr.row(j, lo, hi, frow, cells.r, stage2));
-            *ro = RowOut { smax, out, n_out };
+            // Faces 0 and nx of the row lie on the grid's edge, computed when the region
+            // reaches them.
+            let f0 = j * (nx + 1);
+            let mut edge = 0.0;
+            if lo == 0 {
+                edge += kernel::boundary_outflow(m.fx.kind[f0], frow[0].m);
+            }
+            if hi == nx {
+                edge += kernel::boundary_outflow(m.fx.kind[f0 + nx], frow[nx].m);
+            }
+            *ro = RowOut {
+                smax,
+                out,
+                n_out,
+                edge,
+            };
             if let Some(cx) = &fric1 {
                 explicit_friction_row(cx, dt, j * nx, lo, hi, src, hr, qxr, qyr);
                 hold(prec, lo, hi, hr, qxr, qyr);
@@ -678,7 +710,9 @@ impl Sim<'_> {
             }
         });
         self.cell_updates += reg.cells as u64;
-        reduce_rows(&self.xrow[ja..jb], self.m.dx)
+        let (r, edge) = reduce_rows(&self.xrow[ja..jb], self.m.dx);
+        self.edge_rate.0 = edge;
+        r
     }
 
     /// The inflow hydrograph over the step: fresh material with its momentum into the inflow cells.
