@@ -444,15 +444,19 @@ fn slope_cell<const SECOND: bool>(
     let (bl, bc, br) = (bed[l], bed[c], bed[r]);
     let dhl = hc - hl;
     let dhr = hr - hc;
-    // Behind an edge or NODATA face the ghost is the open boundary's (`boundary_flux`): the
-    // same depth on the bed continued at the other side's slope, so a cell at the edge of a
-    // slope is driven down it (a zero bed difference there held snow on the DEM's last
-    // row); a lake at rest stays at rest (one-sided zero, minmod zero).
-    let bed_l = (bc - bl) * stretch[fl];
-    let bed_r = (br - bc) * stretch[fr];
-    let del = dhl + if inl || !inr { bed_l } else { bed_r };
-    let der = dhr + if inr || !inl { bed_r } else { bed_l };
-    oe[i] = minmod_bf(del, der);
+    let del = dhl + (bc - bl) * stretch[fl];
+    let der = dhr + (br - bc) * stretch[fr];
+    // Behind an edge or NODATA face the free surface is extrapolated from the wet neighbour
+    // ahead of the cell (σ_η its one-sided difference), so a cell at the edge of a slope is
+    // driven down it as its neighbours are (a zero difference there held snow at rest on
+    // the DEM's last row of a 35° slope); a lake stays at rest (its difference is zero), and
+    // beside a dry neighbour (a shore) the slope stays zero, as in the interior's minmod.
+    oe[i] = match (inl, inr) {
+        (true, true) => minmod_bf(del, der),
+        (true, false) if hl > 0.0 => del,
+        (false, true) if hr > 0.0 => der,
+        _ => 0.0,
+    };
     if SECOND {
         oh[i] = minmod_bf(dhl, dhr);
         let (ul, uc, ur) = (un[l], un[c], un[r]);
@@ -1252,10 +1256,15 @@ mod tests {
                         let r = if k[fr] == INTERIOR { c + d.cstride } else { c };
                         let st = &d.faces.stretch;
                         let mm = |s: &[f64]| minmod(s[c] - s[l], s[r] - s[c]);
-                        let e = minmod(
-                            hw[c] - hw[l] + (z[c] - z[l]) * st[fl],
-                            hw[r] - hw[c] + (z[r] - z[c]) * st[fr],
-                        );
+                        let el = hw[c] - hw[l] + (z[c] - z[l]) * st[fl];
+                        let er = hw[r] - hw[c] + (z[r] - z[c]) * st[fr];
+                        // One side open: the wet neighbour's one-sided difference.
+                        let e = match (l != c, r != c) {
+                            (true, true) => minmod(el, er),
+                            (true, false) if hw[l] > 0.0 => el,
+                            (false, true) if hw[r] > 0.0 => er,
+                            _ => 0.0,
+                        };
                         let want = if second {
                             [mm(&hw), e, mm(&un), mm(&ut)]
                         } else {

@@ -803,8 +803,9 @@ mod tests {
     /// ends it stays uniform, so the volume through the middle face (what came to lie below it
     /// plus what left the domain) is H · width · the distance a block travels, the solver's own
     /// time integration with no spatial error.
-    /// Returns that slope distance after `t` (s) at `cfl`, and the number of steps.
-    fn layer_travel(friction: Friction, u0: f64, t: f64, cfl: f64) -> (f64, usize) {
+    /// Returns that slope distance after `t` (s) at `cfl`, and the size of the step (s) in which
+    /// the layer's middle came to rest (0 if it did not).
+    fn layer_travel(friction: Friction, u0: f64, t: f64, cfl: f64) -> (f64, f64) {
         use crate::terrain::{GridGeom, Raster};
         let (th, dx, nx, ny) = (20f64.to_radians(), 2.0, 200, 3);
         let mut dem = Raster::filled(GridGeom::new(nx, ny, 0.0, 0.0, dx), 0.0);
@@ -828,11 +829,15 @@ mod tests {
             .sum::<f64>()
             * dx
             * dx;
-        let mut steps = 0;
+        let mut stop_dt = 0.0;
         let mut dt = 0.1 * dx / (u0 + 10.0);
+        let mid = nx + nx / 2;
         while sim.t < t - 1e-12 {
+            let (t0, moving) = (sim.t, sim.a.qx[mid] != 0.0);
             sim.step(dt.min(t - sim.t)).unwrap();
-            steps += 1;
+            if moving && sim.a.qx[mid] == 0.0 {
+                stop_dt = sim.t - t0;
+            }
             dt = sim.dt_next;
         }
         let width = ny as f64 * dx;
@@ -844,7 +849,7 @@ mod tests {
                 * dx
         };
         let through = down(&sim.a) - m_down0 + sim.outflow;
-        (through / (h * width) / th.cos(), steps)
+        (through / (h * width) / th.cos(), stop_dt)
     }
 
     /// Friction is second order in time (issue #33, item 4). A block decelerating on a Coulomb
@@ -870,9 +875,9 @@ mod tests {
                 "cfl {cfl}: {x} m after {t} s, exact {exact}"
             );
             let t = t_stop + 1.0;
-            let (x, steps) = layer_travel(Friction::Coulomb { mu }, u0, t, cfl);
+            let (x, dt) = layer_travel(Friction::Coulomb { mu }, u0, t, cfl);
             let exact = u0 * u0 / (2.0 * -a);
-            let dt = t / steps as f64;
+            assert!(dt > 0.0, "cfl {cfl}: the layer came to rest");
             assert!(
                 (x - exact).abs() <= -a * dt * dt / 8.0 * 4.0 + 1e-9,
                 "cfl {cfl}: {x} m at rest, exact {exact} (dt ≈ {dt})"
