@@ -10,8 +10,16 @@ fn main() -> std::process::ExitCode {
         return std::process::ExitCode::FAILURE;
     }
     let cli = granava::cli::Cli::parse();
+    granava::io::interrupt::install();
     match granava::cli::main_with(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e)
+            if e.downcast_ref::<granava::io::interrupt::Interrupted>()
+                .is_some() =>
+        {
+            eprintln!("{e}");
+            std::process::ExitCode::from(granava::io::interrupt::EXIT_STATUS)
+        }
         Err(e) => {
             eprintln!("error: {e}");
             for cause in e.chain().skip(1) {

@@ -228,3 +228,121 @@ fn swarm_trace_does_not_depend_on_threads() {
     }
     assert_eq!(one, two);
 }
+
+/// `trace.csv` without its wall-time column (the only one timing changes).
+fn trace_no_wall(p: &std::path::Path) -> Vec<Vec<String>> {
+    let (h, rows) = read_csv(p);
+    let w = h.iter().position(|c| c == "wall_s").unwrap();
+    rows.into_iter()
+        .map(|mut r| {
+            r.remove(w);
+            r
+        })
+        .collect()
+}
+
+/// #38 item 12: a calibration interrupted by Ctrl-C says what it kept and how to carry on;
+/// `--resume` replays the evaluations done and gives the uninterrupted run's results.
+#[test]
+fn an_interrupted_calibration_resumes_to_the_uninterrupted_result() {
+    let t = tempfile::tempdir().unwrap();
+    let p = calib(
+        t.path(),
+        &format!(
+            "{PHI}min = 0.03\nmax = 0.08\n[[parameter]]\nname = \"friction.delta_deg\"\nmin = 2.0\nmax = 4.0\n[optimiser]\nmethod = \"particle_swarm\"\nparticles = 3\nmax_evaluations = 18\nseed = 7\n"
+        ),
+    );
+    let (whole, cut) = (t.path().join("whole"), t.path().join("cut"));
+    let o = granava()
+        .args([
+            "-q",
+            "calibrate",
+            p.to_str().unwrap(),
+            "--out",
+            whole.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let child = granava()
+        .args([
+            "-q",
+            "calibrate",
+            p.to_str().unwrap(),
+            "--out",
+            cut.to_str().unwrap(),
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Interrupted once a few evaluations are recorded (the header line, then one a line).
+    let records = cut.join("evaluations.jsonl");
+    for _ in 0..1200 {
+        let n = std::fs::read_to_string(&records).map_or(0, |t| t.lines().count());
+        if n >= 5 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{e}");
+    assert!(
+        e.contains("evaluations done are kept in") && e.contains("--resume"),
+        "{e}"
+    );
+    assert!(!cut.join("manifest.json").exists());
+    let kept = std::fs::read_to_string(&records).unwrap().lines().count() - 1;
+    assert!((4..18).contains(&kept), "{kept} evaluations kept");
+    let o = granava()
+        .args([
+            "-q",
+            "calibrate",
+            p.to_str().unwrap(),
+            "--out",
+            cut.to_str().unwrap(),
+            "--resume",
+        ])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{e}");
+    assert!(
+        e.contains(&format!("resumed: {kept} evaluations replayed")),
+        "{e}"
+    );
+    assert_eq!(
+        trace_no_wall(&whole.join("trace.csv")),
+        trace_no_wall(&cut.join("trace.csv"))
+    );
+    assert_eq!(
+        std::fs::read_to_string(whole.join("best.toml")).unwrap(),
+        std::fs::read_to_string(cut.join("best.toml")).unwrap()
+    );
+    // Made by another calibration: refused, naming the setting.
+    let other = std::fs::read_to_string(&p)
+        .unwrap()
+        .replace("seed = 7", "seed = 8");
+    std::fs::write(&p, other).unwrap();
+    let o = granava()
+        .args([
+            "-q",
+            "calibrate",
+            p.to_str().unwrap(),
+            "--out",
+            cut.to_str().unwrap(),
+            "--resume",
+        ])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("`optimiser.seed` is 7 there, 8 now"),
+        "{e}"
+    );
+}

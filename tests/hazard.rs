@@ -828,3 +828,46 @@ values = [1.0]
     assert!(third.contains("calibrating first"), "{third}");
     assert_ne!(std::fs::read(&post).unwrap(), drawn);
 }
+
+/// #38 item 12: Ctrl-C finishes the members under way, keeps them in the checkpoint and says
+/// so, with the command that carries on; the folder's lock goes.
+#[test]
+fn ctrl_c_keeps_the_members_done_and_says_how_to_resume() {
+    let t = tempfile::tempdir().unwrap();
+    let out = t.path().join("hz");
+    let ens = write_ensemble(
+        t.path(),
+        &std::fs::read_to_string(test_ensemble())
+            .unwrap()
+            .replace("scene = \"inclined-plane.toml\"\n", "")
+            .replace("members = 12", "members = 400"),
+    );
+    let child = granava()
+        .args(["--quiet", "hazard", s(&ens), "--out", s(&out)])
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    for _ in 0..600 {
+        if out.join(".granava.lock").exists() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let kill = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let o = child.wait_with_output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{e}");
+    assert!(
+        e.contains("interrupted") && e.contains("kept in the checkpoint") && e.contains("--resume"),
+        "{e}"
+    );
+    assert!(out.join("checkpoint.gvpart").is_file());
+    assert!(!out.join(".granava.lock").exists());
+    assert!(!out.join("manifest.json").exists());
+}

@@ -599,3 +599,260 @@ fn a_bow_tie_release_and_a_zero_thickness_are_warned_about() {
     let (_, w) = sf.resolve_with_warnings(&scene).unwrap();
     assert!(w.iter().any(|w| w.contains("thickness 0 m")), "{w:?}");
 }
+
+// ---- Issue #38, round two -----------------------------------------------------------------
+
+/// Waits (up to a minute) for `path` to exist; false when it never did.
+fn wait_for(path: &Path) -> bool {
+    for _ in 0..600 {
+        if path.exists() {
+            return true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    false
+}
+
+/// The hazard-test ensemble with `members` members, its scene given absolutely: a few
+/// seconds of members at 400, long enough for a second command to meet the first.
+fn long_ensemble(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("configs/hazard-test.toml"))
+        .unwrap()
+        .replace(
+            "scene = \"inclined-plane.toml\"",
+            &format!("scene = {:?}", s(&plane())),
+        );
+    let p = dir.join("long.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+// 3. A user's files in --out are lost.
+
+#[test]
+fn an_input_in_out_under_an_outputs_name_is_refused_even_with_force() {
+    let t = tempfile::tempdir().unwrap();
+    let out = t.path().join("run");
+    std::fs::create_dir_all(&out).unwrap();
+    // The DEM lies in --out under the name of the run's deposit raster.
+    write_dem(&out.join("deposit_depth_m.asc"), 0.0);
+    let before = std::fs::read(out.join("deposit_depth_m.asc")).unwrap();
+    let scene = t.path().join("scene.toml");
+    std::fs::write(
+        &scene,
+        "[terrain]\ndem = \"run/deposit_depth_m.asc\"\n[release]\npolygon = [[20.0, 30.0], [60.0, 30.0], [60.0, 70.0], [20.0, 70.0]]\nthickness_m = 1.5\n[friction]\nlaw = \"voellmy\"\nmu = 0.3\nxi = 1000.0\n[numerics]\nt_end_s = 20.0\n",
+    )
+    .unwrap();
+    for force in [false, true] {
+        let mut args = vec!["run", s(&scene), "--out", s(&out), "--format", "ascii"];
+        if force {
+            args.push("--force");
+        }
+        let e = fails(&args);
+        assert!(
+            e.contains("deposit_depth_m.asc") && e.contains("an input of this command"),
+            "{e}"
+        );
+        assert_eq!(
+            std::fs::read(out.join("deposit_depth_m.asc")).unwrap(),
+            before
+        );
+    }
+}
+
+#[test]
+fn reruns_keep_files_that_only_start_like_an_output() {
+    let t = tempfile::tempdir().unwrap();
+    let out = t.path().join("run");
+    ok(&["run", s(&plane()), "--out", s(&out)]);
+    let mine = [
+        "peak_depth_m.tif.orig",
+        "peak_depth_m.txt",
+        "snapshot_taken.jpg",
+    ];
+    for m in mine {
+        std::fs::write(out.join(m), "the user's").unwrap();
+    }
+    ok(&["run", s(&plane()), "--out", s(&out)]);
+    for m in mine {
+        assert!(out.join(m).is_file(), "{m} was removed");
+    }
+    marker_lists_everything(&out, "summary.json", &mine);
+    let hz = t.path().join("hz");
+    let ens = ensemble_with(t.path(), "a.toml", "values = [1.0]");
+    ok(&["hazard", s(&ens), "--out", s(&hz)]);
+    std::fs::write(hz.join("prob_mine.txt"), "the user's").unwrap();
+    ok(&["hazard", s(&ens), "--out", s(&hz)]);
+    assert!(hz.join("prob_mine.txt").is_file());
+}
+
+#[test]
+fn hazard_with_force_into_its_posteriors_folder_keeps_the_posterior() {
+    let t = tempfile::tempdir().unwrap();
+    let post = t.path().join("post");
+    std::fs::create_dir_all(&post).unwrap();
+    // A calibration's folder: its resolved file and the posterior it wrote.
+    std::fs::write(post.join("calibration.resolved.toml"), "# a calibration\n").unwrap();
+    let csv = post.join("posterior.csv");
+    let mut text = String::from("draw,chain,friction.mu,log_posterior\n");
+    for k in 0..6 {
+        text += &format!("{k},{},{},-1.5\n", k % 2, 0.2 + 0.01 * k as f64);
+    }
+    std::fs::write(&csv, &text).unwrap();
+    let ens = t.path().join("ens.toml");
+    std::fs::write(
+        &ens,
+        format!(
+            "scene = {:?}\nmembers = 4\nseed = 5\n[posterior]\ncsv = {:?}\n[[threshold]]\nfield = \"peak_depth_m\"\nvalues = [0.01]\n",
+            s(&plane()),
+            s(&csv)
+        ),
+    )
+    .unwrap();
+    let e = fails(&["hazard", s(&ens), "--out", s(&post), "--force"]);
+    assert!(
+        e.contains("posterior.csv") && e.contains("an input of this command"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read_to_string(&csv).unwrap(), text);
+}
+
+#[test]
+fn the_home_folder_and_the_root_are_refused_as_out() {
+    let t = tempfile::tempdir().unwrap();
+    let home = t.path().join("home");
+    std::fs::create_dir_all(&home).unwrap();
+    let o = run_env(
+        &["run", s(&plane()), "--out", s(&home), "--force"],
+        &[("HOME", s(&home))],
+    );
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("your home folder"), "{e}");
+    assert!(files(&home).is_empty(), "{:?}", files(&home));
+    let e = fails(&["run", s(&plane()), "--out", "/", "--force"]);
+    assert!(e.contains("root of the file system"), "{e}");
+    assert!(!Path::new("/summary.json").exists());
+}
+
+// 6. Two commands into one --out.
+
+#[test]
+fn a_second_command_into_a_running_ones_folder_is_refused_and_the_manifest_lists_only_its_own() {
+    let t = tempfile::tempdir().unwrap();
+    let out = t.path().join("hz");
+    let ens = long_ensemble(t.path());
+    let first = granava()
+        .args([
+            "--quiet",
+            "hazard",
+            s(&ens),
+            "--members",
+            "400",
+            "--out",
+            s(&out),
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let locked = wait_for(&out.join(".granava.lock"));
+    // Written by someone else while the first runs, under a name of the form hazard writes.
+    std::fs::write(out.join("prob_peak_depth_m_gt_7.tif"), "not the command's").unwrap();
+    let second = run_env(&["hazard", s(&ens), "--out", s(&out), "--force"], &[]);
+    let run = run_env(&["run", s(&plane()), "--out", s(&out), "--force"], &[]);
+    let done = first.wait_with_output().unwrap();
+    assert!(locked, "no lock file while the first command ran");
+    for o in [&second, &run] {
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && e.contains("is in use") && e.contains("granava hazard"),
+            "{e}"
+        );
+    }
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    let names = listed(&out, "manifest.json");
+    assert!(names.contains(&"report.md".to_string()), "{names:?}");
+    assert!(
+        !names.contains(&"prob_peak_depth_m_gt_7.tif".to_string()),
+        "{names:?}"
+    );
+    assert!(!out.join(".granava.lock").exists());
+}
+
+// 12. Interruption.
+
+#[test]
+fn a_kill_between_the_manifest_and_the_checkpoints_removal_leaves_one_or_the_other() {
+    let t = tempfile::tempdir().unwrap();
+    let ens = dem_ensemble(t.path());
+    let out = t.path().join("hz");
+    // Killed after the maps, before the manifest: the checkpoint says it is unfinished.
+    let o = run_env(
+        &["hazard", s(&ens), "--out", s(&out)],
+        &[("GRANAVA_ABORT_AT", "maps")],
+    );
+    assert!(!o.status.success());
+    assert!(out.join("checkpoint.gvpart").is_file(), "{:?}", files(&out));
+    assert!(!out.join("manifest.json").exists());
+    // Killed after the manifest, before the checkpoint's removal: both, either rerun right.
+    let o = run_env(
+        &["hazard", s(&ens), "--out", s(&out), "--resume"],
+        &[("GRANAVA_ABORT_AT", "manifest")],
+    );
+    assert!(!o.status.success());
+    assert!(out.join("checkpoint.gvpart").is_file() && out.join("manifest.json").is_file());
+    // The killed process's lock is stale: the resume takes the folder over and finishes.
+    assert!(out.join(".granava.lock").is_file());
+    ok(&["hazard", s(&ens), "--out", s(&out), "--resume"]);
+    assert!(!out.join("checkpoint.gvpart").exists());
+    marker_lists_everything(&out, "manifest.json", &[]);
+}
+
+#[test]
+fn a_rerun_without_resume_over_a_checkpoint_is_refused_unless_forced() {
+    let t = tempfile::tempdir().unwrap();
+    let ens = dem_ensemble(t.path());
+    let out = t.path().join("hz");
+    let o = run_env(
+        &["hazard", s(&ens), "--out", s(&out)],
+        &[("GRANAVA_HAZARD_STOP_AFTER", "2")],
+    );
+    assert!(!o.status.success());
+    let e = fails(&["hazard", s(&ens), "--out", s(&out)]);
+    assert!(
+        e.contains("checkpoint.gvpart")
+            && e.contains("2 of 4 members done")
+            && e.contains("--resume")
+            && e.contains("--force"),
+        "{e}"
+    );
+    assert!(out.join("checkpoint.gvpart").is_file());
+    let msg = ok(&["hazard", s(&ens), "--out", s(&out), "--force"]);
+    assert!(msg.contains("discarding the checkpoint"), "{msg}");
+}
+
+#[test]
+fn a_resume_with_another_member_count_names_it() {
+    let t = tempfile::tempdir().unwrap();
+    let ens = dem_ensemble(t.path());
+    let out = t.path().join("hz");
+    let o = run_env(
+        &["hazard", s(&ens), "--out", s(&out)],
+        &[("GRANAVA_HAZARD_STOP_AFTER", "2")],
+    );
+    assert!(!o.status.success());
+    let e = fails(&[
+        "hazard",
+        s(&ens),
+        "--out",
+        s(&out),
+        "--resume",
+        "--members",
+        "3",
+    ]);
+    assert!(e.contains("`members` is 4 there, 3 now"), "{e}");
+}

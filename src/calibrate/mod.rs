@@ -81,8 +81,8 @@ use crate::solver::SolverError;
 
 pub use file::{BayesCfg, CalibFile, LikelihoodCfg, Method, OptimiserCfg, ParameterCfg, SoftCfg};
 pub use problem::{
-    Calibration, Evaluation, FAILED_PENALTY, Measured, Outcome, Parameter, Prior, Trace,
-    trace_header, volume_at, write_trace_row,
+    Calibration, Evaluation, FAILED_PENALTY, Measured, Outcome, Parameter, Prior, RECORDS_FILE,
+    Trace, trace_header, volume_at, write_trace_row,
 };
 pub use write::{
     BEST_FILE, REPORT_FILE, RESOLVED_FILE, TRACE_FILE, best_toml, resolved_toml,
@@ -127,6 +127,10 @@ pub enum CalibError {
     /// An evaluation's metrics could not be computed.
     #[error(transparent)]
     Metric(#[from] MetricError),
+    /// An evaluation replayed by `--resume` from the record of the interrupted calibration,
+    /// which failed then for this reason.
+    #[error("{0}")]
+    Replayed(String),
     /// An emulator could not be fitted.
     #[error("emulator of `{term}`: {msg}")]
     Emulator { term: String, msg: String },
@@ -165,6 +169,8 @@ pub struct CalibResult {
     pub bayes: Option<bayes::BayesOutcome>,
     /// The files written, in `out`.
     pub files: Vec<&'static str>,
+    /// Evaluations of an interrupted calibration that `--resume` found to replay.
+    pub resumed: usize,
 }
 
 impl Calibration {
@@ -211,8 +217,43 @@ pub fn run_with(
     progress: &Progress,
     force: bool,
 ) -> Result<CalibResult, CalibError> {
-    let prep = outdir::prepare(out, outdir::CALIBRATE, force, &[])?;
-    let res = run_stages(cal, out, max_evaluations, progress)?;
+    run_resumable(cal, out, max_evaluations, version, progress, force, false)
+}
+
+/// [`run_with`]; with `resume`, carries on from the evaluations an interrupted calibration
+/// of the same file left in `out` ([`problem::RECORDS_FILE`]): each is replayed where the
+/// search asks for the same values again, so the results are those of an uninterrupted run.
+pub fn run_resumable(
+    cal: &Calibration,
+    out: &Path,
+    max_evaluations: Option<usize>,
+    version: &str,
+    progress: &Progress,
+    force: bool,
+    resume: bool,
+) -> Result<CalibResult, CalibError> {
+    let resolved = resolved_toml(cal, version);
+    let (replay, kept) = if resume {
+        problem::read_replay(out, &resolved)?
+    } else {
+        Default::default()
+    };
+    let keep: Vec<String> = if kept.is_empty() {
+        Vec::new()
+    } else {
+        vec![problem::RECORDS_FILE.to_string()]
+    };
+    let inputs: Vec<PathBuf> = std::iter::once(cal.path.clone())
+        .chain(cal.inputs.iter().map(|d| d.path.clone()))
+        .collect();
+    let prep = outdir::prepare(out, outdir::CALIBRATE, force, &keep, &inputs)?;
+    let rec = Recording {
+        resolved: &resolved,
+        kept: &kept,
+        replay: (!replay.is_empty()).then(|| std::sync::Arc::new(replay)),
+    };
+    let mut res = run_stages(cal, out, max_evaluations, progress, &rec)?;
+    res.resumed = rec.replay.as_ref().map_or(0, |r| r.len());
     write_outputs(cal, &res, out, version)?;
     let checks = res
         .bayes
@@ -225,8 +266,9 @@ pub fn run_with(
 }
 
 /// Files every calibration writes, and those the Bayesian stage adds.
-const OPTIMISER_FILES: [&str; 5] = [
+const OPTIMISER_FILES: [&str; 6] = [
     TRACE_FILE,
+    problem::RECORDS_FILE,
     BEST_FILE,
     REPORT_FILE,
     "objective.png",
@@ -240,23 +282,39 @@ const BAYES_FILES: [&str; 5] = [
     bayes::CORNER_FILE,
 ];
 
+/// How the trace records its evaluations: the resolved calibration, the records kept from an
+/// interrupted one and their replay.
+struct Recording<'a> {
+    resolved: &'a str,
+    kept: &'a [String],
+    replay: Option<std::sync::Arc<problem::Replay>>,
+}
+
+impl Recording<'_> {
+    fn trace(&self, path: &Path, params: &[Parameter]) -> Result<Trace, CalibError> {
+        Trace::create_recorded(path, params, self.resolved, self.kept, self.replay.clone())
+    }
+}
+
 /// The stages, in memory; only the trace is written.
 fn run_stages(
     cal: &Calibration,
     out: &Path,
     max_evaluations: Option<usize>,
     progress: &Progress,
+    rec: &Recording,
 ) -> Result<CalibResult, CalibError> {
     let t0 = Instant::now();
     let trace_path = out.join(TRACE_FILE);
     let Some(b) = &cal.file.bayes else {
         let budget = optimise::budget(cal, max_evaluations)?;
-        let mut trace = Trace::create(&trace_path, &cal.params)?;
+        let mut trace = rec.trace(&trace_path, &cal.params)?;
         let outcome = optimise::run(cal, budget, &mut trace, None, progress)?;
         return Ok(CalibResult {
             outcome,
             bayes: None,
             files: OPTIMISER_FILES.to_vec(),
+            resumed: 0,
         });
     };
     let terms = likelihood_terms(cal)?;
@@ -265,7 +323,7 @@ fn run_stages(
     } else {
         None
     };
-    let mut trace = Trace::create(&trace_path, &cal.params)?;
+    let mut trace = rec.trace(&trace_path, &cal.params)?;
     let optimised = match budget {
         Some(n) => Some(optimise::run(cal, n, &mut trace, Some(&terms), progress)?),
         None => None,
@@ -285,6 +343,7 @@ fn run_stages(
         outcome,
         bayes: Some(r),
         files: [OPTIMISER_FILES.as_slice(), &BAYES_FILES].concat(),
+        resumed: 0,
     })
 }
 

@@ -48,6 +48,8 @@ struct Cost<'a, 't> {
     /// log-likelihood as they are written.
     likelihood: Option<&'a [Term]>,
     progress: &'a Progress<'a>,
+    /// The evaluations of the calibration this one resumes.
+    replay: Option<&'a super::problem::Replay>,
 }
 
 const BUDGET_MSG: &str = "evaluation budget reached";
@@ -87,9 +89,7 @@ impl Cost<'_, '_> {
     /// Simulates the point `c` as evaluation `index`, touching nothing shared.
     fn simulate(&self, index: usize, c: &[f64]) -> (Evaluation, Result<Measured, CalibError>) {
         let x = self.values(c);
-        let t0 = Instant::now();
-        let res = self.cal.evaluate(&x);
-        let wall_s = t0.elapsed().as_secs_f64();
+        let (res, wall_s) = Trace::evaluate(self.replay, self.cal, &x);
         let mut ev = Evaluation::new(index, x, &res, wall_s, "optimiser");
         if let Some(terms) = self.likelihood {
             ev.log_likelihood = likelihood::log_likelihood(terms, &ev);
@@ -195,6 +195,7 @@ pub fn run(
     progress: &Progress,
 ) -> Result<Outcome, CalibError> {
     let o = &cal.file.optimiser;
+    let replay = trace.replay.clone();
     let shared = Mutex::new(Shared {
         next: 0,
         exhausted: false,
@@ -214,6 +215,7 @@ pub fn run(
         shared: &shared,
         likelihood,
         progress,
+        replay: replay.as_deref(),
     };
     let result = match o.method {
         Method::NelderMead => nelder_mead(cal, cost, &shared),
@@ -233,9 +235,18 @@ pub fn run(
     }
     let mut evaluations = sh.evals;
     evaluations.sort_by_key(|e| e.index);
+    let mut best = sh.best;
+    // A replayed best lacks its outline's classes (not recorded): simulated again, the same
+    // bits as the first time.
+    if let Some((i, m)) = &mut best
+        && m.classes.is_empty()
+        && let Some(e) = evaluations.iter().find(|e| e.index == *i)
+    {
+        *m = cal.evaluate(&e.params)?;
+    }
     Ok(Outcome {
         evaluations,
-        best: sh.best,
+        best,
         stop,
         wall_s,
         geom: cal.site.geom.clone(),

@@ -464,14 +464,297 @@ pub fn write_trace_row<W: std::io::Write>(
     Ok(())
 }
 
+/// The machine-readable trace beside `trace.csv`: a header line (the resolved calibration
+/// it was made by), then one JSON line per evaluation with everything it measured, every
+/// number written exactly (`{:?}`, NaN included), flushed as it is done. `--resume` replays
+/// it: an evaluation asked for again with the same parameter values, bit for bit, is taken
+/// from it instead of simulated (a simulation's result depends on nothing else), so a
+/// resumed calibration gives the results of an uninterrupted one.
+pub const RECORDS_FILE: &str = "evaluations.jsonl";
+
+/// The first line of [`RECORDS_FILE`].
+#[derive(Serialize, serde::Deserialize)]
+struct RecordsHeader {
+    granava_version: String,
+    /// `calibration.resolved.toml` as this calibration writes it (with its inputs' digests).
+    calibration: String,
+}
+
+/// One evaluation in [`RECORDS_FILE`]; numbers as exact text (`{:?}`), None as null.
+#[derive(Serialize, serde::Deserialize)]
+struct Record {
+    params: Vec<String>,
+    wall_s: f64,
+    status: String,
+    /// The report's fields in [`report_fields`]'s order; None for a failed evaluation.
+    report: Option<Vec<Option<String>>>,
+    objective: String,
+    flow_volumes_m3: Vec<String>,
+    front_positions_m: Vec<String>,
+    point_values: Vec<[String; 2]>,
+    own_soft_csi: Option<String>,
+    moving_fraction: Option<String>,
+    unfinished: bool,
+}
+
+fn num(v: f64) -> String {
+    format!("{v:?}")
+}
+
+fn key(params: &[f64]) -> String {
+    params.iter().map(|v| num(*v)).collect::<Vec<_>>().join(",")
+}
+
+/// Every field of a report as text, in one fixed order (the struct literal in
+/// [`report_from`] makes a new field a compile error until it is added to both).
+fn report_fields(r: &MetricReport) -> Vec<Option<String>> {
+    let mut v = vec![Some(r.label.clone())];
+    v.extend(
+        [r.tp_cells, r.fp_cells, r.fn_cells, r.tn_cells]
+            .iter()
+            .map(|c| Some(c.to_string())),
+    );
+    v.extend(
+        [
+            r.sim_area_m2,
+            r.obs_area_m2,
+            r.tp_area_m2,
+            r.csi,
+            r.tpr,
+            r.fpr,
+            r.hss,
+            r.d2pc,
+        ]
+        .iter()
+        .map(|x| Some(num(*x))),
+    );
+    v.extend(
+        [
+            r.foc,
+            r.soft_csi,
+            r.sim_runout_m,
+            r.obs_runout_m,
+            r.runout_difference_m,
+            r.sim_volume_m3,
+            r.obs_volume_min_m3,
+            r.obs_volume_max_m3,
+            r.volume_log_ratio,
+            r.volume_log_distance,
+            r.objective,
+        ]
+        .iter()
+        .map(|x| x.map(num)),
+    );
+    v
+}
+
+fn report_from(f: &[Option<String>]) -> Option<MetricReport> {
+    let s = |i: usize| f.get(i).cloned().flatten();
+    let x = |i: usize| s(i).and_then(|t| t.parse::<f64>().ok());
+    let n = |i: usize| s(i).and_then(|t| t.parse::<u64>().ok());
+    if f.len() != 24 {
+        return None;
+    }
+    Some(MetricReport {
+        label: s(0)?,
+        tp_cells: n(1)?,
+        fp_cells: n(2)?,
+        fn_cells: n(3)?,
+        tn_cells: n(4)?,
+        sim_area_m2: x(5)?,
+        obs_area_m2: x(6)?,
+        tp_area_m2: x(7)?,
+        csi: x(8)?,
+        tpr: x(9)?,
+        fpr: x(10)?,
+        hss: x(11)?,
+        d2pc: x(12)?,
+        foc: x(13),
+        soft_csi: x(14),
+        sim_runout_m: x(15),
+        obs_runout_m: x(16),
+        runout_difference_m: x(17),
+        sim_volume_m3: x(18),
+        obs_volume_min_m3: x(19),
+        obs_volume_max_m3: x(20),
+        volume_log_ratio: x(21),
+        volume_log_distance: x(22),
+        objective: x(23),
+    })
+}
+
+impl Record {
+    fn of(e: &Evaluation) -> Record {
+        Record {
+            params: e.params.iter().map(|v| num(*v)).collect(),
+            wall_s: e.wall_s,
+            status: e.status.clone(),
+            report: e.report.as_ref().map(report_fields),
+            objective: num(e.objective),
+            flow_volumes_m3: e.flow_volumes_m3.iter().map(|v| num(*v)).collect(),
+            front_positions_m: e.front_positions_m.iter().map(|v| num(*v)).collect(),
+            point_values: e
+                .point_values
+                .iter()
+                .map(|p| [num(p[0]), num(p[1])])
+                .collect(),
+            own_soft_csi: e.own_soft_csi.map(num),
+            moving_fraction: e.moving_fraction.map(num),
+            unfinished: e.unfinished,
+        }
+    }
+
+    /// What the evaluation measured (its outline's classes aside: they are not kept), or
+    /// why it failed; None when the record does not read.
+    fn measured(&self) -> Option<Result<Measured, CalibError>> {
+        let f = |t: &String| t.parse::<f64>().ok();
+        let fs = |v: &[String]| v.iter().map(f).collect::<Option<Vec<f64>>>();
+        let Some(fields) = &self.report else {
+            let why = self.status.strip_prefix("failed: ").unwrap_or(&self.status);
+            return Some(Err(CalibError::Replayed(why.to_string())));
+        };
+        Some(Ok(Measured {
+            objective: f(&self.objective)?,
+            report: report_from(fields)?,
+            classes: Vec::new(),
+            flow_volumes_m3: fs(&self.flow_volumes_m3)?,
+            front_positions_m: fs(&self.front_positions_m)?,
+            point_values: self
+                .point_values
+                .iter()
+                .map(|p| Some([f(&p[0])?, f(&p[1])?]))
+                .collect::<Option<Vec<_>>>()?,
+            own_soft_csi: match &self.own_soft_csi {
+                Some(t) => Some(f(t)?),
+                None => None,
+            },
+            moving_fraction: f(self.moving_fraction.as_ref()?)?,
+            unfinished: self.unfinished,
+        }))
+    }
+}
+
+/// The evaluations of an interrupted calibration, by their parameter values (see
+/// [`RECORDS_FILE`]).
+#[derive(Default)]
+pub struct Replay {
+    by_params: std::collections::HashMap<String, (Result<Measured, String>, f64)>,
+}
+
+impl Replay {
+    /// Evaluations kept.
+    pub fn len(&self) -> usize {
+        self.by_params.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.by_params.is_empty()
+    }
+
+    /// The kept result of the evaluation of `x` and its wall time, if it was done.
+    pub fn get(&self, x: &[f64]) -> Option<(Result<Measured, CalibError>, f64)> {
+        let (r, wall_s) = self.by_params.get(&key(x))?;
+        Some((r.clone().map_err(CalibError::Replayed), *wall_s))
+    }
+}
+
+/// Reads the records of an interrupted calibration in `dir` for `--resume`: refused when
+/// they were made by another calibration (naming the setting that differs); empty when
+/// there are none. A last line cut by a kill is left out.
+pub fn read_replay(dir: &Path, resolved: &str) -> Result<(Replay, Vec<String>), CalibError> {
+    let path = dir.join(RECORDS_FILE);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Ok((Replay::default(), Vec::new()));
+        }
+        Err(e) => return Err(IoError::from_io(&path, "read the evaluations to resume", e).into()),
+    };
+    let mut lines = text.lines();
+    let header: Option<RecordsHeader> = lines.next().and_then(|l| serde_json::from_str(l).ok());
+    let Some(header) = header else {
+        return Err(super::invalid(
+            &path,
+            "is not a granava calibration's record of evaluations (its first line does not read); run without --resume to start again",
+        ));
+    };
+    if header.calibration != resolved {
+        let why = crate::io::file::changed_key(&header.calibration, resolved)
+            .map(|c| format!(": {c}"))
+            .unwrap_or_default();
+        return Err(super::invalid(
+            &path,
+            format!(
+                "was written by a different calibration{why}; resume with the calibration and files it was made with, or run without --resume to start again"
+            ),
+        ));
+    }
+    let mut replay = Replay::default();
+    let mut kept = vec![lines_of_header(&header)];
+    for line in lines {
+        let Some(rec) = serde_json::from_str::<Record>(line).ok() else {
+            // Cut by a kill (only the last line can be): left out, simulated again.
+            continue;
+        };
+        let params: Option<Vec<f64>> = rec.params.iter().map(|t| t.parse().ok()).collect();
+        let (Some(params), Some(m)) = (params, rec.measured()) else {
+            continue;
+        };
+        replay
+            .by_params
+            .insert(key(&params), (m.map_err(|e| e.to_string()), rec.wall_s));
+        kept.push(line.to_string());
+    }
+    Ok((replay, kept))
+}
+
+fn lines_of_header(h: &RecordsHeader) -> String {
+    serde_json::to_string(h).unwrap_or_default()
+}
+
 /// `trace.csv` as it is written: the header at creation, then one flushed row per
-/// evaluation, so that an interrupted calibration leaves a usable trace.
+/// evaluation, so that an interrupted calibration leaves a usable trace; and beside it
+/// [`RECORDS_FILE`], what `--resume` replays.
 pub struct Trace {
     path: PathBuf,
     w: csv::Writer<File>,
+    records: Option<File>,
+    /// The evaluations of the interrupted calibration this one resumes.
+    pub replay: Option<std::sync::Arc<Replay>>,
 }
 
 impl Trace {
+    /// Creates the trace at `path` and writes its header; and [`RECORDS_FILE`] beside it,
+    /// headed by `resolved` (the resolved calibration), holding `kept` (the lines of an
+    /// interrupted calibration's records, header first, when resuming) then each evaluation
+    /// not taken from `replay`.
+    pub fn create_recorded(
+        path: &Path,
+        params: &[Parameter],
+        resolved: &str,
+        kept: &[String],
+        replay: Option<std::sync::Arc<Replay>>,
+    ) -> Result<Trace, CalibError> {
+        let mut t = Trace::create(path, params)?;
+        let rpath = path.with_file_name(RECORDS_FILE);
+        let head = if kept.is_empty() {
+            vec![lines_of_header(&RecordsHeader {
+                granava_version: crate::VERSION_LINE.to_string(),
+                calibration: resolved.to_string(),
+            })]
+        } else {
+            kept.to_vec()
+        };
+        crate::io::write_bytes_atomic(&rpath, (head.join("\n") + "\n").as_bytes())?;
+        let f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&rpath)
+            .map_err(|e| IoError::from_io(&rpath, "open the evaluations' record", e))?;
+        t.records = Some(f);
+        t.replay = replay;
+        Ok(t)
+    }
+
     /// Creates the trace at `path` and writes its header.
     pub fn create(path: &Path, params: &[Parameter]) -> Result<Trace, CalibError> {
         let f = File::create(path).map_err(|e| IoError::Io {
@@ -479,6 +762,7 @@ impl Trace {
             action: "create the trace",
             source: e,
         })?;
+        crate::io::outdir::note_written(path);
         let mut w = csv::Writer::from_writer(f);
         w.write_record(trace_header(params))
             .and_then(|_| w.flush().map_err(csv::Error::from))
@@ -489,12 +773,43 @@ impl Trace {
         Ok(Trace {
             path: path.to_path_buf(),
             w,
+            records: None,
+            replay: None,
         })
     }
 
-    /// Appends one evaluation (flushed).
+    /// Appends one evaluation (flushed), and its record unless it was replayed from one.
     pub fn write(&mut self, e: &Evaluation) -> Result<(), csv::Error> {
-        write_trace_row(&mut self.w, e)
+        write_trace_row(&mut self.w, e)?;
+        let replayed = self
+            .replay
+            .as_ref()
+            .is_some_and(|r| r.by_params.contains_key(&key(&e.params)));
+        if let Some(f) = &mut self.records
+            && !replayed
+        {
+            use std::io::Write as _;
+            let line = serde_json::to_string(&Record::of(e)).map_err(std::io::Error::other)? + "\n";
+            // One write per line: a kill cuts at most the last.
+            f.write_all(line.as_bytes())?;
+            f.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Runs `x` as `cal.evaluate` does, or takes its result from the replayed records; with
+    /// the wall time (s).
+    pub fn evaluate(
+        replay: Option<&Replay>,
+        cal: &Calibration,
+        x: &[f64],
+    ) -> (Result<Measured, CalibError>, f64) {
+        if let Some(hit) = replay.and_then(|r| r.get(x)) {
+            return hit;
+        }
+        let t0 = std::time::Instant::now();
+        let r = cal.evaluate(x);
+        (r, t0.elapsed().as_secs_f64())
     }
 
     /// The error of a failed [`Trace::write`], naming the file.

@@ -110,6 +110,10 @@ pub struct CalibrateArgs {
     /// Override the optimiser's evaluation budget (`optimiser.max_evaluations`).
     #[arg(long, value_name = "N")]
     pub max_evaluations: Option<usize>,
+    /// Carry on from an interrupted calibration in DIR (its evaluations.jsonl): evaluations
+    /// done are not run again, and the results are those of an uninterrupted run.
+    #[arg(long)]
+    pub resume: bool,
 }
 
 #[derive(Args, Debug)]

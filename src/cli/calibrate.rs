@@ -77,6 +77,7 @@ pub(super) fn ensure_posterior(
             calib: calib.to_path_buf(),
             out: dir.to_path_buf(),
             max_evaluations: None,
+            resume: false,
         },
         quiet,
         force,
@@ -111,16 +112,51 @@ pub(super) fn cmd_calibrate(a: CalibrateArgs, quiet: bool, force: bool) -> Resul
             e.phase, e.objective
         ));
     };
-    let res = calibrate::run_with(
+    let records = a.out.join(calibrate::RECORDS_FILE);
+    let again = format!(
+        "granava calibrate {} --out {} --resume{}",
+        a.calib.display(),
+        a.out.display(),
+        a.max_evaluations
+            .map_or(String::new(), |n| format!(" --max-evaluations {n}"))
+    );
+    let _plan = crate::io::interrupt::plan(None, move || {
+        // Each evaluation is one flushed line after the header.
+        let done =
+            std::fs::read_to_string(&records).map_or(0, |t| t.lines().count().saturating_sub(1));
+        format!(
+            "the {done} evaluations done are kept in {}; carry on with: {again}",
+            records.display()
+        )
+    });
+    let res = calibrate::run_resumable(
         &cal,
         &a.out,
         a.max_evaluations,
         VERSION_LINE,
         &progress,
         force,
+        a.resume,
     );
     pb.finish_and_clear();
     let res = res?;
+    if a.resume {
+        let mut se = std::io::stderr().lock();
+        let _ = if res.resumed == 0 {
+            writeln!(
+                se,
+                "warning: --resume: no evaluations of an interrupted calibration in {} to resume from; every simulation was run",
+                a.out.display()
+            )
+        } else {
+            writeln!(
+                se,
+                "resumed: {} evaluations replayed from {}",
+                res.resumed,
+                a.out.join(calibrate::RECORDS_FILE).display()
+            )
+        };
+    }
     if let Some(w) = calibrate::unfinished_warning(&res.outcome.evaluations) {
         super::warn_all(std::slice::from_ref(&w));
     }

@@ -103,6 +103,7 @@ fn run_one(
         force,
         inputs: &inputs,
         warnings: &warnings,
+        scene_file: &a.scene,
     };
     // On a worker of the pool, so that the solver's parallel passes split their rows between
     // this thread and the others (from outside the pool each pass would be injected and this
@@ -120,7 +121,8 @@ fn run_scenarios(
     quiet: bool,
     force: bool,
 ) -> Result<()> {
-    let out = outdir::prepare(&a.out, outdir::SCENARIOS, force, &[])?;
+    let inputs = super::input_paths(&[&a.scene], &sf.input_digests()?);
+    let out = outdir::prepare(&a.out, outdir::SCENARIOS, force, &[], &inputs)?;
     let mut rows = Vec::new();
     let mut so = std::io::stdout().lock();
     for sc in scenarios {
@@ -163,6 +165,22 @@ fn run_scenarios(
     Ok(())
 }
 
+/// The scene file, `extra` and the scene's input files (those it names, as far as it reads:
+/// a scene that does not read fails later with its own message).
+fn scene_inputs(
+    scene: &std::path::Path,
+    overrides: &[(String, toml::Value)],
+    extra: &[&std::path::Path],
+) -> Vec<std::path::PathBuf> {
+    let digests = config::read_scene_file(scene, overrides)
+        .ok()
+        .and_then(|sf| sf.input_digests().ok())
+        .unwrap_or_default();
+    let mut files = vec![scene];
+    files.extend_from_slice(extra);
+    super::input_paths(&files, &digests)
+}
+
 /// A row of `scenarios.csv`.
 #[derive(serde::Serialize)]
 struct ScenarioRow {
@@ -178,7 +196,7 @@ struct ScenarioRow {
 }
 
 pub(super) fn cmd_verify(a: VerifyArgs, quiet: bool, force: bool) -> Result<()> {
-    let out = outdir::prepare(&a.out, outdir::VERIFY, force, &[])?;
+    let out = outdir::prepare(&a.out, outdir::VERIFY, force, &[], &[])?;
     let precisions: &[Precision] = if a.f32_study {
         &[Precision::F64, Precision::F32]
     } else {
@@ -237,7 +255,8 @@ pub(super) fn cmd_resolution(a: ResolutionArgs, quiet: bool, force: bool) -> Res
         overrides.push(("numerics.stop".into(), toml::Value::String("time".into())));
         overrides.push(("numerics.stop_time_s".into(), toml::Value::Float(t)));
     }
-    let out = outdir::prepare(&a.out, outdir::RESOLUTION, force, &[])?;
+    let inputs = scene_inputs(&a.scene, &overrides, &[]);
+    let out = outdir::prepare(&a.out, outdir::RESOLUTION, force, &[], &inputs)?;
     let pb = if quiet {
         ProgressBar::hidden()
     } else {
@@ -310,7 +329,9 @@ pub(super) fn cmd_observe(a: ObserveArgs, quiet: bool, force: bool) -> Result<()
         .iter()
         .map(|s| config::parse_override(s).map_err(anyhow::Error::msg))
         .collect::<Result<Vec<_>>>()?;
-    let out = outdir::prepare(&a.out, outdir::OBSERVE, force, &[])?;
+    let raster: Vec<&std::path::Path> = a.from_raster.iter().map(|p| p.as_path()).collect();
+    let inputs = scene_inputs(&a.scene, &overrides, &raster);
+    let out = outdir::prepare(&a.out, outdir::OBSERVE, force, &[], &inputs)?;
     if let (Some(raster), Some(threshold)) = (&a.from_raster, a.threshold) {
         let field = match a.field {
             AffectedFieldArg::PeakPressureKpa => site::AffectedField::PeakPressureKpa,

@@ -11,7 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::calibrate::ensure_posterior;
 use super::{HazardArgs, MergeArgs, parse_shard, warn_all};
 use crate::hazard::{Ensemble, accum, maps, merge, run};
-use crate::io::{self, outdir};
+use crate::io::{self, interrupt, outdir};
 
 pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool, force: bool) -> Result<()> {
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
@@ -30,8 +30,40 @@ pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool, force: bool) -> Result<()> 
             ens.members()
         );
     }
-    let prep = prepare_out(&a, shard, force)?;
-    let res = run_members(&ens, &a, shard, quiet)?;
+    let out = prepare_out(&ens, &a, shard, force)?;
+    let ckpt = a.out.join(run::checkpoint_name(shard));
+    let again = resume_command(&a, shard);
+    let res = {
+        let (c, again) = (ckpt.clone(), again.clone());
+        let _plan = interrupt::plan(
+            Some(format!(
+                "finishing the members under way, then writing them to the checkpoint {}",
+                ckpt.display()
+            )),
+            move || {
+                if c.is_file() {
+                    format!(
+                        "the checkpoint {} keeps the {} members of its last write (every output.checkpoint_every members); carry on with: {again}",
+                        c.display(),
+                        run::CHECKPOINTED.load(Ordering::SeqCst)
+                    )
+                } else {
+                    "no checkpoint was written yet, so nothing was kept; run the command again"
+                        .into()
+                }
+            },
+        );
+        run_members(&ens, &a, shard, quiet)?
+    };
+    if res.interrupted {
+        return Err(interrupt::Interrupted(format!(
+            "{} members done ({} of them run now) are kept in the checkpoint {}; carry on with: {again}",
+            res.accum.rows.len(),
+            res.ran,
+            res.checkpoint.display()
+        ))
+        .into());
+    }
     if res.stopped {
         bail!(
             "stopped after {} members ({} set); {} members done are in the checkpoint {}: rerun with --resume",
@@ -44,11 +76,46 @@ pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool, force: bool) -> Result<()> 
     if let Some(w) = run::unfinished_warning(res.accum.rows.values()) {
         warn_all(&[w]);
     }
-    match (shard, prep) {
+    match (shard, out) {
         (Some((k, n)), _) => write_shard(&ens, &a, &res, (k, n)),
-        (None, Some(prep)) => write_whole(&ens, &a, &res, &prep),
-        (None, None) => unreachable!("a whole ensemble always prepares its folder"),
+        (None, Out::Whole(prep)) => write_whole(&ens, &a, &res, &prep),
+        (None, Out::Shard(_)) => unreachable!("a whole ensemble always prepares its folder"),
     }
+}
+
+/// The command that carries on from this run's checkpoint.
+fn resume_command(a: &HazardArgs, shard: Option<(usize, usize)>) -> String {
+    let mut s = format!(
+        "granava hazard {} --out {} --resume",
+        shell_word(&a.ensemble.display().to_string()),
+        shell_word(&a.out.display().to_string())
+    );
+    if let Some((k, n)) = shard {
+        s += &format!(" --shard {k}/{n}");
+    }
+    if let Some(m) = a.members {
+        s += &format!(" --members {m}");
+    }
+    s
+}
+
+/// `w` as one word of a shell command (quoted when it holds more than plain path characters).
+fn shell_word(w: &str) -> String {
+    if !w.is_empty()
+        && w.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "/._-+=:,@".contains(c))
+    {
+        w.to_string()
+    } else {
+        format!("'{}'", w.replace('\'', "'\\''"))
+    }
+}
+
+/// The output folder of a hazard run, held while it runs: a whole ensemble's, prepared and
+/// locked; a shard's own lock in the folder the shards share.
+enum Out {
+    Whole(outdir::Prepared),
+    Shard(#[allow(dead_code)] outdir::Lock),
 }
 
 /// Refuses, before any member runs, a posterior whose calibration could not fit its
@@ -72,14 +139,38 @@ fn check_misfit(ens: &Ensemble, accept: bool) -> Result<()> {
 
 /// Clears the output folder before the members run. A whole ensemble takes the folder over
 /// ([`outdir::prepare`]; `--resume` keeps its checkpoint). A shard shares the folder with the
-/// other shards, so it removes only its own part and checkpoint (keeping them with
-/// `--resume`), and returns None. With `--resume` and nothing to resume from, says so.
+/// other shards, so it locks only itself and removes only its own part and checkpoint
+/// (keeping them with `--resume`). With `--resume` and nothing to resume from, says so;
+/// without it, a checkpoint there (hours of members, maybe) is refused unless `--force`.
 fn prepare_out(
+    ens: &Ensemble,
     a: &HazardArgs,
     shard: Option<(usize, usize)>,
     force: bool,
-) -> Result<Option<outdir::Prepared>> {
+) -> Result<Out> {
     let ckpt = run::checkpoint_name(shard);
+    let ckpt_path = a.out.join(&ckpt);
+    if !a.resume && ckpt_path.is_file() {
+        let what = match accum::read_part(&ckpt_path) {
+            Ok(p) => format!(
+                " ({} of {} members done, of {})",
+                p.header.rows.len(),
+                p.header.range[1] - p.header.range[0],
+                p.header.ensemble
+            ),
+            Err(_) => String::new(),
+        };
+        if !force {
+            bail!(
+                "{} holds the checkpoint {ckpt} of an unfinished run{what}. Pass --resume to carry on from it, or --force to discard it and start again",
+                a.out.display()
+            );
+        }
+        warn_all(&[format!(
+            "--force: discarding the checkpoint {}{what} and starting again",
+            ckpt_path.display()
+        )]);
+    }
     if a.resume {
         let part = shard.map(|(k, n)| run::part_name(k, n));
         let found = a.out.join(&ckpt).is_file() || part.is_some_and(|p| a.out.join(p).is_file());
@@ -93,8 +184,25 @@ fn prepare_out(
     }
     let Some((k, n)) = shard else {
         let keep = if a.resume { vec![ckpt] } else { vec![] };
-        return Ok(Some(outdir::prepare(&a.out, outdir::HAZARD, force, &keep)?));
+        let inputs: Vec<std::path::PathBuf> = std::iter::once(ens.path.clone())
+            .chain(ens.inputs.iter().map(|d| d.path.clone()))
+            .collect();
+        return Ok(Out::Whole(outdir::prepare(
+            &a.out,
+            outdir::HAZARD,
+            force,
+            &keep,
+            &inputs,
+        )?));
     };
+    outdir::check_place(&a.out)?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("creating the output directory {}", a.out.display()))?;
+    let lock = outdir::Lock::acquire(
+        &a.out,
+        &outdir::shard_lock_name(k, n),
+        &format!("hazard --shard {k}/{n}"),
+    )?;
     if !a.resume {
         for name in [run::part_name(k, n), ckpt] {
             let p = a.out.join(name);
@@ -105,7 +213,7 @@ fn prepare_out(
             }
         }
     }
-    Ok(None)
+    Ok(Out::Shard(lock))
 }
 
 /// Runs the members of `shard` (all without one) with a progress bar that counts failures.
@@ -201,8 +309,12 @@ fn write_whole(
         );
     }
     let w = maps::write_outputs(ens, acc, &a.out, &info)?;
-    remove_checkpoint(&res.checkpoint)?;
+    // The manifest first, then the checkpoint goes: at every instant the folder holds one
+    // or the other (a kill in between leaves both, and either rerun is right).
+    run::abort_point("maps");
     prep.write_manifest(crate::VERSION_LINE)?;
+    run::abort_point("manifest");
+    remove_checkpoint(&res.checkpoint)?;
     let mut so = std::io::stdout().lock();
     let _ = writeln!(
         so,
@@ -232,7 +344,7 @@ pub(super) fn cmd_merge(a: MergeArgs, force: bool) -> Result<()> {
         })
         .filter_map(|p| p.file_name().and_then(|n| n.to_str()).map(str::to_string))
         .collect();
-    let prep = outdir::prepare(&a.out, outdir::HAZARD, force, &keep)?;
+    let prep = outdir::prepare(&a.out, outdir::HAZARD, force, &keep, &a.parts)?;
     let info = maps::RunInfo {
         parts: a.parts.len(),
         threads: rayon::current_num_threads(),

@@ -87,6 +87,19 @@ fn cmd_import_avaframe(a: ImportAvaframeArgs, force: bool) -> Result<()> {
     Ok(())
 }
 
+/// The paths of a command's input files: `files` (the command's own file) and those `digests`
+/// name; the output folder must not hold them under an output's name.
+fn input_paths(
+    files: &[&std::path::Path],
+    digests: &[crate::config::InputDigest],
+) -> Vec<std::path::PathBuf> {
+    files
+        .iter()
+        .map(|p| p.to_path_buf())
+        .chain(digests.iter().map(|d| d.path.clone()))
+        .collect()
+}
+
 /// Warnings on stderr, shown even with --quiet.
 fn warn_all(warnings: &[String]) {
     let mut se = std::io::stderr().lock();

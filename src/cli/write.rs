@@ -97,6 +97,8 @@ pub struct WriteOptions<'a> {
     /// The contents of the scene's input files, for `scene.resolved.toml`.
     pub inputs: &'a [InputDigest],
     pub warnings: &'a [String],
+    /// The scene file: with `inputs`, what the run must not write over in `out`.
+    pub scene_file: &'a Path,
 }
 
 impl Summary {
@@ -171,7 +173,8 @@ pub fn run_and_write(
 /// another format too) and writes `scene.resolved.toml` with the digests of the input files;
 /// returns the prepared folder and the path of `summary.json`.
 fn prepare_out(sf: &SceneFile, out: &Path, w: &WriteOptions) -> Result<(Prepared, PathBuf)> {
-    let prep = outdir::prepare(out, outdir::RUN, w.force, &[])?;
+    let inputs = super::input_paths(&[w.scene_file], w.inputs);
+    let prep = outdir::prepare(out, outdir::RUN, w.force, &[], &inputs)?;
     let resolved = format!(
         "# {VERSION_LINE}\n# resolved scene: every default filled in; re-run with `granava run {} --out DIR`\n{}{}",
         out.join("scene.resolved.toml").display(),

@@ -300,6 +300,10 @@ pub struct PartHeader {
     /// file that changed when the configuration hash differs).
     #[serde(default)]
     pub inputs: Vec<crate::config::InputDigest>,
+    /// The configuration as hashed (`Ensemble::canonical`): to name the setting that differs
+    /// when a checkpoint or part is of another configuration.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub canonical: Option<String>,
 }
 
 /// A partial file read back.
@@ -700,6 +704,7 @@ mod tests {
             param_names: vec![],
             rows: vec![],
             inputs: vec![],
+            canonical: None,
         };
         let bytes = encode(h, &a);
         let p = decode(&bytes).unwrap();

@@ -24,6 +24,19 @@ use crate::terrain::GridGeom;
 /// the checkpoint is written and the command fails; `--resume` carries on).
 pub const STOP_AFTER_ENV: &str = "GRANAVA_HAZARD_STOP_AFTER";
 
+/// Environment variable naming a point at the end of a run where the process exits at once,
+/// as a kill -9 there would stop it (for tests): `maps` (the maps written, no manifest yet)
+/// or `manifest` (the manifest written, the checkpoint not yet removed).
+pub const ABORT_AT_ENV: &str = "GRANAVA_ABORT_AT";
+
+/// Exits at once, running no destructors (the lock stays, as after a kill), when
+/// [`ABORT_AT_ENV`] names `point`.
+pub fn abort_point(point: &str) {
+    if std::env::var(ABORT_AT_ENV).is_ok_and(|p| p == point) {
+        std::process::exit(137);
+    }
+}
+
 /// The accumulator layout of an ensemble.
 pub fn layout(ens: &Ensemble) -> Layout {
     Layout {
@@ -72,8 +85,12 @@ pub fn header(
         param_names: ens.param_names.clone(),
         rows: Vec::new(),
         inputs: ens.inputs.clone(),
+        canonical: Some(ens.canonical()),
     }
 }
+
+/// Members in the checkpoint this process wrote last (what an abrupt exit keeps).
+pub static CHECKPOINTED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
 fn same_grid(a: &GridGeom, b: &GridGeom) -> bool {
     a.same_grid(b)
@@ -244,6 +261,8 @@ pub struct RunResult {
     pub wall_s: f64,
     /// True when the run stopped early (the checkpoint holds what was done).
     pub stopped: bool,
+    /// True when it stopped at an interruption (Ctrl-C, SIGTERM; see [`crate::io::interrupt`]).
+    pub interrupted: bool,
     pub checkpoint: PathBuf,
     /// With `--resume`: true when there was no checkpoint (nor finished part) to resume
     /// from, so every member ran.
@@ -289,6 +308,7 @@ pub fn run(
     let t0 = Instant::now();
     let (acc, stopped) = run_pending(&ckpt, acc, &pending, stop_after, on_done)?;
     let wall_s = t0.elapsed().as_secs_f64();
+    let interrupted = stopped && crate::io::interrupt::requested();
     if stopped {
         ckpt.write(&acc)?;
     }
@@ -299,6 +319,7 @@ pub fn run(
         resumed,
         wall_s,
         stopped,
+        interrupted,
         checkpoint: ckpt.path,
         nothing_to_resume: req.resume && !found,
     })
@@ -317,7 +338,9 @@ impl Checkpoint<'_> {
     fn write(&self, acc: &Accum) -> Result<(), HazardError> {
         let bytes = accum::encode(header(self.ens, self.range.clone(), self.shard, false), acc);
         crate::io::write_bytes_atomic(&self.path, &bytes)
-            .map_err(|e| HazardError::Other(format!("writing the checkpoint: {e}")))
+            .map_err(|e| HazardError::Other(format!("writing the checkpoint: {e}")))?;
+        CHECKPOINTED.store(acc.rows.len(), std::sync::atomic::Ordering::SeqCst);
+        Ok(())
     }
 }
 
@@ -341,14 +364,20 @@ fn resumed_accum(req: &Request, ckpt: &Checkpoint) -> Result<(Accum, bool), Haza
     };
     let part = accum::read_part(&p)?;
     let h = &part.header;
+    CHECKPOINTED.store(part.accum.rows.len(), std::sync::atomic::Ordering::SeqCst);
     let want = format!("{:016x}", req.ens.hash);
     if h.config_hash != want {
-        // Name the input file that changed when that is the difference.
+        // Name the input file or the setting that differs.
         let why = crate::config::changed_input(&h.inputs, &req.ens.inputs)
+            .or_else(|| {
+                h.canonical
+                    .as_deref()
+                    .and_then(|then| crate::io::file::changed_key(then, &req.ens.canonical()))
+            })
             .map(|c| format!(": {c}"))
             .unwrap_or_default();
         return Err(HazardError::Other(format!(
-            "{}: written for a different ensemble configuration (config hash {}, now {want}){why}; run without --resume to start again, or restore the files it was made with",
+            "{}: written for a different ensemble configuration (config hash {}, now {want}){why}; resume with the settings and files it was made with, or run without --resume and with --force to discard it and start again",
             p.display(),
             h.config_hash
         )));
@@ -385,15 +414,24 @@ fn run_pending(
     // on this thread as it is done (integer counts: the order does not change them), so no
     // more than one member's grids per worker are held.
     let n = stop_after.map_or(pending.len(), |k| k.min(pending.len()));
+    let done_before = acc.rows.len();
     let (mut acc, mut since, mut err) = (acc, 0usize, None::<HazardError>);
     let _ = crate::solver::batch::run_as_done(
         n,
         |k| {
+            // Interrupted: the members under way finish, none starts (the caller writes the
+            // checkpoint).
+            if crate::io::interrupt::requested() {
+                return None;
+            }
             let (row, outcome) = run_member(ens, pending[k]);
             on_done(&row);
-            (row, outcome)
+            Some((row, outcome))
         },
-        |_, (row, outcome)| {
+        |_, done| {
+            let Some((row, outcome)) = done else {
+                return Ok(());
+            };
             acc.add(row, outcome.as_ref());
             drop(outcome);
             since += 1;
@@ -408,6 +446,9 @@ fn run_pending(
     );
     match err {
         Some(e) => Err(e),
-        None => Ok((acc, n < pending.len())),
+        None => {
+            let stopped = n < pending.len() || acc.rows.len() < done_before + pending.len();
+            Ok((acc, stopped))
+        }
     }
 }

@@ -65,8 +65,95 @@ pub fn read_toml<T: DeserializeOwned>(path: &Path, what: &str) -> Result<T, File
     parse_toml(path, &read_toml_text(path, what)?)
 }
 
+/// The first setting that differs between two texts of `key = value` lines (a resolved
+/// TOML file, an ensemble's canonical text), named by its dotted key under its `[section]`
+/// (or a `label:` line) with both values: for a refusal that says what changed. An input's
+/// digest line (`# input terrain.dem blake3 …`) is named by its key. None when no line differs.
+pub fn changed_key(then: &str, now: &str) -> Option<String> {
+    fn keyed(text: &str) -> Vec<(String, usize, String)> {
+        let mut section = String::new();
+        let mut out = Vec::new();
+        for line in text.lines().map(str::trim) {
+            if line.is_empty() {
+                continue;
+            }
+            if line.starts_with('[') {
+                section = line.trim_matches(|c| c == '[' || c == ']').to_string();
+                continue;
+            }
+            if let Some(label) = line.strip_suffix(':').filter(|l| !l.contains(' ')) {
+                section = label.to_string();
+                continue;
+            }
+            let (name, value) = if let Some(rest) = line.strip_prefix("# input ") {
+                let mut w = rest.split_whitespace();
+                let k = w.next().unwrap_or_default();
+                let _ = w.next();
+                let digest: String = w.next().unwrap_or_default().chars().take(12).collect();
+                (format!("input file {k}"), format!("BLAKE3 {digest}…"))
+            } else if line.starts_with('#') {
+                continue;
+            } else if let Some((n, v)) = line.split_once(" = ") {
+                (n.to_string(), v.to_string())
+            } else if let Some((n, v)) = line.rsplit_once(' ') {
+                (n.to_string(), v.to_string())
+            } else {
+                (line.to_string(), String::new())
+            };
+            let key = if section.is_empty() {
+                name
+            } else {
+                format!("{section}.{name}")
+            };
+            // The n-th of a key repeated by an array of tables (`[[parameter]]`) pairs with
+            // the n-th on the other side.
+            let nth = out.iter().filter(|(k, _, _)| *k == key).count();
+            out.push((key, nth, value));
+        }
+        out
+    }
+    let (a, b) = (keyed(then), keyed(now));
+    let find = |side: &[(String, usize, String)], k: &str, n: usize| {
+        side.iter()
+            .find(|(ka, na, _)| ka == k && *na == n)
+            .map(|(_, _, v)| v.clone())
+    };
+    for (k, n, v) in &b {
+        match find(&a, k, *n) {
+            Some(va) if &va != v => return Some(format!("`{k}` is {va} there, {v} now")),
+            Some(_) => {}
+            None => return Some(format!("`{k}` = {v} now, not set there")),
+        }
+    }
+    a.iter()
+        .find(|(k, n, _)| find(&b, k, *n).is_none())
+        .map(|(k, _, v)| format!("`{k}` = {v} there, not set now"))
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_changed_key_is_named_with_its_section() {
+        let then = "members = 8\nseed = 3\nscene:\n[friction]\nmu = 0.3\n";
+        assert_eq!(
+            super::changed_key(
+                then,
+                "members = 4\nseed = 3\nscene:\n[friction]\nmu = 0.3\n"
+            )
+            .unwrap(),
+            "`members` is 8 there, 4 now"
+        );
+        assert_eq!(
+            super::changed_key(
+                then,
+                "members = 8\nseed = 3\nscene:\n[friction]\nmu = 0.2\n"
+            )
+            .unwrap(),
+            "`friction.mu` is 0.3 there, 0.2 now"
+        );
+        assert!(super::changed_key(then, then).is_none());
+    }
+
     use super::*;
 
     #[derive(Debug, serde::Deserialize)]

@@ -12,6 +12,7 @@ pub mod budget;
 pub mod crs;
 pub mod file;
 pub mod geotiff;
+pub mod interrupt;
 pub mod outdir;
 pub mod vector;
 
@@ -357,7 +358,9 @@ pub fn write_with_atomic(
             "move the finished temporary file into place",
             discard_tmp(&tmp, e),
         )
-    })
+    })?;
+    outdir::note_written(path);
+    Ok(())
 }
 
 /// Removes the temporary file of a failed atomic write and gives back the write's error `e`,

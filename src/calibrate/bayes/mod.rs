@@ -423,13 +423,10 @@ impl Simulations<'_> {
     fn run(&mut self, points: &[Vec<f64>], phase: &'static str) -> Result<(), CalibError> {
         let first = self.evals.len();
         let cal = self.cal;
+        let replay = self.trace.replay.clone();
         crate::solver::batch::run_ordered(
             points.len(),
-            |k| {
-                let t0 = Instant::now();
-                let r = cal.evaluate(&points[k]);
-                (r, t0.elapsed().as_secs_f64())
-            },
+            |k| super::problem::Trace::evaluate(replay.as_deref(), cal, &points[k]),
             |k, (res, wall_s)| {
                 let mut ev = Evaluation::new(first + k, points[k].clone(), &res, wall_s, phase);
                 ev.log_likelihood = log_likelihood(&self.terms, &ev);
