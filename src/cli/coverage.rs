@@ -13,7 +13,13 @@ use crate::io::outdir;
 pub(super) fn cmd_coverage(a: CoverageArgs, quiet: bool, force: bool) -> Result<()> {
     let study = Study::load(&a.coverage)?;
     // The replicates/ folder is what resumes: only the top-level results are cleared.
-    let out = outdir::prepare(&a.out, outdir::COVERAGE, force, &[], &[a.coverage.clone()])?;
+    let out = outdir::prepare(
+        &a.out,
+        outdir::COVERAGE,
+        force,
+        &[],
+        std::slice::from_ref(&a.coverage),
+    )?;
     let n = study.replicates(a.replicates);
     let pb = if quiet {
         ProgressBar::hidden()
