@@ -605,3 +605,134 @@ fn failed_shard_cancels_the_merge_and_a_rerun_of_it_completes() {
     let want: String = (1..=N).map(|k| format!("shard {k} of {N}\n")).collect();
     assert_eq!(prob, want);
 }
+
+/// A folder on PATH with a fake `sbatch` (answers job ids from a counter, or fails the call
+/// numbered `SBATCH_FAIL_AT`, 1-based) and a fake `scancel`; both log their arguments.
+fn fake_slurm_bin(d: &Path) -> PathBuf {
+    let bin = d.join("fake slurm");
+    std::fs::create_dir(&bin).unwrap();
+    let sbatch = r#"#!/usr/bin/env bash
+log="$(dirname "$0")/slurm.log"
+n=$(( $(grep -c '^sbatch' "$log" 2>/dev/null || true) + 1 ))
+echo "sbatch $*" >>"$log"
+if [[ "$n" == "${SBATCH_FAIL_AT:-}" ]]; then
+    echo "sbatch: error: Batch job submission failed: Invalid account" >&2
+    exit 1
+fi
+echo "$((1000 + n))"
+"#;
+    let scancel = "#!/usr/bin/env bash\necho \"scancel $*\" >>\"$(dirname \"$0\")/slurm.log\"\n";
+    use std::os::unix::fs::PermissionsExt as _;
+    for (name, body) in [("sbatch", sbatch), ("scancel", scancel)] {
+        let p = bin.join(name);
+        std::fs::write(&p, body).unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    bin
+}
+
+/// #38 item 9: the part files of an earlier full run are removed only once both jobs are
+/// queued. A failing sbatch (the array's, or the merge's after the array was queued: that
+/// one is cancelled) leaves every earlier part where it was, and a successful submission
+/// removes them. No SLURM needed: sbatch and scancel are stand-ins on PATH.
+#[test]
+fn submit_keeps_the_earlier_parts_when_sbatch_fails() {
+    for (case, fail_at) in [("the array's sbatch fails", "1"), ("the merge's sbatch fails", "2"), ("both succeed", "")] {
+        let d = tempfile::tempdir().unwrap();
+        let bin = fake_slurm_bin(d.path());
+        let ensemble = d.path().join("ens.toml");
+        std::fs::write(&ensemble, "# stand-in\n").unwrap();
+        let out = d.path().join("out");
+        std::fs::create_dir(&out).unwrap();
+        let parts = part_names(N);
+        for p in &parts {
+            std::fs::write(out.join(p), "earlier run\n").unwrap();
+        }
+        let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap_or_default());
+        let o = Command::new("bash")
+            .arg(root().join("configs/slurm/submit.sh"))
+            .arg(&ensemble)
+            .arg(&out)
+            .arg(N.to_string())
+            .env("PATH", path)
+            .env("GRANAVA", "/bin/true")
+            .env("SBATCH_FAIL_AT", fail_at)
+            .env_remove("SHARDS")
+            .output()
+            .unwrap();
+        let log = std::fs::read_to_string(bin.join("slurm.log")).unwrap_or_default();
+        let left = files_named(&out, |n| n.starts_with("part-"));
+        let others = files_named(&out, |n| !n.starts_with("part-"));
+        if fail_at.is_empty() {
+            assert!(o.status.success(), "{case}: submit.sh failed:\n{}", text(&o));
+            assert!(left.is_empty(), "{case}: earlier parts left: {left:?}\n{}", text(&o));
+            assert!(others.is_empty(), "{case}: left in OUT: {others:?}");
+            continue;
+        }
+        assert!(!o.status.success(), "{case}: submit.sh succeeded:\n{}", text(&o));
+        assert_eq!(left, parts, "{case}: the earlier parts are not all kept:\n{}\n{log}", text(&o));
+        for p in &parts {
+            let body = std::fs::read_to_string(out.join(p)).unwrap();
+            assert_eq!(body, "earlier run\n", "{case}: {p} changed");
+        }
+        assert!(others.is_empty(), "{case}: left in OUT: {others:?}");
+        let cancelled = log.lines().any(|l| l == "scancel 1001");
+        assert_eq!(cancelled, fail_at == "2", "{case}: the queued array is cancelled exactly when it was queued:\n{log}");
+        assert!(text(&o).contains("nothing submitted"), "{case}: no word of it:\n{}", text(&o));
+    }
+}
+
+/// #38 item 8: hazard.sbatch passes the job's memory to granava's budget (GRANAVA_MEMORY_MIB,
+/// 80 % of the allocation like granava's own default share), from SLURM_MEM_PER_NODE or
+/// SLURM_MEM_PER_CPU × CPUs, and leaves a value the user exported alone.
+#[test]
+fn hazard_sbatch_passes_the_jobs_memory() {
+    let d = tempfile::tempdir().unwrap();
+    let fake = d.path().join("granava");
+    std::fs::write(
+        &fake,
+        "#!/usr/bin/env bash\necho \"budget=${GRANAVA_MEMORY_MIB:-unset}\"\n",
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt as _;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let cases: [(&str, &[(&str, &str)], &str); 4] = [
+        ("--mem=300M", &[("SLURM_MEM_PER_NODE", "300")], "budget=240"),
+        (
+            "--mem-per-cpu=2G with 4 CPUs",
+            &[("SLURM_MEM_PER_CPU", "2048"), ("SLURM_CPUS_PER_TASK", "4")],
+            "budget=6553",
+        ),
+        (
+            "an exported budget wins",
+            &[("SLURM_MEM_PER_NODE", "300"), ("GRANAVA_MEMORY_MIB", "100")],
+            "budget=100",
+        ),
+        ("no memory stated", &[], "budget=unset"),
+    ];
+    for (case, env, want) in cases {
+        let mut c = Command::new("bash");
+        c.arg(root().join("configs/slurm/hazard.sbatch"))
+            .args(["ens.toml", "out", "2"])
+            .env("GRANAVA", &fake)
+            .env("SLURM_ARRAY_TASK_ID", "1");
+        for k in [
+            "SLURM_MEM_PER_NODE",
+            "SLURM_MEM_PER_CPU",
+            "SLURM_CPUS_PER_TASK",
+            "GRANAVA_MEMORY_MIB",
+        ] {
+            c.env_remove(k);
+        }
+        for (k, v) in env {
+            c.env(k, v);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{case}: {}", text(&o));
+        assert!(
+            String::from_utf8_lossy(&o.stdout).lines().any(|l| l == want),
+            "{case}: expected {want}:\n{}",
+            text(&o)
+        );
+    }
+}

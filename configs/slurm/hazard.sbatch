@@ -9,7 +9,8 @@
 #   granava hazard ENSEMBLE.toml --out OUT --shard K/N --quiet
 # and writes OUT/part-KKKK-of-NNNN.gvpart; configs/slurm/merge.sbatch turns the parts into maps.
 #
-# Environment: GRANAVA (the binary, default `granava` on PATH); HAZARD_ARGS, extra options
+# Environment: GRANAVA (the binary, default `granava` on PATH); GRANAVA_MEMORY_MIB (the memory
+# budget; by default 80 % of the job's --mem or --mem-per-cpu); HAZARD_ARGS, extra options
 # for `granava hazard`, split on spaces (e.g. HAZARD_ARGS=--resume to carry on from the
 # checkpoint a shard left when it hit its time limit).
 #
@@ -55,7 +56,24 @@ read -r -a extra <<<"${HAZARD_ARGS:-}"
 # cores this task was given.
 export RAYON_NUM_THREADS="$THREADS"
 
+# The job's memory (--mem: SLURM_MEM_PER_NODE; --mem-per-cpu: SLURM_MEM_PER_CPU, in MiB) as
+# granava's budget, so that a grid too fine for the allocation is refused with an estimate
+# instead of being OOM-killed without a word. 80 %, granava's own default share, leaves room
+# for what its estimates do not count. A GRANAVA_MEMORY_MIB exported by the user wins.
+if [[ -z "${GRANAVA_MEMORY_MIB:-}" ]]; then
+    mem_mib=""
+    if [[ "${SLURM_MEM_PER_NODE:-}" =~ ^[0-9]+$ ]]; then
+        mem_mib="$SLURM_MEM_PER_NODE"
+    elif [[ "${SLURM_MEM_PER_CPU:-}" =~ ^[0-9]+$ ]]; then
+        mem_mib=$((SLURM_MEM_PER_CPU * THREADS))
+    fi
+    if [[ -n "$mem_mib" ]] && ((mem_mib > 0)); then
+        export GRANAVA_MEMORY_MIB=$((mem_mib * 8 / 10))
+    fi
+fi
+
 echo "granava hazard shard $K/$N: job ${SLURM_ARRAY_JOB_ID:-?}_$K on $(hostname) at $(date -Is)"
 echo "  binary $GRANAVA, ensemble $ENSEMBLE, out $OUT, $THREADS threads"
+echo "  memory budget: ${GRANAVA_MEMORY_MIB:+$GRANAVA_MEMORY_MIB MiB}${GRANAVA_MEMORY_MIB:-the default, 80 % of the cgroup or machine memory}"
 "$GRANAVA" --threads "$THREADS" hazard "$ENSEMBLE" --out "$OUT" --shard "$K/$N" --quiet ${extra[@]+"${extra[@]}"}
 echo "shard $K/$N done at $(date -Is)"

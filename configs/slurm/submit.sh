@@ -66,38 +66,69 @@ fi
 
 nnnn="$(printf '%04d' "$n")"
 array="${SHARDS:-1-$n}"
+# A full run: a stale part from an earlier run must not survive a failed shard, yet it must
+# survive a submission that fails. So the old parts are moved aside (same file system: a
+# rename) before sbatch, where the new shards cannot overwrite them, put back if either
+# sbatch fails (the array already queued is cancelled then), and removed only once both
+# jobs are submitted.
+aside=""
+stale=()
 if [[ -z "${SHARDS:-}" ]]; then
-    # A full run: a stale part from an earlier run must not survive a failed shard.
     shopt -s nullglob
     stale=("$out"/part-*-of-"$nnnn".gvpart)
+    shopt -u nullglob
     if ((${#stale[@]})); then
-        echo "submit.sh: removing ${#stale[@]} part files of an earlier run in $out" >&2
-        rm -f -- "${stale[@]}"
+        aside="$(mktemp -d "$out/.submit-old-parts.XXXXXX")"
+        mv -- "${stale[@]}" "$aside/"
     fi
 fi
+hazard_id=""
+restore() { # on any failure before both jobs are queued
+    local rc=$?
+    if [[ -n "$hazard_id" ]] && command -v scancel >/dev/null 2>&1; then
+        scancel "$hazard_id" >/dev/null 2>&1 ||
+            echo "submit.sh: could not cancel the array job $hazard_id: cancel it with scancel $hazard_id" >&2
+    fi
+    if [[ -n "$aside" ]]; then
+        # -n: a part a cancelled shard managed to write is newer than the old one; keep it.
+        mv -n -- "$aside"/* "$out/" 2>/dev/null || true
+        rmdir -- "$aside" 2>/dev/null ||
+            echo "submit.sh: some earlier part files are left in $aside" >&2
+        echo "submit.sh: nothing submitted; the ${#stale[@]} part files of the earlier run are kept in $out" >&2
+    fi
+    exit "$rc"
+}
+trap restore ERR INT TERM HUP
 
 jobid() { # sbatch --parsable prints "id" or "id;cluster"
     local id="${1%%;*}"
-    [[ "$id" =~ ^[0-9]+$ ]] || { echo "submit.sh: sbatch answered '$1'" >&2; exit 1; }
+    [[ "$id" =~ ^[0-9]+$ ]] || { echo "submit.sh: sbatch answered '$1'" >&2; return 1; }
     echo "$id"
 }
 
-hazard_id="$(jobid "$(sbatch --parsable "${export_opt[@]}" \
+out_h="$(sbatch --parsable "${export_opt[@]}" \
     --array="$array" \
     --output="$out/slurm-hazard-%A_%a.out" \
     "$@" \
-    "$here/hazard.sbatch" "$ensemble" "$out" "$n")")"
+    "$here/hazard.sbatch" "$ensemble" "$out" "$n")"
+hazard_id="$(jobid "$out_h")"
 echo "submit.sh: hazard array job $hazard_id (shards $array of $n)," \
     "output in $out/slurm-hazard-${hazard_id}_*.out" >&2
 
-merge_id="$(jobid "$(sbatch --parsable "${export_opt[@]}" \
+out_m="$(sbatch --parsable "${export_opt[@]}" \
     --dependency="afterok:$hazard_id" \
     --kill-on-invalid-dep=yes \
     --output="$out/slurm-merge-%j.out" \
     "$@" \
-    "$here/merge.sbatch" "$out" "$n")")"
+    "$here/merge.sbatch" "$out" "$n")"
+merge_id="$(jobid "$out_m")"
 echo "submit.sh: merge job $merge_id (after every shard of $hazard_id succeeded)," \
     "output in $out/slurm-merge-$merge_id.out; the maps appear in $out" >&2
+trap - ERR INT TERM HUP
+if [[ -n "$aside" ]]; then
+    echo "submit.sh: removed ${#stale[@]} part files of an earlier run in $out" >&2
+    rm -rf -- "$aside"
+fi
 
 echo "HAZARD_JOB_ID=$hazard_id"
 echo "MERGE_JOB_ID=$merge_id"
