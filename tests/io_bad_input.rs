@@ -1,6 +1,8 @@
 //! Bad input gives a clear `IoError` (file, place, fix), never a panic; and round trips keep
 //! geometry, values and CRS.
 
+mod common;
+
 use granava::io::{
     self, IoError, RasterFormat, crs_equivalent, epsg_of, read_dem, read_lines, read_polygons,
     write_polygons_geojson, write_raster,
@@ -544,4 +546,98 @@ fn reads_avakot_case() {
     let ent = read_polygons(&base.join("ENT/entKot.shp"), None).unwrap();
     assert!(!ent.polygons.is_empty());
     let _ = io::NODATA_OUT;
+}
+
+/// A fake file system root for [`io::budget::cgroup_limit`]: `proc/self/cgroup`,
+/// `proc/self/mountinfo` and limit files (path under the root, contents).
+fn fake_root(cgroup: &str, mountinfo: &str, files: &[(&str, &str)]) -> tempfile::TempDir {
+    let d = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(d.path().join("proc/self")).unwrap();
+    write(&d.path().join("proc/self"), "cgroup", cgroup);
+    write(&d.path().join("proc/self"), "mountinfo", mountinfo);
+    for (p, body) in files {
+        let f = d.path().join(p);
+        std::fs::create_dir_all(f.parent().unwrap()).unwrap();
+        std::fs::write(f, body).unwrap();
+    }
+    d
+}
+
+/// #38 item 8: the budget follows the cgroup's memory limit (SLURM's `--mem`, a container's),
+/// v2 `memory.max` and v1 `memory.limit_in_bytes`, the tightest of the cgroup and its
+/// ancestors; "max" and v1's huge "unlimited" are no limit.
+#[test]
+fn memory_budget_from_the_cgroup_limit() {
+    let mib300 = (300u64 << 20).to_string();
+    let v2_mounts = "30 23 0:26 / /sys/fs/cgroup rw,nosuid - cgroup2 cgroup2 rw\n";
+    // v2, SLURM's layout: the job's cgroup sets the limit, the step below it does not.
+    let d = fake_root(
+        "0::/system.slice/slurmstepd.scope/job_7/step_batch\n",
+        v2_mounts,
+        &[
+            ("sys/fs/cgroup/system.slice/memory.max", "max\n"),
+            ("sys/fs/cgroup/system.slice/slurmstepd.scope/job_7/memory.max", &mib300),
+            (
+                "sys/fs/cgroup/system.slice/slurmstepd.scope/job_7/step_batch/memory.max",
+                "max\n",
+            ),
+        ],
+    );
+    let l = io::budget::cgroup_limit(d.path()).expect("v2: the job's limit is found");
+    assert_eq!(l.bytes, 300 << 20, "v2");
+    assert!(l.file.ends_with("job_7/memory.max"), "v2: {}", l.file.display());
+    // v1 (hybrid hierarchy, memory among other controllers); a container whose mount root is
+    // its own cgroup.
+    let d = fake_root(
+        "5:cpu,cpuacct:/\n4:memory:/docker/abc\n0::/\n",
+        "33 32 0:30 /docker/abc /sys/fs/cgroup/memory rw - cgroup cgroup rw,memory\n42 32 0:39 / /sys/fs/cgroup/unified rw - cgroup2 cgroup2 rw\n",
+        &[("sys/fs/cgroup/memory/memory.limit_in_bytes", &mib300)],
+    );
+    let l = io::budget::cgroup_limit(d.path()).expect("v1: the container's limit is found");
+    assert_eq!(l.bytes, 300 << 20, "v1");
+    // No limit anywhere: none.
+    let d = fake_root(
+        "4:memory:/\n",
+        "33 32 0:30 / /sys/fs/cgroup/memory rw - cgroup cgroup rw,memory\n",
+        &[("sys/fs/cgroup/memory/memory.limit_in_bytes", "9223372036854771712\n")],
+    );
+    assert_eq!(io::budget::cgroup_limit(d.path()), None, "v1 unlimited");
+    let d = fake_root("0::/a\n", v2_mounts, &[("sys/fs/cgroup/a/memory.max", "max\n")]);
+    assert_eq!(io::budget::cgroup_limit(d.path()), None, "v2 max");
+}
+
+/// #38 item 8: a `GRANAVA_MEMORY_MIB` that is not a positive whole number of MiB is refused
+/// before any work, naming the variable and the fix (it used to be ignored without a word);
+/// a good one is taken.
+#[test]
+fn memory_budget_variable_is_parsed_strictly() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = write(d.path(), "plane.toml", common::PLANE_SCENE);
+    for bad in ["1.5", "lots", "-5", "0", "4096MB"] {
+        let out = d.path().join(format!("out-{bad}"));
+        let o = common::granava()
+            .args(["-q", "run"])
+            .arg(&scene)
+            .arg("--out")
+            .arg(&out)
+            .env("GRANAVA_MEMORY_MIB", bad)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "GRANAVA_MEMORY_MIB={bad} was accepted:\n{err}");
+        assert!(
+            err.contains(&format!("GRANAVA_MEMORY_MIB={bad}")) && err.contains("whole number of MiB"),
+            "GRANAVA_MEMORY_MIB={bad}: the message names neither the variable nor the fix:\n{err}"
+        );
+        assert!(!out.join("summary.json").exists(), "GRANAVA_MEMORY_MIB={bad}: it ran");
+    }
+    let o = common::granava()
+        .args(["-q", "run"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(d.path().join("out-ok"))
+        .env("GRANAVA_MEMORY_MIB", " 4096 ")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }

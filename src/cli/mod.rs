@@ -35,6 +35,9 @@ pub const MAX_THREADS_PER_CORE: usize = 4;
 
 /// Runs the subcommand `cli` names.
 pub fn main_with(cli: Cli) -> Result<()> {
+    // Before any work: a budget that cannot be read would otherwise refuse (or allow) requests
+    // deep into a run.
+    crate::io::budget::stated_budget_mib().map_err(anyhow::Error::msg)?;
     if let Some(n) = cli.threads {
         if n == 0 {
             bail!("--threads must be at least 1");
