@@ -336,3 +336,83 @@ fn an_avaframe_directory_becomes_scenes_granava_resolves() {
     let msg = String::from_utf8_lossy(&e.stderr);
     assert!(msg.contains("holds no DEM"), "{msg}");
 }
+
+/// #38 item 4: a DEM's CRS must measure in metres. A `.prj` in US survey feet or
+/// international feet, or a geographic one (degrees), is refused at load with the fix
+/// (reproject), not run with feet or degrees taken for metres; a `.prj` that is not a CRS is
+/// refused (it used to be copied into every output); a metric `.prj` runs and is carried on.
+#[test]
+fn a_dem_crs_not_in_metres_or_unreadable_is_refused() {
+    const LAMBERT: &str = r#"PROJCS["MGI_Austria_Lambert",GEOGCS["GCS_MGI",DATUM["D_MGI",SPHEROID["Bessel_1841",6377397.155,299.1528128]],PRIMEM["Greenwich",0.0],UNIT["Degree",0.0174532925199433]],PROJECTION["Lambert_Conformal_Conic"],PARAMETER["False_Easting",400000.0],PARAMETER["False_Northing",400000.0],PARAMETER["Central_Meridian",13.3333333333333],PARAMETER["Standard_Parallel_1",49.0],PARAMETER["Standard_Parallel_2",46.0],PARAMETER["Latitude_Of_Origin",47.5],UNIT["Meter",1.0]]"#;
+    const NY_FTUS: &str = r#"PROJCS["NAD83 / New York Long Island (ftUS)",GEOGCS["NAD83",DATUM["North_American_Datum_1983",SPHEROID["GRS 1980",6378137,298.257222101]],PRIMEM["Greenwich",0],UNIT["degree",0.0174532925199433]],PROJECTION["Lambert_Conformal_Conic_2SP"],PARAMETER["standard_parallel_1",41.0333333333333],PARAMETER["standard_parallel_2",40.6666666666667],PARAMETER["latitude_of_origin",40.1666666666667],PARAMETER["central_meridian",-74],PARAMETER["false_easting",984250],PARAMETER["false_northing",0],UNIT["US survey foot",0.304800609601219,AUTHORITY["EPSG","9003"]],AXIS["Easting",EAST],AXIS["Northing",NORTH]]"#;
+    const WGS84: &str = r#"GEOGCS["GCS_WGS_1984",DATUM["D_WGS_1984",SPHEROID["WGS_1984",6378137.0,298.257223563]],PRIMEM["Greenwich",0.0],UNIT["Degree",0.0174532925199433]]"#;
+    // A 35° plane, 5 m cells, falling towards +x; a release near the top.
+    let (nc, nr, cell) = (30usize, 12usize, 5.0);
+    let mut dem = format!(
+        "ncols {nc}\nnrows {nr}\nxllcorner 0\nyllcorner 0\ncellsize {cell}\nNODATA_value -9999\n"
+    );
+    for _ in 0..nr {
+        let row: Vec<String> = (0..nc)
+            .map(|i| {
+                format!(
+                    "{:.3}",
+                    200.0 - (i as f64 + 0.5) * cell * 35f64.to_radians().tan()
+                )
+            })
+            .collect();
+        dem += &(row.join(" ") + "\n");
+    }
+    let scene = "[terrain]\ndem = \"dem.asc\"\n\n[release]\npolygon = [[10.0, 15.0], [30.0, 15.0], [30.0, 45.0], [10.0, 45.0]]\nthickness_m = 1.0\n\n[friction]\nlaw = \"voellmy\"\nmu = 0.3\nxi = 800.0\n\n[numerics]\nt_end_s = 5.0\n";
+    let cases: [(&str, &str, &[&str]); 5] = [
+        (
+            "US survey feet",
+            NY_FTUS,
+            &["US survey foot", "1200/3937", "metres", "reproject"],
+        ),
+        (
+            "international feet",
+            &NY_FTUS.replace("US survey foot\",0.304800609601219", "foot\",0.3048"),
+            &["international foot", "reproject"],
+        ),
+        (
+            "geographic WGS 84",
+            WGS84,
+            &["geographic", "degrees", "reproject"],
+        ),
+        (
+            "not a CRS",
+            "this is not a projection file",
+            &["dem.prj", "not WKT", "delete it"],
+        ),
+        ("metric Lambert", LAMBERT, &[]),
+    ];
+    for (case, prj, wanted) in cases {
+        let d = tempfile::tempdir().unwrap();
+        std::fs::write(d.path().join("dem.asc"), &dem).unwrap();
+        std::fs::write(d.path().join("dem.prj"), prj).unwrap();
+        let sc = d.path().join("scene.toml");
+        std::fs::write(&sc, scene).unwrap();
+        let out = d.path().join("out");
+        let o = granava()
+            .args(["-q", "run"])
+            .arg(&sc)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        if wanted.is_empty() {
+            assert!(o.status.success(), "{case}: {err}");
+            let r = read_raster(&out.join("peak_depth_m.tif")).unwrap();
+            let wkt = r.geom.crs_wkt.expect("the CRS is carried on");
+            assert!(granava::io::crs_equivalent(&wkt, LAMBERT), "{case}: {wkt}");
+            continue;
+        }
+        assert!(!o.status.success(), "{case}: the DEM was accepted:\n{err}");
+        assert!(!err.contains("panicked"), "{case}: {err}");
+        for w in wanted {
+            assert!(err.contains(w), "{case}: the message lacks `{w}`:\n{err}");
+        }
+        assert!(!out.join("summary.json").exists(), "{case}: it ran");
+    }
+}

@@ -576,7 +576,10 @@ fn memory_budget_from_the_cgroup_limit() {
         v2_mounts,
         &[
             ("sys/fs/cgroup/system.slice/memory.max", "max\n"),
-            ("sys/fs/cgroup/system.slice/slurmstepd.scope/job_7/memory.max", &mib300),
+            (
+                "sys/fs/cgroup/system.slice/slurmstepd.scope/job_7/memory.max",
+                &mib300,
+            ),
             (
                 "sys/fs/cgroup/system.slice/slurmstepd.scope/job_7/step_batch/memory.max",
                 "max\n",
@@ -585,7 +588,11 @@ fn memory_budget_from_the_cgroup_limit() {
     );
     let l = io::budget::cgroup_limit(d.path()).expect("v2: the job's limit is found");
     assert_eq!(l.bytes, 300 << 20, "v2");
-    assert!(l.file.ends_with("job_7/memory.max"), "v2: {}", l.file.display());
+    assert!(
+        l.file.ends_with("job_7/memory.max"),
+        "v2: {}",
+        l.file.display()
+    );
     // v1 (hybrid hierarchy, memory among other controllers); a container whose mount root is
     // its own cgroup.
     let d = fake_root(
@@ -599,10 +606,17 @@ fn memory_budget_from_the_cgroup_limit() {
     let d = fake_root(
         "4:memory:/\n",
         "33 32 0:30 / /sys/fs/cgroup/memory rw - cgroup cgroup rw,memory\n",
-        &[("sys/fs/cgroup/memory/memory.limit_in_bytes", "9223372036854771712\n")],
+        &[(
+            "sys/fs/cgroup/memory/memory.limit_in_bytes",
+            "9223372036854771712\n",
+        )],
     );
     assert_eq!(io::budget::cgroup_limit(d.path()), None, "v1 unlimited");
-    let d = fake_root("0::/a\n", v2_mounts, &[("sys/fs/cgroup/a/memory.max", "max\n")]);
+    let d = fake_root(
+        "0::/a\n",
+        v2_mounts,
+        &[("sys/fs/cgroup/a/memory.max", "max\n")],
+    );
     assert_eq!(io::budget::cgroup_limit(d.path()), None, "v2 max");
 }
 
@@ -624,12 +638,19 @@ fn memory_budget_variable_is_parsed_strictly() {
             .output()
             .unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success(), "GRANAVA_MEMORY_MIB={bad} was accepted:\n{err}");
         assert!(
-            err.contains(&format!("GRANAVA_MEMORY_MIB={bad}")) && err.contains("whole number of MiB"),
+            !o.status.success(),
+            "GRANAVA_MEMORY_MIB={bad} was accepted:\n{err}"
+        );
+        assert!(
+            err.contains(&format!("GRANAVA_MEMORY_MIB={bad}"))
+                && err.contains("whole number of MiB"),
             "GRANAVA_MEMORY_MIB={bad}: the message names neither the variable nor the fix:\n{err}"
         );
-        assert!(!out.join("summary.json").exists(), "GRANAVA_MEMORY_MIB={bad}: it ran");
+        assert!(
+            !out.join("summary.json").exists(),
+            "GRANAVA_MEMORY_MIB={bad}: it ran"
+        );
     }
     let o = common::granava()
         .args(["-q", "run"])

@@ -637,7 +637,11 @@ echo "$((1000 + n))"
 /// removes them. No SLURM needed: sbatch and scancel are stand-ins on PATH.
 #[test]
 fn submit_keeps_the_earlier_parts_when_sbatch_fails() {
-    for (case, fail_at) in [("the array's sbatch fails", "1"), ("the merge's sbatch fails", "2"), ("both succeed", "")] {
+    for (case, fail_at) in [
+        ("the array's sbatch fails", "1"),
+        ("the merge's sbatch fails", "2"),
+        ("both succeed", ""),
+    ] {
         let d = tempfile::tempdir().unwrap();
         let bin = fake_slurm_bin(d.path());
         let ensemble = d.path().join("ens.toml");
@@ -648,7 +652,11 @@ fn submit_keeps_the_earlier_parts_when_sbatch_fails() {
         for p in &parts {
             std::fs::write(out.join(p), "earlier run\n").unwrap();
         }
-        let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap_or_default());
+        let path = format!(
+            "{}:{}",
+            bin.display(),
+            std::env::var("PATH").unwrap_or_default()
+        );
         let o = Command::new("bash")
             .arg(root().join("configs/slurm/submit.sh"))
             .arg(&ensemble)
@@ -664,21 +672,46 @@ fn submit_keeps_the_earlier_parts_when_sbatch_fails() {
         let left = files_named(&out, |n| n.starts_with("part-"));
         let others = files_named(&out, |n| !n.starts_with("part-"));
         if fail_at.is_empty() {
-            assert!(o.status.success(), "{case}: submit.sh failed:\n{}", text(&o));
-            assert!(left.is_empty(), "{case}: earlier parts left: {left:?}\n{}", text(&o));
+            assert!(
+                o.status.success(),
+                "{case}: submit.sh failed:\n{}",
+                text(&o)
+            );
+            assert!(
+                left.is_empty(),
+                "{case}: earlier parts left: {left:?}\n{}",
+                text(&o)
+            );
             assert!(others.is_empty(), "{case}: left in OUT: {others:?}");
             continue;
         }
-        assert!(!o.status.success(), "{case}: submit.sh succeeded:\n{}", text(&o));
-        assert_eq!(left, parts, "{case}: the earlier parts are not all kept:\n{}\n{log}", text(&o));
+        assert!(
+            !o.status.success(),
+            "{case}: submit.sh succeeded:\n{}",
+            text(&o)
+        );
+        assert_eq!(
+            left,
+            parts,
+            "{case}: the earlier parts are not all kept:\n{}\n{log}",
+            text(&o)
+        );
         for p in &parts {
             let body = std::fs::read_to_string(out.join(p)).unwrap();
             assert_eq!(body, "earlier run\n", "{case}: {p} changed");
         }
         assert!(others.is_empty(), "{case}: left in OUT: {others:?}");
         let cancelled = log.lines().any(|l| l == "scancel 1001");
-        assert_eq!(cancelled, fail_at == "2", "{case}: the queued array is cancelled exactly when it was queued:\n{log}");
-        assert!(text(&o).contains("nothing submitted"), "{case}: no word of it:\n{}", text(&o));
+        assert_eq!(
+            cancelled,
+            fail_at == "2",
+            "{case}: the queued array is cancelled exactly when it was queued:\n{log}"
+        );
+        assert!(
+            text(&o).contains("nothing submitted"),
+            "{case}: no word of it:\n{}",
+            text(&o)
+        );
     }
 }
 
@@ -730,7 +763,9 @@ fn hazard_sbatch_passes_the_jobs_memory() {
         let o = c.output().unwrap();
         assert!(o.status.success(), "{case}: {}", text(&o));
         assert!(
-            String::from_utf8_lossy(&o.stdout).lines().any(|l| l == want),
+            String::from_utf8_lossy(&o.stdout)
+                .lines()
+                .any(|l| l == want),
             "{case}: expected {want}:\n{}",
             text(&o)
         );

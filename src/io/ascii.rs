@@ -3,7 +3,7 @@
 //! The file is north-up (first data row is the northern edge); memory is south-up, so rows are
 //! flipped. Error messages count rows and columns the way the file does: 1-based, row 1 north.
 
-use super::{IoError, NODATA_OUT, read_sidecar, read_text, write_bytes_atomic, write_with_atomic};
+use super::{IoError, NODATA_OUT, read_prj, read_text, write_bytes_atomic, write_with_atomic};
 use crate::terrain::{GridGeom, Raster};
 use std::path::Path;
 
@@ -14,7 +14,7 @@ const KEYS_HELP: &str = "an ESRI ASCII grid starts with the lines `ncols`, `nrow
 pub fn read_ascii(path: &Path) -> Result<Raster<f64>, IoError> {
     let text = read_text(path)?;
     let mut r = parse_ascii(&text, path)?;
-    r.geom.crs_wkt = read_sidecar(&path.with_extension("prj"))?;
+    r.geom.crs_wkt = read_prj(&path.with_extension("prj"))?;
     Ok(r)
 }
 

@@ -171,14 +171,21 @@ fn cgroup_mounts(mountinfo: &str, v2: bool) -> Vec<(String, String)> {
         let fits = if v2 {
             post[0] == "cgroup2"
         } else {
-            post[0] == "cgroup" && post.get(2).is_some_and(|o| o.split(',').any(|o| o == "memory"))
+            post[0] == "cgroup"
+                && post
+                    .get(2)
+                    .is_some_and(|o| o.split(',').any(|o| o == "memory"))
         };
         if fits {
             v.push((unescape_mount(pre[3]), unescape_mount(pre[4])));
         }
     }
     if v.is_empty() && mountinfo.is_empty() {
-        let p = if v2 { "/sys/fs/cgroup" } else { "/sys/fs/cgroup/memory" };
+        let p = if v2 {
+            "/sys/fs/cgroup"
+        } else {
+            "/sys/fs/cgroup/memory"
+        };
         v.push(("/".into(), p.into()));
     }
     v

@@ -377,6 +377,123 @@ pub fn crs_equivalent(a: &str, b: &str) -> bool {
     numeric == Some(true)
 }
 
+/// Metres per US survey foot: exactly 1200/3937.
+pub const US_SURVEY_FOOT_M: f64 = 1200.0 / 3937.0;
+/// Metres per international foot.
+pub const FOOT_M: f64 = 0.3048;
+
+/// Whether `text` (a `.prj`, a PAM `<SRS>`, a GeoTIFF citation) is a CRS granava can read:
+/// WKT that parses, or `EPSG:nnnn`. Text that is neither is refused rather than carried on
+/// into every output's `.prj`, where GIS software would choke on it.
+pub fn readable(text: &str) -> bool {
+    let t = text.trim();
+    if let Some(code) = t.strip_prefix("EPSG:").or_else(|| t.strip_prefix("epsg:")) {
+        return code.trim().parse::<u32>().is_ok_and(|c| c > 0);
+    }
+    parse(t).is_some()
+}
+
+/// `text` as WKT: `EPSG:nnnn` becomes [`wkt_for_epsg`], WKT is kept as it is.
+pub fn to_wkt(text: &str) -> String {
+    let t = text.trim();
+    match t
+        .strip_prefix("EPSG:")
+        .or_else(|| t.strip_prefix("epsg:"))
+        .and_then(|c| c.trim().parse::<u32>().ok())
+    {
+        Some(code) => wkt_for_epsg(code),
+        None => t.to_string(),
+    }
+}
+
+/// The horizontal CRS of a compound one (`COMPD_CS`/`COMPOUNDCRS`), else the root itself.
+fn horizontal(root: &Wkt) -> &Wkt {
+    if matches!(root.key(), "COMPD_CS" | "COMPOUNDCRS") {
+        for c in root.args() {
+            if matches!(
+                c.key(),
+                "PROJCS"
+                    | "PROJCRS"
+                    | "PROJECTEDCRS"
+                    | "GEOGCS"
+                    | "GEOGCRS"
+                    | "GEOGRAPHICCRS"
+                    | "GEODCRS"
+                    | "GEODETICCRS"
+            ) {
+                return c;
+            }
+        }
+    }
+    root
+}
+
+/// The CRS's own length unit as (name, metres per unit): WKT1's root `UNIT`, WKT2's root
+/// `LENGTHUNIT` or that of its axes. The units inside the base CRS or the conversion's
+/// parameters are not the CRS's and are not looked at. `None` where none is stated.
+fn crs_unit(h: &Wkt) -> Option<(String, Option<f64>)> {
+    let direct = h
+        .args()
+        .iter()
+        .find(|c| matches!(c.key(), "UNIT" | "LENGTHUNIT"));
+    let on_axis = || {
+        h.children("AXIS")
+            .flat_map(|a| a.args())
+            .find(|c| matches!(c.key(), "UNIT" | "LENGTHUNIT"))
+    };
+    let u = direct.or_else(on_axis)?;
+    Some((u.name().unwrap_or("unnamed").to_string(), u.num_arg(1)))
+}
+
+/// Refuses a DEM's CRS in which the solver's metres would be wrong: a geographic CRS (degrees,
+/// which the solver would take for metres) and a projected one whose length unit is not the
+/// metre (feet). The message says what was found and the fix. A CRS with no stated unit (an
+/// EPSG placeholder) is taken as metres, as are `EPSG:nnnn` and WKT that does not parse (see
+/// [`readable`] for the latter).
+///
+/// A DEM in feet is refused rather than converted: the `.prj` states the horizontal unit only,
+/// and whether the elevations are in feet too cannot be told from it, while the release
+/// polygons, thalweg and outputs would all have to follow the same conversion.
+pub fn check_metric(text: &str) -> Result<(), String> {
+    let Some(root) = parse(text.trim()) else {
+        return Ok(());
+    };
+    let h = horizontal(&root);
+    let name = h.name().unwrap_or("unnamed").to_string();
+    let reproject = "reproject the DEM to a projected CRS in metres (e.g. UTM: `gdalwarp -t_srs EPSG:326NN dem.tif dem_utm.tif`, NN the UTM zone) and give the release areas and other inputs in that CRS";
+    if matches!(
+        h.key(),
+        "GEOGCS" | "GEOGCRS" | "GEOGRAPHICCRS" | "GEODCRS" | "GEODETICCRS" | "GEOCCS"
+    ) {
+        return Err(format!(
+            "the CRS `{name}` is geographic: its coordinates and cell size are degrees, which the solver would take for metres; {reproject}"
+        ));
+    }
+    let Some((unit, factor)) = crs_unit(h) else {
+        return Ok(());
+    };
+    let Some(f) = factor.filter(|f| f.is_finite() && *f > 0.0) else {
+        return Err(format!(
+            "the CRS `{name}` states its unit `{unit}` without a valid conversion to metres; {reproject}"
+        ));
+    };
+    if (f - 1.0).abs() <= 1e-9 {
+        return Ok(());
+    }
+    let which = if (f - US_SURVEY_FOOT_M).abs() <= 1e-9 {
+        " (US survey foot, 1200/3937 m)".to_string()
+    } else if (f - FOOT_M).abs() <= 1e-9 {
+        " (international foot, 0.3048 m)".to_string()
+    } else if (f - std::f64::consts::PI / 180.0).abs() <= 1e-6 {
+        " (an angle: degrees)".to_string()
+    } else {
+        String::new()
+    };
+    Err(format!(
+        "the CRS `{name}` measures in `{unit}` = {f} m{which}, not metres: granava reads coordinates, cell size and elevations in metres and does not convert them (a `.prj` does not say whether the elevations are in feet too); {reproject}; if the elevations are in feet too, convert them (e.g. `gdal_calc.py -A dem.tif --calc=\"A*{f}\" --outfile=dem_m.tif`)"
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -413,5 +530,30 @@ mod tests {
         assert!(!crs_equivalent(WKT_31287, WKT_4326));
         assert!(!crs_equivalent(&wkt_for_epsg(25832), &wkt_for_epsg(25833)));
         assert!(!crs_equivalent("garbage", "other garbage"));
+    }
+
+    #[test]
+    fn metric_check() {
+        assert!(check_metric(WKT_31287).is_ok());
+        assert!(check_metric(ESRI_31287).is_ok());
+        assert!(check_metric(&wkt_for_epsg(25832)).is_ok());
+        let e = check_metric(WKT_4326).unwrap_err();
+        assert!(e.contains("geographic") && e.contains("reproject"), "{e}");
+        let ft = ESRI_31287.replace(
+            r#"UNIT["Meter",1.0]"#,
+            r#"UNIT["Foot_US",0.3048006096012192]"#,
+        );
+        let e = check_metric(&ft).unwrap_err();
+        assert!(
+            e.contains("US survey foot") && e.contains("reproject"),
+            "{e}"
+        );
+        // WKT2: the unit on the axes, not the conversion's parameters'.
+        let wkt2 = r#"PROJCRS["x",BASEGEOGCRS["g",DATUM["d",ELLIPSOID["e",6378137,298.2,LENGTHUNIT["metre",1]]],ANGLEUNIT["degree",0.0174532925199433]],CONVERSION["c",METHOD["TM"],PARAMETER["False easting",0,LENGTHUNIT["metre",1]]],CS[Cartesian,2],AXIS["easting",east,LENGTHUNIT["US survey foot",0.304800609601219]],AXIS["northing",north,LENGTHUNIT["US survey foot",0.304800609601219]]]"#;
+        assert!(check_metric(wkt2).unwrap_err().contains("US survey foot"));
+        assert!(
+            check_metric(&wkt2.replace("US survey foot\",0.304800609601219", "metre\",1")).is_ok()
+        );
+        assert!(readable("EPSG:2056") && readable(WKT_31287) && !readable("hello world"));
     }
 }

@@ -5,7 +5,7 @@
 //! goes to `<file>.aux.xml`, which GDAL/QGIS read when the keys do not define the CRS.
 
 use super::crs::{self, CrsKind};
-use super::{IoError, NODATA_OUT, read_sidecar, write_bytes_atomic};
+use super::{IoError, NODATA_OUT, read_prj, read_sidecar, write_bytes_atomic};
 use crate::terrain::{GridGeom, Raster};
 use std::fs::File;
 use std::io::{BufReader, Cursor};
@@ -22,6 +22,11 @@ const GEOGRAPHIC_TYPE: u16 = 2048;
 const PROJECTED_CS_TYPE: u16 = 3072;
 const PCS_CITATION: u16 = 3073;
 const USER_DEFINED: u16 = 32767;
+/// ProjLinearUnitsGeoKey, and its EPSG code for the metre.
+const PROJ_LINEAR_UNITS: u16 = 3076;
+const EPSG_METRE: u16 = 9001;
+/// GTModelTypeGeoKey's value for a geographic (latitude-longitude) model.
+const MODEL_TYPE_GEOGRAPHIC: u16 = 2;
 const ESRI_PE: &str = "ESRI PE String = ";
 
 /// Path of the GDAL PAM sidecar: `dem.tif` → `dem.tif.aux.xml`.
@@ -304,21 +309,44 @@ fn read_crs(
     geokey: &dyn Fn(u16) -> Option<(u16, u16, u16)>,
     ascii_params: &str,
 ) -> Result<Option<String>, IoError> {
-    if let Some(xml) = read_sidecar(&pam_path(path))?
+    let pam = pam_path(path);
+    if let Some(xml) = read_sidecar(&pam)?
         && let Some(wkt) = pam_srs(&xml)
     {
-        return Ok(Some(wkt));
+        super::check_crs_text(&pam, &wkt)?;
+        return Ok(Some(crs::to_wkt(&wkt)));
     }
-    if let Some(prj) = read_sidecar(&path.with_extension("prj"))? {
+    if let Some(prj) = read_prj(&path.with_extension("prj"))? {
         return Ok(Some(prj));
     }
-    for id in [PROJECTED_CS_TYPE, GEOGRAPHIC_TYPE] {
-        if let Some((0, _, code)) = geokey(id)
-            && code != 0
-            && code != USER_DEFINED
-        {
-            return Ok(Some(crs::wkt_for_epsg(u32::from(code))));
-        }
+    let keyed = |id| match geokey(id) {
+        Some((0, _, v)) if v != 0 && v != USER_DEFINED => Some(v),
+        _ => None,
+    };
+    if let Some(code) = keyed(PROJECTED_CS_TYPE) {
+        // Without a projection database the code alone says nothing of the unit: the linear
+        // units key does (GDAL writes it), and a CRS in feet must not pass for one in metres.
+        let wkt = crs::wkt_for_epsg(u32::from(code));
+        return Ok(Some(match keyed(PROJ_LINEAR_UNITS) {
+            None | Some(EPSG_METRE) => wkt,
+            Some(u) => {
+                let (name, f) = match u {
+                    9002 => ("foot".to_string(), crs::FOOT_M.to_string()),
+                    9003 => (
+                        "US survey foot".to_string(),
+                        crs::US_SURVEY_FOOT_M.to_string(),
+                    ),
+                    u => (format!("EPSG unit {u}"), "0".to_string()),
+                };
+                format!(r#"PROJCS["EPSG:{code}",UNIT["{name}",{f}],AUTHORITY["EPSG","{code}"]]"#)
+            }
+        }));
+    }
+    if let Some(code) = keyed(GEOGRAPHIC_TYPE) {
+        return Ok(Some(match code {
+            4326 => crs::wkt_for_epsg(4326),
+            c => format!(r#"GEOGCS["EPSG:{c}",AUTHORITY["EPSG","{c}"]]"#),
+        }));
     }
     if let Some((loc, count, off)) = geokey(PCS_CITATION)
         && loc == 34737
@@ -327,8 +355,13 @@ fn read_crs(
         if let Some(s) = ascii_params.get(off..(off + count).min(ascii_params.len()))
             && let Some(wkt) = s.trim_end_matches('|').strip_prefix(ESRI_PE)
         {
+            super::check_crs_text(path, wkt)?;
             return Ok(Some(wkt.to_string()));
         }
+    }
+    // A latitude-longitude model with no code: still degrees, still refused for a DEM.
+    if keyed(GT_MODEL_TYPE) == Some(MODEL_TYPE_GEOGRAPHIC) {
+        return Ok(Some(r#"GEOGCS["unnamed geographic CRS"]"#.to_string()));
     }
     Ok(None)
 }

@@ -120,6 +120,9 @@ pub enum IoError {
     /// A value outside what can be physical, at a place in the file.
     #[error("{}: {msg}", .path.display())]
     NotPhysical { path: PathBuf, msg: String },
+    /// A CRS that cannot be read, or one the solver cannot compute in (not metres).
+    #[error("{}: {msg}", .path.display())]
+    Crs { path: PathBuf, msg: String },
     /// The file asks for more memory than the budget ([`budget`]).
     #[error("{}: {source}", .path.display())]
     TooLarge {
@@ -149,6 +152,7 @@ impl IoError {
             | IoError::OutDir { path, .. }
             | IoError::Truncated { path, .. }
             | IoError::NotPhysical { path, .. }
+            | IoError::Crs { path, .. }
             | IoError::TooLarge { path, .. } => path,
         }
     }
@@ -203,6 +207,38 @@ pub(crate) fn read_sidecar(path: &Path) -> Result<Option<String>, IoError> {
     Ok((!s.is_empty()).then(|| s.to_string()))
 }
 
+/// Reads an optional `.prj` (or other CRS text) sidecar: `None` if absent or blank; text that is
+/// neither WKT nor `EPSG:nnnn` is refused, naming the file (it would otherwise be copied into
+/// every output as the CRS); `EPSG:nnnn` is turned into WKT.
+pub(crate) fn read_prj(path: &Path) -> Result<Option<String>, IoError> {
+    let Some(text) = read_sidecar(path)? else {
+        return Ok(None);
+    };
+    check_crs_text(path, &text)?;
+    Ok(Some(crs::to_wkt(&text)))
+}
+
+/// Refuses CRS text (from `path`) that is neither WKT nor `EPSG:nnnn`.
+pub(crate) fn check_crs_text(path: &Path, text: &str) -> Result<(), IoError> {
+    if crs::readable(text) {
+        return Ok(());
+    }
+    let head: String = text.trim().chars().take(60).collect();
+    Err(IoError::Crs {
+        path: path.to_path_buf(),
+        msg: format!(
+            "the CRS text `{head}{}` is not WKT (nor EPSG:nnnn) that granava can read; replace it with the CRS's WKT (e.g. `gdalsrsinfo -o wkt1 EPSG:2056 > {}`), or delete it to read the data without a CRS",
+            if text.trim().chars().count() > 60 {
+                "…"
+            } else {
+                ""
+            },
+            path.file_name()
+                .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+        ),
+    })
+}
+
 /// Largest elevation magnitude a DEM may hold (m): above Everest and below the deepest trench
 /// by a margin, so only a wrong unit, a missing NODATA value or a damaged file exceed it.
 pub const MAX_ABS_ELEVATION_M: f64 = 9000.0;
@@ -212,6 +248,13 @@ pub const MAX_ABS_ELEVATION_M: f64 = 9000.0;
 /// and so is an elevation beyond ±[`MAX_ABS_ELEVATION_M`] (named by its row and column).
 pub fn read_dem(path: &Path) -> Result<Raster<f64>, IoError> {
     let r = read_raster(path)?;
+    // Degrees or feet taken for metres give a wrong result (or a diverging one) without a word.
+    if let Some(wkt) = r.geom.crs_wkt.as_deref() {
+        crs::check_metric(wkt).map_err(|msg| IoError::Crs {
+            path: path.to_path_buf(),
+            msg,
+        })?;
+    }
     if !r.data.iter().any(|v| v.is_finite()) {
         return Err(IoError::AllNoData {
             path: path.to_path_buf(),

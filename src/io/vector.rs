@@ -4,7 +4,7 @@
 //! be reported with the feature index and the fix. Rings are returned unclosed (the closing
 //! duplicate point is dropped); multi-part shapes become one [`Polygon`]/[`Polyline`] per part.
 
-use super::{IoError, crs, ext_lower, read_sidecar, read_text, write_with_atomic};
+use super::{IoError, crs, ext_lower, read_prj, read_text, write_with_atomic};
 use crate::terrain::{Polygon, Polyline};
 use serde_json::{Map, Value, json};
 use shapefile::record::polygon::GenericPolygon;
@@ -202,7 +202,7 @@ fn read_shp_lines_z(path: &Path, attributes: &[&str]) -> Result<LineLayer, IoErr
         .map(|a| dbf_values(path, a, per_feature.len()))
         .collect::<Result<Vec<_>, _>>()?;
     let mut layer = LineLayer {
-        crs_wkt: read_sidecar(&path.with_extension("prj"))?,
+        crs_wkt: read_prj(&path.with_extension("prj"))?,
         ..Default::default()
     };
     for (k, parts) in per_feature.into_iter().enumerate() {
@@ -559,7 +559,7 @@ fn read_shp_polygons(path: &Path, attribute: Option<&str>) -> Result<VectorLayer
         Some(attr) => dbf_values(path, attr, per_feature.len())?,
     };
     let mut layer = VectorLayer {
-        crs_wkt: read_sidecar(&path.with_extension("prj"))?,
+        crs_wkt: read_prj(&path.with_extension("prj"))?,
         ..Default::default()
     };
     for (polys, v) in per_feature.into_iter().zip(values) {
@@ -814,7 +814,7 @@ fn read_shp_lines(path: &Path) -> Result<(Vec<Polyline>, Option<String>), IoErro
             "the layer has no features; draw at least one line".into(),
         ));
     }
-    Ok((out, read_sidecar(&path.with_extension("prj"))?))
+    Ok((out, read_prj(&path.with_extension("prj"))?))
 }
 
 // ---------------------------------------------------------------------------------------------
