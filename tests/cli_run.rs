@@ -247,3 +247,109 @@ fn resolution_at_a_stated_time_is_the_run_stopped_there() {
     let msg = String::from_utf8_lossy(&bad.stderr);
     assert!(msg.contains("--at-time-s"), "{msg}");
 }
+
+/// #38 item 5: a path that is not UTF-8 (an argument, the current folder a relative one is
+/// taken from) is refused before any work, naming it; it used to panic in a sharded hazard run
+/// ("the header serialises"), leave an empty `scene.resolved.toml` after a run that exited 0,
+/// and make an edited calibration look unchanged. Every case is tried; all failures are listed.
+#[test]
+fn non_utf8_paths_are_refused_at_the_start_naming_them() {
+    use std::ffi::OsStr;
+    use std::os::unix::ffi::OsStrExt as _;
+    let d = tempfile::tempdir().unwrap();
+    let bad = d.path().join(OsStr::from_bytes(b"caf\xe9 folder"));
+    std::fs::create_dir(&bad).unwrap();
+    let ok = d.path().join("plain");
+    std::fs::create_dir(&ok).unwrap();
+    for dir in [&bad, &ok] {
+        std::fs::write(dir.join("plane.toml"), common::PLANE_SCENE).unwrap();
+        let ens = format!(
+            "scene = \"plane.toml\"\nmembers = 2\nseed = 1\n\n[[input]]\nname = \"friction.mu\"\ndist = {{ dist = \"uniform\", min = 0.25, max = 0.35 }}\n\n[[threshold]]\nfield = \"peak_depth_m\"\nvalues = [0.01]\n"
+        );
+        std::fs::write(dir.join("ens.toml"), ens).unwrap();
+    }
+    type Case<'a> = (&'a str, Vec<std::ffi::OsString>, &'a Path);
+    let cases: Vec<Case> = vec![
+        (
+            "run: the scene in a non-UTF-8 folder",
+            vec![
+                "run".into(),
+                bad.join("plane.toml").into(),
+                "--out".into(),
+                ok.join("o1").into(),
+            ],
+            d.path(),
+        ),
+        (
+            "run: --out a non-UTF-8 folder",
+            vec![
+                "run".into(),
+                ok.join("plane.toml").into(),
+                "--out".into(),
+                bad.join("o2").into(),
+            ],
+            d.path(),
+        ),
+        (
+            "hazard --shard: the ensemble in a non-UTF-8 folder",
+            vec![
+                "hazard".into(),
+                bad.join("ens.toml").into(),
+                "--out".into(),
+                ok.join("o3").into(),
+                "--shard".into(),
+                "1/2".into(),
+            ],
+            d.path(),
+        ),
+        (
+            "hazard: --out a non-UTF-8 folder",
+            vec![
+                "hazard".into(),
+                ok.join("ens.toml").into(),
+                "--out".into(),
+                bad.join("o4").into(),
+            ],
+            d.path(),
+        ),
+        (
+            "run: relative paths from a non-UTF-8 current folder",
+            vec![
+                "run".into(),
+                "plane.toml".into(),
+                "--out".into(),
+                "o5".into(),
+            ],
+            &bad,
+        ),
+    ];
+    let mut failures = Vec::new();
+    for (case, args, cwd) in &cases {
+        let o = granava()
+            .arg("-q")
+            .args(args)
+            .current_dir(cwd)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        if o.status.success() || err.contains("panicked") {
+            failures.push(format!("{case}: exit {:?}\n{err}", o.status.code()));
+        } else if !(err.contains("not valid UTF-8")
+            && err.contains("caf\u{FFFD} folder")
+            && err.contains("rename"))
+        {
+            failures.push(format!(
+                "{case}: the message neither names the path nor says the fix:\n{err}"
+            ));
+        }
+    }
+    let written: Vec<_> = ["o1", "o2", "o3", "o4", "o5"]
+        .iter()
+        .flat_map(|o| [ok.join(o), bad.join(o)])
+        .filter(|p| p.exists())
+        .collect();
+    if !written.is_empty() {
+        failures.push(format!("output folders made: {written:?}"));
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n---\n"));
+}

@@ -54,6 +54,7 @@ pub fn main_with(cli: Cli) -> Result<()> {
             .build_global()
             .context("setting up the thread pool")?;
     }
+    utf8_paths(&cli.cmd)?;
     let (q, f) = (cli.quiet, cli.force);
     match cli.cmd {
         Cmd::Run(a) => cmd_run(a, q, f),
@@ -66,6 +67,70 @@ pub fn main_with(cli: Cli) -> Result<()> {
         Cmd::Merge(a) => cmd_merge(a, f),
         Cmd::Import(ImportCmd::Avaframe(a)) => cmd_import_avaframe(a, f),
     }
+}
+
+/// The file and folder arguments of a command.
+fn path_args(cmd: &Cmd) -> Vec<&std::path::Path> {
+    let mut v: Vec<&std::path::Path> = Vec::new();
+    match cmd {
+        Cmd::Run(a) => v.extend([a.scene.as_path(), &a.out]),
+        Cmd::Verify(a) => v.push(&a.out),
+        Cmd::Resolution(a) => v.extend([a.scene.as_path(), &a.out]),
+        Cmd::Observe(a) => {
+            v.extend([a.scene.as_path(), &a.out]);
+            v.extend(a.from_raster.as_deref());
+        }
+        Cmd::Calibrate(a) => v.extend([a.calib.as_path(), &a.out]),
+        Cmd::Coverage(a) => v.extend([a.coverage.as_path(), &a.out]),
+        Cmd::Hazard(a) => v.extend([a.ensemble.as_path(), &a.out]),
+        Cmd::Merge(a) => {
+            v.extend(a.parts.iter().map(|p| p.as_path()));
+            v.push(&a.out);
+        }
+        Cmd::Import(ImportCmd::Avaframe(a)) => v.extend([a.dir.as_path(), &a.out]),
+    }
+    v
+}
+
+/// Refuses, before any work, a path argument that is not valid UTF-8 (nor the current folder
+/// where a path is relative to it; nor where a symlink leads). Paths are written into the
+/// results' TOML and JSON (resolved scenes, manifests, part headers, input digests), which
+/// hold UTF-8 only: such a path made a sharded run panic, left an empty
+/// `scene.resolved.toml` and made an edited calibration look unchanged.
+fn utf8_paths(cmd: &Cmd) -> Result<()> {
+    let refuse = |p: &std::path::Path, what: &str| {
+        anyhow::anyhow!(
+            "{what} {} is not valid UTF-8 (shown with � for the bytes that are not): granava writes its paths into TOML and JSON results, which hold UTF-8 only; rename the file or folder (or move it to a path that is UTF-8) and run again",
+            p.display()
+        )
+    };
+    let args = path_args(cmd);
+    for p in &args {
+        if p.to_str().is_none() {
+            return Err(refuse(p, "the path"));
+        }
+    }
+    if args.iter().any(|p| p.is_relative()) {
+        let cwd = std::env::current_dir().context("reading the current folder")?;
+        if cwd.to_str().is_none() {
+            return Err(refuse(
+                &cwd,
+                "the current folder, against which relative paths are taken,",
+            ));
+        }
+    }
+    for p in &args {
+        // Where the path (or its folder, for an output not made yet) really is.
+        let real = p
+            .canonicalize()
+            .or_else(|_| p.parent().map_or(Ok(p.to_path_buf()), |d| d.canonicalize()));
+        if let Ok(r) = real
+            && r.to_str().is_none()
+        {
+            return Err(refuse(&r, &format!("{} leads to the path", p.display())));
+        }
+    }
+    Ok(())
 }
 
 /// `granava import avaframe`: one scene per release file; an existing file is kept unless `--force`.

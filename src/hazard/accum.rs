@@ -323,7 +323,14 @@ pub fn encode(mut header: PartHeader, acc: &Accum) -> Vec<u8> {
     header.n_failed = acc.n_failed();
     header.layout = acc.layout.clone();
     header.tile = TILE;
-    let hj = serde_json::to_vec(&header).expect("the header serialises");
+    // JSON cannot hold a path that is not UTF-8 (the command line refuses those at the
+    // start): a library caller gets such input paths written lossy, never a panic.
+    let hj = serde_json::to_vec(&header).unwrap_or_else(|_| {
+        for i in &mut header.inputs {
+            i.path = i.path.to_string_lossy().into_owned().into();
+        }
+        serde_json::to_vec(&header).unwrap_or_default()
+    });
     let mut payload: Vec<u8> = Vec::with_capacity(acc.counter_bytes() + 64);
     for e in &acc.exceed {
         for c in e {
