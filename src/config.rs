@@ -724,6 +724,24 @@ impl SceneFile {
                 )
                 .into());
             }
+            // Each scenario runs into OUT/<folder>, beside the files the scenarios run writes
+            // there itself: a folder of such a name fails only once every scenario has run.
+            if let Some(own) = io::outdir::SCENARIOS
+                .owns
+                .iter()
+                .find(|o| o.eq_ignore_ascii_case(&s.folder))
+            {
+                return Err(FileError::invalid(
+                    path,
+                    format!(
+                        "release scenario {:?} would run into the folder `{}`, the name of the file `{own}` that the run writes beside the scenarios' folders ({}); rename the release file (or its scenario)",
+                        s.name,
+                        s.folder,
+                        io::outdir::SCENARIOS.owns.join(", ")
+                    ),
+                )
+                .into());
+            }
             if let Some(o) = out[..k].iter().find(|o| o.folder == s.folder) {
                 return Err(FileError::invalid(
                     path,

@@ -828,3 +828,103 @@ values = [1.0]
     assert!(third.contains("calibrating first"), "{third}");
     assert_ne!(std::fs::read(&post).unwrap(), drawn);
 }
+
+/// #38 item 13: what used to fail only after every member (or the calibration) had run is
+/// refused when the ensemble is read, naming the key and the fix: a threshold whose map's file
+/// name no file system takes (1e-300 written out), an `[[input]]` that changes the grid away
+/// from its median (every member failed at run time), and `--out` the posterior's own folder
+/// (it calibrated, then refused). Every case is tried; all failures are listed.
+#[test]
+fn late_failures_are_refused_when_the_ensemble_is_read() {
+    let d = tempfile::tempdir().unwrap();
+    std::fs::write(d.path().join("plane.toml"), common::PLANE_SCENE).unwrap();
+    let head = "scene = \"plane.toml\"\nmembers = 4\nseed = 1\n";
+    let mu = "[[input]]\nname = \"friction.mu\"\ndist = { dist = \"uniform\", min = 0.25, max = 0.35 }\n";
+    let thr = "[[threshold]]\nfield = \"peak_depth_m\"\nvalues = [0.01]\n";
+    let cases = [
+        (
+            "threshold 1e-300",
+            format!("{head}{mu}[[threshold]]\nfield = \"peak_depth_m\"\nvalues = [1e-300]\n"),
+            vec!["threshold[0]", "file name", "fewer digits"],
+        ),
+        (
+            "threshold 1e300",
+            format!("{head}{mu}[[threshold]]\nfield = \"peak_pressure_kpa\"\nvalues = [1e300]\n"),
+            vec!["threshold[0]", "fewer digits"],
+        ),
+        (
+            "a cell size drawn around the scene's",
+            format!(
+                "{head}[[input]]\nname = \"terrain.synthetic.cell_m\"\ndist = {{ dist = \"uniform\", min = 4.0, max = 6.0 }}\n{thr}"
+            ),
+            vec![
+                "terrain.synthetic.cell_m",
+                "changes the scene's grid",
+                "drop the input",
+            ],
+        ),
+    ];
+    let mut failures = Vec::new();
+    for (case, text, wanted) in &cases {
+        let p = d.path().join("ens.toml");
+        std::fs::write(&p, text).unwrap();
+        match granava::hazard::Ensemble::load(&p, None) {
+            Ok(_) => failures.push(format!("{case}: accepted")),
+            Err(e) => {
+                let m = e.to_string();
+                if let Some(w) = wanted.iter().find(|w| !m.contains(**w)) {
+                    failures.push(format!("{case}: the message lacks `{w}`: {m}"));
+                }
+            }
+        }
+    }
+    // --out the posterior's folder: refused before the calibration runs (the calibration file
+    // is not even read, so none is needed here).
+    let post = d.path().join("post");
+    std::fs::write(
+        d.path().join("ens-post.toml"),
+        format!(
+            "{head}{thr}\n[posterior]\ncsv = \"post/posterior.csv\"\ncalibration = \"calib.toml\"\n"
+        ),
+    )
+    .unwrap();
+    let o = run(&[
+        "hazard",
+        d.path().join("ens-post.toml").to_str().unwrap(),
+        "--out",
+        post.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    if o.status.success()
+        || !(err.contains("folder of the posterior") && err.contains("a folder of their own"))
+    {
+        failures.push(format!(
+            "--out the posterior's folder: not refused before calibrating:\n{err}"
+        ));
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n---\n"));
+}
+
+/// #38 item 14: `values = [50, 50]` in a [[percentile]] was taken (two identical maps); it is
+/// refused naming the percentile and the fix.
+#[test]
+fn a_percentile_given_twice_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    std::fs::write(d.path().join("plane.toml"), common::PLANE_SCENE).unwrap();
+    let p = d.path().join("ens.toml");
+    std::fs::write(
+        &p,
+        "scene = \"plane.toml\"\nmembers = 4\nseed = 1\n[[input]]\nname = \"friction.mu\"\ndist = { dist = \"uniform\", min = 0.25, max = 0.35 }\n[[percentile]]\nfield = \"peak_depth_m\"\nvalues = [50, 90, 50]\n",
+    )
+    .unwrap();
+    let e = granava::hazard::Ensemble::load(&p, None)
+        .map(|_| ())
+        .expect_err("a duplicate percentile is accepted")
+        .to_string();
+    assert!(
+        e.contains("percentile[0]")
+            && e.contains("50 is given twice")
+            && e.contains("give each percentile once"),
+        "{e}"
+    );
+}

@@ -421,3 +421,41 @@ fn a_scenario_attribute_splits_one_file() {
     );
     assert!(e.contains("same name"), "{e}");
 }
+
+/// #38 item 13: a release scenario whose folder would be a file the scenarios run writes into
+/// `--out` (`manifest.json`, `scenarios.csv`) is refused when the scene is read, before the
+/// first scenario runs (it used to fail, or clash, after all of them had run).
+#[test]
+fn a_scenario_named_like_the_runs_own_files_is_refused_before_running() {
+    let poly = r#"{"type":"FeatureCollection","features":[{"type":"Feature","properties":{},"geometry":{"type":"Polygon","coordinates":[[[10,-15],[40,-15],[40,15],[10,15],[10,-15]]]}}]}"#;
+    for stem in ["manifest.json", "scenarios.csv", "Scenarios.CSV"] {
+        let d = tempfile::tempdir().unwrap();
+        for f in ["a.geojson".to_string(), format!("{stem}.geojson")] {
+            std::fs::write(d.path().join(f), poly).unwrap();
+        }
+        let scene = common::PLANE_SCENE.replace(
+            "polygon = [[10.0, -15.0], [40.0, -15.0], [40.0, 15.0], [10.0, 15.0]]",
+            &format!("areas = [\"a.geojson\", \"{stem}.geojson\"]"),
+        );
+        assert!(scene.contains("areas ="), "the shared scene changed");
+        std::fs::write(d.path().join("scene.toml"), scene).unwrap();
+        let out = d.path().join("out");
+        let o = common::granava()
+            .args(["-q", "run"])
+            .arg(d.path().join("scene.toml"))
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{stem}: accepted:\n{err}");
+        assert!(
+            err.contains(&format!("`{stem}`")) && err.contains("rename the release file"),
+            "{stem}: the message names neither the folder nor the fix:\n{err}"
+        );
+        assert!(
+            !out.join("a").exists(),
+            "{stem}: the first scenario ran before the refusal"
+        );
+    }
+}

@@ -16,6 +16,23 @@ use crate::io::{self, outdir};
 pub(super) fn cmd_hazard(a: HazardArgs, quiet: bool, force: bool) -> Result<()> {
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
     if let Some((calib, csv)) = crate::hazard::posterior_source(&a.ensemble)? {
+        // Before calibrating: the maps' folder cannot be the posterior's (a calibration's
+        // results), and finding that out after the calibration wastes it.
+        let same = |p: &Path| {
+            p.canonicalize()
+                .or_else(|_| std::path::absolute(p))
+                .unwrap_or_else(|_| p.to_path_buf())
+        };
+        let post_dir = csv.parent().unwrap_or(Path::new("."));
+        if same(&a.out) == same(post_dir) {
+            bail!(
+                "--out {} is the folder of the posterior {} that the calibration {} writes and the maps are drawn from; give the maps a folder of their own (e.g. --out {})",
+                a.out.display(),
+                csv.display(),
+                calib.display(),
+                post_dir.join("hazard").display()
+            );
+        }
         ensure_posterior(&calib, &csv, shard.is_some(), quiet, force)?;
     }
     let ens = Ensemble::load(&a.ensemble, a.members)?;

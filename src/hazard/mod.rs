@@ -434,6 +434,9 @@ fn check_maps(path: &Path, file: &EnsembleFile) -> Result<MapsAsked, HazardError
 }
 
 /// Known fields, finite values ≥ 0, no (field, value) twice; in file order.
+/// The longest file name common file systems take (ext4, XFS, APFS, NTFS: 255 bytes).
+const MAX_FILE_NAME_BYTES: usize = 255;
+
 fn check_thresholds(path: &Path, cfg: &[ThresholdCfg]) -> Result<Vec<(Field, f64)>, HazardError> {
     let mut thresholds = Vec::new();
     for (k, t) in cfg.iter().enumerate() {
@@ -451,6 +454,21 @@ fn check_thresholds(path: &Path, cfg: &[ThresholdCfg]) -> Result<Vec<(Field, f64
                     format!(
                         "threshold[{k}] ({}): {v} is not a finite value ≥ 0",
                         t.field
+                    ),
+                )
+                .into());
+            }
+            // The map's file name holds the value: 1e-300 written out is longer than any file
+            // system takes, found only when the maps are written after every member ran.
+            let longest = format!("{}.tif.aux.xml", maps::prob_stem(f, v));
+            if longest.len() > MAX_FILE_NAME_BYTES {
+                return Err(FileError::invalid(
+                    path,
+                    format!(
+                        "threshold[{k}] ({}): {v} makes the map's file name {} bytes long (`{}…`), more than file systems take ({MAX_FILE_NAME_BYTES}); give a threshold with fewer digits",
+                        t.field,
+                        longest.len(),
+                        longest.chars().take(40).collect::<String>()
                     ),
                 )
                 .into());
@@ -489,6 +507,22 @@ fn check_percentiles(
             )
             .into());
         }
+        if let Some((i, q)) = p
+            .values
+            .iter()
+            .enumerate()
+            .find(|(i, q)| p.values[..*i].contains(q))
+        {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "percentile[{k}] ({}): {q} is given twice in `values` (at {} and {i}, counting from 0); give each percentile once",
+                    p.field,
+                    p.values.iter().position(|x| x == q).unwrap_or(0)
+                ),
+            )
+            .into());
+        }
         match percentiles.iter_mut().find(|(g, _)| *g == f) {
             Some((_, qs)) => {
                 for q in &p.values {
@@ -520,8 +554,17 @@ fn check_inputs(
         if names.contains(&inp.name) {
             return Err(FileError::invalid(path, format!("{what} is given twice")).into());
         }
-        let median = inp.dist.quantile(0.5);
-        check_param(path, &what, base, &inp.name, median)?;
+        // The median alone may keep the grid (a cell size drawn around the scene's own) while
+        // every other member changes it and fails at run time: the tails are tried too.
+        // (At the tails only the grid is checked: a value the scene rejects there fails its
+        // members one by one, as members.csv reports.)
+        check_param(path, &what, base, &inp.name, inp.dist.quantile(0.5), false)?;
+        for q in [0.01, 0.99] {
+            let v = inp.dist.quantile(q);
+            if v.is_finite() {
+                check_param(path, &what, base, &inp.name, v, true)?;
+            }
+        }
         names.push(inp.name.clone());
     }
     Ok(names)
@@ -549,7 +592,7 @@ fn load_posterior(
             )
             .into());
         }
-        check_param(path, &what, base, n, post.rows[0][c])?;
+        check_param(path, &what, base, n, post.rows[0][c], false)?;
         names.push(n.clone());
     }
     Ok(post)
@@ -896,6 +939,7 @@ fn check_param(
     base: &SceneBase,
     name: &str,
     value: f64,
+    grid_only: bool,
 ) -> Result<(), HazardError> {
     let ov = [(name.to_string(), toml::Value::Float(value))];
     let sf = config::read_scene_file(&base.path, &ov).map_err(|e| {
@@ -906,16 +950,22 @@ fn check_param(
             ),
         )
     })?;
-    let sc = base.resolve_variant(&sf).map_err(|e: ConfigError| {
+    let sc = base.resolve_variant(&sf);
+    if grid_only && sc.is_err() {
+        return Ok(());
+    }
+    let sc = sc.map_err(|e: ConfigError| {
         FileError::invalid(
             path,
-            format!("{what}: the scene rejects its median value {value}: {e}"),
+            format!(
+                "{what}: the scene rejects the value {value} (a quantile of its distribution): {e}"
+            ),
         )
     })?;
     if !sc.dem.geom.same_grid(&base.scene.dem.geom) {
         return Err(FileError::invalid(
             path,
-            format!("{what} changes the scene's grid; terrain grids cannot vary in an ensemble"),
+            format!("{what} changes the scene's grid (at {value}); terrain grids cannot vary in an ensemble: drop the input, or fix the value in the scene"),
         )
         .into());
     }
