@@ -225,3 +225,27 @@ fn syntax_error_has_a_line_number() {
     let m = err_of(d.path(), "[terrain\ndem = 3\n");
     assert!(m.contains("line 1"), "{m}");
 }
+
+/// #38 item 14: a value of the wrong type in a table read by its `law` (`[friction]`) named
+/// only the table (`[friction]`, "invalid type: string "abc", expected f64"); it names the key
+/// and says what to give.
+#[test]
+fn a_wrong_value_type_names_the_key() {
+    let d = tempfile::tempdir().unwrap();
+    let rel = "[release]\npolygon = [[10.0, -20.0], [40.0, -20.0], [40.0, 20.0], [10.0, 20.0]]\nthickness_m = 1.0\n";
+    for (friction, key, fix) in [
+        (
+            "[friction]\nlaw = \"voellmy\"\nmu = \"abc\"\nxi = 800.0\n",
+            "`friction.mu` = \"abc\"",
+            "as a number",
+        ),
+        (
+            "[friction]\nlaw = \"voellmy\"\nmu = 0.2\nxi = true\n",
+            "`friction.xi` = true",
+            "as a number",
+        ),
+    ] {
+        let m = err_of(d.path(), &plane_scene(rel, friction));
+        assert!(m.contains(key) && m.contains(fix), "{friction}: {m}");
+    }
+}

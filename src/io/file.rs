@@ -57,7 +57,54 @@ pub fn read_toml_text(path: &Path, what: &str) -> Result<String, FileError> {
 /// Parses `text`, the contents of the file at `path`, into `T` (whose serde attributes reject
 /// unknown keys).
 pub fn parse_toml<T: DeserializeOwned>(path: &Path, text: &str) -> Result<T, FileError> {
-    toml::from_str(text).map_err(|e| FileError::toml(path, e))
+    toml::from_str(text).map_err(|e| match misplaced_type(text, &e) {
+        Some(msg) => FileError::invalid(path, msg),
+        None => FileError::toml(path, e),
+    })
+}
+
+/// The key of a wrong value type where the parser can only point at the table (a table read as
+/// a tagged enum, such as `[friction]` with its `law`, is buffered and loses the key): the key
+/// of that table whose value is the one the error found, when exactly one is. E.g. `mu = "abc"`
+/// in `[friction]` gives "`friction.mu` = "abc": …, expected f64; give a number".
+fn misplaced_type(text: &str, e: &toml::de::Error) -> Option<String> {
+    let rest = e.message().strip_prefix("invalid type: ")?;
+    let (found, expected) = rest.split_once(", expected ")?;
+    let span = e.span()?;
+    let header = text.get(span)?.trim();
+    let name = header.strip_prefix('[')?.strip_suffix(']')?.trim();
+    if name.starts_with('[') {
+        return None;
+    }
+    let root: toml::Table = text.parse().ok()?;
+    let mut t = &root;
+    for part in name.split('.') {
+        t = t.get(part.trim().trim_matches('"'))?.as_table()?;
+    }
+    let unexpected = |v: &toml::Value| match v {
+        toml::Value::String(s) => Some(format!("string {s:?}")),
+        toml::Value::Integer(i) => Some(format!("integer `{i}`")),
+        toml::Value::Float(f) => Some(format!("floating point `{f}`")),
+        toml::Value::Boolean(b) => Some(format!("boolean `{b}`")),
+        _ => None,
+    };
+    let keys: Vec<(&String, &toml::Value)> = t
+        .iter()
+        .filter(|(_, v)| unexpected(v).as_deref() == Some(found))
+        .collect();
+    let [(k, v)] = keys.as_slice() else {
+        return None;
+    };
+    let want = match expected.trim() {
+        "f64" | "f32" => "a number (e.g. 0.2)".to_string(),
+        "usize" | "u64" | "u32" | "i64" | "i32" => "a whole number".to_string(),
+        "a boolean" | "bool" => "true or false".to_string(),
+        "a string" => "a quoted string".to_string(),
+        other => other.to_string(),
+    };
+    Some(format!(
+        "`{name}.{k}` = {v}: {found}, expected {expected}; give `{name}.{k}` as {want}"
+    ))
 }
 
 /// Reads the TOML file at `path` into `T`: [`read_toml_text`], then [`parse_toml`].
