@@ -890,6 +890,17 @@ impl SceneFile {
                 polys.push((p, th, format!("polygon {k} of {}", areas.display())));
             }
         } else if let Some(ring) = &r.polygon {
+            // Fewer than three corners is no outline at all, not a question of cell size.
+            if ring.len() < 3 {
+                return Err(FileError::invalid(
+                    path,
+                    format!(
+                        "release.polygon has {} vertices; an outline needs at least 3 [x, y] corners in the DEM's coordinates (m), e.g. polygon = [[x1, y1], [x2, y2], [x3, y3]]",
+                        ring.len()
+                    ),
+                )
+                .into());
+            }
             let th = match (r.thickness_m, masked) {
                 (_, true) => 1.0,
                 (Some(t), false) => t,

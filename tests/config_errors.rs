@@ -249,3 +249,21 @@ fn a_wrong_value_type_names_the_key() {
         assert!(m.contains(key) && m.contains(fix), "{friction}: {m}");
     }
 }
+
+/// #38 item 14: `polygon = []` (or two corners) was described in terms of cell centres ("use
+/// smaller cells"); it says the outline has too few vertices and how to give one.
+#[test]
+fn an_empty_release_polygon_says_so() {
+    let d = tempfile::tempdir().unwrap();
+    let fr = "[friction]\nlaw = \"voellmy\"\nmu = 0.2\nxi = 800.0\n";
+    for (poly, n) in [("[]", 0), ("[[10.0, 0.0], [40.0, 0.0]]", 2)] {
+        let rel = format!("[release]\npolygon = {poly}\nthickness_m = 1.0\n");
+        let m = err_of(d.path(), &plane_scene(&rel, fr));
+        assert!(
+            m.contains(&format!("release.polygon has {n} vertices"))
+                && m.contains("at least 3")
+                && !m.contains("cell centre"),
+            "{poly}: {m}"
+        );
+    }
+}
