@@ -662,3 +662,33 @@ fn memory_budget_variable_is_parsed_strictly() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// #38 item 14: a truncated `.dbf` showed dbase's Rust Debug text (`Error { kind: … }`); it is
+/// a truncated file, named, with the fix.
+#[test]
+fn a_truncated_dbf_is_named_as_truncated() {
+    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/avaKot/REL");
+    let dir = tempfile::tempdir().unwrap();
+    for ext in ["shp", "shx", "dbf", "prj"] {
+        std::fs::copy(
+            src.join(format!("relKot.{ext}")),
+            dir.path().join(format!("relKot.{ext}")),
+        )
+        .unwrap();
+    }
+    let dbf = dir.path().join("relKot.dbf");
+    let full = std::fs::read(&dbf).unwrap();
+    for keep in [10, 100, full.len() - 5] {
+        std::fs::write(&dbf, &full[..keep]).unwrap();
+        let e = read_polygons(&dir.path().join("relKot.shp"), Some("thickness"))
+            .expect_err("a truncated .dbf is read")
+            .to_string();
+        assert!(
+            e.contains("relKot.dbf")
+                && e.contains("truncated")
+                && e.contains("export it again")
+                && !e.contains("Error {"),
+            "{keep} bytes kept: {e}"
+        );
+    }
+}

@@ -590,9 +590,20 @@ fn dbf_records(
             ),
         });
     }
-    let dbf_err = |e: dbase::Error| IoError::Shapefile {
-        path: dbf.clone(),
-        msg: format!("cannot read the attribute table: {e}; re-export the layer"),
+    // dbase's own text of a header error is Rust Debug output (`Error { kind: … }`): a short
+    // read is a truncated file, anything else is told by its kind.
+    let dbf_err = |e: dbase::Error| match e.kind() {
+        dbase::ErrorKind::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            IoError::Truncated {
+                path: dbf.clone(),
+                msg: "the attribute table ends before the fields and records its header announces"
+                    .into(),
+            }
+        }
+        kind => IoError::Shapefile {
+            path: dbf.clone(),
+            msg: format!("cannot read the attribute table: {kind}; re-export the layer"),
+        },
     };
     let mut reader = dbase::Reader::from_path(&dbf).map_err(dbf_err)?;
     let names: Vec<String> = reader
