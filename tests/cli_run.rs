@@ -263,9 +263,7 @@ fn non_utf8_paths_are_refused_at_the_start_naming_them() {
     std::fs::create_dir(&ok).unwrap();
     for dir in [&bad, &ok] {
         std::fs::write(dir.join("plane.toml"), common::PLANE_SCENE).unwrap();
-        let ens = format!(
-            "scene = \"plane.toml\"\nmembers = 2\nseed = 1\n\n[[input]]\nname = \"friction.mu\"\ndist = {{ dist = \"uniform\", min = 0.25, max = 0.35 }}\n\n[[threshold]]\nfield = \"peak_depth_m\"\nvalues = [0.01]\n"
-        );
+        let ens = "scene = \"plane.toml\"\nmembers = 2\nseed = 1\n\n[[input]]\nname = \"friction.mu\"\ndist = { dist = \"uniform\", min = 0.25, max = 0.35 }\n\n[[threshold]]\nfield = \"peak_depth_m\"\nvalues = [0.01]\n";
         std::fs::write(dir.join("ens.toml"), ens).unwrap();
     }
     type Case<'a> = (&'a str, Vec<std::ffi::OsString>, &'a Path);

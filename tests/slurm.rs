@@ -729,7 +729,9 @@ fn hazard_sbatch_passes_the_jobs_memory() {
     .unwrap();
     use std::os::unix::fs::PermissionsExt as _;
     std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
-    let cases: [(&str, &[(&str, &str)], &str); 4] = [
+    /// (case, environment, the budget the fake granava sees)
+    type Case<'a> = (&'a str, &'a [(&'a str, &'a str)], &'a str);
+    let cases: [Case; 4] = [
         ("--mem=300M", &[("SLURM_MEM_PER_NODE", "300")], "budget=240"),
         (
             "--mem-per-cpu=2G with 4 CPUs",
