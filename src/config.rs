@@ -798,7 +798,7 @@ impl SceneFile {
         let r = &self.release;
         let Some(raster) = &r.thickness_raster else {
             let polys = self.release_polygons(path, dem)?;
-            let warnings = release_warnings(path, &polys);
+            let warnings = release_warnings(path, &dem.geom, &polys);
             let (depth, outline) = burn_release(path, dem, &polys)?;
             return Ok((depth, outline, warnings));
         };
@@ -814,7 +814,7 @@ impl SceneFile {
         if r.areas.is_some() || r.polygon.is_some() {
             // The polygons mask the raster: burn them with thickness 1 for their cells.
             let polys = self.release_polygons(path, dem)?;
-            warnings.extend(release_warnings(path, &polys));
+            warnings.extend(release_warnings(path, &dem.geom, &polys));
             let (mask, o) = burn_release(path, dem, &polys)?;
             for (d, m) in depth.iter_mut().zip(&mask) {
                 *d *= m;
@@ -1555,9 +1555,33 @@ fn burn_release(
 /// Warnings about release polygons that are accepted but probably not meant: a ring that
 /// crosses itself (its inside is then the even–odd rule's, not what was drawn) and a zero
 /// thickness (nothing is released there).
-fn release_warnings(path: &Path, polys: &[(Polygon, f64, String)]) -> Vec<String> {
+fn release_warnings(
+    path: &Path,
+    geom: &crate::terrain::GridGeom,
+    polys: &[(Polygon, f64, String)],
+) -> Vec<String> {
     let mut w = Vec::new();
     for (p, th, what) in polys {
+        // Past the DEM's edge nothing is released, as the thickness raster's path says too.
+        let (x0, y0, x1, y1) = p.bbox().unwrap_or_default();
+        if x0 < geom.x_min || y0 < geom.y_min || x1 > geom.x_max() || y1 > geom.y_max() {
+            let cells = rasterize(geom, std::slice::from_ref(p))
+                .iter()
+                .filter(|m| **m)
+                .count();
+            let (inside, area) = (cells as f64 * geom.cell_area(), p.area());
+            if inside < 0.99 * area {
+                w.push(format!(
+                    "{}: release {what} reaches past the DEM's edge (x {x0:.1}..{x1:.1}, y {y0:.1}..{y1:.1}; the DEM x {:.1}..{:.1}, y {:.1}..{:.1}): only about {inside:.0} of its {area:.0} m² are on the terrain and released ({:.0} m³ at {th} m are not). Extend the DEM or redraw the release",
+                    path.display(),
+                    geom.x_min,
+                    geom.x_max(),
+                    geom.y_min,
+                    geom.y_max(),
+                    (area - inside) * th
+                ));
+            }
+        }
         if let Some((x, y)) = p.self_intersection() {
             w.push(format!(
                 "{}: release {what} crosses itself near ({x:.1}, {y:.1}); only the parts inside by the even–odd rule are released. Redraw it as a simple polygon (QGIS: Vector › Geometry Tools › Check Validity)",

@@ -267,3 +267,20 @@ fn an_empty_release_polygon_says_so() {
         );
     }
 }
+
+#[cfg(unix)]
+#[test]
+fn a_scene_given_as_a_pipe_is_refused_before_it_is_read_twice() {
+    let d = tempfile::tempdir().unwrap();
+    let fifo = d.path().join("scene.pipe");
+    let st = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .expect("mkfifo");
+    assert!(st.success());
+    let e = match load_scene(&fifo, &[]) {
+        Ok(_) => panic!("a pipe accepted"),
+        Err(e) => e.to_string(),
+    };
+    assert!(e.contains("scene.pipe") && e.contains("pipe"), "{e}");
+}

@@ -928,3 +928,30 @@ fn a_percentile_given_twice_is_refused() {
         "{e}"
     );
 }
+
+#[test]
+fn a_one_row_posterior_is_worth_one_draw_however_many_members_use_it() {
+    let t = tempfile::tempdir().unwrap();
+    let csv = t.path().join("posterior.csv");
+    std::fs::write(
+        &csv,
+        "draw,chain,friction.mu,log_posterior\n0,0,0.25,-1.0\n",
+    )
+    .unwrap();
+    let body = format!(
+        "members = 6\nseed = 5\n[posterior]\ncsv = {:?}\n[[threshold]]\nfield = \"peak_speed_m_s\"\nvalues = [5.0]\n",
+        s(&csv)
+    );
+    let ens = write_ensemble(t.path(), &body);
+    let out = t.path().join("out");
+    let o = run(&["hazard", s(&ens), "--out", s(&out)]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("6 members but the posterior's draws are worth about 1 independent"),
+        "{err}"
+    );
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    // n·E/(n + E) with n = 6 and E = 1.
+    assert!(report.contains("n·E/(n + E) = 0.9"), "{report}");
+}

@@ -459,3 +459,37 @@ fn a_scenario_named_like_the_runs_own_files_is_refused_before_running() {
         );
     }
 }
+
+#[test]
+fn a_release_polygon_past_the_dems_edge_is_warned_with_what_is_lost() {
+    let d = tempfile::tempdir().unwrap();
+    // The plane spans y −100..100 m: this 60 × 60 m release has half its area beyond y = 100.
+    let p = plane_scene(
+        d.path(),
+        "polygon = [[20.0, 70.0], [80.0, 70.0], [80.0, 130.0], [20.0, 130.0]]\nthickness_m = 2.0",
+        "",
+    );
+    let base = granava::config::SceneBase::load(&p).expect("loads");
+    let w = base.warnings.join("\n");
+    assert!(
+        w.contains("release.polygon") && w.contains("past the DEM's edge"),
+        "{w}"
+    );
+    // About half of 3600 m² is lost, at 2 m: some 3600 m³.
+    assert!(w.contains("of its 3600 m²"), "{w}");
+    // Inside the DEM: no such warning.
+    let p = plane_scene(
+        d.path(),
+        "polygon = [[20.0, 10.0], [80.0, 10.0], [80.0, 70.0], [20.0, 70.0]]\nthickness_m = 2.0",
+        "",
+    );
+    let base = granava::config::SceneBase::load(&p).expect("loads");
+    assert!(
+        !base
+            .warnings
+            .iter()
+            .any(|w| w.contains("past the DEM's edge")),
+        "{:?}",
+        base.warnings
+    );
+}

@@ -711,3 +711,45 @@ fn bad_points_are_refused() {
         "{e}"
     );
 }
+
+#[test]
+fn a_volume_error_given_in_percent_or_a_zero_observed_volume_is_refused() {
+    let (d, _) = setup();
+    let scene = d.path().join("scene.toml");
+    let o = granava()
+        .args(["-q", "observe"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(d.path().join("twin"))
+        .args(["--volume-error", "100"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "accepted --volume-error 100");
+    assert!(
+        err.contains("--volume-error") && err.contains("0.1 for 10 %"),
+        "{err}"
+    );
+    assert!(!d.path().join("twin/site.toml").exists());
+    // A site saying 0 m³ is refused where it is read, not dropped by the calibration.
+    observe(&scene, &d.path().join("ok"), &[]);
+    let site = d.path().join("ok/site.toml");
+    let text = std::fs::read_to_string(&site).unwrap();
+    let zero: String = text
+        .lines()
+        .map(|l| {
+            if l.starts_with("value_m3") {
+                "value_m3 = 0.0".to_string()
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(zero, text, "the twin has a deposit volume");
+    std::fs::write(&site, zero).unwrap();
+    let e = Site::load(&site)
+        .expect_err("a 0 m³ deposit accepted")
+        .to_string();
+    assert!(e.contains("deposit_volume") && e.contains("0 m³"), "{e}");
+}

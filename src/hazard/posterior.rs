@@ -35,6 +35,9 @@ pub struct PosteriorEss {
     /// Per column of the posterior (its `names`): (bulk ESS, tail ESS); NaN where undefined
     /// (a constant column, chains shorter than 4 draws).
     pub per_param: Vec<(f64, f64)>,
+    /// Distinct rows of the posterior: what its draws are worth at most, the bound where no
+    /// column has an ESS (a one-row posterior is one draw, however many members use it).
+    pub distinct_rows: usize,
 }
 
 impl PosteriorEss {
@@ -42,11 +45,18 @@ impl PosteriorEss {
     /// least well sampled parameter (the tails matter: map edges are where a parameter's tail
     /// takes the flow). None when no column has one.
     pub fn min(&self) -> Option<f64> {
-        self.per_param
+        let bound = self.distinct_rows as f64;
+        let finite = self
+            .per_param
             .iter()
             .flat_map(|(b, t)| [*b, *t])
             .filter(|e| e.is_finite())
-            .reduce(f64::min)
+            .reduce(f64::min);
+        match finite {
+            Some(e) => Some(e.min(bound)),
+            None if self.distinct_rows > 0 => Some(bound),
+            None => None,
+        }
     }
 }
 
@@ -71,9 +81,17 @@ pub fn posterior_ess(p: &Posterior) -> PosteriorEss {
             (ess_bulk(&chains), ess_tail(&chains))
         })
         .collect();
+    let mut rows: Vec<Vec<u64>> = p
+        .rows
+        .iter()
+        .map(|r| r.iter().map(|v| v.to_bits()).collect())
+        .collect();
+    rows.sort_unstable();
+    rows.dedup();
     PosteriorEss {
         chains: ids.len(),
         per_param,
+        distinct_rows: rows.len(),
     }
 }
 

@@ -49,6 +49,19 @@ impl FileError {
 /// Reads the text of the TOML file at `path`; `what` names it in the message when it cannot be
 /// read ("scene file": "cannot read the scene file: …; check the path").
 pub fn read_toml_text(path: &Path, what: &str) -> Result<String, FileError> {
+    // A pipe gives its text once: the second read (a command reads its inputs to check
+    // them, then to resolve and to record their digest) would see an empty file.
+    if let Ok(m) = std::fs::metadata(path)
+        && !m.is_file()
+        && !m.is_dir()
+    {
+        return Err(FileError::invalid(
+            path,
+            format!(
+                "the {what} is a pipe or a device, not a file: granava reads its input files more than once (to check them, to resolve them, to record their digests); save it to a file and give that"
+            ),
+        ));
+    }
     std::fs::read_to_string(path).map_err(|e| {
         FileError::invalid(path, format!("cannot read the {what}: {e}; check the path"))
     })

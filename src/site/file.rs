@@ -603,6 +603,9 @@ fn check_volume(path: &Path, v: &VolumeCfg) -> Result<Volume, SiteError> {
         }
     };
     match (v.value_m3, v.sigma_m3, v.min_m3, v.max_m3) {
+        (Some(val), _, None, None) if val == 0.0 => Err(bad(
+            "value_m3 is 0 m³: the volume term compares ln volumes, so a deposit of nothing cannot be one; drop `deposit_volume` if nothing was measured, or give the measured volume".into(),
+        )),
         (Some(val), sigma, None, None) => Ok(Volume::Value {
             value_m3: nonneg("value_m3", val)?,
             sigma_m3: nonneg("sigma_m3", sigma.unwrap_or(0.0))?,
@@ -613,6 +616,11 @@ fn check_volume(path: &Path, v: &VolumeCfg) -> Result<Volume, SiteError> {
                 return Err(bad(format!(
                     "min_m3 = {lo} is larger than max_m3 = {hi}; swap them"
                 )));
+            }
+            if hi == 0.0 {
+                return Err(bad(
+                    "max_m3 is 0 m³: a deposit of nothing cannot be compared on the volume term's log scale; drop `deposit_volume` or give the measured range".into(),
+                ));
             }
             Ok(Volume::Range {
                 min_m3: lo,

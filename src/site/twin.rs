@@ -263,10 +263,10 @@ fn check_request(req: &TwinRequest) -> Result<(), SiteError> {
         )));
     }
     if let Some(r) = req.volume_error
-        && !(r.is_finite() && r >= 0.0)
+        && !(r.is_finite() && (0.0..=MAX_VOLUME_ERROR).contains(&r))
     {
         return Err(SiteError::Request(format!(
-            "--volume-error must be a relative error ≥ 0 (e.g. 0.1 for 10 %), got {r}"
+            "--volume-error must be a relative error in [0, {MAX_VOLUME_ERROR}] (a fraction: 0.1 for 10 %, 1 for 100 %), got {r}; it is the sd of the log volume, so beyond {MAX_VOLUME_ERROR} the observed volume would be off by factors of e^{MAX_VOLUME_ERROR} and more"
         )));
     }
     if let Some(r) = req.front_error_m
@@ -413,6 +413,10 @@ fn outlines(
     }
     (affected, deposit)
 }
+
+/// The largest `--volume-error`: an sd of 3 in ln volume is a factor of 20 either way; a value
+/// like 100 is a percentage given as a fraction, and would write an observed volume of 0 or ∞.
+const MAX_VOLUME_ERROR: f64 = 3.0;
 
 /// The deposit volume written as observed and its σ (m³): with a volume error R > 0 the
 /// simulated one times exp(R z) (stream 3; lognormal, as the likelihood's ln-volume term states
