@@ -726,6 +726,24 @@ impl SceneFile {
                 )
                 .into());
             }
+            // Each scenario runs into OUT/<folder>, beside the files the scenarios run writes
+            // there itself: a folder of such a name fails only once every scenario has run.
+            if let Some(own) = io::outdir::SCENARIOS
+                .owns
+                .iter()
+                .find(|o| o.eq_ignore_ascii_case(&s.folder))
+            {
+                return Err(FileError::invalid(
+                    path,
+                    format!(
+                        "release scenario {:?} would run into the folder `{}`, the name of the file `{own}` that the run writes beside the scenarios' folders ({}); rename the release file (or its scenario)",
+                        s.name,
+                        s.folder,
+                        io::outdir::SCENARIOS.owns.join(", ")
+                    ),
+                )
+                .into());
+            }
             if let Some(o) = out[..k].iter().find(|o| o.folder == s.folder) {
                 return Err(FileError::invalid(
                     path,
@@ -782,7 +800,7 @@ impl SceneFile {
         let r = &self.release;
         let Some(raster) = &r.thickness_raster else {
             let polys = self.release_polygons(path, dem)?;
-            let warnings = release_warnings(path, &polys);
+            let warnings = release_warnings(path, &dem.geom, &polys);
             let (depth, outline) = burn_release(path, dem, &polys)?;
             return Ok((depth, outline, warnings));
         };
@@ -798,7 +816,7 @@ impl SceneFile {
         if r.areas.is_some() || r.polygon.is_some() {
             // The polygons mask the raster: burn them with thickness 1 for their cells.
             let polys = self.release_polygons(path, dem)?;
-            warnings.extend(release_warnings(path, &polys));
+            warnings.extend(release_warnings(path, &dem.geom, &polys));
             let (mask, o) = burn_release(path, dem, &polys)?;
             for (d, m) in depth.iter_mut().zip(&mask) {
                 *d *= m;
@@ -874,6 +892,17 @@ impl SceneFile {
                 polys.push((p, th, format!("polygon {k} of {}", areas.display())));
             }
         } else if let Some(ring) = &r.polygon {
+            // Fewer than three corners is no outline at all, not a question of cell size.
+            if ring.len() < 3 {
+                return Err(FileError::invalid(
+                    path,
+                    format!(
+                        "release.polygon has {} vertices; an outline needs at least 3 [x, y] corners in the DEM's coordinates (m), e.g. polygon = [[x1, y1], [x2, y2], [x3, y3]]",
+                        ring.len()
+                    ),
+                )
+                .into());
+            }
             finite_points(path, "release.polygon", ring)?;
             let th = match (r.thickness_m, masked) {
                 (_, true) => 1.0,
@@ -1564,9 +1593,33 @@ fn finite_points(path: &Path, key: &str, pts: &[[f64; 2]]) -> Result<(), ConfigE
 /// Warnings about release polygons that are accepted but probably not meant: a ring that
 /// crosses itself (its inside is then the even–odd rule's, not what was drawn) and a zero
 /// thickness (nothing is released there).
-fn release_warnings(path: &Path, polys: &[(Polygon, f64, String)]) -> Vec<String> {
+fn release_warnings(
+    path: &Path,
+    geom: &crate::terrain::GridGeom,
+    polys: &[(Polygon, f64, String)],
+) -> Vec<String> {
     let mut w = Vec::new();
     for (p, th, what) in polys {
+        // Past the DEM's edge nothing is released, as the thickness raster's path says too.
+        let (x0, y0, x1, y1) = p.bbox().unwrap_or_default();
+        if x0 < geom.x_min || y0 < geom.y_min || x1 > geom.x_max() || y1 > geom.y_max() {
+            let cells = rasterize(geom, std::slice::from_ref(p))
+                .iter()
+                .filter(|m| **m)
+                .count();
+            let (inside, area) = (cells as f64 * geom.cell_area(), p.area());
+            if inside < 0.99 * area {
+                w.push(format!(
+                    "{}: release {what} reaches past the DEM's edge (x {x0:.1}..{x1:.1}, y {y0:.1}..{y1:.1}; the DEM x {:.1}..{:.1}, y {:.1}..{:.1}): only about {inside:.0} of its {area:.0} m² are on the terrain and released ({:.0} m³ at {th} m are not). Extend the DEM or redraw the release",
+                    path.display(),
+                    geom.x_min,
+                    geom.x_max(),
+                    geom.y_min,
+                    geom.y_max(),
+                    (area - inside) * th
+                ));
+            }
+        }
         if let Some((x, y)) = p.self_intersection() {
             w.push(format!(
                 "{}: release {what} crosses itself near ({x:.1}, {y:.1}); only the parts inside by the even–odd rule are released. Redraw it as a simple polygon (QGIS: Vector › Geometry Tools › Check Validity)",

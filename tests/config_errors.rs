@@ -225,3 +225,62 @@ fn syntax_error_has_a_line_number() {
     let m = err_of(d.path(), "[terrain\ndem = 3\n");
     assert!(m.contains("line 1"), "{m}");
 }
+
+/// #38 item 14: a value of the wrong type in a table read by its `law` (`[friction]`) named
+/// only the table (`[friction]`, "invalid type: string "abc", expected f64"); it names the key
+/// and says what to give.
+#[test]
+fn a_wrong_value_type_names_the_key() {
+    let d = tempfile::tempdir().unwrap();
+    let rel = "[release]\npolygon = [[10.0, -20.0], [40.0, -20.0], [40.0, 20.0], [10.0, 20.0]]\nthickness_m = 1.0\n";
+    for (friction, key, fix) in [
+        (
+            "[friction]\nlaw = \"voellmy\"\nmu = \"abc\"\nxi = 800.0\n",
+            "`friction.mu` = \"abc\"",
+            "as a number",
+        ),
+        (
+            "[friction]\nlaw = \"voellmy\"\nmu = 0.2\nxi = true\n",
+            "`friction.xi` = true",
+            "as a number",
+        ),
+    ] {
+        let m = err_of(d.path(), &plane_scene(rel, friction));
+        assert!(m.contains(key) && m.contains(fix), "{friction}: {m}");
+    }
+}
+
+/// #38 item 14: `polygon = []` (or two corners) was described in terms of cell centres ("use
+/// smaller cells"); it says the outline has too few vertices and how to give one.
+#[test]
+fn an_empty_release_polygon_says_so() {
+    let d = tempfile::tempdir().unwrap();
+    let fr = "[friction]\nlaw = \"voellmy\"\nmu = 0.2\nxi = 800.0\n";
+    for (poly, n) in [("[]", 0), ("[[10.0, 0.0], [40.0, 0.0]]", 2)] {
+        let rel = format!("[release]\npolygon = {poly}\nthickness_m = 1.0\n");
+        let m = err_of(d.path(), &plane_scene(&rel, fr));
+        assert!(
+            m.contains(&format!("release.polygon has {n} vertices"))
+                && m.contains("at least 3")
+                && !m.contains("cell centre"),
+            "{poly}: {m}"
+        );
+    }
+}
+
+#[cfg(unix)]
+#[test]
+fn a_scene_given_as_a_pipe_is_refused_before_it_is_read_twice() {
+    let d = tempfile::tempdir().unwrap();
+    let fifo = d.path().join("scene.pipe");
+    let st = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .expect("mkfifo");
+    assert!(st.success());
+    let e = match load_scene(&fifo, &[]) {
+        Ok(_) => panic!("a pipe accepted"),
+        Err(e) => e.to_string(),
+    };
+    assert!(e.contains("scene.pipe") && e.contains("pipe"), "{e}");
+}

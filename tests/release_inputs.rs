@@ -421,3 +421,75 @@ fn a_scenario_attribute_splits_one_file() {
     );
     assert!(e.contains("same name"), "{e}");
 }
+
+/// #38 item 13: a release scenario whose folder would be a file the scenarios run writes into
+/// `--out` (`manifest.json`, `scenarios.csv`) is refused when the scene is read, before the
+/// first scenario runs (it used to fail, or clash, after all of them had run).
+#[test]
+fn a_scenario_named_like_the_runs_own_files_is_refused_before_running() {
+    let poly = r#"{"type":"FeatureCollection","features":[{"type":"Feature","properties":{},"geometry":{"type":"Polygon","coordinates":[[[10,-15],[40,-15],[40,15],[10,15],[10,-15]]]}}]}"#;
+    for stem in ["manifest.json", "scenarios.csv", "Scenarios.CSV"] {
+        let d = tempfile::tempdir().unwrap();
+        for f in ["a.geojson".to_string(), format!("{stem}.geojson")] {
+            std::fs::write(d.path().join(f), poly).unwrap();
+        }
+        let scene = common::PLANE_SCENE.replace(
+            "polygon = [[10.0, -15.0], [40.0, -15.0], [40.0, 15.0], [10.0, 15.0]]",
+            &format!("areas = [\"a.geojson\", \"{stem}.geojson\"]"),
+        );
+        assert!(scene.contains("areas ="), "the shared scene changed");
+        std::fs::write(d.path().join("scene.toml"), scene).unwrap();
+        let out = d.path().join("out");
+        let o = common::granava()
+            .args(["-q", "run"])
+            .arg(d.path().join("scene.toml"))
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{stem}: accepted:\n{err}");
+        assert!(
+            err.contains(&format!("`{stem}`")) && err.contains("rename the release file"),
+            "{stem}: the message names neither the folder nor the fix:\n{err}"
+        );
+        assert!(
+            !out.join("a").exists(),
+            "{stem}: the first scenario ran before the refusal"
+        );
+    }
+}
+
+#[test]
+fn a_release_polygon_past_the_dems_edge_is_warned_with_what_is_lost() {
+    let d = tempfile::tempdir().unwrap();
+    // The plane spans y −100..100 m: this 60 × 60 m release has half its area beyond y = 100.
+    let p = plane_scene(
+        d.path(),
+        "polygon = [[20.0, 70.0], [80.0, 70.0], [80.0, 130.0], [20.0, 130.0]]\nthickness_m = 2.0",
+        "",
+    );
+    let base = granava::config::SceneBase::load(&p).expect("loads");
+    let w = base.warnings.join("\n");
+    assert!(
+        w.contains("release.polygon") && w.contains("past the DEM's edge"),
+        "{w}"
+    );
+    // About half of 3600 m² is lost, at 2 m: some 3600 m³.
+    assert!(w.contains("of its 3600 m²"), "{w}");
+    // Inside the DEM: no such warning.
+    let p = plane_scene(
+        d.path(),
+        "polygon = [[20.0, 10.0], [80.0, 10.0], [80.0, 70.0], [20.0, 70.0]]\nthickness_m = 2.0",
+        "",
+    );
+    let base = granava::config::SceneBase::load(&p).expect("loads");
+    assert!(
+        !base
+            .warnings
+            .iter()
+            .any(|w| w.contains("past the DEM's edge")),
+        "{:?}",
+        base.warnings
+    );
+}

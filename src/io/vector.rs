@@ -4,7 +4,7 @@
 //! be reported with the feature index and the fix. Rings are returned unclosed (the closing
 //! duplicate point is dropped); multi-part shapes become one [`Polygon`]/[`Polyline`] per part.
 
-use super::{IoError, crs, ext_lower, read_sidecar, read_text, write_with_atomic};
+use super::{IoError, crs, ext_lower, read_prj, read_text, write_with_atomic};
 use crate::terrain::{Polygon, Polyline};
 use serde_json::{Map, Value, json};
 use shapefile::record::polygon::GenericPolygon;
@@ -202,7 +202,7 @@ fn read_shp_lines_z(path: &Path, attributes: &[&str]) -> Result<LineLayer, IoErr
         .map(|a| dbf_values(path, a, per_feature.len()))
         .collect::<Result<Vec<_>, _>>()?;
     let mut layer = LineLayer {
-        crs_wkt: read_sidecar(&path.with_extension("prj"))?,
+        crs_wkt: read_prj(&path.with_extension("prj"))?,
         ..Default::default()
     };
     for (k, parts) in per_feature.into_iter().enumerate() {
@@ -559,7 +559,7 @@ fn read_shp_polygons(path: &Path, attribute: Option<&str>) -> Result<VectorLayer
         Some(attr) => dbf_values(path, attr, per_feature.len())?,
     };
     let mut layer = VectorLayer {
-        crs_wkt: read_sidecar(&path.with_extension("prj"))?,
+        crs_wkt: read_prj(&path.with_extension("prj"))?,
         ..Default::default()
     };
     for (polys, v) in per_feature.into_iter().zip(values) {
@@ -590,9 +590,20 @@ fn dbf_records(
             ),
         });
     }
-    let dbf_err = |e: dbase::Error| IoError::Shapefile {
-        path: dbf.clone(),
-        msg: format!("cannot read the attribute table: {e}; re-export the layer"),
+    // dbase's own text of a header error is Rust Debug output (`Error { kind: … }`): a short
+    // read is a truncated file, anything else is told by its kind.
+    let dbf_err = |e: dbase::Error| match e.kind() {
+        dbase::ErrorKind::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            IoError::Truncated {
+                path: dbf.clone(),
+                msg: "the attribute table ends before the fields and records its header announces"
+                    .into(),
+            }
+        }
+        kind => IoError::Shapefile {
+            path: dbf.clone(),
+            msg: format!("cannot read the attribute table: {kind}; re-export the layer"),
+        },
     };
     let mut reader = dbase::Reader::from_path(&dbf).map_err(dbf_err)?;
     let names: Vec<String> = reader
@@ -814,7 +825,7 @@ fn read_shp_lines(path: &Path) -> Result<(Vec<Polyline>, Option<String>), IoErro
             "the layer has no features; draw at least one line".into(),
         ));
     }
-    Ok((out, read_sidecar(&path.with_extension("prj"))?))
+    Ok((out, read_prj(&path.with_extension("prj"))?))
 }
 
 // ---------------------------------------------------------------------------------------------
