@@ -1178,6 +1178,18 @@ impl SceneFile {
         nrows: usize,
         fix: &str,
     ) -> Result<(), ConfigError> {
+        // A cell on the grid's edge has no free-surface slope towards it (its one-sided
+        // difference is zero, minmod zero): a grid with no inner row or column would have
+        // nothing driven and report a flow at rest at once.
+        if ncols < MIN_GRID_CELLS || nrows < MIN_GRID_CELLS {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "the terrain grid is {ncols} × {nrows} cells; the solver needs at least {MIN_GRID_CELLS} × {MIN_GRID_CELLS} (a cell on the grid's edge is not driven towards it): use a larger DEM or smaller cells"
+                ),
+            )
+            .into());
+        }
         // Each snapshot keeps a depth and a speed field.
         let extra = 16u64.saturating_mul(self.output.snapshots.len() as u64);
         io::budget::check_grid(ncols, nrows, extra, fix)
@@ -1570,6 +1582,9 @@ fn burn_release(
     }
     Ok((release_depth, outline))
 }
+
+/// The fewest cells a terrain grid may have across either direction (`check_grid`).
+const MIN_GRID_CELLS: usize = 3;
 
 /// Refuses a non-finite coordinate (TOML's `nan` and `inf` are numbers) in the inline points
 /// of `key`: a NaN vertex would make every cell's inside test fail or pass.

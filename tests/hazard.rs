@@ -870,6 +870,7 @@ fn ctrl_c_keeps_the_members_done_and_says_how_to_resume() {
     assert!(out.join("checkpoint.gvpart").is_file());
     assert!(!out.join(".granava.lock").exists());
     assert!(!out.join("manifest.json").exists());
+}
 
 /// #38 item 13: what used to fail only after every member (or the calibration) had run is
 /// refused when the ensemble is read, naming the key and the fix: a threshold whose map's file

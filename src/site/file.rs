@@ -603,7 +603,7 @@ fn check_volume(path: &Path, v: &VolumeCfg) -> Result<Volume, SiteError> {
         }
     };
     match (v.value_m3, v.sigma_m3, v.min_m3, v.max_m3) {
-        (Some(val), _, None, None) if val == 0.0 => Err(bad(
+        (Some(0.0), _, None, None) => Err(bad(
             "value_m3 is 0 m³: the volume term compares ln volumes, so a deposit of nothing cannot be one; drop `deposit_volume` if nothing was measured, or give the measured volume".into(),
         )),
         (Some(val), sigma, None, None) => Ok(Volume::Value {

@@ -437,26 +437,15 @@ fn slope_cell<const SECOND: bool>(
     let c = crow0 + i;
     let fl = frow0 + i;
     let fr = fl + d.fstride;
-    let (inl, inr) = (kind[fl] == INTERIOR, kind[fr] == INTERIOR);
-    let l = if inl { c - cs } else { c };
-    let r = if inr { c + cs } else { c };
+    let l = if kind[fl] == INTERIOR { c - cs } else { c };
+    let r = if kind[fr] == INTERIOR { c + cs } else { c };
     let (hl, hc, hr) = (hw[l], hw[c], hw[r]);
     let (bl, bc, br) = (bed[l], bed[c], bed[r]);
     let dhl = hc - hl;
     let dhr = hr - hc;
     let del = dhl + (bc - bl) * stretch[fl];
     let der = dhr + (br - bc) * stretch[fr];
-    // Behind an edge or NODATA face the free surface is extrapolated from the wet neighbour
-    // ahead of the cell (σ_η its one-sided difference), so a cell at the edge of a slope is
-    // driven down it as its neighbours are (a zero difference there held snow at rest on
-    // the DEM's last row of a 35° slope); a lake stays at rest (its difference is zero), and
-    // beside a dry neighbour (a shore) the slope stays zero, as in the interior's minmod.
-    oe[i] = match (inl, inr) {
-        (true, true) => minmod_bf(del, der),
-        (true, false) if hl > 0.0 => del,
-        (false, true) if hr > 0.0 => der,
-        _ => 0.0,
-    };
+    oe[i] = minmod_bf(del, der);
     if SECOND {
         oh[i] = minmod_bf(dhl, dhr);
         let (ul, uc, ur) = (un[l], un[c], un[r]);
@@ -1256,15 +1245,10 @@ mod tests {
                         let r = if k[fr] == INTERIOR { c + d.cstride } else { c };
                         let st = &d.faces.stretch;
                         let mm = |s: &[f64]| minmod(s[c] - s[l], s[r] - s[c]);
-                        let el = hw[c] - hw[l] + (z[c] - z[l]) * st[fl];
-                        let er = hw[r] - hw[c] + (z[r] - z[c]) * st[fr];
-                        // One side open: the wet neighbour's one-sided difference.
-                        let e = match (l != c, r != c) {
-                            (true, true) => minmod(el, er),
-                            (true, false) if hw[l] > 0.0 => el,
-                            (false, true) if hw[r] > 0.0 => er,
-                            _ => 0.0,
-                        };
+                        let e = minmod(
+                            hw[c] - hw[l] + (z[c] - z[l]) * st[fl],
+                            hw[r] - hw[c] + (z[r] - z[c]) * st[fr],
+                        );
                         let want = if second {
                             [mm(&hw), e, mm(&un), mm(&ut)]
                         } else {
