@@ -553,10 +553,13 @@ fn a_release_between_the_centres_of_coarse_cells_says_so() {
         "--out",
         s(&t.path().join("o")),
         "--set",
-        "terrain.synthetic.cell_m=1000.0",
+        "terrain.synthetic.cell_m=50.0",
+        // 15 m square between the 50 m cells' centres (x 25, 75; y −25, 25).
+        "--set",
+        "release.polygon=[[55.0, 5.0], [70.0, 5.0], [70.0, 20.0], [55.0, 20.0]]",
     ]);
     assert!(
-        e.contains("covers no cell") && e.contains("no cell centre of its 1000 m cells"),
+        e.contains("covers no cell") && e.contains("no cell centre of its 50 m cells"),
         "{e}"
     );
 }
