@@ -54,9 +54,34 @@ pub fn sci_or_empty(v: Option<f64>, digits: usize) -> String {
     v.map_or(String::new(), |x| format!("{x:.digits$e}"))
 }
 
+/// A duration for a person, in seconds, minutes or hours to about two significant digits
+/// (`45 s`, `6.5 min`, `42 min`, `3.2 h`).
+pub fn duration(secs: f64) -> String {
+    let (v, unit) = if secs < 90.0 {
+        (secs, "s")
+    } else if secs < 5400.0 {
+        (secs / 60.0, "min")
+    } else {
+        (secs / 3600.0, "h")
+    };
+    if v < 10.0 && unit != "s" {
+        format!("{v:.1} {unit}")
+    } else {
+        format!("{v:.0} {unit}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn durations_read_in_the_unit_a_person_would_use() {
+        assert_eq!(duration(45.2), "45 s");
+        assert_eq!(duration(390.0), "6.5 min");
+        assert_eq!(duration(42.0 * 60.0), "42 min");
+        assert_eq!(duration(3.2 * 3600.0), "3.2 h");
+    }
 
     #[test]
     fn styles() {

@@ -568,3 +568,40 @@ fn a_ridge_is_found_where_no_parameter_alone_is_constrained() {
     moved.shift_sd = -0.4;
     assert!(!moved.moved());
 }
+
+/// #38 item 14: a calibration whose emulators are fitted on thousands of simulations says
+/// before the first one how long the fits will take and which keys shorten them; a small one
+/// says nothing.
+#[test]
+fn a_large_emulator_fit_is_estimated_before_the_first_simulation() {
+    let d = tempfile::tempdir().unwrap();
+    let big = common::calib(
+        d.path(),
+        &format!("{DELTA}[bayes]\ndesign = 2500\nactive = 500\nbatch = 100\n"),
+    );
+    let o = granava()
+        .args(["-q", "calibrate"])
+        .arg(&big)
+        .args(["--out", "/"])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    let warn = e
+        .lines()
+        .find(|l| l.contains("the emulators will be fitted"))
+        .unwrap_or_else(|| panic!("no estimate: {e}"));
+    // One fit after the design and one after each of the 5 batches, on up to 3,000 points.
+    assert!(
+        warn.contains("fitted 6 times on up to 3000 simulations"),
+        "{warn}"
+    );
+    assert!(
+        warn.contains("bayes.design") && warn.contains("bayes.batch"),
+        "{warn}"
+    );
+    // Refused for `--out /` only after the estimate: nothing was simulated.
+    assert!(!o.status.success(), "{e}");
+    let small = common::calib(d.path(), &format!("{DELTA}[bayes]\ndesign = 30\n"));
+    let cal = granava::calibrate::Calibration::load(&small).unwrap();
+    assert_eq!(cal.emulator_time_warning(None), None);
+}

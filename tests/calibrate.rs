@@ -299,6 +299,31 @@ fn an_interrupted_calibration_resumes_to_the_uninterrupted_result() {
     assert!(!cut.join("manifest.json").exists());
     let kept = std::fs::read_to_string(&records).unwrap().lines().count() - 1;
     assert!((4..18).contains(&kept), "{kept} evaluations kept");
+    // A rerun without --resume would throw them away: refused, saying how to keep them.
+    let o = granava()
+        .args([
+            "-q",
+            "calibrate",
+            p.to_str().unwrap(),
+            "--out",
+            cut.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success()
+            && e.contains(&format!(
+                "holds {kept} evaluations of an interrupted calibration"
+            ))
+            && e.contains("--resume")
+            && e.contains("--force"),
+        "{e}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(&records).unwrap().lines().count() - 1,
+        kept
+    );
     let o = granava()
         .args([
             "-q",

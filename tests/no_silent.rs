@@ -689,6 +689,31 @@ fn reruns_keep_files_that_only_start_like_an_output() {
     assert!(hz.join("prob_mine.txt").is_file());
 }
 
+/// An input under a name the command never writes is refused as well: the folder would
+/// mix results with what they were made from, and `--out .` beside the scene is a slip.
+#[test]
+fn a_folder_holding_an_input_is_refused_as_out() {
+    let t = tempfile::tempdir().unwrap();
+    let scene = t.path().join("my scene.toml");
+    std::fs::copy(plane(), &scene).unwrap();
+    let before = files(t.path());
+    for force in [false, true] {
+        let mut args = vec!["run", s(&scene), "--out", s(t.path())];
+        if force {
+            args.push("--force");
+        }
+        let e = fails(&args);
+        assert!(
+            e.contains("my scene.toml")
+                && e.contains("an input of this command")
+                && e.contains("run-results"),
+            "{e}"
+        );
+        assert_eq!(files(t.path()), before);
+    }
+    ok(&["run", s(&scene), "--out", s(&t.path().join("run-results"))]);
+}
+
 #[test]
 fn hazard_with_force_into_its_posteriors_folder_keeps_the_posterior() {
     let t = tempfile::tempdir().unwrap();

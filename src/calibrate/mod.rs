@@ -189,6 +189,51 @@ impl Calibration {
             }
         }
     }
+
+    /// Before any simulation: a warning when fitting the emulators (a Cholesky factorisation
+    /// of the n × n covariance per hyperparameter trial, per term, per active-learning round)
+    /// will add more than a minute, with the estimate and how to shorten it. Measured here
+    /// on one factorisation; below 300 training points a fit takes seconds and nothing is
+    /// measured.
+    pub fn emulator_time_warning(&self, max_evaluations: Option<usize>) -> Option<String> {
+        let b = self.file.bayes.as_ref()?;
+        let opt = if self.has_optimiser {
+            max_evaluations.unwrap_or(self.file.optimiser.max_evaluations)
+        } else {
+            0
+        };
+        let (d, terms) = (self.params.len(), bayes::likelihood::terms(self).len());
+        let n_max = opt + b.design + b.active;
+        if n_max < 300 || terms == 0 {
+            return None;
+        }
+        let t_max = bayes::gp::factorisation_seconds(n_max, d);
+        // One fit before active learning, then one after each batch, on the points so far.
+        let mut sizes = vec![opt + b.design];
+        let mut done = 0;
+        while done < b.active {
+            done += b.batch.max(1).min(b.active - done);
+            sizes.push(opt + b.design + done);
+        }
+        // A fit makes about a sixth of its most factorisations (measured on 2 cores: 3 starts
+        // in parallel, d 2–4, 100–800 points); terms and starts share the threads.
+        let per_fit = bayes::gp::fit_factorisations_max(d) as f64 / 6.0 * 2.0;
+        let threads = rayon::current_num_threads().clamp(1, 3 * terms) as f64;
+        let secs: f64 = sizes
+            .iter()
+            .map(|&n| t_max * (n as f64 / n_max as f64).powi(3) * per_fit * terms as f64 / threads)
+            .sum();
+        (secs > 60.0).then(|| {
+            format!(
+                "the emulators will be fitted {} times on up to {n_max} simulations ({terms} likelihood term{}, {d} parameter{}): about {} of fitting on this machine on top of the simulations (one factorisation of {n_max} points takes {:.2} s, and its cost grows as n³). Lower `bayes.design`, `bayes.active` or the optimiser's budget, or raise `bayes.batch`, to shorten it",
+                sizes.len(),
+                if terms == 1 { "" } else { "s" },
+                if d == 1 { "" } else { "s" },
+                crate::numfmt::duration(secs),
+                t_max
+            )
+        })
+    }
 }
 
 /// Runs the calibration into `out`: the stages the file asks for (the optimiser and/or the

@@ -96,6 +96,7 @@ pub(super) fn cmd_calibrate(a: CalibrateArgs, quiet: bool, force: bool) -> Resul
     use crate::calibrate::{self, Calibration, Evaluation};
     let cal = Calibration::load(&a.calib)?;
     super::warn_all(&cal.base.warnings);
+    super::warn_all(cal.emulator_time_warning(a.max_evaluations).as_slice());
     let pb = if quiet {
         ProgressBar::hidden()
     } else {
@@ -113,6 +114,7 @@ pub(super) fn cmd_calibrate(a: CalibrateArgs, quiet: bool, force: bool) -> Resul
         ));
     };
     let records = a.out.join(calibrate::RECORDS_FILE);
+    refuse_discarding_records(&a, &records, force)?;
     let again = format!(
         "granava calibrate {} --out {} --resume{}",
         a.calib.display(),
@@ -159,6 +161,31 @@ pub(super) fn cmd_calibrate(a: CalibrateArgs, quiet: bool, force: bool) -> Resul
     }
     super::warn_all(&calibrate::run_warnings(&res.outcome.evaluations));
     print_calibration(&a, &cal, &res);
+    Ok(())
+}
+
+/// An interrupted calibration (its record of evaluations and no completeness marker) is
+/// minutes or hours of simulations: a rerun without `--resume` refuses to throw it away
+/// unless `--force`, and then says it does.
+fn refuse_discarding_records(a: &CalibrateArgs, records: &Path, force: bool) -> Result<()> {
+    let finished = a.out.join(crate::io::outdir::MANIFEST_FILE).is_file();
+    if a.resume || finished || !records.is_file() {
+        return Ok(());
+    }
+    // Each evaluation is one line after the header.
+    let done = std::fs::read_to_string(records).map_or(0, |t| t.lines().count().saturating_sub(1));
+    if !force {
+        bail!(
+            "{} holds {} evaluations of an interrupted calibration ({}). Pass --resume to carry on from them, or --force to discard them and start again",
+            a.out.display(),
+            done,
+            records.display()
+        );
+    }
+    super::warn_all(&[format!(
+        "--force: discarding the {done} evaluations of an interrupted calibration in {} and starting again",
+        records.display()
+    )]);
     Ok(())
 }
 

@@ -7,7 +7,8 @@
 //! unless `--force`, when the folder holds another command's results, or files with the names
 //! it writes but no sign that it wrote them (they may be the user's own). It refuses, even with
 //! `--force`, `/`, the home folder, a folder another granava command is writing into (its
-//! [`LOCK_FILE`]) and a folder where one of its own inputs has a name it writes or removes.
+//! [`LOCK_FILE`]) and a folder that holds one of its own inputs (but for the parts a merge
+//! reads there).
 //! Only exact output names are touched: a name matches a command's when it has the form the
 //! command writes (`peak_depth_m.tif`, `prob_peak_depth_m_gt_1.asc`), never by prefix alone.
 //!
@@ -405,8 +406,8 @@ pub fn check_place(dir: &Path) -> Result<(), IoError> {
 /// from, the parts a merge reads). Refuses, unless `force`, a folder with another command's
 /// results or with files of the names `kind` writes but no earlier result of `kind` (with
 /// `force` those are removed too); refuses, even with `force`, the places [`check_place`]
-/// refuses and a folder where one of `inputs` (the command's input files) has a name it would
-/// write or remove.
+/// refuses and a folder that directly holds one of `inputs` (the command's input files) not
+/// in `keep`.
 pub fn prepare(
     dir: &Path,
     kind: Kind,
@@ -447,7 +448,7 @@ pub fn prepare(
         .map(|(_, l)| l.iter().filter(|n| plain_name(n)).cloned().collect())
         .unwrap_or_default();
     let by_force = |n: &str| force && others.iter().any(|(k, _)| k.owns(n));
-    check_inputs(dir, &kind, inputs, &|n| {
+    check_inputs(dir, &kind, inputs, keep, &|n| {
         kind.owns(n) || listed.contains(n) || by_force(n)
     })?;
     let ours = earlier.is_some() || kind.signature.iter().any(|s| names.contains(*s));
@@ -491,13 +492,16 @@ pub fn prepare(
     })
 }
 
-/// Refuses an input of the command that lies directly in `dir` under a name the command
-/// would write or remove (`touched`): it would be lost, and every rerun would read the
-/// previous run's output as its input.
+/// Refuses a folder that directly holds one of the command's inputs, other than those it
+/// reads from there on purpose and keeps (`keep`: the parts a merge reads): under a name the
+/// command writes or removes (`touched`) the input would be lost, and every rerun would read
+/// the previous run's output as its input; under any other name the results would mix with
+/// the files they were made from.
 fn check_inputs(
     dir: &Path,
     kind: &Kind,
     inputs: &[PathBuf],
+    keep: &[String],
     touched: &dyn Fn(&str) -> bool,
 ) -> Result<(), IoError> {
     let d = canonical(dir);
@@ -506,16 +510,26 @@ fn check_inputs(
         let Some(name) = c.file_name().and_then(|n| n.to_str()) else {
             continue;
         };
-        if c.parent() == Some(d.as_path()) && touched(name) {
-            return Err(dir_err(
-                dir,
-                format!(
-                    "holds {}, an input of this command, under a name `granava {}` writes or replaces ({name}): it would be overwritten or removed, even with --force. Give another --out, or move or rename the input",
-                    input.display(),
-                    kind.command
-                ),
-            ));
+        if c.parent() != Some(d.as_path()) || keep.iter().any(|k| k == name) {
+            continue;
         }
+        let why = if touched(name) {
+            format!(
+                "under a name `granava {}` writes or replaces ({name}): it would be overwritten or removed, even with --force",
+                kind.command
+            )
+        } else {
+            "; an output folder holds only what a command wrote, so that a rerun can replace it all and nothing else".to_string()
+        };
+        return Err(dir_err(
+            dir,
+            format!(
+                "holds {}, an input of this command{}{why}. Give another --out (a folder of its own, e.g. {}), or move the input",
+                input.display(),
+                if touched(name) { ", " } else { "" },
+                d.join(format!("{}-results", kind.command)).display()
+            ),
+        ));
     }
     Ok(())
 }

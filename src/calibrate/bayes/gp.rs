@@ -166,6 +166,35 @@ impl CostFunction for Nlml<'_> {
     }
 }
 
+/// Covariance factorisations one [`Gp::fit`] may make at most: three starts of a Nelder–Mead
+/// search over `d + 2` hyperparameters, each up to `150 (d + 2)` iterations of at most
+/// `d + 2` evaluations after the `d + 3` of its first simplex.
+pub fn fit_factorisations_max(d: usize) -> usize {
+    let k = d + 2;
+    3 * (k + 1 + 150 * k * k)
+}
+
+/// Seconds one covariance factorisation of `n` training points in `d` dimensions takes on
+/// this machine: one measured at `min(n, 800)` points, scaled by the n³ of the Cholesky.
+pub fn factorisation_seconds(n: usize, d: usize) -> f64 {
+    let m = n.clamp(2, 800);
+    let x: Vec<Vec<f64>> = (0..m)
+        .map(|i| {
+            (0..d.max(1))
+                .map(|k| ((i * (2 * k + 3) + k) % m) as f64 / m as f64)
+                .collect()
+        })
+        .collect();
+    let h = Hyper {
+        ln_len: vec![0.3f64.ln(); d.max(1)],
+        ln_sf2: 0.0,
+        ln_nugget: -4.6,
+    };
+    let t = std::time::Instant::now();
+    let _ = std::hint::black_box(factor(&x, &h));
+    t.elapsed().as_secs_f64() * (n as f64 / m as f64).powi(3)
+}
+
 impl Gp {
     /// Fits the emulator: standardises `y`, chooses the hyperparameters by maximum marginal
     /// likelihood. `x` in the unit cube, one row per training point.
