@@ -76,11 +76,11 @@ fn an_ensemble_writes_probability_contours_and_qgis_styles() {
     let fc: serde_json::Value = serde_json::from_str(&text).unwrap();
     let features = fc["features"].as_array().unwrap();
     let mut seen = Vec::new();
-    for level in [1.0, 10.0, 50.0, 90.0] {
+    for level in [0.01, 0.1, 0.5, 0.9] {
         // Each level's polygons, rasterised, are exactly the cells with p ≥ level.
         let polys: Vec<_> = features
             .iter()
-            .filter(|f| f["properties"]["level_pct"].as_f64() == Some(level))
+            .filter(|f| f["properties"]["probability"].as_f64() == Some(level))
             .map(|f| {
                 let rings = f["geometry"]["coordinates"].as_array().unwrap();
                 granava::terrain::Polygon {
@@ -97,8 +97,8 @@ fn an_ensemble_writes_probability_contours_and_qgis_styles() {
                 }
             })
             .collect();
-        let want: Vec<bool> = p.data.iter().map(|v| *v * 100.0 >= level - 1e-9).collect();
-        assert_eq!(rasterize(&p.geom, &polys), want, "level {level} %");
+        let want: Vec<bool> = p.data.iter().map(|v| *v >= level).collect();
+        assert_eq!(rasterize(&p.geom, &polys), want, "level {level}");
         if want.iter().any(|w| *w) {
             seen.push(level);
         }
@@ -414,5 +414,71 @@ fn a_dem_crs_not_in_metres_or_unreadable_is_refused() {
             assert!(err.contains(w), "{case}: the message lacks `{w}`:\n{err}");
         }
         assert!(!out.join("summary.json").exists(), "{case}: it ran");
+    }
+}
+
+/// A granava polygon as a `geo` one, for its OGC validity check.
+fn geo_polygon(p: &granava::terrain::Polygon) -> geo::Polygon<f64> {
+    let ring = |r: &Vec<(f64, f64)>| {
+        geo::LineString::from(
+            r.iter()
+                .map(|&(x, y)| geo::coord! { x: x, y: y })
+                .collect::<Vec<_>>(),
+        )
+    };
+    geo::Polygon::new(ring(&p.rings[0]), p.rings[1..].iter().map(ring).collect())
+}
+
+/// Every GeoJSON polygon granava writes is the outline of a mask of cells: the polygons of any
+/// mask must be valid OGC simple features together (rings simple, holes inside their outer
+/// ring, polygons meeting at most at points), corner-touching cells included, and give back
+/// the mask. #37 item 3: 3 of the 4 contour files of the main job had self-touching rings.
+mod traced_outlines {
+    use super::geo_polygon;
+    use geo::Validation;
+    use granava::terrain::{GridGeom, rasterize, trace_mask};
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(600))]
+        #[test]
+        fn are_valid_and_give_back_the_mask(
+            nc in 1usize..14,
+            nr in 1usize..14,
+            density in 0.2f64..0.8,
+            bits in proptest::collection::vec(0.0f64..1.0, 196),
+        ) {
+            let g = GridGeom::new(nc, nr, 1000.0, 2000.0, 5.0);
+            let mask: Vec<bool> = bits[..nc * nr].iter().map(|b| *b < density).collect();
+            let polys = trace_mask(&g, &mask);
+            let mp = geo::MultiPolygon(polys.iter().map(geo_polygon).collect());
+            prop_assert!(mp.is_valid(), "{nc}×{nr} {mask:?}: {:?}", mp.validation_errors());
+            prop_assert_eq!(rasterize(&g, &polys), mask);
+        }
+    }
+
+    /// The two patterns that made invalid rings: a pocket of the outside that reaches in
+    /// through a corner, and two cells that meet only at a corner.
+    #[test]
+    fn a_pocket_through_a_corner_is_a_hole_touching_the_outer_ring() {
+        // A 3 × 3 block without its centre and its south-west cell (row 0 is the south).
+        let g = GridGeom::new(3, 3, 0.0, 0.0, 1.0);
+        let mut mask = vec![true; 9];
+        mask[0] = false;
+        mask[4] = false;
+        let polys = trace_mask(&g, &mask);
+        assert_eq!(polys.len(), 1, "{polys:?}");
+        assert_eq!(polys[0].rings.len(), 2, "the centre is a hole: {polys:?}");
+        assert!(geo_polygon(&polys[0]).is_valid());
+        let diagonal = trace_mask(
+            &GridGeom::new(2, 2, 0.0, 0.0, 1.0),
+            &[true, false, false, true],
+        );
+        assert_eq!(
+            diagonal.len(),
+            2,
+            "two polygons meeting at a point: {diagonal:?}"
+        );
+        assert!(geo::MultiPolygon(diagonal.iter().map(geo_polygon).collect()).is_valid());
     }
 }

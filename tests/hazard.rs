@@ -447,15 +447,14 @@ values = [0.01]
     // 12 members cannot resolve the 1 % contour: the console and the report say so.
     let e = granava::hazard::Ensemble::load(&ens, None).unwrap();
     assert!(
-        e.warnings(12).iter().any(
-            |w| w.starts_with("with 12 members the lowest contour drawn, 1 %, is NOT resolved")
-        ),
+        e.warnings(12).iter().any(|w| w
+            .starts_with("with 12 members the lowest contour drawn, p = 0.01, is NOT resolved")),
         "{:?}",
         e.warnings(12)
     );
     assert!(e.lowest_contour(381).0 && !e.lowest_contour(380).0);
     assert!(
-        report.contains("**Contours: the lowest contour drawn, 1 %, is NOT resolved"),
+        report.contains("**Contours: the lowest contour drawn, p = 0.01, is NOT resolved"),
         "{report}"
     );
     assert!(

@@ -342,12 +342,19 @@ fn geotiff_round_trip_geometry_values_and_crs() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("out.tif");
     let r = sample_raster(Some(ESRI_31287));
-    write_raster(&p, &r, RasterFormat::GeoTiff).unwrap();
+    // A stale sidecar from an earlier write must not survive to override the keys.
     let pam = dir.path().join("out.tif.aux.xml");
-    let xml = std::fs::read_to_string(&pam).unwrap();
+    std::fs::write(
+        &pam,
+        "<PAMDataset><SRS>LOCAL_CS[\"stale\"]</SRS></PAMDataset>",
+    )
+    .unwrap();
+    write_raster(&p, &r, RasterFormat::GeoTiff).unwrap();
+    // #37 item 3: the EPSG code is in the GeoKeys and no sidecar overrides it (GDAL prefers a
+    // sidecar's SRS, and QGIS then shows a custom CRS instead of EPSG:31287).
     assert!(
-        xml.contains("<SRS") && xml.contains("MGI_Austria_Lambert") && xml.contains("&quot;"),
-        "{xml}"
+        !pam.exists(),
+        "a sidecar was written beside an EPSG-coded GeoTIFF"
     );
     let back = read_dem(&p).unwrap();
     let (g, h) = (&r.geom, &back.geom);
@@ -360,29 +367,33 @@ fn geotiff_round_trip_geometry_values_and_crs() {
             "{a} vs {b}"
         );
     }
-    assert_eq!(h.crs_wkt.as_deref(), Some(ESRI_31287));
-
-    // Without the PAM sidecar the EPSG GeoKey still gives the CRS.
-    std::fs::remove_file(&pam).unwrap();
-    let back = read_dem(&p).unwrap();
     let wkt = back.geom.crs_wkt.unwrap();
     assert_eq!(epsg_of(&wkt), Some(31287));
     assert!(crs_equivalent(&wkt, ESRI_31287));
 
-    // A CRS without a known EPSG code survives through the ESRI PE string.
+    // A CRS without a known EPSG code survives whole through the ESRI PE string, no sidecar.
     let custom = ESRI_31287.replace("MGI_Austria_Lambert", "my_lambert");
     let p2 = dir.path().join("custom.tif");
     write_raster(&p2, &sample_raster(Some(&custom)), RasterFormat::GeoTiff).unwrap();
-    std::fs::remove_file(dir.path().join("custom.tif.aux.xml")).unwrap();
+    assert!(!dir.path().join("custom.tif.aux.xml").exists());
     assert_eq!(
         read_dem(&p2).unwrap().geom.crs_wkt.as_deref(),
         Some(custom.as_str())
     );
+    // One the citation cannot hold as it is (not ASCII) goes to the sidecar, which adds it.
+    let accented = ESRI_31287.replace("MGI_Austria_Lambert", "Lambert_Österreich");
+    let p4 = dir.path().join("accented.tif");
+    write_raster(&p4, &sample_raster(Some(&accented)), RasterFormat::GeoTiff).unwrap();
+    assert!(dir.path().join("accented.tif.aux.xml").exists());
+    assert_eq!(
+        read_dem(&p4).unwrap().geom.crs_wkt.as_deref(),
+        Some(accented.as_str())
+    );
 
-    // No CRS: still a PAM file (so a stale one is replaced), and none read back.
+    // No CRS: no sidecar, and none read back.
     let p3 = dir.path().join("nocrs.tif");
     write_raster(&p3, &sample_raster(None), RasterFormat::GeoTiff).unwrap();
-    assert!(dir.path().join("nocrs.tif.aux.xml").exists());
+    assert!(!dir.path().join("nocrs.tif.aux.xml").exists());
     assert_eq!(read_dem(&p3).unwrap().geom.crs_wkt, None);
 }
 

@@ -207,33 +207,96 @@ fn write_rasters(sf: &SceneFile, scene: &Scene, outcome: &Outcome, out: &Path) -
         data: v.clone(),
     };
     let ext = fmt.extension();
-    let mut fields: Vec<(&str, &Vec<f64>)> = vec![
-        ("peak_depth_m", &outcome.peak_depth),
-        ("peak_speed_m_s", &outcome.peak_speed),
-        ("peak_pressure_kpa", &outcome.peak_pressure_kpa),
-        ("deposit_depth_m", &outcome.final_depth),
-        ("arrival_time_s", &outcome.arrival_s),
+    // Name, values, what the band holds and its unit (`1`: a fraction, on a fixed 0–1 ramp).
+    let mut fields: Vec<(String, &Vec<f64>, String, &str)> = vec![
+        field(
+            "peak_depth_m",
+            &outcome.peak_depth,
+            "peak flow depth over the run",
+            "m",
+        ),
+        field(
+            "peak_speed_m_s",
+            &outcome.peak_speed,
+            "peak speed over the run",
+            "m/s",
+        ),
+        field(
+            "peak_pressure_kpa",
+            &outcome.peak_pressure_kpa,
+            "peak pressure over the run",
+            "kPa",
+        ),
+        field(
+            "deposit_depth_m",
+            &outcome.final_depth,
+            "depth at the end of the run (the deposit, once the snow is at rest)",
+            "m",
+        ),
+        field(
+            "arrival_time_s",
+            &outcome.arrival_s,
+            "time the flow first reached the cell",
+            "s",
+        ),
     ];
     if scene.flocculates() {
-        fields.push(("peak_c1", &outcome.peak_c1));
-        fields.push(("final_c1", &outcome.final_c1));
+        fields.push(field(
+            "peak_c1",
+            &outcome.peak_c1,
+            "peak snowball volume fraction c1",
+            "1",
+        ));
+        fields.push(field(
+            "final_c1",
+            &outcome.final_c1,
+            "snowball volume fraction c1 at the end of the run",
+            "1",
+        ));
     }
     if scene.erodes() {
-        fields.push(("eroded_depth_m", &outcome.eroded_depth));
-    }
-    for (name, v) in fields {
-        let mut r = raster(v);
-        mask_outside(&mut r, &scene.dem);
-        io::write_raster(&out.join(format!("{name}.{ext}")), &r, fmt)?;
+        fields.push(field(
+            "eroded_depth_m",
+            &outcome.eroded_depth,
+            "depth of snow cover eroded",
+            "m",
+        ));
     }
     for s in &outcome.snapshots {
-        for (name, v) in [("depth_m", &s.depth), ("speed_m_s", &s.speed)] {
-            let mut r = raster(v);
-            mask_outside(&mut r, &scene.dem);
-            io::write_raster(&out.join(snapshot_file(s.t_s, name, ext)), &r, fmt)?;
+        let t = crate::numfmt::shortest(s.t_s);
+        for (name, v, what, unit) in [
+            ("depth_m", &s.depth, "flow depth", "m"),
+            ("speed_m_s", &s.speed, "speed", "m/s"),
+        ] {
+            let file = snapshot_file(s.t_s, name, ext);
+            let stem = file.trim_end_matches(&format!(".{ext}")).to_string();
+            fields.push((stem, v, format!("{what} at t = {t} s"), unit));
         }
     }
+    for (name, v, description, unit) in fields {
+        let mut r = raster(v);
+        mask_outside(&mut r, &scene.dem);
+        let band = io::Band {
+            description,
+            unit: unit.to_string(),
+        };
+        io::write_raster_band(&out.join(format!("{name}.{ext}")), &r, fmt, Some(&band))?;
+        // Arrival at t = 0 (the release) is a time like any other: drawn, not transparent.
+        let range = (unit == "1").then_some((0.0, 1.0));
+        let qml = crate::plot::raster_qml(&r, unit, range, name != "arrival_time_s");
+        io::write_bytes_atomic(&out.join(format!("{name}.qml")), qml.as_bytes())?;
+    }
     Ok(())
+}
+
+/// One row of [`write_rasters`]' table.
+fn field<'a>(
+    name: &str,
+    v: &'a Vec<f64>,
+    description: &str,
+    unit: &'a str,
+) -> (String, &'a Vec<f64>, String, &'a str) {
+    (name.to_string(), v, description.to_string(), unit)
 }
 
 /// The file name of field `name` of the snapshot at `t_s`: `snapshot_t00010.0s_depth_m.tif`,
@@ -272,17 +335,22 @@ fn late_snapshots_warning(requested: &[f64], outcome: &Outcome) -> Option<String
 
 /// `affected.geojson`: the outline of the cells whose peak pressure exceeds `thr` (kPa), the
 /// affected area and runout of `summary.json`, as cell-edge polygons in the DEM's CRS (QGIS
-/// opens it over the rasters; a site can take it as an observed outline).
+/// opens it over the rasters, styled by `affected.qml` as a line with no fill; a site can take
+/// it as an observed outline).
 fn write_outline(scene: &Scene, outcome: &Outcome, out: &Path, thr: f64) -> Result<()> {
     let mask = measure::affected_mask(outcome, thr);
     let g = &scene.dem.geom;
     let polys = crate::terrain::trace_mask(g, &mask);
     io::write_polygons_geojson(&out.join(AFFECTED_OUTLINE), &polys, g.crs_wkt.as_deref())?;
+    let qml = crate::plot::outline_qml();
+    io::write_bytes_atomic(&out.join(AFFECTED_STYLE), qml.as_bytes())?;
     Ok(())
 }
 
 /// The run's affected outline (peak pressure above `output.pressure_threshold_kpa`).
 pub const AFFECTED_OUTLINE: &str = "affected.geojson";
+/// Its QGIS style.
+const AFFECTED_STYLE: &str = "affected.qml";
 
 /// The summary of a run that took `wall` seconds.
 fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Summary {

@@ -18,8 +18,9 @@ use crate::terrain::{Polyline, Raster};
 
 pub use super::report::RunInfo;
 
-/// Contour levels of the probability maps (%).
-pub const PROB_CONTOURS: [f64; 4] = [1.0, 10.0, 50.0, 90.0];
+/// Contour levels of the probability maps, as fractions of the members like the rasters,
+/// legends and contour files (one convention: 0.01 is "1 in 100 members").
+pub const PROB_CONTOURS: [f64; 4] = [0.01, 0.1, 0.5, 0.9];
 /// Confidence level of the runout band (Dvoretzky–Kiefer–Wolfowitz, simultaneous).
 pub const BAND_ALPHA: f64 = 0.05;
 
@@ -186,6 +187,7 @@ pub fn write_outputs(
         n_failed: acc.n_failed(),
         interval_n: ens.interval_n(acc.n_ok()),
         z: z_of_level(ens.file.output.ci_level),
+        ci_level: ens.file.output.ci_level,
         rasters: Vec::new(),
         maps: Vec::new(),
     };
@@ -277,6 +279,8 @@ struct MapContext<'a> {
     interval_n: f64,
     /// Normal quantile of the intervals' level.
     z: f64,
+    /// The intervals' level (0–1), for the rasters' descriptions.
+    ci_level: f64,
     rasters: Vec<PathBuf>,
     maps: Vec<PathBuf>,
 }
@@ -289,45 +293,56 @@ impl MapContext<'_> {
         }
     }
 
-    /// Writes `<stem>.<ext>` and returns the raster (for its map).
-    fn write_raster(&mut self, stem: &str, data: Vec<f64>) -> Result<Raster<f64>, HazardError> {
+    /// Writes `<stem>.<ext>` with what its band holds, and its QGIS style `<stem>.qml`
+    /// (probabilities on a fixed 0–1 ramp, other fields from 0 to their largest value), and
+    /// returns the raster (for its map).
+    fn write_raster(
+        &mut self,
+        stem: &str,
+        data: Vec<f64>,
+        band: io::Band,
+    ) -> Result<Raster<f64>, HazardError> {
         let path = self.dir.join(format!("{stem}.{}", self.fmt.extension()));
         let r = self.raster(data);
-        io::write_raster(&path, &r, self.fmt).map_err(herr)?;
+        io::write_raster_band(&path, &r, self.fmt, Some(&band)).map_err(herr)?;
+        self.rasters.push(path);
+        let range = (band.unit == "1").then_some((0.0, 1.0));
+        let qml = plot::raster_qml(&r, &band.unit, range, true);
+        let path = self.dir.join(format!("{stem}.qml"));
+        io::write_bytes_atomic(&path, qml.as_bytes()).map_err(herr)?;
         self.rasters.push(path);
         Ok(r)
     }
 
     /// Writes `<stem>_contours.geojson`: per level of [`PROB_CONTOURS`], the outline of the
-    /// cells with p ≥ level as polygons with the property `level_pct`, in the DEM's CRS (the
-    /// hazard zones a planner draws from the map; cell edges, so each polygon holds exactly
-    /// the cells of the raster at or above its level). Levels no cell reaches are left out.
+    /// cells with p ≥ level as polygons with the property `probability` (the level), in the
+    /// DEM's CRS (the hazard zones a planner draws from the map; cell edges, so each polygon
+    /// holds exactly the cells of the raster at or above its level), and its QGIS style
+    /// `<stem>_contours.qml` (outlines in the map's colours, no fill). Levels no cell reaches
+    /// are left out.
     fn write_contours(&mut self, stem: &str, p: &[f64]) -> Result<(), HazardError> {
         let g = &self.dem.geom;
         let mut polys = Vec::new();
         for level in PROB_CONTOURS {
-            // p = k/n; `level / 100` written as k/n compares exactly (10 % of 250 is 25).
-            let mask: Vec<bool> = p.iter().map(|v| *v * 100.0 >= level - 1e-9).collect();
+            // p = k/n and the level are both correctly rounded, and k/n ≥ level exactly
+            // implies the same of the rounded values: the comparison is exact (25/250 = 0.1).
+            let mask: Vec<bool> = p.iter().map(|v| *v >= level).collect();
             for poly in crate::terrain::trace_mask(g, &mask) {
                 polys.push((poly, level));
             }
         }
         let features: Vec<_> = polys
             .iter()
-            .map(|(poly, level)| (poly, vec![("level_pct", *level)]))
+            .map(|(poly, level)| (poly, vec![("probability", *level)]))
             .collect();
         let path = self.dir.join(format!("{stem}_contours.geojson"));
         io::write_features_geojson(&path, &features, g.crs_wkt.as_deref()).map_err(herr)?;
         self.rasters.push(path);
-        Ok(())
-    }
-
-    /// Writes `<stem>.qml` beside the raster: QGIS opens `<stem>.tif` (or `.asc`) styled with
-    /// the colour ramp of `<stem>.png`, probability 0–1 shown as 0–100 %, p = 0 transparent.
-    fn write_qml(&mut self, stem: &str) -> Result<(), HazardError> {
-        let text = plot::qml_colour_ramp(0.0, 1.0, &|v| format!("{} %", shortest(v * 100.0)));
-        let path = self.dir.join(format!("{stem}.qml"));
-        io::write_bytes_atomic(&path, text.as_bytes()).map_err(herr)?;
+        let qml = plot::contours_qml("probability", &PROB_CONTOURS, &|v| {
+            format!("p ≥ {}", shortest(v))
+        });
+        let path = self.dir.join(format!("{stem}_contours.qml"));
+        io::write_bytes_atomic(&path, qml.as_bytes()).map_err(herr)?;
         self.rasters.push(path);
         Ok(())
     }
@@ -382,51 +397,82 @@ fn write_probability_maps(
             })
             .collect();
         lines.push(interval_line(cx, acc, t, &p, &ci));
-        cx.write_raster(&stem, p.clone())?;
-        cx.write_contours(&stem, &p)?;
-        cx.write_qml(&stem)?;
-        cx.write_raster(&format!("ci_low_{stem}"), ci.iter().map(|c| c.0).collect())?;
-        cx.write_raster(&format!("ci_high_{stem}"), ci.iter().map(|c| c.1).collect())?;
-        if cx.n_failed > 0 {
-            // p̂ = k/n_ok is P(exceed | success); whatever the f failed members would have
-            // done, the unconditional share of all N members lies in [k/N, (k + f)/N].
-            let all = (cx.n_ok + cx.n_failed) as f64;
-            let f = cx.n_failed as f64;
-            let inside = &cx.inside;
-            let bound = |extra: f64| -> Vec<f64> {
-                acc.exceed[t]
-                    .iter()
-                    .zip(inside)
-                    .map(|(c, ins)| {
-                        if *ins {
-                            (*c as f64 + extra) / all
-                        } else {
-                            f64::NAN
-                        }
-                    })
-                    .collect()
-            };
-            let (low, high) = (bound(0.0), bound(f));
-            cx.write_raster(&format!("bound_low_{stem}"), low)?;
-            cx.write_raster(&format!("bound_high_{stem}"), high)?;
-        }
-        let pct = cx.raster(p.iter().map(|v| v * 100.0).collect());
         let (words, unit) = f.label();
-        let title = format!(
-            "{}: P({words} > {} {unit}), {} members",
-            cx.name,
-            shortest(thr),
-            cx.n_ok
-        );
+        let event = format!("{words} > {} {unit}", shortest(thr));
+        let fraction = |description: String| io::Band {
+            description,
+            unit: "1".into(),
+        };
+        let r = cx.write_raster(
+            &stem,
+            p.clone(),
+            fraction(format!(
+                "probability that {event}: fraction of the {} members (0–1)",
+                cx.n_ok
+            )),
+        )?;
+        cx.write_contours(&stem, &p)?;
+        let level = shortest(cx.ci_level * 100.0);
+        for (end, k) in [("lower", 0), ("upper", 1)] {
+            cx.write_raster(
+                &format!("ci_{}_{stem}", if k == 0 { "low" } else { "high" }),
+                ci.iter().map(|c| if k == 0 { c.0 } else { c.1 }).collect(),
+                fraction(format!(
+                    "{end} end of the {level} % Wilson interval of the probability that {event} (0–1)"
+                )),
+            )?;
+        }
+        if cx.n_failed > 0 {
+            write_failure_bounds(cx, acc, t, &stem, &event)?;
+        }
+        let title = format!("{}: P({event}), {} members", cx.name, cx.n_ok);
         let layer = MapLayer {
-            field: &pct,
-            label: "probability (%)",
+            field: &r,
+            label: "probability",
             log_scale: false,
             min_visible: 0.0,
         };
-        cx.write_map(&stem, &title, layer, &PROB_CONTOURS, Some((0.0, 100.0)))?;
+        cx.write_map(&stem, &title, layer, &PROB_CONTOURS, Some((0.0, 1.0)))?;
     }
     Ok(lines)
+}
+
+/// The bounds of threshold `t`'s probability over all members when some failed: p̂ = k/n_ok
+/// is P(exceed | success); whatever the f failed members would have done, the unconditional
+/// share of all N members lies in [k/N, (k + f)/N].
+fn write_failure_bounds(
+    cx: &mut MapContext,
+    acc: &Accum,
+    t: usize,
+    stem: &str,
+    event: &str,
+) -> Result<(), HazardError> {
+    let all = (cx.n_ok + cx.n_failed) as f64;
+    for (name, extra, counted) in [
+        ("low", 0.0, "not exceeding"),
+        ("high", cx.n_failed as f64, "exceeding"),
+    ] {
+        let v: Vec<f64> = acc.exceed[t]
+            .iter()
+            .zip(&cx.inside)
+            .map(|(c, ins)| {
+                if *ins {
+                    (*c as f64 + extra) / all
+                } else {
+                    f64::NAN
+                }
+            })
+            .collect();
+        let band = io::Band {
+            description: format!(
+                "probability that {event} over all {all} members, the {} failed ones counted as {counted} (0–1)",
+                cx.n_failed
+            ),
+            unit: "1".into(),
+        };
+        cx.write_raster(&format!("bound_{name}_{stem}"), v, band)?;
+    }
+    Ok(())
 }
 
 /// The report's line of threshold `t`: cells with p̂ > 0, the widest interval (first cell
@@ -487,8 +533,16 @@ fn write_percentile_maps(
                     }
                 })
                 .collect();
-            let r = cx.write_raster(&stem, v)?;
             let (words, unit) = f.label();
+            let band = io::Band {
+                description: format!(
+                    "{}th percentile over the {} members of the {words}",
+                    shortest(q),
+                    cx.n_ok
+                ),
+                unit: unit.into(),
+            };
+            let r = cx.write_raster(&stem, v, band)?;
             let title = format!(
                 "{}: {}th percentile of {words}, {} members",
                 cx.name,

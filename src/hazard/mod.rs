@@ -805,7 +805,7 @@ impl Ensemble {
     /// lie below it: n ≥ z²(1 − L)/L effective members. The sentence for the report and,
     /// when not resolved, the console.
     pub fn lowest_contour(&self, n_ok: u64) -> (bool, String) {
-        let level = maps::PROB_CONTOURS[0] / 100.0;
+        let level = maps::PROB_CONTOURS[0];
         let z = crate::diagnostics::z_of_level(self.file.output.ci_level);
         let need_eff = z * z * (1.0 - level) / level;
         let n_w = self.interval_n(n_ok);
@@ -828,18 +828,18 @@ impl Ensemble {
         };
         let text = if resolved {
             format!(
-                "the lowest contour drawn, {} %, is resolved: at p̂ = 0 the {} % interval's upper end is {:.4}, below it ({n_w:.0} effective members; {need_eff:.0} needed)",
-                shortest(level * 100.0),
+                "the lowest contour drawn, p = {}, is resolved: at p̂ = 0 the {} % interval's upper end is {:.4}, below it ({n_w:.0} effective members; {need_eff:.0} needed)",
+                shortest(level),
                 shortest(self.file.output.ci_level * 100.0),
                 upper
             )
         } else {
             format!(
-                "the lowest contour drawn, {} %, is NOT resolved: a cell no member reached may still have p up to {:.4} (the {} % interval's upper end at p̂ = 0 over {n_w:.0} effective members), above the contour, so the {} % zone may be larger than drawn; it needs {need_eff:.0} effective members: {how}",
-                shortest(level * 100.0),
+                "the lowest contour drawn, p = {}, is NOT resolved: a cell no member reached may still have p up to {:.4} (the {} % interval's upper end at p̂ = 0 over {n_w:.0} effective members), above the contour, so the p ≥ {} zone may be larger than drawn; it needs {need_eff:.0} effective members: {how}",
+                shortest(level),
                 upper,
                 shortest(self.file.output.ci_level * 100.0),
-                shortest(level * 100.0),
+                shortest(level),
             )
         };
         (resolved, text)

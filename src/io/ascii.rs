@@ -454,7 +454,8 @@ fn line_of(text: &str, tok: &str) -> usize {
 }
 
 /// Writes an ESRI ASCII grid (NaN as -9999, values in shortest round-trip form), and the CRS to
-/// a sidecar `.prj` when known, so GIS software and [`read_ascii`] get it back exactly.
+/// a sidecar `.prj` when known, with its EPSG code stated ([`super::crs::with_authority`]), so
+/// that QGIS recognises it and [`read_ascii`] gets the same CRS back.
 pub fn write_ascii(path: &Path, r: &Raster<f64>) -> Result<(), IoError> {
     let g = &r.geom;
     write_with_atomic(path, |w| {
@@ -482,7 +483,8 @@ pub fn write_ascii(path: &Path, r: &Raster<f64>) -> Result<(), IoError> {
         Ok(())
     })?;
     if let Some(wkt) = &g.crs_wkt {
-        write_bytes_atomic(&path.with_extension("prj"), wkt.as_bytes())?;
+        let text = super::crs::with_authority(wkt);
+        write_bytes_atomic(&path.with_extension("prj"), text.as_bytes())?;
     }
     Ok(())
 }

@@ -226,6 +226,28 @@ fn authority_code(root: &Wkt) -> Option<u32> {
     })
 }
 
+/// `wkt` with its EPSG code stated at the root (`AUTHORITY["EPSG","nnnn"]` in WKT1, `ID` in
+/// WKT2) where [`epsg_of`] knows the code but the text does not say it, as in an ESRI `.prj`:
+/// GDAL then reports the code and QGIS recognises the CRS instead of showing a custom one.
+/// Anything else (no code known, `EPSG:nnnn`, text that does not parse) is returned as it is.
+pub fn with_authority(wkt: &str) -> String {
+    let t = wkt.trim();
+    let Some(root) = parse(t) else {
+        return wkt.to_string();
+    };
+    if authority_code(&root).is_some() {
+        return wkt.to_string();
+    }
+    let (Some(code), Some(body)) = (epsg_of(t), t.strip_suffix(']')) else {
+        return wkt.to_string();
+    };
+    match kind_of(&root) {
+        CrsKind::Other => wkt.to_string(),
+        _ if root.key().ends_with("CS") => format!(r#"{body},AUTHORITY["EPSG","{code}"]]"#),
+        _ => format!(r#"{body},ID["EPSG",{code}]]"#),
+    }
+}
+
 /// EPSG code of a CRS: from `EPSG:nnnn`, from the root AUTHORITY/ID of the WKT, or else from a
 /// short table of well-known CRS names (ESRI `.prj` files carry no authority).
 pub fn epsg_of(wkt: &str) -> Option<u32> {

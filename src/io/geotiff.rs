@@ -1,8 +1,9 @@
 //! Single-band GeoTIFF: georeferencing from ModelPixelScale + ModelTiepoint (or an unrotated
 //! ModelTransformation), NODATA from GDAL_NODATA, CRS from GeoKeys and a GDAL PAM sidecar.
 //!
-//! Without a projection database the GeoKeys can only name an EPSG code, so the full WKT also
-//! goes to `<file>.aux.xml`, which GDAL/QGIS read when the keys do not define the CRS.
+//! The GeoKeys name the CRS's EPSG code where one is known (GDAL and QGIS then take the full
+//! definition from their database), or hold the WKT as an ESRI PE string; only a WKT the keys
+//! cannot hold whole also goes to `<file>.aux.xml`, whose SRS GDAL prefers to the keys.
 
 use super::crs::{self, CrsKind};
 use super::{IoError, NODATA_OUT, read_prj, read_sidecar, write_bytes_atomic};
@@ -413,13 +414,15 @@ fn xml_unescape(s: &str) -> String {
         .replace("&amp;", "&")
 }
 
-/// GeoKeyDirectory (sorted entries) and GeoAsciiParams for a CRS. A known EPSG code is written
-/// as such; other WKT goes in as an ESRI PE string with a user-defined model type, the form
-/// GDAL reads back.
-fn geokeys(wkt: Option<&str>) -> (Vec<u16>, String) {
+/// GeoKeyDirectory (sorted entries) and GeoAsciiParams for a CRS, and whether they state it
+/// whole. A known EPSG code is written as such (with the metre as linear unit, as GDAL writes
+/// it); other WKT goes in as an ESRI PE string with a user-defined model type, the form GDAL
+/// reads back, whole unless it is not plain ASCII or too long for the citation.
+fn geokeys(wkt: Option<&str>) -> (Vec<u16>, String, bool) {
     let mut entries: Vec<[u16; 4]> = vec![[GT_RASTER_TYPE, 0, 1, 1]]; // PixelIsArea
     let mut ascii = String::new();
-    let mut cite = |entries: &mut Vec<[u16; 4]>, key: u16, text: &str| {
+    let mut whole = true;
+    let mut cite = |entries: &mut Vec<[u16; 4]>, key: u16, text: &str| -> bool {
         let text: String = text
             .chars()
             .map(|c| {
@@ -431,11 +434,13 @@ fn geokeys(wkt: Option<&str>) -> (Vec<u16>, String) {
             })
             .collect();
         let (off, len) = (ascii.len(), text.len() + 1);
-        if off + len < usize::from(u16::MAX) {
-            ascii.push_str(&text);
-            ascii.push('|');
-            entries.push([key, 34737, len as u16, off as u16]);
+        if off + len >= usize::from(u16::MAX) {
+            return false;
         }
+        ascii.push_str(&text);
+        ascii.push('|');
+        entries.push([key, 34737, len as u16, off as u16]);
+        true
     };
     if let Some(wkt) = wkt {
         let name = crs::name_of(wkt).unwrap_or_default();
@@ -444,6 +449,9 @@ fn geokeys(wkt: Option<&str>) -> (Vec<u16>, String) {
             (Some(CrsKind::Projected), Some(c)) => {
                 entries.push([GT_MODEL_TYPE, 0, 1, 1]);
                 entries.push([PROJECTED_CS_TYPE, 0, 1, c]);
+                if crs::check_metric(wkt).is_ok() {
+                    entries.push([PROJ_LINEAR_UNITS, 0, 1, EPSG_METRE]);
+                }
                 cite(&mut entries, GT_CITATION, &name);
             }
             (Some(CrsKind::Geographic), Some(c)) => {
@@ -453,19 +461,53 @@ fn geokeys(wkt: Option<&str>) -> (Vec<u16>, String) {
             }
             _ => {
                 entries.push([GT_MODEL_TYPE, 0, 1, USER_DEFINED]);
-                cite(&mut entries, PCS_CITATION, &format!("{ESRI_PE}{wkt}"));
+                let plain = wkt.chars().all(|c| c.is_ascii() && c != '|' && c != '\0');
+                whole = cite(&mut entries, PCS_CITATION, &format!("{ESRI_PE}{wkt}")) && plain;
             }
         }
     }
     entries.sort_by_key(|e| e[0]);
     let mut keys = vec![1, 1, 0, entries.len() as u16];
     keys.extend(entries.iter().flatten());
-    (keys, ascii)
+    (keys, ascii, whole)
 }
 
-/// Writes a deflate-compressed f32 GeoTIFF (NaN as -9999, GDAL_NODATA set) and always a PAM
-/// sidecar `<file>.aux.xml`, so any WKT reaches QGIS and a stale sidecar never survives.
-pub fn write_geotiff(path: &Path, r: &Raster<f64>) -> Result<(), IoError> {
+/// GDAL's metadata tag (`TIFFTAG_GDAL_METADATA`): GDAL and QGIS read a band's description and
+/// unit from it.
+const GDAL_METADATA: u16 = 42112;
+
+/// The GDAL metadata XML of a band's description and unit; TIFF's ASCII type holds 7-bit
+/// text only, so other characters go in as XML character references.
+fn gdal_metadata(band: &super::Band) -> String {
+    let text = |s: &str| -> String {
+        xml_escape(s)
+            .chars()
+            .map(|c| {
+                if c.is_ascii() && c != '\0' {
+                    c.to_string()
+                } else {
+                    format!("&#{};", u32::from(c))
+                }
+            })
+            .collect()
+    };
+    format!(
+        "<GDALMetadata>\n  <Item name=\"DESCRIPTION\" sample=\"0\" role=\"description\">{}</Item>\n  <Item name=\"UNITTYPE\" sample=\"0\" role=\"unittype\">{}</Item>\n</GDALMetadata>",
+        text(&band.description),
+        text(&band.unit)
+    )
+}
+
+/// Writes a deflate-compressed f32 GeoTIFF (NaN as -9999, GDAL_NODATA set), with `band`'s
+/// description and unit in GDAL's metadata tag. The CRS goes into the GeoKeys; a PAM sidecar
+/// `<file>.aux.xml` is written only when they cannot state it whole (a sidecar's SRS overrides
+/// the keys in GDAL, and would replace an EPSG code QGIS recognises by a custom CRS), and an
+/// earlier one is removed otherwise, so a stale sidecar never survives.
+pub fn write_geotiff(
+    path: &Path,
+    r: &Raster<f64>,
+    band: Option<&super::Band>,
+) -> Result<(), IoError> {
     let g = &r.geom;
     let bad = |msg: String| IoError::BadRaster {
         path: path.to_path_buf(),
@@ -487,7 +529,7 @@ pub fn write_geotiff(path: &Path, r: &Raster<f64>) -> Result<(), IoError> {
             }
         }));
     }
-    let (keys, ascii) = geokeys(g.crs_wkt.as_deref());
+    let (keys, ascii, whole) = geokeys(g.crs_wkt.as_deref());
     let mut buf = Cursor::new(Vec::new());
     let enc_err = |e: tiff::TiffError| bad(format!("TIFF encoder: {e}"));
     {
@@ -508,28 +550,40 @@ pub fn write_geotiff(path: &Path, r: &Raster<f64>) -> Result<(), IoError> {
             &[0.0, 0.0, 0.0, g.x_min, g.y_max(), 0.0][..],
         )
         .map_err(enc_err)?;
-        d.write_tag(Tag::GeoKeyDirectoryTag, &keys[..])
-            .map_err(enc_err)?;
+        // Without a CRS, no GeoKeys: GDAL would make an engineering CRS of unknown unit of
+        // a directory holding the raster type alone, and fail on it in `gdalinfo -json`.
+        if g.crs_wkt.is_some() {
+            d.write_tag(Tag::GeoKeyDirectoryTag, &keys[..])
+                .map_err(enc_err)?;
+        }
         if !ascii.is_empty() {
             d.write_tag(Tag::GeoAsciiParamsTag, ascii.as_str())
                 .map_err(enc_err)?;
         }
         d.write_tag(Tag::GdalNodata, "-9999").map_err(enc_err)?;
+        if let Some(b) = band {
+            d.write_tag(Tag::Unknown(GDAL_METADATA), gdal_metadata(b).as_str())
+                .map_err(enc_err)?;
+        }
         img.write_data(&north_up).map_err(enc_err)?;
     }
     write_bytes_atomic(path, buf.get_ref())?;
-    let srs = g
-        .crs_wkt
-        .as_deref()
-        .map(|w| {
-            format!(
-                "  <SRS dataAxisToSRSAxisMapping=\"1,2\">{}</SRS>\n",
+    let pam = pam_path(path);
+    match g.crs_wkt.as_deref().filter(|_| !whole) {
+        Some(w) => {
+            let xml = format!(
+                "<PAMDataset>\n  <SRS dataAxisToSRSAxisMapping=\"1,2\">{}</SRS>\n</PAMDataset>\n",
                 xml_escape(w)
-            )
-        })
-        .unwrap_or_default();
-    let xml = format!("<PAMDataset>\n{srs}</PAMDataset>\n");
-    write_bytes_atomic(&pam_path(path), xml.as_bytes())
+            );
+            write_bytes_atomic(&pam, xml.as_bytes())
+        }
+        None => match std::fs::remove_file(&pam) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                Err(IoError::from_io(&pam, "remove the earlier sidecar", e))
+            }
+            _ => Ok(()),
+        },
+    }
 }
 
 #[cfg(test)]
@@ -613,7 +667,8 @@ mod tests {
 
     #[test]
     fn custom_wkt_goes_to_pe_string() {
-        let (keys, ascii) = geokeys(Some(r#"PROJCS["my",PROJECTION["x"]]"#));
+        let (keys, ascii, whole) = geokeys(Some(r#"PROJCS["my",PROJECTION["x"]]"#));
+        assert!(whole);
         assert!(ascii.starts_with(ESRI_PE));
         assert_eq!(keys[3] as usize * 4 + 4, keys.len());
         let ids: Vec<u16> = keys[4..].chunks(4).map(|k| k[0]).collect();

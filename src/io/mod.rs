@@ -14,6 +14,7 @@ pub mod file;
 pub mod geotiff;
 pub mod interrupt;
 pub mod outdir;
+pub mod qml;
 pub mod vector;
 
 pub use budget::BudgetError;
@@ -300,9 +301,29 @@ pub fn read_raster(path: &Path) -> Result<Raster<f64>, IoError> {
     }
 }
 
+/// What a raster's band holds, for GIS software: a GeoTIFF carries it in GDAL's metadata tag,
+/// which GDAL and QGIS show as the band's description and unit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Band {
+    /// What the values are, in words (`peak pressure over the run`).
+    pub description: String,
+    /// Their unit as written after a number (`kPa`, `m/s`; `1` for a fraction).
+    pub unit: String,
+}
+
 /// Writes a raster; NaN is written as NODATA -9999. See [`ascii::write_ascii`] and
 /// [`geotiff::write_geotiff`] for the sidecar files that carry the CRS.
 pub fn write_raster(path: &Path, r: &Raster<f64>, fmt: RasterFormat) -> Result<(), IoError> {
+    write_raster_band(path, r, fmt, None)
+}
+
+/// [`write_raster`] with what the band holds ([`Band`]; an ESRI ASCII grid has no place for it).
+pub fn write_raster_band(
+    path: &Path,
+    r: &Raster<f64>,
+    fmt: RasterFormat,
+    band: Option<&Band>,
+) -> Result<(), IoError> {
     let g = &r.geom;
     let bad = |msg: String| IoError::BadRaster {
         path: path.to_path_buf(),
@@ -328,7 +349,7 @@ pub fn write_raster(path: &Path, r: &Raster<f64>, fmt: RasterFormat) -> Result<(
     }
     match fmt {
         RasterFormat::Ascii => ascii::write_ascii(path, r),
-        RasterFormat::GeoTiff => geotiff::write_geotiff(path, r),
+        RasterFormat::GeoTiff => geotiff::write_geotiff(path, r, band),
     }
 }
 

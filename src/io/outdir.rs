@@ -65,6 +65,7 @@ pub const RUN: Kind = Kind {
         "eroded_depth_m.{r}",
         "snapshot_t{n}s_{w}.{r}",
         "affected.geojson",
+        "affected.qml",
     ],
     transient: &[],
 };
@@ -82,6 +83,7 @@ pub const HAZARD: Kind = Kind {
         "runout_exceedance.png",
         "prob_{w}_gt_{n}.{r}",
         "prob_{w}_gt_{n}_contours.geojson",
+        "prob_{w}_gt_{n}_contours.qml",
         "ci_low_prob_{w}_gt_{n}.{r}",
         "ci_high_prob_{w}_gt_{n}.{r}",
         "bound_low_prob_{w}_gt_{n}.{r}",

@@ -1126,9 +1126,12 @@ fn read_geojson_lines(path: &Path) -> Result<(Vec<Polyline>, Option<String>), Io
     Ok((out, geojson_crs(&root)))
 }
 
-/// Writes polygons as a GeoJSON FeatureCollection (rings closed), atomically. The CRS goes into
-/// the legacy `crs` member: as an EPSG URN where known (GDAL/QGIS read it), with the full WKT in
-/// an extra `wkt` property that [`read_polygons`] prefers.
+/// Writes polygons as a GeoJSON FeatureCollection (rings closed), atomically, in the DEM's CRS.
+/// The CRS goes into the `crs` member of GeoJSON 2008, which GDAL, QGIS and fiona read: named
+/// by its EPSG URN where the code is known, else by its WKT, with the full WKT in an extra `wkt`
+/// property that [`read_polygons`] prefers. RFC 7946 dropped `crs` and fixes WGS 84; the
+/// outlines stay in the DEM's CRS because they are exact cell edges of the rasters beside them
+/// (README, "GIS outputs", says how to convert them for an RFC 7946-only reader).
 pub fn write_polygons_geojson(
     path: &Path,
     polys: &[Polygon],
@@ -1189,13 +1192,12 @@ pub fn write_features_geojson(
     let mut root = Map::new();
     root.insert("type".into(), json!("FeatureCollection"));
     if let Some(wkt) = crs_wkt {
-        let crs = match crs::epsg_of(wkt) {
-            Some(code) => json!({
-                "type": "name",
-                "properties": { "name": format!("urn:ogc:def:crs:EPSG::{code}"), "wkt": wkt },
-            }),
-            None => json!({ "type": "wkt", "properties": { "wkt": wkt } }),
-        };
+        // GDAL takes the name as any CRS text it reads: the EPSG URN where the code is known,
+        // else the WKT itself.
+        let name = crs::epsg_of(wkt).map_or(wkt.to_string(), |code| {
+            format!("urn:ogc:def:crs:EPSG::{code}")
+        });
+        let crs = json!({ "type": "name", "properties": { "name": name, "wkt": wkt } });
         root.insert("crs".into(), crs);
     }
     root.insert("features".into(), Value::Array(features));

@@ -59,6 +59,37 @@ const CONTOUR_COLORS: [(u8, u8, u8); 5] = [
     (255, 255, 255),
 ];
 
+/// The QGIS style of polygons whose `property` holds one of `levels` (the zones of a
+/// probability map): outlines only, in the colours the PNG map draws those levels' iso-lines
+/// in, one legend entry each (`label` writes it).
+pub fn contours_qml(property: &str, levels: &[f64], label: &dyn Fn(f64) -> String) -> String {
+    let classes: Vec<crate::io::qml::OutlineClass> = levels
+        .iter()
+        .enumerate()
+        .map(|(k, &v)| {
+            let (r, g, b) = CONTOUR_COLORS[k % CONTOUR_COLORS.len()];
+            crate::io::qml::OutlineClass {
+                value: v,
+                label: label(v),
+                colour: [r, g, b],
+            }
+        })
+        .collect();
+    crate::io::qml::outlines(Some(property), &classes)
+}
+
+/// The QGIS style of an outline (an affected area): black lines, no fill, as the maps draw it.
+pub fn outline_qml() -> String {
+    crate::io::qml::outlines(
+        None,
+        &[crate::io::qml::OutlineClass {
+            value: 0.0,
+            label: String::new(),
+            colour: [0, 0, 0],
+        }],
+    )
+}
+
 /// How field values map to [0, 1].
 struct Scale {
     lo: f64,

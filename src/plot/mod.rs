@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use crate::io::{self, IoError};
+use crate::terrain::Raster;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -23,7 +24,7 @@ pub mod sbc;
 
 pub use charts::{Curve, Series, XySpec, timeseries_png, xy_png};
 pub use corner::{CornerParam, corner_png};
-pub use map::{MapLayer, MapSpec, Overlay, map_png};
+pub use map::{MapLayer, MapSpec, Overlay, contours_qml, map_png, outline_qml};
 pub use sbc::{SbcCoverage, SbcRanks, sbc_png};
 
 /// Failure to produce a figure; every variant names the output path.
@@ -203,44 +204,39 @@ fn cmap(t: f64) -> [u8; 3] {
     std::array::from_fn(|c| (a[c] as f64 + f * (b[c] as f64 - a[c] as f64)).round() as u8)
 }
 
-/// A QGIS layer style (`.qml`) for a single-band raster that colours `lo..hi` with the colour
-/// map of the PNG maps (linear stops, interpolated), values at or below `lo` transparent as on
-/// the maps, so that QGIS opens the raster styled like its picture. `label` writes a stop's
-/// value for the legend (e.g. a probability as a percentage).
-pub fn qml_colour_ramp(lo: f64, hi: f64, label: &dyn Fn(f64) -> String) -> String {
-    let mut items = String::new();
-    for (k, c) in CMAP.iter().enumerate() {
-        let v = lo + (hi - lo) * k as f64 / (CMAP.len() - 1) as f64;
-        items.push_str(&format!(
-            "          <item alpha=\"255\" value=\"{v}\" label=\"{}\" color=\"#{:02x}{:02x}{:02x}\"/>\n",
-            label(v),
-            c[0],
-            c[1],
-            c[2]
-        ));
-    }
-    format!(
-        "<!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>\n\
-<qgis version=\"3.28.0\" styleCategories=\"AllStyleCategories\">\n\
-  <pipe>\n\
-    <rasterrenderer type=\"singlebandpseudocolor\" band=\"1\" opacity=\"0.8\" alphaBand=\"-1\" classificationMin=\"{lo}\" classificationMax=\"{hi}\">\n\
-      <rasterTransparency>\n\
-        <singleValuePixelList>\n\
-          <pixelListEntry min=\"{lo}\" max=\"{lo}\" percentTransparent=\"100\"/>\n\
-        </singleValuePixelList>\n\
-      </rasterTransparency>\n\
-      <rastershader>\n\
-        <colorrampshader colorRampType=\"INTERPOLATED\" classificationMode=\"2\" clip=\"0\">\n\
-{items}\
-        </colorrampshader>\n\
-      </rastershader>\n\
-    </rasterrenderer>\n\
-    <brightnesscontrast brightness=\"0\" contrast=\"0\"/>\n\
-    <rasterresampler maxOversampling=\"2\"/>\n\
-  </pipe>\n\
-  <blendMode>0</blendMode>\n\
-</qgis>\n"
-    )
+/// The QGIS style (`.qml`) of a single-band raster, coloured like its PNG map: the colour map
+/// over `range` (or 0 to the largest finite value, 1 if there is none), the legend's values
+/// written with `unit` (a fraction: plain 0–1), and with `transparent_zero` the cells at the
+/// bottom of the range left undrawn (no snow, p = 0), as on the maps.
+pub fn raster_qml(
+    r: &Raster<f64>,
+    unit: &str,
+    range: Option<(f64, f64)>,
+    transparent_zero: bool,
+) -> String {
+    let (lo, hi) = range.unwrap_or_else(|| {
+        let max = r
+            .data
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .fold(0.0, f64::max);
+        (0.0, if max > 0.0 { max } else { 1.0 })
+    });
+    let label = |v: f64| {
+        if unit == "1" {
+            crate::numfmt::tick(v)
+        } else {
+            format!("{} {unit}", crate::numfmt::tick(v))
+        }
+    };
+    crate::io::qml::raster_ramp(&crate::io::qml::Ramp {
+        lo,
+        hi,
+        colours: &CMAP,
+        transparent_lo: transparent_zero,
+        label: &label,
+    })
 }
 
 /// Distinct colours for curves (Tableau 10).
