@@ -548,7 +548,7 @@ impl SceneFile {
         let thalweg_s = thalweg
             .as_ref()
             .map(|l| thalweg_coordinates(&dem, l, o.corridor_half_width_m));
-        let scene = Scene {
+        let mut scene = Scene {
             dem,
             release_depth: rel.depth,
             release_outline: rel.outline,
@@ -567,6 +567,7 @@ impl SceneFile {
             resistance,
             dams,
         };
+        scene.resolve_friction();
         let mut warnings = rel.warnings;
         warnings.extend(scene.run_length_warning());
         Ok((scene, warnings))
@@ -1801,6 +1802,7 @@ impl SceneBase {
         sc.snow = sf.snow.clone();
         sc.erosion = sf.erosion.clone();
         sc.deposition = sf.deposition.clone();
+        sc.resolve_friction();
         Ok(sc)
     }
 }

@@ -165,10 +165,17 @@ pub fn scene_text(inp: &AvaFrameInputs, release: &Path, scene_dir: &Path) -> Str
         }
     }
     t.push_str(
-        "# AvaFrame's default friction model, samosAT, has no equivalent in granava: Voellmy with\n\
-         # the parameters of the bundled avaKot scene stands in. Calibrate them (granava calibrate),\n\
-         # or choose law = \"coulomb\" or \"granular\" (README, \"A scene\").\n\
-         [friction]\nlaw = \"voellmy\"\nmu = 0.155\nxi = 1000.0   # m/s²\n\n",
+        "# AvaFrame's default friction model, samosATAuto, with its com1DFA values (com1DFACfg.ini;\n\
+         # docs/MODEL.md, \"samosAT\"): the small, medium or standard calibration by the release\n\
+         # volume (under 25 000, under 60 000, else standard). summary.json says which one ran.\n\
+         [friction]\nlaw = \"samosat\"\nvariant = \"auto\"\n\
+         mu = 0.155         # musamosat\ntau0_pa = 0.0      # tau0samosat (Pa)\n\
+         rs0 = 0.222        # Rs0samosat\nkappa = 0.43       # kappasamosat\n\
+         r_m = 0.05         # Rsamosat (m)\nb = 4.13           # Bsamosat\n\
+         vol_class_small_m3 = 25000.0    # volClassSmall\n\
+         vol_class_medium_m3 = 60000.0   # volClassMedium\n\n\
+         [friction.small]   # samosATSmall\nmu = 0.22\ntau0_pa = 0.0\nrs0 = 0.222\nkappa = 0.43\nr_m = 0.05\nb = 4.13\n\n\
+         [friction.medium]  # samosATMedium\nmu = 0.17\ntau0_pa = 0.0\nrs0 = 0.222\nkappa = 0.43\nr_m = 0.05\nb = 4.13\n\n",
     );
     t.push_str("[material]\ndensity_kg_m3 = 200.0   # AvaFrame's default rho\n\n");
     if let Some(p) = &inp.resistance {

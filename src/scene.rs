@@ -386,6 +386,36 @@ impl Scene {
         })
     }
 
+    /// The volume (m³) the primary and secondary releases hold: slope-normal thickness over
+    /// cosθ (the cell's `terrain::gradient`, as the solver's metric) times the cell area. It is
+    /// AvaFrame's release volume (`com1DFA.fetchRelVolume`: thickness times the cell's surface
+    /// area, secondary areas included), by which `samosat`'s `auto` chooses its calibration.
+    pub fn release_volume_m3(&self) -> f64 {
+        let g = &self.dem.geom;
+        let per_cell = |c: usize, h: f64| {
+            let (gx, gy) = crate::terrain::gradient(&self.dem, c % g.ncols, c / g.ncols);
+            h * (1.0 + gx * gx + gy * gy).sqrt()
+        };
+        let primary: f64 = (self.release_depth.iter().enumerate())
+            .filter(|(_, h)| **h > 0.0)
+            .map(|(c, h)| per_cell(c, *h))
+            .sum();
+        let secondary: f64 = (self.secondary.iter().flat_map(|s| s.cells.iter()))
+            .map(|&(c, h)| per_cell(c, h))
+            .sum();
+        (primary + secondary) * g.cell * g.cell
+    }
+
+    /// Chooses what in the friction law depends on the release (samosAT's calibration by
+    /// `release_volume_m3`, at `density_kg_m3`); a scene read from a file has it chosen, one
+    /// built in code calls this before it runs (the solver refuses it otherwise).
+    pub fn resolve_friction(&mut self) {
+        if matches!(self.friction, Friction::Samosat(_)) {
+            let v = self.release_volume_m3();
+            self.friction.resolve(v, self.density_kg_m3);
+        }
+    }
+
     /// Whether snowballs form: the granular law with flocculation on.
     pub fn flocculates(&self) -> bool {
         self.snow.flocculation && matches!(self.friction, Friction::Granular(_))

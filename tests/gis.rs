@@ -241,6 +241,18 @@ fn avaframe_dir(root_dir: &Path, releases: &[&str]) -> std::path::PathBuf {
     ava
 }
 
+/// AvaFrame's samosATAuto rule with its default volume classes (`checkCfg.py`).
+fn sf_variant(volume_m3: f64) -> granava::physics::SamosatVariant {
+    use granava::physics::SamosatVariant::*;
+    if volume_m3 < 25_000.0 {
+        Small
+    } else if volume_m3 < 60_000.0 {
+        Medium
+    } else {
+        Standard
+    }
+}
+
 #[test]
 fn an_avaframe_directory_becomes_scenes_granava_resolves() {
     let d = tempfile::tempdir().unwrap();
@@ -267,12 +279,34 @@ fn an_avaframe_directory_becomes_scenes_granava_resolves() {
     );
     assert!(text.contains("depth_attribute = \"thickness\""), "{text}");
     assert!(text.contains("path_aimec.shp"), "{text}");
-    assert!(
-        text.contains("samosAT"),
-        "the untranslated friction is named: {text}"
-    );
+    // AvaFrame's default friction, samosATAuto, with com1DFACfg.ini's values (not a stand-in).
+    for line in [
+        "law = \"samosat\"",
+        "variant = \"auto\"",
+        "mu = 0.155",
+        "rs0 = 0.222",
+        "kappa = 0.43",
+        "r_m = 0.05",
+        "b = 4.13",
+        "vol_class_small_m3 = 25000.0",
+        "vol_class_medium_m3 = 60000.0",
+        "[friction.small]",
+        "mu = 0.22",
+        "[friction.medium]",
+        "mu = 0.17",
+    ] {
+        assert!(text.contains(line), "{line}: {text}");
+    }
+    assert!(!text.contains("voellmy"), "{text}");
     let (sf, sc) = granava::config::load_scene(&out, &[]).unwrap();
     assert!(sc.thalweg.is_some());
+    // The release decides the calibration: avaKot's relKot is chosen as AvaFrame would.
+    let granava::physics::Friction::Samosat(s) = &sc.friction else {
+        panic!("{:?}", sc.friction)
+    };
+    let choice = s.choice.expect("chosen at resolution");
+    assert!(choice.auto);
+    assert_eq!(choice.variant, sf_variant(choice.release_volume_m3));
     // The same release volume as the bundled scene (1 m on relKot).
     let (_, bundled) =
         granava::config::load_scene(&root().join("configs/avakot.toml"), &[]).unwrap();

@@ -80,6 +80,10 @@ pub struct Summary {
     /// Area of the `[[resistance]]` (forest) cells (m²); 0 without forest.
     pub resistance_area_m2: f64,
     pub threads: usize,
+    /// With `law = "samosat"`: the calibration the run used (`variant`: standard, small or
+    /// medium), whether `variant = "auto"` chose it, and the release volume (m³) it went by.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub samosat: Option<crate::physics::samosat_params::SamosatChoice>,
     /// Each secondary release area: name, volume (m³), trigger time (s; null if never reached).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub secondary_releases: Vec<solver::SecondaryOutcome>,
@@ -335,6 +339,10 @@ fn summarise(sf: &SceneFile, scene: &Scene, outcome: &Outcome, wall: f64) -> Sum
             r.coefficient.iter().filter(|c| **c > 0.0).count() as f64 * scene.dem.geom.cell_area()
         }),
         threads: rayon::current_num_threads(),
+        samosat: match &scene.friction {
+            crate::physics::Friction::Samosat(s) => s.choice,
+            _ => None,
+        },
         secondary_releases: outcome.secondary.clone(),
         profile: outcome.profile.clone(),
         warnings: Vec::new(),

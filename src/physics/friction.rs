@@ -1,6 +1,6 @@
 //! The friction law a scene names (`Friction`): its parameters, their validation, and the
 //! dispatch to the law's own implementation of `FrictionLaw` (`coulomb`, `voellmy`,
-//! `granular`). The properties every law keeps are stated in `basal`.
+//! `granular`, `samosat`). The properties every law keeps are stated in `basal`.
 
 use serde::{Deserialize, Serialize};
 
@@ -8,6 +8,7 @@ use super::basal::{BasalState, FrictionLaw};
 use super::coulomb::Coulomb;
 pub use super::granular::Granular;
 use super::param::ParamError;
+use super::samosat_params::Samosat;
 use super::voellmy::Voellmy;
 
 /// The friction laws a scene can name.
@@ -20,6 +21,9 @@ pub enum Friction {
     Voellmy { mu: f64, xi: f64 },
     /// The paper's granular law (docs/MODEL.md §1–3): φ′, δ, and the constants of §6.
     Granular(Box<Granular>),
+    /// AvaFrame's samosAT (com1DFA's default, docs/MODEL.md "samosAT"): three calibrations,
+    /// chosen by `variant`, by default by the release volume.
+    Samosat(Box<Samosat>),
 }
 
 impl Friction {
@@ -37,6 +41,26 @@ impl Friction {
                 Ok(())
             }
             Friction::Granular(ref g) => g.params.validate(),
+            Friction::Samosat(ref s) => s.params.validate(),
+        }
+    }
+
+    /// What keeps a scene from running: a samosAT law whose calibration is not chosen yet
+    /// (`Scene::resolve_friction` chooses it from the release).
+    pub fn unresolved(&self) -> Option<String> {
+        match self {
+            Friction::Samosat(s) if s.choice.is_none() => Some(
+                "friction: the samosAT calibration is not chosen yet (Scene::resolve_friction chooses it from the release volume)".into(),
+            ),
+            _ => None,
+        }
+    }
+
+    /// Chooses what depends on the release: the samosAT calibration, by the release volume
+    /// (m³) where `variant = "auto"`, at flow density `rho` (kg/m³). Other laws: nothing.
+    pub fn resolve(&mut self, release_volume_m3: f64, rho: f64) {
+        if let Friction::Samosat(s) = self {
+            s.resolve(release_volume_m3, rho);
         }
     }
 
@@ -46,6 +70,8 @@ impl Friction {
         match *self {
             Friction::Coulomb { mu } | Friction::Voellmy { mu, .. } => mu,
             Friction::Granular(ref g) => g.law.plug_tan(),
+            // μ_b at rest without the yield stress: 2μ.
+            Friction::Samosat(ref s) => 2.0 * s.law().mu,
         }
     }
 }
@@ -67,6 +93,7 @@ impl FrictionLaw for Friction {
             Friction::Coulomb { mu } => Coulomb { mu }.mu(s),
             Friction::Voellmy { mu, xi } => Voellmy { mu, xi }.mu(s),
             Friction::Granular(ref g) => g.law.mu(s),
+            Friction::Samosat(ref l) => l.law().mu(s),
         }
     }
 
@@ -76,6 +103,7 @@ impl FrictionLaw for Friction {
             Friction::Coulomb { mu } => Coulomb { mu }.mu_static(s),
             Friction::Voellmy { mu, xi } => Voellmy { mu, xi }.mu_static(s),
             Friction::Granular(ref g) => FrictionLaw::mu_static(&g.law, s),
+            Friction::Samosat(ref l) => l.law().mu_static(s),
         }
     }
 
@@ -85,6 +113,7 @@ impl FrictionLaw for Friction {
             Friction::Coulomb { mu } => Coulomb { mu }.implicit_momentum(m_star, a, w, s),
             Friction::Voellmy { mu, xi } => Voellmy { mu, xi }.implicit_momentum(m_star, a, w, s),
             Friction::Granular(ref g) => g.law.implicit_momentum(m_star, a, w, s),
+            Friction::Samosat(ref l) => l.law().implicit_momentum(m_star, a, w, s),
         }
     }
 }

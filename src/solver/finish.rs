@@ -164,6 +164,10 @@ pub(super) fn friction_row(
             friction_law_row(cx, &law, dt, row0, lo, hi, hr, qxr, qyr)
         }
         Friction::Granular(g) => friction_law_row(cx, &g.law, dt, row0, lo, hi, hr, qxr, qyr),
+        Friction::Samosat(s) => {
+            let law = s.law();
+            friction_law_row(cx, &law, dt, row0, lo, hi, hr, qxr, qyr)
+        }
     }
     if let Some(r) = cx.res {
         drag_cells(cx, r, dt, row0, lo, hi, hr, qxr, qyr);
@@ -201,6 +205,10 @@ pub(super) fn explicit_friction_row(
             explicit_cells(cx, &law, dt, row0, lo, hi, a, hr, qxr, qyr)
         }
         Friction::Granular(g) => explicit_cells(cx, &g.law, dt, row0, lo, hi, a, hr, qxr, qyr),
+        Friction::Samosat(s) => {
+            let law = s.law();
+            explicit_cells(cx, &law, dt, row0, lo, hi, a, hr, qxr, qyr)
+        }
     }
 }
 

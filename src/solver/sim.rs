@@ -46,6 +46,9 @@ fn check_scene(sc: &Scene) -> Result<(), SolverError> {
             )));
         }
     }
+    if let Some(m) = sc.friction.unresolved() {
+        return Err(SolverError::BadScene(m));
+    }
     sc.numerics
         .validate()
         .map_err(|e| SolverError::BadScene(e.to_string()))
