@@ -284,3 +284,51 @@ fn a_scene_given_as_a_pipe_is_refused_before_it_is_read_twice() {
     };
     assert!(e.contains("scene.pipe") && e.contains("pipe"), "{e}");
 }
+
+/// `law = "samosat"`: each bad value refused with the key (nested sets by their table), the
+/// range and the value; unknown keys and variants named.
+#[test]
+fn bad_samosat_values_name_the_key() {
+    let d = tempfile::tempdir().unwrap();
+    let fr = |body: &str| plane_scene(REL, &format!("[friction]\nlaw = \"samosat\"\n{body}"));
+    for (body, key) in [
+        ("mu = -0.1\n", "friction.mu"),
+        ("rs0 = 0.0\n", "friction.rs0"),
+        ("kappa = nan\n", "friction.kappa"),
+        ("r_m = -0.05\n", "friction.r_m"),
+        ("b = 0.0\n", "friction.b"),
+        ("tau0_pa = -1.0\n", "friction.tau0_pa"),
+        (
+            "[friction.small]\nmu = 0.2\nr_m = 0.0\n",
+            "friction.small.r_m",
+        ),
+        ("[friction.medium]\nmu = 12.0\n", "friction.medium.mu"),
+        ("vol_class_small_m3 = -1.0\n", "friction.vol_class_small_m3"),
+        (
+            "vol_class_small_m3 = 5000.0\nvol_class_medium_m3 = 100.0\n",
+            "friction.vol_class_medium_m3",
+        ),
+    ] {
+        let m = err_of(d.path(), &fr(body));
+        assert!(m.contains(key) && m.contains("got"), "{body}: {m}");
+        assert!(
+            m.contains("AvaFrame's"),
+            "{body}: the default is named as the fix: {m}"
+        );
+    }
+    let m = err_of(d.path(), &fr("xi = 1000.0\n"));
+    assert!(m.contains("xi"), "{m}");
+    let m = err_of(d.path(), &fr("variant = \"huge\"\n"));
+    assert!(m.contains("huge") && m.contains("small"), "{m}");
+    let m = err_of(d.path(), &fr("[friction.small]\nmu = 0.2\nkapa = 0.4\n"));
+    assert!(m.contains("kapa"), "{m}");
+    // A fixed variant and the defaults load.
+    let p = d.path().join("ok.toml");
+    std::fs::write(&p, fr("variant = \"medium\"\n")).unwrap();
+    let (_, sc) = load_scene(&p, &[]).unwrap();
+    let granava::physics::Friction::Samosat(s) = &sc.friction else {
+        panic!("{:?}", sc.friction)
+    };
+    let c = s.choice.unwrap();
+    assert!(!c.auto && c.law.mu == 0.17 && c.law.rho == 300.0, "{c:?}");
+}

@@ -298,3 +298,59 @@ fn asking_for_snapshots_changes_no_bit_of_the_run() {
     }
     assert!(snapped.snapshots[3].depth != snapped.snapshots[4].depth);
 }
+
+/// AvaFrame's samosAT (`law = "samosat"`, `variant = "auto"`) on the shipped inclined plane:
+/// the 60 m × 60 m, 2 m release on 35° holds 3600 m² × 2 m / cos 35° ≈ 8790 m³ (< 25 000 m³),
+/// so AvaFrame's rule takes the small calibration (μ = 0.22). With μ_b ≥ μ everywhere and
+/// 2μ = 0.44 at rest the flow stops on the flat runout; volume is conserved to round-off; the
+/// run has the same bits on any thread count and profiled (the law's loop in `finish`).
+#[test]
+fn samosat_run_on_the_inclined_plane_conserves_mass_stops_and_is_the_same_on_any_thread_count() {
+    use granava::physics::{Friction, SamosatVariant};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("configs/inclined-plane.toml")).unwrap();
+    let voellmy = "law = \"voellmy\"\nmu = 0.25\nxi = 1000.0\n";
+    assert!(
+        text.contains(voellmy),
+        "the shipped plane's friction changed"
+    );
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("plane-samosat.toml");
+    std::fs::write(&p, text.replace(voellmy, "law = \"samosat\"\n")).unwrap();
+    let (_, sc) = load_scene(&p, &[]).expect("samosat scene");
+    let Friction::Samosat(s) = &sc.friction else {
+        panic!("{:?}", sc.friction)
+    };
+    let c = s.choice.expect("chosen when the scene is resolved");
+    assert!(c.auto && c.variant == SamosatVariant::Small, "{c:?}");
+    let expected = 3600.0 * 2.0 / 35f64.to_radians().cos();
+    assert!(
+        (c.release_volume_m3 - expected).abs() < 0.02 * expected,
+        "{} m³",
+        c.release_volume_m3
+    );
+    assert_eq!(c.law.mu, 0.22);
+    let (out, _) = check(&sc, "samosat inclined plane");
+    assert!(
+        out.budget.rel_error() < 1e-10,
+        "mass balance {}",
+        out.budget.rel_error()
+    );
+    assert!(
+        (out.budget.released_m3 - c.release_volume_m3).abs() < 1e-6 * c.release_volume_m3,
+        "the solver's released volume {} is the one the variant was chosen by {}",
+        out.budget.released_m3,
+        c.release_volume_m3
+    );
+    assert_eq!(out.budget.outflow_m3, 0.0, "it stays on the terrain");
+    assert!(
+        !matches!(
+            out.stop_reason,
+            granava::solver::StopReason::MaxSteps | granava::solver::StopReason::TEnd
+        ),
+        "it comes to rest: {:?}",
+        out.stop_reason
+    );
+    let vmax = out.peak_speed.iter().copied().fold(0.0f64, f64::max);
+    assert!(vmax > 5.0 && vmax < 60.0, "peak speed {vmax} m/s");
+}

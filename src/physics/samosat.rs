@@ -83,8 +83,9 @@ impl FrictionLaw for SamosatLaw {
 
     #[inline]
     fn mu_static(&self, s: &BasalState) -> f64 {
-        // At rest Rs = 0: τ0/σ + 2μ.
-        self.parts(s).c + self.mu
+        // At rest Rs = 0: τ0/σ + 2μ (written as `mu` at u = 0, for the same bits).
+        let p = self.parts(s);
+        p.c + self.fading(&p, 0.0)
     }
 
     /// m + a μ_b(m w) = m*. For a given fading part q the equation is Voellmy's quadratic,
@@ -94,12 +95,13 @@ impl FrictionLaw for SamosatLaw {
     /// at the incoming speed, below every fixed point (every root has m ≤ m*).
     fn implicit_momentum(&self, m_star: f64, a: f64, w: f64, s: &BasalState) -> f64 {
         let p = self.parts(s);
-        if m_star <= a * (p.c + self.mu) {
+        let rest = self.fading(&p, 0.0);
+        if m_star <= a * (p.c + rest) {
             return 0.0;
         }
         let bq = a * p.beta * w * w;
         let m_of = |q: f64| {
-            // r > 0: q ≤ μ and m* > a (c + μ).
+            // r > 0: every q is at most the fading part at rest, and m* > a (c + that).
             let r = m_star - a * (p.c + q);
             2.0 * r / (1.0 + (1.0 + 4.0 * bq * r).sqrt())
         };
@@ -143,6 +145,44 @@ mod tests {
             c1: 0.0,
             k_sum: None,
         }
+    }
+
+    /// τ_b = μ_b ρ g h cosθ against AvaFrame's formula worked by hand (ρ = 200 kg/m³,
+    /// cosθ = 0.8, g = 9.81; σ = ρ g h cosθ; Rs = ρu²/(σ + 0.001); D = ln(max(h/R, 1))/κ + B;
+    /// τ = τ0 + σμ(1 + Rs0/(Rs0 + Rs)) + ρu²/D²):
+    /// 1. standard, h = 1, u = 10: σ = 1569.6, Rs = 20000/1569.601 = 12.742092,
+    ///    D = ln 20/0.43 + 4.13 = 11.096819; τ = 243.288 × (1 + 0.222/12.964092)
+    ///    + 20000/123.13940 = 247.45407 + 162.41760 = 409.87167 Pa.
+    /// 2. standard, h = 0.02 < R (D = B = 4.13), u = 2: σ = 31.392, Rs = 800/31.393 = 25.483388;
+    ///    τ = 4.86576 × (1 + 0.222/25.705388) + 800/17.0569 = 4.90778 + 46.90184 = 51.80962 Pa.
+    /// 3. standard, h = 3, at rest: Rs = 0, τ = 2μσ = 0.31 × 4708.8 = 1459.728 Pa.
+    /// 4. small (μ = 0.22) with τ0 = 100 Pa, h = 0.5, u = 20: σ = 784.8, Rs = 80000/784.801
+    ///    = 101.93667, D = ln 10/0.43 + 4.13 = 9.484849; τ = 100 + 172.656 × (1 + 0.222/
+    ///    102.15867) + 80000/89.963361 = 100 + 173.03120 + 889.26078 = 1162.29198 Pa.
+    #[test]
+    fn stress_is_avaframes_formula_by_hand() {
+        let small = SamosatLaw {
+            mu: 0.22,
+            tau0_pa: 100.0,
+            ..law()
+        };
+        for (l, h, u, tau) in [
+            (law(), 1.0, 10.0, 409.87167),
+            (law(), 0.02, 2.0, 51.80962),
+            (law(), 3.0, 0.0, 1459.728),
+            (small, 0.5, 20.0, 1162.29198),
+        ] {
+            let s = st(h, u);
+            let got = l.mu(&s) * l.rho * G * h * 0.8;
+            assert!(
+                (got - tau).abs() < 1e-5,
+                "h {h}, u {u}: {got} Pa, by hand {tau}"
+            );
+        }
+        // At rest μ_b is 2μ + τ0/σ, the yield; far above the Coulomb part tends to μ.
+        let s = st(0.5, 0.0);
+        assert!((small.mu_static(&s) - (0.44 + 100.0 / 784.8)).abs() < 1e-12);
+        assert_eq!(small.mu_static(&s), small.mu(&s));
     }
 
     /// The root m satisfies the backward-Euler equation, lies in (0, m*], and no larger root
