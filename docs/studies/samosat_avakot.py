@@ -22,6 +22,30 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 GRANAVA = ROOT / "target/release/granava"
 
 
+def read_tif(p):
+    import rasterio
+
+    with rasterio.open(p) as r:
+        data = r.read(1).astype(float)
+        if r.nodata is not None:
+            data[data == r.nodata] = np.nan
+        t = r.transform
+    # The centres of the cells, as map coordinates, north row first.
+    ny, nx = data.shape
+    xs = t.c + t.a * (np.arange(nx) + 0.5)
+    ys = t.f + t.e * (np.arange(ny) + 0.5)
+    return (xs, ys), data
+
+
+def on_grid(head, data, xs, ys):
+    """com1DFA's field (its remeshed grid) at granava's cell centres, nearest cell."""
+    ny, nx = data.shape
+    c = head["cellsize"]
+    i = np.clip(np.floor((xs - head["xllcorner"]) / c).astype(int), 0, nx - 1)
+    j = np.clip(ny - 1 - np.floor((ys - head["yllcorner"]) / c).astype(int), 0, ny - 1)
+    return data[np.ix_(j, i)]
+
+
 def read_asc(p):
     head = {}
     with open(p) as f:
@@ -74,20 +98,27 @@ def run_granava(ava, work):
 
 
 def main():
-    work = pathlib.Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/samosat-study")
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    work = pathlib.Path(args[0] if args else "/tmp/samosat-study")
     work.mkdir(parents=True, exist_ok=True)
-    ava = build_dir(work)
-    ppr_a, pfv_a = run_com1dfa(ava)
-    out = run_granava(ava, work)
+    if "--compare-only" in sys.argv:
+        ava, out = work / "avaKot", work / "granava-out"
+        peak = ava / "Outputs/com1DFA/peakFiles"
+        ppr_a, pfv_a = sorted(peak.glob("*_ppr.asc"))[0], sorted(peak.glob("*_pfv.asc"))[0]
+    else:
+        ava = build_dir(work)
+        ppr_a, pfv_a = run_com1dfa(ava)
+        out = run_granava(ava, work)
     import json
 
     summary = json.loads((out / "summary.json").read_text())
     ha, pa = read_asc(ppr_a)
     _, va = read_asc(pfv_a)
-    hg, pg = read_asc(out / "peak_pressure_kpa.asc")
-    _, vg = read_asc(out / "peak_speed_m_s.asc")
-    if pa.shape != pg.shape:
-        sys.exit(f"grids differ: com1DFA {pa.shape}, granava {pg.shape}")
+    hg, pg = read_tif(out / "peak_pressure_kpa.tif")
+    _, vg = read_tif(out / "peak_speed_m_s.tif")
+    # com1DFA remeshes the DEM to meshCellSize (5 m): its fields onto granava's DEM grid.
+    pa = on_grid(ha, pa, *hg)
+    va = on_grid(ha, va, *hg)
     a = np.nan_to_num(pa) > 1.0
     g = np.nan_to_num(pg) > 1.0
     tp, fp, fn = (a & g).sum(), (~a & g).sum(), (a & ~g).sum()
