@@ -58,6 +58,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::terrain::Polyline;
 
+pub mod roc;
+
 /// An error of the metrics: bad observations, bad settings, mismatched grids.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MetricError {
@@ -91,6 +93,29 @@ pub enum MetricError {
     /// A cell area that is not a positive finite number of m².
     #[error("cell area must be a positive finite number of m², got {0}")]
     InvalidCellArea(f64),
+    /// A probability map counted over no members.
+    #[error("a probability map needs at least one member")]
+    NoMembers,
+    /// A map value that is not k/N (`roc`).
+    #[error(
+        "cell {cell} (row-major, from the south-west) holds {value}, not a level k/{members} of a map of {members} members; is the number of members right?"
+    )]
+    NotALevel {
+        cell: usize,
+        value: f64,
+        members: u64,
+    },
+    /// A domain without observed-affected or without observed-unaffected cells (`roc`).
+    #[error(
+        "the evaluation domain holds {positive} observed-affected and {negative} observed-unaffected cells; a ROC curve needs both"
+    )]
+    OneClass { positive: u64, negative: u64 },
+    /// Too few bootstrap replicates (`roc`).
+    #[error("the bootstrap needs at least 2 replicates, got {0}")]
+    FewReplicates(usize),
+    /// A distribution that could not be set up (`roc`).
+    #[error("bootstrap draw: {0}")]
+    Draw(String),
 }
 
 // ------------------------------------------------------------------------------------------

@@ -45,6 +45,9 @@ pub enum Cmd {
     Hazard(HazardArgs),
     /// Merge the partial files of a sharded ensemble into its maps.
     Merge(MergeArgs),
+    /// Score a probability map against a site's observed outline: ROC curve and AUROC with
+    /// the members' Monte Carlo error (roc.csv, roc.png, evaluate.json).
+    Evaluate(EvaluateArgs),
     /// Write granava scenes from another tool's input folder.
     #[command(subcommand)]
     Import(ImportCmd),
@@ -98,6 +101,27 @@ pub struct MergeArgs {
     /// Output directory for the maps.
     #[arg(long, short)]
     pub out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct EvaluateArgs {
+    /// A probability raster of `granava hazard` (prob_<field>_gt_<v>.tif or .asc).
+    pub map: PathBuf,
+    /// A site file (site.toml) with an observed affected outline (`affected`).
+    pub site: PathBuf,
+    /// Output directory: roc.csv, roc.png, evaluate.json.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// The successful members the map was counted over (default: the rows of members.csv
+    /// beside the map with status `ok`).
+    #[arg(long, value_name = "N")]
+    pub members: Option<u64>,
+    /// Bootstrap replicates of the members' Monte Carlo error (the interval's precision).
+    #[arg(long, value_name = "B", default_value_t = crate::hazard::evaluate::DEFAULT_REPLICATES)]
+    pub replicates: usize,
+    /// Seed of the bootstrap (the interval depends only on it, never on --threads).
+    #[arg(long, default_value_t = crate::hazard::evaluate::DEFAULT_SEED)]
+    pub seed: u64,
 }
 
 #[derive(Args, Debug)]

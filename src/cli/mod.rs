@@ -1,5 +1,5 @@
 //! Command-line interface: clap arguments turned into validated requests (`args`), the
-//! subcommands (`commands`, `hazard`, `calibrate`), and the writers of a run's results
+//! subcommands (`commands`, `hazard`, `evaluate`, `calibrate`), and the writers of a run's results
 //! (`write`). Errors are anyhow here only.
 
 use std::io::Write as _;
@@ -13,12 +13,13 @@ mod args;
 mod calibrate;
 mod commands;
 mod coverage;
+mod evaluate;
 mod hazard;
 mod write;
 
 pub use crate::VERSION_LINE;
 pub use args::{
-    AffectedFieldArg, CalibrateArgs, Cli, Cmd, CoverageArgs, FormatArg, HazardArgs,
+    AffectedFieldArg, CalibrateArgs, Cli, Cmd, CoverageArgs, EvaluateArgs, FormatArg, HazardArgs,
     ImportAvaframeArgs, ImportCmd, MergeArgs, ObserveArgs, ResolutionArgs, RunArgs, VerifyArgs,
     parse_shard,
 };
@@ -65,6 +66,7 @@ pub fn main_with(cli: Cli) -> Result<()> {
         Cmd::Coverage(a) => cmd_coverage(a, q, f),
         Cmd::Hazard(a) => cmd_hazard(a, q, f),
         Cmd::Merge(a) => cmd_merge(a, f),
+        Cmd::Evaluate(a) => evaluate::cmd_evaluate(a, f),
         Cmd::Import(ImportCmd::Avaframe(a)) => cmd_import_avaframe(a, f),
     }
 }
@@ -87,6 +89,7 @@ fn path_args(cmd: &Cmd) -> Vec<&std::path::Path> {
             v.extend(a.parts.iter().map(|p| p.as_path()));
             v.push(&a.out);
         }
+        Cmd::Evaluate(a) => v.extend([a.map.as_path(), &a.site, &a.out]),
         Cmd::Import(ImportCmd::Avaframe(a)) => v.extend([a.dir.as_path(), &a.out]),
     }
     v

@@ -65,6 +65,7 @@
 //! `part-KKKK-of-NNNN.gvpart` ([`accum`] describes the format); `granava merge` adds the parts.
 
 pub mod accum;
+pub mod evaluate;
 pub mod maps;
 pub mod merge;
 pub mod posterior;

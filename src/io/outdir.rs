@@ -163,6 +163,14 @@ pub const COVERAGE: Kind = Kind {
     transient: &[],
 };
 
+pub const EVALUATE: Kind = Kind {
+    command: "evaluate",
+    marker: MANIFEST_FILE,
+    signature: &["evaluate.json", "roc.csv"],
+    owns: &[MANIFEST_FILE, "evaluate.json", "roc.csv", "roc.png"],
+    transient: &[],
+};
+
 /// `granava run` on a scene with several release scenarios: each runs into a folder of its
 /// own (a [`RUN`] folder) under this one, which holds their index.
 pub const SCENARIOS: Kind = Kind {
@@ -174,8 +182,8 @@ pub const SCENARIOS: Kind = Kind {
 };
 
 /// Every kind, to recognise another command's results.
-pub const KINDS: [Kind; 8] = [
-    RUN, HAZARD, CALIBRATE, VERIFY, RESOLUTION, OBSERVE, COVERAGE, SCENARIOS,
+pub const KINDS: [Kind; 9] = [
+    RUN, HAZARD, CALIBRATE, VERIFY, RESOLUTION, OBSERVE, COVERAGE, EVALUATE, SCENARIOS,
 ];
 
 /// The endings of a raster or map file as the writers make them: the raster (`.tif` with its

@@ -1,5 +1,5 @@
 //! PNG figures, by kind: hazard maps over a hillshade ([`map`]), stacked time series and
-//! generic x–y charts ([`charts`]). This file holds what they share: the embedded fonts,
+//! generic x–y charts ([`charts`]), the ROC curve of a probability map ([`roc`]). This file holds what they share: the embedded fonts,
 //! colours and the colour map, ticks and number labels, the title band, [`PlotError`] and the
 //! atomic PNG writer.
 //!
@@ -19,11 +19,13 @@ use plotters::style::{FontStyle, register_font};
 pub mod charts;
 pub mod corner;
 pub mod map;
+pub mod roc;
 pub mod sbc;
 
 pub use charts::{Curve, Series, XySpec, timeseries_png, xy_png};
 pub use corner::{CornerParam, corner_png};
 pub use map::{MapLayer, MapSpec, Overlay, map_png};
+pub use roc::{RocSpec, roc_png};
 pub use sbc::{SbcCoverage, SbcRanks, sbc_png};
 
 /// Failure to produce a figure; every variant names the output path.
