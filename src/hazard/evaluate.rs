@@ -368,10 +368,7 @@ fn write_png(req: &EvaluateRequest, ev: &Evaluation, png: &Path) -> Result<(), p
         shortest(ev.band.level * 100.0),
         ev.band.replicates
     );
-    let title = format!(
-        "{name} against the observed outline: {curve}, N = {}",
-        ev.members
-    );
+    let title = format!("{name} vs observed outline: {curve}, N = {}", ev.members);
     plot::roc_png(
         png,
         &plot::RocSpec {

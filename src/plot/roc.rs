@@ -35,7 +35,7 @@ pub fn roc_png(path: &Path, spec: &RocSpec) -> Result<(), PlotError> {
         });
     }
     plot::write_atomic(path, (760, 760), |root| {
-        let body = root.titled(spec.title, plot::font(18.0))?;
+        let body = root.titled(spec.title, plot::font(16.0))?;
         let mut ch = ChartBuilder::on(&body)
             .margin(16)
             .x_label_area_size(50)
