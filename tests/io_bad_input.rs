@@ -327,7 +327,15 @@ fn ascii_round_trip_with_nan_and_prj() {
     write_raster(&p, &r, RasterFormat::Ascii).unwrap();
     assert!(dir.path().join("sub/out.prj").exists());
     let back = read_dem(&p).unwrap();
-    assert_eq!(back.geom, r.geom);
+    // The .prj is the input's ESRI text with its EPSG code stated (for QGIS and GDAL), the
+    // same CRS.
+    let wkt = back.geom.crs_wkt.as_deref().unwrap();
+    assert_eq!(wkt, io::crs::with_authority(ESRI_31287));
+    assert!(wkt.contains(r#"AUTHORITY["EPSG","31287"]"#), "{wkt}");
+    assert!(crs_equivalent(wkt, ESRI_31287));
+    let mut same_crs = back.geom.clone();
+    same_crs.crs_wkt = r.geom.crs_wkt.clone();
+    assert_eq!(same_crs, r.geom);
     for (a, b) in r.data.iter().zip(&back.data) {
         assert!(a == b || (a.is_nan() && b.is_nan()), "{a} vs {b}");
     }

@@ -23,7 +23,7 @@ pub use args::{
     ImportAvaframeArgs, ImportCmd, MergeArgs, ObserveArgs, ResolutionArgs, RunArgs, VerifyArgs,
     parse_shard,
 };
-pub use write::{Summary, WriteOptions, run_and_write};
+pub use write::{Summary, WriteOptions, run_and_write, run_and_write_outcome, simulate};
 
 use calibrate::cmd_calibrate;
 use commands::{cmd_observe, cmd_resolution, cmd_run, cmd_verify};

@@ -137,34 +137,20 @@ pub fn run_and_write(
     out: &Path,
     w: &WriteOptions,
 ) -> Result<Summary> {
+    run_and_write_outcome(sf, scene, out, w).map(|(s, _)| s)
+}
+
+/// [`run_and_write`], also returning the solver's outcome (the fields themselves), for a
+/// caller that keeps them in memory (the Python package).
+pub fn run_and_write_outcome(
+    sf: &SceneFile,
+    scene: &Scene,
+    out: &Path,
+    w: &WriteOptions,
+) -> Result<(Summary, Outcome)> {
     let (prep, summary_path) = prepare_out(sf, out, w)?;
-    let opts = RunOptions {
-        snapshot_times_s: sf.output.snapshots.clone(),
-        profile: w.profile,
-        ..RunOptions::default()
-    };
-    let mut prog = progress(w.quiet);
-    let t0 = Instant::now();
-    let result = solver::run(scene, &opts, &mut prog);
-    let wall = t0.elapsed().as_secs_f64();
-    if let Some(pb) = &prog.0 {
-        pb.finish_and_clear();
-    }
-    let outcome = result
-        .with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
-    let mut summary = summarise(sf, scene, &outcome, wall);
-    summary.warnings = w.warnings.to_vec();
-    for u in [
-        outcome.unfinished_warning(&scene.numerics),
-        outcome.budget.outflow_warning(),
-        late_snapshots_warning(&sf.output.snapshots, &outcome),
-    ]
-    .into_iter()
-    .flatten()
-    {
-        super::warn_all(std::slice::from_ref(&u));
-        summary.warnings.push(u);
-    }
+    let (outcome, mut summary) = simulate(sf, scene, w.profile, w.quiet, w.warnings)?;
+    super::warn_all(&summary.warnings[w.warnings.len()..]);
     // The maps (hillshade, contours, PNG encoding), and the rasters, tables and the time-series
     // chart, are files of their own: written side by side on two cores, the maps (the
     // larger share) on their own.
@@ -183,7 +169,46 @@ pub fn run_and_write(
     summary.files = prep.produced()?;
     let json = serde_json::to_string_pretty(&summary).context("serialising the summary")?;
     io::write_bytes_atomic(&summary_path, json.as_bytes())?;
-    Ok(summary)
+    Ok((summary, outcome))
+}
+
+/// Runs a resolved scene in memory, writing nothing: its outcome and the summary that
+/// `summary.json` would hold (`files` empty). `warnings` (the scene's, from resolving it)
+/// come first in the summary's, then the run's own (an unfinished run, outflow, late
+/// snapshots), which the caller shows.
+pub fn simulate(
+    sf: &SceneFile,
+    scene: &Scene,
+    profile: bool,
+    quiet: bool,
+    warnings: &[String],
+) -> Result<(Outcome, Summary)> {
+    let opts = RunOptions {
+        snapshot_times_s: sf.output.snapshots.clone(),
+        profile,
+        ..RunOptions::default()
+    };
+    let mut prog = progress(quiet);
+    let t0 = Instant::now();
+    let result = solver::run(scene, &opts, &mut prog);
+    let wall = t0.elapsed().as_secs_f64();
+    if let Some(pb) = &prog.0 {
+        pb.finish_and_clear();
+    }
+    let outcome = result
+        .with_context(|| format!("simulating {}", sf.name.as_deref().unwrap_or("the scene")))?;
+    let mut summary = summarise(sf, scene, &outcome, wall);
+    summary.warnings = warnings.to_vec();
+    summary.warnings.extend(
+        [
+            outcome.unfinished_warning(&scene.numerics),
+            outcome.budget.outflow_warning(),
+            late_snapshots_warning(&sf.output.snapshots, &outcome),
+        ]
+        .into_iter()
+        .flatten(),
+    );
+    Ok((outcome, summary))
 }
 
 /// Takes over `out` for a run (removing an earlier run's files: snapshots and rasters of

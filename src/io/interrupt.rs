@@ -62,6 +62,19 @@ pub fn plan(stopping: Option<String>, kept: impl Fn() -> String + Send + 'static
     PlanGuard(())
 }
 
+/// Asks the command under way to stop, as a signal would, for a library caller that catches
+/// the interruption itself (the Python package, on Python's KeyboardInterrupt). Without
+/// [`install`]'s watcher, only a command that polls [`requested`] acts on it.
+pub fn request() {
+    SIGNALS.fetch_add(1, Ordering::SeqCst);
+}
+
+/// Forgets an interruption once its command has returned, so that the library caller's next
+/// command starts afresh.
+pub fn clear() {
+    SIGNALS.store(0, Ordering::SeqCst);
+}
+
 #[cfg(unix)]
 extern "C" fn on_signal(_: libc::c_int) {
     // Only an atomic add: all a signal handler may safely do; the watcher does the rest.
