@@ -8,8 +8,9 @@ Builds an AvaFrame avalanche directory from the bundled data/avaKot (DEM and rel
 entrainment, forest or dam, so that the friction law is what is compared), runs com1DFA with its
 defaults (frictModel = samosATAuto) and simTypeList = null, imports the same directory with
 `granava import avaframe` (law = "samosat", variant = "auto") and runs it, then prints the
-footprint CSI (peak pressure > 1 kPa), the peak speeds and the runout along AvaFrame's
-path_aimec line of both.
+footprint CSI (peak pressure > 1 kPa), the peak speeds, the affected areas and the runouts
+along AvaFrame's path_aimec line of both (com1DFA's by granava's own measure, through
+`granava observe --from-raster`).
 """
 import pathlib
 import shutil
@@ -126,7 +127,17 @@ def main():
     print(f"granava samosat variant: {summary.get('samosat')}")
     print(f"footprint CSI (ppr > 1 kPa): {tp / (tp + fp + fn):.3f}  (cells: both {tp}, granava only {fp}, com1DFA only {fn})")
     print(f"peak speed (m/s): com1DFA {np.nanmax(va):.1f}, granava {np.nanmax(vg):.1f} (p99.9 {summary['p99_9_speed_m_s']})")
-    print(f"granava runout (m, along the thalweg): {summary['runout_m']}")
+    # com1DFA's runout by granava's own measure (the furthest path_aimec position of a cell
+    # above 1 kPa, on granava's grid): its peak pressure made into a site.
+    site = subprocess.run(
+        [GRANAVA, "-q", "observe", out.parent / "avakot-samosat.toml", "--from-raster", ppr_a,
+         "--threshold", "1.0", "--out", work / "com1dfa-site", "--force"],
+        check=True, capture_output=True, text=True,
+    ).stdout
+    runout_a = float(site.split("runout ")[1].split(" m")[0])
+    area_a = float(site.split("cells (")[1].split(" m")[0])
+    print(f"runout (m, along path_aimec, ppr > 1 kPa): com1DFA {runout_a:.0f}, granava {summary['runout_m']:.0f}")
+    print(f"affected area (m², ppr > 1 kPa): com1DFA {area_a:.0f}, granava {summary['affected_area_m2']:.0f}")
 
 
 if __name__ == "__main__":
