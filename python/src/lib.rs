@@ -175,9 +175,14 @@ fn overrides(o: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<(String, toml::Value)
 /// A field of the grid as a north-up 2-D array (row 0 at the north, as GDAL and rasterio
 /// read a raster), NaN outside the DEM: what the written raster holds. granava's rows run
 /// from the south.
-fn north_up(scene: &Scene, v: &[f64]) -> Array2<f64> {
+fn north_up(scene: &Scene, v: &[f64]) -> anyhow::Result<Array2<f64>> {
     let g = &scene.dem.geom;
     let (nx, ny) = (g.ncols, g.nrows);
+    anyhow::ensure!(
+        v.len() == nx * ny && scene.dem.data.len() == nx * ny,
+        "internal error in granava: a field of {} values on a grid of {nx} × {ny} cells",
+        v.len()
+    );
     let mut out = Vec::with_capacity(nx * ny);
     for j in (0..ny).rev() {
         let row = &v[j * nx..(j + 1) * nx];
@@ -188,8 +193,7 @@ fn north_up(scene: &Scene, v: &[f64]) -> Array2<f64> {
                 .map(|(x, z)| if z.is_finite() { *x } else { f64::NAN }),
         );
     }
-    // The length is nx·ny by construction.
-    Array2::from_shape_vec((ny, nx), out).unwrap_or_else(|_| Array2::zeros((ny, nx)))
+    Ok(Array2::from_shape_vec((ny, nx), out)?)
 }
 
 /// What a run hands back to the Python layer, built without the GIL.
@@ -251,22 +255,22 @@ fn run_scene(
     };
     let g = &scene.dem.geom;
     let mut fields = vec![
-        ("peak_depth_m", north_up(&scene, &outcome.peak_depth)),
-        ("peak_speed_m_s", north_up(&scene, &outcome.peak_speed)),
+        ("peak_depth_m", north_up(&scene, &outcome.peak_depth)?),
+        ("peak_speed_m_s", north_up(&scene, &outcome.peak_speed)?),
         (
             "peak_pressure_kpa",
-            north_up(&scene, &outcome.peak_pressure_kpa),
+            north_up(&scene, &outcome.peak_pressure_kpa)?,
         ),
-        ("deposit_depth_m", north_up(&scene, &outcome.final_depth)),
-        ("arrival_time_s", north_up(&scene, &outcome.arrival_s)),
-        ("elevation_m", north_up(&scene, &scene.dem.data)),
+        ("deposit_depth_m", north_up(&scene, &outcome.final_depth)?),
+        ("arrival_time_s", north_up(&scene, &outcome.arrival_s)?),
+        ("elevation_m", north_up(&scene, &scene.dem.data)?),
     ];
     if scene.flocculates() {
-        fields.push(("peak_c1", north_up(&scene, &outcome.peak_c1)));
-        fields.push(("final_c1", north_up(&scene, &outcome.final_c1)));
+        fields.push(("peak_c1", north_up(&scene, &outcome.peak_c1)?));
+        fields.push(("final_c1", north_up(&scene, &outcome.final_c1)?));
     }
     if scene.erodes() {
-        fields.push(("eroded_depth_m", north_up(&scene, &outcome.eroded_depth)));
+        fields.push(("eroded_depth_m", north_up(&scene, &outcome.eroded_depth)?));
     }
     Ok(RunOut {
         fields,
