@@ -1,5 +1,9 @@
-//! The layer table of ARCHITECTURE.md as a tested invariant (in the manner of rust-analyzer's
-//! tidy tests): every `crate::` path in `src/**` must name a module that the table allows its
+//! The code map of ARCHITECTURE.md as a tested invariant (in the manner of rust-analyzer's
+//! tidy tests). The crate table: the workspace's crates are its rows, each declares the modules
+//! its row lists, and its `Cargo.toml` depends only on the granava crates its row allows (the
+//! crates below it) and, for the library crates, on none of the command line's dependencies.
+//! The module table: every `crate::` (or `granava_core::`, `granava_files::`,
+//! `granava_studies::`) path in a crate's `src/**` must name a module that the table allows its
 //! module to import, every module must have a row, and neither the modules nor the files inside
 //! one module may import each other in a cycle.
 //!
@@ -14,6 +18,30 @@ mod common;
 use common::root;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
+
+/// The workspace's crates: package name and folder (its modules are in `src/` there).
+const CRATES: [(&str, &str); 4] = [
+    ("granava-core", "crates/granava-core"),
+    ("granava-files", "crates/granava-files"),
+    ("granava-studies", "crates/granava-studies"),
+    ("granava", "."),
+];
+
+/// How code names a module of the workspace: of its own crate, or of a library crate.
+const PREFIXES: [&str; 4] = [
+    "crate::",
+    "granava_core::",
+    "granava_files::",
+    "granava_studies::",
+];
+
+/// The `src/` folder of every crate of the workspace.
+fn src_dirs() -> Vec<PathBuf> {
+    CRATES
+        .iter()
+        .map(|(_, dir)| root().join(dir).join("src"))
+        .collect()
+}
 
 /// Every `.rs` file under `dir`, sorted.
 fn rust_files(dir: &Path) -> Vec<PathBuf> {
@@ -236,24 +264,33 @@ fn declared_modules(src: &Path) -> BTreeSet<String> {
         .collect()
 }
 
-/// Imports between top-level modules, as found in the code.
-fn module_imports(src: &Path) -> BTreeMap<String, BTreeMap<String, Vec<PathBuf>>> {
-    let modules = declared_modules(src);
+/// Imports between top-level modules of all crates, as found in the code. A module is named
+/// by its name alone: `verify`, whose cases are in granava-core and whose suite is in
+/// granava-studies, is one row.
+fn module_imports() -> BTreeMap<String, BTreeMap<String, Vec<PathBuf>>> {
+    let modules: BTreeSet<String> = src_dirs()
+        .iter()
+        .flat_map(|s| declared_modules(s))
+        .collect();
     let mut g: BTreeMap<String, BTreeMap<String, Vec<PathBuf>>> = BTreeMap::new();
-    for f in rust_files(src) {
-        let name = f.file_name().expect("file name").to_string_lossy();
-        if f.parent() == Some(src) && (name == "lib.rs" || name == "main.rs") {
-            continue;
-        }
-        let m = top_module(src, &f);
-        let code = without_test_modules(&code_only(
-            &std::fs::read_to_string(&f).expect("read source"),
-        ));
-        let entry = g.entry(m.clone()).or_default();
-        for dep in first_segments(&code, "crate::") {
-            // Items of the crate root (`crate::VERSION_LINE`) belong to no layer.
-            if dep != m && modules.contains(&dep) {
-                entry.entry(dep).or_default().push(f.clone());
+    for src in src_dirs() {
+        for f in rust_files(&src) {
+            let name = f.file_name().expect("file name").to_string_lossy();
+            if f.parent() == Some(src.as_path()) && (name == "lib.rs" || name == "main.rs") {
+                continue;
+            }
+            let m = top_module(&src, &f);
+            let code = without_test_modules(&code_only(
+                &std::fs::read_to_string(&f).expect("read source"),
+            ));
+            let entry = g.entry(m.clone()).or_default();
+            for prefix in PREFIXES {
+                for dep in first_segments(&code, prefix) {
+                    // Items of a crate root (`granava_core::VERSION_LINE`) belong to no layer.
+                    if dep != m && modules.contains(&dep) {
+                        entry.entry(dep).or_default().push(f.clone());
+                    }
+                }
             }
         }
     }
@@ -304,10 +341,9 @@ fn find_cycle(g: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>> {
 
 #[test]
 fn every_module_has_a_row_and_imports_only_what_its_row_allows() {
-    let src = root().join("src");
     let table = layer_table();
     let mut errors = Vec::new();
-    for (m, deps) in module_imports(&src) {
+    for (m, deps) in module_imports() {
         let Some(allowed) = table.get(&m) else {
             errors.push(format!(
                 "module `{m}` has no row in ARCHITECTURE.md's code map: add one"
@@ -331,7 +367,9 @@ fn every_module_has_a_row_and_imports_only_what_its_row_allows() {
     }
     // Rows for modules that no longer exist keep the table from being true.
     for m in table.keys() {
-        let exists = src.join(format!("{m}.rs")).exists() || src.join(m).is_dir();
+        let exists = src_dirs()
+            .iter()
+            .any(|src| src.join(format!("{m}.rs")).exists() || src.join(m).is_dir());
         if !exists {
             errors.push(format!(
                 "ARCHITECTURE.md has a row for `{m}`, which is not a module"
@@ -343,7 +381,7 @@ fn every_module_has_a_row_and_imports_only_what_its_row_allows() {
 
 #[test]
 fn top_level_modules_import_each_other_without_cycles() {
-    let g: BTreeMap<String, BTreeSet<String>> = module_imports(&root().join("src"))
+    let g: BTreeMap<String, BTreeSet<String>> = module_imports()
         .into_iter()
         .map(|(m, deps)| (m, deps.into_keys().collect()))
         .collect();
@@ -354,32 +392,34 @@ fn top_level_modules_import_each_other_without_cycles() {
 
 #[test]
 fn files_inside_a_module_import_each_other_without_cycles() {
-    let src = root().join("src");
-    // Nodes: a file's module path relative to src (`physics/granular`); edges to sibling files
-    // named by `super::x` or by the full `crate::…` path.
+    // Nodes: a file's module path relative to its crate's src (`physics/granular`, prefixed by
+    // the crate's folder); edges to sibling files named by `super::x` or by the full
+    // `crate::…` path.
     let mut g: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
-    for f in rust_files(&src) {
-        let dir = f.parent().expect("parent").to_path_buf();
-        let stem = f.file_stem().expect("stem").to_string_lossy().to_string();
-        if stem == "mod" || dir == src {
-            continue; // a module root and its children form the module, not a cycle
-        }
-        let rel_dir = dir.strip_prefix(&src).expect("under src").to_path_buf();
-        let node = format!("{}/{stem}", rel_dir.display());
-        let code = without_test_modules(&code_only(
-            &std::fs::read_to_string(&f).expect("read source"),
-        ));
-        let mut sibs = first_segments(&code, "super::");
-        // `crate::a::b::x`: the sibling x when the file lives in src/a/b/.
-        let crate_path = format!(
-            "crate::{}::",
-            rel_dir.display().to_string().replace('/', "::")
-        );
-        sibs.extend(first_segments(&code, &crate_path));
-        let edges = g.entry(node).or_default();
-        for s in sibs {
-            if s != stem && (dir.join(format!("{s}.rs")).exists() || dir.join(&s).is_dir()) {
-                edges.insert(format!("{}/{s}", rel_dir.display()));
+    for ((_, krate), src) in CRATES.iter().zip(src_dirs()) {
+        for f in rust_files(&src) {
+            let dir = f.parent().expect("parent").to_path_buf();
+            let stem = f.file_stem().expect("stem").to_string_lossy().to_string();
+            if stem == "mod" || dir == src {
+                continue; // a module root and its children form the module, not a cycle
+            }
+            let rel_dir = dir.strip_prefix(&src).expect("under src").to_path_buf();
+            let node = format!("{krate}:{}/{stem}", rel_dir.display());
+            let code = without_test_modules(&code_only(
+                &std::fs::read_to_string(&f).expect("read source"),
+            ));
+            let mut sibs = first_segments(&code, "super::");
+            // `crate::a::b::x`: the sibling x when the file lives in src/a/b/.
+            let crate_path = format!(
+                "crate::{}::",
+                rel_dir.display().to_string().replace('/', "::")
+            );
+            sibs.extend(first_segments(&code, &crate_path));
+            let edges = g.entry(node).or_default();
+            for s in sibs {
+                if s != stem && (dir.join(format!("{s}.rs")).exists() || dir.join(&s).is_dir()) {
+                    edges.insert(format!("{krate}:{}/{s}", rel_dir.display()));
+                }
             }
         }
     }
@@ -422,7 +462,8 @@ fn the_scanner_reads_grouped_imports_and_ignores_comments_and_strings() {
 }
 
 /// The layers that compute, as ARCHITECTURE.md says, never touch the disk: no `std::fs`, no
-/// `File`, no `io::` of granava's file layer.
+/// `File`, no `io::` of granava's file layer (nor any path into granava-files or
+/// granava-studies, which granava-core's `Cargo.toml` could not name anyway).
 const PURE_LAYERS: [&str; 8] = [
     "terrain",
     "physics",
@@ -436,21 +477,163 @@ const PURE_LAYERS: [&str; 8] = [
 
 #[test]
 fn the_computing_layers_do_no_file_io() {
-    let src = root().join("src");
+    let src = root().join("crates/granava-core/src");
     let mut errors = Vec::new();
+    for m in PURE_LAYERS {
+        assert!(
+            src.join(format!("{m}.rs")).exists() || src.join(m).is_dir(),
+            "the computing layer `{m}` is not in granava-core"
+        );
+    }
     for f in rust_files(&src) {
         let m = top_module(&src, &f);
         if !PURE_LAYERS.contains(&m.as_str()) {
             continue;
         }
         let code = code_only(&std::fs::read_to_string(&f).expect("read source"));
-        for needle in ["std::fs", "fs::", "File::", "crate::io", "OpenOptions"] {
+        for needle in [
+            "std::fs",
+            "fs::",
+            "File::",
+            "crate::io",
+            "OpenOptions",
+            "granava_files",
+            "granava_studies",
+        ] {
             if code.contains(needle) {
                 let rel = f.strip_prefix(root()).unwrap_or(&f).display().to_string();
                 errors.push(format!(
                     "{rel} (layer `{m}`) uses `{needle}`: file I/O belongs in io or the commands"
                 ));
             }
+        }
+    }
+    assert!(errors.is_empty(), "{}", errors.join("\n"));
+}
+
+/// The crate table of ARCHITECTURE.md: crate → (its modules, the granava crates it may depend on).
+fn crate_table() -> BTreeMap<String, (BTreeSet<String>, BTreeSet<String>)> {
+    let text = std::fs::read_to_string(root().join("ARCHITECTURE.md")).expect("ARCHITECTURE.md");
+    let start = text
+        .find("| crate | modules | may depend on |")
+        .expect("ARCHITECTURE.md has the crate table `| crate | modules | may depend on |`");
+    let ticked = |cell: &str| -> Vec<String> {
+        cell.split('`')
+            .skip(1)
+            .step_by(2)
+            .map(str::to_string)
+            .collect()
+    };
+    let mut table = BTreeMap::new();
+    for line in text[start..].lines().skip(2) {
+        if !line.starts_with('|') {
+            break;
+        }
+        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        // ["", crate, modules, may depend on, ""]
+        assert!(cells.len() == 5, "malformed row of the crate table: {line}");
+        let name = ticked(cells[1])
+            .into_iter()
+            .next()
+            .unwrap_or_else(|| panic!("no crate named in the row {line}"));
+        let modules = ticked(cells[2]).into_iter().collect();
+        let deps = ticked(cells[3]).into_iter().collect();
+        table.insert(name, (modules, deps));
+    }
+    assert!(!table.is_empty(), "the crate table has no rows");
+    table
+}
+
+/// A crate's `Cargo.toml`, parsed.
+fn manifest(dir: &str) -> toml::Table {
+    let path = root().join(dir).join("Cargo.toml");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.parse()
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The packages a manifest's code depends on: `[dependencies]` and every
+/// `[target.….dependencies]` (not the dev-dependencies: tests and benches may use any crate).
+fn dependencies(m: &toml::Table) -> BTreeSet<String> {
+    let mut out: BTreeSet<String> = BTreeSet::new();
+    let mut add = |t: Option<&toml::Value>| {
+        if let Some(t) = t.and_then(toml::Value::as_table) {
+            out.extend(t.keys().cloned());
+        }
+    };
+    add(m.get("dependencies"));
+    if let Some(targets) = m.get("target").and_then(toml::Value::as_table) {
+        for t in targets.values() {
+            add(t.get("dependencies"));
+        }
+    }
+    out
+}
+
+/// Only the command line (the root package) parses arguments and draws progress bars.
+const CLI_ONLY: [&str; 2] = ["clap", "indicatif"];
+/// Nor do the computing layers plot, read TIFFs, optimise with argmin or carry `anyhow` errors.
+const NOT_IN_CORE: [&str; 6] = ["clap", "plotters", "tiff", "argmin", "anyhow", "indicatif"];
+
+#[test]
+fn every_crate_has_a_row_and_depends_only_on_the_crates_below_it() {
+    let table = crate_table();
+    let mut errors = Vec::new();
+    let names: BTreeSet<String> = CRATES.iter().map(|(n, _)| n.to_string()).collect();
+    let rows: BTreeSet<String> = table.keys().cloned().collect();
+    assert_eq!(
+        rows, names,
+        "ARCHITECTURE.md's crate table must have one row per crate of the workspace"
+    );
+    // The workspace has no other members than these.
+    let root_manifest = manifest(".");
+    let members: BTreeSet<String> = root_manifest["workspace"]["members"]
+        .as_array()
+        .expect("[workspace] members")
+        .iter()
+        .map(|v| v.as_str().expect("a member folder").to_string())
+        .collect();
+    let folders: BTreeSet<String> = CRATES
+        .iter()
+        .filter(|(_, d)| *d != ".")
+        .map(|(_, d)| d.to_string())
+        .collect();
+    assert_eq!(
+        members, folders,
+        "[workspace] members of the root Cargo.toml"
+    );
+    for (name, dir) in CRATES {
+        let m = manifest(dir);
+        let package = m["package"]["name"].as_str().expect("package name");
+        assert_eq!(package, name, "{dir}/Cargo.toml");
+        let deps = dependencies(&m);
+        let (modules, allowed) = &table[name];
+        for d in deps.iter().filter(|d| d.starts_with("granava")) {
+            if !allowed.contains(d) {
+                errors.push(format!(
+                    "{name} depends on {d}, which its row in ARCHITECTURE.md's crate table does \
+                     not allow: a crate depends only on the crates below it"
+                ));
+            }
+        }
+        let forbidden: &[&str] = match name {
+            "granava" => &[],
+            "granava-core" => &NOT_IN_CORE,
+            _ => &CLI_ONLY,
+        };
+        for d in forbidden {
+            if deps.contains(*d) {
+                errors.push(format!(
+                    "{name} depends on {d}: only the command line (the root package) may"
+                ));
+            }
+        }
+        let declared = declared_modules(&root().join(dir).join("src"));
+        if &declared != modules {
+            errors.push(format!(
+                "{name}'s src/lib.rs declares the modules {declared:?}, its row in \
+                 ARCHITECTURE.md's crate table lists {modules:?}"
+            ));
         }
     }
     assert!(errors.is_empty(), "{}", errors.join("\n"));
