@@ -570,8 +570,9 @@ fn dependencies(m: &toml::Table) -> BTreeSet<String> {
     out
 }
 
-/// Only the command line (the root package) parses arguments and draws progress bars.
-const CLI_ONLY: [&str; 2] = ["clap", "indicatif"];
+/// Only the command line (the root package) parses arguments, draws progress bars and turns
+/// errors into `anyhow` (ARCHITECTURE.md: "Only `cli` turns errors into `anyhow`").
+const CLI_ONLY: [&str; 3] = ["clap", "indicatif", "anyhow"];
 /// Nor do the computing layers plot, read TIFFs, optimise with argmin or carry `anyhow` errors.
 const NOT_IN_CORE: [&str; 6] = ["clap", "plotters", "tiff", "argmin", "anyhow", "indicatif"];
 
@@ -616,16 +617,17 @@ fn every_crate_has_a_row_and_depends_only_on_the_crates_below_it() {
                 ));
             }
         }
-        let forbidden: &[&str] = match name {
-            "granava" => &[],
-            "granava-core" => &NOT_IN_CORE,
-            _ => &CLI_ONLY,
+        let (forbidden, why): (&[&str], &str) = match name {
+            "granava" => (&[], ""),
+            "granava-core" => (
+                &NOT_IN_CORE,
+                "the computing layers read no files, draw nothing and know no command line",
+            ),
+            _ => (&CLI_ONLY, "only the command line (the root package) may"),
         };
         for d in forbidden {
             if deps.contains(*d) {
-                errors.push(format!(
-                    "{name} depends on {d}: only the command line (the root package) may"
-                ));
+                errors.push(format!("{name} depends on {d}: {why}"));
             }
         }
         let declared = declared_modules(&root().join(dir).join("src"));

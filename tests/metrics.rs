@@ -1,4 +1,4 @@
-//! Tests of the calibration metrics (src/metrics.rs) on small hand-made grids, with the expected
+//! Tests of the calibration metrics (crates/granava-core/src/metrics.rs) on small hand-made grids, with the expected
 //! values worked out by hand in the comments. Run with `cargo test --release --test metrics`.
 
 use approx::assert_relative_eq;
