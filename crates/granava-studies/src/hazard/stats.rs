@@ -1,6 +1,9 @@
 //! The Mann–Whitney U test of the hazard report (do failed members differ from the successful
 //! ones in an input?), written out because it is a few lines; the per-cell interval of a
-//! probability map is `diagnostics::wilson`. Pure functions; no I/O.
+//! probability map is `diagnostics::wilson`. Pure functions; no I/O. Its normal tail is
+//! `sampling::normal_cdf` (statrs), the one Φ of granava.
+
+use granava_core::sampling::normal_cdf;
 
 /// A Mann–Whitney U test of two samples.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -111,27 +114,6 @@ fn u_counts(m: usize, n: usize) -> Vec<f64> {
     c
 }
 
-/// Φ(x), the standard normal CDF (erfc via the complementary error function's Chebyshev
-/// fit of Numerical Recipes, relative error < 1.2e-7: plenty for a p-value).
-pub fn normal_cdf(x: f64) -> f64 {
-    let z = x.abs() / std::f64::consts::SQRT_2;
-    let t = 1.0 / (1.0 + 0.5 * z);
-    let poly = -z * z - 1.265_512_23
-        + t * (1.000_023_68
-            + t * (0.374_091_96
-                + t * (0.096_784_18
-                    + t * (-0.186_288_06
-                        + t * (0.278_868_07
-                            + t * (-1.135_203_98
-                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
-    let erfc = t * poly.exp();
-    if x >= 0.0 {
-        1.0 - 0.5 * erfc
-    } else {
-        0.5 * erfc
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -214,6 +196,5 @@ mod tests {
         let t = mann_whitney(&a, &a).unwrap();
         assert!(t.p > 0.9, "{t:?}");
         assert!(mann_whitney(&[], &a).is_none());
-        assert!((normal_cdf(1.959_964) - 0.975).abs() < 1e-6);
     }
 }
