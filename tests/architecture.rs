@@ -13,7 +13,7 @@
 //! references between a `mod.rs` and its own children (re-exports, shared constants) are how
 //! Rust modules are built and are not counted as cycles.
 
-mod common;
+use crate::common;
 
 use common::root;
 use std::collections::{BTreeMap, BTreeSet};

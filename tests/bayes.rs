@@ -2,7 +2,7 @@
 //! indices against closed forms, bad `[bayes]` / `[likelihood]` / `prior` input, and one cheap
 //! end-to-end `granava calibrate` on a synthetic twin of the inclined plane.
 
-mod common;
+use crate::common;
 use common::{granava, load_calib_err as load_err, read_csv, root};
 
 use granava::calibrate::Prior;

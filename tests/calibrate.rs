@@ -7,7 +7,7 @@
 //! soft CSI by 0.012; φ′ ± 10 % moves the runout by 10–20 m (one to two cells). So a found
 //! point with φ′ within 10 % and δ within 0.3° is one the observations single out.
 
-mod common;
+use crate::common;
 use common::{calib, granava, load_calib_err as load_err, read_csv, root};
 
 use granava::calibrate::Calibration;

@@ -1,7 +1,7 @@
 //! The `granava run` command end to end on a small synthetic scene: the files a user gets, the
 //! resolved scene that repeats the run, and errors that exit non-zero with a message.
 
-mod common;
+use crate::common;
 
 use common::granava;
 use std::path::Path;

@@ -9,7 +9,7 @@
 //! below) the face, on a bed steeper than 60°, and the 99.9th percentile must barely move when
 //! the step is taken away while the maximum moves a lot.
 
-mod common;
+use crate::common;
 
 use common::granava;
 use granava::measure::{self, CLIFF_SLOPE_DEG};

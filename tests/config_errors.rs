@@ -1,7 +1,7 @@
 //! Bad scene input: each case gets one clear error naming the file, the key or the cell, with a
 //! fix. No panics on user input.
 
-mod common;
+use crate::common;
 
 use common::root;
 use std::path::Path;

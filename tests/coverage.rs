@@ -1,7 +1,7 @@
 //! `granava coverage`: the quick study's coverage lies within its binomial band, its outputs
 //! agree with each other, a re-run resumes finished replicates, bad files name the key.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

@@ -3,7 +3,7 @@
 //! bootstrap interval (seeded, independent of the thread count, narrowing as N grows), and
 //! the command end to end on a tiny ensemble of the inclined plane with a twin of it as site.
 
-mod common;
+use crate::common;
 
 use common::{granava, read_csv, root};
 use granava::metrics::roc::{self, LevelCounts};

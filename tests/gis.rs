@@ -2,7 +2,7 @@
 //! contours and QGIS styles, sites from a footprint raster (`affected_raster`, `granava
 //! observe --from-raster`) and AvaFrame avalanche directories (`granava import avaframe`).
 
-mod common;
+use crate::common;
 use common::{granava, root};
 
 use std::path::Path;

@@ -6,7 +6,7 @@
 //! with the DEM's CRS as EPSG:31287, its grid, its nodata, its band's description and unit, and
 //! find no invalid geometry.
 
-mod common;
+use crate::common;
 use common::{granava, root};
 
 use std::path::{Path, PathBuf};

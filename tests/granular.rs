@@ -1,7 +1,7 @@
 //! Integration tests of the granular snow model (docs/MODEL.md §1–5) inside the solver: uniform flow,
 //! flat ground, thin fronts, a deposit at rest, budgets on the paper's two cases, dry versus wet,
-//! process switches, and the snowball ODE. Run with `cargo test --release --test granular --
-//! --nocapture` to see the measured figures.
+//! process switches, and the snowball ODE. Run with `cargo test --release --test integration granular::
+//! -- --nocapture` to see the measured figures.
 
 use std::path::Path;
 use std::sync::OnceLock;

@@ -6,7 +6,7 @@
 //! cover is eroded almost whatever L_h, and a barely changes the friction at −6 °C). Each
 //! simulation is a granular run at 10 m cells (about 1.5 s on one thread).
 
-mod common;
+use crate::common;
 use common::{granava, root};
 
 #[test]

@@ -2,7 +2,7 @@
 //! bit-identical maps across shards, thread counts and resumed runs; failed members left out;
 //! probabilities against an independent computation; percentiles; bad input.
 
-mod common;
+use crate::common;
 
 use common::{granava, root};
 use std::collections::BTreeMap;

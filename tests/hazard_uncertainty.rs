@@ -3,7 +3,7 @@
 //! posterior, the warning for an input that the posterior's calibration held fixed, and the
 //! failure-dependence verdict.
 
-mod common;
+use crate::common;
 
 use common::{granava, root};
 use granava::sampling::{item_rng, normal_quantile};

@@ -1,7 +1,7 @@
 //! Bad input gives a clear `IoError` (file, place, fix), never a panic; and round trips keep
 //! geometry, values and CRS.
 
-mod common;
+use crate::common;
 
 use granava::io::{
     self, IoError, RasterFormat, crs_equivalent, epsg_of, read_dem, read_lines, read_polygons,

@@ -1,5 +1,5 @@
 //! Tests of the calibration metrics (crates/granava-core/src/metrics.rs) on small hand-made grids, with the expected
-//! values worked out by hand in the comments. Run with `cargo test --release --test metrics`.
+//! values worked out by hand in the comments. Run with `cargo test --release --test integration metrics::`.
 
 use approx::assert_relative_eq;
 use granava::metrics::{

@@ -2,7 +2,7 @@
 //! the model-discrepancy term, the reachable outline target, the posterior predictive check,
 //! and the prior that a flat likelihood must give back (the logit transform's Jacobian).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

@@ -3,7 +3,7 @@
 //! a manifest written last), content hashes of input files, bounded resources, and messages
 //! that name the input at fault.
 
-mod common;
+use crate::common;
 
 use common::{granava, root};
 use std::path::{Path, PathBuf};

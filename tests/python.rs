@@ -5,7 +5,7 @@
 //! Without `GRANAVA_PYTHON` the test prints SKIPPED and passes; with it, a missing package
 //! or a failing pytest fails it.
 
-mod common;
+use crate::common;
 use common::root;
 
 #[test]

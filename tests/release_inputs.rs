@@ -1,7 +1,7 @@
 //! Release inputs (issue #13): a release thickness raster on any grid, secondary release
 //! areas triggered by the flow, and several release scenarios in one scene.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

@@ -1,7 +1,7 @@
 //! Site observations: bad site files get one clear error naming the file and the key, and
 //! `granava observe` writes a synthetic twin that loads back and reproduces the simulated mask.
 
-mod common;
+use crate::common;
 
 use common::{granava, root};
 use std::path::{Path, PathBuf};

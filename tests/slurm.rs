@@ -15,7 +15,7 @@
 //! * `failed_shard_cancels_the_merge_and_a_rerun_of_it_completes`: the recovery documented in
 //!   SLURM-NOTES.md (`SHARDS=K configs/slurm/submit.sh ...`).
 
-mod common;
+use crate::common;
 
 use common::root;
 use std::collections::BTreeMap;

@@ -3,7 +3,7 @@
 //! ends on a limit with more than 1 % moving says so, in `summary.json`, on stderr and in the
 //! ensemble's and the calibration's reports; the rule's keys are checked.
 
-mod common;
+use crate::common;
 
 use common::{granava, root};
 use std::path::Path;
