@@ -6,6 +6,11 @@
 //! (b) The whole `configs/hazard-test.toml` ensemble (12 inclined-plane members) through
 //!     `hazard::run::run`: members per second with the runner's scheduling, checkpoints and
 //!     accumulation included.
+//! (c) The scene of one calibration evaluation or ensemble member (`SceneBase::variant`) on
+//!     the main job's scene, `configs/avakot-granular.toml`: with a physics value changed
+//!     (`friction.phi_prime`: the base's arrays reused) and with the release thickness changed
+//!     (`release.thickness_m`: the release rebuilt on the base's DEM). The per-run overhead the
+//!     solver's time is compared against.
 //!
 //! Members per hour of the real avaKot ensemble are measured with the command itself
 //! (`granava --quiet hazard configs/hazard-avakot.toml --members 1000 --out DIR`; its report
@@ -15,6 +20,7 @@ use std::hint::black_box;
 use std::path::Path;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use granava::config::SceneBase;
 use granava::hazard::{Ensemble, accum::Accum, run};
 
 fn root() -> &'static Path {
@@ -74,5 +80,20 @@ fn ensemble(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, accumulate, ensemble);
+fn variant(c: &mut Criterion) {
+    let base = SceneBase::load(&root().join("configs/avakot-granular.toml")).expect("scene");
+    let mut g = c.benchmark_group("scene_variant");
+    for (name, key, value) in [
+        ("physics", "friction.phi_prime", 0.06),
+        ("release", "release.thickness_m", 1.3),
+    ] {
+        let ov = [(key.to_string(), toml::Value::Float(value))];
+        g.bench_function(name, |b| {
+            b.iter(|| black_box(base.variant(&ov).expect("variant")))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, accumulate, ensemble, variant);
 criterion_main!(benches);

@@ -1,11 +1,8 @@
-//! The code map of ARCHITECTURE.md as a tested invariant (in the manner of rust-analyzer's
-//! tidy tests). The crate table: the workspace's crates are its rows, each declares the modules
-//! its row lists, and its `Cargo.toml` depends only on the granava crates its row allows (the
-//! crates below it) and, for the library crates, on none of the command line's dependencies.
-//! The module table: every `crate::` (or `granava_core::`, `granava_files::`,
-//! `granava_studies::`) path in a crate's `src/**` must name a module that the table allows its
-//! module to import, every module must have a row, and neither the modules nor the files inside
-//! one module may import each other in a cycle.
+//! What Cargo cannot check about the layering (ARCHITECTURE.md, "The crates"). Between crates,
+//! each crate's `Cargo.toml` against ARCHITECTURE.md's crate table (the compiler then holds
+//! it). Inside a crate: which module may import which (`MODULES`), which file of `physics` and
+//! `solver` may import which of its siblings (`INSIDE`), no import cycle between modules or
+//! between the files of one module, and no file I/O anywhere in granava-core.
 //!
 //! The scan is textual on purpose (no parser dependency): comments and string literals are
 //! removed, then `crate::a` and `super::b` paths, including grouped `use crate::{a, b::c}`, are
@@ -212,43 +209,152 @@ fn top_module(src: &Path, file: &Path) -> String {
     s.strip_suffix(".rs").unwrap_or(&s).to_string()
 }
 
-/// The layer table: module → the modules it may import (`None`: everything).
-fn layer_table() -> BTreeMap<String, Option<BTreeSet<String>>> {
-    let path = root().join("ARCHITECTURE.md");
-    let text = std::fs::read_to_string(&path).expect("ARCHITECTURE.md");
-    let start = text
-        .find("| module | what | may import |")
-        .expect("ARCHITECTURE.md has the code map table `| module | what | may import |`");
-    let mut table = BTreeMap::new();
-    for line in text[start..].lines().skip(2) {
-        if !line.starts_with('|') {
-            break;
-        }
-        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
-        // ["", module, what, may import, ""]
-        assert!(cells.len() >= 5, "malformed row of the layer table: {line}");
-        let names = |cell: &str| -> Vec<String> {
-            cell.split('`')
-                .skip(1)
-                .step_by(2)
-                .map(|s| s.split("::").next().unwrap_or(s).to_string())
-                .collect()
-        };
-        let allowed = cells[cells.len() - 2];
-        let set = if allowed.contains("everything") {
-            None
-        } else if allowed.contains("nothing of granava") {
-            Some(BTreeSet::new())
-        } else {
-            Some(names(allowed).into_iter().collect())
-        };
-        for m in names(cells[1]) {
-            table.insert(m, set.clone());
-        }
-    }
-    assert!(!table.is_empty(), "the layer table has no rows");
-    table
-}
+/// Which module may import which (`None`: any). A module is named by its name alone: `verify`,
+/// whose cases are in granava-core and whose suite is in granava-studies, is one row. Imports
+/// between crates are held by Cargo as well; these rows also order the modules of one crate.
+const MODULES: &[(&str, Option<&[&str]>)] = &[
+    // granava-core
+    ("terrain", Some(&[])),
+    ("physics", Some(&[])),
+    ("cpu", Some(&[])),
+    ("numfmt", Some(&[])),
+    ("sampling", Some(&[])),
+    ("diagnostics", Some(&["sampling"])),
+    ("scene", Some(&["terrain", "physics"])),
+    ("solver", Some(&["scene", "physics", "terrain"])),
+    ("measure", Some(&["scene", "solver", "terrain"])),
+    ("metrics", Some(&["terrain", "sampling"])),
+    // granava-files
+    ("io", Some(&["terrain"])),
+    (
+        "config",
+        Some(&["io", "terrain", "physics", "scene", "metrics", "sampling"]),
+    ),
+    ("plot", Some(&["terrain", "numfmt", "io"])),
+    // granava-studies (and core's `verify` cases)
+    (
+        "verify",
+        Some(&[
+            "scene", "physics", "terrain", "solver", "io", "plot", "numfmt",
+        ]),
+    ),
+    ("resolution", Some(&["config", "solver", "measure"])),
+    ("import", Some(&["config", "io"])),
+    (
+        "site",
+        Some(&["config", "io", "measure", "scene", "solver", "terrain"]),
+    ),
+    (
+        "calibrate",
+        Some(&[
+            "config",
+            "scene",
+            "site",
+            "measure",
+            "metrics",
+            "sampling",
+            "diagnostics",
+            "solver",
+            "terrain",
+            "io",
+            "plot",
+            "numfmt",
+        ]),
+    ),
+    (
+        "coverage",
+        Some(&[
+            "calibrate",
+            "site",
+            "sampling",
+            "diagnostics",
+            "config",
+            "io",
+            "plot",
+            "numfmt",
+        ]),
+    ),
+    (
+        "hazard",
+        Some(&[
+            "config",
+            "sampling",
+            "diagnostics",
+            "scene",
+            "site",
+            "measure",
+            "metrics",
+            "solver",
+            "terrain",
+            "io",
+            "plot",
+            "numfmt",
+        ]),
+    ),
+    // the command line
+    ("cli", None),
+];
+
+/// Which sibling files a file of `physics` or `solver` (granava-core) may import: the pure
+/// pieces import nothing, the laws only the trait and its helpers, nothing imports back up. A
+/// `mod.rs` and its children build one module and are not rows. `sim` drives the step.
+const INSIDE: &[(&str, &[&str])] = &[
+    ("physics/basal", &[]),
+    ("physics/select", &[]),
+    ("physics/param", &[]),
+    ("physics/resistance", &[]),
+    ("physics/coulomb", &["basal", "select", "param"]),
+    ("physics/voellmy", &["basal", "select", "param"]),
+    ("physics/granular", &["basal", "select", "param"]),
+    ("physics/samosat", &["basal", "select", "param"]),
+    ("physics/samosat_params", &["samosat", "param"]),
+    ("physics/processes", &["granular", "param"]),
+    (
+        "physics/friction",
+        &[
+            "basal",
+            "param",
+            "coulomb",
+            "voellmy",
+            "granular",
+            "samosat",
+            "samosat_params",
+        ],
+    ),
+    ("solver/rows", &[]),
+    ("solver/batch", &[]),
+    ("solver/lanes", &[]),
+    ("solver/metric", &[]),
+    ("solver/curvature", &[]),
+    ("solver/secondary", &[]),
+    ("solver/kernel", &["metric", "lanes"]),
+    ("solver/live", &["metric"]),
+    ("solver/region", &["kernel"]),
+    ("solver/snow", &["kernel", "metric", "rows"]),
+    (
+        "solver/finish",
+        &["curvature", "kernel", "lanes", "metric", "rows", "snow"],
+    ),
+    (
+        "solver/step",
+        &["finish", "kernel", "lanes", "metric", "rows"],
+    ),
+    (
+        "solver/sim",
+        &[
+            "curvature",
+            "finish",
+            "kernel",
+            "live",
+            "metric",
+            "region",
+            "rows",
+            "snow",
+            "secondary",
+            "step",
+        ],
+    ),
+];
 
 /// The modules `src/lib.rs` declares (`pub mod x;`).
 fn declared_modules(src: &Path) -> BTreeSet<String> {
@@ -341,25 +447,25 @@ fn find_cycle(g: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>> {
 
 #[test]
 fn every_module_has_a_row_and_imports_only_what_its_row_allows() {
-    let table = layer_table();
+    let table: BTreeMap<&str, Option<&[&str]>> = MODULES.iter().copied().collect();
     let mut errors = Vec::new();
     for (m, deps) in module_imports() {
-        let Some(allowed) = table.get(&m) else {
+        let Some(allowed) = table.get(m.as_str()) else {
             errors.push(format!(
-                "module `{m}` has no row in ARCHITECTURE.md's code map: add one"
+                "module `{m}` has no row in MODULES (tests/architecture.rs): add one"
             ));
             continue;
         };
         let Some(allowed) = allowed else { continue };
         for (dep, files) in deps {
-            if !allowed.contains(&dep) {
+            if !allowed.contains(&dep.as_str()) {
                 let files: Vec<String> = files
                     .iter()
                     .map(|f| f.strip_prefix(root()).unwrap_or(f).display().to_string())
                     .collect();
                 errors.push(format!(
-                    "`{m}` imports `{dep}` ({}), which its row in ARCHITECTURE.md does not allow: \
-                     move the code, or change the table if the layering should change",
+                    "`{m}` imports `{dep}` ({}), which its row in MODULES does not allow: \
+                     move the code, or change the row if the layering should change",
                     files.join(", ")
                 ));
             }
@@ -372,7 +478,7 @@ fn every_module_has_a_row_and_imports_only_what_its_row_allows() {
             .any(|src| src.join(format!("{m}.rs")).exists() || src.join(m).is_dir());
         if !exists {
             errors.push(format!(
-                "ARCHITECTURE.md has a row for `{m}`, which is not a module"
+                "MODULES has a row for `{m}`, which is not a module"
             ));
         }
     }
@@ -390,18 +496,18 @@ fn top_level_modules_import_each_other_without_cycles() {
     }
 }
 
-#[test]
-fn files_inside_a_module_import_each_other_without_cycles() {
-    // Nodes: a file's module path relative to its crate's src (`physics/granular`, prefixed by
-    // the crate's folder); edges to sibling files named by `super::x` or by the full
-    // `crate::…` path.
+/// Imports between the files of one module, in every crate: node `crate-folder:dir/stem`
+/// (`crates/granava-core:physics/granular`) → the sibling files it names by `super::x` or by
+/// the full `crate::…` path. A module root (`mod.rs`, or a file right under `src/`) is no
+/// node: it and its children build the module.
+fn sibling_imports() -> BTreeMap<String, BTreeSet<String>> {
     let mut g: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for ((_, krate), src) in CRATES.iter().zip(src_dirs()) {
         for f in rust_files(&src) {
             let dir = f.parent().expect("parent").to_path_buf();
             let stem = f.file_stem().expect("stem").to_string_lossy().to_string();
             if stem == "mod" || dir == src {
-                continue; // a module root and its children form the module, not a cycle
+                continue;
             }
             let rel_dir = dir.strip_prefix(&src).expect("under src").to_path_buf();
             let node = format!("{krate}:{}/{stem}", rel_dir.display());
@@ -423,12 +529,58 @@ fn files_inside_a_module_import_each_other_without_cycles() {
             }
         }
     }
-    if let Some(c) = find_cycle(&g) {
+    g
+}
+
+#[test]
+fn files_inside_a_module_import_each_other_without_cycles() {
+    if let Some(c) = find_cycle(&sibling_imports()) {
         panic!(
             "import cycle between files of one module: {}",
             c.join(" → ")
         );
     }
+}
+
+/// The rules inside `physics` and `solver`: every file has a row in `INSIDE` and imports only
+/// the siblings its row names.
+#[test]
+fn the_files_of_physics_and_solver_import_only_what_inside_allows() {
+    let core = "crates/granava-core:";
+    let table: BTreeMap<&str, &[&str]> = INSIDE.iter().copied().collect();
+    let mut errors = Vec::new();
+    let mut seen = BTreeSet::new();
+    for (node, sibs) in sibling_imports() {
+        let Some(file) = node.strip_prefix(core) else {
+            continue;
+        };
+        if !(file.starts_with("physics/") || file.starts_with("solver/")) {
+            continue;
+        }
+        seen.insert(file.to_string());
+        let Some(allowed) = table.get(file) else {
+            errors.push(format!(
+                "{file}.rs has no row in INSIDE (tests/architecture.rs): add one naming the \
+                 siblings it may import"
+            ));
+            continue;
+        };
+        for s in sibs {
+            let name = s.rsplit('/').next().unwrap_or(&s);
+            if !allowed.contains(&name) {
+                errors.push(format!(
+                    "{file}.rs imports its sibling `{name}`, which its row in INSIDE does not \
+                     allow: move the code, or change the row if the structure should change"
+                ));
+            }
+        }
+    }
+    for f in table.keys() {
+        if !seen.contains(*f) {
+            errors.push(format!("INSIDE has a row for `{f}`, which is not a file"));
+        }
+    }
+    assert!(errors.is_empty(), "{}", errors.join("\n"));
 }
 
 #[test]
@@ -461,49 +613,21 @@ fn the_scanner_reads_grouped_imports_and_ignores_comments_and_strings() {
     );
 }
 
-/// The layers that compute, as ARCHITECTURE.md says, never touch the disk: no `std::fs`, no
-/// `File`, no `io::` of granava's file layer (nor any path into granava-files or
-/// granava-studies, which granava-core's `Cargo.toml` could not name anyway).
-const PURE_LAYERS: [&str; 8] = [
-    "terrain",
-    "physics",
-    "scene",
-    "solver",
-    "metrics",
-    "sampling",
-    "diagnostics",
-    "measure",
-];
-
+/// granava-core computes and never touches the disk: no `std::fs`, no `File`, no
+/// `OpenOptions` in any of its files (tests aside).
 #[test]
-fn the_computing_layers_do_no_file_io() {
+fn the_core_crate_does_no_file_io() {
     let src = root().join("crates/granava-core/src");
     let mut errors = Vec::new();
-    for m in PURE_LAYERS {
-        assert!(
-            src.join(format!("{m}.rs")).exists() || src.join(m).is_dir(),
-            "the computing layer `{m}` is not in granava-core"
-        );
-    }
     for f in rust_files(&src) {
-        let m = top_module(&src, &f);
-        if !PURE_LAYERS.contains(&m.as_str()) {
-            continue;
-        }
-        let code = code_only(&std::fs::read_to_string(&f).expect("read source"));
-        for needle in [
-            "std::fs",
-            "fs::",
-            "File::",
-            "crate::io",
-            "OpenOptions",
-            "granava_files",
-            "granava_studies",
-        ] {
+        let code = without_test_modules(&code_only(
+            &std::fs::read_to_string(&f).expect("read source"),
+        ));
+        for needle in ["std::fs", "fs::", "File::", "OpenOptions"] {
             if code.contains(needle) {
                 let rel = f.strip_prefix(root()).unwrap_or(&f).display().to_string();
                 errors.push(format!(
-                    "{rel} (layer `{m}`) uses `{needle}`: file I/O belongs in io or the commands"
+                    "{rel} uses `{needle}`: file I/O belongs in granava-files (io)"
                 ));
             }
         }
@@ -571,7 +695,7 @@ fn dependencies(m: &toml::Table) -> BTreeSet<String> {
 }
 
 /// Only the command line (the root package) parses arguments, draws progress bars and turns
-/// errors into `anyhow` (ARCHITECTURE.md: "Only `cli` turns errors into `anyhow`").
+/// errors into `anyhow` (ARCHITECTURE.md: "only `cli` turns them into `anyhow`").
 const CLI_ONLY: [&str; 3] = ["clap", "indicatif", "anyhow"];
 /// Nor do the computing layers plot, read TIFFs, optimise with argmin or carry `anyhow` errors.
 const NOT_IN_CORE: [&str; 6] = ["clap", "plotters", "tiff", "argmin", "anyhow", "indicatif"];

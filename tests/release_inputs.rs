@@ -493,3 +493,48 @@ fn a_release_polygon_past_the_dems_edge_is_warned_with_what_is_lost() {
         base.warnings
     );
 }
+
+/// A calibration's evaluations and an ensemble's members are variants built in memory from
+/// the scene read once (issue #36): each is the scene the file gives with the same overrides,
+/// to the bit, whichever sections the overrides name (physics only, the release too, the
+/// terrain or the output), and none reads the scene file again: it is overwritten here after
+/// the base was read.
+#[test]
+fn scene_variants_are_the_files_scene_with_its_overrides_built_in_memory() {
+    use toml::Value::Float;
+    let d = tempfile::tempdir().unwrap();
+    let p = plane_scene(
+        d.path(),
+        "polygon = [[20.0, 10.0], [80.0, 10.0], [80.0, 70.0], [20.0, 70.0]]\nthickness_m = 2.0",
+        "",
+    );
+    let base = granava::config::SceneBase::load(&p).expect("loads");
+    let ov = |kv: &[(&str, f64)]| -> Vec<(String, toml::Value)> {
+        kv.iter().map(|(k, v)| (k.to_string(), Float(*v))).collect()
+    };
+    let cases = [
+        ov(&[]),
+        ov(&[("friction.mu", 0.3)]),
+        ov(&[("release.thickness_m", 1.5), ("friction.xi", 800.0)]),
+        ov(&[("terrain.synthetic.slope_deg", 30.0)]),
+        ov(&[
+            ("output.pressure_threshold_kpa", 3.0),
+            ("numerics.cfl", 0.4),
+        ]),
+    ];
+    let expected: Vec<Scene> = cases
+        .iter()
+        .map(|o| load_scene(&p, o).expect("the file with overrides").1)
+        .collect();
+    std::fs::write(&p, "not a scene any more").unwrap();
+    for (o, want) in cases.iter().zip(&expected) {
+        let (_, got) = base.variant(o).expect("a variant");
+        assert_eq!(format!("{got:?}"), format!("{want:?}"), "overrides {o:?}");
+    }
+    // A variant the scene does not take is refused naming the scene file and the key.
+    let e = base
+        .variant(&ov(&[("friction.nonsense", 1.0)]))
+        .expect_err("an unknown key")
+        .to_string();
+    assert!(e.contains("scene.toml") && e.contains("nonsense"), "{e}");
+}

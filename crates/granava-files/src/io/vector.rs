@@ -79,50 +79,213 @@ fn check_exists(path: &Path) -> Result<(), IoError> {
     }
 }
 
+/// What a reader takes from a layer's geometries: the same loop over features reads both.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    Polygons,
+    Lines,
+}
+
+impl Kind {
+    /// The geometry, in the plural and the singular, for messages.
+    fn names(self) -> (&'static str, &'static str) {
+        match self {
+            Kind::Polygons => ("polygons", "polygon"),
+            Kind::Lines => ("lines", "line"),
+        }
+    }
+
+    /// Which files hold it.
+    fn help(self) -> &'static str {
+        match self {
+            Kind::Polygons => POLY_EXT_HELP,
+            Kind::Lines => LINE_EXT_HELP,
+        }
+    }
+}
+
+/// One part of a feature's geometry as the file has it: a polygon's rings, tagged outer or
+/// hole, or a line's vertices with their z where given.
+enum Part {
+    Rings(Vec<TaggedRing>),
+    Line(Vec<Vertex>),
+}
+
+/// A layer read by [`read_layer`]: what `build` made of each part with its feature's index,
+/// each feature's numeric attributes and text label, and the CRS.
+struct Layer<T> {
+    items: Vec<(usize, T)>,
+    values: Vec<Vec<Option<f64>>>,
+    /// Empty unless a label attribute was asked for.
+    labels: Vec<Option<String>>,
+    crs_wkt: Option<String>,
+}
+
+/// The one feature loop of every reader: a shapefile's shapes or a GeoJSON's features in
+/// file order, each checked to hold `kind` (a null geometry refused), its parts handed to
+/// `build` (feature index, part) as they come, the numeric `attributes` of each feature and
+/// its `label` attribute as text (a shapefile's from its `.dbf`, read only when asked for). A
+/// layer without features or without any part is refused.
+fn read_layer<T>(
+    path: &Path,
+    kind: Kind,
+    attributes: &[&str],
+    label: Option<&str>,
+    mut build: impl FnMut(usize, Part) -> Result<Vec<T>, IoError>,
+) -> Result<Layer<T>, IoError> {
+    check_exists(path)?;
+    let (plural, one) = kind.names();
+    let none = || {
+        geom_err(
+            path,
+            format!("the layer has no features; draw at least one {one}"),
+        )
+    };
+    let mut items = Vec::new();
+    let (values, labels, crs_wkt) = match ext_lower(path).as_str() {
+        "shp" => {
+            let shapes = read_shapes(path)?;
+            for (k, s) in shapes.iter().enumerate() {
+                for part in shape_parts(path, k, s, kind)? {
+                    items.extend(build(k, part)?.into_iter().map(|t| (k, t)));
+                }
+            }
+            if shapes.is_empty() {
+                return Err(none());
+            }
+            let cols = attributes
+                .iter()
+                .map(|a| dbf_values(path, a, shapes.len()))
+                .collect::<Result<Vec<_>, _>>()?;
+            let values = (0..shapes.len())
+                .map(|k| cols.iter().map(|c| c[k]).collect())
+                .collect();
+            let labels = match label {
+                Some(a) => dbf_texts(path, a, shapes.len())?,
+                None => Vec::new(),
+            };
+            (values, labels, read_prj(&path.with_extension("prj"))?)
+        }
+        "geojson" | "json" => {
+            let root = parse_json(path)?;
+            let feats = features(path, &root)?;
+            if feats.is_empty() {
+                return Err(none());
+            }
+            let mut values = Vec::with_capacity(feats.len());
+            let mut labels = Vec::new();
+            for (k, (g, props)) in feats.into_iter().enumerate() {
+                let Some(g) = g else {
+                    return Err(geom_err(
+                        path,
+                        format!(
+                            "feature {k} (counting from 0) has no geometry (null); delete it or draw its {one}"
+                        ),
+                    ));
+                };
+                values.push(
+                    attributes
+                        .iter()
+                        .map(|a| property_value(path, k, props, a))
+                        .collect::<Result<Vec<_>, _>>()?,
+                );
+                if let Some(a) = label {
+                    labels.push(property_text(path, k, props, a)?);
+                }
+                let mut parts = Vec::new();
+                geometry_parts(path, k, g, kind, &mut parts)?;
+                for part in parts {
+                    items.extend(build(k, part)?.into_iter().map(|t| (k, t)));
+                }
+            }
+            (values, labels, geojson_crs(&root))
+        }
+        ext => {
+            return Err(IoError::UnsupportedExtension {
+                path: path.to_path_buf(),
+                ext: ext.to_string(),
+                expected: kind.help(),
+            });
+        }
+    };
+    if items.is_empty() {
+        return Err(geom_err(
+            path,
+            format!("the layer's features hold no {plural}; draw at least one {one}"),
+        ));
+    }
+    Ok(Layer {
+        items,
+        values,
+        labels,
+        crs_wkt,
+    })
+}
+
+/// A line part's vertices; a polygon's rings where lines are expected cannot come from the
+/// feature loop, which checks the kind first.
+fn line_part(path: &Path, k: usize, part: Part) -> Result<Vec<Vertex>, IoError> {
+    match part {
+        Part::Line(v) => Ok(v),
+        Part::Rings(_) => Err(wrong_type(path, k, "polygon", "lines")),
+    }
+}
+
 /// Reads polygons and, if `attribute` is given, that numeric field of each feature.
 pub fn read_polygons(path: &Path, attribute: Option<&str>) -> Result<VectorLayer, IoError> {
-    check_exists(path)?;
-    match ext_lower(path).as_str() {
-        "shp" => read_shp_polygons(path, attribute),
-        "geojson" | "json" => read_geojson_polygons(path, attribute),
-        ext => Err(IoError::UnsupportedExtension {
-            path: path.to_path_buf(),
-            ext: ext.to_string(),
-            expected: POLY_EXT_HELP,
-        }),
-    }
+    let attrs: Vec<&str> = attribute.into_iter().collect();
+    let layer = read_layer(path, Kind::Polygons, &attrs, None, |k, part| match part {
+        Part::Rings(rings) => assemble(path, k, rings),
+        Part::Line(_) => Err(wrong_type(path, k, "line", "polygons")),
+    })?;
+    let (polygons, values) = layer
+        .items
+        .into_iter()
+        .map(|(k, p)| (p, layer.values[k].first().copied().flatten()))
+        .unzip();
+    Ok(VectorLayer {
+        polygons,
+        values,
+        crs_wkt: layer.crs_wkt,
+    })
 }
 
 /// Reads polylines (multi-part lines give one polyline per part) and the layer's CRS.
 pub fn read_lines(path: &Path) -> Result<(Vec<Polyline>, Option<String>), IoError> {
-    check_exists(path)?;
-    match ext_lower(path).as_str() {
-        "shp" => read_shp_lines(path),
-        "geojson" | "json" => read_geojson_lines(path),
-        ext => Err(IoError::UnsupportedExtension {
-            path: path.to_path_buf(),
-            ext: ext.to_string(),
-            expected: LINE_EXT_HELP,
-        }),
+    let layer = read_layer(path, Kind::Lines, &[], None, |k, part| {
+        let v = line_part(path, k, part)?;
+        Ok(vec![check_line(
+            path,
+            k,
+            v.iter().map(|p| (p.0, p.1)).collect(),
+        )?])
+    })?;
+    Ok((
+        layer.items.into_iter().map(|(_, l)| l).collect(),
+        layer.crs_wkt,
+    ))
+}
+
+/// Reads lines with their z and the numeric `attributes` of their features.
+pub fn read_lines_z(path: &Path, attributes: &[&str]) -> Result<LineLayer, IoError> {
+    let layer = read_layer(path, Kind::Lines, attributes, None, |k, part| {
+        Ok(vec![check_line_z(path, k, line_part(path, k, part)?)?])
+    })?;
+    let mut out = LineLayer {
+        crs_wkt: layer.crs_wkt,
+        ..Default::default()
+    };
+    for (k, (line, z)) in layer.items {
+        out.lines.push(line);
+        out.z.push(z);
+        out.values.push(layer.values[k].clone());
+        out.feature.push(k);
     }
+    Ok(out)
 }
 
 // ---------------------------------------------------------------------------------------------
 // Geometry checks shared by both formats
-
-/// Reads lines with their z and the numeric `attributes` of their features.
-pub fn read_lines_z(path: &Path, attributes: &[&str]) -> Result<LineLayer, IoError> {
-    check_exists(path)?;
-    match ext_lower(path).as_str() {
-        "shp" => read_shp_lines_z(path, attributes),
-        "geojson" | "json" => read_geojson_lines_z(path, attributes),
-        ext => Err(IoError::UnsupportedExtension {
-            path: path.to_path_buf(),
-            ext: ext.to_string(),
-            expected: LINE_EXT_HELP,
-        }),
-    }
-}
 
 /// A vertex with its z where the file has one.
 type Vertex = (f64, f64, Option<f64>);
@@ -167,95 +330,6 @@ fn check_line_z(
     Ok((line, z))
 }
 
-fn read_shp_lines_z(path: &Path, attributes: &[&str]) -> Result<LineLayer, IoError> {
-    let shapes = read_shapes(path)?;
-    let mut per_feature: Vec<Vec<Vec<Vertex>>> = Vec::with_capacity(shapes.len());
-    for (k, s) in shapes.iter().enumerate() {
-        let xy_only = |p: &[(f64, f64)]| p.iter().map(|&(x, y)| (x, y, None)).collect();
-        per_feature.push(match s {
-            Shape::Polyline(l) => l.parts().iter().map(|p| xy_only(&xy(p))).collect(),
-            Shape::PolylineM(l) => l.parts().iter().map(|p| xy_only(&xy(p))).collect(),
-            Shape::PolylineZ(l) => l
-                .parts()
-                .iter()
-                .map(|p| p.iter().map(|q| (q.x, q.y, Some(q.z))).collect())
-                .collect(),
-            Shape::NullShape => {
-                return Err(geom_err(
-                    path,
-                    format!(
-                        "feature {k} (counting from 0) has no geometry (null shape); delete it or draw its line"
-                    ),
-                ));
-            }
-            other => return Err(wrong_type(path, k, &shape_name(other), "lines")),
-        });
-    }
-    if per_feature.is_empty() {
-        return Err(geom_err(
-            path,
-            "the layer has no features; draw at least one line".into(),
-        ));
-    }
-    let cols = attributes
-        .iter()
-        .map(|a| dbf_values(path, a, per_feature.len()))
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut layer = LineLayer {
-        crs_wkt: read_prj(&path.with_extension("prj"))?,
-        ..Default::default()
-    };
-    for (k, parts) in per_feature.into_iter().enumerate() {
-        for p in parts {
-            let (l, z) = check_line_z(path, k, p)?;
-            layer.lines.push(l);
-            layer.z.push(z);
-            layer.values.push(cols.iter().map(|c| c[k]).collect());
-            layer.feature.push(k);
-        }
-    }
-    Ok(layer)
-}
-
-fn read_geojson_lines_z(path: &Path, attributes: &[&str]) -> Result<LineLayer, IoError> {
-    let root = parse_json(path)?;
-    let feats = features(path, &root)?;
-    if feats.is_empty() {
-        return Err(geom_err(
-            path,
-            "the layer has no features; draw at least one line".into(),
-        ));
-    }
-    let mut layer = LineLayer {
-        crs_wkt: geojson_crs(&root),
-        ..Default::default()
-    };
-    for (k, (g, props)) in feats.into_iter().enumerate() {
-        let Some(g) = g else {
-            return Err(geom_err(
-                path,
-                format!(
-                    "feature {k} (counting from 0) has no geometry (null); delete it or draw its line"
-                ),
-            ));
-        };
-        let values = attributes
-            .iter()
-            .map(|a| property_value(path, k, props, a))
-            .collect::<Result<Vec<_>, _>>()?;
-        let mut parts = Vec::new();
-        geometry_lines_z(path, k, g, &mut parts)?;
-        for p in parts {
-            let (l, z) = check_line_z(path, k, p)?;
-            layer.lines.push(l);
-            layer.z.push(z);
-            layer.values.push(values.clone());
-            layer.feature.push(k);
-        }
-    }
-    Ok(layer)
-}
-
 /// The positions of a GeoJSON line with their third coordinate where given.
 fn positions_z(path: &Path, k: usize, v: &Value) -> Result<Vec<Vertex>, IoError> {
     let Some(a) = v.as_array() else {
@@ -271,31 +345,6 @@ fn positions_z(path: &Path, k: usize, v: &Value) -> Result<Vec<Vertex>, IoError>
             Ok((x, y, z))
         })
         .collect()
-}
-
-fn geometry_lines_z(
-    path: &Path,
-    k: usize,
-    g: &Value,
-    out: &mut Vec<Vec<Vertex>>,
-) -> Result<(), IoError> {
-    let ty = g.get("type").and_then(Value::as_str).unwrap_or("(none)");
-    let coords = g.get("coordinates");
-    match ty {
-        "LineString" => out.push(positions_z(path, k, coords.unwrap_or(&Value::Null))?),
-        "MultiLineString" => {
-            for l in array(path, k, coords, "MultiLineString")? {
-                out.push(positions_z(path, k, l)?);
-            }
-        }
-        "GeometryCollection" => {
-            for sub in array(path, k, g.get("geometries"), "GeometryCollection")? {
-                geometry_lines_z(path, k, sub, out)?;
-            }
-        }
-        other => return Err(wrong_type(path, k, other, "lines")),
-    }
-    Ok(())
 }
 
 /// Drops the closing duplicate point and checks coordinates are finite.
@@ -528,47 +577,33 @@ fn read_shapes(path: &Path) -> Result<Vec<Shape>, IoError> {
     reader.read().map_err(|e| shp_err(path, e))
 }
 
-fn read_shp_polygons(path: &Path, attribute: Option<&str>) -> Result<VectorLayer, IoError> {
-    let shapes = read_shapes(path)?;
-    let mut per_feature = Vec::with_capacity(shapes.len());
-    for (k, s) in shapes.iter().enumerate() {
-        let rings = match s {
-            Shape::Polygon(p) => poly_rings(p),
-            Shape::PolygonM(p) => poly_rings(p),
-            Shape::PolygonZ(p) => poly_rings(p),
-            Shape::NullShape => {
-                return Err(geom_err(
-                    path,
-                    format!(
-                        "feature {k} (counting from 0) has no geometry (null shape); delete it or draw its polygon"
-                    ),
-                ));
-            }
-            other => return Err(wrong_type(path, k, &shape_name(other), "polygons")),
-        };
-        per_feature.push(assemble(path, k, rings)?);
-    }
-    if per_feature.is_empty() {
-        return Err(geom_err(
-            path,
-            "the layer has no features; draw at least one polygon".into(),
-        ));
-    }
-    let values = match attribute {
-        None => vec![None; per_feature.len()],
-        Some(attr) => dbf_values(path, attr, per_feature.len())?,
-    };
-    let mut layer = VectorLayer {
-        crs_wkt: read_prj(&path.with_extension("prj"))?,
-        ..Default::default()
-    };
-    for (polys, v) in per_feature.into_iter().zip(values) {
-        for p in polys {
-            layer.polygons.push(p);
-            layer.values.push(v);
+/// The parts of shape `k` of `kind` (a polygon shape is one part: all its rings); a null
+/// shape or one of another kind is refused naming the feature.
+fn shape_parts(path: &Path, k: usize, s: &Shape, kind: Kind) -> Result<Vec<Part>, IoError> {
+    let xy_only =
+        |p: Vec<(f64, f64)>| Part::Line(p.into_iter().map(|(x, y)| (x, y, None)).collect());
+    Ok(match (kind, s) {
+        (Kind::Polygons, Shape::Polygon(p)) => vec![Part::Rings(poly_rings(p))],
+        (Kind::Polygons, Shape::PolygonM(p)) => vec![Part::Rings(poly_rings(p))],
+        (Kind::Polygons, Shape::PolygonZ(p)) => vec![Part::Rings(poly_rings(p))],
+        (Kind::Lines, Shape::Polyline(l)) => l.parts().iter().map(|p| xy_only(xy(p))).collect(),
+        (Kind::Lines, Shape::PolylineM(l)) => l.parts().iter().map(|p| xy_only(xy(p))).collect(),
+        (Kind::Lines, Shape::PolylineZ(l)) => l
+            .parts()
+            .iter()
+            .map(|p| Part::Line(p.iter().map(|q| (q.x, q.y, Some(q.z))).collect()))
+            .collect(),
+        (_, Shape::NullShape) => {
+            return Err(geom_err(
+                path,
+                format!(
+                    "feature {k} (counting from 0) has no geometry (null shape); delete it or draw its {}",
+                    kind.names().1
+                ),
+            ));
         }
-    }
-    Ok(layer)
+        (_, other) => return Err(wrong_type(path, k, &shape_name(other), kind.names().0)),
+    })
 }
 
 /// The records of the `.dbf` beside `path` (one per shape, `n` of them), the name of its field
@@ -681,78 +716,63 @@ fn dbf_values(path: &Path, attr: &str, n: usize) -> Result<Vec<Option<f64>>, IoE
 /// Rust's `{}`), in the order of [`read_polygons`] (each part of a multi-part feature takes its
 /// feature's value); `None` where the value is empty or null.
 pub fn read_polygon_labels(path: &Path, attribute: &str) -> Result<Vec<Option<String>>, IoError> {
-    check_exists(path)?;
-    let per_feature: Vec<(usize, Option<String>)> = match ext_lower(path).as_str() {
-        "shp" => {
-            let shapes = read_shapes(path)?;
-            let mut parts = Vec::with_capacity(shapes.len());
-            for (k, s) in shapes.iter().enumerate() {
-                let rings = match s {
-                    Shape::Polygon(p) => poly_rings(p),
-                    Shape::PolygonM(p) => poly_rings(p),
-                    Shape::PolygonZ(p) => poly_rings(p),
-                    other => return Err(wrong_type(path, k, &shape_name(other), "polygons")),
-                };
-                parts.push(assemble(path, k, rings)?.len());
-            }
-            let texts = dbf_texts(path, attribute, parts.len())?;
-            parts.into_iter().zip(texts).collect()
-        }
-        "geojson" | "json" => {
-            let root = parse_json(path)?;
-            let mut out = Vec::new();
-            for (k, (g, props)) in features(path, &root)?.into_iter().enumerate() {
-                let mut polys = Vec::new();
-                if let Some(g) = g {
-                    geometry_polygons(path, k, g, &mut polys)?;
-                }
-                let empty = Map::new();
-                let props = props.unwrap_or(&empty);
-                let v = props.get(attribute).or_else(|| {
-                    props
-                        .iter()
-                        .find(|(n, _)| n.eq_ignore_ascii_case(attribute))
-                        .map(|(_, v)| v)
-                });
-                let text = match v {
-                    None => {
-                        let names: Vec<String> = props.keys().cloned().collect();
-                        return Err(IoError::MissingAttribute {
-                            path: path.to_path_buf(),
-                            feature: k,
-                            attribute: attribute.to_string(),
-                            available: list(&names),
-                        });
-                    }
-                    Some(Value::Null) => None,
-                    Some(Value::String(s)) => Some(s.trim().to_string()),
-                    Some(Value::Number(n)) => Some(n.to_string()),
-                    Some(Value::Bool(b)) => Some(b.to_string()),
-                    Some(other) => {
-                        return Err(geom_err(
-                            path,
-                            format!(
-                                "attribute `{attribute}` of feature {k} (counting from 0) is {other}, not a text or number"
-                            ),
-                        ));
-                    }
-                };
-                out.push((polys.len(), text.filter(|t| !t.is_empty())));
-            }
-            out
-        }
-        ext => {
-            return Err(IoError::UnsupportedExtension {
+    let layer = read_layer(
+        path,
+        Kind::Polygons,
+        &[],
+        Some(attribute),
+        |k, part| match part {
+            Part::Rings(rings) => assemble(path, k, rings),
+            Part::Line(_) => Err(wrong_type(path, k, "line", "polygons")),
+        },
+    )?;
+    Ok(layer
+        .items
+        .iter()
+        .map(|(k, _)| layer.labels[*k].clone())
+        .collect())
+}
+
+/// The attribute `attr` of GeoJSON feature `k` as text (numbers and booleans as written), `None`
+/// where it is null or empty; a feature without it is refused naming the attributes it has.
+fn property_text(
+    path: &Path,
+    k: usize,
+    props: Option<&Map<String, Value>>,
+    attr: &str,
+) -> Result<Option<String>, IoError> {
+    let empty = Map::new();
+    let props = props.unwrap_or(&empty);
+    let v = props.get(attr).or_else(|| {
+        props
+            .iter()
+            .find(|(n, _)| n.eq_ignore_ascii_case(attr))
+            .map(|(_, v)| v)
+    });
+    let text = match v {
+        None => {
+            let names: Vec<String> = props.keys().cloned().collect();
+            return Err(IoError::MissingAttribute {
                 path: path.to_path_buf(),
-                ext: ext.to_string(),
-                expected: POLY_EXT_HELP,
+                feature: k,
+                attribute: attr.to_string(),
+                available: list(&names),
             });
         }
+        Some(Value::Null) => None,
+        Some(Value::String(s)) => Some(s.trim().to_string()),
+        Some(Value::Number(n)) => Some(n.to_string()),
+        Some(Value::Bool(b)) => Some(b.to_string()),
+        Some(other) => {
+            return Err(geom_err(
+                path,
+                format!(
+                    "attribute `{attr}` of feature {k} (counting from 0) is {other}, not a text or number"
+                ),
+            ));
+        }
     };
-    Ok(per_feature
-        .into_iter()
-        .flat_map(|(n, t)| std::iter::repeat_n(t, n))
-        .collect())
+    Ok(text.filter(|t| !t.is_empty()))
 }
 
 /// The field `attr` of every record of the `.dbf` beside `path`, as text.
@@ -795,37 +815,6 @@ fn list(names: &[String]) -> String {
             .collect::<Vec<_>>()
             .join(", ")
     }
-}
-
-fn read_shp_lines(path: &Path) -> Result<(Vec<Polyline>, Option<String>), IoError> {
-    let shapes = read_shapes(path)?;
-    let mut out = Vec::new();
-    for (k, s) in shapes.iter().enumerate() {
-        let parts: Vec<Vec<(f64, f64)>> = match s {
-            Shape::Polyline(l) => l.parts().iter().map(|p| xy(p)).collect(),
-            Shape::PolylineM(l) => l.parts().iter().map(|p| xy(p)).collect(),
-            Shape::PolylineZ(l) => l.parts().iter().map(|p| xy(p)).collect(),
-            Shape::NullShape => {
-                return Err(geom_err(
-                    path,
-                    format!(
-                        "feature {k} (counting from 0) has no geometry (null shape); delete it or draw its line"
-                    ),
-                ));
-            }
-            other => return Err(wrong_type(path, k, &shape_name(other), "lines")),
-        };
-        for p in parts {
-            out.push(check_line(path, k, p)?);
-        }
-    }
-    if out.is_empty() {
-        return Err(geom_err(
-            path,
-            "the layer has no features; draw at least one line".into(),
-        ));
-    }
-    Ok((out, read_prj(&path.with_extension("prj"))?))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -942,60 +931,45 @@ fn polygon_rings(path: &Path, k: usize, v: &Value) -> Result<Vec<TaggedRing>, Io
         .collect()
 }
 
-fn geometry_polygons(
+/// The parts of `kind` in GeoJSON geometry `g` of feature `k`, appended to `out` in order
+/// (a Polygon is one part, a MultiPolygon one per polygon, a LineString one, a
+/// MultiLineString one per line, a GeometryCollection its members'); another type is refused.
+fn geometry_parts(
     path: &Path,
     k: usize,
     g: &Value,
-    out: &mut Vec<Polygon>,
+    kind: Kind,
+    out: &mut Vec<Part>,
 ) -> Result<(), IoError> {
     let ty = g.get("type").and_then(Value::as_str).unwrap_or("(none)");
     let coords = g.get("coordinates");
-    match ty {
-        "Polygon" => {
-            let rings = polygon_rings(path, k, coords.unwrap_or(&Value::Null))?;
-            out.extend(assemble(path, k, rings)?);
-        }
-        "MultiPolygon" => {
-            let parts = array(path, k, coords, "MultiPolygon")?;
-            for p in parts {
-                out.extend(assemble(path, k, polygon_rings(path, k, p)?)?);
-            }
-        }
-        "GeometryCollection" => {
-            for sub in array(path, k, g.get("geometries"), "GeometryCollection")? {
-                geometry_polygons(path, k, sub, out)?;
-            }
-        }
-        other => return Err(wrong_type(path, k, other, "polygons")),
-    }
-    Ok(())
-}
-
-fn geometry_lines(
-    path: &Path,
-    k: usize,
-    g: &Value,
-    out: &mut Vec<Polyline>,
-) -> Result<(), IoError> {
-    let ty = g.get("type").and_then(Value::as_str).unwrap_or("(none)");
-    let coords = g.get("coordinates");
-    match ty {
-        "LineString" => out.push(check_line(
+    match (kind, ty) {
+        (Kind::Polygons, "Polygon") => out.push(Part::Rings(polygon_rings(
             path,
             k,
-            positions(path, k, coords.unwrap_or(&Value::Null))?,
-        )?),
-        "MultiLineString" => {
+            coords.unwrap_or(&Value::Null),
+        )?)),
+        (Kind::Polygons, "MultiPolygon") => {
+            for p in array(path, k, coords, "MultiPolygon")? {
+                out.push(Part::Rings(polygon_rings(path, k, p)?));
+            }
+        }
+        (Kind::Lines, "LineString") => out.push(Part::Line(positions_z(
+            path,
+            k,
+            coords.unwrap_or(&Value::Null),
+        )?)),
+        (Kind::Lines, "MultiLineString") => {
             for l in array(path, k, coords, "MultiLineString")? {
-                out.push(check_line(path, k, positions(path, k, l)?)?);
+                out.push(Part::Line(positions_z(path, k, l)?));
             }
         }
-        "GeometryCollection" => {
+        (_, "GeometryCollection") => {
             for sub in array(path, k, g.get("geometries"), "GeometryCollection")? {
-                geometry_lines(path, k, sub, out)?;
+                geometry_parts(path, k, sub, kind, out)?;
             }
         }
-        other => return Err(wrong_type(path, k, other, "lines")),
+        (_, other) => return Err(wrong_type(path, k, other, kind.names().0)),
     }
     Ok(())
 }
@@ -1025,42 +999,6 @@ fn geojson_crs(root: &Value) -> Option<String> {
         _ => return None,
     };
     Some(crs::wkt_for_epsg(code))
-}
-
-fn read_geojson_polygons(path: &Path, attribute: Option<&str>) -> Result<VectorLayer, IoError> {
-    let root = parse_json(path)?;
-    let feats = features(path, &root)?;
-    if feats.is_empty() {
-        return Err(geom_err(
-            path,
-            "the layer has no features; draw at least one polygon".into(),
-        ));
-    }
-    let mut layer = VectorLayer {
-        crs_wkt: geojson_crs(&root),
-        ..Default::default()
-    };
-    for (k, (g, props)) in feats.into_iter().enumerate() {
-        let Some(g) = g else {
-            return Err(geom_err(
-                path,
-                format!(
-                    "feature {k} (counting from 0) has no geometry (null); delete it or draw its polygon"
-                ),
-            ));
-        };
-        let value = match attribute {
-            None => None,
-            Some(attr) => property_value(path, k, props, attr)?,
-        };
-        let mut polys = Vec::new();
-        geometry_polygons(path, k, g, &mut polys)?;
-        for p in polys {
-            layer.polygons.push(p);
-            layer.values.push(value);
-        }
-    }
-    Ok(layer)
 }
 
 fn property_value(
@@ -1101,29 +1039,6 @@ fn property_value(
         Value::String(s) => s.trim().parse().map(Some).map_err(|_| bad()),
         _ => Err(bad()),
     }
-}
-
-fn read_geojson_lines(path: &Path) -> Result<(Vec<Polyline>, Option<String>), IoError> {
-    let root = parse_json(path)?;
-    let mut out = Vec::new();
-    for (k, (g, _)) in features(path, &root)?.into_iter().enumerate() {
-        let Some(g) = g else {
-            return Err(geom_err(
-                path,
-                format!(
-                    "feature {k} (counting from 0) has no geometry (null); delete it or draw its line"
-                ),
-            ));
-        };
-        geometry_lines(path, k, g, &mut out)?;
-    }
-    if out.is_empty() {
-        return Err(geom_err(
-            path,
-            "the layer has no features; draw at least one line".into(),
-        ));
-    }
-    Ok((out, geojson_crs(&root)))
 }
 
 /// Writes polygons as a GeoJSON FeatureCollection (rings closed), atomically, in the DEM's CRS.

@@ -10,7 +10,6 @@ use crate::site::{Site, Volume};
 use granava_core::metrics::{self, Objective, SoftThreshold, VolumeRange};
 use granava_core::scene::Scene;
 use granava_files::config;
-use granava_files::io;
 
 /// What the site observes, in the terms the evaluation measures.
 struct Observed {
@@ -31,7 +30,7 @@ impl Calibration {
     pub fn load_with_site(path: &Path, site: Option<&Path>) -> Result<Self, CalibError> {
         let (mut file, has_optimiser) = read_file(path)?;
         if let Some(s) = site {
-            file.site = std::path::absolute(s).unwrap_or_else(|_| s.to_path_buf());
+            file.site = config::abs(Path::new("."), s);
         }
         let (site, scene_file, scene) = load_site(path, &mut file)?;
         check_optimiser(path, &file)?;
@@ -173,21 +172,14 @@ fn check_memory(
 /// The parsed file, and whether it has an `[optimiser]` section (the parsed one always has
 /// its defaults, so only the text can tell).
 fn read_file(path: &Path) -> Result<(CalibFile, bool), CalibError> {
-    let text = io::read_toml_text(path, "calibration file")?;
-    let file: CalibFile = io::parse_toml(path, &text)?;
-    let has_optimiser = text
-        .parse::<toml::Table>()
-        .is_ok_and(|t| t.contains_key("optimiser"));
-    Ok((file, has_optimiser))
+    Ok(config::calibration::read_calibration_file(path)?)
 }
 
-/// Makes `file.site` absolute and loads the site with its scene.
+/// Loads the site (its path absolute) with its scene.
 fn load_site(
     path: &Path,
     file: &mut CalibFile,
 ) -> Result<(Site, config::SceneFile, Scene), CalibError> {
-    let base = path.parent().unwrap_or(Path::new("."));
-    file.site = config::abs(base, &file.site);
     if !file.site.is_file() {
         return Err(invalid(
             path,
@@ -258,15 +250,8 @@ fn check_parameters(
     let mut params: Vec<Parameter> = Vec::with_capacity(file.parameter.len());
     for (k, p) in file.parameter.iter().enumerate() {
         let key = format!("parameter[{k}] `{}`", p.name);
-        if p.name.trim().is_empty() || p.name.split('.').any(|s| s.trim().is_empty()) {
-            return Err(invalid(
-                path,
-                format!(
-                    "parameter[{k}]: `name` = {:?} is not a dotted scene name like friction.phi_prime",
-                    p.name
-                ),
-            ));
-        }
+        config::DottedKey::parse(&p.name)
+            .map_err(|e| invalid(path, format!("parameter[{k}]: `name` = {e}")))?;
         if params.iter().any(|q| q.name == p.name) {
             return Err(invalid(path, format!("{key} is given twice")));
         }
@@ -328,7 +313,7 @@ fn check_in_scene(
 ) -> Result<(), CalibError> {
     for (which, v) in [("min", p.min), ("max", p.max)] {
         let ov = [(p.name.clone(), toml::Value::Float(v))];
-        let sf = config::read_scene_file(&base.path, &ov).map_err(|e| {
+        let sf = base.variant_file(&ov).map_err(|e| {
             invalid(
                 path,
                 format!(
@@ -336,7 +321,7 @@ fn check_in_scene(
                 ),
             )
         })?;
-        let sc = base.resolve_variant(&sf).map_err(|e| {
+        let sc = base.variant_scene(&sf, &ov).map_err(|e| {
             invalid(
                 path,
                 format!(

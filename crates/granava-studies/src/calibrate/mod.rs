@@ -63,7 +63,7 @@
 //! log-likelihood from the start.
 
 pub mod bayes;
-pub mod file;
+pub use granava_files::config::calibration as file;
 mod load;
 pub mod optimise;
 pub mod problem;

@@ -342,13 +342,8 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
 }
 
 fn check_name(path: &Path, what: &str, name: &str) -> Result<(), HazardError> {
-    if name.trim().is_empty() || name.split('.').any(|s| s.trim().is_empty()) {
-        return Err(FileError::invalid(
-            path,
-            format!("{what}: `name` = {name:?} is not a dotted scene name like friction.mu"),
-        )
-        .into());
-    }
+    config::DottedKey::parse(name)
+        .map_err(|e| FileError::invalid(path, format!("{what}: `name` = {e}")))?;
     Ok(())
 }
 
@@ -943,7 +938,7 @@ fn check_param(
     grid_only: bool,
 ) -> Result<(), HazardError> {
     let ov = [(name.to_string(), toml::Value::Float(value))];
-    let sf = config::read_scene_file(&base.path, &ov).map_err(|e| {
+    let sf = base.variant_file(&ov).map_err(|e| {
         FileError::invalid(
             path,
             format!(
@@ -951,7 +946,7 @@ fn check_param(
             ),
         )
     })?;
-    let sc = base.resolve_variant(&sf);
+    let sc = base.variant_scene(&sf, &ov);
     if grid_only && sc.is_err() {
         return Ok(());
     }

@@ -19,9 +19,10 @@
 use std::path::{Path, PathBuf};
 
 use super::{EnsembleFile, HazardError, Posterior};
+use crate::site;
 use granava_core::diagnostics::{ess_bulk, ess_tail};
-use granava_files::config::{self, abs};
-use granava_files::io::{self, FileError};
+use granava_files::config;
+use granava_files::io::FileError;
 
 /// The resolved calibration `granava calibrate` writes beside `posterior.csv` (the value of
 /// `calibrate::RESOLVED_FILE`; tests/hazard_uncertainty.rs checks that they agree).
@@ -205,7 +206,9 @@ pub fn conditioning(path: &Path, file: &EnsembleFile) -> Result<Option<Condition
         .filter(|i| !free.contains(&i.name))
         .map(|i| Mismatch {
             input: i.name.clone(),
-            value: dotted(&table, &i.name).map(|v| v.to_string()),
+            value: config::DottedKey::parse(&i.name)
+                .ok()
+                .and_then(|k| k.get(&table).map(|v| v.to_string())),
         })
         .collect();
     Ok(Some(Conditioning::Known {
@@ -218,28 +221,9 @@ pub fn conditioning(path: &Path, file: &EnsembleFile) -> Result<Option<Condition
 /// A calibration's site scene (absolute), its free parameters' names and that scene as a
 /// table (every default written out).
 fn read_calibration(calib: &Path) -> Result<(PathBuf, Vec<String>, toml::Table), FileError> {
-    let t: toml::Table = io::read_toml(calib, "calibration file")?;
-    let dir = calib.parent().unwrap_or(Path::new("."));
-    let site = t
-        .get("site")
-        .and_then(|v| v.as_str())
-        .ok_or_else(|| FileError::invalid(calib, "no `site` = \"…/site.toml\""))?;
-    let site = abs(dir, Path::new(site));
-    let free: Vec<String> = t
-        .get("parameter")
-        .and_then(|v| v.as_array())
-        .map(|a| {
-            a.iter()
-                .filter_map(|p| p.get("name").and_then(|n| n.as_str()).map(String::from))
-                .collect()
-        })
-        .unwrap_or_default();
-    let st: toml::Table = io::read_toml(&site, "site file")?;
-    let scene = st
-        .get("scene")
-        .and_then(|v| v.as_str())
-        .ok_or_else(|| FileError::invalid(&site, "no `scene` = \"…\""))?;
-    let scene = abs(site.parent().unwrap_or(Path::new(".")), Path::new(scene));
+    let (file, _) = config::calibration::read_calibration_file(calib)?;
+    let free = file.parameter.iter().map(|p| p.name.clone()).collect();
+    let scene = site::read_site_file(&file.site)?.scene;
     let sf = config::read_scene_file(&scene, &[])
         .map_err(|e| FileError::invalid(&scene, format!("the calibration's scene: {e}")))?;
     let table = toml::Table::try_from(&sf)
@@ -287,20 +271,11 @@ pub fn misfit(csv: &Path) -> Result<Vec<String>, FileError> {
     Ok(out)
 }
 
-/// The value of a dotted key in a table.
-fn dotted<'a>(t: &'a toml::Table, key: &str) -> Option<&'a toml::Value> {
-    let mut parts = key.split('.');
-    let mut v = t.get(parts.next()?)?;
-    for p in parts {
-        v = v.as_table()?.get(p)?;
-    }
-    Some(v)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use granava_core::sampling::{item_rng, normal_quantile};
+    use granava_files::io;
     use rand::Rng;
 
     /// A posterior of `chains` AR(1) chains of `n` draws (coefficient `rho`) in one column.

@@ -289,12 +289,16 @@ impl Site {
 }
 
 /// Reads and parses the site file, checks its name and makes the paths it names absolute
-/// (relative to the file's directory).
-fn read_site_file(path: &Path) -> Result<SiteFile, SiteError> {
+/// (relative to the file's directory): the one reader of a site file, for `Site::load` and
+/// for `granava hazard` (the scene a posterior's site names).
+pub fn read_site_file(path: &Path) -> Result<SiteFile, FileError> {
     let text = io::read_text(path)?;
     let mut file: SiteFile = io::parse_toml(path, &text)?;
     if file.name.trim().is_empty() {
-        return Err(FileError::invalid(path, "`name` is empty; give the site a name").into());
+        return Err(FileError::invalid(
+            path,
+            "`name` is empty; give the site a name",
+        ));
     }
     let base = path.parent().unwrap_or(Path::new("."));
     file.scene = abs(base, &file.scene);

@@ -53,7 +53,7 @@ use granava_files::io::{FileError, IoError};
 
 pub use file::{
     AffectedBy, AffectedField, FlowVolume, FrontPosition, PointObs, Site, SiteFile, ValueSd,
-    Volume, VolumeCfg, ring_crossing,
+    Volume, VolumeCfg, read_site_file, ring_crossing,
 };
 pub use twin::{RasterSiteRequest, TwinReport, TwinRequest, make_twin, site_from_raster};
 

@@ -104,6 +104,7 @@ use emulator::{Emulator, dist2, from_z, sample_posterior, unit};
 use gp::LooSummary;
 use granava_core::diagnostics;
 use granava_core::sampling::{Design, design_point, item_rng, open_unit};
+use granava_files::config;
 use likelihood::{Term, log_likelihood, log_prior};
 use mcmc::McmcSettings;
 use sensitivity::SobolIndices;
@@ -963,13 +964,7 @@ pub fn read_truth(cal: &Calibration) -> Option<Vec<Option<f64>>> {
 }
 
 fn scene_value(cal: &Calibration, name: &str) -> Option<f64> {
-    let t: toml::Table =
-        toml::from_str(&std::fs::read_to_string(&cal.site.scene_path).ok()?).ok()?;
-    let mut v = toml::Value::Table(t);
-    for k in name.split('.') {
-        v = v.as_table()?.get(k)?.clone();
-    }
-    v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
+    cal.base.number(&config::DottedKey::parse(name).ok()?)
 }
 
 /// Linear-interpolation quantile of sorted values; NaN when empty.

@@ -1,8 +1,10 @@
 //! The calibration file: every serde type of it (`[[parameter]]`, `[objective]`, `[soft]`,
-//! `[optimiser]`, `[bayes]`, `[likelihood]`) and the checks that need nothing but the file.
-//! Reading one into a checked problem is `load`.
+//! `[optimiser]`, `[bayes]`, `[likelihood]`), the checks that need nothing but the file, and
+//! the one reader of it ([`read_calibration_file`]), used by `granava calibrate` (whose
+//! `calibrate::load` makes a checked problem of it) and by `granava hazard` (what a posterior
+//! was conditioned on).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
@@ -14,7 +16,20 @@ use granava_core::sampling::{DesignError, Dist, SOBOL_MAX_DIMS, SOBOL_MAX_POINTS
 #[error("{0}")]
 pub struct ValueError(pub String);
 
-/// A calibration file (see the documentation of [`crate::calibrate`]).
+/// Reads a calibration file: its types checked (unknown keys refused, with line and column),
+/// its `site` made absolute (relative to the file's folder), and whether it has an
+/// `[optimiser]` table (a file without one is a Bayesian calibration alone).
+pub fn read_calibration_file(path: &Path) -> Result<(CalibFile, bool), crate::io::FileError> {
+    let text = crate::io::read_toml_text(path, "calibration file")?;
+    let mut file: CalibFile = crate::io::parse_toml(path, &text)?;
+    let has_optimiser = text
+        .parse::<toml::Table>()
+        .is_ok_and(|t| t.contains_key("optimiser"));
+    file.site = super::abs(path.parent().unwrap_or(Path::new(".")), &file.site);
+    Ok((file, has_optimiser))
+}
+
+/// A calibration file (`granava calibrate CALIB.toml`; docs/calibration.md).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CalibFile {
@@ -29,7 +44,7 @@ pub struct CalibFile {
     pub soft: SoftCfg,
     #[serde(default)]
     pub optimiser: OptimiserCfg,
-    /// The Bayesian calibration ([`crate::calibrate::bayes`]); its presence turns it on.
+    /// The Bayesian calibration (`calibrate::bayes`); its presence turns it on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bayes: Option<BayesCfg>,
     /// The noise model of the Bayesian likelihood.
