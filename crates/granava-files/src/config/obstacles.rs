@@ -9,7 +9,7 @@ use super::{ConfigError, check_crs};
 use crate::io::{self, FileError};
 use granava_core::physics::resistance::C_RES_DEFAULT;
 use granava_core::scene::{Dam, Resistance};
-use granava_core::terrain::{Crest, Raster, burn_dam, rasterize};
+use granava_core::terrain::{Crest, Polyline, Raster, burn_dam, rasterize};
 
 /// Highest dam accepted (m above the ground): more is a unit or attribute error.
 pub const MAX_DAM_HEIGHT_M: f64 = 100.0;
@@ -143,32 +143,7 @@ pub(super) fn dams(
     let mut out = Vec::new();
     for t in tables {
         let f = &t.lines;
-        if let Some(h) = t.height_m
-            && !(h.is_finite() && h > 0.0 && h <= MAX_DAM_HEIGHT_M)
-        {
-            return Err(bad(format!(
-                "dam.height_m for {} must be in (0, {MAX_DAM_HEIGHT_M}] m above the ground, got {h}",
-                f.display()
-            )));
-        }
-        if let Some(s) = t.slope_deg {
-            check_slope(path, &format!("dam.slope_deg for {}", f.display()), s)?;
-        }
-        let height_attr = if t.height_m.is_some() {
-            None
-        } else {
-            t.height_attribute.as_deref()
-        };
-        let slope_attr = match (t.slope_deg, t.slope_attribute.as_deref()) {
-            (Some(_), _) => None,
-            (None, Some(a)) => Some(a),
-            (None, None) => {
-                return Err(bad(format!(
-                    "dam for {}: give the wall's inclination, `slope_deg` (degrees from the horizontal) or `slope_attribute` (AvaFrame's is \"slope\")",
-                    f.display()
-                )));
-            }
-        };
+        let (height_attr, slope_attr) = dam_attributes(path, t)?;
         let attrs: Vec<&str> = height_attr
             .iter()
             .chain(slope_attr.iter())
@@ -176,89 +151,30 @@ pub(super) fn dams(
             .collect();
         let layer = io::read_lines_z(f, &attrs).map_err(|e| bad(format!("dam.lines: {e}")))?;
         check_crs(path, dem, f, layer.crs_wkt.as_deref())?;
-        let g = dem.geom.clone();
         for (n, line) in layer.lines.iter().enumerate() {
-            let k = layer.feature[n];
-            let what = format!("dam.lines: feature {k} of {}", f.display());
-            for &(x, y) in &line.points {
-                match g.cell_of(x, y) {
-                    None => {
-                        return Err(bad(format!(
-                            "{what}: the vertex ({x:.1}, {y:.1}) lies outside the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check the line's coordinates and CRS",
-                            g.x_min,
-                            g.x_max(),
-                            g.y_min,
-                            g.y_max()
-                        )));
-                    }
-                    Some((i, j)) if !dem.get(i, j).is_finite() => {
-                        return Err(bad(format!(
-                            "{what}: the vertex ({x:.1}, {y:.1}) lies on a NODATA cell of the DEM; move the line onto the terrain"
-                        )));
-                    }
-                    Some(_) => {}
-                }
-            }
+            let what = format!("dam.lines: feature {} of {}", layer.feature[n], f.display());
+            check_on_terrain(path, &what, dem, line)?;
             let vals = &layer.values[n];
-            let slope = match t.slope_deg {
-                Some(s) => s,
-                None => {
+            let slope = match (t.slope_deg, slope_attr) {
+                (Some(s), _) => s,
+                (None, a) => {
+                    let a = a.unwrap_or_default();
                     let s = vals[attrs.len() - 1].ok_or_else(|| {
-                        bad(format!(
-                            "{what} has no value for the slope attribute `{}`",
-                            slope_attr.unwrap_or_default()
-                        ))
+                        bad(format!("{what} has no value for the slope attribute `{a}`"))
                     })?;
-                    check_slope(
-                        path,
-                        &format!("{what}: attribute `{}`", slope_attr.unwrap_or_default()),
-                        s,
-                    )?;
+                    check_slope(path, &format!("{what}: attribute `{a}`"), s)?;
                     s
                 }
             };
             let height = match (t.height_m, height_attr) {
                 (Some(h), _) => Some(h),
-                (None, Some(a)) => {
-                    let h = vals[0].ok_or_else(|| {
-                        bad(format!(
-                            "{what} has no value for the height attribute `{a}`"
-                        ))
-                    })?;
-                    if !(h.is_finite() && h > 0.0 && h <= MAX_DAM_HEIGHT_M) {
-                        return Err(bad(format!(
-                            "{what}: attribute `{a}` is {h} m; a dam height must be in (0, {MAX_DAM_HEIGHT_M}] m above the ground"
-                        )));
-                    }
-                    Some(h)
-                }
+                (None, Some(a)) => Some(attribute_height(path, &what, a, vals[0])?),
                 (None, None) => None,
             };
             let volume_m3 = match (height, &layer.z[n]) {
                 (Some(h), _) => burn_dam(dem, line, Crest::Height(h), slope),
                 (None, Some(z)) => {
-                    // A crest higher above the ground than a `height_m` may be is a wrong
-                    // unit or a wrong vertical datum, not a dam.
-                    for (k, (&(x, y), zc)) in line.points.iter().zip(z).enumerate() {
-                        let ground = granava_core::terrain::bilinear(dem, x, y);
-                        if !zc.is_finite() || zc - ground > MAX_DAM_HEIGHT_M {
-                            return Err(bad(format!(
-                                "{what}: vertex {k} (counting from 0) has crest z = {zc} m over ground at {ground:.1} m, {:.1} m above it; a dam's crest must be at most {MAX_DAM_HEIGHT_M} m above the ground: check the z values' unit and vertical datum",
-                                zc - ground
-                            )));
-                        }
-                    }
-                    // A crest nowhere above the ground is a file of heights, or of zeros.
-                    let above = line
-                        .points
-                        .iter()
-                        .zip(z)
-                        .any(|(&(x, y), zc)| *zc > granava_core::terrain::bilinear(dem, x, y));
-                    if !above {
-                        return Err(bad(format!(
-                            "{what}: the line's z values (the crest elevation, m a.s.l.) are nowhere above the ground; if they are heights, set `height_m` or `height_attribute` instead"
-                        )));
-                    }
+                    check_crest(path, &what, dem, line, z)?;
                     burn_dam(dem, line, Crest::Elevation(z), slope)
                 }
                 (None, None) => {
@@ -274,6 +190,125 @@ pub(super) fn dams(
         }
     }
     Ok(out)
+}
+
+/// A `[[dam]]` table's own checks, and the attributes its lines' height (unless `height_m`
+/// gives it) and slope (unless `slope_deg` gives it) are read from.
+fn dam_attributes<'a>(
+    path: &Path,
+    t: &'a DamCfg,
+) -> Result<(Option<&'a str>, Option<&'a str>), ConfigError> {
+    let f = &t.lines;
+    if let Some(h) = t.height_m
+        && !(h.is_finite() && h > 0.0 && h <= MAX_DAM_HEIGHT_M)
+    {
+        return Err(FileError::invalid(
+            path,
+            format!(
+                "dam.height_m for {} must be in (0, {MAX_DAM_HEIGHT_M}] m above the ground, got {h}",
+                f.display()
+            ),
+        )
+        .into());
+    }
+    if let Some(s) = t.slope_deg {
+        check_slope(path, &format!("dam.slope_deg for {}", f.display()), s)?;
+    }
+    let height_attr = if t.height_m.is_some() {
+        None
+    } else {
+        t.height_attribute.as_deref()
+    };
+    let slope_attr = match (t.slope_deg, t.slope_attribute.as_deref()) {
+        (Some(_), _) => None,
+        (None, Some(a)) => Some(a),
+        (None, None) => {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "dam for {}: give the wall's inclination, `slope_deg` (degrees from the horizontal) or `slope_attribute` (AvaFrame's is \"slope\")",
+                    f.display()
+                ),
+            )
+            .into());
+        }
+    };
+    Ok((height_attr, slope_attr))
+}
+
+/// Every vertex of a dam's line lies on a DEM cell with a value.
+fn check_on_terrain(
+    path: &Path,
+    what: &str,
+    dem: &Raster<f64>,
+    line: &Polyline,
+) -> Result<(), ConfigError> {
+    let g = &dem.geom;
+    for &(x, y) in &line.points {
+        let msg = match g.cell_of(x, y) {
+            None => format!(
+                "{what}: the vertex ({x:.1}, {y:.1}) lies outside the DEM (x {:.1}..{:.1}, y {:.1}..{:.1}); check the line's coordinates and CRS",
+                g.x_min,
+                g.x_max(),
+                g.y_min,
+                g.y_max()
+            ),
+            Some((i, j)) if !dem.get(i, j).is_finite() => format!(
+                "{what}: the vertex ({x:.1}, {y:.1}) lies on a NODATA cell of the DEM; move the line onto the terrain"
+            ),
+            Some(_) => continue,
+        };
+        return Err(FileError::invalid(path, msg).into());
+    }
+    Ok(())
+}
+
+/// A dam height read from the attribute `a` (value `v`), in (0, MAX_DAM_HEIGHT_M] m.
+fn attribute_height(path: &Path, what: &str, a: &str, v: Option<f64>) -> Result<f64, ConfigError> {
+    let bad = |m: String| -> ConfigError { FileError::invalid(path, m).into() };
+    let h = v.ok_or_else(|| {
+        bad(format!(
+            "{what} has no value for the height attribute `{a}`"
+        ))
+    })?;
+    if !(h.is_finite() && h > 0.0 && h <= MAX_DAM_HEIGHT_M) {
+        return Err(bad(format!(
+            "{what}: attribute `{a}` is {h} m; a dam height must be in (0, {MAX_DAM_HEIGHT_M}] m above the ground"
+        )));
+    }
+    Ok(h)
+}
+
+/// A 3-D crest `z` (m a.s.l.) is somewhere above the ground and nowhere more than
+/// MAX_DAM_HEIGHT_M above it: more is a wrong unit or vertical datum, none a file of heights.
+fn check_crest(
+    path: &Path,
+    what: &str,
+    dem: &Raster<f64>,
+    line: &Polyline,
+    z: &[f64],
+) -> Result<(), ConfigError> {
+    let bad = |m: String| -> ConfigError { FileError::invalid(path, m).into() };
+    for (k, (&(x, y), zc)) in line.points.iter().zip(z).enumerate() {
+        let ground = granava_core::terrain::bilinear(dem, x, y);
+        if !zc.is_finite() || zc - ground > MAX_DAM_HEIGHT_M {
+            return Err(bad(format!(
+                "{what}: vertex {k} (counting from 0) has crest z = {zc} m over ground at {ground:.1} m, {:.1} m above it; a dam's crest must be at most {MAX_DAM_HEIGHT_M} m above the ground: check the z values' unit and vertical datum",
+                zc - ground
+            )));
+        }
+    }
+    let above = line
+        .points
+        .iter()
+        .zip(z)
+        .any(|(&(x, y), zc)| *zc > granava_core::terrain::bilinear(dem, x, y));
+    if !above {
+        return Err(bad(format!(
+            "{what}: the line's z values (the crest elevation, m a.s.l.) are nowhere above the ground; if they are heights, set `height_m` or `height_attribute` instead"
+        )));
+    }
+    Ok(())
 }
 
 fn check_slope(path: &Path, what: &str, s: f64) -> Result<(), ConfigError> {

@@ -7,7 +7,7 @@ use crate::io;
 use crate::io::FileError;
 use granava_core::scene::{Inflow, SecondaryRelease};
 use granava_core::terrain::{Polygon, Raster, rasterize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Largest release or erodible thickness accepted (m, slope-normal): ten times the deepest
 /// release of record; more is a unit or attribute error.
@@ -371,107 +371,11 @@ impl SceneFile {
             )
             .into());
         }
-        let mut out: Vec<Scenario> = Vec::new();
-        match &r.scenario_attribute {
-            Some(attr) => {
-                if files.len() > 1 {
-                    return Err(FileError::invalid(
-                        path,
-                        "release.scenario_attribute splits one file into scenarios; with a list of files in release.areas each file is a scenario already: give one file, or drop the attribute",
-                    )
-                    .into());
-                }
-                let labels = io::read_polygon_labels(&files[0], attr)?;
-                for (k, l) in labels.into_iter().enumerate() {
-                    let Some(l) = l else {
-                        return Err(FileError::invalid(
-                            path,
-                            format!(
-                                "release.scenario_attribute: polygon {k} of {} has no value for `{attr}`; give every polygon a scenario name",
-                                files[0].display()
-                            ),
-                        )
-                        .into());
-                    };
-                    if !out.iter().any(|s| s.name == l) {
-                        out.push(Scenario {
-                            folder: folder_name(&l),
-                            name: l,
-                            file: 0,
-                            value: None,
-                        });
-                    }
-                }
-                for s in &mut out {
-                    s.value = Some(s.name.clone());
-                }
-            }
-            None => {
-                for (k, f) in files.iter().enumerate() {
-                    let name = f
-                        .file_stem()
-                        .map(|s| s.to_string_lossy().to_string())
-                        .unwrap_or_default();
-                    if let Some(o) = out.iter().find(|s| s.name == name) {
-                        return Err(FileError::invalid(
-                            path,
-                            format!(
-                                "release.areas: {} and {} make two scenarios with the same name `{name}`; rename one file",
-                                files[o.file].display(),
-                                f.display()
-                            ),
-                        )
-                        .into());
-                    }
-                    out.push(Scenario {
-                        folder: folder_name(&name),
-                        name,
-                        file: k,
-                        value: None,
-                    });
-                }
-            }
-        }
-        for (k, s) in out.iter().enumerate() {
-            if s.folder.is_empty() {
-                return Err(FileError::invalid(
-                    path,
-                    format!(
-                        "release scenario {:?} has no name a folder can take; rename it",
-                        s.name
-                    ),
-                )
-                .into());
-            }
-            // Each scenario runs into OUT/<folder>, beside the files the scenarios run writes
-            // there itself: a folder of such a name fails only once every scenario has run.
-            if let Some(own) = io::outdir::SCENARIOS
-                .owns
-                .iter()
-                .find(|o| o.eq_ignore_ascii_case(&s.folder))
-            {
-                return Err(FileError::invalid(
-                    path,
-                    format!(
-                        "release scenario {:?} would run into the folder `{}`, the name of the file `{own}` that the run writes beside the scenarios' folders ({}); rename the release file (or its scenario)",
-                        s.name,
-                        s.folder,
-                        io::outdir::SCENARIOS.owns.join(", ")
-                    ),
-                )
-                .into());
-            }
-            if let Some(o) = out[..k].iter().find(|o| o.folder == s.folder) {
-                return Err(FileError::invalid(
-                    path,
-                    format!(
-                        "release scenarios {:?} and {:?} have the same folder name `{}`; rename one",
-                        o.name, s.name, s.folder
-                    ),
-                )
-                .into());
-            }
-        }
+        let out = match &r.scenario_attribute {
+            Some(attr) => scenarios_by_attribute(path, files, attr)?,
+            None => scenarios_by_file(path, files)?,
+        };
+        check_scenario_folders(path, &out)?;
         Ok(out)
     }
 
@@ -731,4 +635,120 @@ impl SceneFile {
         }
         Ok(out)
     }
+}
+
+/// One scenario per value of `attr` in the one file of `release.areas`, in first-seen order.
+fn scenarios_by_attribute(
+    path: &Path,
+    files: &[PathBuf],
+    attr: &str,
+) -> Result<Vec<Scenario>, ConfigError> {
+    let mut out: Vec<Scenario> = Vec::new();
+    if files.len() > 1 {
+        return Err(FileError::invalid(
+            path,
+            "release.scenario_attribute splits one file into scenarios; with a list of files in release.areas each file is a scenario already: give one file, or drop the attribute",
+        )
+        .into());
+    }
+    let labels = io::read_polygon_labels(&files[0], attr)?;
+    for (k, l) in labels.into_iter().enumerate() {
+        let Some(l) = l else {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "release.scenario_attribute: polygon {k} of {} has no value for `{attr}`; give every polygon a scenario name",
+                    files[0].display()
+                ),
+            )
+            .into());
+        };
+        if !out.iter().any(|s| s.name == l) {
+            out.push(Scenario {
+                folder: folder_name(&l),
+                name: l,
+                file: 0,
+                value: None,
+            });
+        }
+    }
+    for s in &mut out {
+        s.value = Some(s.name.clone());
+    }
+    Ok(out)
+}
+
+/// One scenario per file of `release.areas`, named by its stem.
+fn scenarios_by_file(path: &Path, files: &[PathBuf]) -> Result<Vec<Scenario>, ConfigError> {
+    let mut out: Vec<Scenario> = Vec::new();
+    for (k, f) in files.iter().enumerate() {
+        let name = f
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        if let Some(o) = out.iter().find(|s| s.name == name) {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "release.areas: {} and {} make two scenarios with the same name `{name}`; rename one file",
+                    files[o.file].display(),
+                    f.display()
+                ),
+            )
+            .into());
+        }
+        out.push(Scenario {
+            folder: folder_name(&name),
+            name,
+            file: k,
+            value: None,
+        });
+    }
+    Ok(out)
+}
+
+/// Every scenario runs into a folder of its own name: one a folder can take, not the name of
+/// a file the scenarios run writes beside them, and no two alike.
+fn check_scenario_folders(path: &Path, out: &[Scenario]) -> Result<(), ConfigError> {
+    for (k, s) in out.iter().enumerate() {
+        if s.folder.is_empty() {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "release scenario {:?} has no name a folder can take; rename it",
+                    s.name
+                ),
+            )
+            .into());
+        }
+        // Each scenario runs into OUT/<folder>, beside the files the scenarios run writes
+        // there itself: a folder of such a name fails only once every scenario has run.
+        if let Some(own) = io::outdir::SCENARIOS
+            .owns
+            .iter()
+            .find(|o| o.eq_ignore_ascii_case(&s.folder))
+        {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "release scenario {:?} would run into the folder `{}`, the name of the file `{own}` that the run writes beside the scenarios' folders ({}); rename the release file (or its scenario)",
+                    s.name,
+                    s.folder,
+                    io::outdir::SCENARIOS.owns.join(", ")
+                ),
+            )
+            .into());
+        }
+        if let Some(o) = out[..k].iter().find(|o| o.folder == s.folder) {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "release scenarios {:?} and {:?} have the same folder name `{}`; rename one",
+                    o.name, s.name, s.folder
+                ),
+            )
+            .into());
+        }
+    }
+    Ok(())
 }

@@ -2,7 +2,7 @@
 //! checked, the erodible cover and the thalweg.
 
 use super::release::MAX_THICKNESS_M;
-use super::scene_file::{SceneFile, read_scene_file};
+use super::scene_file::{Band, ErodibleCfg, SceneFile, read_scene_file};
 use super::{ConfigError, check_crs, finite_points, obstacles};
 use crate::io;
 use crate::io::FileError;
@@ -391,92 +391,19 @@ impl SceneFile {
             .map_err(|e| FileError::invalid(path, e.to_string()).into())
     }
 
+    /// The erodible snow depth (m, slope-normal) of every cell: from `[erodible]`'s areas,
+    /// elevation bands or one depth, 0 without the table or on NODATA.
     pub(super) fn erodible(&self, path: &Path, dem: &Raster<f64>) -> Result<Vec<f64>, ConfigError> {
         let n = dem.geom.len();
         let Some(e) = &self.erodible else {
             return Ok(vec![0.0; n]);
         };
-        let mut bands = e.bands.clone();
-        for b in &bands {
-            if !(b.depth_m.is_finite() && b.depth_m >= 0.0 && b.above_m.is_finite()) {
-                return Err(FileError::invalid(
-                    path,
-                    format!(
-                        "erodible.bands: band above {} m has depth {} m; depths must be ≥ 0",
-                        b.above_m, b.depth_m
-                    ),
-                )
-                .into());
-            }
-        }
-        bands.sort_by(|a, b| b.above_m.total_cmp(&a.above_m));
-        // Two bands from the same elevation would let their order in the file pick the depth.
-        if let Some(w) = bands.windows(2).find(|w| w[0].above_m == w[1].above_m) {
-            return Err(FileError::invalid(
-                path,
-                format!(
-                    "erodible.bands: two bands start at above_m = {} m (depths {} and {} m); each band needs its own lower elevation: merge them or move one",
-                    w[0].above_m, w[0].depth_m, w[1].depth_m
-                ),
-            )
-            .into());
-        }
-        let base_depth = e.depth_m;
-        if let Some(d) = base_depth
-            && !(d.is_finite() && (0.0..=MAX_THICKNESS_M).contains(&d))
-        {
-            return Err(FileError::invalid(
-                path,
-                format!("erodible.depth_m must be in [0, {MAX_THICKNESS_M}] m, got {d}"),
-            )
-            .into());
-        }
-        if let Some(b) = bands.iter().find(|b| b.depth_m > MAX_THICKNESS_M) {
-            return Err(FileError::invalid(
-                path,
-                format!(
-                    "erodible.bands: band above {} m has depth {} m; more than {MAX_THICKNESS_M} m is not physical",
-                    b.above_m, b.depth_m
-                ),
-            )
-            .into());
-        }
+        let (bands, base_depth) = erodible_bands(path, e)?;
         let by_band = |z: f64| bands.iter().find(|b| z >= b.above_m).map(|b| b.depth_m);
         let mut out = vec![0.0; n];
-        let area_depth: Option<Vec<Option<f64>>> = match &e.areas {
+        let area_depth = match &e.areas {
             None => None,
-            Some(f) => {
-                let attr = if base_depth.is_some() {
-                    None
-                } else {
-                    e.depth_attribute.as_deref()
-                };
-                let layer = io::read_polygons(f, attr)?;
-                check_crs(path, dem, f, layer.crs_wkt.as_deref())?;
-                let mut d = vec![None; n];
-                for (k, p) in layer.polygons.iter().enumerate() {
-                    let v = base_depth.or(layer.values.get(k).copied().flatten());
-                    if let Some(d) = v
-                        && !(d.is_finite() && (0.0..=MAX_THICKNESS_M).contains(&d))
-                    {
-                        return Err(FileError::invalid(
-                            path,
-                            format!(
-                                "erodible depth of polygon {k} of {} is {d} m; it must be in [0, {MAX_THICKNESS_M}] m (slope-normal)",
-                                f.display()
-                            ),
-                        )
-                        .into());
-                    }
-                    let mask = rasterize(&dem.geom, std::slice::from_ref(p));
-                    for (c, m) in mask.iter().enumerate() {
-                        if *m {
-                            d[c] = Some(v.unwrap_or(0.0));
-                        }
-                    }
-                }
-                Some(d)
-            }
+            Some(f) => Some(erodible_areas(path, dem, f, e, base_depth)?),
         };
         if area_depth.is_none() && bands.is_empty() && base_depth.is_none() {
             return Err(FileError::invalid(
@@ -502,4 +429,96 @@ impl SceneFile {
         }
         Ok(out)
     }
+}
+
+/// `[erodible]`'s bands, checked and from the highest down, and its one depth, checked.
+fn erodible_bands(path: &Path, e: &ErodibleCfg) -> Result<(Vec<Band>, Option<f64>), ConfigError> {
+    let mut bands = e.bands.clone();
+    for b in &bands {
+        if !(b.depth_m.is_finite() && b.depth_m >= 0.0 && b.above_m.is_finite()) {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "erodible.bands: band above {} m has depth {} m; depths must be ≥ 0",
+                    b.above_m, b.depth_m
+                ),
+            )
+            .into());
+        }
+    }
+    bands.sort_by(|a, b| b.above_m.total_cmp(&a.above_m));
+    // Two bands from the same elevation would let their order in the file pick the depth.
+    if let Some(w) = bands.windows(2).find(|w| w[0].above_m == w[1].above_m) {
+        return Err(FileError::invalid(
+            path,
+            format!(
+                "erodible.bands: two bands start at above_m = {} m (depths {} and {} m); each band needs its own lower elevation: merge them or move one",
+                w[0].above_m, w[0].depth_m, w[1].depth_m
+            ),
+        )
+        .into());
+    }
+    let base_depth = e.depth_m;
+    if let Some(d) = base_depth
+        && !(d.is_finite() && (0.0..=MAX_THICKNESS_M).contains(&d))
+    {
+        return Err(FileError::invalid(
+            path,
+            format!("erodible.depth_m must be in [0, {MAX_THICKNESS_M}] m, got {d}"),
+        )
+        .into());
+    }
+    if let Some(b) = bands.iter().find(|b| b.depth_m > MAX_THICKNESS_M) {
+        return Err(FileError::invalid(
+            path,
+            format!(
+                "erodible.bands: band above {} m has depth {} m; more than {MAX_THICKNESS_M} m is not physical",
+                b.above_m, b.depth_m
+            ),
+        )
+        .into());
+    }
+    Ok((bands, base_depth))
+}
+
+/// The depth each cell of `[erodible]`'s polygons `f` takes (None outside them): the table's
+/// `depth_m` where given, else each polygon's `depth_attribute`, else 0.
+fn erodible_areas(
+    path: &Path,
+    dem: &Raster<f64>,
+    f: &Path,
+    e: &ErodibleCfg,
+    base_depth: Option<f64>,
+) -> Result<Vec<Option<f64>>, ConfigError> {
+    let n = dem.geom.len();
+    let attr = if base_depth.is_some() {
+        None
+    } else {
+        e.depth_attribute.as_deref()
+    };
+    let layer = io::read_polygons(f, attr)?;
+    check_crs(path, dem, f, layer.crs_wkt.as_deref())?;
+    let mut d = vec![None; n];
+    for (k, p) in layer.polygons.iter().enumerate() {
+        let v = base_depth.or(layer.values.get(k).copied().flatten());
+        if let Some(d) = v
+            && !(d.is_finite() && (0.0..=MAX_THICKNESS_M).contains(&d))
+        {
+            return Err(FileError::invalid(
+                path,
+                format!(
+                    "erodible depth of polygon {k} of {} is {d} m; it must be in [0, {MAX_THICKNESS_M}] m (slope-normal)",
+                    f.display()
+                ),
+            )
+            .into());
+        }
+        let mask = rasterize(&dem.geom, std::slice::from_ref(p));
+        for (c, m) in mask.iter().enumerate() {
+            if *m {
+                d[c] = Some(v.unwrap_or(0.0));
+            }
+        }
+    }
+    Ok(d)
 }
