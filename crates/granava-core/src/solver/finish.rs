@@ -136,41 +136,59 @@ pub(super) fn hold(
     }
 }
 
+/// Cells `lo..hi` of one row, whose first cell has the flat index `row0`: what a row pass
+/// works on (the row's slices are indexed by `i`, the grid's arrays by `row0 + i`).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct RowSpan {
+    pub(super) row0: usize,
+    pub(super) lo: usize,
+    pub(super) hi: usize,
+}
+
+/// One row's depth and its momentum, which a friction pass updates in place.
+pub(super) struct RowMomentum<'r> {
+    pub(super) h: &'r [f64],
+    pub(super) qx: &'r mut [f64],
+    pub(super) qy: &'r mut [f64],
+}
+
+impl RowSpan {
+    pub(super) fn new(row0: usize, lo: usize, hi: usize) -> Self {
+        Self { row0, lo, hi }
+    }
+}
+
+impl<'r> RowMomentum<'r> {
+    pub(super) fn new(h: &'r [f64], qx: &'r mut [f64], qy: &'r mut [f64]) -> Self {
+        Self { h, qx, qy }
+    }
+}
+
 /// Backward-Euler friction on the momentum magnitude of cells `lo..hi` of a row, direction
 /// kept. Friction per unit horizontal area on the horizontal momentum is g H cosθ μ_b · v/|u_s|;
 /// with `numerics.curvature`, g cosθ is the normal acceleration g_n of `curvature.rs` (chosen
 /// once per row, so that a scene without it runs the loop it always ran).
-#[allow(clippy::too_many_arguments)]
 #[inline]
-pub(super) fn friction_row(
-    cx: &RowCtx,
-    dt: f64,
-    row0: usize,
-    lo: usize,
-    hi: usize,
-    hr: &[f64],
-    qxr: &mut [f64],
-    qyr: &mut [f64],
-) {
+pub(super) fn friction_row(cx: &RowCtx, dt: f64, span: RowSpan, q: &mut RowMomentum) {
     // The law chosen once per row, not per cell: each law's loop then computes only what that
     // law reads of the basal state (Voellmy and Coulomb read no speed, no c1).
     match cx.law {
         Friction::Coulomb { mu } => {
             let law = Coulomb { mu: *mu };
-            friction_law_row(cx, &law, dt, row0, lo, hi, hr, qxr, qyr)
+            friction_law_row(cx, &law, dt, span, q)
         }
         Friction::Voellmy { mu, xi } => {
             let law = Voellmy { mu: *mu, xi: *xi };
-            friction_law_row(cx, &law, dt, row0, lo, hi, hr, qxr, qyr)
+            friction_law_row(cx, &law, dt, span, q)
         }
-        Friction::Granular(g) => friction_law_row(cx, &g.law, dt, row0, lo, hi, hr, qxr, qyr),
+        Friction::Granular(g) => friction_law_row(cx, &g.law, dt, span, q),
         Friction::Samosat(s) => {
             let law = s.law();
-            friction_law_row(cx, &law, dt, row0, lo, hi, hr, qxr, qyr)
+            friction_law_row(cx, &law, dt, span, q)
         }
     }
     if let Some(r) = cx.res {
-        drag_cells(cx, r, dt, row0, lo, hi, hr, qxr, qyr);
+        drag_cells(cx, r, dt, span, q);
     }
 }
 
@@ -183,49 +201,41 @@ pub(super) fn friction_row(
 /// constant deceleration. The clamp keeps what the implicit step keeps: friction stops a flow
 /// (a cell at rest under its yield stays at rest) and never reverses it. At a cell dry in `a`
 /// the rate is b*'s own.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn explicit_friction_row(
     cx: &RowCtx,
     dt: f64,
-    row0: usize,
-    lo: usize,
-    hi: usize,
+    span: RowSpan,
     a: &Fields,
-    hr: &[f64],
-    qxr: &mut [f64],
-    qyr: &mut [f64],
+    q: &mut RowMomentum,
 ) {
     match cx.law {
         Friction::Coulomb { mu } => {
             let law = Coulomb { mu: *mu };
-            explicit_cells(cx, &law, dt, row0, lo, hi, a, hr, qxr, qyr)
+            explicit_cells(cx, &law, dt, span, a, q)
         }
         Friction::Voellmy { mu, xi } => {
             let law = Voellmy { mu: *mu, xi: *xi };
-            explicit_cells(cx, &law, dt, row0, lo, hi, a, hr, qxr, qyr)
+            explicit_cells(cx, &law, dt, span, a, q)
         }
-        Friction::Granular(g) => explicit_cells(cx, &g.law, dt, row0, lo, hi, a, hr, qxr, qyr),
+        Friction::Granular(g) => explicit_cells(cx, &g.law, dt, span, a, q),
         Friction::Samosat(s) => {
             let law = s.law();
-            explicit_cells(cx, &law, dt, row0, lo, hi, a, hr, qxr, qyr)
+            explicit_cells(cx, &law, dt, span, a, q)
         }
     }
 }
 
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn explicit_cells<L: FrictionLaw>(
     cx: &RowCtx,
     law: &L,
     dt: f64,
-    row0: usize,
-    lo: usize,
-    hi: usize,
+    span: RowSpan,
     a: &Fields,
-    hr: &[f64],
-    qxr: &mut [f64],
-    qyr: &mut [f64],
+    q: &mut RowMomentum,
 ) {
+    let RowSpan { row0, lo, hi } = span;
+    let (hr, qxr, qyr) = (q.h, &mut *q.qx, &mut *q.qy);
     let m = cx.m;
     // SAFETY: only the task of this row calls this for the row (rows.rs contract).
     let mut memo = cx
@@ -381,19 +391,10 @@ fn explicit_four<L: FrictionLaw>(
 /// projection as the friction's), solved by `physics::resistance::drag_momentum`: direction
 /// kept, magnitude in [0, m*]. A cell whose depth or speed passes the destruction limits loses
 /// its forest for good (its coefficient set to 0) and feels no drag from then on.
-#[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn drag_cells(
-    cx: &RowCtx,
-    r: ResCtx,
-    dt: f64,
-    row0: usize,
-    lo: usize,
-    hi: usize,
-    hr: &[f64],
-    qxr: &mut [f64],
-    qyr: &mut [f64],
-) {
+fn drag_cells(cx: &RowCtx, r: ResCtx, dt: f64, span: RowSpan, q: &mut RowMomentum) {
+    let RowSpan { row0, lo, hi } = span;
+    let (hr, qxr, qyr) = (q.h, &mut *q.qx, &mut *q.qy);
     let m = cx.m;
     // SAFETY: only the task of this row calls this for the row (rows.rs contract).
     let cr = unsafe { r.c.slice(row0, m.nx) };
@@ -423,42 +424,34 @@ fn drag_cells(
 }
 
 /// `friction_row` with the law `law`, with or without the bed's curvature.
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn friction_law_row<L: FrictionLaw>(
     cx: &RowCtx,
     law: &L,
     dt: f64,
-    row0: usize,
-    lo: usize,
-    hi: usize,
-    hr: &[f64],
-    qxr: &mut [f64],
-    qyr: &mut [f64],
+    span: RowSpan,
+    q: &mut RowMomentum,
 ) {
     if cx.curv.is_some() {
-        friction_cells::<true, L>(cx, law, dt, row0, lo, hi, hr, qxr, qyr)
+        friction_cells::<true, L>(cx, law, dt, span, q)
     } else {
-        friction_cells::<false, L>(cx, law, dt, row0, lo, hi, hr, qxr, qyr)
+        friction_cells::<false, L>(cx, law, dt, span, q)
     }
 }
 
 /// `friction_row`'s loop; `CURV` (with `cx.curv` given) adds the centrifugal term. Without it
 /// and without snowballs (the basal state then comes from the cell's own arrays alone), four
 /// cells at a time (`friction_four`), the rest one by one (`friction_cell`): the same bits.
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn friction_cells<const CURV: bool, L: FrictionLaw>(
     cx: &RowCtx,
     law: &L,
     dt: f64,
-    row0: usize,
-    lo: usize,
-    hi: usize,
-    hr: &[f64],
-    qxr: &mut [f64],
-    qyr: &mut [f64],
+    span: RowSpan,
+    q: &mut RowMomentum,
 ) {
+    let RowSpan { row0, lo, hi } = span;
+    let (hr, qxr, qyr) = (q.h, &mut *q.qx, &mut *q.qy);
     let m = cx.m;
     // SAFETY: only the task of this row calls this for the row (rows.rs contract).
     let mut memo = cx
@@ -1063,7 +1056,12 @@ impl Sim<'_> {
                 )
             };
             if let Some(dt) = dt {
-                friction_row(&ctx, dt, j * nx, lo, hi, hr, qxr, qyr);
+                friction_row(
+                    &ctx,
+                    dt,
+                    RowSpan::new(j * nx, lo, hi),
+                    &mut RowMomentum::new(hr, qxr, qyr),
+                );
             }
             // After friction, or after the processes when this is the statistics' own pass.
             hold(prec, lo, hi, hr, qxr, qyr);
@@ -1334,11 +1332,21 @@ mod tests {
                 for (j, (hr, qx0, qy0)) in rows.iter().enumerate() {
                     let (lo, hi) = (j % 3, nx - j % 2);
                     let (mut qx, mut qy) = (qx0.clone(), qy0.clone());
-                    friction_row(&ctx, 0.05, j * nx, lo, hi, hr, &mut qx, &mut qy);
+                    friction_row(
+                        &ctx,
+                        0.05,
+                        RowSpan::new(j * nx, lo, hi),
+                        &mut RowMomentum::new(hr, &mut qx, &mut qy),
+                    );
                     for i in 0..nx {
                         let (mut qxi, mut qyi) = (qx0.clone(), qy0.clone());
                         if (lo..hi).contains(&i) {
-                            friction_row(&ctx, 0.05, j * nx, i, i + 1, hr, &mut qxi, &mut qyi);
+                            friction_row(
+                                &ctx,
+                                0.05,
+                                RowSpan::new(j * nx, i, i + 1),
+                                &mut RowMomentum::new(hr, &mut qxi, &mut qyi),
+                            );
                         }
                         assert_eq!(
                             (qx[i].to_bits(), qy[i].to_bits()),
@@ -1354,20 +1362,22 @@ mod tests {
                     }
                     // The first stage's explicit friction, at a source state `a` of its own.
                     let (mut qx, mut qy) = (qx0.clone(), qy0.clone());
-                    explicit_friction_row(&ctx, 0.05, j * nx, lo, hi, &a, hr, &mut qx, &mut qy);
+                    explicit_friction_row(
+                        &ctx,
+                        0.05,
+                        RowSpan::new(j * nx, lo, hi),
+                        &a,
+                        &mut RowMomentum::new(hr, &mut qx, &mut qy),
+                    );
                     for i in 0..nx {
                         let (mut qxi, mut qyi) = (qx0.clone(), qy0.clone());
                         if (lo..hi).contains(&i) {
                             explicit_friction_row(
                                 &ctx,
                                 0.05,
-                                j * nx,
-                                i,
-                                i + 1,
+                                RowSpan::new(j * nx, i, i + 1),
                                 &a,
-                                hr,
-                                &mut qxi,
-                                &mut qyi,
+                                &mut RowMomentum::new(hr, &mut qxi, &mut qyi),
                             );
                         }
                         assert_eq!(
@@ -1595,7 +1605,12 @@ mod tests {
             assert_eq!(sim.m.tan[row0 + i], 0.0, "the apex is flat");
             let hr = vec![h; 21];
             let (mut qx, mut qy) = (vec![h * u; 21], vec![0.0; 21]);
-            friction_row(&ctx, dt, row0, i, i + 1, &hr, &mut qx, &mut qy);
+            friction_row(
+                &ctx,
+                dt,
+                RowSpan::new(row0, i, i + 1),
+                &mut RowMomentum::new(&hr, &mut qx, &mut qy),
+            );
             let gn = if curvature {
                 (G + sign * u * u / r).max(crate::solver::curvature::LIFT_OFF * G)
             } else {

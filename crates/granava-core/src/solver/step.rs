@@ -4,7 +4,8 @@
 //! statistics (`end_of_step`, or fused into the last update), and the next region.
 
 use super::finish::{
-    MemoCtx, Stats, explicit_friction_row, friction_row, hold, row_ctx, stats_row,
+    MemoCtx, RowMomentum, RowSpan, Stats, explicit_friction_row, friction_row, hold, row_ctx,
+    stats_row,
 };
 use super::kernel::{self, Dir, Fields, Flux, SlopeSet, Slopes, View};
 use super::lanes::{self, f64x4};
@@ -700,11 +701,22 @@ impl Sim<'_> {
                 edge,
             };
             if let Some(cx) = &fric1 {
-                explicit_friction_row(cx, dt, j * nx, lo, hi, src, hr, qxr, qyr);
+                explicit_friction_row(
+                    cx,
+                    dt,
+                    RowSpan::new(j * nx, lo, hi),
+                    src,
+                    &mut RowMomentum::new(hr, qxr, qyr),
+                );
                 hold(prec, lo, hi, hr, qxr, qyr);
             }
             if let Some(cx) = &ctx {
-                friction_row(cx, fric_dt, j * nx, lo, hi, hr, qxr, qyr);
+                friction_row(
+                    cx,
+                    fric_dt,
+                    RowSpan::new(j * nx, lo, hi),
+                    &mut RowMomentum::new(hr, qxr, qyr),
+                );
                 hold(prec, lo, hi, hr, qxr, qyr);
                 stats_row(cx, &stp, j, lo, hi, wet, hr, qxr, qyr);
             }
