@@ -331,13 +331,14 @@ const INSIDE: &[(&str, &[&str])] = &[
     ("solver/live", &["metric"]),
     ("solver/region", &["kernel"]),
     ("solver/snow", &["kernel", "metric", "rows"]),
-    (
-        "solver/finish",
-        &["curvature", "kernel", "lanes", "metric", "rows", "snow"],
-    ),
+    ("solver/context", &["curvature", "metric", "rows"]),
+    ("solver/friction", &["context", "kernel", "lanes", "snow"]),
+    ("solver/finish", &["context", "friction", "lanes", "rows"]),
     (
         "solver/step",
-        &["finish", "kernel", "lanes", "metric", "rows"],
+        &[
+            "context", "finish", "friction", "kernel", "lanes", "metric", "rows",
+        ],
     ),
     (
         "solver/sim",

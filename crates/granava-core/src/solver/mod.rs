@@ -19,21 +19,24 @@
 //! number of threads.
 //!
 //! Files, and what may import what: `mod.rs` (this: the public types, `run`, the state `Sim`);
-//! `sim` (set-up and the time loop) calls `step` (one step) and `finish` (friction and
-//! statistics per row, their reduction); `step` calls `kernel` (faces, slopes, primitives),
-//! `finish`, `snow`, `live` and `region`; `metric` is computed at the start and, with
+//! `sim` (set-up and the time loop) calls `step` (one step) and `finish` (the step's end per
+//! row: `friction`, then the statistics, and their reduction); `context` holds what a row
+//! pass of the step's end needs; `step` calls `kernel` (faces, slopes, primitives),
+//! `friction`, `finish`, `snow`, `live` and `region`; `metric` is computed at the start and, with
 //! `numerics.live_metric`, refreshed by `live` where erosion or deposition moved the bed;
 //! `secondary` releases the scene's secondary areas when the flow reaches them (`sim` checks
 //! it once per step, only while an area is pending);
-//! `curvature` (the centrifugal term of `numerics.curvature`, used by `finish`'s friction)
+//! `curvature` (the centrifugal term of `numerics.curvature`, used by `friction`)
 //! imports nothing of the solver; `rows` (the thread team of the row passes and `Sp`, with
 //! their `unsafe` and its contract) imports nothing of the solver, `kernel` only `metric` and
 //! `lanes` (four numbers at once, for the four-lane faces and cell update), `lanes` nothing;
 //! `batch` (independent runs one per core, for calibrations and ensembles) nothing of it.
 
 pub mod batch;
+mod context;
 mod curvature;
 mod finish;
+mod friction;
 pub mod kernel;
 mod lanes;
 mod live;

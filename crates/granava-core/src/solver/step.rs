@@ -3,10 +3,9 @@
 //! number-density transport; then the inflow, the friction, the snow processes and the
 //! statistics (`end_of_step`, or fused into the last update), and the next region.
 
-use super::finish::{
-    MemoCtx, RowMomentum, RowSpan, Stats, explicit_friction_row, friction_row, hold, row_ctx,
-    stats_row,
-};
+use super::context::{MemoCtx, RowMomentum, RowSpan, hold, row_ctx};
+use super::finish::{Stats, stats_row};
+use super::friction::{explicit_friction_row, friction_row};
 use super::kernel::{self, Dir, Fields, Flux, SlopeSet, Slopes, View};
 use super::lanes::{self, f64x4};
 use super::metric::Metric;
