@@ -765,3 +765,43 @@ fn every_crate_has_a_row_and_depends_only_on_the_crates_below_it() {
     }
     assert!(errors.is_empty(), "{}", errors.join("\n"));
 }
+
+/// With `autotests = false` (Cargo.toml), a test file that `tests/main.rs` does not declare
+/// would never be compiled or run: every `tests/*.rs` is a module of it, but the binaries of
+/// their own (`main.rs` itself and `fuzz_readers.rs`, which Cargo.toml names as targets).
+#[test]
+fn every_test_file_is_compiled_into_a_test_binary() {
+    let dir = root().join("tests");
+    let main = code_only(&std::fs::read_to_string(dir.join("main.rs")).expect("tests/main.rs"));
+    let declared: BTreeSet<String> = main
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("mod ")?.strip_suffix(';'))
+        .map(|m| m.trim().to_string())
+        .collect();
+    let cargo = manifest(".");
+    let targets: BTreeSet<String> = cargo["test"]
+        .as_array()
+        .expect("[[test]] targets in Cargo.toml")
+        .iter()
+        .filter_map(|t| t.get("path")?.as_str().map(str::to_string))
+        .collect();
+    let mut missing = Vec::new();
+    for e in std::fs::read_dir(&dir).expect("tests/") {
+        let p = e.expect("entry").path();
+        let (Some(stem), Some("rs")) = (
+            p.file_stem().and_then(|s| s.to_str()),
+            p.extension().and_then(|s| s.to_str()),
+        ) else {
+            continue;
+        };
+        if !declared.contains(stem) && !targets.contains(&format!("tests/{stem}.rs")) {
+            missing.push(format!("tests/{stem}.rs"));
+        }
+    }
+    assert!(
+        missing.is_empty(),
+        "{} never run: add `mod <name>;` to tests/main.rs (or a [[test]] target to Cargo.toml)",
+        missing.join(", ")
+    );
+    assert!(declared.contains("cli_run") && targets.contains("tests/fuzz_readers.rs"));
+}
