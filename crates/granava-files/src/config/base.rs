@@ -27,7 +27,7 @@ pub struct SceneBase {
 
 /// The sections whose overrides change only the physics of a resolved scene (what
 /// [`SceneBase::variant_scene`] takes from the overridden file onto the base's arrays).
-pub(super) const PHYSICS_SECTIONS: [&str; 6] = [
+const PHYSICS_SECTIONS: [&str; 6] = [
     "friction",
     "numerics",
     "material",
@@ -36,7 +36,7 @@ pub(super) const PHYSICS_SECTIONS: [&str; 6] = [
     "deposition",
 ];
 /// The sections whose overrides change the release, built again on the base's DEM.
-pub(super) const RELEASE_SECTIONS: [&str; 2] = ["release", "secondary_release"];
+const RELEASE_SECTIONS: [&str; 2] = ["release", "secondary_release"];
 
 impl SceneBase {
     /// Reads and resolves the scene at `path` with no overrides.
@@ -115,8 +115,9 @@ impl SceneBase {
         sf: &SceneFile,
         overrides: &[(String, toml::Value)],
     ) -> Result<Scene, ConfigError> {
-        let section = |k: &str| k.split('.').next().unwrap_or("").trim().to_string();
-        let in_any = |k: &str, sections: &[&str]| sections.contains(&section(k).as_str());
+        let in_any = |k: &str, sections: &[&str]| {
+            sections.contains(&k.split('.').next().unwrap_or_default().trim())
+        };
         let ground_same = overrides
             .iter()
             .all(|(k, _)| in_any(k, &PHYSICS_SECTIONS) || in_any(k, &RELEASE_SECTIONS));

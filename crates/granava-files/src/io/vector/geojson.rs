@@ -237,29 +237,39 @@ fn geojson_crs(root: &Value) -> Option<String> {
     Some(crs::wkt_for_epsg(code))
 }
 
+/// The attribute `attr` of feature `k` (its name exactly, else ignoring case); a feature
+/// without it is refused naming the attributes it has.
+fn property<'a>(
+    path: &Path,
+    k: usize,
+    props: Option<&'a Map<String, Value>>,
+    attr: &str,
+) -> Result<&'a Value, IoError> {
+    let missing = || IoError::MissingAttribute {
+        path: path.to_path_buf(),
+        feature: k,
+        attribute: attr.to_string(),
+        available: list(&props.map_or_else(Vec::new, |p| p.keys().cloned().collect())),
+    };
+    let props = props.ok_or_else(missing)?;
+    props
+        .get(attr)
+        .or_else(|| {
+            props
+                .iter()
+                .find(|(n, _)| n.eq_ignore_ascii_case(attr))
+                .map(|(_, v)| v)
+        })
+        .ok_or_else(missing)
+}
+
 fn property_value(
     path: &Path,
     k: usize,
     props: Option<&Map<String, Value>>,
     attr: &str,
 ) -> Result<Option<f64>, IoError> {
-    let empty = Map::new();
-    let props = props.unwrap_or(&empty);
-    let v = props.get(attr).or_else(|| {
-        props
-            .iter()
-            .find(|(n, _)| n.eq_ignore_ascii_case(attr))
-            .map(|(_, v)| v)
-    });
-    let Some(v) = v else {
-        let names: Vec<String> = props.keys().cloned().collect();
-        return Err(IoError::MissingAttribute {
-            path: path.to_path_buf(),
-            feature: k,
-            attribute: attr.to_string(),
-            available: list(&names),
-        });
-    };
+    let v = property(path, k, props, attr)?;
     let bad = || {
         geom_err(
             path,
@@ -384,29 +394,12 @@ fn property_text(
     props: Option<&Map<String, Value>>,
     attr: &str,
 ) -> Result<Option<String>, IoError> {
-    let empty = Map::new();
-    let props = props.unwrap_or(&empty);
-    let v = props.get(attr).or_else(|| {
-        props
-            .iter()
-            .find(|(n, _)| n.eq_ignore_ascii_case(attr))
-            .map(|(_, v)| v)
-    });
-    let text = match v {
-        None => {
-            let names: Vec<String> = props.keys().cloned().collect();
-            return Err(IoError::MissingAttribute {
-                path: path.to_path_buf(),
-                feature: k,
-                attribute: attr.to_string(),
-                available: list(&names),
-            });
-        }
-        Some(Value::Null) => None,
-        Some(Value::String(s)) => Some(s.trim().to_string()),
-        Some(Value::Number(n)) => Some(n.to_string()),
-        Some(Value::Bool(b)) => Some(b.to_string()),
-        Some(other) => {
+    let text = match property(path, k, props, attr)? {
+        Value::Null => None,
+        Value::String(s) => Some(s.trim().to_string()),
+        Value::Number(n) => Some(n.to_string()),
+        Value::Bool(b) => Some(b.to_string()),
+        other => {
             return Err(geom_err(
                 path,
                 format!(
